@@ -1,0 +1,5 @@
+"""python -m capd: the command line; nothing else lives here."""
+
+from capd.cli import main
+
+raise SystemExit(main())

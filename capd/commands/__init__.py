@@ -1,0 +1,7 @@
+"""The subcommand modules of the capd command line; cli.py imports those named in COMMANDS."""
+
+COMMANDS: tuple[str, ...] = (
+    "run",
+    "check",
+    "sim",
+)

@@ -1,0 +1,149 @@
+"""The frame model: samples from devices and frames of the whole actor; no I/O, no threads.
+
+Internal conventions, stated once here and in the README:
+
+* lengths in SI metres; angles in radians inside the code (degrees only at file/wire boundaries);
+* right-handed axes, Z up;
+* quaternions scalar-last ``(x, y, z, w)``, as scipy and VRPN order them;
+* times are integer nanoseconds: ``t_host_ns`` on the monotonic clock, stamped once where the
+  bytes arrived; ``t_device_ns`` is the device's own clock where it has one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+IDENTITY_QUATERNION = (0.0, 0.0, 0.0, 1.0)
+
+
+class ChannelKind(Enum):
+    """What one channel of a rig carries."""
+
+    SENSOR = "sensor"  # 6-DOF: position and orientation (magnetic sensors, rigid bodies)
+    MARKER = "marker"  # 3-DOF: position only (optical markers)
+    JOINT = "joint"  # a skeleton joint computed by the stages
+
+
+@dataclass(frozen=True, slots=True)
+class Sample:
+    """One reading of one device channel, already in the internal conventions."""
+
+    device: str
+    channel: int  # the device's own channel number (FASTRAK station, Flock bird, ...)
+    t_host_ns: int
+    position: tuple[float, float, float]
+    orientation: tuple[float, float, float, float] | None = None
+    t_device_ns: int | None = None
+    device_seq: int | None = None
+    valid: bool = True
+    residual: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class Channel:
+    """One named channel of a rig: which device and device channel fill it."""
+
+    name: str
+    kind: ChannelKind
+    device: str
+    device_channel: int
+
+
+@dataclass(frozen=True)
+class RigLayout:
+    """The channels of one rig, in the fixed order that every frame's arrays follow."""
+
+    name: str
+    channels: Sequence[Channel]
+    index_by_source: dict[tuple[str, int], int] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        index = {(c.device, c.device_channel): i for i, c in enumerate(self.channels)}
+        object.__setattr__(self, "index_by_source", index)
+
+    def __len__(self) -> int:
+        return len(self.channels)
+
+    @property
+    def names(self) -> list[str]:
+        return [c.name for c in self.channels]
+
+
+@dataclass(slots=True)
+class JointFrame:
+    """The skeleton's joints at one instant, as computed by the stages (angles, solve).
+
+    ``positions`` (J, 3) metres; ``local_rotations`` and ``global_rotations`` (J, 4) scalar-last
+    quaternions (local: relative to the parent joint); ``euler_deg`` (J, 3) in each joint's
+    ``euler_orders`` entry (for example ``"ZXY"``, as the SDF states it); ``valid`` (J,).
+    """
+
+    names: Sequence[str]
+    positions: FloatArray
+    local_rotations: FloatArray
+    global_rotations: FloatArray
+    euler_deg: FloatArray
+    euler_orders: Sequence[str]
+    valid: BoolArray
+
+
+@dataclass(slots=True)
+class Frame:
+    """One instant of the whole actor, structure-of-arrays over the rig's channels.
+
+    ``positions`` is (N, 3) metres, ``rotations`` (N, 4) scalar-last quaternions, ``valid`` and
+    ``filled`` (N,) flags, ``residual`` (N,) metres. Missing channels have ``valid`` False and
+    their values are not to be read.
+    """
+
+    seq: int
+    t_host_ns: int
+    positions: FloatArray
+    rotations: FloatArray
+    valid: BoolArray
+    filled: BoolArray
+    residual: FloatArray
+    t_device_ns: int | None = None
+    t_last_byte_ns: int | None = None  # when the last byte of the frame's newest record arrived
+    timecode: str | None = None
+    joints: JointFrame | None = None
+    unlabelled: FloatArray | None = None  # (K, 3) markers seen but not labelled, metres
+
+    @classmethod
+    def empty(cls, channel_count: int, seq: int = 0, t_host_ns: int = 0) -> Frame:
+        """A frame with every channel missing and identity rotations."""
+        rotations = np.zeros((channel_count, 4))
+        rotations[:, 3] = 1.0
+        return cls(
+            seq=seq,
+            t_host_ns=t_host_ns,
+            positions=np.zeros((channel_count, 3)),
+            rotations=rotations,
+            valid=np.zeros(channel_count, dtype=bool),
+            filled=np.zeros(channel_count, dtype=bool),
+            residual=np.zeros(channel_count),
+        )
+
+    def copy(self) -> Frame:
+        return Frame(
+            seq=self.seq,
+            t_host_ns=self.t_host_ns,
+            positions=self.positions.copy(),
+            rotations=self.rotations.copy(),
+            valid=self.valid.copy(),
+            filled=self.filled.copy(),
+            residual=self.residual.copy(),
+            t_device_ns=self.t_device_ns,
+            t_last_byte_ns=self.t_last_byte_ns,
+            timecode=self.timecode,
+            joints=self.joints,
+            unlabelled=None if self.unlabelled is None else self.unlabelled.copy(),
+        )

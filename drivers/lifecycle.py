@@ -1,0 +1,400 @@
+"""The lifecycle every device driver shares, as a transition table with a watchdog; no protocol.
+
+A family supplies a ``Driver`` (how to configure the unit and how to turn bytes into samples);
+``DeviceRunner`` owns the link and walks the states::
+
+    connecting ──opened──▶ configuring ──configured──▶ streaming ◀──records── resyncing
+        ▲                      │failed                    │silent ──────────▶ │
+        │                      ▼                          │lost               │silent/lost
+        └────elapsed──── backoff ◀────────────────────────┴───────────────────┘
+
+``step`` does a bounded amount of work (one read, one configure attempt, or a short wait) and
+returns the samples decoded, so the pipeline's reader thread stops within a read timeout of
+being asked. Time comes from the injected clock; tests drive a runner with a ``FakeClock``.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any, ClassVar, Generic, Protocol, TypeVar
+
+from capd.clock import Clock
+from capd.drivers.links import Link, SerialSettings
+from capd.errors import DeviceError, LinkError, ProtocolError
+from capd.frame import ChannelKind, Sample
+
+R_co = TypeVar("R_co", covariant=True)
+R = TypeVar("R")
+
+log = logging.getLogger("capd.device")
+
+
+class Decoder(Protocol[R_co]):
+    """A family's streaming record decoder: bytes in, records out, resyncing on garbage."""
+
+    garbage_bytes: int  # bytes skipped while looking for a valid record
+    resyncs: int  # times the decoder lost and regained sync
+
+    def feed(self, data: bytes) -> list[R_co]:
+        """Append ``data`` and return every complete record now available; never raises."""
+        ...
+
+
+class DecoderBase(ABC, Generic[R]):
+    """A decoder built on one pure function ``decode_one(buffer, start)``.
+
+    ``decode_one`` returns ``(record, end)`` for a record starting at ``start``, ``None`` when the
+    buffer holds only the beginning of one, and raises ``ProtocolError`` when the bytes at
+    ``start`` cannot begin a record. On an error the decoder drops one byte and rescans, so a
+    record that starts inside garbage is still found (VRPN flushes its whole input instead).
+    """
+
+    max_pending: ClassVar[int] = 4096
+
+    def __init__(self) -> None:
+        self._buffer = bytearray()
+        self.garbage_bytes = 0
+        self.resyncs = 0
+        self._in_garbage = False
+
+    @abstractmethod
+    def decode_one(self, buffer: bytes | bytearray, start: int) -> tuple[R, int] | None: ...
+
+    def reset(self) -> None:
+        """Forget any partial record (after the link was flushed or reopened)."""
+        self._buffer.clear()
+        self._in_garbage = False
+
+    def feed(self, data: bytes) -> list[R]:
+        self._buffer += data
+        records: list[R] = []
+        start = 0
+        buffer = self._buffer
+        while start < len(buffer):
+            try:
+                result = self.decode_one(buffer, start)
+            except ProtocolError:
+                self.garbage_bytes += 1
+                if not self._in_garbage:
+                    self._in_garbage = True
+                    self.resyncs += 1
+                start += 1
+                continue
+            if result is None:
+                break
+            record, start = result
+            self._in_garbage = False
+            records.append(record)
+        del buffer[:start]
+        if len(buffer) > self.max_pending:
+            self.garbage_bytes += len(buffer)
+            buffer.clear()
+        return records
+
+
+class DeviceState(Enum):
+    CONNECTING = "connecting"
+    CONFIGURING = "configuring"
+    STREAMING = "streaming"
+    RESYNCING = "resyncing"
+    BACKOFF = "backoff"
+
+
+TRANSITIONS: dict[tuple[DeviceState, str], DeviceState] = {
+    (DeviceState.CONNECTING, "opened"): DeviceState.CONFIGURING,
+    (DeviceState.CONNECTING, "failed"): DeviceState.BACKOFF,
+    (DeviceState.CONFIGURING, "configured"): DeviceState.STREAMING,
+    (DeviceState.CONFIGURING, "failed"): DeviceState.BACKOFF,
+    (DeviceState.CONFIGURING, "lost"): DeviceState.BACKOFF,
+    (DeviceState.STREAMING, "silent"): DeviceState.RESYNCING,
+    (DeviceState.STREAMING, "lost"): DeviceState.BACKOFF,
+    (DeviceState.RESYNCING, "records"): DeviceState.STREAMING,
+    (DeviceState.RESYNCING, "silent"): DeviceState.BACKOFF,
+    (DeviceState.RESYNCING, "lost"): DeviceState.BACKOFF,
+    (DeviceState.BACKOFF, "elapsed"): DeviceState.CONNECTING,
+}
+
+
+@dataclass
+class DeviceStatus:
+    """Per-device state and counters, read by the status line and the control interfaces."""
+
+    name: str
+    family: str
+    link: str
+    state: DeviceState = DeviceState.CONNECTING
+    records: int = 0
+    samples: int = 0
+    garbage_bytes: int = 0
+    resyncs: int = 0
+    duplicates: int = 0
+    reopens: int = 0
+    device_errors: int = 0  # records the device itself flagged with an error code
+    last_error: str | None = None
+    model: str | None = None  # as the unit reports it, where the protocol says
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "family": self.family,
+            "link": self.link,
+            "state": self.state.value,
+            "records": self.records,
+            "samples": self.samples,
+            "garbage_bytes": self.garbage_bytes,
+            "resyncs": self.resyncs,
+            "duplicates": self.duplicates,
+            "reopens": self.reopens,
+            "device_errors": self.device_errors,
+            "last_error": self.last_error,
+            "model": self.model,
+            **self.extra,
+        }
+
+
+class DeviceIO:
+    """What a driver may do with its link while configuring: write, read with a deadline, wait."""
+
+    def __init__(self, link: Link, clock: Clock, cancel: threading.Event) -> None:
+        self.link = link
+        self.clock = clock
+        self.cancel = cancel
+
+    def write(self, data: bytes) -> None:
+        self.link.write(data)
+
+    def read(self, timeout_s: float) -> bytes:
+        return self.link.read(timeout_s)
+
+    def wait(self, seconds: float) -> None:
+        """Wait (a unit's reset time, a pause between commands); stop early when cancelled."""
+        if self.clock.wait(seconds, self.cancel):
+            raise DeviceError("stopped while configuring")
+
+    def drain(self, seconds: float) -> bytes:
+        """Read and return everything that arrives within ``seconds``."""
+        deadline = self.clock.now_ns() + round(seconds * 1e9)
+        chunks = []
+        while not self.cancel.is_set():
+            remaining = (deadline - self.clock.now_ns()) / 1e9
+            if remaining <= 0:
+                break
+            chunk = self.link.read(min(remaining, 0.05))
+            if chunk:
+                chunks.append(chunk)
+            else:
+                self.clock.wait(0.0)  # a fake clock must still move when nothing arrives
+        return b"".join(chunks)
+
+    def expect(self, decoder: Decoder[R], accept: Callable[[R], bool], timeout_s: float) -> R | None:
+        """Feed input to ``decoder`` until a record that ``accept`` takes arrives, or None."""
+        deadline = self.clock.now_ns() + round(timeout_s * 1e9)
+        while not self.cancel.is_set():
+            remaining = (deadline - self.clock.now_ns()) / 1e9
+            if remaining <= 0:
+                return None
+            chunk = self.link.read(min(remaining, 0.05))
+            if not chunk:
+                self.clock.wait(0.0)
+                continue
+            for record in decoder.feed(chunk):
+                if accept(record):
+                    return record
+        return None
+
+
+class Driver(ABC):
+    """The family-specific half of a device: configure it, decode its bytes into samples."""
+
+    family: ClassVar[str]
+    channel_kind: ClassVar[ChannelKind] = ChannelKind.SENSOR
+
+    def __init__(self, name: str, clock: Clock) -> None:
+        self.name = name
+        self.clock = clock
+
+    @property
+    @abstractmethod
+    def channels(self) -> list[int]:
+        """The device channel numbers this driver produces samples for (stations, birds...)."""
+
+    @property
+    def watchdog_s(self) -> float:
+        """How long the stream may stay silent before the runner resyncs."""
+        return 0.5
+
+    @abstractmethod
+    def configure(self, io: DeviceIO, status: DeviceStatus) -> None:
+        """Bring the unit from any state into streaming; raise ``DeviceError`` if it will not."""
+
+    @abstractmethod
+    def decode(self, data: bytes, t_host_ns: int, status: DeviceStatus) -> list[Sample]:
+        """Turn bytes read at ``t_host_ns`` into samples, counting what the status shows."""
+
+    def resync(self, io: DeviceIO) -> None:
+        """Called when the stream went silent: by default drop input and partial records."""
+        io.link.discard_input()
+
+    def poll(self, io: DeviceIO, now_ns: int) -> None:  # noqa: B027 - optional hook
+        """Called before each read while streaming; polled-mode drivers send their request here."""
+
+    def silence_message(self, link: Link, seconds: float, garbage: bool) -> str:
+        """What to tell the user when no valid record arrived for ``seconds``."""
+        if garbage:
+            return (
+                f"no valid {self.family} record on {link.description} in {seconds:g} s; "
+                "is the unit set to another rate?"
+            )
+        return f"no data from {self.family} on {link.description} in {seconds:g} s"
+
+
+@dataclass(frozen=True)
+class Backoff:
+    """Reopen delays: ``initial_s`` doubling up to ``max_s``."""
+
+    initial_s: float = 0.25
+    max_s: float = 5.0
+
+    def delay(self, attempt: int) -> float:
+        return float(min(self.initial_s * (2 ** max(attempt - 1, 0)), self.max_s))
+
+
+class DeviceRunner:
+    """Runs one driver over one link through the lifecycle table; one thread calls ``step``."""
+
+    read_timeout_s: ClassVar[float] = 0.05
+
+    def __init__(
+        self,
+        driver: Driver,
+        link: Link,
+        clock: Clock,
+        backoff: Backoff | None = None,
+    ) -> None:
+        self.driver = driver
+        self.link = link
+        self.clock = clock
+        self.backoff = backoff or Backoff()
+        self.status = DeviceStatus(driver.name, driver.family, link.description)
+        self.cancel = threading.Event()
+        self._failures = 0
+        self._backoff_until_ns = 0
+        self._last_record_ns = 0
+        self._silence_start_ns = 0
+        self._garbage_at_silence = 0
+
+    @property
+    def state(self) -> DeviceState:
+        return self.status.state
+
+    def _fire(self, event: str, error: str | None = None) -> None:
+        new = TRANSITIONS[(self.status.state, event)]
+        if error is not None and error != self.status.last_error:
+            log.warning("%s: %s", self.driver.name, error)
+        if error is not None:
+            self.status.last_error = error
+        if new is not self.status.state:
+            log.info("%s: %s -> %s", self.driver.name, self.status.state.value, new.value)
+        self.status.state = new
+        if new is DeviceState.BACKOFF:
+            self.link.close()
+            self._failures += 1
+            self._backoff_until_ns = self.clock.now_ns() + round(self.backoff.delay(self._failures) * 1e9)
+
+    def step(self) -> list[Sample]:
+        """Do one bounded piece of work and return the samples it decoded."""
+        state = self.status.state
+        if self.cancel.is_set():
+            return []
+        try:
+            if state is DeviceState.CONNECTING:
+                self._connect()
+            elif state is DeviceState.CONFIGURING:
+                self._configure()
+            elif state is DeviceState.BACKOFF:
+                remaining = (self._backoff_until_ns - self.clock.now_ns()) / 1e9
+                if remaining > 0:
+                    self.clock.wait(min(remaining, 0.1), self.cancel)
+                if self.clock.now_ns() >= self._backoff_until_ns:
+                    self.status.reopens += 1
+                    self._fire("elapsed")
+            else:
+                return self._stream()
+        except LinkError as exc:
+            self._fire("lost" if state is not DeviceState.CONNECTING else "failed", str(exc))
+        return []
+
+    def _connect(self) -> None:
+        self.link.open()
+        self._fire("opened")
+
+    def _configure(self) -> None:
+        io = DeviceIO(self.link, self.clock, self.cancel)
+        try:
+            self.driver.configure(io, self.status)
+        except (DeviceError, ProtocolError) as exc:
+            if not self.cancel.is_set():
+                self._fire("failed", str(exc))
+            return
+        now = self.clock.now_ns()
+        self._last_record_ns = now
+        self._silence_start_ns = now
+        self._garbage_at_silence = self.status.garbage_bytes
+        self._failures = 0
+        self._fire("configured")
+
+    def _stream(self) -> list[Sample]:
+        io = DeviceIO(self.link, self.clock, self.cancel)
+        self.driver.poll(io, self.clock.now_ns())
+        data = self.link.read(self.read_timeout_s)
+        now = self.clock.now_ns()
+        samples: list[Sample] = []
+        if data:
+            samples = self.driver.decode(data, now, self.status)
+        if samples:
+            self.status.samples += len(samples)
+            self._last_record_ns = now
+            if self.status.state is DeviceState.RESYNCING:
+                self._fire("records")
+            self._silence_start_ns = now
+            self._garbage_at_silence = self.status.garbage_bytes
+            return samples
+        if not data:
+            self.clock.wait(0.0)
+        silent_s = (now - self._last_record_ns) / 1e9
+        if silent_s < self.driver.watchdog_s:
+            return samples
+        garbage = self.status.garbage_bytes > self._garbage_at_silence
+        if self.status.state is DeviceState.STREAMING:
+            self.driver.resync(io)
+            self._fire("silent")
+            self._last_record_ns = now  # the resync gets its own watchdog period
+        else:
+            waited = (now - self._silence_start_ns) / 1e9
+            self._fire("silent", self.driver.silence_message(self.link, round(waited, 1), garbage))
+        return samples
+
+    def stop(self) -> None:
+        """Ask ``step`` to return at once and close the link (from any thread)."""
+        self.cancel.set()
+        self.link.cancel()
+
+    def close(self) -> None:
+        self.link.close()
+
+
+@dataclass(frozen=True)
+class Family:
+    """A device family as the config and the pipeline see it."""
+
+    name: str
+    options: type[Any]  # a frozen dataclass, checked by capd.options.parse_options
+    serial_defaults: SerialSettings
+    build: Callable[[str, Any, Clock], Driver]
+    description: str = ""

@@ -1,0 +1,44 @@
+"""Simulated devices built on the drivers' protocol modules; the registry of ``sim://`` models.
+
+``SIMULATORS`` maps a family name to the module exposing ``start(params, clock) ->
+SimulatedDevice``: the driver's end of the link (unopened) and the device's serving loop, which
+the pipeline runs on a thread of its own (the simulator itself starts none).
+"""
+
+from __future__ import annotations
+
+import importlib
+import threading
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Protocol
+
+from capd.clock import Clock
+from capd.drivers.links import Link
+
+
+@dataclass
+class SimulatedDevice:
+    """A running simulated unit: where the driver connects and the loop that serves it."""
+
+    link: Link
+    serve: Callable[[threading.Event], None] | None
+    close: Callable[[], None]
+
+
+class Starter(Protocol):
+    def __call__(self, params: Mapping[str, str], clock: Clock) -> SimulatedDevice: ...
+
+
+SIMULATORS: dict[str, str] = {
+    "fastrak": "capd.simulators.fastrak",
+}
+
+
+def starter(family: str) -> Starter | None:
+    """The ``start`` function of ``family``'s simulator, or None when capd has none."""
+    module = SIMULATORS.get(family)
+    if module is None:
+        return None
+    start: Starter = importlib.import_module(module).start
+    return start
