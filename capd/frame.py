@@ -48,6 +48,24 @@ class Sample:
 
 
 @dataclass(frozen=True, slots=True)
+class CameraExposure:
+    """One exposure of one 2-D camera: its blobs in pixels, before any reconstruction.
+
+    ``blobs`` is (K, 3): u, v (pixels, origin top-left, u right, v down) and blob size (pixels).
+    """
+
+    device: str
+    t_host_ns: int
+    blobs: FloatArray
+    t_device_ns: int | None = None
+    device_seq: int | None = None
+
+
+Reading = Sample | CameraExposure
+"""What a driver hands the rig assembler: a 6-DOF/3-DOF sample, or a camera's blobs."""
+
+
+@dataclass(frozen=True, slots=True)
 class Channel:
     """One named channel of a rig: which device and device channel fill it."""
 

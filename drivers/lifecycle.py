@@ -18,7 +18,7 @@ from __future__ import annotations
 import logging
 import threading
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any, ClassVar, Generic, Protocol, TypeVar
@@ -26,7 +26,7 @@ from typing import Any, ClassVar, Generic, Protocol, TypeVar
 from capd.clock import Clock
 from capd.drivers.links import Link, SerialSettings
 from capd.errors import DeviceError, LinkError, ProtocolError
-from capd.frame import ChannelKind, Sample
+from capd.frame import ChannelKind, Reading
 
 R_co = TypeVar("R_co", covariant=True)
 R = TypeVar("R")
@@ -234,8 +234,9 @@ class Driver(ABC):
         """Bring the unit from any state into streaming; raise ``DeviceError`` if it will not."""
 
     @abstractmethod
-    def decode(self, data: bytes, t_host_ns: int, status: DeviceStatus) -> list[Sample]:
-        """Turn bytes read at ``t_host_ns`` into samples, counting what the status shows."""
+    def decode(self, data: bytes, t_host_ns: int, status: DeviceStatus) -> Sequence[Reading]:
+        """Turn bytes (or one packet) read at ``t_host_ns`` into readings, counting what the
+        status shows."""
 
     def resync(self, io: DeviceIO) -> None:
         """Called when the stream went silent: by default drop input and partial records."""
@@ -307,7 +308,7 @@ class DeviceRunner:
             self._failures += 1
             self._backoff_until_ns = self.clock.now_ns() + round(self.backoff.delay(self._failures) * 1e9)
 
-    def step(self) -> list[Sample]:
+    def step(self) -> Sequence[Reading]:
         """Do one bounded piece of work and return the samples it decoded."""
         state = self.status.state
         if self.cancel.is_set():
@@ -349,12 +350,12 @@ class DeviceRunner:
         self._failures = 0
         self._fire("configured")
 
-    def _stream(self) -> list[Sample]:
+    def _stream(self) -> Sequence[Reading]:
         io = DeviceIO(self.link, self.clock, self.cancel)
         self.driver.poll(io, self.clock.now_ns())
         data = self.link.read(self.read_timeout_s)
         now = self.clock.now_ns()
-        samples: list[Sample] = []
+        samples: Sequence[Reading] = ()
         if data:
             samples = self.driver.decode(data, now, self.status)
         if samples:

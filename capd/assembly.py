@@ -1,0 +1,108 @@
+"""Rig assembly: readings from one or more devices into frames of the whole actor; no I/O.
+
+The default assembler (``SensorAssembler``) handles 6-DOF/3-DOF samples: a frame is complete when
+the rig's leader device has reported every one of its channels since the last frame (one FASTRAK
+cycle across its stations); the other devices contribute their latest samples, marked invalid
+once older than ``stale_s``. Other rig kinds (an optical rig reconstructing markers from camera
+blobs) register their own assembler in ``ASSEMBLERS``.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from capd.frame import Frame, Reading, RigLayout, Sample
+
+
+class Assembler(Protocol):
+    """Turns readings into frames; called from device reader threads under the pipeline's lock."""
+
+    layout: RigLayout
+
+    def add(self, device: str, readings: Sequence[Reading]) -> list[Frame]:
+        """Take ``device``'s new readings; return the frames they complete, oldest first."""
+        ...
+
+
+@dataclass(frozen=True)
+class AssemblerSpec:
+    """A rig kind other than plain sensors: its options and how to build its assembler."""
+
+    kind: str
+    options: type[Any]
+    build: Callable[[Any, Sequence[tuple[str, list[int]]], str], Assembler]
+
+
+ASSEMBLERS: dict[str, str] = {}
+
+
+def assembler_spec(kind: str) -> AssemblerSpec | None:
+    module = ASSEMBLERS.get(kind)
+    if module is None:
+        return None
+    spec: AssemblerSpec = importlib.import_module(module).SPEC
+    return spec
+
+
+class SensorAssembler:
+    """Frames from samples; the leader device's cycle sets the rig's frame rate."""
+
+    def __init__(self, layout: RigLayout, leader: str, stale_s: float = 0.1) -> None:
+        self.layout = layout
+        self.leader = leader
+        self.stale_ns = round(stale_s * 1e9)
+        count = len(layout)
+        self._current = Frame.empty(count)
+        self._sample_ns = np.zeros(count, dtype=np.int64)
+        self._leader_indices = {
+            i for i, channel in enumerate(layout.channels) if channel.device == leader
+        }
+        self._pending: set[int] = set(self._leader_indices)
+        self._seq = 0
+        self.unknown_channels = 0  # samples for channels the rig does not list
+
+    def _store(self, index: int, sample: Sample) -> None:
+        frame = self._current
+        frame.positions[index] = sample.position
+        if sample.orientation is not None:
+            frame.rotations[index] = sample.orientation
+        frame.valid[index] = sample.valid
+        frame.residual[index] = sample.residual
+        self._sample_ns[index] = sample.t_host_ns
+
+    def _emit(self, last: Sample) -> Frame:
+        frame = self._current.copy()
+        frame.seq = self._seq
+        frame.t_host_ns = last.t_host_ns
+        frame.t_last_byte_ns = last.t_host_ns
+        frame.t_device_ns = last.t_device_ns
+        stale = (last.t_host_ns - self._sample_ns) > self.stale_ns
+        frame.valid &= ~stale
+        self._seq += 1
+        self._pending = set(self._leader_indices)
+        return frame
+
+    def add(self, device: str, readings: Sequence[Reading]) -> list[Frame]:
+        frames: list[Frame] = []
+        index_of = self.layout.index_by_source
+        for reading in readings:
+            if not isinstance(reading, Sample):
+                continue
+            index = index_of.get((reading.device, reading.channel))
+            if index is None:
+                self.unknown_channels += 1
+                continue
+            if index in self._leader_indices and index not in self._pending:
+                # A leader channel reported twice before the cycle completed (a station dropped
+                # out): close the cycle with what we have rather than stall the rig.
+                frames.append(self._emit(reading))
+            self._store(index, reading)
+            self._pending.discard(index)
+            if not self._pending and device == self.leader:
+                frames.append(self._emit(reading))
+        return frames

@@ -1,0 +1,1 @@
+"""Polhemus FASTRAK (and InterSense Fastrak-compatible units): protocol module and driver."""
