@@ -24,6 +24,7 @@ class SimulatedDevice:
     link: Link
     serve: Callable[[threading.Event], None] | None
     close: Callable[[], None]
+    path: str = ""  # where a host opens the unit (its pty or symlink); empty for in-memory units
 
 
 class Starter(Protocol):

@@ -1,0 +1,22 @@
+"""``capd check CONFIG``: report every problem in a config file at once; runs nothing."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from capd.config import load_config
+
+
+def register(subparsers: Any) -> None:
+    parser = subparsers.add_parser("check", help="check a config file and list every problem in it")
+    parser.add_argument("config", help="the TOML config file")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    config = load_config(args.config)
+    devices = ", ".join(f"{d.name} ({d.family.name} on {d.link})" for d in config.devices) or "none"
+    print(f"{args.config}: ok: rig {config.rig.name!r}, devices: {devices}, "
+          f"{len(config.stages)} stages, {len(config.outputs)} outputs")
+    return 0

@@ -1,0 +1,91 @@
+"""``capd run``: the main job: a rig from a config (or the embedded default) until stopped.
+
+With no ``--config`` it runs the embedded default (a simulated 4-station FASTRAK on a pty, read
+by the real driver, OSC to 127.0.0.1:9000). Ctrl-C or SIGTERM stops it cleanly with status 0.
+The live status is one redrawn line on a terminal, and a log line every ``[status]
+interval_s`` otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+from typing import Any
+
+from capd.clock import MonotonicClock
+from capd.config import Config, config_with_overrides, default_config_text, parse_toml
+from capd.errors import ConfigError, Problem
+from capd.pipeline import Pipeline, status_line
+
+log = logging.getLogger("capd.run")
+
+
+def add_rig_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options that choose a rig, shared by the commands that run one."""
+    parser.add_argument("-c", "--config", help="the TOML config file (default: the embedded simulated rig)")
+    parser.add_argument("--device", action="append", default=[], metavar="FAMILY=URL",
+                        help="a device, e.g. fastrak=serial:///dev/ttyUSB0?baud=115200 (repeatable)")
+    parser.add_argument("--osc", action="append", default=[], metavar="HOST:PORT",
+                        help="send capd-schema OSC here (repeatable; replaces the config's OSC outputs)")
+
+
+def register(subparsers: Any) -> None:
+    parser = subparsers.add_parser("run", help="run a rig: devices in, OSC (and takes) out")
+    add_rig_arguments(parser)
+    parser.set_defaults(func=run)
+
+
+def rig_config(args: argparse.Namespace) -> Config:
+    """The config that ``--config``, ``--device`` and ``--osc`` describe together."""
+    if args.config:
+        try:
+            with open(args.config, encoding="utf-8") as file:
+                text, source = file.read(), args.config
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(args.config, [Problem("", f"cannot read: {exc}")]) from None
+    else:
+        text, source = default_config_text(), "(embedded default)"
+    if args.device or args.osc:
+        source = f"{source} with command-line options" if args.config else "(command line)"
+    return config_with_overrides(parse_toml(text, source), source, args.device, args.osc)
+
+
+def install_stop_handlers(stop: threading.Event) -> None:
+    def request_stop(signum: int, frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, request_stop)
+    signal.signal(signal.SIGTERM, request_stop)
+
+
+def report_until_stopped(pipeline: Pipeline, stop: threading.Event) -> None:
+    """The live status: a redrawn line on a terminal, a log line now and then otherwise."""
+    status_options = pipeline.config.section("status")
+    on_terminal = sys.stdout.isatty()
+    interval = status_options.refresh_s if on_terminal else status_options.interval_s
+    while not stop.wait(interval):
+        line = status_line(pipeline.status())
+        if on_terminal:
+            sys.stdout.write("\r\x1b[2K" + line)
+            sys.stdout.flush()
+        else:
+            log.warning("%s", line)
+    if on_terminal:
+        sys.stdout.write("\n")
+
+
+def run(args: argparse.Namespace) -> int:
+    config = rig_config(args)
+    stop = threading.Event()
+    install_stop_handlers(stop)
+    pipeline = Pipeline(config, MonotonicClock())
+    pipeline.start()
+    try:
+        report_until_stopped(pipeline, stop)
+    finally:
+        pipeline.stop()
+    print(f"capd: stopped after {pipeline.frames_out} frames", file=sys.stderr)
+    return 0

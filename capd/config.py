@@ -1,0 +1,247 @@
+"""The TOML configuration: read, checked all at once, into frozen objects; nothing runs here.
+
+A config names one rig: its devices (``[[device]]``: ``name``, ``driver`` = a family name,
+``link`` = a URL, then the family's own keys), its stages (``[[stage]]``: ``kind`` + options) and
+its outputs (``[[output]]``: ``kind`` + options), plus top-level sections such as ``[status]``.
+Every problem in a file is reported at once, each naming the key and what is wrong, so one run
+of ``capd check`` lists them all.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from capd.assembly import assembler_spec
+from capd.drivers import FAMILIES, family
+from capd.drivers.lifecycle import Family
+from capd.errors import ConfigError, Problem
+from capd.options import parse_options
+from capd.outputs import OUTPUTS, OutputSpec, output_spec
+from capd.stages import STAGES, StageSpec, stage_spec
+
+DEFAULT_CONFIG_NAME = "default.toml"
+
+
+@dataclass(frozen=True)
+class RigOptions:
+    """``[rig]``: the rig's name and how its frames are assembled."""
+
+    name: str = "default"
+    leader: str | None = None  # the device whose cycle makes a frame; the first device if unset
+    kind: str = "sensors"  # "sensors", or a registered assembler kind such as "optical"
+    ring_frames: int = 1024
+    stale_s: float = 0.1  # a non-leader sample older than this is marked invalid in a frame
+    assembler: dict[str, Any] = field(default_factory=dict)
+
+    def check(self) -> list[Problem]:
+        problems = []
+        if not self.name or any(c in self.name for c in "/ #*,?[]{}"):
+            problems.append(Problem("name", f"{self.name!r} cannot be part of an OSC address"))
+        if self.ring_frames < 2:
+            problems.append(Problem("ring_frames", "must be at least 2"))
+        return problems
+
+
+@dataclass(frozen=True)
+class StatusOptions:
+    """``[status]``: the live status line."""
+
+    interval_s: float = 10.0  # how often the status goes to the log when stdout is not a terminal
+    refresh_s: float = 0.5  # how often the line is redrawn on a terminal
+
+
+SECTIONS: dict[str, type[Any]] = {"status": StatusOptions}
+
+
+@dataclass(frozen=True)
+class DeviceConfig:
+    name: str
+    family: Family
+    link: str
+    options: Any
+    channel_names: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class StageConfig:
+    spec: StageSpec
+    options: Any
+
+
+@dataclass(frozen=True)
+class OutputConfig:
+    spec: OutputSpec
+    options: Any
+
+
+@dataclass(frozen=True)
+class Config:
+    source: str  # the file it came from, or "(embedded default)" / "(command line)"
+    rig: RigOptions
+    devices: tuple[DeviceConfig, ...]
+    stages: tuple[StageConfig, ...] = ()
+    outputs: tuple[OutputConfig, ...] = ()
+    sections: Mapping[str, Any] = field(default_factory=dict)
+
+    def section(self, name: str) -> Any:
+        """The options of top-level section ``name`` (its defaults when the file has none)."""
+        return self.sections.get(name) or SECTIONS[name]()
+
+    @property
+    def leader(self) -> str | None:
+        return self.rig.leader or (self.devices[0].name if self.devices else None)
+
+
+_DEVICE_KEYS = frozenset({"name", "driver", "link", "channel_names"})
+
+
+def _device(table: Any, where: str, problems: list[Problem]) -> DeviceConfig | None:
+    if not isinstance(table, dict):
+        problems.append(Problem(where, "expected a table"))
+        return None
+    before = len(problems)
+    name, driver, link = table.get("name"), table.get("driver"), table.get("link")
+    if not isinstance(name, str) or not name:
+        problems.append(Problem(f"{where}.name", "missing (required): a name for the device"))
+    elif any(c in name for c in "/ #*,?[]{}"):
+        problems.append(Problem(f"{where}.name", f"{name!r} cannot be part of an OSC address"))
+    found = family(driver) if isinstance(driver, str) else None
+    if found is None:
+        problems.append(Problem(f"{where}.driver", f"expected one of {', '.join(sorted(FAMILIES))}, got {driver!r}"))
+    if not isinstance(link, str) or "://" not in link:
+        problems.append(Problem(f"{where}.link", f"missing or not a URL (serial://PATH, sim://FAMILY, ...): {link!r}"))
+    names = table.get("channel_names", [])
+    if not isinstance(names, list) or not all(isinstance(n, str) and n for n in names):
+        problems.append(Problem(f"{where}.channel_names", "expected a list of names"))
+    options = None
+    if found is not None:
+        options, option_problems = parse_options(found.options, table, where, ignore=_DEVICE_KEYS)
+        problems.extend(option_problems)
+    if len(problems) > before or found is None:
+        return None
+    return DeviceConfig(str(name), found, str(link), options, tuple(names))
+
+
+def _kinded(table: Any, where: str, registry: Mapping[str, str], problems: list[Problem],
+            lookup: Any) -> tuple[Any, Any] | None:
+    if not isinstance(table, dict):
+        problems.append(Problem(where, "expected a table"))
+        return None
+    kind = table.get("kind")
+    spec = lookup(kind) if isinstance(kind, str) else None
+    if spec is None:
+        problems.append(Problem(f"{where}.kind", f"expected one of {', '.join(sorted(registry))}, got {kind!r}"))
+        return None
+    options, option_problems = parse_options(spec.options, table, where, ignore=frozenset({"kind"}))
+    problems.extend(option_problems)
+    return (spec, options) if options is not None else None
+
+
+def build_config(data: Mapping[str, Any], source: str) -> Config:
+    """Check a parsed TOML document; a ``ConfigError`` lists every problem in it."""
+    problems: list[Problem] = []
+    known = {"rig", "device", "stage", "output", *SECTIONS}
+    problems.extend(Problem(k, f"unknown section (known: {', '.join(sorted(known))})")
+                    for k in data if k not in known)
+    rig, rig_problems = parse_options(RigOptions, data.get("rig", {}), "rig")
+    problems.extend(rig_problems)
+    devices: list[DeviceConfig] = []
+    device_tables = data.get("device", [])
+    if not isinstance(device_tables, list):
+        problems.append(Problem("device", "expected [[device]] tables"))
+        device_tables = []
+    for i, table in enumerate(device_tables):
+        device = _device(table, f"device[{i}]", problems)
+        if device is not None:
+            devices.append(device)
+    names = [d.name for d in devices]
+    problems.extend(Problem("device", f"two devices are called {n!r}") for n in sorted(set(names))
+                    if names.count(n) > 1)
+    if rig is not None and rig.leader is not None and rig.leader not in names:
+        problems.append(Problem("rig.leader", f"no device is called {rig.leader!r}"))
+    if rig is not None and rig.kind != "sensors" and assembler_spec(rig.kind) is None:
+        problems.append(Problem("rig.kind", f"unknown rig kind {rig.kind!r}"))
+    stages = [_kinded(t, f"stage[{i}]", STAGES, problems, stage_spec)
+              for i, t in enumerate(_tables(data, "stage", problems))]
+    outputs = [_kinded(t, f"output[{i}]", OUTPUTS, problems, output_spec)
+               for i, t in enumerate(_tables(data, "output", problems))]
+    sections: dict[str, Any] = {}
+    for name, cls in SECTIONS.items():
+        if name in data:
+            value, section_problems = parse_options(cls, data[name], name)
+            problems.extend(section_problems)
+            sections[name] = value
+    if problems or rig is None:
+        raise ConfigError(source, problems)
+    return Config(
+        source=source,
+        rig=rig,
+        devices=tuple(devices),
+        stages=tuple(StageConfig(*s) for s in stages if s is not None),
+        outputs=tuple(OutputConfig(*o) for o in outputs if o is not None),
+        sections=sections,
+    )
+
+
+def _tables(data: Mapping[str, Any], key: str, problems: list[Problem]) -> list[Any]:
+    tables = data.get(key, [])
+    if not isinstance(tables, list):
+        problems.append(Problem(key, f"expected [[{key}]] tables"))
+        return []
+    return tables
+
+
+def parse_toml(text: str, source: str) -> dict[str, Any]:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(source, [Problem("", f"not valid TOML: {exc}")]) from None
+
+
+def load_config(path: str | Path) -> Config:
+    """Read and check a config file; ``ConfigError`` names the file and every problem."""
+    source = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(source, [Problem("", f"cannot read: {exc}")]) from None
+    return build_config(parse_toml(text, source), source)
+
+
+def default_config_text() -> str:
+    """The embedded default: a simulated 4-station FASTRAK streaming OSC to 127.0.0.1:9000."""
+    return resources.files("capd").joinpath(DEFAULT_CONFIG_NAME).read_text(encoding="utf-8")
+
+
+def default_config() -> Config:
+    return build_config(parse_toml(default_config_text(), "(embedded default)"), "(embedded default)")
+
+
+def config_with_overrides(base: Mapping[str, Any], source: str, devices: list[str], osc: list[str]) -> Config:
+    """``base`` (a parsed config) with ``--device FAMILY=URL`` and ``--osc HOST:PORT`` applied.
+
+    Devices named on the command line replace the file's; ``--osc`` replaces its OSC outputs."""
+    data: dict[str, Any] = dict(base)
+    problems: list[Problem] = []
+    if devices:
+        tables: list[dict[str, Any]] = []
+        for i, spec in enumerate(devices):
+            driver, sep, link = spec.partition("=")
+            if not sep or not driver or not link:
+                problems.append(Problem(f"--device[{i}]", f"expected FAMILY=URL, got {spec!r}"))
+                continue
+            taken = {t["name"] for t in tables}
+            name = driver if driver not in taken else f"{driver}{i + 1}"
+            tables.append({"name": name, "driver": driver, "link": link})
+        data["device"] = tables
+    if osc:
+        data["output"] = [t for t in data.get("output", []) if t.get("kind") != "osc"]
+        data["output"].append({"kind": "osc", "destinations": list(osc)})
+    if problems:
+        raise ConfigError(source, problems)
+    return build_config(data, source)

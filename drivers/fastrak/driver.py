@@ -1,0 +1,183 @@
+"""The FASTRAK driver: configures the unit and turns its records into samples; opens nothing.
+
+It is handed a link and a clock by ``DeviceRunner``, which runs the shared lifecycle. Records
+arrive in the unit's units (inches or cm) and axes (X forward, Z down); samples leave in capd's
+(metres, Z up, scalar-last quaternions).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+from capd import quat
+from capd.clock import Clock
+from capd.drivers.fastrak import protocol as ft
+from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, Family
+from capd.drivers.links import SerialSettings
+from capd.errors import DeviceError, Problem
+from capd.frame import Reading, Sample
+
+METRES_PER_UNIT = {"inches": 0.0254, "cm": 0.01}
+# Station 1's list gives position, quaternion and CR LF: the CR LF is a two-byte end-of-record
+# check that resync relies on (VRPN ends its list with a space instead, one byte).
+CAPD_OUTPUT_LIST = (ft.ITEM_POSITION, ft.ITEM_QUATERNION, ft.ITEM_CRLF)
+
+
+@dataclass(frozen=True)
+class FastrakOptions:
+    """The ``[[device]]`` keys of a FASTRAK (beside ``name``, ``driver`` and ``link``)."""
+
+    stations: list[int] = field(default_factory=lambda: [1, 2, 3, 4])
+    units: Literal["cm", "inches"] = "cm"
+    record_format: Literal["binary", "ascii"] = "binary"
+    mode: Literal["continuous", "polled"] = "continuous"
+    poll_hz: float = 120.0
+    hemisphere: list[float] = field(default_factory=lambda: [1.0, 0.0, 0.0])
+    init: list[str] = field(default_factory=list)  # extra commands after set-up, e.g. "b1" boresight
+    watchdog_s: float = 0.5
+    answer_timeout_s: float = 1.0
+    reset_wait_s: float = 10.0  # after ^Y, when a unit stops answering twice in a row
+
+    def check(self) -> list[Problem]:
+        problems = []
+        if not self.stations or any(not 1 <= s <= ft.MAX_STATIONS for s in self.stations):
+            problems.append(Problem("stations", f"stations must be 1-{ft.MAX_STATIONS}, got {self.stations}"))
+        if len(set(self.stations)) != len(self.stations):
+            problems.append(Problem("stations", "a station is listed twice"))
+        if len(self.hemisphere) != 3:
+            problems.append(Problem("hemisphere", "expected three numbers (a vector)"))
+        if self.poll_hz <= 0 or self.watchdog_s <= 0:
+            problems.append(Problem("poll_hz", "poll_hz and watchdog_s must be positive"))
+        return problems
+
+
+class FastrakDriver(Driver):
+    family = "fastrak"
+
+    def __init__(self, name: str, options: FastrakOptions, clock: Clock) -> None:
+        super().__init__(name, clock)
+        self.options = options
+        self.format = ft.RecordFormat(options.record_format == "binary", CAPD_OUTPUT_LIST)
+        self.decoder = ft.RecordDecoder()
+        self._scale = METRES_PER_UNIT[options.units]
+        self._last_record: dict[int, ft.PoseRecord] = {}
+        self._failed_attempts = 0
+        self._next_poll_ns = 0
+
+    @property
+    def channels(self) -> list[int]:
+        return list(self.options.stations)
+
+    @property
+    def watchdog_s(self) -> float:
+        return self.options.watchdog_s
+
+    def _send(self, io: DeviceIO, command: ft.Command) -> None:
+        io.write(ft.encode_command(command))
+
+    def configure(self, io: DeviceIO, status: DeviceStatus) -> None:
+        if self._failed_attempts >= 2:
+            # VRPN's escalation: a unit that ignored two rounds gets reinitialised.
+            io.write(ft.REINITIALIZE.encode())
+            io.wait(self.options.reset_wait_s)
+        io.write(b"\rc")  # end any half-sent command, then stop continuous output
+        io.drain(0.1)
+        io.link.discard_input()
+        self.decoder.reset()
+        self.decoder.set_format(ft.RecordFormat())
+        start_garbage = self.decoder.garbage_bytes
+        self._send(io, ft.Command("S"))
+        reply = io.expect(self.decoder, lambda r: isinstance(r, ft.StatusRecord), self.options.answer_timeout_s)
+        status.garbage_bytes += self.decoder.garbage_bytes - start_garbage
+        if not isinstance(reply, ft.StatusRecord):
+            self._failed_attempts += 1
+            garbage = self.decoder.garbage_bytes > start_garbage
+            raise DeviceError(self.silence_message(io.link, self.options.answer_timeout_s, garbage))
+        status.model = reply.system_id.strip() or "FASTRAK"
+        options = self.options
+        self._send(io, ft.Command("f" if self.format.binary else "F"))
+        self._send(io, ft.Command("u" if options.units == "cm" else "U"))
+        hemisphere = tuple(f"{v:g}" for v in options.hemisphere)
+        for station in options.stations:
+            self._send(io, ft.station_on_command(station, True))
+            self._send(io, ft.output_list_command(station, CAPD_OUTPUT_LIST))
+            self._send(io, ft.Command("H", (ft.station_char(station), *hemisphere)))
+        for text in options.init:
+            io.write(text.encode("ascii") + (b"" if text in ft.SINGLE_CHAR_COMMANDS else b"\r"))
+        first = options.stations[0]
+        self._send(io, ft.Command("O", (ft.station_char(first),)))
+        readback = io.expect(self.decoder, lambda r: isinstance(r, ft.OutputListRecord | ft.ErrorRecord),
+                             self.options.answer_timeout_s)
+        if not isinstance(readback, ft.OutputListRecord) or readback.items != CAPD_OUTPUT_LIST:
+            self._failed_attempts += 1
+            raise DeviceError(f"FASTRAK on {io.link.description} did not take the output list: {readback}")
+        self.decoder.set_format(self.format)
+        self._failed_attempts = 0
+        self._last_record.clear()
+        if options.mode == "continuous":
+            self._send(io, ft.Command("C"))
+        self._next_poll_ns = self.clock.now_ns()
+
+    def poll(self, io: DeviceIO, now_ns: int) -> None:
+        if self.options.mode != "polled" or now_ns < self._next_poll_ns:
+            return
+        self._send(io, ft.Command("P"))
+        self._next_poll_ns = max(self._next_poll_ns + round(1e9 / self.options.poll_hz), now_ns)
+
+    def resync(self, io: DeviceIO) -> None:
+        io.link.discard_input()
+        self.decoder.reset()
+
+    def decode(self, data: bytes, t_host_ns: int, status: DeviceStatus) -> Sequence[Reading]:
+        garbage_before = self.decoder.garbage_bytes
+        resyncs_before = self.decoder.resyncs
+        records = self.decoder.feed(data)
+        status.garbage_bytes += self.decoder.garbage_bytes - garbage_before
+        status.resyncs += self.decoder.resyncs - resyncs_before
+        samples: list[Sample] = []
+        for record in records:
+            status.records += 1
+            if isinstance(record, ft.PoseRecord):
+                samples.append(self._sample(record, t_host_ns, status))
+            elif isinstance(record, ft.ErrorRecord):
+                status.last_error = f"unit refused {record.command!r} (code {record.code})"
+        return samples
+
+    def _sample(self, record: ft.PoseRecord, t_host_ns: int, status: DeviceStatus) -> Sample:
+        if self._last_record.get(record.station) == record:
+            status.duplicates += 1
+        self._last_record[record.station] = record
+        if record.error != " ":
+            status.device_errors += 1
+        x, y, z = record.position or (0.0, 0.0, 0.0)
+        scale = self._scale
+        if record.quaternion is not None:
+            w, qx, qy, qz = record.quaternion
+            wire: quat.Quaternion = quat.normalized((qx, qy, qz, w))
+        elif record.euler is not None:
+            wire = quat.from_zyx_degrees(*record.euler)
+        else:
+            wire = (0.0, 0.0, 0.0, 1.0)
+        return Sample(
+            device=self.name,
+            channel=record.station,
+            t_host_ns=t_host_ns,
+            position=(x * scale, -y * scale, -z * scale),
+            orientation=quat.flip_y_z(wire),
+            valid=record.position is not None,
+        )
+
+
+def _build(name: str, options: FastrakOptions, clock: Clock) -> FastrakDriver:
+    return FastrakDriver(name, options, clock)
+
+
+FAMILY = Family(
+    name="fastrak",
+    options=FastrakOptions,
+    serial_defaults=SerialSettings(baud=115200),
+    build=_build,
+    description="Polhemus FASTRAK (and InterSense Fastrak-compatible units), RS-232",
+)
