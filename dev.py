@@ -21,7 +21,7 @@ STAMP = VENV / ".capd-installed"
 
 def ensure_environment() -> None:
     """Create the virtual environment and install capd with its dev tools, once per pyproject."""
-    if sys.version_info < (3, 11):
+    if sys.version_info < (3, 11):  # noqa: UP036 - dev.py itself may be run by an older python3
         sys.exit("capd needs Python 3.11 or newer")
     if not PYTHON.exists():
         print("creating .venv ...", file=sys.stderr)
@@ -43,7 +43,7 @@ def run_tests(extra: list[str]) -> int:
     ]
     for step in steps:
         print("$", " ".join(Path(step[0]).name if i == 0 else a for i, a in enumerate(step)), flush=True)
-        status = subprocess.run(step, cwd=ROOT).returncode
+        status = subprocess.run(step, cwd=ROOT, check=False).returncode
         if status != 0:
             return status
     return 0

@@ -150,7 +150,7 @@ class FastrakModel:
                 self._emit_pose(station, now_ns)
         elif letter == "S":
             self._reply(self._status(), now_ns)
-        elif letter == ft.REINITIALIZE or letter == "W":
+        elif letter in {ft.REINITIALIZE, "W"}:
             self._reset()
         elif letter == "l":
             self._station_state(command, now_ns)

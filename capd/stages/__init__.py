@@ -54,7 +54,8 @@ def stage_spec(kind: str) -> StageSpec | None:
 def run_offline(stages: Iterable[Stage], frames: Iterable[Frame], ring: Ring) -> Iterator[Frame]:
     """Run live stages over recorded frames exactly as the pipeline does, one frame at a time."""
     stage_list = list(stages)
-    for frame in frames:
+    for recorded in frames:
+        frame = recorded
         for stage in stage_list:
             frame = stage.process(frame, ring)
         ring.push(frame)

@@ -240,7 +240,7 @@ def encode_pose(record: PoseRecord, fmt: RecordFormat) -> bytes:
             raise ValueError(f"record has no {name} for output-list item {item}")
         if fmt.binary:
             out += struct.pack(f"<{count}f", *values)
-        elif name == "position" or name == "euler":
+        elif name in {"position", "euler"}:
             out += b"".join(_format_field(v, width) for v in values)
         else:
             out += b"".join(_format_cosine(v, width) for v in values)

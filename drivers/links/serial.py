@@ -5,6 +5,8 @@ pyserial's exceptions are translated into ``LinkError``/``LinkClosed`` here and 
 
 from __future__ import annotations
 
+import contextlib
+
 import serial
 
 from capd.drivers.links import SerialSettings, query_params
@@ -70,10 +72,9 @@ class SerialLink:
     def close(self) -> None:
         port, self._port = self._port, None
         if port is not None:
-            try:
+            # Closing a port whose device is gone can fail; it is closed either way.
+            with contextlib.suppress(serial.SerialException, OSError):
                 port.close()
-            except (serial.SerialException, OSError):
-                pass  # closing a port whose device is gone can fail; it is closed either way
 
     def _require(self) -> serial.Serial:
         if self._port is None:
