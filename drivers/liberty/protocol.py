@@ -1,0 +1,398 @@
+"""The Polhemus Liberty/Patriot/Latus wire protocol, both directions; pure: no port, no clock, no thread.
+
+The driver encodes commands and decodes frames; the simulator decodes commands and encodes
+frames, with the same tables. Facts follow ``shared/reference/protocols.md`` §3: binary frames of
+an 8-byte little-endian header (preamble ``LY``/``PA``/``LU``, binary station 1-16, initiating
+command, error byte, reserved byte, payload size) and a payload laid out by the station's output
+list; the ``^U0`` station map (detected and active bitmaps); WhoAmI (``^V``); commands ended by
+CR except ``P``, case-insensitive, where ``C`` (either case) starts continuous output and ``P``
+stops it. The same bytes run over RS-232 and over the USB units' bulk endpoints (vendor 0x0F44).
+Values stay in the unit's units (inches or cm, degrees) and axes (Z down); the driver converts.
+
+Where the reference leaves the format open, capd's choice is marked [inferred]: P&O frames carry
+``'C'`` (continuous) or ``'P'`` (single) as the command byte; the binary WhoAmI payload is max
+sensors (u8), tracker type (u8), 6 reserved bytes, then the unit's ASCII banner; a refused
+command is answered by a frame carrying that command's letter, a non-zero error byte and an
+ASCII message.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass, field
+
+from capd.drivers.lifecycle import DecoderBase
+from capd.errors import ProtocolError
+
+PREAMBLES: dict[str, bytes] = {"liberty": b"LY", "patriot": b"PA", "latus": b"LU"}
+MODEL_OF_PREAMBLE = {value: key for key, value in PREAMBLES.items()}
+HEADER = struct.Struct("<2sBBBBH")  # preamble, station, command, error, reserved, payload size
+HEADER_LENGTH = HEADER.size
+MAX_STATIONS = 16
+MAX_PAYLOAD = 1024
+CRLF = b"\r\n"
+
+# Polhemus USB identities (vendor 0x0F44) after the vendor's firmware download, and before it.
+USB_VENDOR = 0x0F44
+USB_PRODUCTS: dict[int, str] = {
+    0xFF20: "Liberty HS",
+    0xFF12: "Liberty",
+    0xEF12: "Patriot",
+    0xEF20: "Patriot HS",
+    0xCF01: "G4",
+}
+USB_NEEDS_FIRMWARE: dict[int, str] = {0xFF21: "Liberty HS", 0xFF11: "Liberty", 0xEF11: "Patriot", 0xEF21: "Patriot HS"}
+USB_EP_IN, USB_EP_OUT = 0x88, 0x04
+
+# Output-list items (PDI numbering): item -> (record field, struct format of its values).
+ITEM_SPACE, ITEM_CRLF = 0, 1
+ITEM_POSITION, ITEM_POSITION_EXT, ITEM_EULER, ITEM_EULER_EXT = 2, 3, 4, 5
+ITEM_MATRIX, ITEM_QUATERNION, ITEM_TIMESTAMP, ITEM_FRAME_COUNT = 6, 7, 8, 9
+ITEM_STYLUS, ITEM_DISTORTION, ITEM_SYNC = 10, 11, 12
+_VALUE_ITEMS: dict[int, tuple[str, str]] = {
+    ITEM_POSITION: ("position", "3f"),
+    ITEM_POSITION_EXT: ("position", "3f"),
+    ITEM_EULER: ("euler", "3f"),
+    ITEM_EULER_EXT: ("euler", "3f"),
+    ITEM_MATRIX: ("matrix", "9f"),
+    ITEM_QUATERNION: ("quaternion", "4f"),
+    ITEM_TIMESTAMP: ("timestamp_ms", "I"),
+    ITEM_FRAME_COUNT: ("frame_count", "I"),
+    ITEM_STYLUS: ("stylus", "I"),
+    ITEM_DISTORTION: ("distortion", "I"),
+    ITEM_SYNC: ("sync", "I"),
+}
+_SEPARATORS = {ITEM_SPACE: b" ", ITEM_CRLF: CRLF}
+_FLOAT_FIELDS = {"position", "euler", "matrix", "quaternion"}
+DEFAULT_OUTPUT_LIST = (ITEM_POSITION, ITEM_EULER, ITEM_CRLF)
+
+# Initiating-command bytes of the frames capd reads.
+CMD_CONTINUOUS, CMD_SINGLE = ord("C"), ord("P")
+CMD_STATION_MAP, CMD_WHOAMI = 0x15, 0x16  # ^U, ^V
+PNO_COMMANDS = frozenset({CMD_CONTINUOUS, CMD_SINGLE, ord("c"), ord("p")})
+STATION_MAP = "\x15"
+WHOAMI = "\x16"
+REINITIALIZE = "\x19"
+_CONTROL_COMMANDS = frozenset({STATION_MAP, WHOAMI, REINITIALIZE})
+
+# Error byte: 0 and a space both mean none; real-time errors are letters (source failure per
+# axis, out of the motion box, BIT errors). Command errors (capd's simulator) [inferred].
+NO_ERROR = frozenset({0x00, 0x20})
+REALTIME_ERRORS = frozenset(b"abcdefgABCDEFGuI")
+ERROR_INVALID_COMMAND, ERROR_INVALID_STATION, ERROR_INVALID_PARAMETER = 1, 2, 3
+_COMMAND_ERRORS = frozenset({ERROR_INVALID_COMMAND, ERROR_INVALID_STATION, ERROR_INVALID_PARAMETER})
+_MAX_PLAUSIBLE = 1e5
+
+Vector3 = tuple[float, float, float]
+
+
+def item_size(item: int) -> int:
+    if item in _SEPARATORS:
+        return len(_SEPARATORS[item])
+    if item not in _VALUE_ITEMS:
+        raise ValueError(f"output-list item {item} is not one capd reads")
+    return struct.calcsize("<" + _VALUE_ITEMS[item][1])
+
+
+def payload_length(items: tuple[int, ...]) -> int:
+    """The payload bytes one P&O frame carries for output list ``items``."""
+    return sum(item_size(i) for i in items)
+
+
+def check_output_list(items: tuple[int, ...]) -> None:
+    """Raise ``ValueError`` for an output list capd cannot read (unknown or repeated values)."""
+    names = [_VALUE_ITEMS[i][0] for i in items if i in _VALUE_ITEMS]
+    for item in items:
+        item_size(item)
+    if len(names) != len(set(names)):
+        raise ValueError(f"output list {items} names a value twice")
+
+
+@dataclass(frozen=True, slots=True)
+class PnoRecord:
+    """One station's position-and-orientation frame, in the unit's units and axes."""
+
+    station: int
+    preamble: bytes = PREAMBLES["liberty"]
+    command: int = CMD_CONTINUOUS
+    error: int = 0
+    position: Vector3 | None = None
+    euler: Vector3 | None = None  # azimuth, elevation, roll (degrees)
+    matrix: tuple[float, ...] | None = None  # 9 direction cosines, as the unit sends them
+    quaternion: tuple[float, float, float, float] | None = None  # w, x, y, z as on the wire
+    timestamp_ms: int | None = None
+    frame_count: int | None = None
+    stylus: int | None = None
+    distortion: int | None = None
+    sync: int | None = None
+
+    @property
+    def has_error(self) -> bool:
+        return self.error not in NO_ERROR
+
+
+@dataclass(frozen=True, slots=True)
+class StationMapRecord:
+    """The ``^U0`` reply: bitmaps of detected and active stations (bit 0 = station 1)."""
+
+    detected: int
+    active: int
+    preamble: bytes = PREAMBLES["liberty"]
+    station: int = 0
+
+    @property
+    def stations(self) -> list[int]:
+        """The usable stations: detected and active."""
+        both = self.detected & self.active
+        return [s for s in range(1, MAX_STATIONS + 1) if both & (1 << (s - 1))]
+
+
+@dataclass(frozen=True, slots=True)
+class IdentityRecord:
+    """The binary WhoAmI (``^V``) reply [inferred layout]: sensor count, type, banner text."""
+
+    max_sensors: int
+    tracker_type: int
+    banner: str
+    preamble: bytes = PREAMBLES["liberty"]
+    station: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class ReplyRecord:
+    """Any other frame: a refused command (error byte set) or a reply capd does not interpret."""
+
+    station: int
+    command: int
+    error: int
+    payload: bytes = b""
+    preamble: bytes = PREAMBLES["liberty"]
+
+    @property
+    def message(self) -> str:
+        return self.payload.decode("ascii", "replace").strip()
+
+
+Record = PnoRecord | StationMapRecord | IdentityRecord | ReplyRecord
+
+
+# ---------------------------------------------------------------------------------- commands
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """One command: its letter (``@B`` for the two-letter USB ones, a control code for ^U/^V/^Y)
+    and its parameters (the first follows the letter directly, the rest after commas)."""
+
+    letter: str
+    args: tuple[str, ...] = ()
+
+
+def encode_command(command: Command) -> bytes:
+    """The bytes of ``command``: ``P`` alone, everything else ended by CR."""
+    if command.letter.upper() == "P" and not command.args:
+        return b"P"
+    return (command.letter + ",".join(command.args) + "\r").encode("ascii")
+
+
+def output_list_command(station: int | None, items: tuple[int, ...]) -> Command:
+    """``O<st>,<items>`` (``station`` None means every station, ``*``)."""
+    return Command("O", ("*" if station is None else str(station), *(str(i) for i in items)))
+
+
+def hemisphere_command(station: int | None, vector: Vector3) -> Command:
+    return Command("H", ("*" if station is None else str(station), *(f"{v:g}" for v in vector)))
+
+
+def _parse_command(text: str) -> Command | None:
+    if not text:
+        return None
+    width = 2 if text[0] == "@" and len(text) > 1 else 1
+    letter = text[:width].upper()
+    rest = text[width:]
+    return Command(letter, tuple(rest.split(",")) if rest else ())
+
+
+@dataclass
+class CommandDecoder:
+    """The unit's side: host bytes into commands. CR or LF ends a command; ``P`` needs none."""
+
+    max_length: int = 254
+    _pending: list[str] = field(default_factory=list)
+
+    def feed(self, data: bytes) -> list[Command]:
+        commands: list[Command] = []
+        for byte in data:
+            char = chr(byte)
+            if char in "\r\n":
+                command = _parse_command("".join(self._pending))
+                self._pending.clear()
+                if command is not None:
+                    commands.append(command)
+            elif not self._pending and char in "Pp":
+                commands.append(Command("P"))
+            elif len(self._pending) < self.max_length:
+                self._pending.append(char)
+        return commands
+
+
+# ------------------------------------------------------------------------------------ frames
+
+
+def _header(preamble: bytes, station: int, command: int, error: int, size: int) -> bytes:
+    return HEADER.pack(preamble, station, command, error, 0, size)
+
+
+def encode_pno(record: PnoRecord, items: tuple[int, ...]) -> bytes:
+    """The frame of ``record`` laid out by output list ``items`` (the simulator's half)."""
+    body = bytearray()
+    for item in items:
+        if item in _SEPARATORS:
+            body += _SEPARATORS[item]
+            continue
+        name, fmt = _VALUE_ITEMS[item]
+        value = getattr(record, name)
+        if value is None:
+            raise ValueError(f"record has no {name} for output-list item {item}")
+        body += struct.pack("<" + fmt, *(value if isinstance(value, tuple) else (value,)))
+    return _header(record.preamble, record.station, record.command, record.error, len(body)) + body
+
+
+def encode_station_map(record: StationMapRecord) -> bytes:
+    body = struct.pack("<HH", record.detected, record.active)
+    return _header(record.preamble, record.station, CMD_STATION_MAP, 0, len(body)) + body
+
+
+def encode_identity(record: IdentityRecord) -> bytes:
+    body = bytes([record.max_sensors, record.tracker_type]) + bytes(6) + record.banner.encode("ascii")
+    return _header(record.preamble, record.station, CMD_WHOAMI, 0, len(body)) + body
+
+
+def encode_reply(record: ReplyRecord) -> bytes:
+    return _header(record.preamble, record.station, record.command, record.error, len(record.payload)) + (
+        record.payload
+    )
+
+
+def encode_record(record: Record, items: tuple[int, ...] = DEFAULT_OUTPUT_LIST) -> bytes:
+    """Any record's frame; ``items`` lays out P&O frames."""
+    if isinstance(record, PnoRecord):
+        return encode_pno(record, items)
+    if isinstance(record, StationMapRecord):
+        return encode_station_map(record)
+    if isinstance(record, IdentityRecord):
+        return encode_identity(record)
+    return encode_reply(record)
+
+
+def _plausible(values: tuple[float, ...], name: str) -> None:
+    """Reject what no unit sends (NaN, huge values, a quaternion far from unit length), so garbage
+    that happens to carry a valid header fails here instead of becoming a pose."""
+    if not all(math.isfinite(v) and abs(v) < _MAX_PLAUSIBLE for v in values):
+        raise ProtocolError(f"{name} {values} is not a plausible value")
+    if name == "quaternion" and abs(math.fsum(v * v for v in values) - 1.0) > 0.05:
+        raise ProtocolError(f"quaternion {values} is not of unit length")
+
+
+def _decode_pno(
+    buffer: bytes | bytearray, start: int, header: tuple[bytes, int, int, int, int, int], items: tuple[int, ...]
+) -> PnoRecord:
+    preamble, station, command, error, _, _ = header
+    pos = start + HEADER_LENGTH
+    values: dict[str, object] = {}
+    for item in items:
+        if item in _SEPARATORS:
+            expected = _SEPARATORS[item]
+            if buffer[pos : pos + len(expected)] != expected:
+                raise ProtocolError("frame separator missing")
+            pos += len(expected)
+            continue
+        name, fmt = _VALUE_ITEMS[item]
+        numbers = struct.unpack_from("<" + fmt, buffer, pos)
+        pos += struct.calcsize("<" + fmt)
+        if name in _FLOAT_FIELDS:
+            _plausible(numbers, name)
+            values[name] = numbers
+        else:
+            values[name] = numbers[0]
+    return PnoRecord(station, preamble, command, error, **values)  # type: ignore[arg-type]
+
+
+class RecordDecoder(DecoderBase[Record]):
+    """The host's side: bytes into frames, resyncing on garbage, torn frames or size mismatches.
+
+    ``preambles`` are the units accepted (every family's by default); ``lists`` says each
+    station's output list (what the driver configured), ``default_list`` covers the others.
+    """
+
+    def __init__(
+        self, preambles: frozenset[bytes] | None = None, default_list: tuple[int, ...] = DEFAULT_OUTPUT_LIST
+    ) -> None:
+        super().__init__()
+        self.preambles = preambles or frozenset(PREAMBLES.values())
+        self._first_bytes = frozenset(p[0] for p in self.preambles)
+        self.default_list = default_list
+        self.lists: dict[int, tuple[int, ...]] = {}
+
+    def set_output_list(self, items: tuple[int, ...], stations: list[int] | None = None) -> None:
+        """Expect ``items`` from ``stations`` (from every station when None)."""
+        check_output_list(items)
+        if stations is None:
+            self.default_list = items
+            self.lists.clear()
+        else:
+            self.lists.update({s: items for s in stations})
+
+    def list_for(self, station: int) -> tuple[int, ...]:
+        return self.lists.get(station, self.default_list)
+
+    def decode_one(self, buffer: bytes | bytearray, start: int) -> tuple[Record, int] | None:
+        if buffer[start] not in self._first_bytes:
+            raise ProtocolError(f"byte {buffer[start]:#04x} does not start a frame")
+        available = len(buffer) - start
+        if available >= 2 and bytes(buffer[start : start + 2]) not in self.preambles:
+            raise ProtocolError("not a frame preamble")
+        if available < HEADER_LENGTH:
+            return None
+        header: tuple[bytes, int, int, int, int, int] = HEADER.unpack_from(buffer, start)
+        preamble, station, command, error, _, size = header
+        if station > MAX_STATIONS:
+            raise ProtocolError(f"station {station} is outside 0-{MAX_STATIONS}")
+        if size > MAX_PAYLOAD:
+            raise ProtocolError(f"payload size {size} is too large")
+        if command in PNO_COMMANDS:
+            if station == 0:
+                raise ProtocolError("a P&O frame from station 0")
+            if error not in NO_ERROR and error not in REALTIME_ERRORS:
+                raise ProtocolError(f"error byte {error:#04x} is not a known code")
+            items = self.list_for(station)
+            if size != payload_length(items):
+                raise ProtocolError(f"frame of {size} bytes where the output list gives {payload_length(items)}")
+        elif command == CMD_STATION_MAP:
+            if size != 4:
+                raise ProtocolError(f"station map of {size} bytes")
+        elif command == CMD_WHOAMI:
+            if size < 8:
+                raise ProtocolError(f"WhoAmI reply of {size} bytes")
+        elif not 0x20 < command < 0x7F or (error not in NO_ERROR and error not in _COMMAND_ERRORS):
+            raise ProtocolError(f"command byte {command:#04x} with error {error:#04x} is no reply")
+        end = start + HEADER_LENGTH + size
+        if len(buffer) < end:
+            return None
+        body = bytes(buffer[start + HEADER_LENGTH : end])
+        record: Record
+        if command in PNO_COMMANDS:
+            record = _decode_pno(buffer, start, header, items)
+        elif command == CMD_STATION_MAP:
+            detected, active = struct.unpack("<HH", body)
+            record = StationMapRecord(detected, active, preamble, station)
+        elif command == CMD_WHOAMI:
+            try:
+                banner = body[8:].decode("ascii")
+            except UnicodeDecodeError:
+                raise ProtocolError("WhoAmI banner is not ASCII") from None
+            record = IdentityRecord(body[0], body[1], banner, preamble, station)
+        else:
+            record = ReplyRecord(station, command, error, body, preamble)
+        return record, end
