@@ -252,7 +252,10 @@ class Driver(ABC):
                 f"no valid {self.family} record on {link.description} in {seconds:g} s; "
                 "is the unit set to another rate?"
             )
-        return f"no data from {self.family} on {link.description} in {seconds:g} s"
+        return (
+            f"no answer from {self.family} on {link.description} in {seconds:g} s; "
+            "is it connected and powered, and set to this rate?"
+        )
 
 
 @dataclass(frozen=True)

@@ -94,10 +94,11 @@ class FastrakModel:
 
     # ---------------------------------------------------------------------------- the line
 
-    def _transmit(self, data: bytes, ready_ns: int) -> bool:
-        """Queue ``data`` to finish at the line's pace; False if the line is a cycle behind."""
+    def _transmit(self, data: bytes, ready_ns: int, may_drop: bool = True) -> bool:
+        """Queue ``data`` to finish at the line's pace; in continuous mode a solution that
+        would wait more than a cycle for the line is dropped instead (False)."""
         start = max(ready_ns, self._line_free_ns)
-        if start - ready_ns > 1e9 / self.rate_hz:
+        if may_drop and start - ready_ns > 1e9 / self.rate_hz:
             return False
         done = start + math.ceil(len(data) * 10 * 1e9 / self.baud)
         self._line_free_ns = done
@@ -106,14 +107,11 @@ class FastrakModel:
 
     def _reply(self, record: ft.StatusRecord | ft.StationStateRecord | ft.OutputListRecord | ft.ErrorRecord,
                now_ns: int) -> None:
-        data = ft.encode_reply(record)
-        start = max(now_ns, self._line_free_ns)
-        self._line_free_ns = start + math.ceil(len(data) * 10 * 1e9 / self.baud)
-        self._out.append((self._line_free_ns, data))
+        self._transmit(ft.encode_reply(record), now_ns, may_drop=False)
 
-    def _emit_pose(self, station: int, t_ns: int) -> None:
+    def _emit_pose(self, station: int, t_ns: int, may_drop: bool = True) -> None:
         fmt = self.format_for(station)
-        if self._transmit(ft.encode_pose(self.record_for(station, t_ns), fmt), t_ns):
+        if self._transmit(ft.encode_pose(self.record_for(station, t_ns), fmt), t_ns, may_drop):
             self.records_sent += 1
             self.sent.append((station, t_ns))
         else:
@@ -147,7 +145,7 @@ class FastrakModel:
             self.metric = letter == "u"
         elif letter == "P":
             for station in sorted(self.active):
-                self._emit_pose(station, now_ns)
+                self._emit_pose(station, now_ns, may_drop=False)
         elif letter == "S":
             self._reply(self._status(), now_ns)
         elif letter in {ft.REINITIALIZE, "W"}:
