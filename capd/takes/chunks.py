@@ -283,7 +283,7 @@ class _Cursor:
         self.position = start
 
     def array(self, dtype: str, shape: tuple[int, ...]) -> Any:
-        count = int(np.prod(shape)) if shape else 1
+        count = int(np.prod(shape))
         size = np.dtype(dtype).itemsize * count
         if self.position + size > len(self.payload):
             raise ValueError("frames chunk shorter than its arrays")
@@ -291,9 +291,12 @@ class _Cursor:
         self.position += size
         return values.reshape(shape).astype(dtype.lstrip("<"))
 
+    def count(self, dtype: str) -> int:
+        return int(self.array(dtype, (1,))[0])
+
     def text(self) -> str:
-        (length,) = self.array("<u2", ())
-        return bytes(self.array("u1", (int(length),))).decode()
+        length = self.count("<u2")
+        return bytes(self.array("u1", (length,))).decode()
 
 
 def decode_frames(payload: memoryview, joint_layout: tuple[list[str], list[str]] | None) -> FrameBlock:
@@ -317,17 +320,17 @@ def decode_frames(payload: memoryview, joint_layout: tuple[list[str], list[str]]
         timecodes = [cursor.text() or None for _ in range(count)]
     joints = None
     if flags & FrameFlag.JOINTS:
-        (joint_count,) = cursor.array("<u4", ())
+        joint_count = cursor.count("<u4")
         if joint_layout is None or len(joint_layout[0]) != joint_count:
             raise ValueError("frames with joints but no matching JOINTS chunk before them")
         joints = JointBlock(
             names=joint_layout[0],
             euler_orders=joint_layout[1],
-            positions=cursor.array("<f8", (count, int(joint_count), 3)),
-            local_rotations=cursor.array("<f8", (count, int(joint_count), 4)),
-            global_rotations=cursor.array("<f8", (count, int(joint_count), 4)),
-            euler_deg=cursor.array("<f8", (count, int(joint_count), 3)),
-            valid=cursor.array("u1", (count, int(joint_count))).astype(bool),
+            positions=cursor.array("<f8", (count, joint_count, 3)),
+            local_rotations=cursor.array("<f8", (count, joint_count, 4)),
+            global_rotations=cursor.array("<f8", (count, joint_count, 4)),
+            euler_deg=cursor.array("<f8", (count, joint_count, 3)),
+            valid=cursor.array("u1", (count, joint_count)).astype(bool),
         )
     unlabelled: list[Any] | None = None
     if flags & FrameFlag.UNLABELLED:

@@ -1,0 +1,456 @@
+"""BVH motion files: parse and format the text, and convert to and from takes; no other formats.
+
+Any channel order is read; the rotation order of a written file is the source file's (a BVH
+take written back keeps every channel) or the one asked for. A joint with position channels
+takes its translation from them (they replace its OFFSET, as Blender and the Bandai files have
+it); others sit at their OFFSET. Euler rotations are intrinsic in the listed order
+(``Zrotation Xrotation Yrotation`` is R = Rz·Rx·Ry).
+
+Units and axes convert here, at the boundary: BVH does not state them, so the caller says
+(``length_unit``, default centimetres; ``up``, default Y, as most BVH files are) and the take
+records what was used in ``header.source`` so an export goes back the same way. Inside the take,
+joints are in capd's Z-up metres; euler angles are re-expressed about capd's axes exactly (a
+rotation about BVH's Z is one about capd's -Y), so a round trip changes no digit.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from capd.errors import FormatError
+from capd.frame import FloatArray
+from capd.takes.joints import Skeleton, SkeletonJoint
+from capd.takes.model import JointBlock, TakeData
+from capd.takes.motion import JointMotion, motion_to_take
+
+METRES_PER_UNIT = {"mm": 1e-3, "cm": 1e-2, "m": 1.0, "in": 0.0254}
+POSITION_CHANNELS = {"Xposition": 0, "Yposition": 1, "Zposition": 2}
+ROTATION_CHANNELS = {"Xrotation": "X", "Yrotation": "Y", "Zrotation": "Z"}
+DEFAULT_ORDER = "ZXY"
+_AXIS = {"X": 0, "Y": 1, "Z": 2}
+_LETTER = "XYZ"
+
+
+@dataclass(frozen=True, slots=True)
+class BvhJoint:
+    """One joint as the file states it: offset and end site in the file's units and axes."""
+
+    name: str
+    parent: int
+    offset: tuple[float, float, float]
+    channels: tuple[str, ...]
+    end_site: tuple[float, float, float] | None = None
+
+    @property
+    def rotation_order(self) -> str:
+        return "".join(ROTATION_CHANNELS[c] for c in self.channels if c in ROTATION_CHANNELS)
+
+
+@dataclass(frozen=True)
+class BvhFile:
+    """A whole BVH file: joints in file order and the motion, (T, C) values in channel order."""
+
+    joints: tuple[BvhJoint, ...]
+    frame_time_s: float
+    values: FloatArray
+
+    @property
+    def channel_count(self) -> int:
+        return sum(len(j.channels) for j in self.joints)
+
+
+# ------------------------------------------------------------------------------ text
+
+
+class _Tokens:
+    def __init__(self, text: str, path: str) -> None:
+        self.words = text.split()
+        self.position = 0
+        self.path = path
+
+    def fail(self, what: str) -> FormatError:
+        return FormatError(self.path, f"not a readable BVH file: {what}")
+
+    def next(self, what: str) -> str:
+        if self.position >= len(self.words):
+            raise self.fail(f"the file ends where {what} should be")
+        word = self.words[self.position]
+        self.position += 1
+        return word
+
+    def expect(self, word: str) -> None:
+        found = self.next(repr(word))
+        if found != word:
+            raise self.fail(f"expected {word!r}, found {found!r} (word {self.position})")
+
+    def number(self, what: str) -> float:
+        word = self.next(what)
+        try:
+            value = float(word)
+        except ValueError:
+            raise self.fail(f"expected a number for {what}, found {word!r}") from None
+        if not np.isfinite(value):
+            raise self.fail(f"{what} is {word}")
+        return value
+
+    def vector(self, what: str) -> tuple[float, float, float]:
+        return (self.number(what), self.number(what), self.number(what))
+
+    def peek(self) -> str | None:
+        return self.words[self.position] if self.position < len(self.words) else None
+
+
+def _parse_joint(tokens: _Tokens, name: str, parent: int, joints: list[BvhJoint]) -> None:
+    tokens.expect("{")
+    tokens.expect("OFFSET")
+    offset = tokens.vector(f"the OFFSET of {name}")
+    channels: tuple[str, ...] = ()
+    if tokens.peek() == "CHANNELS":
+        tokens.next("CHANNELS")
+        count_word = tokens.next(f"the channel count of {name}")
+        if not count_word.isdigit():
+            raise tokens.fail(f"channel count of {name} is {count_word!r}")
+        channels = tuple(tokens.next(f"a channel of {name}") for _ in range(int(count_word)))
+        unknown = [c for c in channels if c not in POSITION_CHANNELS and c not in ROTATION_CHANNELS]
+        if unknown or len(set(channels)) != len(channels):
+            raise tokens.fail(f"joint {name} has channels {' '.join(channels)}")
+    index = len(joints)
+    joints.append(BvhJoint(name, parent, offset, channels))
+    while True:
+        word = tokens.next(f"the end of joint {name}")
+        if word == "}":
+            return
+        if word == "JOINT":
+            _parse_joint(tokens, tokens.next("a joint name"), index, joints)
+        elif word == "End":
+            tokens.expect("Site")
+            tokens.expect("{")
+            tokens.expect("OFFSET")
+            site = tokens.vector(f"the End Site of {name}")
+            tokens.expect("}")
+            joints[index] = BvhJoint(name, parent, offset, channels, site)
+        else:
+            raise tokens.fail(f"unexpected {word!r} inside joint {name}")
+
+
+def parse_bvh(text: str, path: str = "<bvh>") -> BvhFile:
+    """Parse BVH text; ``FormatError`` naming ``path`` and the problem for anything else."""
+    tokens = _Tokens(text, path)
+    if tokens.peek() != "HIERARCHY":
+        raise FormatError(path, "not a BVH file (it does not start with HIERARCHY)")
+    tokens.next("HIERARCHY")
+    joints: list[BvhJoint] = []
+    while tokens.peek() == "ROOT":
+        tokens.next("ROOT")
+        _parse_joint(tokens, tokens.next("the root's name"), -1, joints)
+    if not joints:
+        raise tokens.fail("no ROOT joint")
+    names = [j.name for j in joints]
+    if len(set(names)) != len(names):
+        raise tokens.fail("two joints have the same name")
+    tokens.expect("MOTION")
+    tokens.expect("Frames:")
+    frames_word = tokens.next("the frame count")
+    if not frames_word.isdigit():
+        raise tokens.fail(f"frame count is {frames_word!r}")
+    frames = int(frames_word)
+    tokens.expect("Frame")
+    tokens.expect("Time:")
+    frame_time = tokens.number("the frame time")
+    if frame_time <= 0:
+        raise tokens.fail(f"frame time is {frame_time}")
+    width = sum(len(j.channels) for j in joints)
+    rest = tokens.words[tokens.position :]
+    if len(rest) != frames * width:
+        held = len(rest) / width if width else 0
+        raise tokens.fail(
+            f"truncated or padded: the header says {frames} frames of {width} values, the file holds {held:g}"
+        )
+    try:
+        values = np.array(rest, dtype=np.float64).reshape(frames, width)
+    except ValueError as error:
+        raise tokens.fail(f"motion values: {error}") from None
+    if not np.all(np.isfinite(values)):
+        raise tokens.fail("motion values include nan or inf")
+    return BvhFile(tuple(joints), frame_time, values)
+
+
+def _number(value: float) -> str:
+    text = f"{value:.6f}".rstrip("0").rstrip(".")
+    return "0" if text in ("-0", "") else text
+
+
+def depth_first_order(parents: Sequence[int]) -> list[int]:
+    """Joint indices in the order a BVH hierarchy lists them (each subtree in full, in turn)."""
+    order: list[int] = []
+
+    def visit(index: int) -> None:
+        order.append(index)
+        for child, parent in enumerate(parents):
+            if parent == index:
+                visit(child)
+
+    for index, parent in enumerate(parents):
+        if parent < 0:
+            visit(index)
+    return order
+
+
+def format_bvh(bvh: BvhFile) -> str:
+    """The BVH text of ``bvh`` (tabs for nesting, six decimals); joints are written depth first
+    and the motion's columns follow that order."""
+    lines = ["HIERARCHY"]
+
+    def vector(values: Sequence[float]) -> str:
+        return " ".join(_number(v) for v in values)
+
+    order = depth_first_order([j.parent for j in bvh.joints])
+    depth = [0] * len(bvh.joints)
+    first_column = np.cumsum([0] + [len(j.channels) for j in bvh.joints])
+    columns: list[int] = []
+    open_joints: list[int] = []
+
+    def close_until(parent: int) -> None:
+        while open_joints and open_joints[-1] != parent:
+            closed = open_joints.pop()
+            pad = "\t" * depth[closed]
+            site = bvh.joints[closed].end_site
+            if site is not None:
+                lines.extend([f"{pad}\tEnd Site", f"{pad}\t{{", f"{pad}\t\tOFFSET {vector(site)}", f"{pad}\t}}"])
+            lines.append(pad + "}")
+
+    for index in order:
+        joint = bvh.joints[index]
+        close_until(joint.parent)
+        depth[index] = 0 if joint.parent < 0 else depth[joint.parent] + 1
+        pad = "\t" * depth[index]
+        lines.append(f"{pad}{'ROOT' if joint.parent < 0 else 'JOINT'} {joint.name}")
+        lines.append(pad + "{")
+        lines.append(f"{pad}\tOFFSET {vector(joint.offset)}")
+        if joint.channels:
+            lines.append(f"{pad}\tCHANNELS {len(joint.channels)} {' '.join(joint.channels)}")
+        open_joints.append(index)
+        columns.extend(range(first_column[index], first_column[index + 1]))
+    close_until(-1)
+    lines.append("MOTION")
+    lines.append(f"Frames: {len(bvh.values)}")
+    lines.append(f"Frame Time: {bvh.frame_time_s:.10g}")
+    values = bvh.values[:, columns]
+    lines.extend(" ".join(_number(v) for v in row) for row in values.tolist())
+    return "\n".join(lines) + "\n"
+
+
+def read_bvh(path: str | os.PathLike[str]) -> BvhFile:
+    name = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8", errors="strict")
+    except UnicodeDecodeError:
+        raise FormatError(name, "not a BVH file (not text)") from None
+    except OSError as error:
+        raise FormatError(name, f"cannot read: {error.strerror or error}") from error
+    return parse_bvh(text, name)
+
+
+def write_text_atomically(path: str | os.PathLike[str], text: str, force: bool) -> None:
+    """Write ``text`` to a temporary file beside ``path``, then rename; refuse to replace an
+    existing file unless ``force``."""
+    target = Path(path)
+    if target.exists() and not force:
+        raise FormatError(str(target), "exists already (use --force to overwrite)")
+    descriptor, temporary = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
+    try:
+        with os.fdopen(descriptor, "w", encoding="utf-8") as handle:
+            handle.write(text)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(temporary, target)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(temporary)
+        raise
+
+
+def write_bvh(path: str | os.PathLike[str], bvh: BvhFile, force: bool = False) -> None:
+    write_text_atomically(path, format_bvh(bvh), force)
+
+
+# ------------------------------------------------------------------------------ axes
+
+
+def axis_matrix(up: str) -> FloatArray:
+    """The matrix taking a file's axes to capd's Z-up axes: Y-up files turn +90° about X."""
+    if up == "z":
+        return np.eye(3)
+    if up == "y":
+        return np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+    raise ValueError(f"up axis must be 'y' or 'z', not {up!r}")
+
+
+def euler_to_internal(order: str, axes: FloatArray) -> tuple[str, FloatArray]:
+    """The capd-axis letters and angle signs that state the file's ``order`` rotations exactly."""
+    letters = []
+    signs = []
+    for letter in order:
+        mapped = axes[:, _AXIS[letter]]
+        target = int(np.argmax(np.abs(mapped)))
+        letters.append(_LETTER[target])
+        signs.append(float(np.sign(mapped[target])))
+    return "".join(letters), np.array(signs)
+
+
+def rotations_to_internal(rotations: Rotation, axes: FloatArray) -> FloatArray:
+    """Quaternions of rotations stated in file axes, re-stated in capd's axes (A·R·Aᵀ)."""
+    frame = Rotation.from_matrix(axes)
+    return np.asarray((frame * rotations * frame.inv()).as_quat())
+
+
+def rotations_to_file(quaternions: FloatArray, axes: FloatArray) -> Rotation:
+    frame = Rotation.from_matrix(axes)
+    result: Rotation = frame.inv() * Rotation.from_quat(quaternions) * frame
+    return result
+
+
+# ------------------------------------------------------------------------------ takes
+
+
+def bvh_to_take(bvh: BvhFile, name: str, length_unit: str = "cm", up: str = "y") -> TakeData:
+    """A take of ``bvh``'s joints in capd's conventions; the file's units and axes go in the header."""
+    scale = METRES_PER_UNIT[length_unit]
+    axes = axis_matrix(up)
+    frame_count = len(bvh.values)
+    joint_count = len(bvh.joints)
+    local = np.zeros((frame_count, joint_count, 4))
+    translations = np.zeros((frame_count, joint_count, 3))
+    euler = np.zeros((frame_count, joint_count, 3))
+    orders: list[str] = []
+    joints: list[SkeletonJoint] = []
+    column = 0
+    for index, joint in enumerate(bvh.joints):
+        file_translation = np.tile(np.asarray(joint.offset), (frame_count, 1))
+        letters = ""
+        angle_columns: list[int] = []
+        for channel in joint.channels:
+            if channel in POSITION_CHANNELS:
+                file_translation[:, POSITION_CHANNELS[channel]] = bvh.values[:, column]
+            else:
+                letters += ROTATION_CHANNELS[channel]
+                angle_columns.append(column)
+            column += 1
+        translations[:, index] = scale * file_translation @ axes.T
+        if letters:
+            angles = bvh.values[:, angle_columns]
+            internal_order, signs = euler_to_internal(letters, axes)
+            local[:, index] = rotations_to_internal(Rotation.from_euler(letters, angles, degrees=True), axes)
+            euler[:, index, : len(letters)] = angles * signs
+            orders.append(internal_order)
+        else:
+            local[:, index, 3] = 1.0
+            orders.append("")
+        joints.append(
+            SkeletonJoint(
+                name=joint.name,
+                parent=joint.parent,
+                offset=_to_vector(scale * axes @ np.asarray(joint.offset)),
+                end_site=None if joint.end_site is None else _to_vector(scale * axes @ np.asarray(joint.end_site)),
+                translates=any(c in POSITION_CHANNELS for c in joint.channels),
+            )
+        )
+    motion = JointMotion(Skeleton(tuple(joints)), 1.0 / bvh.frame_time_s, local, translations, euler, orders)
+    source = {
+        "format": "bvh",
+        "file": name,
+        "length_unit": length_unit,
+        "up": up,
+        "frame_time_s": bvh.frame_time_s,
+        "channels": {j.name: list(j.channels) for j in bvh.joints},
+    }
+    return motion_to_take(motion, "bvh", source)
+
+
+def _to_vector(values: FloatArray) -> tuple[float, float, float]:
+    return (float(values[0]), float(values[1]), float(values[2]))
+
+
+def _frame_time(data: TakeData) -> float:
+    source_time = data.header.source.get("frame_time_s")
+    if source_time:
+        return float(source_time)
+    if data.header.rate_hz:
+        return 1.0 / data.header.rate_hz
+    times = data.frames.t_host_ns
+    if len(times) > 1:
+        return float(np.median(np.diff(times))) / 1e9
+    return 1.0 / 30.0
+
+
+def take_to_bvh(data: TakeData, path: str, order: str | None = None) -> BvhFile:
+    """The BVH of a take with a skeleton; ``order`` (e.g. ``"ZXY"``) sets every joint's rotation
+    channels, else each keeps the source file's (``ZXY`` when the take has none)."""
+    skeleton = data.header.skeleton
+    joints_block = data.frames.joints
+    if skeleton is None or joints_block is None:
+        raise FormatError(path, "the take has no skeleton (BVH needs one: convert from BVH or ASF/AMC)")
+    if joints_block.names != skeleton.names:
+        raise FormatError(path, "the take's joints do not match its skeleton")
+    source = data.header.source
+    from_bvh = source.get("format") == "bvh"
+    length_unit = str(source.get("length_unit", "cm")) if from_bvh else "cm"
+    up = str(source.get("up", "y")) if from_bvh else "y"
+    scale = METRES_PER_UNIT[length_unit]
+    axes = axis_matrix(up)
+    source_channels: dict[str, list[str]] = source.get("channels", {}) if from_bvh else {}
+    translations = skeleton.local_translations(joints_block.positions, joints_block.global_rotations)
+    columns: list[FloatArray] = []
+    bvh_joints: list[BvhJoint] = []
+    for index, joint in enumerate(skeleton.joints):
+        channels = list(source_channels.get(joint.name, []))
+        if not channels:
+            channels = list(POSITION_CHANNELS) if joint.parent < 0 or joint.translates else []
+            channels += [f"{letter}rotation" for letter in DEFAULT_ORDER]
+        if order is not None:
+            positions_first = [c for c in channels if c in POSITION_CHANNELS]
+            channels = positions_first + [f"{letter}rotation" for letter in order]
+        letters = "".join(ROTATION_CHANNELS[c] for c in channels if c in ROTATION_CHANNELS)
+        angles = _file_angles(joints_block, index, letters, axes, path)
+        file_translation = translations[:, index] @ axes / scale
+        rotation_position = 0
+        for channel in channels:
+            if channel in POSITION_CHANNELS:
+                columns.append(file_translation[:, POSITION_CHANNELS[channel]])
+            else:
+                columns.append(angles[:, rotation_position])
+                rotation_position += 1
+        bvh_joints.append(
+            BvhJoint(
+                name=joint.name,
+                parent=joint.parent,
+                offset=_to_vector(axes.T @ np.asarray(joint.offset) / scale),
+                channels=tuple(channels),
+                end_site=None if joint.end_site is None else _to_vector(axes.T @ np.asarray(joint.end_site) / scale),
+            )
+        )
+    values = np.stack(columns, axis=1) if columns else np.zeros((len(data.frames), 0))
+    return BvhFile(tuple(bvh_joints), _frame_time(data), values)
+
+
+def _file_angles(joints: JointBlock, index: int, letters: str, axes: FloatArray, path: str) -> FloatArray:
+    """(T, len(letters)) degrees: exactly the stored angles when they are in this order, else
+    computed from the local rotations."""
+    if not letters:
+        return np.zeros((len(joints.positions), 0))
+    internal_order, signs = euler_to_internal(letters, axes)
+    if joints.euler_orders[index] == internal_order:
+        return np.asarray(joints.euler_deg[:, index, : len(letters)] * signs)
+    if len(letters) != 3:
+        raise FormatError(path, f"cannot state a joint's rotation in the {len(letters)} channels {letters}")
+    rotation: Any = rotations_to_file(joints.local_rotations[:, index], axes)  # scipy-stubs want a literal order
+    return np.asarray(rotation.as_euler(letters, degrees=True))
