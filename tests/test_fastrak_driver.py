@@ -26,6 +26,11 @@ def paired(options: FastrakOptions | None = None, stations: int = 4) -> tuple[De
     return DeviceRunner(driver, link, clock, Backoff(0.25, 2.0)), model, link
 
 
+def state_now(runner: DeviceRunner) -> DeviceState:
+    """The runner's state, read again (a step may have changed it)."""
+    return runner.state
+
+
 def collect(runner: DeviceRunner, count: int, max_steps: int = 20_000) -> list[Sample]:
     samples: list[Sample] = []
     for _ in range(max_steps):
@@ -35,7 +40,8 @@ def collect(runner: DeviceRunner, count: int, max_steps: int = 20_000) -> list[S
     raise AssertionError(f"only {len(samples)} samples after {max_steps} steps; status {runner.status}")
 
 
-def assert_matches_truth(samples: list[Sample], model: FastrakModel, position_tol_m: float, angle_tol_deg: float) -> None:
+def assert_matches_truth(samples: list[Sample], model: FastrakModel, position_tol_m: float,
+                         angle_tol_deg: float) -> None:
     sent = list(model.sent)
     assert len(sent) >= len(samples)
     for sample, (station, sampled_at) in zip(samples, sent, strict=False):
@@ -118,7 +124,7 @@ def test_unplugged_and_plugged_back_the_stream_resumes_by_itself() -> None:
     assert "went away" in (runner.status.last_error or "") or "no such device" in (runner.status.last_error or "")
     link.unplugged = False
     collect(runner, 20)
-    assert runner.state is DeviceState.STREAMING
+    assert state_now(runner) is DeviceState.STREAMING
     assert runner.status.reopens >= 1
 
 

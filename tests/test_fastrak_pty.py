@@ -54,6 +54,11 @@ def runner_for(path: str, baud: int = 115200) -> DeviceRunner:
     return DeviceRunner(FastrakDriver("fastrak", FastrakOptions(), clock), link, clock, Backoff(0.05, 0.2))
 
 
+def state_now(runner: DeviceRunner) -> DeviceState:
+    """The runner's state, read again (a step may have changed it)."""
+    return runner.state
+
+
 def read_samples(runner: DeviceRunner, count: int, timeout_s: float = WAIT_S) -> list[Sample]:
     clock = MonotonicClock()
     deadline = clock.now_ns() + timeout_s * 1e9
@@ -93,7 +98,7 @@ def test_the_link_dropped_and_brought_back_resumes_by_itself(unit: ServedUnit) -
         assert runner.state is DeviceState.BACKOFF
         unit.server.open()
         read_samples(runner, 20)
-        assert runner.state is DeviceState.STREAMING
+        assert state_now(runner) is DeviceState.STREAMING
         assert runner.status.reopens >= 1
     finally:
         runner.close()

@@ -1,0 +1,1 @@
+"""capd's test suite (a package so tests can share helpers such as tests.osc_receiver)."""

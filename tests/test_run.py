@@ -1,0 +1,162 @@
+"""``capd run`` and ``capd sim`` as real subprocesses: OSC on loopback, clean stops, bad input."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from tests.osc_receiver import OscReceiver
+
+CAPD = [sys.executable, "-m", "capd"]
+STOP_TIMEOUT_S = 10.0
+
+
+@pytest.fixture
+def receiver() -> Iterator[OscReceiver]:
+    osc = OscReceiver()
+    yield osc
+    osc.close()
+
+
+def start(*args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen([*CAPD, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def stop(process: subprocess.Popen[str]) -> tuple[int, str, str]:
+    process.send_signal(signal.SIGTERM)
+    out, err = process.communicate(timeout=STOP_TIMEOUT_S)
+    return process.returncode, out, err
+
+
+def test_the_embedded_default_streams_four_sensors_and_stops_on_sigterm(receiver: OscReceiver) -> None:
+    process = start("run", "--osc", f"127.0.0.1:{receiver.port}")
+    try:
+        frames = receiver.wait_for("/capd/default/frame", 15)
+        sensors = receiver.wait_for("/capd/default/sensor/fastrak-4", 10)
+    finally:
+        status, _, err = stop(process)
+    assert status == 0, err
+    assert "Traceback" not in err
+    sequences = [args[0] for args in frames]
+    assert sequences == sorted(sequences)
+    for args in sensors:
+        x, y, _z, qx, qy, qz, qw, valid, filled, _residual = args
+        assert valid == 1
+        assert filled == 0
+        assert abs(qx**2 + qy**2 + qz**2 + qw**2 - 1.0) < 1e-4
+        assert 0.3 < x < 0.9
+        assert -0.5 < y < -0.1  # the right hand, in Z-up axes
+
+
+def test_sigint_stops_cleanly_too(receiver: OscReceiver) -> None:
+    process = start("run", "--osc", f"127.0.0.1:{receiver.port}")
+    receiver.wait_for("/capd/default/frame", 3)
+    process.send_signal(signal.SIGINT)
+    _, err = process.communicate(timeout=STOP_TIMEOUT_S)
+    assert process.returncode == 0, err
+
+
+def test_sim_in_one_process_and_run_with_a_config_in_another_give_the_same_stream(
+        tmp_path: Path, receiver: OscReceiver) -> None:
+    link = tmp_path / "fastrak0"
+    sim = start("sim", "fastrak", "--link", str(link))
+    try:
+        assert sim.stdout is not None
+        path = sim.stdout.readline().strip()
+        assert path == str(link)
+        config = tmp_path / "rig.toml"
+        config.write_text(
+            f'[[device]]\nname = "fastrak"\ndriver = "fastrak"\nlink = "serial://{path}"\n\n'
+            f'[[output]]\nkind = "osc"\ndestinations = ["127.0.0.1:{receiver.port}"]\n')
+        run = start("run", "-c", str(config))
+        try:
+            receiver.wait_for("/capd/default/frame", 10)
+            for station in range(1, 5):
+                receiver.wait_for(f"/capd/default/sensor/fastrak-{station}", 5)
+        finally:
+            status, _, err = stop(run)
+        assert status == 0, err
+    finally:
+        sim_status, _, sim_err = stop(sim)
+    assert sim_status == 0, sim_err
+    assert not link.exists()
+
+
+def run_capd(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([*CAPD, *args], capture_output=True, text=True, timeout=60, check=False)
+
+
+def test_check_reports_every_problem_in_a_config_at_once(tmp_path: Path) -> None:
+    config = tmp_path / "bad.toml"
+    config.write_text(
+        '[[device]]\nname = "fastrak"\ndriver = "fastrak"\nstations = "all"\nspeed = 3\n\n'
+        '[[output]]\nkind = "osc"\npayload = 10\n')
+    original = config.read_bytes()
+    result = run_capd("check", str(config))
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert f"capd: {config}: device[0].link: missing or not a URL (serial://PATH, sim://FAMILY, ...): None" in lines
+    assert any(f"{config}: device[0].stations: expected a list of integers" in line for line in lines)
+    assert any(f"{config}: device[0].speed: unknown key" in line for line in lines)
+    assert any(f"{config}: output[0].payload: expected 64-65507 bytes" in line for line in lines)
+    assert len(lines) == 4
+    assert config.read_bytes() == original
+
+
+def test_run_with_a_bad_config_exits_2_with_one_line_per_problem(tmp_path: Path) -> None:
+    config = tmp_path / "bad.toml"
+    config.write_text('[rig]\nname = "studio"\nrate = 120\n')
+    result = run_capd("run", "-c", str(config))
+    assert result.returncode == 2
+    assert result.stderr.strip() == f"capd: {config}: rig.rate: unknown key (known keys: assembler, kind, " \
+        "leader, name, ring_frames, stale_s)"
+
+
+def test_a_config_that_is_not_toml_names_the_file_and_line(tmp_path: Path) -> None:
+    config = tmp_path / "broken.toml"
+    config.write_text("[[device]\nname = 'x'\n")
+    result = run_capd("check", str(config))
+    assert result.returncode == 2
+    assert result.stderr.startswith(f"capd: {config}: not valid TOML:")
+    assert "line 1" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_usage_errors_exit_2() -> None:
+    assert run_capd("run", "--device", "fastrak").returncode == 2
+    assert run_capd("run", "--osc", "nowhere").returncode == 2
+    assert run_capd("frobnicate").returncode == 2
+
+
+def test_a_silent_device_is_retried_and_shown_and_exit_is_prompt(tmp_path: Path) -> None:
+    import os  # noqa: PLC0415 - only this test needs a bare pty
+
+    master, slave = os.openpty()
+    try:
+        config = tmp_path / "silent.toml"
+        config.write_text(
+            f'[[device]]\nname = "fastrak"\ndriver = "fastrak"\nlink = "serial://{os.ttyname(slave)}"\n'
+            f'answer_timeout_s = 0.3\n\n[status]\ninterval_s = 0.3\n')
+        process = start("run", "-c", str(config))
+        assert process.stderr is not None
+        deadline = time.monotonic() + 15
+        seen: list[str] = []
+        while time.monotonic() < deadline:
+            line = process.stderr.readline()
+            seen.append(line)
+            if "no answer from fastrak" in line:
+                break
+        started = time.monotonic()
+        status, _, err = stop(process)
+        assert status == 0, err
+        assert time.monotonic() - started < 5
+        assert any("no answer from fastrak" in line for line in seen), seen
+    finally:
+        os.close(master)
+        os.close(slave)
