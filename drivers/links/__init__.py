@@ -80,6 +80,12 @@ def _open_hid(url: str, defaults: SerialSettings) -> Link:
     return open_hid_url(url)
 
 
+def _open_replay(url: str, defaults: SerialSettings) -> Link:
+    from capd.drivers.links.replay import open_replay  # noqa: PLC0415 - the take reader only when used
+
+    return open_replay(url, defaults)
+
+
 SCHEMES: dict[str, LinkFactory] = {
     "serial": _open_serial,
     "loop": _open_serial,
@@ -87,6 +93,7 @@ SCHEMES: dict[str, LinkFactory] = {
     "spy": _open_serial,
     "usb": _open_usb,
     "hid": _open_hid,
+    "replay": _open_replay,
 }
 
 
