@@ -213,6 +213,7 @@ class Driver(ABC):
     """The family-specific half of a device: configure it, decode its bytes into samples."""
 
     family: ClassVar[str]
+    display_name: ClassVar[str] = ""  # for messages ("Flock of Birds"); the family name if empty
     channel_kind: ClassVar[ChannelKind] = ChannelKind.SENSOR
 
     def __init__(self, name: str, clock: Clock) -> None:
@@ -247,13 +248,14 @@ class Driver(ABC):
 
     def silence_message(self, link: Link, seconds: float, garbage: bool) -> str:
         """What to tell the user when no valid record arrived for ``seconds``."""
+        unit = self.display_name or self.family
         if garbage:
             return (
-                f"no valid {self.family} record on {link.description} in {seconds:g} s; "
+                f"no valid {unit} record on {link.description} in {seconds:g} s; "
                 "is the unit set to another rate?"
             )
         return (
-            f"no answer from {self.family} on {link.description} in {seconds:g} s; "
+            f"no answer from {unit} on {link.description} in {seconds:g} s; "
             "is it connected and powered, and set to this rate?"
         )
 
