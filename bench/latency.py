@@ -1,0 +1,148 @@
+"""Added latency of the live path: last byte of a record written to a pty → its OSC datagram.
+
+    python bench/latency.py [--frames N] [--case 4x120|16x240|all]
+
+A FASTRAK simulator model answers the driver's set-up on a real pseudo-terminal; then this
+script writes one full cycle of station records per frame at the case's rate and notes the
+monotonic time just after the write returns (the last byte is on the device side). ``capd run``
+runs as a separate process, reading the pty through the real driver and pyserial and sending
+capd-schema OSC to a loopback socket here; the arrival time of the datagram that completes each
+frame is taken on receipt. Both times are CLOCK_MONOTONIC, shared by the two processes. The
+frame's own host time (stamped by capd when the bytes arrived) says which write it came from.
+Prints median, p99 and max per case.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import select
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import tty
+from bisect import bisect_right
+from pathlib import Path
+
+import numpy as np
+from pythonosc.osc_packet import OscPacket
+
+from capd.drivers.fastrak import protocol as ft
+from capd.simulators.fastrak import FastrakModel
+
+CASES = {"4x120": (4, 120.0), "16x240": (16, 240.0)}
+SETTLE_FRAMES = 100
+
+
+def run_case(stations: int, rate_hz: float, frames: int, extra_config: str) -> np.ndarray:
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    receiver = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    receiver.bind(("127.0.0.1", 0))
+    receiver.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+    port = receiver.getsockname()[1]
+    with tempfile.TemporaryDirectory() as folder:
+        config = Path(folder) / "bench.toml"
+        config.write_text(
+            f'[rig]\nname = "bench"\n\n[[device]]\nname = "fastrak"\ndriver = "fastrak"\n'
+            f'link = "serial://{os.ttyname(slave)}"\nstations = {list(range(1, stations + 1))}\n'
+            f'watchdog_s = 2.0\n\n[[output]]\nkind = "osc"\ndestinations = ["127.0.0.1:{port}"]\n'
+            f"{extra_config}\n")
+        capd = subprocess.Popen([sys.executable, "-m", "capd", "run", "-c", str(config)],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        try:
+            return _drive(master, receiver, stations, rate_hz, frames, capd)
+        finally:
+            capd.terminate()
+            _, err = capd.communicate(timeout=10)
+            if capd.returncode != 0:
+                print(err, file=sys.stderr)
+            os.close(master)
+            os.close(slave)
+            receiver.close()
+
+
+def _drive(master: int, receiver: socket.socket, stations: int, rate_hz: float, frames: int,
+           capd: subprocess.Popen[str]) -> np.ndarray:
+    model = FastrakModel(stations=stations, baud=115200)
+    model.set_origin(time.monotonic_ns())
+    deadline = time.monotonic() + 20
+    while not model.continuous:  # the real driver configures the simulated unit
+        if time.monotonic() > deadline or capd.poll() is not None:
+            raise SystemExit("capd did not configure the simulated FASTRAK in 20 s")
+        readable, _, _ = select.select([master], [], [], 0.01)
+        now = time.monotonic_ns()
+        if readable:
+            model.receive(os.read(master, 4096), now)
+        out = model.poll(now)
+        if out:
+            os.write(master, out)
+    model.continuous = False  # from here this script writes the records, at the case's rate
+    fmt = model.format_for(1)
+    last_address = f"/capd/bench/sensor/fastrak-{stations}"
+    writes: list[int] = []
+    arrivals: list[tuple[int, int]] = []  # (arrival time, the frame's host time in capd)
+    datagrams = 0
+    host_time = 0
+    period_ns = round(1e9 / rate_hz)
+    next_write = time.monotonic_ns() + period_ns
+    total = frames + SETTLE_FRAMES
+    stop_at = None
+    while stop_at is None or time.monotonic_ns() < stop_at:
+        now = time.monotonic_ns()
+        if len(writes) < total and now >= next_write:
+            cycle = b"".join(ft.encode_pose(model.record_for(s, now), fmt) for s in range(1, stations + 1))
+            os.write(master, cycle)
+            writes.append(time.monotonic_ns())
+            next_write += period_ns
+            if len(writes) == total:
+                stop_at = time.monotonic_ns() + 500_000_000
+        wait_s = max(0.0, (next_write - time.monotonic_ns()) / 1e9) if len(writes) < total else 0.05
+        readable, _, _ = select.select([receiver, master], [], [], wait_s)
+        if master in readable:
+            os.read(master, 4096)  # nothing to answer while streaming
+        if receiver in readable:
+            data = receiver.recv(65535)
+            arrived = time.monotonic_ns()
+            datagrams += 1
+            messages = [m.message for m in OscPacket(data).messages]
+            host_times = [m.params[1] for m in messages if m.address == "/capd/bench/frame"]
+            if host_times:
+                host_time = host_times[0]
+            if any(m.address == last_address for m in messages):
+                arrivals.append((arrived, host_time))
+    if not arrivals:
+        raise SystemExit(f"no complete frame arrived ({datagrams} datagrams, {len(writes)} cycles written)")
+    return _match(writes, arrivals)
+
+
+def _match(writes: list[int], arrivals: list[tuple[int, int]]) -> np.ndarray:
+    """Latency of each frame: its arrival minus the write that its capd host time follows."""
+    results = []
+    for arrived, host_time in arrivals:
+        index = bisect_right(writes, host_time) - 1
+        if index >= SETTLE_FRAMES:
+            results.append(arrived - writes[index])
+    return np.array(results, dtype=np.float64) / 1e6
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=3000)
+    parser.add_argument("--case", choices=[*CASES, "all"], default="all")
+    parser.add_argument("--stages", default="", help="extra TOML appended to the rig config (stages)")
+    args = parser.parse_args()
+    for name, (stations, rate) in CASES.items():
+        if args.case not in ("all", name):
+            continue
+        latencies = run_case(stations, rate, args.frames, args.stages)
+        print(f"{name:>7}: {len(latencies)} frames, latency median {np.median(latencies):.3f} ms, "
+              f"p99 {np.percentile(latencies, 99):.3f} ms, max {latencies.max():.3f} ms "
+              f"(budget: median <= 0.3 ms, p99 <= 1 ms)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
