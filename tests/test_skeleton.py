@@ -62,7 +62,7 @@ def test_cmu_marker_set_covers_the_cmu_take_with_its_prefix() -> None:
 
 
 def test_an_unknown_short_name_lists_the_shipped_files() -> None:
-    with pytest.raises(SkeletonError, match="shipped SDFs: .*cmu-41"):
+    with pytest.raises(SkeletonError, match=r"shipped SDFs: .*cmu-41"):
         load_sdf("no-such-skeleton")
 
 

@@ -1,0 +1,341 @@
+"""Marker gap filling, live (causal, frame by frame) and offline (whole take); arrays in, arrays out.
+
+Both take, per marker, its donor candidates (column indices, best first: markers of the same
+link, then of the links beside it; the SDF glue in ``capd.stages.fill`` builds them) and pick the
+most rigid visible donors by the spread of their distance to the marker.
+
+Live (``LiveFiller``): a missing marker is predicted from the rigid motion of its donors since
+the last frame it was seen (weighted Kabsch), or, with fewer than three donors, extrapolated at
+constant velocity for at most ``max_extrapolate_s`` and pulled back onto the distances it keeps
+to visible markers of its own link. Past that it stays missing.
+
+Offline (``fill_offline``): with three or more donors visible over a gap and its borders, the
+marker's path in the donors' moving frame (local coordinates) is interpolated across the gap
+and mapped back: a rigid-body fill that also follows slow non-rigid drift. Without donors, a
+short gap gets a cubic spline, a gap with one or two donors a pattern fill, and the rest a
+low-rank (PCA) fill, provided the marker is seen in most of the take. Anything else stays
+missing and is counted.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+from capd.frame import BoolArray, FloatArray
+from capd.processing.gaps import Gap, IndexArray, context_frames, find_gaps, low_rank_fill, pattern_fill, spline_fill
+from capd.processing.rigid import apply, kabsch
+
+FillMethod = Literal["rigid", "spline", "pattern", "pca", "extrapolate"]
+
+_DONOR_SPREAD_FLOOR_M = 0.5e-3  # a donor never weighs more than one whose distance varies by 0.5 mm
+
+
+_MIN_FLATNESS = 0.2  # donors whose second spread axis is under this share of the first are collinear
+
+
+def _donor_weights(spread: FloatArray) -> FloatArray:
+    weights: FloatArray = 1.0 / np.maximum(spread, _DONOR_SPREAD_FLOOR_M) ** 2
+    return weights
+
+
+def choose_donors(ranked: IndexArray, points: FloatArray, count: int) -> IndexArray:
+    """The first ``count`` of ``ranked`` (best first), and more while they lie close to one line.
+
+    ``points`` (len(ranked), 3) are the candidates' positions; a near-collinear donor set leaves
+    the rotation about its line unknown, so the next best candidates join until it is not.
+    """
+    chosen = min(count, ranked.size)
+    while chosen < ranked.size:
+        centred = points[:chosen] - points[:chosen].mean(axis=0)
+        singular = np.linalg.svd(centred, compute_uv=False)
+        if singular[1] >= _MIN_FLATNESS * singular[0]:
+            break
+        chosen += 1
+    return ranked[:chosen]
+
+
+class LiveFiller:
+    """Causal gap filling for one rig of N markers; keeps only the state it needs between frames."""
+
+    def __init__(
+        self,
+        candidates: Sequence[Sequence[int]],
+        rate_hz: float,
+        *,
+        donors: int = 4,
+        max_extrapolate_s: float = 0.1,
+        stats_halflife_s: float = 4.0,
+        link_peers: Sequence[Sequence[int]] | None = None,
+    ) -> None:
+        count = len(candidates)
+        self.candidates = [np.asarray(c, dtype=np.intp) for c in candidates]
+        self.link_peers = [np.asarray(p, dtype=np.intp) for p in (link_peers or [[] for _ in range(count)])]
+        self.donors = donors
+        self.dt = 1.0 / rate_hz
+        self.max_extrapolate_frames = round(max_extrapolate_s * rate_hz)
+        self.alpha = 1.0 - 0.5 ** (self.dt / stats_halflife_s)
+        self.pair_seen = np.zeros((count, count), dtype=bool)
+        self.mean_distance = np.zeros((count, count))
+        self.mean_square_distance = np.zeros((count, count))
+        self.reference = np.zeros((count, count, 3))  # row m: all markers when m was last seen
+        self.reference_valid = np.zeros((count, count), dtype=bool)
+        self.last_position = np.zeros((count, 3))
+        self.velocity = np.zeros((count, 3))
+        self.has_velocity = np.zeros(count, dtype=bool)
+        self.frames_missing = np.full(count, np.iinfo(np.int64).max // 2, dtype=np.int64)
+
+    def spread(self) -> FloatArray:
+        """Per marker pair, the running standard deviation of their distance (inf if never seen)."""
+        variance = np.maximum(self.mean_square_distance - self.mean_distance**2, 0.0)
+        result: FloatArray = np.where(self.pair_seen, np.sqrt(variance), np.inf)
+        return result
+
+    def _learn(self, positions: FloatArray, valid: BoolArray) -> None:
+        both = valid[:, None] & valid[None, :]
+        distance = np.linalg.norm(positions[:, None, :] - positions[None, :, :], axis=2)
+        first = both & ~self.pair_seen
+        self.mean_distance = np.where(first, distance, self.mean_distance)
+        self.mean_square_distance = np.where(first, distance**2, self.mean_square_distance)
+        update = both & ~first
+        a = self.alpha
+        self.mean_distance = np.where(update, (1 - a) * self.mean_distance + a * distance, self.mean_distance)
+        self.mean_square_distance = np.where(
+            update, (1 - a) * self.mean_square_distance + a * distance**2, self.mean_square_distance
+        )
+        self.pair_seen |= both
+        consecutive = valid & (self.frames_missing == 0)
+        step = (positions - self.last_position) / self.dt
+        smoothed = np.where(self.has_velocity[:, None], 0.5 * self.velocity + 0.5 * step, step)
+        self.velocity = np.where(consecutive[:, None], smoothed, self.velocity)
+        self.has_velocity = np.where(valid, consecutive, self.has_velocity)
+        self.reference[valid] = positions
+        self.reference_valid[valid] = valid
+        self.last_position[valid] = positions[valid]
+
+    def step(self, positions: FloatArray, valid: BoolArray) -> tuple[FloatArray, BoolArray]:
+        """Fill one frame: returns positions with predictions and the mask of filled markers."""
+        self._learn(positions, valid)
+        self.frames_missing = np.where(valid, 0, self.frames_missing + 1)
+        filled = np.zeros_like(valid)
+        missing = np.flatnonzero(~valid)
+        if missing.size == 0:
+            return positions, filled
+        out = positions.copy()
+        spread = self.spread()
+        for marker in missing.tolist():
+            prediction = self._rigid(marker, positions, valid, spread)
+            if prediction is None:
+                prediction = self._extrapolate(marker, positions, valid)
+            if prediction is not None:
+                out[marker] = prediction
+                filled[marker] = True
+        return out, filled
+
+    def _rigid(self, marker: int, positions: FloatArray, valid: BoolArray, spread: FloatArray) -> FloatArray | None:
+        candidates = self.candidates[marker]
+        usable = candidates[valid[candidates] & self.reference_valid[marker, candidates]]
+        if usable.size < 3:
+            return None
+        ranked = usable[np.argsort(spread[marker, usable], kind="stable")]
+        chosen = choose_donors(ranked, positions[ranked], self.donors)
+        weights = _donor_weights(spread[marker, chosen])
+        rotation, translation = kabsch(self.reference[marker, chosen], positions[chosen], weights)
+        result: FloatArray = apply(rotation, translation, self.reference[marker, marker])
+        return result
+
+    def _extrapolate(self, marker: int, positions: FloatArray, valid: BoolArray) -> FloatArray | None:
+        missing_for = int(self.frames_missing[marker])
+        if not self.has_velocity[marker] or missing_for > self.max_extrapolate_frames:
+            return None
+        guess = self.last_position[marker] + self.velocity[marker] * self.dt * missing_for
+        peers = self.link_peers[marker]
+        peers = peers[valid[peers] & self.pair_seen[marker, peers]]
+        for _ in range(3):  # pull back onto the link's distances (limb-length constraint)
+            for peer in peers:
+                offset = guess - positions[peer]
+                length = float(np.linalg.norm(offset))
+                if length > 1e-9:
+                    guess = positions[peer] + offset * (self.mean_distance[marker, peer] / length)
+        result: FloatArray = guess
+        return result
+
+
+@dataclass(frozen=True)
+class FilledGap:
+    """One gap and how it was filled (``method`` None: left missing)."""
+
+    gap: Gap
+    method: FillMethod | None
+
+
+@dataclass
+class FillReport:
+    """What a fill did: each gap found and its method."""
+
+    gaps: list[FilledGap] = field(default_factory=list)
+
+    @property
+    def found(self) -> int:
+        return len(self.gaps)
+
+    @property
+    def filled(self) -> int:
+        return sum(1 for g in self.gaps if g.method is not None)
+
+    @property
+    def left_missing(self) -> int:
+        return self.found - self.filled
+
+    @property
+    def longest(self) -> int:
+        return max((g.gap.length for g in self.gaps), default=0)
+
+    def by_method(self) -> dict[str, int]:
+        counts: dict[str, int] = {}
+        for g in self.gaps:
+            key = g.method or "missing"
+            counts[key] = counts.get(key, 0) + 1
+        return counts
+
+
+@dataclass(frozen=True)
+class OfflineFillOptions:
+    """Tuning of ``fill_offline`` (lengths in seconds)."""
+
+    donors: int = 4
+    spline_max_s: float = 0.15
+    context_s: float = 0.1
+    rigidity_s: float = 2.0
+    pca_min_seen: float = 0.5
+    max_gap_s: float | None = None
+
+
+def _rigid_window(
+    positions: FloatArray,
+    valid: BoolArray,
+    gap: Gap,
+    candidates: IndexArray,
+    *,
+    donors: int,
+    context: int,
+    rigidity: int,
+) -> FloatArray | None:
+    """The local-coordinate rigid fill of one gap, or None with fewer than three donors."""
+    before, after = context_frames(valid, gap, context)
+    if before.size == 0 and after.size == 0:
+        return None
+    lo = int(before[0]) if before.size else gap.start
+    hi = int(after[-1]) + 1 if after.size else gap.end
+    window = np.arange(lo, hi)
+    usable = candidates[valid[lo:hi][:, candidates].all(axis=0)] if candidates.size else candidates
+    if usable.size < 3:
+        return None
+    seen = np.concatenate([before, after])
+    around = slice(max(0, gap.start - rigidity), min(len(valid), gap.end + rigidity))
+    both = valid[around][:, usable] & valid[around, gap.marker][:, None]
+    distance = np.linalg.norm(positions[around][:, usable] - positions[around, gap.marker][:, None, :], axis=2)
+    count = np.maximum(both.sum(axis=0), 1)
+    mean = np.where(both, distance, 0.0).sum(axis=0) / count
+    spread = np.sqrt(np.where(both, (distance - mean) ** 2, 0.0).sum(axis=0) / count)
+    reference = int(before[-1]) if before.size else int(after[0])
+    order = np.argsort(spread, kind="stable")
+    order = choose_donors(order, positions[reference, usable[order]], donors)
+    chosen = usable[order]
+    weights = _donor_weights(spread[order])
+    rotation, translation = kabsch(
+        np.broadcast_to(positions[reference, chosen], (window.size, chosen.size, 3)),
+        positions[window][:, chosen],
+        weights,
+    )
+    inverse = np.swapaxes(rotation, -1, -2)
+    offset = seen - lo
+    local = np.einsum("tij,tj->ti", inverse[offset], positions[seen, gap.marker] - translation[offset])
+    gap_offset = np.arange(gap.start, gap.end) - lo
+    if before.size and after.size:
+        if seen.size >= 4:
+            path = CubicSpline(seen, local, axis=0)(np.arange(gap.start, gap.end))
+        else:
+            fraction = (np.arange(gap.start, gap.end) - seen[0]) / (seen[-1] - seen[0])
+            path = local[0] + fraction[:, None] * (local[-1] - local[0])
+    else:
+        path = np.broadcast_to(local[-1] if before.size else local[0], (gap.length, 3))
+    result: FloatArray = apply(rotation[gap_offset], translation[gap_offset], path)
+    return result
+
+
+def fill_offline(
+    positions: FloatArray,
+    valid: BoolArray,
+    candidates: Sequence[Sequence[int]],
+    rate_hz: float,
+    options: OfflineFillOptions | None = None,
+) -> tuple[FloatArray, BoolArray, FillReport]:
+    """Fill every gap of a take; returns positions, the filled mask and the report."""
+    options = options or OfflineFillOptions()
+    out = positions.copy()
+    filled = np.zeros_like(valid)
+    report = FillReport()
+    context = max(2, round(options.context_s * rate_hz))
+    rigidity = round(options.rigidity_s * rate_hz)
+    spline_max = round(options.spline_max_s * rate_hz)
+    max_gap = None if options.max_gap_s is None else round(options.max_gap_s * rate_hz)
+    candidate_arrays = [np.asarray(c, dtype=np.intp) for c in candidates]
+    pending: list[Gap] = []
+    for gap in find_gaps(valid):
+        if max_gap is not None and gap.length > max_gap:
+            report.gaps.append(FilledGap(gap, None))
+            continue
+        method: FillMethod | None = None
+        values = _rigid_window(
+            positions,
+            valid,
+            gap,
+            candidate_arrays[gap.marker],
+            donors=options.donors,
+            context=context,
+            rigidity=rigidity,
+        )
+        if values is not None:
+            method = "rigid"
+        elif gap.length <= spline_max:
+            values = spline_fill(positions, valid, gap)
+            method = "spline" if values is not None else None
+        if values is None:
+            values, method = _pattern(positions, valid, gap, candidate_arrays[gap.marker])
+        if values is None:
+            pending.append(gap)
+            continue
+        out[gap.start : gap.end, gap.marker] = values
+        filled[gap.start : gap.end, gap.marker] = True
+        report.gaps.append(FilledGap(gap, method))
+    if pending:
+        seen_share = valid.mean(axis=0)
+        imputed = low_rank_fill(positions, valid)
+        for gap in pending:
+            if seen_share[gap.marker] < options.pca_min_seen:
+                report.gaps.append(FilledGap(gap, None))
+                continue
+            out[gap.start : gap.end, gap.marker] = imputed[gap.start : gap.end, gap.marker]
+            filled[gap.start : gap.end, gap.marker] = True
+            report.gaps.append(FilledGap(gap, "pca"))
+    report.gaps.sort(key=lambda g: (g.gap.marker, g.gap.start))
+    return out, filled, report
+
+
+def _pattern(
+    positions: FloatArray, valid: BoolArray, gap: Gap, candidates: IndexArray
+) -> tuple[FloatArray | None, FillMethod | None]:
+    if gap.start == 0 or gap.end >= len(valid):
+        return None, None
+    span = slice(gap.start - 1, gap.end + 1)
+    for donor in candidates:
+        if valid[span, donor].all():
+            values = pattern_fill(positions, valid, gap, int(donor))
+            if values is not None:
+                return values, "pattern"
+    return None, None

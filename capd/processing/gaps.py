@@ -1,0 +1,121 @@
+"""Gaps in marker trajectories and the simple whole-take fills (linear, spline, pattern, low-rank); no SDF.
+
+A gap is a run of missing frames of one marker. Every function here takes arrays and returns new
+ones; none of them decides which fill a gap deserves (that is ``capd.processing.fill``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from scipy.interpolate import CubicSpline
+
+from capd.frame import BoolArray, FloatArray
+
+IndexArray = npt.NDArray[np.intp]
+
+
+@dataclass(frozen=True, slots=True)
+class Gap:
+    """Frames ``start`` (inclusive) to ``end`` (exclusive) of marker ``marker`` are missing."""
+
+    marker: int
+    start: int
+    end: int
+
+    @property
+    def length(self) -> int:
+        return self.end - self.start
+
+
+def find_gaps(valid: BoolArray) -> list[Gap]:
+    """Every run of missing samples in ``valid`` (T, N), per marker, in time order."""
+    frames, markers = valid.shape
+    gaps: list[Gap] = []
+    padded = np.zeros((frames + 2, markers), dtype=np.int8)
+    padded[1:-1] = ~valid
+    edges = np.diff(padded, axis=0)
+    for marker in range(markers):
+        starts = np.flatnonzero(edges[:, marker] == 1)
+        ends = np.flatnonzero(edges[:, marker] == -1)
+        gaps.extend(Gap(marker, int(s), int(e)) for s, e in zip(starts, ends, strict=True))
+    return gaps
+
+
+def context_frames(valid: BoolArray, gap: Gap, count: int) -> tuple[IndexArray, IndexArray]:
+    """Up to ``count`` valid frames just before and just after ``gap`` (consecutive runs only)."""
+    column = valid[:, gap.marker]
+    before = np.arange(max(0, gap.start - count), gap.start)
+    after = np.arange(gap.end, min(len(column), gap.end + count))
+    before = before[np.cumprod(column[before][::-1])[::-1].astype(bool)] if before.size else before
+    after = after[np.cumprod(column[after]).astype(bool)] if after.size else after
+    return before, after
+
+
+def linear_fill(positions: FloatArray, gap: Gap) -> FloatArray | None:
+    """The straight line between the frames either side of ``gap``; None at a take's edge."""
+    if gap.start == 0 or gap.end >= len(positions):
+        return None
+    first = positions[gap.start - 1, gap.marker]
+    last = positions[gap.end, gap.marker]
+    fraction = (np.arange(gap.start, gap.end) - (gap.start - 1)) / (gap.length + 1)
+    result: FloatArray = first + fraction[:, None] * (last - first)
+    return result
+
+
+def spline_fill(positions: FloatArray, valid: BoolArray, gap: Gap, context: int | None = None) -> FloatArray | None:
+    """A cubic spline through ``context`` valid frames each side (default L/2 + 5, as Nexus)."""
+    count = gap.length // 2 + 5 if context is None else context
+    before, after = context_frames(valid, gap, count)
+    if before.size < 2 or after.size < 2:
+        return None
+    frames = np.concatenate([before, after])
+    spline = CubicSpline(frames, positions[frames, gap.marker], axis=0)
+    result: FloatArray = spline(np.arange(gap.start, gap.end))
+    return result
+
+
+def pattern_fill(positions: FloatArray, valid: BoolArray, gap: Gap, donor: int) -> FloatArray | None:
+    """Vicon's pattern fill: the marker copies ``donor``'s deviation from its own straight line."""
+    if gap.start == 0 or gap.end >= len(positions):
+        return None
+    span = np.arange(gap.start - 1, gap.end + 1)
+    if not valid[span, donor].all():
+        return None
+    own = linear_fill(positions, gap)
+    donor_line = linear_fill(positions, Gap(donor, gap.start, gap.end))
+    if own is None or donor_line is None:
+        return None
+    result: FloatArray = own - donor_line + positions[gap.start : gap.end, donor]
+    return result
+
+
+def low_rank_fill(positions: FloatArray, valid: BoolArray, energy: float = 0.995, iterations: int = 40) -> FloatArray:
+    """Missing samples imputed by an iterated truncated SVD of the (T, 3N) trajectory matrix.
+
+    Markers are z-scored over their valid frames; missing entries start from the marker's mean
+    and are replaced by the rank-r reconstruction (r keeps ``energy`` of the variance) until
+    they settle. Returns the whole array; only entries where ``valid`` is False changed.
+    """
+    frames, markers = valid.shape
+    matrix = positions.reshape(frames, markers * 3).copy()
+    known = np.repeat(valid, 3, axis=1)
+    counts = np.maximum(known.sum(axis=0), 1)
+    mean = np.where(known, matrix, 0.0).sum(axis=0) / counts
+    centred = np.where(known, matrix - mean, 0.0)
+    scale = np.sqrt((centred**2).sum(axis=0) / counts)
+    scale[scale < 1e-9] = 1.0
+    work = centred / scale
+    for _ in range(iterations):
+        u, s, vt = np.linalg.svd(work, full_matrices=False)
+        share = np.cumsum(s**2) / max(float((s**2).sum()), 1e-30)
+        rank = int(np.searchsorted(share, energy) + 1)
+        estimate = (u[:, :rank] * s[:rank]) @ vt[:rank]
+        change = float(np.abs(np.where(known, 0.0, estimate - work)).max(initial=0.0))
+        work = np.where(known, work, estimate)
+        if change < 1e-6:
+            break
+    result: FloatArray = (work * scale + mean).reshape(frames, markers, 3)
+    return np.where(valid[:, :, None], positions, result)
