@@ -7,6 +7,7 @@ arrive in the unit's units (inches or cm) and axes (X forward, Z down); samples 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
@@ -155,7 +156,8 @@ class FastrakDriver(Driver):
         scale = self._scale
         if record.quaternion is not None:
             w, qx, qy, qz = record.quaternion
-            wire: quat.Quaternion = quat.normalized((qx, qy, qz, w))
+            norm = math.sqrt(w * w + qx * qx + qy * qy + qz * qz)  # float32 leaves it off by ~1e-7
+            wire: quat.Quaternion = (qx / norm, qy / norm, qz / norm, w / norm)
         elif record.euler is not None:
             wire = quat.from_zyx_degrees(*record.euler)
         else:

@@ -13,6 +13,7 @@ simulator uses to load-test a rig larger than a FASTRAK.
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 from dataclasses import dataclass, field
@@ -85,16 +86,21 @@ class RecordFormat:
 
     @property
     def length(self) -> int:
-        size = 3
-        for item in self.items:
-            if item in _SEPARATORS:
-                size += len(_SEPARATORS[item])
-            elif item in _STYLUS_ITEMS:
-                size += 2
-            else:
-                _, count, width = _VALUE_ITEMS[item]
-                size += count * (4 if self.binary else width)
-        return size
+        return _record_length(self)
+
+
+@functools.cache
+def _record_length(fmt: RecordFormat) -> int:
+    size = 3
+    for item in fmt.items:
+        if item in _SEPARATORS:
+            size += len(_SEPARATORS[item])
+        elif item in _STYLUS_ITEMS:
+            size += 2
+        else:
+            _, count, width = _VALUE_ITEMS[item]
+            size += count * (4 if fmt.binary else width)
+    return size
 
 
 @dataclass(frozen=True, slots=True)
@@ -260,19 +266,58 @@ def _plausible(values: tuple[float, ...], name: str) -> None:
 
     Garbage that happens to have a valid header and sentinel fails here instead of
     becoming a pose."""
-    if not all(math.isfinite(v) and abs(v) < 1e5 for v in values):
+    if math.isnan(sum(values)) or not (min(values) > -1e5 and max(values) < 1e5):
         raise ProtocolError(f"{name} {values} is not a plausible value")
-    if name == "quaternion" and abs(math.fsum(v * v for v in values) - 1.0) > 0.05:
+    if name == "quaternion" and abs(values[0] ** 2 + values[1] ** 2 + values[2] ** 2 + values[3] ** 2 - 1.0) > 0.05:
         raise ProtocolError(f"quaternion {values} is not of unit length")
 
 
-def decode_pose(buffer: bytes | bytearray, start: int, fmt: RecordFormat) -> tuple[PoseRecord, int] | None:
-    """Decode the pose record at ``start`` laid out by ``fmt``; None if incomplete."""
-    end = start + fmt.length
-    if len(buffer) < end:
-        return None
-    pos = start + 3
+@dataclass(frozen=True, slots=True)
+class _BinaryLayout:
+    """One ``struct.Struct`` for a whole binary record body and what each field means."""
+
+    body: struct.Struct
+    fields: tuple[tuple[str, int, bytes | None], ...]  # (name, value count, fixed bytes or None)
+
+
+@functools.cache
+def _binary_layout(fmt: RecordFormat) -> _BinaryLayout:
+    codes = ["<"]
+    fields: list[tuple[str, int, bytes | None]] = []
+    for item in fmt.items:
+        if item in _SEPARATORS:
+            codes.append(f"{len(_SEPARATORS[item])}s")
+            fields.append(("separator", 1, _SEPARATORS[item]))
+        elif item in _STYLUS_ITEMS:
+            codes.append("2s")
+            fields.append(("stylus", 1, b""))
+        else:
+            name, count, _ = _VALUE_ITEMS[item]
+            codes.append(f"{count}f")
+            fields.append((name, count, None))
+    return _BinaryLayout(struct.Struct("".join(codes)), tuple(fields))
+
+
+def _decode_values(buffer: bytes | bytearray, start: int, fmt: RecordFormat) -> dict[str, object]:
     values: dict[str, object] = {}
+    if fmt.binary:
+        layout = _binary_layout(fmt)
+        raw = layout.body.unpack_from(buffer, start + 3)
+        index = 0
+        for name, count, fixed in layout.fields:
+            if fixed is None:
+                numbers = raw[index : index + count]
+                _plausible(numbers, name)
+                values[name] = numbers
+            elif name == "stylus":
+                if raw[index][1:] not in (b"0", b"1"):
+                    raise ProtocolError("stylus flag is not 0 or 1")
+                values["stylus"] = raw[index][1:] == b"1"
+            elif raw[index] != fixed:
+                raise ProtocolError("record separator missing")
+            index += count
+        return values
+    pos = start + 3
     for item in fmt.items:
         if item in _SEPARATORS:
             expected = _SEPARATORS[item]
@@ -280,24 +325,27 @@ def decode_pose(buffer: bytes | bytearray, start: int, fmt: RecordFormat) -> tup
                 raise ProtocolError("record separator missing")
             pos += len(expected)
         elif item in _STYLUS_ITEMS:
-            flag = buffer[pos + 1]
-            if flag not in b"01":
+            if buffer[pos + 1 : pos + 2] not in (b"0", b"1"):
                 raise ProtocolError("stylus flag is not 0 or 1")
-            values["stylus"] = flag == ord("1")
+            values["stylus"] = buffer[pos + 1] == ord("1")
             pos += 2
         else:
             name, count, width = _VALUE_ITEMS[item]
-            if fmt.binary:
-                numbers = struct.unpack_from(f"<{count}f", buffer, pos)
-                pos += 4 * count
-            else:
-                numbers = tuple(_parse_ascii(bytes(buffer[pos + i * width : pos + (i + 1) * width]))
-                                for i in range(count))
-                pos += width * count
+            numbers = tuple(_parse_ascii(bytes(buffer[pos + i * width : pos + (i + 1) * width]))
+                            for i in range(count))
+            pos += width * count
             _plausible(numbers, name)
             values[name] = numbers
-    record = PoseRecord(station=_station_number(buffer[start + 1]), error=chr(buffer[start + 2]),
-                        **values)  # type: ignore[arg-type]
+    return values
+
+
+def decode_pose(buffer: bytes | bytearray, start: int, fmt: RecordFormat) -> tuple[PoseRecord, int] | None:
+    """Decode the pose record at ``start`` laid out by ``fmt``; None if incomplete."""
+    end = start + fmt.length
+    if len(buffer) < end:
+        return None
+    values = _decode_values(buffer, start, fmt)
+    record = PoseRecord(_station_number(buffer[start + 1]), chr(buffer[start + 2]), **values)  # type: ignore[arg-type]
     return record, end
 
 
