@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -135,8 +137,6 @@ def test_usage_errors_exit_2() -> None:
 
 
 def test_a_silent_device_is_retried_and_shown_and_exit_is_prompt(tmp_path: Path) -> None:
-    import os  # noqa: PLC0415 - only this test needs a bare pty
-
     master, slave = os.openpty()
     try:
         config = tmp_path / "silent.toml"
@@ -160,3 +160,28 @@ def test_a_silent_device_is_retried_and_shown_and_exit_is_prompt(tmp_path: Path)
     finally:
         os.close(master)
         os.close(slave)
+
+
+def test_systemd_hears_ready_and_stopping(tmp_path: Path, receiver: OscReceiver) -> None:
+    path = tmp_path / "notify"
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as notify:
+        notify.bind(str(path))
+        notify.settimeout(15)
+        process = subprocess.Popen(
+            [*CAPD, "run", "--osc", f"127.0.0.1:{receiver.port}"], stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE, text=True,
+            env={**os.environ, "NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "400000"})
+        try:
+            assert notify.recv(4096) == b"READY=1"
+            assert notify.recv(4096) == b"WATCHDOG=1"
+        finally:
+            status, _, err = stop(process)
+        messages = []
+        notify.settimeout(0.5)
+        try:
+            while True:
+                messages.append(notify.recv(4096))
+        except TimeoutError:
+            pass
+    assert status == 0, err
+    assert b"STOPPING=1" in messages

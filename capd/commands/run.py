@@ -13,8 +13,10 @@ import logging
 import signal
 import sys
 import threading
+import time
 from typing import Any
 
+from capd import systemd
 from capd.clock import MonotonicClock
 from capd.config import Config, config_with_overrides, default_config_text, parse_toml
 from capd.errors import ConfigError, Problem
@@ -30,6 +32,10 @@ def add_rig_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a device, e.g. fastrak=serial:///dev/ttyUSB0?baud=115200 (repeatable)")
     parser.add_argument("--osc", action="append", default=[], metavar="HOST:PORT",
                         help="send capd-schema OSC here (repeatable; replaces the config's OSC outputs)")
+    parser.add_argument("--vmc", action="append", default=[], metavar="HOST:PORT",
+                        help="send VMC (Performer) here, e.g. 127.0.0.1:39539 (repeatable; replaces the config's)")
+    parser.add_argument("--http", metavar="HOST:PORT",
+                        help="where the HTTP control API listens (default 127.0.0.1:8740)")
 
 
 def register(subparsers: Any) -> None:
@@ -48,9 +54,11 @@ def rig_config(args: argparse.Namespace) -> Config:
             raise ConfigError(args.config, [Problem("", f"cannot read: {exc}")]) from None
     else:
         text, source = default_config_text(), "(embedded default)"
-    if args.device or args.osc:
+    # Commands that build their own Namespace (record, replay) need not carry --vmc and --http.
+    vmc, http = getattr(args, "vmc", []), getattr(args, "http", None)
+    if args.device or args.osc or vmc or http:
         source = f"{source} with command-line options" if args.config else "(command line)"
-    return config_with_overrides(parse_toml(text, source), source, args.device, args.osc)
+    return config_with_overrides(parse_toml(text, source), source, args.device, args.osc, vmc, http)
 
 
 def install_stop_handlers(stop: threading.Event) -> None:
@@ -62,12 +70,22 @@ def install_stop_handlers(stop: threading.Event) -> None:
 
 
 def report_until_stopped(pipeline: Pipeline, stop: threading.Event) -> None:
-    """The live status: a redrawn line on a terminal, a log line now and then otherwise."""
+    """The live status: a redrawn line on a terminal, a log line now and then otherwise; and
+    systemd's watchdog, petted from this loop so a wedged process gets restarted."""
     status_options = pipeline.config.section("status")
     on_terminal = sys.stdout.isatty()
-    interval = status_options.refresh_s if on_terminal else status_options.interval_s
-    while not stop.wait(interval):
+    log_interval = status_options.refresh_s if on_terminal else status_options.interval_s
+    watchdog = systemd.watchdog_interval_s()
+    tick = min(log_interval, watchdog) if watchdog else log_interval
+    next_line = time.monotonic() + log_interval
+    while not stop.wait(tick):
+        if watchdog:
+            systemd.notify("WATCHDOG=1")
+        if time.monotonic() < next_line:
+            continue
+        next_line += log_interval
         line = status_line(pipeline.status())
+        systemd.notify(f"STATUS={line}")
         if on_terminal:
             sys.stdout.write("\r\x1b[2K" + line)
             sys.stdout.flush()
@@ -83,9 +101,11 @@ def run(args: argparse.Namespace) -> int:
     install_stop_handlers(stop)
     pipeline = Pipeline(config, MonotonicClock())
     pipeline.start()
+    systemd.notify("READY=1")
     try:
         report_until_stopped(pipeline, stop)
     finally:
+        systemd.notify("STOPPING=1")
         pipeline.stop()
     print(f"capd: stopped after {pipeline.frames_out} frames", file=sys.stderr)
     return 0
