@@ -4,4 +4,8 @@ COMMANDS: tuple[str, ...] = (
     "run",
     "check",
     "sim",
+    "record",
+    "replay",
+    "takes",
+    "convert",
 )

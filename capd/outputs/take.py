@@ -79,6 +79,7 @@ class TakeOutput:
         self.folder = Path(options.folder).expanduser() if options.folder else default_takes_folder()
         self._queue: queue.Queue[Frame | RawRecord] = queue.Queue(maxsize=options.queue_frames)
         self._take: RecordingTake | None = None
+        self._closed_take: RecordingTake | None = None  # kept for the counters in ``status``
         self._devices: list[dict[str, Any]] = sorted(
             ({"name": d} for d in {c.device for c in layout.channels}), key=lambda d: d["name"]
         )
@@ -202,7 +203,7 @@ class TakeOutput:
         log.error("%s; the take is kept up to frame %d", self.error, take.file.frames_written)
 
     def status(self) -> dict[str, Any]:
-        take = self._take
+        take = self._take or self._closed_take
         return {
             "name": self.name,
             "kind": "take",
@@ -231,6 +232,7 @@ class TakeOutput:
             while self._write_batch(0.0):
                 pass
             self._take = None
+            self._closed_take = take
             self.recording = False
             try:
                 self.path = take.finish()

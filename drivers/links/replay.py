@@ -3,8 +3,9 @@ protocol knowledge (the real driver decodes them as if the unit were there).
 
 URL: ``replay:///path/to/NAME.take?device=NAME[&speed=X][&loop=1]``. ``device`` may be left out
 when the take holds raw bytes from one device only. Bytes become readable when their arrival
-time, counted from ``open``, comes round (``speed`` times faster); everything already due is
-returned in one read. Writes (the driver's configuration commands) are accepted and dropped: a
+time, counted from the start of the recording as from ``open`` (the pipeline opens its links as
+it did when recording), comes round, ``speed`` times faster; everything already due is returned
+in one read. ``discard_input`` drops nothing: the take holds only bytes the driver did read. Writes (the driver's configuration commands) are accepted and dropped: a
 recording cannot answer them, so a driver that waits for replies gets the recorded ones, in the
 order they came. After the last record the link stays open and silent, or starts over with
 ``loop=1``.
@@ -41,6 +42,7 @@ class ReplayLink:
         self._pending: deque[RawRecord] = deque()
         self._origin_ns = 0
         self._first_ns = 0
+        self._recording_start_ns = 0
         self._cancel = threading.Event()
         self.bytes_written = 0
 
@@ -69,6 +71,7 @@ class ReplayLink:
         try:
             with TakeReader(self.path) as reader:
                 records = [r for r in reader.records() if isinstance(r, RawRecord)]
+                self._recording_start_ns = reader.header.host_start_ns
         except FormatError as error:
             raise LinkError(str(error)) from error
         devices = sorted({r.device for r in records})
@@ -89,7 +92,7 @@ class ReplayLink:
     def _restart(self) -> None:
         assert self._records is not None
         self._pending = deque(self._records)
-        self._first_ns = self._records[0].t_host_ns
+        self._first_ns = min(self._recording_start_ns, self._records[0].t_host_ns)
         self._origin_ns = self.clock.now_ns()
 
     def close(self) -> None:
@@ -130,9 +133,7 @@ class ReplayLink:
         self.bytes_written += len(data)
 
     def discard_input(self) -> None:
-        now = self.clock.now_ns()
-        while self._pending and self._due_ns(self._pending[0]) <= now:
-            self._pending.popleft()
+        """Nothing to drop: the take holds only bytes the driver read, so all are delivered."""
 
     def cancel(self) -> None:
         self._cancel.set()
