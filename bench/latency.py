@@ -27,9 +27,14 @@ from bisect import bisect_right
 from pathlib import Path
 
 import numpy as np
+from pythonosc.osc_bundle_builder import OscBundleBuilder
+from pythonosc.osc_message_builder import OscMessageBuilder
 from pythonosc.osc_packet import OscPacket
 
 from capd.drivers.fastrak import protocol as ft
+from capd.frame import Channel, ChannelKind, Frame, RigLayout
+from capd.osc import ntp_timetag
+from capd.outputs.osc import FrameEncoder
 from capd.simulators.fastrak import FastrakModel
 
 CASES = {"4x120": (4, 120.0), "16x240": (16, 240.0)}
@@ -53,7 +58,7 @@ def run_case(stations: int, rate_hz: float, frames: int, extra_config: str) -> n
         capd = subprocess.Popen([sys.executable, "-m", "capd", "run", "-c", str(config)],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         try:
-            return _drive(master, receiver, stations, rate_hz, frames, capd)
+            return _drive(master, receiver, (stations, rate_hz, frames), capd)
         finally:
             capd.terminate()
             _, err = capd.communicate(timeout=10)
@@ -64,8 +69,9 @@ def run_case(stations: int, rate_hz: float, frames: int, extra_config: str) -> n
             receiver.close()
 
 
-def _drive(master: int, receiver: socket.socket, stations: int, rate_hz: float, frames: int,
+def _drive(master: int, receiver: socket.socket, case: tuple[int, float, int],
            capd: subprocess.Popen[str]) -> np.ndarray:
+    stations, rate_hz, frames = case
     model = FastrakModel(stations=stations, baud=115200)
     model.set_origin(time.monotonic_ns())
     deadline = time.monotonic() + 20
@@ -100,10 +106,10 @@ def _drive(master: int, receiver: socket.socket, stations: int, rate_hz: float, 
             if len(writes) == total:
                 stop_at = time.monotonic_ns() + 500_000_000
         wait_s = max(0.0, (next_write - time.monotonic_ns()) / 1e9) if len(writes) < total else 0.05
-        readable, _, _ = select.select([receiver, master], [], [], wait_s)
+        readable, _, _ = select.select([receiver.fileno(), master], [], [], wait_s)
         if master in readable:
             os.read(master, 4096)  # nothing to answer while streaming
-        if receiver in readable:
+        if receiver.fileno() in readable:
             data = receiver.recv(65535)
             arrived = time.monotonic_ns()
             datagrams += 1
@@ -128,6 +134,44 @@ def _match(writes: list[int], arrivals: list[tuple[int, int]]) -> np.ndarray:
     return np.array(results, dtype=np.float64) / 1e6
 
 
+def encoder_ratio(stations: int, repeats: int = 2000) -> tuple[float, float]:
+    """µs per frame for capd's encoder and for python-osc's builders making the same bytes.
+
+    python-osc is handed the very messages capd encoded (decoded back into address, type tags
+    and arguments), so the comparison holds whatever the schema carries."""
+    layout = RigLayout("bench", [Channel(f"fastrak-{i}", ChannelKind.SENSOR, "fastrak", i)
+                                 for i in range(1, stations + 1)])
+    frame = Frame.empty(stations, seq=7, t_host_ns=time.monotonic_ns())
+    frame.valid[:] = True
+    encoder = FrameEncoder(layout, payload=65000)
+    wall_s = 1_700_000_000.5  # exact in binary, so python-osc's float seconds give the same timetag
+    timetag = ntp_timetag(round(wall_s * 1e9))
+    start = time.perf_counter()
+    for _ in range(repeats):
+        (ours,) = encoder.datagrams(frame, timetag, 0.1)
+    capd_us = (time.perf_counter() - start) / repeats * 1e6
+    messages = [(m.message.address, m.message.dgram, list(m.message.params)) for m in OscPacket(ours).messages]
+    tags = [_type_tags(dgram) for _, dgram, _ in messages]
+    start = time.perf_counter()
+    for _ in range(repeats):
+        bundle = OscBundleBuilder(wall_s)  # type: ignore[arg-type]  # python-osc takes float seconds
+        for (address, _, params), message_tags in zip(messages, tags, strict=True):
+            builder = OscMessageBuilder(address)
+            for tag, value in zip(message_tags, params, strict=True):
+                builder.add_arg(value, tag)
+            bundle.add_content(builder.build())
+        theirs = bundle.build().dgram
+    python_osc_us = (time.perf_counter() - start) / repeats * 1e6
+    if theirs != ours:
+        raise SystemExit("python-osc built different bytes: the encoder test should have caught this")
+    return capd_us, python_osc_us
+
+
+def _type_tags(dgram: bytes) -> str:
+    start = dgram.index(b",")
+    return dgram[start + 1 : dgram.index(b"\x00", start)].decode("ascii")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=3000)
@@ -141,6 +185,10 @@ def main() -> int:
         print(f"{name:>7}: {len(latencies)} frames, latency median {np.median(latencies):.3f} ms, "
               f"p99 {np.percentile(latencies, 99):.3f} ms, max {latencies.max():.3f} ms "
               f"(budget: median <= 0.3 ms, p99 <= 1 ms)")
+    for stations in (4, 16):
+        ours, theirs = encoder_ratio(stations)
+        print(f"OSC encoding, {stations} sensors: capd {ours:.1f} us/frame, python-osc {theirs:.1f} us/frame "
+              f"for the same bytes ({theirs / ours:.0f}x)")
     return 0
 
 
