@@ -24,6 +24,7 @@ from capd.optical.camera import Camera, Intrinsics
 def ring_of_cameras(
     count: int,
     intrinsics: Intrinsics,
+    *,
     centre: Sequence[float],
     radius_m: float,
     height_m: float,

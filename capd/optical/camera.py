@@ -1,0 +1,177 @@
+"""Pinhole camera models with Brown-Conrady lens distortion; pure math, no calibration here.
+
+A ``Camera`` maps world points (metres) to pixels: ``x_cam = R @ x_world + t``, then the
+normalised image point ``(x/z, y/z)`` is distorted (radial k1, k2, k3 and tangential p1, p2, in
+OpenCV's order) and scaled by the focal lengths onto the principal point.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from capd.frame import FloatArray
+
+UNDISTORT_ITERATIONS = 12
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """What a camera's lens and sensor do: image size, focal lengths, principal point, distortion."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+
+    @classmethod
+    def from_fov(cls, width: int, height: int, horizontal_fov_deg: float) -> Intrinsics:
+        """Square pixels, centred principal point, no distortion, the given horizontal field."""
+        focal = (width / 2.0) / np.tan(np.radians(horizontal_fov_deg) / 2.0)
+        return cls(width, height, float(focal), float(focal), (width - 1) / 2.0, (height - 1) / 2.0)
+
+    def distort(self, normalised: FloatArray) -> FloatArray:
+        """Pixels of normalised image points (N, 2)."""
+        k1, k2, p1, p2, k3 = self.distortion
+        x = normalised[:, 0]
+        y = normalised[:, 1]
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        return np.stack([self.fx * xd + self.cx, self.fy * yd + self.cy], axis=1)
+
+    def undistort(self, pixels: FloatArray) -> FloatArray:
+        """Normalised image points (N, 2) of pixels, inverting the distortion by fixed-point
+        iteration (converges for the mild distortion of marker cameras)."""
+        xd = (pixels[:, 0] - self.cx) / self.fx
+        yd = (pixels[:, 1] - self.cy) / self.fy
+        if not any(self.distortion):
+            return np.stack([xd, yd], axis=1)
+        k1, k2, p1, p2, k3 = self.distortion
+        x = xd.copy()
+        y = yd.copy()
+        for _ in range(UNDISTORT_ITERATIONS):
+            r2 = x * x + y * y
+            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            dx = 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+            dy = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+            x = (xd - dx) / radial
+            y = (yd - dy) / radial
+        return np.stack([x, y], axis=1)
+
+    def inside(self, pixels: FloatArray, margin: float = 0.0) -> np.ndarray:
+        """Which pixels (N, 2) fall on the sensor, ``margin`` pixels in from its edges."""
+        u = pixels[:, 0]
+        v = pixels[:, 1]
+        return (
+            (u >= margin - 0.5)
+            & (u <= self.width - 0.5 - margin)
+            & (v >= margin - 0.5)
+            & (v <= self.height - 0.5 - margin)
+        )
+
+
+@dataclass(frozen=True)
+class Camera:
+    """One calibrated camera: a name, its intrinsics and its pose (world to camera)."""
+
+    name: str
+    intrinsics: Intrinsics
+    rotvec: tuple[float, float, float]  # world-to-camera rotation as a rotation vector (radians)
+    translation: tuple[float, float, float]  # world-to-camera translation (metres)
+    rotation: FloatArray = field(init=False, repr=False, compare=False)
+    centre: FloatArray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        rotation = Rotation.from_rotvec(np.asarray(self.rotvec, dtype=float)).as_matrix()
+        object.__setattr__(self, "rotation", rotation)
+        object.__setattr__(self, "centre", -rotation.T @ np.asarray(self.translation, dtype=float))
+
+    @classmethod
+    def from_matrix(cls, name: str, intrinsics: Intrinsics, rotation: FloatArray, translation: FloatArray) -> Camera:
+        rotvec = Rotation.from_matrix(rotation).as_rotvec()
+        return cls(name, intrinsics, _triple(rotvec), _triple(translation))
+
+    @classmethod
+    def looking_at(
+        cls,
+        name: str,
+        intrinsics: Intrinsics,
+        position: FloatArray,
+        target: FloatArray,
+        up: FloatArray | None = None,
+    ) -> Camera:
+        """A camera at ``position`` aimed at ``target`` with the world's Z (or ``up``) upwards."""
+        up_axis = np.array([0.0, 0.0, 1.0]) if up is None else np.asarray(up, dtype=float)
+        forward = np.asarray(target, dtype=float) - np.asarray(position, dtype=float)
+        forward /= np.linalg.norm(forward)
+        right = np.cross(forward, up_axis)
+        right /= np.linalg.norm(right)
+        down = np.cross(forward, right)
+        rotation = np.stack([right, down, forward])
+        return cls.from_matrix(name, intrinsics, rotation, -rotation @ np.asarray(position, dtype=float))
+
+    def with_pose(self, rotvec: FloatArray, translation: FloatArray) -> Camera:
+        return replace(self, rotvec=_triple(rotvec), translation=_triple(translation))
+
+    def to_camera(self, points: FloatArray) -> FloatArray:
+        """World points (N, 3) in this camera's frame."""
+        local: FloatArray = points @ self.rotation.T + np.asarray(self.translation)
+        return local
+
+    def project(self, points: FloatArray) -> tuple[FloatArray, np.ndarray]:
+        """Pixels (N, 2) of world points (N, 3), and which points lie in front of the camera."""
+        local = self.to_camera(points)
+        depth = local[:, 2]
+        in_front = depth > 1e-6
+        safe = np.where(in_front, depth, 1.0)
+        normalised = local[:, :2] / safe[:, None]
+        return self.intrinsics.distort(normalised), in_front
+
+    def rays(self, pixels: FloatArray) -> FloatArray:
+        """Unit directions in the world (N, 3) of the rays through pixels (N, 2)."""
+        normalised = self.intrinsics.undistort(pixels)
+        local = np.concatenate([normalised, np.ones((len(normalised), 1))], axis=1)
+        world = local @ self.rotation
+        return world / np.linalg.norm(world, axis=1, keepdims=True)  # type: ignore[no-any-return]
+
+
+def _triple(values: FloatArray) -> tuple[float, float, float]:
+    return (float(values[0]), float(values[1]), float(values[2]))
+
+
+class CameraRig:
+    """The calibrated cameras of one rig, with their poses stacked for vectorised work."""
+
+    def __init__(self, cameras: list[Camera]) -> None:
+        self.cameras = cameras
+        self.names = [c.name for c in cameras]
+        self.index = {c.name: i for i, c in enumerate(cameras)}
+        self.rotations = np.stack([c.rotation for c in cameras])  # (C, 3, 3)
+        self.translations = np.stack([np.asarray(c.translation) for c in cameras])  # (C, 3)
+        self.centres = np.stack([c.centre for c in cameras])  # (C, 3)
+        self.focal = np.array([(c.intrinsics.fx + c.intrinsics.fy) / 2.0 for c in cameras])  # (C,)
+
+    def __len__(self) -> int:
+        return len(self.cameras)
+
+    def directions(self, camera: int, normalised: FloatArray) -> FloatArray:
+        """World unit directions (N, 3) of normalised image points (N, 2) of one camera."""
+        local = np.concatenate([normalised, np.ones((len(normalised), 1))], axis=1)
+        world: FloatArray = local @ self.rotations[camera]
+        unit: FloatArray = world / np.linalg.norm(world, axis=1, keepdims=True)
+        return unit
+
+    def project(self, points: FloatArray) -> tuple[FloatArray, np.ndarray]:
+        """Pixels (C, N, 2) of world points (N, 3) in every camera, and in-front flags (C, N)."""
+        pixels = np.empty((len(self.cameras), len(points), 2))
+        in_front = np.empty((len(self.cameras), len(points)), dtype=bool)
+        for i, camera in enumerate(self.cameras):
+            pixels[i], in_front[i] = camera.project(points)
+        return pixels, in_front
