@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import select
 import signal
 import socket
 import subprocess
@@ -185,3 +186,26 @@ def test_systemd_hears_ready_and_stopping(tmp_path: Path, receiver: OscReceiver)
             pass
     assert status == 0, err
     assert b"STOPPING=1" in messages
+
+
+def test_on_a_terminal_the_status_is_one_redrawn_line(receiver: OscReceiver) -> None:
+    master, slave = os.openpty()
+    process = subprocess.Popen([*CAPD, "run", "--osc", f"127.0.0.1:{receiver.port}"],
+                               stdout=slave, stderr=subprocess.PIPE, text=True)
+    os.close(slave)
+    screen = b""
+    try:
+        deadline = time.monotonic() + 15
+        while time.monotonic() < deadline and screen.count(b"\r\x1b[2K") < 3:
+            if select.select([master], [], [], 0.5)[0]:
+                screen += os.read(master, 4096)
+    finally:
+        status, _, err = stop(process)
+        os.close(master)
+    assert status == 0, err
+    last = screen.split(b"\r\x1b[2K")[-1].decode()
+    assert "fastrak streaming" in last
+    assert "frames in" in last
+    assert "Hz" in last
+    assert "latency" in last
+    assert "errors 0" in last
