@@ -12,6 +12,10 @@ from capd.drivers.lifecycle import Family
 
 FAMILIES: dict[str, str] = {
     "fastrak": "capd.drivers.fastrak.driver",
+    "liberty": "capd.drivers.liberty.driver",
+    "patriot": "capd.drivers.liberty.patriot",
+    "isotrak": "capd.drivers.isotrak.driver",
+    "flock": "capd.drivers.flock.driver",
 }
 
 

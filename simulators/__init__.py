@@ -33,6 +33,10 @@ class Starter(Protocol):
 
 SIMULATORS: dict[str, str] = {
     "fastrak": "capd.simulators.fastrak",
+    "liberty": "capd.simulators.liberty",
+    "patriot": "capd.simulators.patriot",
+    "isotrak": "capd.simulators.isotrak",
+    "flock": "capd.simulators.flock",
 }
 
 

@@ -9,8 +9,9 @@ framing survives). ``unplug`` makes every later call fail the way libusb does wh
 pulled. Firmware that real units need downloaded first is never shipped: models present the
 identity the device has after the download.
 
-Transfers block on a condition variable for up to the host's timeout, like a real bulk read;
-nothing here starts a thread.
+Transfers block on a condition variable for up to the host's timeout, like a real bulk read.
+``SerialModelUsbDevice`` puts any simulated byte-stream unit behind bulk endpoints; nothing here
+starts a thread (its ``serve`` loop is run by the pipeline or a test).
 """
 
 from __future__ import annotations
@@ -26,6 +27,9 @@ from typing import Any
 
 import usb.backend
 import usb.core
+
+from capd.clock import Clock
+from capd.simulators.pty import SerialModel
 
 ENDPOINT_BULK = 0x02
 ENDPOINT_INTERRUPT = 0x03
@@ -215,9 +219,7 @@ class FakeUsbBackend(usb.backend.IBackend):  # type: ignore[misc]  # pyusb ships
             extra_descriptors=[],
         )
 
-    def get_interface_descriptor(
-        self, dev: FakeUsbDevice, intf: int, alt: int, config: int
-    ) -> SimpleNamespace:
+    def get_interface_descriptor(self, dev: FakeUsbDevice, intf: int, alt: int, config: int) -> SimpleNamespace:
         if (intf, alt, config) != (0, 0, 0):
             raise IndexError((intf, alt, config))
         return SimpleNamespace(
@@ -233,9 +235,7 @@ class FakeUsbBackend(usb.backend.IBackend):  # type: ignore[misc]  # pyusb ships
             extra_descriptors=[],
         )
 
-    def get_endpoint_descriptor(
-        self, dev: FakeUsbDevice, ep: int, intf: int, alt: int, config: int
-    ) -> SimpleNamespace:
+    def get_endpoint_descriptor(self, dev: FakeUsbDevice, ep: int, intf: int, alt: int, config: int) -> SimpleNamespace:
         if (intf, alt, config) != (0, 0, 0) or ep >= len(dev.endpoints):
             raise IndexError((ep, intf, alt, config))
         endpoint = dev.endpoints[ep]
@@ -281,9 +281,7 @@ class FakeUsbBackend(usb.backend.IBackend):  # type: ignore[misc]  # pyusb ships
         if device.claimed_by is dev_handle:
             device.claimed_by = None
 
-    def bulk_write(
-        self, dev_handle: _Handle, ep: int, intf: int, data: array.array[int], timeout: int
-    ) -> int:
+    def bulk_write(self, dev_handle: _Handle, ep: int, intf: int, data: array.array[int], timeout: int) -> int:
         device = _device_of(dev_handle)
         device.on_write(ep, data.tobytes())
         return len(data) * data.itemsize
@@ -296,9 +294,7 @@ class FakeUsbBackend(usb.backend.IBackend):  # type: ignore[misc]  # pyusb ships
         memoryview(buff).cast("B")[: len(data)] = data
         return len(data)
 
-    def intr_write(
-        self, dev_handle: _Handle, ep: int, intf: int, data: array.array[int], timeout: int
-    ) -> int:
+    def intr_write(self, dev_handle: _Handle, ep: int, intf: int, data: array.array[int], timeout: int) -> int:
         return self.bulk_write(dev_handle, ep, intf, data, timeout)
 
     def intr_read(self, dev_handle: _Handle, ep: int, intf: int, buff: array.array[int], timeout: int) -> int:
@@ -356,9 +352,54 @@ class LoopbackDevice(FakeUsbDevice):
     """A device that echoes every OUT transfer on 0x01 back as one IN transfer on 0x81."""
 
     def __init__(self, vendor: int = 0x1209, product: int = 0x0001, **identity: Any) -> None:
-        super().__init__(
-            vendor=vendor, product=product, endpoints=(FakeEndpoint(0x81), FakeEndpoint(0x01)), **identity
-        )
+        super().__init__(vendor=vendor, product=product, endpoints=(FakeEndpoint(0x81), FakeEndpoint(0x01)), **identity)
 
     def on_write(self, endpoint: int, data: bytes) -> None:
         self.send(0x81, data)
+
+
+class SerialModelUsbDevice(FakeUsbDevice):
+    """A byte-stream unit (a simulator's ``SerialModel``) behind a pair of bulk endpoints.
+
+    Host writes go to the model at once; ``serve`` moves what the model says into IN transfers
+    at the model's pace. A lock keeps the host's thread and the serving thread out of each
+    other's way inside the model.
+    """
+
+    def __init__(
+        self,
+        model: SerialModel,
+        clock: Clock,
+        *,
+        ep_in: int,
+        ep_out: int,
+        max_packet: int = 64,
+        **identity: Any,
+    ) -> None:
+        super().__init__(
+            endpoints=(FakeEndpoint(ep_in, max_packet=max_packet), FakeEndpoint(ep_out, max_packet=max_packet)),
+            **identity,
+        )
+        self.model = model
+        self.clock = clock
+        self.ep_in = ep_in
+        self._lock = threading.Lock()
+
+    def on_write(self, endpoint: int, data: bytes) -> None:
+        with self._lock:
+            self.model.receive(data, self.clock.now_ns())
+
+    def serve_once(self, max_wait_s: float, stop: threading.Event | None = None) -> None:
+        with self._lock:
+            now = self.clock.now_ns()
+            out = self.model.poll(now)
+            due = self.model.next_event_ns()
+        if out:
+            self.send(self.ep_in, out)
+        wait = max_wait_s if due is None else min(max_wait_s, max(0.0, (due - now) / 1e9))
+        self.clock.wait(wait, stop)
+
+    def serve(self, stop: threading.Event) -> None:
+        """Serve until ``stop`` is set (the pipeline runs this on a thread of its own)."""
+        while not stop.is_set():
+            self.serve_once(0.005, stop)

@@ -1,0 +1,269 @@
+"""The Liberty and Patriot drivers: configure the unit, turn its frames into samples; open nothing.
+
+One driver class serves both families (and the USB HS models, whose bulk endpoints carry the
+same bytes through a ``usb://`` link). Frames arrive in the unit's units (inches or cm) and axes
+(Z down); samples leave in capd's (metres, Z up, scalar-last quaternions), with the unit's frame
+counter as ``device_seq`` and its millisecond timestamp as ``t_device_ns``. A frame that repeats
+the station's last frame count is a duplicate (the unit was asked faster than it samples); a gap
+in the count is cycles the unit dropped because its line could not carry them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import ClassVar, Literal
+
+from capd import quat
+from capd.clock import Clock
+from capd.drivers.liberty import protocol as lp
+from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, Family
+from capd.drivers.links import SerialSettings
+from capd.errors import DeviceError, Problem
+from capd.frame import Reading, Sample
+
+METRES_PER_UNIT = {"inches": 0.0254, "cm": 0.01}
+ORIENTATION_ITEMS = {"quaternion": lp.ITEM_QUATERNION, "euler": lp.ITEM_EULER}
+
+
+def output_list(orientation: str) -> tuple[int, ...]:
+    """capd's list: position, orientation, timestamp, frame count, and a space as the end check."""
+    return (lp.ITEM_POSITION, ORIENTATION_ITEMS[orientation], lp.ITEM_TIMESTAMP, lp.ITEM_FRAME_COUNT, lp.ITEM_SPACE)
+
+
+@dataclass(frozen=True)
+class LibertyOptions:
+    """The ``[[device]]`` keys of a Liberty (beside ``name``, ``driver`` and ``link``)."""
+
+    sensors: list[int] = field(default_factory=lambda: [1, 2, 3, 4])
+    units: Literal["cm", "inches"] = "cm"
+    orientation: Literal["quaternion", "euler"] = "quaternion"
+    mode: Literal["continuous", "polled"] = "continuous"
+    poll_hz: float = 60.0
+    hemisphere: list[float] = field(default_factory=lambda: [1.0, 0.0, 0.0])
+    init: list[str] = field(default_factory=list)  # extra commands after set-up, e.g. "B1,0,0,0" boresight
+    watchdog_s: float = 0.5
+    answer_timeout_s: float = 1.0
+    reset_wait_s: float = 5.0  # after ^Y, when a unit stops answering twice in a row
+
+    max_sensors: ClassVar[int] = lp.MAX_STATIONS
+
+    def check(self) -> list[Problem]:
+        problems = []
+        if not self.sensors or any(not 1 <= s <= self.max_sensors for s in self.sensors):
+            problems.append(Problem("sensors", f"sensors must be 1-{self.max_sensors}, got {self.sensors}"))
+        if len(set(self.sensors)) != len(self.sensors):
+            problems.append(Problem("sensors", "a sensor is listed twice"))
+        if len(self.hemisphere) != 3:
+            problems.append(Problem("hemisphere", "expected three numbers (a vector toward the hemisphere)"))
+        if self.poll_hz <= 0 or self.watchdog_s <= 0 or self.answer_timeout_s <= 0:
+            problems.append(Problem("poll_hz", "poll_hz, watchdog_s and answer_timeout_s must be positive"))
+        return problems
+
+
+@dataclass(frozen=True)
+class PatriotOptions(LibertyOptions):
+    """The ``[[device]]`` keys of a Patriot: a Liberty's, with two sensors."""
+
+    sensors: list[int] = field(default_factory=lambda: [1, 2])
+
+    max_sensors: ClassVar[int] = 2
+
+
+class LibertyDriver(Driver):
+    family = "liberty"
+    display_name = "Polhemus Liberty"
+
+    def __init__(self, name: str, options: LibertyOptions, clock: Clock) -> None:
+        super().__init__(name, clock)
+        self.options = options
+        self.items = output_list(options.orientation)
+        self.decoder = lp.RecordDecoder()
+        self._scale = METRES_PER_UNIT[options.units]
+        self._last_count: dict[int, int] = {}
+        self._failed_attempts = 0
+        self._next_poll_ns = 0
+
+    @property
+    def channels(self) -> list[int]:
+        return list(self.options.sensors)
+
+    @property
+    def watchdog_s(self) -> float:
+        return self.options.watchdog_s
+
+    def _send(self, io: DeviceIO, command: lp.Command) -> None:
+        io.write(lp.encode_command(command))
+
+    def _ask(self, io: DeviceIO, command: lp.Command, kind: type[lp.Record]) -> lp.Record | None:
+        """Send ``command`` and wait for a ``kind`` record, or a refusal (raised)."""
+        self._send(io, command)
+        reply = io.expect(self.decoder, lambda r: isinstance(r, kind | lp.ReplyRecord), self.options.answer_timeout_s)
+        if isinstance(reply, lp.ReplyRecord) and kind is not lp.ReplyRecord:
+            raise DeviceError(
+                f"{self.display_name} on {io.link.description} refused {chr(reply.command)!r}: {reply.message}"
+            )
+        return reply
+
+    def configure(self, io: DeviceIO, status: DeviceStatus) -> None:
+        options = self.options
+        if self._failed_attempts >= 2:
+            self._send(io, lp.Command(lp.REINITIALIZE))  # VRPN's escalation for a unit that ignores us
+            io.wait(options.reset_wait_s)
+        io.write(b"\rP\r")  # end any half-sent command; P stops continuous output
+        io.drain(0.1)
+        io.link.discard_input()
+        self.decoder.reset()
+        self.decoder.set_output_list(lp.DEFAULT_OUTPUT_LIST)
+        start_garbage = self.decoder.garbage_bytes
+        self._send(io, lp.Command("F", ("1",)))
+        identity = self._ask(io, lp.Command(lp.WHOAMI), lp.IdentityRecord)
+        status.garbage_bytes += self.decoder.garbage_bytes - start_garbage
+        if not isinstance(identity, lp.IdentityRecord):
+            self._failed_attempts += 1
+            garbage = self.decoder.garbage_bytes > start_garbage
+            raise DeviceError(self.silence_message(io.link, options.answer_timeout_s, garbage))
+        status.model = identity.banner.strip() or lp.MODEL_OF_PREAMBLE.get(identity.preamble, self.family)
+        station_map = self._ask(io, lp.Command(lp.STATION_MAP, ("0",)), lp.StationMapRecord)
+        if not isinstance(station_map, lp.StationMapRecord):
+            self._failed_attempts += 1
+            raise DeviceError(f"{self.display_name} on {io.link.description} sent no station map")
+        missing = [s for s in options.sensors if s not in station_map.stations]
+        status.extra["sensors_missing"] = missing
+        if len(missing) == len(options.sensors):
+            raise DeviceError(
+                f"{self.display_name} on {io.link.description} detects none of sensors {options.sensors} "
+                f"(it detects {station_map.stations or 'none'})"
+            )
+        self._send(io, lp.Command("U", ("1" if options.units == "cm" else "0",)))
+        self._send(io, lp.output_list_command(None, self.items))
+        x, y, z = options.hemisphere
+        self._send(io, lp.hemisphere_command(None, (x, y, z)))
+        for text in options.init:
+            io.write(text.encode("ascii") + b"\r")
+        self._send(io, lp.Command("Q", ("0",)))
+        self.decoder.set_output_list(self.items)
+        self._check_every_station_answers(io, [s for s in options.sensors if s not in missing])
+        self._failed_attempts = 0
+        self._last_count.clear()
+        if options.mode == "continuous":
+            self._send(io, lp.Command("C"))
+        self._next_poll_ns = self.clock.now_ns()
+
+    def _check_every_station_answers(self, io: DeviceIO, stations: list[int]) -> None:
+        """One ``P``: every station must answer in the new output list (or the unit refused it)."""
+        waiting = set(stations)
+        refusal: list[lp.ReplyRecord] = []
+
+        def answered(record: lp.Record) -> bool:
+            if isinstance(record, lp.ReplyRecord):
+                refusal.append(record)
+                return True
+            if isinstance(record, lp.PnoRecord):
+                waiting.discard(record.station)
+            return not waiting
+
+        self._send(io, lp.Command("P"))
+        io.expect(self.decoder, answered, self.options.answer_timeout_s)
+        if refusal:
+            reply = refusal[0]
+            raise DeviceError(
+                f"{self.display_name} on {io.link.description} refused {chr(reply.command)!r}: {reply.message}"
+            )
+        if waiting:
+            self._failed_attempts += 1
+            raise DeviceError(
+                f"{self.display_name} on {io.link.description}: sensors {sorted(waiting)} did not answer "
+                "in the output list capd set"
+            )
+
+    def poll(self, io: DeviceIO, now_ns: int) -> None:
+        if self.options.mode != "polled" or now_ns < self._next_poll_ns:
+            return
+        self._send(io, lp.Command("P"))
+        self._next_poll_ns = max(self._next_poll_ns + round(1e9 / self.options.poll_hz), now_ns)
+
+    def resync(self, io: DeviceIO) -> None:
+        io.link.discard_input()
+        self.decoder.reset()
+
+    def decode(self, data: bytes, t_host_ns: int, status: DeviceStatus) -> Sequence[Reading]:
+        garbage_before = self.decoder.garbage_bytes
+        resyncs_before = self.decoder.resyncs
+        records = self.decoder.feed(data)
+        status.garbage_bytes += self.decoder.garbage_bytes - garbage_before
+        status.resyncs += self.decoder.resyncs - resyncs_before
+        samples: list[Sample] = []
+        for record in records:
+            status.records += 1
+            if isinstance(record, lp.PnoRecord):
+                samples.append(self._sample(record, t_host_ns, status))
+            elif isinstance(record, lp.ReplyRecord) and record.error not in lp.NO_ERROR:
+                status.last_error = f"unit refused {chr(record.command)!r}: {record.message}"
+        return samples
+
+    def _count(self, record: lp.PnoRecord, status: DeviceStatus) -> None:
+        count = record.frame_count
+        if count is None:
+            return
+        last = self._last_count.get(record.station)
+        if last is not None:
+            if count == last:
+                status.duplicates += 1
+            elif count > last + 1:
+                status.extra["frames_skipped"] = status.extra.get("frames_skipped", 0) + count - last - 1
+        self._last_count[record.station] = count
+
+    def _sample(self, record: lp.PnoRecord, t_host_ns: int, status: DeviceStatus) -> Sample:
+        self._count(record, status)
+        if record.has_error:
+            status.device_errors += 1
+        x, y, z = record.position or (0.0, 0.0, 0.0)
+        scale = self._scale
+        if record.quaternion is not None:
+            w, qx, qy, qz = record.quaternion
+            wire: quat.Quaternion = quat.normalized((qx, qy, qz, w))
+        elif record.euler is not None:
+            wire = quat.from_zyx_degrees(*record.euler)
+        else:
+            wire = (0.0, 0.0, 0.0, 1.0)
+        return Sample(
+            device=self.name,
+            channel=record.station,
+            t_host_ns=t_host_ns,
+            position=(x * scale, -y * scale, -z * scale),
+            orientation=quat.flip_y_z(wire),
+            t_device_ns=None if record.timestamp_ms is None else record.timestamp_ms * 1_000_000,
+            device_seq=record.frame_count,
+            valid=record.position is not None and not record.has_error,
+        )
+
+
+class PatriotDriver(LibertyDriver):
+    family = "patriot"
+    display_name = "Polhemus Patriot"
+
+
+def _build_liberty(name: str, options: LibertyOptions, clock: Clock) -> LibertyDriver:
+    return LibertyDriver(name, options, clock)
+
+
+def _build_patriot(name: str, options: PatriotOptions, clock: Clock) -> PatriotDriver:
+    return PatriotDriver(name, options, clock)
+
+
+LIBERTY = Family(
+    name="liberty",
+    options=LibertyOptions,
+    serial_defaults=SerialSettings(baud=115200),
+    build=_build_liberty,
+    description="Polhemus Liberty (RS-232, or USB through usb://0F44:FF20?ep_in=0x88&ep_out=0x04)",
+)
+PATRIOT = Family(
+    name="patriot",
+    options=PatriotOptions,
+    serial_defaults=SerialSettings(baud=115200),
+    build=_build_patriot,
+    description="Polhemus Patriot (RS-232, or USB through usb://0F44:EF20?ep_in=0x88&ep_out=0x04)",
+)
+FAMILY = LIBERTY

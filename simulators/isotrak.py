@@ -1,0 +1,221 @@
+"""A simulated Polhemus Isotrak II, on the driver's own protocol module; not the driver.
+
+The model is pure (bytes in, bytes out, time passed in); ``start`` serves it on a pseudo-terminal
+for ``sim://isotrak`` links and ``capd sim isotrak``. Like the unit it starts polled, in ASCII,
+and says nothing until asked. The system cycles at ``rate_hz`` (60 Hz by default, the classic
+figure; the reference leaves it unverified) and its receivers take turns, so each of two gets
+30 Hz; a record the line cannot carry within a cycle is dropped. Binary records follow the one
+list the Isotrak has for every station (``O2,11``: position and quaternion). ASCII records, which
+capd's driver never asks for, use the FASTRAK's 7-character fields. Commands it does not know are
+ignored, as the reference gives no error record for the Isotrak [inferred].
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+from capd import quat
+from capd.clock import Clock
+from capd.drivers.fastrak import protocol as ft
+from capd.drivers.isotrak import protocol as ip
+from capd.drivers.isotrak.driver import FAMILY
+from capd.simulators import SimulatedDevice
+from capd.simulators.faults import with_faults
+from capd.simulators.line import SerialLine
+from capd.simulators.motion import Pose, true_pose
+
+SYSTEM_RATE_HZ = 60.0
+INCHES_PER_METRE = 1.0 / 0.0254
+BOOT_S = 1.0
+DEFAULT_HEMISPHERE = (1.0, 0.0, 0.0)
+_ASCII_LIST = ft.RecordFormat(False, ft.DEFAULT_OUTPUT_LIST)
+
+
+@dataclass
+class IsotrakModel:
+    """The unit's state machine; the simulator's half of ``drivers.isotrak.protocol``."""
+
+    stations: int = 2
+    baud: int = FAMILY.serial_defaults.baud
+    rate_hz: float = SYSTEM_RATE_HZ
+    continuous: bool = False
+    binary: bool = False
+    metric: bool = False
+    binary_list: bool = False  # whether ``O2,11`` was given
+    hemispheres: dict[int, tuple[float, float, float]] = field(default_factory=dict)
+    connected: set[int] = field(default_factory=set)
+    records_sent: int = 0
+    cycles_dropped: int = 0
+    sent: deque[tuple[int, int]] = field(default_factory=lambda: deque(maxlen=100_000))  # (station, sampled at)
+    _commands: ft.CommandDecoder = field(default_factory=ft.CommandDecoder)
+    _line: SerialLine = field(init=False)
+    _origin_ns: int = 0
+    _next_cycle_ns: int | None = None
+    _cycle_index: int = 0
+    _deaf_until_ns: int = 0
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.stations <= ip.MAX_STATIONS:
+            raise ValueError(f"a simulated Isotrak II has 1-{ip.MAX_STATIONS} stations")
+        self._line = SerialLine(self.baud)
+        self.connected = set(range(1, self.stations + 1))
+
+    @property
+    def sensor_count(self) -> int:
+        return self.stations
+
+    def set_origin(self, t_ns: int) -> None:
+        self._origin_ns = t_ns
+
+    def pose_at(self, station: int, t_ns: int) -> Pose:
+        """The true pose of ``station`` at monotonic time ``t_ns``, in capd's conventions."""
+        return true_pose(station, (t_ns - self._origin_ns) / 1e9)
+
+    def _device_pose(self, station: int, t_ns: int) -> tuple[tuple[float, float, float], quat.Quaternion]:
+        """Position (metres) and orientation in the unit's Z-down axes and chosen hemisphere."""
+        pose = self.pose_at(station, t_ns)
+        x, y, z = pose.position
+        position = (x, -y, -z)
+        hemisphere = self.hemispheres.get(station, DEFAULT_HEMISPHERE)
+        if sum(p * h for p, h in zip(position, hemisphere, strict=True)) < 0:
+            position = (-position[0], -position[1], -position[2])
+        return position, quat.flip_y_z(pose.orientation)
+
+    def record_for(self, station: int, t_ns: int) -> ip.PoseRecord:
+        position, (qx, qy, qz, qw) = self._device_pose(station, t_ns)
+        return ip.PoseRecord(
+            station,
+            ip.NO_STYLUS,
+            (
+                ip.counts_from_metres(position[0]),
+                ip.counts_from_metres(position[1]),
+                ip.counts_from_metres(position[2]),
+            ),
+            (ip.counts_from_unit(qw), ip.counts_from_unit(qx), ip.counts_from_unit(qy), ip.counts_from_unit(qz)),
+        )
+
+    def _record_bytes(self, station: int, t_ns: int) -> bytes:
+        if self.binary and self.binary_list:
+            return ip.encode_pose(self.record_for(station, t_ns))
+        position, wire = self._device_pose(station, t_ns)
+        scale = 100.0 if self.metric else INCHES_PER_METRE
+        record = ft.PoseRecord(
+            station=station,
+            position=(position[0] * scale, position[1] * scale, position[2] * scale),
+            euler=quat.to_zyx_degrees(wire),
+        )
+        return ft.encode_pose(record, _ASCII_LIST)
+
+    def _status(self) -> ip.StatusRecord:
+        flags = ft.FLAGS_ALWAYS_SET
+        flags |= ft.FLAG_BINARY if self.binary else 0
+        flags |= ft.FLAG_METRIC if self.metric else 0
+        flags |= ft.FLAG_CONTINUOUS if self.continuous else 0
+        return ip.StatusRecord(1, flags, "   ", "2.0")
+
+    # ---------------------------------------------------------------------------- commands
+
+    def receive(self, data: bytes, now_ns: int) -> None:
+        """Act on bytes the host sent."""
+        commands = self._commands.feed(data)
+        if now_ns < self._deaf_until_ns:
+            return
+        for command in commands:
+            self._act(command, now_ns)
+
+    def _act(self, command: ft.Command, now_ns: int) -> None:
+        letter = command.letter
+        if letter == "c":
+            self.continuous = False
+            self._next_cycle_ns = None
+        elif letter == "C":
+            self.continuous = True
+            self._next_cycle_ns = max(now_ns, self._next_cycle_ns or now_ns)
+        elif letter in "fF":
+            self.binary = letter == "f"
+        elif letter in "uU":
+            self.metric = letter == "u"
+        elif letter == "P":
+            for station in sorted(self.connected):
+                self._line.send(self._record_bytes(station, now_ns), now_ns)
+                self.records_sent += 1
+                self.sent.append((station, now_ns))
+        elif letter == "S":
+            self._line.send(ip.encode_status(self._status()), now_ns)
+        elif letter == "O":
+            self.binary_list = tuple(a.strip() for a in command.args) == ip.BINARY_OUTPUT_LIST
+        elif letter == "H":
+            self._hemisphere(command)
+        elif letter == ip.REINITIALIZE:
+            self._reset()
+
+    def _hemisphere(self, command: ft.Command) -> None:
+        try:
+            station = int(command.args[0])
+            x, y, z = (float(a) for a in command.args[1:])
+        except (ValueError, IndexError):
+            return
+        if 1 <= station <= ip.MAX_STATIONS:
+            self.hemispheres[station] = (x, y, z)
+
+    def _reset(self) -> None:
+        self.continuous = self.binary = self.metric = self.binary_list = False
+        self.hemispheres.clear()
+        self._next_cycle_ns = None
+        self._line.clear()
+
+    # ------------------------------------------------------------------------------ faults
+
+    def power_cycle(self, now_ns: int) -> None:
+        """Lose power and boot again: defaults, and deaf for ``BOOT_S``."""
+        self._reset()
+        self._commands = ft.CommandDecoder()
+        self._deaf_until_ns = now_ns + round(BOOT_S * 1e9)
+
+    def connect_sensor(self, sensor: int, connected: bool) -> None:
+        (self.connected.add if connected else self.connected.discard)(sensor)
+
+    # ------------------------------------------------------------------------------ output
+
+    def poll(self, now_ns: int) -> bytes:
+        """Everything the unit has finished putting on the line by ``now_ns``."""
+        cycle_ns = 1e9 / self.rate_hz
+        while self.continuous and self._next_cycle_ns is not None and self._next_cycle_ns <= now_ns:
+            sampled = self._next_cycle_ns
+            stations = sorted(self.connected)
+            if stations:
+                station = stations[self._cycle_index % len(stations)]
+                if self._line.send(self._record_bytes(station, sampled), sampled, drop_late_ns=cycle_ns):
+                    self.records_sent += 1
+                    self.sent.append((station, sampled))
+                else:
+                    self.cycles_dropped += 1
+            self._cycle_index += 1
+            self._next_cycle_ns = round(sampled + cycle_ns)
+        return self._line.poll(now_ns)
+
+    def next_event_ns(self) -> int | None:
+        times = [self._line.next_event_ns(), self._next_cycle_ns if self.continuous else None]
+        due = [t for t in times if t is not None]
+        return min(due) if due else None
+
+
+def model_from_params(params: Mapping[str, str]) -> IsotrakModel:
+    """A model from ``sim://isotrak?stations=2&baud=9600&rate=60`` parameters."""
+    return IsotrakModel(
+        stations=int(params.get("sensors", params.get("stations", "2"))),
+        baud=int(params.get("baud", str(FAMILY.serial_defaults.baud))),
+        rate_hz=float(params.get("rate", str(SYSTEM_RATE_HZ))),
+    )
+
+
+def start(params: Mapping[str, str], clock: Clock) -> SimulatedDevice:
+    """Serve a simulated Isotrak II on a new pseudo-terminal (for ``sim://isotrak`` links)."""
+    from capd.simulators.pty import serve_on_pty  # noqa: PLC0415 - keeps the model importable alone
+
+    model = model_from_params(params)
+    model.set_origin(clock.now_ns())
+    served = with_faults(model, params.get("fault"), clock.now_ns())
+    return serve_on_pty(served, clock, FAMILY.serial_defaults, params.get("link"))

@@ -1,0 +1,338 @@
+"""A simulated Polhemus Liberty or Patriot, on the driver's own protocol module; not the driver.
+
+The model is pure (bytes in, bytes out, time passed in); ``start`` serves it on a pseudo-terminal
+(``sim://liberty``, ``sim://patriot``, ``capd sim liberty``) or, with ``usb=1``, behind the bulk
+endpoints of a fake Polhemus USB device (vendor 0x0F44, the product ID it has after the
+vendor's firmware download, which the fake reports as done). Like the unit it starts polled,
+in ASCII, in inches, with the default output list, and says nothing until asked. Every sensor
+is sampled each cycle (Liberty 240 Hz, Patriot 60 Hz); a cycle whose frames the line cannot
+carry within the cycle is dropped whole, while the frame counter keeps counting, as on the unit.
+Positions are reported in the hemisphere ``H`` names (a sensor behind it reads mirrored).
+Commands it does not know, stations it does not have and output items it cannot send are
+refused with an error frame (in ASCII mode, a line of text).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+from capd import quat
+from capd.clock import Clock
+from capd.drivers.liberty import protocol as lp
+from capd.drivers.liberty.driver import LIBERTY, PATRIOT
+from capd.simulators import SimulatedDevice
+from capd.simulators.faults import with_faults
+from capd.simulators.line import SerialLine
+from capd.simulators.motion import Pose, true_pose
+
+if TYPE_CHECKING:
+    from capd.simulators.pty import SerialModel
+
+UNITS_PER_METRE = {False: 1.0 / 0.0254, True: 100.0}  # keyed by "metric"
+RATE_HZ = {"liberty": 240.0, "patriot": 60.0}
+MAX_SENSORS = {"liberty": 16, "patriot": 2}
+TRACKER_TYPE = {"liberty": 1, "patriot": 2}  # [inferred] numbering of the WhoAmI type byte
+BANNER = {
+    "liberty": "Liberty 240/16 (capd simulator) firmware 3.0\r\n",
+    "patriot": "Patriot (capd simulator) firmware 2.0\r\n",
+}
+READY = {"patriot": b"Patriot Ready!\r\n"}
+USB_PRODUCT = {"liberty": 0xFF20, "patriot": 0xEF20}  # the HS models, firmware downloaded
+USB_BAUD_EQUIVALENT = 12_000_000  # a full-speed USB pipe, never the bottleneck
+BOOT_S = 1.0  # after a power cycle the unit ignores the host this long
+DEFAULT_HEMISPHERE = (1.0, 0.0, 0.0)
+
+
+@dataclass
+class LibertyModel:
+    """The unit's state machine; the simulator's half of ``drivers.liberty.protocol``."""
+
+    family: str = "liberty"
+    sensors: int = 4
+    baud: int = LIBERTY.serial_defaults.baud
+    rate_hz: float = 0.0  # 0: the family's own rate
+    continuous: bool = False
+    binary: bool = False
+    metric: bool = False
+    lists: dict[int, tuple[int, ...]] = field(default_factory=dict)
+    hemispheres: dict[int, tuple[float, float, float]] = field(default_factory=dict)
+    connected: set[int] = field(default_factory=set)
+    records_sent: int = 0
+    cycles_dropped: int = 0
+    sent: deque[tuple[int, int]] = field(default_factory=lambda: deque(maxlen=100_000))  # (station, sampled at)
+    _commands: lp.CommandDecoder = field(default_factory=lp.CommandDecoder)
+    _line: SerialLine = field(init=False)
+    _origin_ns: int = 0
+    _timestamp_origin_ns: int = 0
+    _next_cycle_ns: int | None = None
+    _deaf_until_ns: int = 0
+
+    def __post_init__(self) -> None:
+        if self.family not in RATE_HZ:
+            raise ValueError(f"no simulated Polhemus {self.family!r} (liberty or patriot)")
+        if not 1 <= self.sensors <= MAX_SENSORS[self.family]:
+            raise ValueError(f"a simulated {self.family} has 1-{MAX_SENSORS[self.family]} sensors")
+        self.rate_hz = self.rate_hz or RATE_HZ[self.family]
+        self._line = SerialLine(self.baud)
+        self.connected = set(range(1, self.sensors + 1))
+
+    @property
+    def sensor_count(self) -> int:
+        return self.sensors
+
+    @property
+    def preamble(self) -> bytes:
+        return lp.PREAMBLES[self.family]
+
+    @property
+    def cycle_ns(self) -> float:
+        return 1e9 / self.rate_hz
+
+    # ------------------------------------------------------------------ what the unit reports
+
+    def set_origin(self, t_ns: int) -> None:
+        self._origin_ns = self._timestamp_origin_ns = t_ns
+
+    def pose_at(self, station: int, t_ns: int) -> Pose:
+        """The true pose of ``station`` at monotonic time ``t_ns``, in capd's conventions."""
+        return true_pose(station, (t_ns - self._origin_ns) / 1e9)
+
+    def frame_count_at(self, t_ns: int) -> int:
+        return max(0, math.floor((t_ns - self._origin_ns) / self.cycle_ns))
+
+    def record_for(self, station: int, t_ns: int, command: int) -> lp.PnoRecord:
+        pose = self.pose_at(station, t_ns)
+        scale = UNITS_PER_METRE[self.metric]
+        x, y, z = pose.position
+        position = (x * scale, -y * scale, -z * scale)  # capd's Z up -> the unit's Z down
+        hemisphere = self.hemispheres.get(station, DEFAULT_HEMISPHERE)
+        if sum(p * h for p, h in zip(position, hemisphere, strict=True)) < 0:
+            position = (-position[0], -position[1], -position[2])
+        wire = quat.flip_y_z(pose.orientation)
+        qx, qy, qz, qw = wire
+        return lp.PnoRecord(
+            station=station,
+            preamble=self.preamble,
+            command=command,
+            position=position,
+            euler=quat.to_zyx_degrees(wire),
+            matrix=(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0),
+            quaternion=(qw, qx, qy, qz),
+            timestamp_ms=((t_ns - self._timestamp_origin_ns) // 1_000_000) & 0xFFFFFFFF,
+            frame_count=self.frame_count_at(t_ns) & 0xFFFFFFFF,
+            stylus=0,
+            distortion=0,
+            sync=0,
+        )
+
+    def _frame(self, station: int, t_ns: int, command: int) -> bytes:
+        record = self.record_for(station, t_ns, command)
+        if self.binary:
+            return lp.encode_pno(record, self.lists.get(station, lp.DEFAULT_OUTPUT_LIST))
+        values = (*(record.position or ()), *(record.euler or ()))
+        return (f"{station:2d}" + "".join(f"{v:9.3f}" for v in values)).encode("ascii") + lp.CRLF
+
+    def _stations(self) -> list[int]:
+        return sorted(self.connected)
+
+    # ---------------------------------------------------------------------------- replies
+
+    def _say(self, record: lp.Record, text: str, now_ns: int) -> None:
+        data = lp.encode_record(record) if self.binary else text.encode("ascii") + lp.CRLF
+        self._line.send(data, now_ns)
+
+    def _refuse(self, command: lp.Command, code: int, why: str, now_ns: int) -> None:
+        letter = ord(command.letter[0]) if command.letter else 0
+        self._say(lp.ReplyRecord(0, letter, code, why.encode("ascii"), self.preamble), f"Error: {why}", now_ns)
+
+    # --------------------------------------------------------------------------- commands
+
+    def receive(self, data: bytes, now_ns: int) -> None:
+        """Act on bytes the host sent."""
+        commands = self._commands.feed(data)
+        if now_ns < self._deaf_until_ns:
+            return
+        for command in commands:
+            self._act(command, now_ns)
+
+    def _station_arg(self, text: str) -> list[int] | None:
+        """The stations ``text`` names (``*``: all), or None if it names none the unit has."""
+        if text.strip() == "*":
+            return list(range(1, MAX_SENSORS[self.family] + 1))
+        try:
+            station = int(text)
+        except ValueError:
+            return None
+        return [station] if 1 <= station <= MAX_SENSORS[self.family] else None
+
+    def _act(self, command: lp.Command, now_ns: int) -> None:
+        letter, args = command.letter, command.args
+        if letter == "C":
+            self.continuous = True
+            self._next_cycle_ns = max(now_ns, self._next_cycle_ns or now_ns)
+        elif letter == "P":
+            if self.continuous:
+                self.continuous = False
+                self._next_cycle_ns = None
+            else:
+                self._single(now_ns)
+        elif letter in ("F", "U"):
+            if args not in (("0",), ("1",)):
+                self._refuse(command, lp.ERROR_INVALID_PARAMETER, f"{letter} takes 0 or 1", now_ns)
+            elif letter == "F":
+                self.binary = args == ("1",)
+            else:
+                self.metric = args == ("1",)
+        elif letter == "O":
+            self._output_list(command, now_ns)
+        elif letter == "H":
+            self._hemisphere(command, now_ns)
+        elif letter == lp.STATION_MAP:
+            active = sum(1 << (s - 1) for s in self._stations())
+            self._say(lp.StationMapRecord(active, active, self.preamble), f"{active:04X} {active:04X}", now_ns)
+        elif letter == lp.WHOAMI:
+            family = self.family
+            identity = lp.IdentityRecord(MAX_SENSORS[family], TRACKER_TYPE[family], BANNER[family], self.preamble)
+            self._say(identity, BANNER[family].strip(), now_ns)
+        elif letter == lp.REINITIALIZE:
+            self._reset(now_ns)
+        elif letter == "Q":
+            self._timestamp_origin_ns = now_ns
+        elif letter in ("X", "Y", "B", "@B"):
+            pass  # accepted; the simulated field has no filters or boresight to change
+        else:
+            self._refuse(command, lp.ERROR_INVALID_COMMAND, f"unknown command {letter!r}", now_ns)
+
+    def _output_list(self, command: lp.Command, now_ns: int) -> None:
+        stations = self._station_arg(command.args[0]) if command.args else None
+        if stations is None:
+            self._refuse(command, lp.ERROR_INVALID_STATION, "no such station", now_ns)
+            return
+        try:
+            items = tuple(int(a) for a in command.args[1:])
+            lp.check_output_list(items)
+        except ValueError:
+            self._refuse(command, lp.ERROR_INVALID_PARAMETER, "bad output list", now_ns)
+            return
+        for station in stations:
+            self.lists[station] = items or lp.DEFAULT_OUTPUT_LIST
+
+    def _hemisphere(self, command: lp.Command, now_ns: int) -> None:
+        stations = self._station_arg(command.args[0]) if command.args else None
+        if stations is None:
+            self._refuse(command, lp.ERROR_INVALID_STATION, "no such station", now_ns)
+            return
+        try:
+            x, y, z = (float(a) for a in command.args[1:])
+        except ValueError:
+            self._refuse(command, lp.ERROR_INVALID_PARAMETER, "hemisphere takes x,y,z", now_ns)
+            return
+        for station in stations:
+            self.hemispheres[station] = (x, y, z)
+
+    def _single(self, now_ns: int) -> None:
+        sampled = self._origin_ns + round(self.frame_count_at(now_ns) * self.cycle_ns)
+        for station in self._stations():
+            self._line.send(self._frame(station, sampled, lp.CMD_SINGLE), now_ns)
+            self.records_sent += 1
+            self.sent.append((station, sampled))
+
+    def _reset(self, now_ns: int) -> None:
+        self.continuous = self.binary = self.metric = False
+        self.lists.clear()
+        self.hemispheres.clear()
+        self._next_cycle_ns = None
+        self._line.clear()
+        self._timestamp_origin_ns = now_ns
+
+    # ----------------------------------------------------------------------------- faults
+
+    def power_cycle(self, now_ns: int) -> None:
+        """Lose power and boot again: defaults, deaf for ``BOOT_S``, then (Patriot) a banner."""
+        self._reset(now_ns)
+        self._commands = lp.CommandDecoder()
+        self._deaf_until_ns = now_ns + round(BOOT_S * 1e9)
+        ready = READY.get(self.family)
+        if ready:
+            self._line.send(ready, self._deaf_until_ns)
+
+    def connect_sensor(self, sensor: int, connected: bool) -> None:
+        (self.connected.add if connected else self.connected.discard)(sensor)
+
+    # ----------------------------------------------------------------------------- output
+
+    def poll(self, now_ns: int) -> bytes:
+        """Everything the unit has finished putting on the line by ``now_ns``."""
+        cycle_ns = self.cycle_ns
+        while self.continuous and self._next_cycle_ns is not None and self._next_cycle_ns <= now_ns:
+            sampled = self._next_cycle_ns
+            stations = self._stations()
+            frames = b"".join(self._frame(s, sampled, lp.CMD_CONTINUOUS) for s in stations)
+            if frames and self._line.send(frames, sampled, drop_late_ns=cycle_ns):
+                self.records_sent += len(stations)
+                self.sent.extend((s, sampled) for s in stations)
+            elif frames:
+                self.cycles_dropped += 1
+            self._next_cycle_ns = round(sampled + cycle_ns)
+        return self._line.poll(now_ns)
+
+    def next_event_ns(self) -> int | None:
+        """When ``poll`` next has something to give, or None when idle."""
+        times = [self._line.next_event_ns(), self._next_cycle_ns if self.continuous else None]
+        due = [t for t in times if t is not None]
+        return min(due) if due else None
+
+
+def model_from_params(family: str, params: Mapping[str, str]) -> LibertyModel:
+    """A model from ``sim://liberty?sensors=4&baud=115200&rate=240`` parameters."""
+    defaults = (LIBERTY if family == "liberty" else PATRIOT).serial_defaults
+    usb = params.get("usb", "0") in ("1", "true", "yes")
+    return LibertyModel(
+        family=family,
+        sensors=int(params.get("sensors", params.get("stations", "2" if family == "patriot" else "4"))),
+        baud=USB_BAUD_EQUIVALENT if usb else int(params.get("baud", str(defaults.baud))),
+        rate_hz=float(params.get("rate", "0")),
+    )
+
+
+def start_family(family: str, params: Mapping[str, str], clock: Clock) -> SimulatedDevice:
+    """Serve a simulated ``family`` unit on a pty, or on a fake USB backend with ``usb=1``."""
+    model = model_from_params(family, params)
+    model.set_origin(clock.now_ns())
+    served = with_faults(model, params.get("fault"), clock.now_ns())
+    defaults = (LIBERTY if family == "liberty" else PATRIOT).serial_defaults
+    if params.get("usb", "0") in ("1", "true", "yes"):
+        return _serve_on_usb(family, served, clock)
+    from capd.simulators.pty import serve_on_pty  # noqa: PLC0415 - keeps the model importable alone
+
+    return serve_on_pty(served, clock, defaults, params.get("link"))
+
+
+def _serve_on_usb(family: str, served: SerialModel, clock: Clock) -> SimulatedDevice:
+    from capd.drivers.links.usb import UsbBulkLink  # noqa: PLC0415 - pyusb only when asked for
+    from capd.simulators.fakeusb import FakeUsbBackend, SerialModelUsbDevice  # noqa: PLC0415
+
+    device = SerialModelUsbDevice(
+        served,
+        clock,
+        ep_in=lp.USB_EP_IN,
+        ep_out=lp.USB_EP_OUT,
+        vendor=lp.USB_VENDOR,
+        product=USB_PRODUCT[family],
+        serial=f"SIM{family[0].upper()}0001",
+        manufacturer="Polhemus (capd simulator)",
+        product_name=lp.USB_PRODUCTS[USB_PRODUCT[family]],
+    )
+    backend = FakeUsbBackend([device])
+    link = UsbBulkLink(lp.USB_VENDOR, USB_PRODUCT[family], ep_in=lp.USB_EP_IN, ep_out=lp.USB_EP_OUT, backend=backend)
+    return SimulatedDevice(link=link, serve=device.serve, close=device.unplug, path=link.description)
+
+
+def start(params: Mapping[str, str], clock: Clock) -> SimulatedDevice:
+    """Serve a simulated Liberty (``sim://liberty``, ``capd sim liberty``); ``simulators.patriot``
+    serves the Patriot."""
+    return start_family("liberty", params, clock)
