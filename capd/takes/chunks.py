@@ -67,6 +67,7 @@ class FrameFlag(IntEnum):
 Buffer = bytes | bytearray | mmap.mmap
 """A whole take's bytes: a file read into memory or mapped."""
 
+_NO_UNLABELLED = 0xFFFFFFFF  # a frame's unlabelled count when it has no unlabelled list at all
 _VALID_BIT = 1
 _FILLED_BIT = 2
 
@@ -158,8 +159,13 @@ def walk(buffer: Buffer, start: int, stop: int | None = None) -> Iterator[Chunk 
             return
         found = read_chunk(data[:end_of_data], position)
         if found is None:
-            yield BadChunk(position, end_of_data, "torn: the file ends inside this chunk")
-            return
+            resume = _next_sync(buffer, position + 1, end_of_data)
+            if resume >= end_of_data:
+                yield BadChunk(position, end_of_data, "torn: the file ends inside this chunk")
+                return
+            yield BadChunk(position, resume, "chunk head is damaged (its length runs past a later sync mark)")
+            position = resume
+            continue
         if isinstance(found, Chunk):
             yield found
             position = found.end
@@ -266,8 +272,8 @@ def encode_frames(block: FrameBlock, with_rotations: bool) -> bytes:
     unlabelled_total = 0
     if block.unlabelled is not None:
         flags |= FrameFlag.UNLABELLED
-        counts = np.array([0 if u is None else len(u) for u in block.unlabelled], dtype="<u4")
-        unlabelled_total = int(counts.sum())
+        counts = np.array([_NO_UNLABELLED if u is None else len(u) for u in block.unlabelled], dtype="<u4")
+        unlabelled_total = int(counts[counts != _NO_UNLABELLED].sum())
         parts.append(counts.tobytes())
         parts.extend(
             np.ascontiguousarray(u, dtype="<f8").tobytes() for u in block.unlabelled if u is not None
@@ -335,9 +341,9 @@ def decode_frames(payload: memoryview, joint_layout: tuple[list[str], list[str]]
     unlabelled: list[Any] | None = None
     if flags & FrameFlag.UNLABELLED:
         counts = cursor.array("<u4", (count,))
-        if int(counts.sum()) != unlabelled_total:
+        if int(counts[counts != _NO_UNLABELLED].sum()) != unlabelled_total:
             raise ValueError("unlabelled marker counts do not add up")
-        unlabelled = [cursor.array("<f8", (int(n), 3)) for n in counts]
+        unlabelled = [None if n == _NO_UNLABELLED else cursor.array("<f8", (int(n), 3)) for n in counts]
     if cursor.position != len(payload):
         raise ValueError("frames chunk longer than its arrays")
     return FrameBlock(
