@@ -1,0 +1,52 @@
+"""The 1997 paper's link angles: projections on coordinate planes and leftness-signed relative angles.
+
+Not a rotation decomposition (twist about a link is lost; see ``capd.processing.rotations``).
+A link is the vector from its proximal joint to its distal one. Its absolute angles are the
+directions of its projections on the XY, YZ and ZX planes of a frame at its proximal joint (capd's
+axes: X forward, Y left, Z up), each measured from the plane's first axis towards its second
+(atan2(v₂, v₁)), in [0°, 360°). The relative angle at a joint, between the link that enters it
+(a) and one that leaves it (b), is measured in each plane from a to b: α = atan2(|a×b|, a·b)
+in [0°, 180°], and 360° − α when the leftness (signed area, the plane's component of a×b) is
+negative. A projection shorter than ``min_projection`` makes that plane's angles NaN:
+a link seen end-on has no direction in that plane.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from capd.frame import BoolArray, FloatArray
+
+PLANES: tuple[tuple[str, int, int], ...] = (("xy", 0, 1), ("yz", 1, 2), ("zx", 2, 0))
+
+
+def absolute_angles(links: FloatArray, min_projection: float) -> FloatArray:
+    """Degrees (..., 3) for planes XY, YZ, ZX of link vectors (..., 3); NaN where degenerate."""
+    result = np.empty(links.shape)
+    for k, (_, first, second) in enumerate(PLANES):
+        u, v = links[..., first], links[..., second]
+        angle = np.degrees(np.arctan2(v, u)) % 360.0
+        result[..., k] = np.where(np.hypot(u, v) >= min_projection, angle, np.nan)
+    return result
+
+
+def relative_angles(entering: FloatArray, leaving: FloatArray, min_projection: float) -> FloatArray:
+    """Degrees (..., 3) in [0, 360) from ``entering`` to ``leaving`` in each plane; NaN where degenerate."""
+    result = np.empty(np.broadcast_shapes(entering.shape, leaving.shape))
+    for k, (_, first, second) in enumerate(PLANES):
+        a1, a2 = entering[..., first], entering[..., second]
+        b1, b2 = leaving[..., first], leaving[..., second]
+        leftness = a1 * b2 - a2 * b1
+        alpha = np.degrees(np.arctan2(np.abs(leftness), a1 * b1 + a2 * b2))
+        angle = np.where(leftness >= 0.0, alpha, 360.0 - alpha) % 360.0
+        long_enough = (np.hypot(a1, a2) >= min_projection) & (np.hypot(b1, b2) >= min_projection)
+        result[..., k] = np.where(long_enough, angle, np.nan)
+    return result
+
+
+def robust_lengths(links: FloatArray, valid: BoolArray) -> FloatArray:
+    """Per link, the median length over the frames where it is valid: (T, L, 3) → (L,), NaN if never."""
+    lengths = np.where(valid, np.linalg.norm(links, axis=-1), np.nan)
+    with np.errstate(all="ignore"):
+        result: FloatArray = np.nanmedian(lengths, axis=0) if np.any(valid) else np.full(links.shape[1], np.nan)
+    return result

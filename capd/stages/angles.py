@@ -1,0 +1,279 @@
+"""The angle-extraction stage and the SDF glue that turns a rig's channels into a skeleton pose.
+
+A ``JointModel`` is built once from an SDF source and a rig's channel names: how each joint's
+position comes from markers (weighted means), sensors or a skeleton-shaped source (BVH joints),
+and which joints have a measured segment frame (Plug-in Gait's points, sensors, BVH rotations).
+``JointModel.angles`` runs the numerics of ``capd.processing.rotations`` and
+``capd.processing.paper_angles`` over (T, ...) arrays, so the live stage (T = 1, state carried
+between frames) and the offline command (a whole take) share one code path.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from capd.errors import Problem, SkeletonError
+from capd.frame import BoolArray, FloatArray, Frame, JointFrame, RigLayout
+from capd.processing.paper_angles import absolute_angles, relative_angles, robust_lengths
+from capd.processing.rotations import (
+    apply_conventions,
+    continuous_signs,
+    euler_degrees,
+    frames_from_points,
+    local_rotations,
+    rotations_from_positions,
+    to_quaternions,
+)
+from capd.ring import Ring
+from capd.skeleton import Skeleton, Source, load_sdf
+from capd.stages import StageSpec
+
+
+@dataclass(frozen=True)
+class AnglesOptions:
+    """``[[stage]] kind = "angles"``: joint rotations, Euler angles and the paper's link angles."""
+
+    sdf: str = "cmu-41"
+    source: str | None = None  # the SDF source the rig's channels follow; its first if unset
+    min_projection_m: float = 0.01  # a link's projection shorter than this has no angle in that plane
+    length_window: int = 240  # frames over which link lengths are a running median
+
+    def check(self) -> list[Problem]:
+        problems = []
+        if self.min_projection_m < 0:
+            problems.append(Problem("min_projection_m", "must not be negative"))
+        if self.length_window < 1:
+            problems.append(Problem("length_window", "must be at least 1"))
+        return problems
+
+
+@dataclass
+class AngleState:
+    """What the live stage carries from one frame to the next (signs and unwrapping)."""
+
+    quaternions: FloatArray | None = None
+    euler: FloatArray | None = None
+
+
+@dataclass(frozen=True)
+class JointAngles:
+    """The angles of a pose over T frames (J joints, L links)."""
+
+    positions: FloatArray  # (T, J, 3)
+    positions_valid: BoolArray  # (T, J)
+    global_rotations: FloatArray  # (T, J, 4)
+    local_rotations: FloatArray  # (T, J, 4)
+    euler_deg: FloatArray  # (T, J, 3) in each joint's SDF convention
+    rotations_valid: BoolArray  # (T, J)
+    link_vectors: FloatArray  # (T, L, 3)
+    absolute_deg: FloatArray  # (T, L, 3) planes XY, YZ, ZX
+    relative_deg: FloatArray  # (T, L, 3) from the link entering the proximal joint; NaN if none
+
+
+class JointModel:
+    """How a source's channels give a skeleton's joint positions and segment frames."""
+
+    def __init__(self, skeleton: Skeleton, source: Source, channel_names: Sequence[str]) -> None:
+        self.skeleton = skeleton
+        self.names = skeleton.joint_names
+        self.parents = skeleton.parent_indices()
+        joints = list(skeleton.joints.values())
+        self.rest = np.array([j.offset for j in joints], dtype=np.float64).reshape(-1, 3)
+        self.orders = [j.euler_order for j in joints]
+        self.signs = np.array([j.euler_signs for j in joints], dtype=np.float64).reshape(-1, 3)
+        self.columns = [j.euler_columns for j in joints]
+        self.offsets = np.array([j.euler_offsets_deg for j in joints], dtype=np.float64).reshape(-1, 3)
+        count, channels = len(joints), len(channel_names)
+        index = {name: i for i, name in enumerate(self.names)}
+        column = {source.label_key(name): i for i, name in enumerate(channel_names)}
+        self.weights = np.zeros((count, channels))
+        self.needs = np.zeros((count, channels), dtype=bool)
+        self.frame_points = np.full((count, 4), -1, dtype=np.intp)
+        self.rotation_channel = np.full(count, -1, dtype=np.intp)
+        missing: list[str] = []
+        if source.kind == "markers":
+            for joint, estimate in source.joints.items():
+                if all(m in column for m in estimate.markers):
+                    for marker, weight in zip(estimate.markers, estimate.weights, strict=True):
+                        self.weights[index[joint], column[marker]] += weight
+                        self.needs[index[joint], column[marker]] = True
+                else:
+                    missing.extend(m for m in estimate.markers if m not in column)
+            for joint, frame in source.frames.items():
+                points = (frame.origin, frame.x, frame.y, frame.z)
+                if all(p in column for p in points):
+                    self.frame_points[index[joint]] = [column[p] for p in points]
+                else:
+                    missing.extend(p for p in points if p not in column)
+        else:
+            mapping = source.channels if source.kind == "sensors" else source.joint_names
+            for channel, joint in mapping.items():
+                found = column.get(source.label_key(channel))
+                if found is None:
+                    missing.append(channel)
+                    continue
+                self.weights[index[joint], found] = 1.0
+                self.needs[index[joint], found] = True
+                self.rotation_channel[index[joint]] = found
+        self.missing = sorted(set(missing))
+        self.observable: BoolArray = np.any(self.needs, axis=1)
+        if not self.observable.any():
+            raise SkeletonError(
+                skeleton.path,
+                [
+                    Problem(
+                        f"sources.{source.name}",
+                        f"none of its channels is in the input (missing: {', '.join(self.missing[:8])})",
+                    )
+                ],
+            )
+        self.reference = [self._observable_ancestor(j) for j in range(count)]
+        link_names = list(skeleton.links)
+        self.link_names = link_names
+        self.link_ends = np.array(
+            [(index[skeleton.links[n].proximal], index[skeleton.links[n].distal]) for n in link_names], dtype=np.intp
+        ).reshape(-1, 2)
+        entering = {skeleton.links[n].distal: i for i, n in enumerate(link_names)}
+        self.entering = np.array([entering.get(skeleton.links[n].proximal, -1) for n in link_names], dtype=np.intp)
+
+    def _observable_ancestor(self, joint: int) -> int:
+        parent = self.parents[joint]
+        while parent >= 0 and not self.observable[parent]:
+            parent = self.parents[parent]
+        return parent
+
+    def pose(
+        self, positions: FloatArray, valid: BoolArray, rotations: FloatArray | None = None
+    ) -> tuple[FloatArray, BoolArray, FloatArray, BoolArray]:
+        """Joint positions (T, J, 3) with validity and known segment rotations (T, J, 3, 3) with validity."""
+        joint_positions = np.einsum("jn,tnk->tjk", self.weights, np.where(valid[..., None], positions, 0.0))
+        joint_valid = self.observable & ~np.any(self.needs[None] & ~valid[:, None, :], axis=2)
+        frames, joints = joint_valid.shape
+        known = np.broadcast_to(np.eye(3), (frames, joints, 3, 3)).copy()
+        known_valid = np.zeros((frames, joints), dtype=bool)
+        for joint in np.flatnonzero(self.frame_points[:, 0] >= 0):
+            points = self.frame_points[joint]
+            known[:, joint] = frames_from_points(*(positions[:, p] for p in points))
+            known_valid[:, joint] = valid[:, points].all(axis=1)
+        if rotations is not None:
+            for joint in np.flatnonzero(self.rotation_channel >= 0):
+                channel = self.rotation_channel[joint]
+                known[:, joint] = Rotation.from_quat(rotations[:, channel]).as_matrix()
+                known_valid[:, joint] = valid[:, channel]
+        return joint_positions, joint_valid, known, known_valid
+
+    def angles(
+        self,
+        positions: FloatArray,
+        valid: BoolArray,
+        rotations: FloatArray | None = None,
+        min_projection_m: float = 0.01,
+        state: AngleState | None = None,
+    ) -> JointAngles:
+        """Every angle of T frames of channel data (``rotations`` for sensor or BVH sources)."""
+        joint_positions, joint_valid, known, known_valid = self.pose(positions, valid, rotations)
+        global_matrices, global_valid = rotations_from_positions(
+            joint_positions,
+            joint_valid,
+            self.parents,
+            self.rest,
+            known=known,
+            known_valid=known_valid,
+            counted=self.observable,
+        )
+        local_matrices, local_valid = local_rotations(global_matrices, global_valid, self.reference)
+        previous_q = state.quaternions if state else None
+        global_q = to_quaternions(global_matrices)
+        local_q = continuous_signs(to_quaternions(local_matrices), previous_q)
+        raw = euler_degrees(local_matrices, local_valid, self.orders, state.euler if state else None)
+        if state is not None:
+            state.quaternions = local_q[-1]
+            state.euler = np.where(np.isfinite(raw[-1]), raw[-1], state.euler if state.euler is not None else np.nan)
+        reported = apply_conventions(raw, self.signs, self.columns, self.offsets)
+        proximal, distal = self.link_ends[:, 0], self.link_ends[:, 1]
+        vectors = joint_positions[:, distal] - joint_positions[:, proximal]
+        link_valid = joint_valid[:, distal] & joint_valid[:, proximal]
+        vectors = np.where(link_valid[..., None], vectors, np.nan)
+        absolute = absolute_angles(vectors, min_projection_m)
+        has_entering = self.entering >= 0
+        entering_vectors = np.where(has_entering[None, :, None], vectors[:, np.maximum(self.entering, 0)], np.nan)
+        relative = relative_angles(entering_vectors, vectors, min_projection_m)
+        return JointAngles(
+            positions=joint_positions,
+            positions_valid=joint_valid,
+            global_rotations=global_q,
+            local_rotations=local_q,
+            euler_deg=np.where(local_valid[..., None], reported, np.nan),
+            rotations_valid=local_valid,
+            link_vectors=vectors,
+            absolute_deg=absolute,
+            relative_deg=relative,
+        )
+
+    def link_lengths(self, angles: JointAngles) -> FloatArray:
+        """Robust (median) length of each link over the frames given."""
+        return robust_lengths(np.nan_to_num(angles.link_vectors), np.all(np.isfinite(angles.link_vectors), axis=-1))
+
+
+def source_for(skeleton: Skeleton, name: str | None) -> Source:
+    """The SDF source ``name`` (its first source if None); SkeletonError when there is none."""
+    try:
+        return skeleton.source(name)
+    except KeyError:
+        raise SkeletonError(skeleton.path, [Problem("sources", f"no source {name!r} to map the input with")]) from None
+
+
+class AnglesStage:
+    """Live angle extraction: fills ``frame.joints`` and keeps robust link lengths."""
+
+    name = "angles"
+
+    def __init__(self, options: AnglesOptions, layout: RigLayout, skeleton: Skeleton) -> None:
+        self.options = options
+        self.model = JointModel(skeleton, source_for(skeleton, options.source), layout.names)
+        self.state = AngleState()
+        self.latest: JointAngles | None = None
+        self._lengths = np.full((options.length_window, len(self.model.link_names)), np.nan)
+        self._length_slot = 0
+
+    @property
+    def link_lengths(self) -> FloatArray:
+        """Per link, the median length over the last ``length_window`` frames (NaN if unseen)."""
+        seen = np.isfinite(self._lengths)
+        result: FloatArray = np.full(self._lengths.shape[1], np.nan)
+        for link in np.flatnonzero(seen.any(axis=0)):
+            result[link] = float(np.median(self._lengths[seen[:, link], link]))
+        return result
+
+    def process(self, frame: Frame, ring: Ring) -> Frame:
+        angles = self.model.angles(
+            frame.positions[None],
+            frame.valid[None],
+            frame.rotations[None],
+            self.options.min_projection_m,
+            self.state,
+        )
+        self.latest = angles
+        self._lengths[self._length_slot % len(self._lengths)] = np.linalg.norm(angles.link_vectors[0], axis=-1)
+        self._length_slot += 1
+        frame.joints = JointFrame(
+            names=self.model.names,
+            positions=angles.positions[0],
+            local_rotations=angles.local_rotations[0],
+            global_rotations=angles.global_rotations[0],
+            euler_deg=angles.euler_deg[0],
+            euler_orders=self.model.orders,
+            valid=angles.rotations_valid[0] & angles.positions_valid[0],
+        )
+        return frame
+
+
+def build(options: AnglesOptions, layout: RigLayout) -> AnglesStage:
+    return AnglesStage(options, layout, load_sdf(options.sdf))
+
+
+SPEC = StageSpec(kind="angles", options=AnglesOptions, build=build)

@@ -1,0 +1,118 @@
+"""The paper's link angles on hand-made planar linkages, and the angles stage on a live frame."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from capd.frame import Channel, ChannelKind, Frame, RigLayout
+from capd.processing.paper_angles import absolute_angles, relative_angles, robust_lengths
+from capd.processing.rotations import continuous_signs, euler_degrees
+from capd.ring import Ring
+from capd.stages.angles import AnglesOptions
+from capd.stages.angles import build as build_angles
+
+
+def _planar(*angles_deg: float, lengths: tuple[float, ...] | None = None) -> np.ndarray:
+    """Joint positions of a chain in the XY plane whose links point at ``angles_deg``."""
+    lengths = lengths or tuple(1.0 for _ in angles_deg)
+    points = [np.zeros(3)]
+    for angle, length in zip(angles_deg, lengths, strict=True):
+        step = length * np.array([math.cos(math.radians(angle)), math.sin(math.radians(angle)), 0.0])
+        points.append(points[-1] + step)
+    return np.array(points)
+
+
+def test_absolute_angles_of_a_planar_link_in_each_plane() -> None:
+    link = _planar(30.0)[1] - _planar(30.0)[0]
+    xy, yz, zx = absolute_angles(link, min_projection=1e-3)
+    assert xy == pytest.approx(30.0)
+    assert yz == pytest.approx(0.0)  # along +Y in the YZ plane: its first axis
+    assert zx == pytest.approx(90.0)  # X is the ZX plane's second axis
+
+
+def test_absolute_angle_in_the_lower_half_plane_is_above_180() -> None:
+    (xy, _, _) = absolute_angles(np.array([1.0, -1.0, 0.0]), 1e-3)
+    assert xy == pytest.approx(315.0)
+
+
+def test_relative_angle_left_turn_is_alpha_and_right_turn_is_360_minus_alpha() -> None:
+    left = _planar(0.0, 60.0)
+    right = _planar(0.0, -60.0)
+    for chain, expected in ((left, 60.0), (right, 300.0)):
+        entering, leaving = chain[1] - chain[0], chain[2] - chain[1]
+        xy = relative_angles(entering, leaving, 1e-3)[0]
+        assert xy == pytest.approx(expected)
+
+
+def test_straight_and_folded_links() -> None:
+    straight = _planar(45.0, 45.0)
+    folded = _planar(45.0, 225.0)
+    assert relative_angles(straight[1] - straight[0], straight[2] - straight[1], 1e-3)[0] == pytest.approx(0.0)
+    assert relative_angles(folded[1] - folded[0], folded[2] - folded[1], 1e-3)[0] == pytest.approx(180.0)
+
+
+def test_three_link_chain_relative_angles_sum_to_the_absolute_turn() -> None:
+    chain = _planar(10.0, 100.0, 40.0, lengths=(0.4, 0.3, 0.2))
+    links = np.diff(chain, axis=0)
+    relative = relative_angles(links[:-1], links[1:], 1e-3)[:, 0]
+    assert relative == pytest.approx([90.0, 300.0])
+    assert absolute_angles(links, 1e-3)[:, 0] == pytest.approx([10.0, 100.0, 40.0])
+
+
+def test_a_link_seen_end_on_has_no_angle_in_that_plane() -> None:
+    vertical = np.array([0.0, 0.0, 0.5])
+    xy, yz, zx = absolute_angles(vertical, min_projection=0.01)
+    assert math.isnan(xy)
+    assert yz == pytest.approx(90.0)
+    assert zx == pytest.approx(0.0)
+    almost = np.array([0.004, 0.003, 0.5])  # projected length 5 mm < 10 mm
+    assert math.isnan(absolute_angles(almost, 0.01)[0])
+    assert math.isnan(relative_angles(np.array([1.0, 0.0, 0.0]), almost, 0.01)[0])
+
+
+def test_robust_lengths_ignore_a_bad_frame_and_gaps() -> None:
+    links = np.tile(np.array([[0.3, 0.4, 0.0]]), (9, 1, 1))
+    links[4] *= 3.0  # one mislabelled frame
+    valid = np.ones((9, 1), dtype=bool)
+    valid[2] = False
+    assert robust_lengths(links, valid)[0] == pytest.approx(0.5)
+
+
+def test_euler_angles_unwrap_across_180_degrees() -> None:
+    angles = np.radians(np.arange(150.0, 220.0, 10.0))
+    matrices = np.zeros((len(angles), 1, 3, 3))
+    for t, a in enumerate(angles):
+        c, s = math.cos(a), math.sin(a)
+        matrices[t, 0] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    euler = euler_degrees(matrices, np.ones((len(angles), 1), dtype=bool), ["ZXY"])
+    assert euler[:, 0, 0] == pytest.approx(np.arange(150.0, 220.0, 10.0))
+    later = euler_degrees(matrices[-1:], np.ones((1, 1), dtype=bool), ["ZXY"], previous=euler[-2, :, :])
+    assert later[0, 0, 0] == pytest.approx(210.0)
+
+
+def test_quaternion_signs_stay_on_one_hemisphere() -> None:
+    q = np.array([[[0.0, 0.0, 0.1, 0.995]], [[0.0, 0.0, -0.2, -0.98]], [[0.0, 0.0, 0.3, 0.954]]])
+    fixed = continuous_signs(q)
+    assert np.all(np.sum(fixed[1:] * fixed[:-1], axis=-1) > 0)
+
+
+def test_angles_stage_fills_joint_frame_from_sensors() -> None:
+    names = [f"fastrak-{i}" for i in range(1, 5)]
+    layout = RigLayout("rig", [Channel(n, ChannelKind.SENSOR, "fastrak", i + 1) for i, n in enumerate(names)])
+    stage = build_angles(AnglesOptions(sdf="fastrak-4"), layout)
+    frame = Frame.empty(4)
+    frame.valid[:] = True
+    frame.positions[:] = [[0.0, 0.0, 1.0], [0.0, 0.0, 1.6], [0.0, 0.6, 1.3], [0.0, -0.6, 1.3]]
+    half = math.sqrt(0.5)
+    frame.rotations[1] = [0.0, 0.0, half, half]  # head turned 90° left
+    out = stage.process(frame, Ring(4, 4))
+    joints = out.joints
+    assert joints is not None
+    head = list(joints.names).index("head")
+    pelvis = list(joints.names).index("pelvis")
+    assert joints.valid[head] and joints.valid[pelvis]
+    assert joints.euler_deg[head][0] == pytest.approx(90.0)  # ZXY: first angle about Z
+    assert np.allclose(joints.positions[head], [0.0, 0.0, 1.6])
