@@ -1,0 +1,1 @@
+"""The Nintendo Wii Remote IR camera family (HID): protocol module and driver."""
