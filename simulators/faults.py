@@ -148,7 +148,7 @@ class FaultInjector:
             return b""
         if self._tear_next and len(out) >= 3:
             third = len(out) // 3
-            out = out[:third] + out[2 * third :]
+            out = out[:third] + out[2 * third + 1 :]  # one byte more than a third: never whole records
             self._tear_next = False
         if self._burst:
             out, self._burst = self._burst + out, b""

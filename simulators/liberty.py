@@ -142,12 +142,14 @@ class LibertyModel:
     # ---------------------------------------------------------------------------- replies
 
     def _say(self, record: lp.Record, text: str, now_ns: int) -> None:
-        data = lp.encode_record(record) if self.binary else text.encode("ascii") + lp.CRLF
+        data = lp.encode_record(record) if self.binary else text.encode("ascii", "replace") + lp.CRLF
         self._line.send(data, now_ns)
 
     def _refuse(self, command: lp.Command, code: int, why: str, now_ns: int) -> None:
         letter = ord(command.letter[0]) if command.letter else 0
-        self._say(lp.ReplyRecord(0, letter, code, why.encode("ascii"), self.preamble), f"Error: {why}", now_ns)
+        self._say(
+            lp.ReplyRecord(0, letter, code, why.encode("ascii", "replace"), self.preamble), f"Error: {why}", now_ns
+        )
 
     # --------------------------------------------------------------------------- commands
 

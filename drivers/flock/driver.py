@@ -119,12 +119,14 @@ class FlockDriver(Driver):
     def configure(self, io: DeviceIO, status: DeviceStatus) -> None:
         options = self.options
         self._send(io, fp.Command(fp.POINT))  # stops a stream; its answer is drained with any leftovers
-        io.drain(0.1)
+        heard = io.drain(0.1)
         io.link.discard_input()
         self.decoder.reset()
         model = self._examine(io, fp.P_MODEL_ID)
         if model is None or not all(0x20 <= b < 0x7F for b in model):
-            raise DeviceError(self.silence_message(io.link, options.answer_timeout_s, model is not None))
+            # Bytes without a valid answer are what a unit at another baud rate sends.
+            garbage = bool(heard) or model is not None
+            raise DeviceError(self.silence_message(io.link, options.answer_timeout_s, garbage))
         revision = self._examine(io, fp.P_REVISION)
         status.model = model.decode("ascii").strip() + (f" rev {revision[0]}.{revision[1]:02d}" if revision else "")
         if self.group_mode:

@@ -81,7 +81,7 @@ class IsotrakDriver(Driver):
             io.write(ip.REINITIALIZE.encode())  # VRPN's escalation for a unit that ignores us
             io.wait(options.reset_wait_s)
         io.write(b"\rc")  # end any half-sent command, then stop continuous output
-        io.drain(0.1)
+        heard = io.drain(0.1)
         io.link.discard_input()
         self.decoder.reset()
         start_garbage = self.decoder.garbage_bytes
@@ -89,7 +89,8 @@ class IsotrakDriver(Driver):
         status.garbage_bytes += self.decoder.garbage_bytes - start_garbage
         if first is None:
             self._failed_attempts += 1
-            garbage = self.decoder.garbage_bytes > start_garbage
+            # Bytes without a valid answer are what a unit at another baud rate sends.
+            garbage = bool(heard) or self.decoder.garbage_bytes > start_garbage
             raise DeviceError(self.silence_message(io.link, options.answer_timeout_s, garbage))
         status.model = f"Isotrak II {first.version}".strip()
         self._send(io, ft.Command("f"))

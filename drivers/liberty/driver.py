@@ -111,7 +111,7 @@ class LibertyDriver(Driver):
             self._send(io, lp.Command(lp.REINITIALIZE))  # VRPN's escalation for a unit that ignores us
             io.wait(options.reset_wait_s)
         io.write(b"\rP\r")  # end any half-sent command; P stops continuous output
-        io.drain(0.1)
+        heard = io.drain(0.1)
         io.link.discard_input()
         self.decoder.reset()
         self.decoder.set_output_list(lp.DEFAULT_OUTPUT_LIST)
@@ -121,7 +121,8 @@ class LibertyDriver(Driver):
         status.garbage_bytes += self.decoder.garbage_bytes - start_garbage
         if not isinstance(identity, lp.IdentityRecord):
             self._failed_attempts += 1
-            garbage = self.decoder.garbage_bytes > start_garbage
+            # Bytes without a valid answer are what a unit at another baud rate sends.
+            garbage = bool(heard) or self.decoder.garbage_bytes > start_garbage
             raise DeviceError(self.silence_message(io.link, options.answer_timeout_s, garbage))
         status.model = identity.banner.strip() or lp.MODEL_OF_PREAMBLE.get(identity.preamble, self.family)
         station_map = self._ask(io, lp.Command(lp.STATION_MAP, ("0",)), lp.StationMapRecord)

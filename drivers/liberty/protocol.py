@@ -209,7 +209,8 @@ def _parse_command(text: str) -> Command | None:
     if not text:
         return None
     width = 2 if text[0] == "@" and len(text) > 1 else 1
-    letter = text[:width].upper()
+    letter = text[:width]
+    letter = letter.upper() if letter.isascii() else letter  # "ÿ".upper() leaves the byte range
     rest = text[width:]
     return Command(letter, tuple(rest.split(",")) if rest else ())
 
