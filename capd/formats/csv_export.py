@@ -1,9 +1,9 @@
 """CSV export of a take: one row per frame, a header naming every column and its unit; no reading.
 
-Columns: ``frame``, ``time [s]`` (from the first frame), then per channel ``NAME x [m]``,
-``NAME y [m]``, ``NAME z [m]`` (capd's Z-up axes), for channels with an orientation
-``NAME qx``…``NAME qw [quaternion]`` (scalar last), ``NAME residual [m]`` and ``NAME filled
-[0/1]``. A missing sample leaves its position, orientation and residual cells empty. Values are
+Columns: ``frame [number]`` (the take's seq), ``time [s]`` (from the first frame), then per
+channel ``NAME x [m]``, ``NAME y [m]``, ``NAME z [m]`` (capd's Z-up axes), for channels with an
+orientation ``NAME qx [quaternion]``…``NAME qw [quaternion]`` (scalar last), ``NAME residual
+[m]`` and ``NAME filled [0/1]``. A missing sample leaves its position, orientation and residual cells empty. Values are
 written with six decimals (a micrometre).
 """
 
@@ -29,7 +29,7 @@ def _quote(name: str) -> str:
 
 
 def header_row(data: TakeData) -> list[str]:
-    columns = ["frame", "time [s]"]
+    columns = ["frame [number]", "time [s]"]
     for channel in data.header.layout.channels:
         name = channel.name
         columns += [f"{name} x [m]", f"{name} y [m]", f"{name} z [m]"]
