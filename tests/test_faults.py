@@ -100,9 +100,10 @@ def test_every_fault_is_survived_and_counted(unit: Unit, fault: str) -> None:
     elif fault == "unplug":
         quiet = {s.channel for s in samples if started + 100_000_000 < s.t_host_ns < over}
         assert 1 not in quiet
-        assert quiet == set(unit.sensors) - {1} if len(unit.sensors) > 1 else True
-        assert status.reopens == 0 or len(unit.sensors) == 1
-    elif fault == "reset" or fault == "silent":
+        if len(unit.sensors) > 1:  # the others carry on; a standalone bird unplugged is a silent unit
+            assert quiet == set(unit.sensors) - {1}
+            assert status.reopens == 0
+    elif fault in {"reset", "silent"}:
         assert DeviceState.RESYNCING in states
         assert status.reopens >= 1
         assert status.last_error is not None
