@@ -1,0 +1,1 @@
+"""The NaturalPoint TrackIR / SmartNav camera family (USB bulk): protocol module and driver."""
