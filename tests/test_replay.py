@@ -1,0 +1,168 @@
+"""Replay: frames on the recorded schedule (fake clock), seek through the index, loop, speed,
+C3D/BVH files as takes, and the replay:// link re-delivering raw device bytes."""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from capd.clock import FakeClock
+from capd.drivers.links import open_link
+from capd.errors import LinkError, UsageError
+from capd.frame import Channel, ChannelKind, Frame, RigLayout
+from capd.takes import chunks
+from capd.takes.chunks import BadChunk, Chunk
+from capd.takes.model import FrameBlock, RawRecord, TakeData, TakeHeader
+from capd.takes.replay import ReplaySource
+from capd.takes.writer import write_take
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"real takes not found at {DATA}")
+RATE_HZ = 120.0
+START_NS = 7_000_000_000
+
+
+def write_example(path: Path, seconds: float = 4.0, raw: list[RawRecord] | None = None) -> TakeData:
+    count = int(seconds * RATE_HZ)
+    layout = RigLayout("rig", [Channel(f"m{i}", ChannelKind.MARKER, "cam", i) for i in range(2)])
+    block = FrameBlock.of_size(count, 2)
+    block.t_host_ns = START_NS + np.round(np.arange(count) * 1e9 / RATE_HZ).astype(np.int64)
+    block.positions[:, :, 0] = np.arange(count)[:, None]
+    block.valid[:] = True
+    data = TakeData(TakeHeader(layout, RATE_HZ, START_NS, 0), block, raw or [])
+    write_take(path, data)
+    return data
+
+
+def collect(source: ReplaySource, clock: FakeClock, limit: int | None = None) -> list[tuple[Frame, int]]:
+    stop = threading.Event()
+    emitted: list[tuple[Frame, int]] = []
+
+    def emit(frame: Frame) -> None:
+        emitted.append((frame, clock.now_ns()))
+        if limit is not None and len(emitted) >= limit:
+            stop.set()
+
+    source.run(stop, emit)
+    return emitted
+
+
+def test_frames_go_out_on_the_recorded_schedule_at_any_speed(tmp_path: Path, fake_clock: FakeClock) -> None:
+    write_example(tmp_path / "t.take", seconds=1.0)
+    for speed in (1.0, 2.5):
+        origin = fake_clock.now_ns()
+        source = ReplaySource(tmp_path / "t.take", fake_clock, speed=speed)
+        emitted = collect(source, fake_clock)
+        source.close()
+        assert len(emitted) == 120
+        for k, (frame, sent_ns) in enumerate(emitted):
+            due = origin + round(round(k * 1e9 / RATE_HZ) / speed)
+            assert frame.t_host_ns == due
+            assert sent_ns == due
+            assert frame.seq == k
+            assert frame.positions[0, 0] == k
+        assert source.finished.is_set()
+
+
+def test_from_and_to_seek_through_the_index_not_by_scanning(
+    tmp_path: Path, fake_clock: FakeClock, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    write_example(tmp_path / "t.take", seconds=60.0)
+    walk_starts: list[int] = []
+    real_walk = chunks.walk
+
+    def spy_walk(buffer: chunks.Buffer, start: int, stop: int | None = None) -> Iterator[Chunk | BadChunk]:
+        walk_starts.append(start)
+        return real_walk(buffer, start, stop)
+
+    monkeypatch.setattr(chunks, "walk", spy_walk)
+    source = ReplaySource(tmp_path / "t.take", fake_clock, start_s=30.0, end_s=31.0)
+    emitted = collect(source, fake_clock)
+    source.close()
+    assert [f.positions[0, 0] for f, _ in emitted] == list(range(3600, 3721))
+    assert walk_starts
+    assert walk_starts[0] > (tmp_path / "t.take").stat().st_size * 0.45
+
+
+def test_loop_starts_over_one_frame_after_the_end_without_drift(tmp_path: Path, fake_clock: FakeClock) -> None:
+    write_example(tmp_path / "t.take", seconds=0.5)
+    origin = fake_clock.now_ns()
+    source = ReplaySource(tmp_path / "t.take", fake_clock, loop=True)
+    emitted = collect(source, fake_clock, limit=60 * 3 + 5)
+    source.close()
+    assert [f.seq for f, _ in emitted] == list(range(185))
+    times = np.array([f.t_host_ns for f, _ in emitted])
+    expected = origin + np.array(
+        [round((k % 60) * 1e9 / RATE_HZ) + (k // 60) * round(60 * 1e9 / RATE_HZ) for k in range(185)]
+    )
+    assert np.abs(times - expected).max() <= 1
+    assert emitted[60][0].positions[0, 0] == 0
+
+
+def test_stop_ends_the_replay_at_once(tmp_path: Path, fake_clock: FakeClock) -> None:
+    write_example(tmp_path / "t.take", seconds=1.0)
+    source = ReplaySource(tmp_path / "t.take", fake_clock)
+    stop = threading.Event()
+    stop.set()
+    source.run(stop, lambda frame: pytest.fail("emitted after stop"))
+    source.close()
+    assert source.finished.is_set()
+
+
+def test_bad_replay_arguments_are_usage_errors(tmp_path: Path, fake_clock: FakeClock) -> None:
+    write_example(tmp_path / "t.take", seconds=1.0)
+    with pytest.raises(UsageError, match="--speed"):
+        ReplaySource(tmp_path / "t.take", fake_clock, speed=0)
+    with pytest.raises(UsageError, match=r"only 0\.992 s long"):
+        ReplaySource(tmp_path / "t.take", fake_clock, start_s=5.0)
+
+
+@needs_data
+def test_c3d_and_bvh_files_replay_as_takes(fake_clock: FakeClock) -> None:
+    markers = ReplaySource(DATA / "c3d" / "pc_real.c3d", fake_clock, start_s=1.0)
+    emitted = collect(markers, fake_clock)
+    assert len(markers.layout) == 36
+    assert len(emitted) == 89 - 50
+    assert not all(frame.valid.all() for frame, _ in emitted)  # its gaps reach the live path as gaps
+    joints = ReplaySource(DATA / "bvh" / "bandai_run_normal_001.bvh", fake_clock, speed=3.0)
+    emitted = collect(joints, fake_clock)
+    assert len(emitted) == 24
+    assert {c.kind for c in joints.layout.channels} == {ChannelKind.JOINT}
+    assert emitted[0][0].joints is not None
+    assert "Hips" in joints.layout.names
+
+
+def test_replay_link_delivers_raw_bytes_at_their_recorded_times(tmp_path: Path) -> None:
+    raw = [RawRecord("fastrak", START_NS + i * 10_000_000, bytes([i]) * 3) for i in range(5)]
+    raw.append(RawRecord("other", START_NS, b"zz"))
+    write_example(tmp_path / "t.take", seconds=0.1, raw=raw)
+    clock = FakeClock()
+    link = open_link(f"replay://{tmp_path / 't.take'}?device=fastrak")
+    link.clock = clock  # type: ignore[attr-defined]
+    link.open()
+    link.write(b"configure commands are dropped")
+    assert link.read(0.001) == b"\x00" * 3
+    assert link.read(0.001) == b""
+    assert link.read(0.05) == b"\x01" * 3
+    clock.advance(0.025)
+    assert link.read(0.0) == b"\x02" * 3 + b"\x03" * 3
+    assert link.read(0.05) == b"\x04" * 3
+    assert link.read(0.05) == b""
+    link.close()
+
+
+def test_replay_link_names_what_is_missing(tmp_path: Path) -> None:
+    write_example(
+        tmp_path / "t.take", seconds=0.1, raw=[RawRecord("a", START_NS, b"x"), RawRecord("b", START_NS, b"y")]
+    )
+    with pytest.raises(LinkError, match="name one with"):
+        open_link(f"replay://{tmp_path / 't.take'}").open()
+    with pytest.raises(LinkError, match="no raw bytes from device 'c'"):
+        open_link(f"replay://{tmp_path / 't.take'}?device=c").open()
+    (tmp_path / "bad.take").write_bytes(b"nope" * 10)
+    with pytest.raises(LinkError, match="not a capd take"):
+        open_link(f"replay://{tmp_path / 'bad.take'}").open()
