@@ -10,13 +10,16 @@ of ``capd check`` lists them all.
 from __future__ import annotations
 
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from capd.assembly import assembler_spec
+from capd.control import ControlOptions
+from capd.control.http import HttpOptions
+from capd.discovery import DiscoveryOptions
 from capd.drivers import FAMILIES, family
 from capd.drivers.lifecycle import Family
 from capd.errors import ConfigError, Problem
@@ -55,7 +58,8 @@ class StatusOptions:
     refresh_s: float = 0.5  # how often the line is redrawn on a terminal
 
 
-SECTIONS: dict[str, type[Any]] = {"status": StatusOptions}
+SECTIONS: dict[str, type[Any]] = {"status": StatusOptions, "control": ControlOptions, "http": HttpOptions,
+                                   "discovery": DiscoveryOptions}
 
 
 @dataclass(frozen=True)
@@ -222,10 +226,13 @@ def default_config() -> Config:
     return build_config(parse_toml(default_config_text(), "(embedded default)"), "(embedded default)")
 
 
-def config_with_overrides(base: Mapping[str, Any], source: str, devices: list[str], osc: list[str]) -> Config:
-    """``base`` (a parsed config) with ``--device FAMILY=URL`` and ``--osc HOST:PORT`` applied.
+def config_with_overrides(base: Mapping[str, Any], source: str, devices: list[str], osc: list[str], *,
+                          vmc: Sequence[str] = (), http: str | None = None) -> Config:
+    """``base`` (a parsed config) with ``--device FAMILY=URL``, ``--osc HOST:PORT``, ``--vmc
+    HOST:PORT`` and ``--http HOST:PORT`` applied.
 
-    Devices named on the command line replace the file's; ``--osc`` replaces its OSC outputs."""
+    Devices named on the command line replace the file's; ``--osc`` replaces its OSC outputs and
+    ``--vmc`` its VMC outputs; ``--http`` sets where the HTTP API listens."""
     data: dict[str, Any] = dict(base)
     problems: list[Problem] = []
     if devices:
@@ -242,6 +249,11 @@ def config_with_overrides(base: Mapping[str, Any], source: str, devices: list[st
     if osc:
         data["output"] = [t for t in data.get("output", []) if t.get("kind") != "osc"]
         data["output"].append({"kind": "osc", "destinations": list(osc)})
+    if vmc:
+        data["output"] = [t for t in data.get("output", []) if t.get("kind") != "vmc"]
+        data["output"].append({"kind": "vmc", "destinations": list(vmc)})
+    if http is not None:
+        data["http"] = {**data.get("http", {}), "listen": http}
     if problems:
         raise ConfigError(source, problems)
     return build_config(data, source)

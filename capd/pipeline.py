@@ -2,7 +2,9 @@
 
 Threads, all joined on ``stop``: one per simulated device (its serving loop), one reader per
 device (``DeviceRunner.step`` in a loop), one per output with a ``worker`` (the take writer),
-and one for a frame source (a replayed take) when there is one. A frame is processed on the
+one per service with a ``worker`` (control ports, discovery: ``capd.control.services``),
+and one for a frame source (a replayed take) when there is one. ``attach_output`` and
+``detach_output`` add and remove an output while running (a take started remotely). A frame is processed on the
 thread of the reader that completed it: assembly, stages, ring, outputs, with no queue between
 the last byte read and the datagram sent, which is what keeps the added latency down.
 """
@@ -22,6 +24,8 @@ import numpy as np
 from capd.assembly import Assembler, SensorAssembler, assembler_spec
 from capd.clock import Clock
 from capd.config import Config, DeviceConfig
+from capd.control import Service
+from capd.control.services import build_services
 from capd.drivers.lifecycle import DeviceRunner
 from capd.drivers.links import Link, open_link, query_params
 from capd.drivers.links.tee import TeeLink
@@ -92,6 +96,7 @@ class Pipeline:
         self.source = source
         self.stop_event = threading.Event()
         self._threads: list[threading.Thread] = []
+        self._attached: dict[int, tuple[threading.Event, threading.Thread | None]] = {}
         self._lock = threading.Lock()
         self.devices: list[RunningDevice] = []
         self.frames_in = 0
@@ -132,6 +137,7 @@ class Pipeline:
         self.ring = Ring(config.rig.ring_frames, len(self.layout))
         self.stages: list[Stage] = [s.spec.build(s.options, self.layout) for s in config.stages]
         self.outputs: list[Output] = [o.spec.build(o.options, self.layout, self.clock) for o in config.outputs]
+        self.services: list[Service] = build_services(self)
         for output in self.outputs:
             if getattr(output, "accepts_raw", False):
                 for running in self.devices:
@@ -181,10 +187,11 @@ class Pipeline:
 
     # ---------------------------------------------------------------------------- lifecycle
 
-    def _spawn(self, name: str, target: Callable[[], None]) -> None:
+    def _spawn(self, name: str, target: Callable[[], None]) -> threading.Thread:
         thread = threading.Thread(target=target, name=f"capd-{name}", daemon=True)
         self._threads.append(thread)
         thread.start()
+        return thread
 
     def start(self) -> None:
         """Open outputs, then start every thread; raises ``OutputError`` if an output fails."""
@@ -203,6 +210,11 @@ class Pipeline:
             work = output.worker()
             if work is not None:
                 self._spawn(f"output-{output.name}", lambda work=work: work(stop))  # type: ignore[misc]
+        for service in self.services:
+            service.open()
+            work = service.worker()
+            if work is not None:
+                self._spawn(f"service-{service.name}", lambda work=work: work(stop))  # type: ignore[misc]
         for running in self.devices:
             simulated = running.simulated
             if simulated is not None and simulated.serve is not None:
@@ -213,9 +225,33 @@ class Pipeline:
             source = self.source
             self._spawn("source", lambda: source.run(stop, self._emit))
 
+    def attach_output(self, output: Output) -> None:
+        """Open ``output`` and feed it every frame from now on (the pipeline is running)."""
+        output.open()
+        work = output.worker()
+        stop = threading.Event()
+        thread = self._spawn(f"output-{output.name}", lambda: work(stop)) if work is not None else None
+        self._attached[id(output)] = (stop, thread)
+        with self._lock:
+            self.outputs = [*self.outputs, output]
+
+    def detach_output(self, output: Output) -> None:
+        """Stop feeding an attached output, stop its worker and close it."""
+        with self._lock:
+            self.outputs = [o for o in self.outputs if o is not output]
+        stop, thread = self._attached.pop(id(output))
+        stop.set()
+        if thread is not None:
+            thread.join(JOIN_TIMEOUT_S)
+            self._threads.remove(thread)
+        output.close()
+
     def stop(self) -> None:
-        """Stop every thread, close links, outputs and simulators; safe to call twice."""
+        """Stop every thread, close links, outputs, services and simulators; safe to call twice."""
         self.stop_event.set()
+        for attached_stop, _ in self._attached.values():
+            attached_stop.set()
+        self._attached.clear()
         for running in self.devices:
             running.runner.stop()
         for thread in self._threads:
@@ -225,6 +261,8 @@ class Pipeline:
         self._threads.clear()
         for output in self.outputs:
             output.close()
+        for service in self.services:
+            service.close()
         self._close_devices()
 
     def _close_devices(self) -> None:
@@ -259,6 +297,7 @@ class Pipeline:
             "ring_overwritten": self.ring.overwritten,
             "devices": [d.runner.status.as_dict() for d in self.devices],
             "outputs": [o.status() for o in self.outputs],
+            "services": [s.status() for s in self.services],
         }
 
 

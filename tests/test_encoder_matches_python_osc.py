@@ -17,9 +17,10 @@ from pythonosc.osc_message import OscMessage
 from pythonosc.osc_message_builder import OscMessageBuilder
 from pythonosc.osc_packet import OscPacket
 
+import capd
 from capd import osc
 from capd.frame import Channel, ChannelKind, Frame, RigLayout
-from capd.outputs.osc import FrameEncoder
+from capd.outputs.osc import SCHEMA_VERSION, FrameEncoder
 
 LAYOUT = RigLayout("default", [Channel(f"fastrak-{i}", ChannelKind.SENSOR, "fastrak", i) for i in range(1, 5)]
                    + [Channel("LKNE", ChannelKind.MARKER, "optical", 1)])
@@ -49,6 +50,10 @@ def test_frame_bundle_bytes_equal_python_osc() -> None:
     (datagram,) = FrameEncoder(LAYOUT, payload=1472).datagrams(frame, osc.ntp_timetag(round(wall_s * 1e9)), 0.25)
 
     reference = OscBundleBuilder(wall_s)  # type: ignore[arg-type]  # python-osc takes float seconds
+    schema = OscMessageBuilder("/capd/default/schema")
+    for tag, value in (("s", "capd"), ("i", SCHEMA_VERSION), ("s", capd.__version__)):
+        schema.add_arg(value, tag)
+    reference.add_content(schema.build())
     reference.add_content(
         _built("/capd/default/frame", "ihhf", [42, 123_456_789_000, 5_000_000, 0.25]))
     for index, channel in enumerate(LAYOUT.channels):

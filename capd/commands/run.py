@@ -58,7 +58,7 @@ def rig_config(args: argparse.Namespace) -> Config:
     vmc, http = getattr(args, "vmc", []), getattr(args, "http", None)
     if args.device or args.osc or vmc or http:
         source = f"{source} with command-line options" if args.config else "(command line)"
-    return config_with_overrides(parse_toml(text, source), source, args.device, args.osc, vmc, http)
+    return config_with_overrides(parse_toml(text, source), source, args.device, args.osc, vmc=vmc, http=http)
 
 
 def install_stop_handlers(stop: threading.Event) -> None:

@@ -56,7 +56,7 @@ class OutputSpec:
     build: Callable[[Any, RigLayout, Clock], Output]
 
 
-OUTPUTS: dict[str, str] = {"osc": "capd.outputs.osc", "take": "capd.outputs.take"}
+OUTPUTS: dict[str, str] = {"osc": "capd.outputs.osc", "take": "capd.outputs.take", "vmc": "capd.outputs.vmc"}
 
 
 def output_spec(kind: str) -> OutputSpec | None:

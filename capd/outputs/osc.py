@@ -1,42 +1,52 @@
-"""The OSC output in capd's own schema: frames to UDP destinations; not the VMC profile.
+"""The OSC output in capd's own schema (version 2): frames to UDP destinations; not the VMC profile.
 
-Schema version 1 (documented address by address in the README):
+Every address, with its types, is documented in ``docs/osc-schema.md``. Per frame, in order:
 
-* ``/capd/<rig>/frame ,ihhf``: sequence, host time (ns, monotonic), device time (ns, -1 if
-  none), latency so far (ms, last byte in → this message encoded);
-* ``/capd/<rig>/sensor/<channel> ,fffffffiif``: x y z (m), qx qy qz qw, valid, filled, residual;
-* ``/capd/<rig>/marker/<channel> ,fffiif``: x y z (m), valid, filled, residual.
+* ``/capd/<rig>/schema ,sis``: "capd", the schema version, capd's version;
+* ``/capd/<rig>/frame ,ihhf``: sequence (int32, wraps), host time (ns, monotonic), device time
+  (ns, -1 if none), measured latency (ms, last byte in → this frame encoded);
+* ``/capd/<rig>/timecode ,s`` when the frame has one;
+* ``/capd/<rig>/sensor/<channel> ,fffffffiif`` per 6-DOF channel: x y z, qx qy qz qw, valid,
+  filled, residual;
+* ``/capd/<rig>/marker/<channel> ,fffiif`` per marker: x y z, valid, filled, residual;
+* ``/capd/<rig>/unlabelled ,ifff`` per unlabelled marker: index, x y z;
+* ``/capd/<rig>/joint/<joint> ,sffffffffffffffi`` per joint when the stages computed them:
+  Euler order, x y z, local qx qy qz qw, global qx qy qz qw, Euler angles (degrees, in that
+  order, as the SDF states them), valid.
 
-Each frame is one bundle timetagged with the frame's time (or "immediately"), split so no
-datagram exceeds ``payload`` bytes. Sends are non-blocking: a datagram the kernel will not take
-now is dropped and counted (the next frame supersedes it), and a destination that refuses
-(ICMP port unreachable) is counted, never fatal.
+Lengths are metres and axes capd's own (right-handed, Z up) unless ``units``/``axes`` convert
+them; the Euler angles are the SDF's and are never converted. One bundle per frame, timetagged
+with the frame's time (or "immediately"), split so no datagram exceeds ``payload`` bytes.
 """
 
 from __future__ import annotations
 
-import errno
-import socket
-import threading
-from collections.abc import Callable
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Literal
 
+import numpy as np
+
+import capd
 from capd.clock import Clock
 from capd.errors import OutputError, Problem
-from capd.frame import ChannelKind, Frame, RigLayout
-from capd.osc import IMMEDIATELY, MessageTemplate, ntp_timetag, split_into_bundles
+from capd.frame import ChannelKind, FloatArray, Frame, JointFrame, RigLayout
+from capd.osc import BUNDLE_HEAD_SIZE, MessageTemplate, message, split_into_bundles
 from capd.outputs import OutputSpec
+from capd.outputs.udp import DatagramOutput, check_datagram_options
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
-
-def parse_destination(text: str) -> tuple[str, int]:
-    """``HOST:PORT`` or ``[V6HOST]:PORT`` into (host, port); ``ValueError`` when malformed."""
-    host, sep, port_text = text.rpartition(":")
-    if not sep or not host or not port_text.isdigit() or not 0 < int(port_text) < 65536:
-        raise ValueError(f"expected HOST:PORT, got {text!r}")
-    return host.strip("[]"), int(port_text)
+UNIT_SCALES = {"m": 1.0, "cm": 100.0, "mm": 1000.0, "in": 1.0 / 0.0254}
+# Each row says where a capd axis (X forward, Y left, Z up) goes in the output's axes.
+AXES = {
+    "z-up": np.eye(3),
+    # right-handed Y up, Z forward, X left (glTF, BVH as most tools write it)
+    "y-up": np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]),
+    # left-handed Y up, Z forward, X right (Unity)
+    "unity": np.array([[0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]),
+}
+_ELEMENT_OVERHEAD = BUNDLE_HEAD_SIZE + 4
 
 
 @dataclass(frozen=True)
@@ -46,55 +56,88 @@ class OscOptions:
     destinations: list[str] = field(default_factory=lambda: ["127.0.0.1:9000"])
     payload: int = 1472
     timetag: Literal["frame", "immediate"] = "frame"
+    rate_hz: float = 0.0  # 0: every frame; otherwise decimate to this rate (the latest frame wins)
+    units: Literal["m", "cm", "mm", "in"] = "m"
+    axes: Literal["z-up", "y-up", "unity"] = "z-up"
+    name: str = "osc"
 
     def check(self) -> list[Problem]:
-        problems = []
-        for i, text in enumerate(self.destinations):
-            try:
-                parse_destination(text)
-            except ValueError as exc:
-                problems.append(Problem(f"destinations[{i}]", str(exc)))
-        if not 64 <= self.payload <= 65507:
-            problems.append(Problem("payload", f"expected 64-65507 bytes, got {self.payload}"))
-        return problems
+        return check_datagram_options(self.destinations, self.payload, self.rate_hz)
 
 
-@dataclass
-class DestinationCounters:
-    datagrams: int = 0
-    bytes: int = 0
-    dropped: int = 0  # the socket buffer was full
-    refused: int = 0  # ICMP port unreachable: nobody listens there (yet)
-    errors: int = 0
-    last_error: str | None = None
+class AxisConversion:
+    """Positions and rotations from capd's axes and metres into an output's."""
+
+    def __init__(self, axes: str, units: str) -> None:
+        self.matrix = AXES[axes]
+        self.scale = UNIT_SCALES[units]
+        self.identity = axes == "z-up"
+        # A rotation's axis is a pseudo-vector: a change of handedness flips it once more.
+        self.rotation_matrix = self.matrix * float(np.linalg.det(self.matrix))
+
+    def positions(self, values: FloatArray) -> FloatArray:
+        if self.identity:
+            return values * self.scale if self.scale != 1.0 else values
+        converted: FloatArray = (values @ self.matrix.T) * self.scale
+        return converted
+
+    def rotations(self, values: FloatArray) -> FloatArray:
+        if self.identity:
+            return values
+        out = np.empty_like(values)
+        out[:, :3] = values[:, :3] @ self.rotation_matrix.T
+        out[:, 3] = values[:, 3]
+        return out
 
 
 class FrameEncoder:
     """capd-schema datagrams for one rig's frames, from templates built once per channel."""
 
-    def __init__(self, layout: RigLayout, payload: int) -> None:
+    def __init__(self, layout: RigLayout, payload: int, conversion: AxisConversion | None = None) -> None:
         rig = layout.name
+        self.rig = rig
         self.payload = payload
+        self.conversion = conversion or AxisConversion("z-up", "m")
+        self.schema_message = message(f"/capd/{rig}/schema", ["capd", SCHEMA_VERSION, capd.__version__])
         self.frame_template = MessageTemplate(f"/capd/{rig}/frame", "ihhf")
+        self.timecode_address = f"/capd/{rig}/timecode"
+        self.unlabelled_template = MessageTemplate(f"/capd/{rig}/unlabelled", "ifff")
         self.channel_templates: list[tuple[MessageTemplate, bool]] = []
         for channel in layout.channels:
             if channel.kind is ChannelKind.MARKER:
                 template = MessageTemplate(f"/capd/{rig}/marker/{channel.name}", "fffiif")
             else:
                 template = MessageTemplate(f"/capd/{rig}/sensor/{channel.name}", "fffffffiif")
-            if template.size + 20 > payload:
-                raise OutputError(f"OSC payload of {payload} bytes cannot carry {template.address}")
+            self._check_fits(template)
             self.channel_templates.append((template, channel.kind is not ChannelKind.MARKER))
+        self._joint_names: Sequence[str] | None = None
+        self._joint_templates: list[MessageTemplate] = []
+
+    def _check_fits(self, template: MessageTemplate) -> None:
+        if template.size + _ELEMENT_OVERHEAD > self.payload:
+            raise OutputError(f"OSC payload of {self.payload} bytes cannot carry {template.address}")
+
+    def _joint_templates_for(self, joints: JointFrame) -> list[MessageTemplate]:
+        if joints.names is not self._joint_names:
+            templates = [MessageTemplate(f"/capd/{self.rig}/joint/{name}", "s" + "f" * 14 + "i", [order])
+                         for name, order in zip(joints.names, joints.euler_orders, strict=True)]
+            for template in templates:
+                self._check_fits(template)
+            self._joint_names, self._joint_templates = joints.names, templates
+        return self._joint_templates
 
     def messages(self, frame: Frame, latency_ms: float) -> list[bytes]:
-        out = [self.frame_template.pack(
+        convert = self.conversion
+        out = [self.schema_message, self.frame_template.pack(
             frame.seq & 0x7FFFFFFF, frame.t_host_ns,
             -1 if frame.t_device_ns is None else frame.t_device_ns, latency_ms)]
-        positions = frame.positions.tolist()
-        rotations = frame.rotations.tolist()
+        if frame.timecode is not None:
+            out.append(message(self.timecode_address, [frame.timecode]))
+        positions = convert.positions(frame.positions).tolist()
+        rotations = convert.rotations(frame.rotations).tolist()
         valid = frame.valid.tolist()
         filled = frame.filled.tolist()
-        residual = frame.residual.tolist()
+        residual = (frame.residual * convert.scale).tolist()
         for index, (template, oriented) in enumerate(self.channel_templates):
             x, y, z = positions[index]
             if oriented:
@@ -102,81 +145,43 @@ class FrameEncoder:
                 out.append(template.pack(x, y, z, qx, qy, qz, qw, valid[index], filled[index], residual[index]))
             else:
                 out.append(template.pack(x, y, z, valid[index], filled[index], residual[index]))
+        if frame.unlabelled is not None:
+            pack = self.unlabelled_template.pack
+            for k, (x, y, z) in enumerate(convert.positions(frame.unlabelled).tolist()):
+                out.append(pack(k, x, y, z))
+        joints = frame.joints
+        if joints is not None:
+            templates = self._joint_templates_for(joints)
+            joint_positions = convert.positions(joints.positions).tolist()
+            local = convert.rotations(joints.local_rotations).tolist()
+            glob = convert.rotations(joints.global_rotations).tolist()
+            euler = joints.euler_deg.tolist()
+            joint_valid = joints.valid.tolist()
+            for j, template in enumerate(templates):
+                out.append(template.pack(*joint_positions[j], *local[j], *glob[j], *euler[j], joint_valid[j]))
         return out
 
     def datagrams(self, frame: Frame, timetag: int, latency_ms: float) -> list[bytes]:
         return split_into_bundles(timetag, self.messages(frame, latency_ms), self.payload)
 
 
-class OscOutput:
-    """Frames to every destination, one bundle (or a few, split) per frame, never blocking."""
+class OscOutput(DatagramOutput):
+    """Frames to every destination in capd's schema, one bundle (or a few, split) per frame."""
 
-    def __init__(self, options: OscOptions, layout: RigLayout, clock: Clock, name: str = "osc") -> None:
-        self.name = name
+    kind = "osc"
+    schema = "capd"
+    schema_version = SCHEMA_VERSION
+
+    def __init__(self, options: OscOptions, layout: RigLayout, clock: Clock) -> None:
+        super().__init__(options.name, layout.name, destinations=options.destinations, rate_hz=options.rate_hz,
+                         timetag=options.timetag, clock=clock)
         self.options = options
-        self.clock = clock
-        self.encoder = FrameEncoder(layout, options.payload)
-        self.destinations = [parse_destination(d) for d in options.destinations]
-        self.counters = {f"{h}:{p}": DestinationCounters() for h, p in self.destinations}
-        self._addresses: list[tuple[socket.socket, Any, DestinationCounters]] = []
-        self._sockets: dict[int, socket.socket] = {}
-        self.frames = 0
-        self._wall_offset_ns = clock.wall_ns() - clock.now_ns()
+        self.encoder = FrameEncoder(layout, options.payload, AxisConversion(options.axes, options.units))
 
-    def open(self) -> None:
-        for host, port in self.destinations:
-            try:
-                family, _, _, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
-            except socket.gaierror as exc:
-                raise OutputError(f"OSC destination {host}:{port}: {exc}") from exc
-            sock = self._sockets.get(family)
-            if sock is None:
-                sock = socket.socket(family, socket.SOCK_DGRAM)
-                sock.setblocking(False)
-                self._sockets[family] = sock
-            self._addresses.append((sock, address, self.counters[f"{host}:{port}"]))
-
-    def send(self, frame: Frame) -> None:
-        now = self.clock.now_ns()
+    def encode(self, frame: Frame, timetag: int) -> list[bytes]:
         arrived = frame.t_last_byte_ns if frame.t_last_byte_ns is not None else frame.t_host_ns
-        latency_ms = (now - arrived) / 1e6
-        if self.options.timetag == "frame":
-            timetag = ntp_timetag(frame.t_host_ns + self._wall_offset_ns)
-        else:
-            timetag = IMMEDIATELY
-        datagrams = self.encoder.datagrams(frame, timetag, latency_ms)
-        for sock, address, counters in self._addresses:
-            for datagram in datagrams:
-                try:
-                    sock.sendto(datagram, address)
-                except BlockingIOError:
-                    counters.dropped += 1
-                except ConnectionRefusedError:
-                    counters.refused += 1
-                except OSError as exc:
-                    counters.errors += 1
-                    if exc.errno != errno.ECONNREFUSED:
-                        counters.last_error = str(exc)
-                else:
-                    counters.datagrams += 1
-                    counters.bytes += len(datagram)
-        self.frames += 1
-
-    def worker(self) -> Callable[[threading.Event], None] | None:
-        return None
-
-    def status(self) -> dict[str, Any]:
-        return {
-            "kind": "osc",
-            "frames": self.frames,
-            "destinations": {name: vars(c).copy() for name, c in self.counters.items()},
-        }
-
-    def close(self) -> None:
-        for sock in self._sockets.values():
-            sock.close()
-        self._sockets.clear()
-        self._addresses.clear()
+        latency_ms = (self.clock.now_ns() - arrived) / 1e6
+        return self.encoder.datagrams(frame, timetag, latency_ms)
 
 
 def _build(options: OscOptions, layout: RigLayout, clock: Clock) -> OscOutput:

@@ -1,0 +1,170 @@
+"""Remote control of a running rig: the actions both control interfaces offer, and the services list; no sockets.
+
+``Controller`` is what the OSC control port (``capd.control.osc``) and the HTTP API
+(``capd.control.http``) call: start and stop recording (a take output attached to the running
+pipeline, detached and closed on stop), start and stop replay, status, devices, takes. Every
+action answers an ``Answer`` (ok, text, data) instead of raising, so a bad request is a refused
+answer and never reaches the frame path.
+
+``Service`` is what the pipeline runs beside its outputs (``capd.control.services`` builds them
+from the config).
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import re
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol
+
+from capd.errors import CapdError, Problem
+from capd.outputs.take import TakeOptions, TakeOutput
+from capd.takes.writer import default_takes_folder
+
+if TYPE_CHECKING:
+    from capd.pipeline import Pipeline
+
+LOCAL_HOSTS = frozenset({"127.0.0.1", "::1", "localhost"})
+_TAKE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$")
+
+
+class Service(Protocol):
+    """A long-lived part of a running daemon that is not a frame sink."""
+
+    name: str
+
+    def open(self) -> None: ...
+
+    def worker(self) -> Callable[[threading.Event], None] | None: ...
+
+    def status(self) -> dict[str, Any]: ...
+
+    def close(self) -> None: ...
+
+
+def parse_listen(text: str) -> tuple[str, int]:
+    """``HOST:PORT`` (port 0: any free port) for a listening socket; ``ValueError`` when malformed."""
+    host, sep, port_text = text.rpartition(":")
+    if not sep or not host or not port_text.isdigit() or not 0 <= int(port_text) < 65536:
+        raise ValueError(f"expected HOST:PORT, got {text!r}")
+    host = host.strip("[]")
+    if host != "localhost":
+        try:
+            ipaddress.ip_address(host)
+        except ValueError:
+            raise ValueError(f"expected an IP address or localhost to listen on, got {host!r}") from None
+    return host, int(port_text)
+
+
+def check_listening(listen: str, token: str, allow_remote: bool) -> list[Problem]:
+    """Listening beyond 127.0.0.1/::1 takes ``allow_remote = true`` and a token (other loopback
+    addresses count as beyond: only those two are certain to be this machine's alone)."""
+    try:
+        host, _ = parse_listen(listen)
+    except ValueError as exc:
+        return [Problem("listen", str(exc))]
+    if host in LOCAL_HOSTS:
+        return []
+    problems = []
+    if not allow_remote:
+        problems.append(Problem("listen", f"{host} is beyond localhost: set allow_remote = true (and a token)"))
+    if len(token) < 8:
+        problems.append(Problem("token", f"listening on {host} needs a token of at least 8 characters"))
+    return problems
+
+
+@dataclass(frozen=True)
+class ControlOptions:
+    """``[control]``: the OSC control port and where remotely started takes go."""
+
+    enabled: bool = True
+    listen: str = "127.0.0.1:8741"
+    token: str = ""
+    allow_remote: bool = False
+    takes_folder: str = ""  # default: $XDG_DATA_HOME/capd/takes
+
+    def check(self) -> list[Problem]:
+        return check_listening(self.listen, self.token, self.allow_remote)
+
+
+@dataclass(frozen=True)
+class Answer:
+    """What an action answers: whether it was done, a line for people, data for programs."""
+
+    ok: bool
+    text: str
+    data: Any = None
+
+
+@dataclass
+class ControlCounters:
+    """What a control interface saw: requests served, refused for want of the token, malformed."""
+
+    requests: int = 0
+    refused: int = 0
+    malformed: int = 0
+    failed: int = 0  # well-formed requests whose action was not done (already recording, ...)
+    last_refused_from: str | None = None
+
+
+@dataclass
+class Controller:
+    """The actions of remote control over one running pipeline."""
+
+    pipeline: Pipeline
+    takes_folder: Path = field(default_factory=default_takes_folder)
+    _recording: TakeOutput | None = None
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def start_recording(self, name: str | None) -> Answer:
+        if name is not None and not _TAKE_NAME.match(name):
+            return Answer(False, f"take names are letters, digits, '.', '_', '-' (up to 100), not {name!r}")
+        with self._lock:
+            if self._recording is not None:
+                return Answer(False, f"already recording into {self._recording.path}")
+            options = TakeOptions(folder=str(self.takes_folder), name=name or "take-{date}-{time}", raw=False)
+            take = TakeOutput(options, self.pipeline.layout, self.pipeline.clock)
+            try:
+                self.pipeline.attach_output(take)
+            except CapdError as exc:
+                return Answer(False, f"cannot start recording: {exc}")
+            self._recording = take
+            return Answer(True, f"recording into {take.path}", {"path": str(take.path)})
+
+    def stop_recording(self) -> Answer:
+        with self._lock:
+            take, self._recording = self._recording, None
+            if take is None:
+                return Answer(False, "not recording")
+            self.pipeline.detach_output(take)
+            frames = take.status()["frames"]
+            detail = {"path": str(take.path), "frames": frames}
+            return Answer(True, f"take written: {take.path} ({frames} frames)", detail)
+
+    def start_replay(self, take: str | None) -> Answer:
+        return Answer(False, "replay cannot start in a running daemon yet: run a config with a replay:// device")
+
+    def stop_replay(self) -> Answer:
+        return Answer(False, "no replay is running")
+
+    def recording(self) -> dict[str, Any] | None:
+        take = self._recording
+        return None if take is None else take.status()
+
+    def status(self) -> Answer:
+        status = self.pipeline.status()
+        status["recording"] = self.recording()
+        return Answer(True, "status", status)
+
+    def devices(self) -> Answer:
+        return Answer(True, "devices", self.pipeline.status()["devices"])
+
+    def takes(self) -> Answer:
+        folder = self.takes_folder
+        found = sorted(folder.glob("*.take")) + sorted(folder.glob("*.take.part")) if folder.is_dir() else []
+        listing = [{"name": p.name, "path": str(p), "bytes": p.stat().st_size, "complete": p.suffix == ".take"}
+                   for p in found if p.is_file()]
+        return Answer(True, f"{len(listing)} takes in {folder}", listing)

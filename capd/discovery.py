@@ -1,0 +1,275 @@
+"""mDNS/DNS-SD announcement of every UDP output as ``_osc._udp`` with python-zeroconf; not a browser UI.
+
+Each output that can describe itself (``advertisement()``: capd's OSC and VMC outputs) is
+registered as ``<name>._osc._udp.local.`` with TXT keys, capd's own convention:
+
+``txtvers=1``, ``schema`` (``capd`` or ``vmc``), ``schemavers``, ``rig``, ``rate`` (Hz, the
+output's own or the rig's measured rate), ``version`` (capd's), ``output`` (the output's name).
+
+The service's port is the output's first destination port and its addresses those of the local
+interfaces through which the destinations are reached; it is announced on those interfaces only
+(so a rig sending to 127.0.0.1 announces on loopback alone), unless ``interfaces`` names others.
+``loop`` registers and then keeps the registrations in step with the outputs (destinations and
+rates change while running); ``close`` withdraws them. A name taken by another host is resolved
+by python-zeroconf's renaming, never fatal. ``browse`` lists the capd streams others announce.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import logging
+import socket
+import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+from zeroconf import Error as ZeroconfError
+from zeroconf import (
+    ServiceBrowser,
+    ServiceInfo,
+    ServiceStateChange,
+    Zeroconf,
+)
+
+import capd
+from capd.errors import Problem
+from capd.outputs.udp import Advertisement
+
+if TYPE_CHECKING:
+    from capd.pipeline import Pipeline
+
+log = logging.getLogger("capd.discovery")
+
+SERVICE_TYPE = "_osc._udp.local."
+TXT_VERSION = "1"
+_RATE_CHANGE = 0.02  # a measured rate must move this much (relative) before the TXT record follows
+_MAX_INSTANCE_BYTES = 63
+
+
+@dataclass(frozen=True)
+class DiscoveryOptions:
+    """``[discovery]``: announcing the outputs over mDNS."""
+
+    enabled: bool = True
+    interfaces: list[str] = field(default_factory=list)  # local addresses; empty: where the destinations are reached
+    name: str = ""  # the instance-name prefix; default "capd <rig> <output> on <host>"
+    interval_s: float = 2.0  # how often the registrations are checked against the outputs
+
+    def check(self) -> list[Problem]:
+        problems = []
+        for i, address in enumerate(self.interfaces):
+            try:
+                socket.inet_pton(socket.AF_INET6 if ":" in address else socket.AF_INET, address)
+            except OSError:
+                problems.append(Problem(f"interfaces[{i}]", f"expected a local IP address, got {address!r}"))
+        if self.interval_s <= 0:
+            problems.append(Problem("interval_s", "must be more than 0"))
+        return problems
+
+
+def txt_properties(advertisement: Advertisement, rate_hz: float) -> dict[str, str]:
+    """The TXT keys announced for one output."""
+    return {
+        "txtvers": TXT_VERSION,
+        "schema": advertisement.schema,
+        "schemavers": str(advertisement.schema_version),
+        "rig": advertisement.rig,
+        "rate": f"{rate_hz:g}",
+        "version": capd.__version__,
+        "output": advertisement.name,
+    }
+
+
+def instance_name(prefix: str, advertisement: Advertisement) -> str:
+    """The DNS-SD instance name of an output (at most 63 bytes, as DNS labels allow)."""
+    host = socket.gethostname().split(".")[0]
+    base = prefix or f"capd {advertisement.rig} {advertisement.name} on {host}"
+    if prefix:
+        base = f"{prefix} {advertisement.name}"
+    return base.encode("utf-8")[:_MAX_INSTANCE_BYTES].decode("utf-8", "ignore")
+
+
+@dataclass
+class _Registration:
+    info: ServiceInfo
+    interfaces: frozenset[str]
+    zeroconf: Zeroconf
+    rate_hz: float
+    probing: concurrent.futures.Future[Any]  # done when the name is ours (probing takes about a second)
+
+    def announced(self) -> bool:
+        probing = self.probing
+        return probing.done() and not probing.cancelled() and probing.exception() is None
+
+
+class Discovery:
+    """The discovery service: registers each output's stream and keeps it current."""
+
+    name = "discovery"
+
+    def __init__(self, options: DiscoveryOptions, pipeline: Pipeline) -> None:
+        self.options = options
+        self.pipeline = pipeline
+        self._zeroconfs: dict[frozenset[str], Zeroconf] = {}
+        self._registered: dict[str, _Registration] = {}
+        self.updates = 0
+        self.errors = 0
+        self.last_error: str | None = None
+
+    def open(self) -> None:
+        return None
+
+    def worker(self) -> Callable[[threading.Event], None] | None:
+        return self.loop
+
+    def loop(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            self.sync()
+            stop.wait(self.options.interval_s)
+
+    def _advertisements(self) -> list[Advertisement]:
+        found = []
+        for output in self.pipeline.outputs:
+            describe = getattr(output, "advertisement", None)
+            if describe is not None:
+                found.append(describe())
+        return found
+
+    def _zeroconf(self, interfaces: frozenset[str]) -> Zeroconf:
+        zc = self._zeroconfs.get(interfaces)
+        if zc is None:
+            zc = Zeroconf(interfaces=sorted(interfaces))
+            self._zeroconfs[interfaces] = zc
+        return zc
+
+    def sync(self) -> None:
+        """Register new outputs, update changed ones, withdraw those gone; errors are counted."""
+        try:
+            self._sync()
+        except (ZeroconfError, OSError) as exc:
+            self.errors += 1
+            self.last_error = str(exc)
+            log.warning("discovery: %s", exc)
+
+    def _sync(self) -> None:
+        measured = self.pipeline.rate_hz()
+        current = self._advertisements()
+        names = {a.name for a in current}
+        for gone in [n for n in self._registered if n not in names]:
+            self._withdraw(gone)
+        for advertisement in current:
+            interfaces = frozenset(self.options.interfaces) or advertisement.local_addresses
+            if not interfaces or not advertisement.port:
+                continue
+            registration = self._registered.get(advertisement.name)
+            rate = advertisement.rate_hz or round(measured, 1)
+            if registration is not None and registration.interfaces != interfaces:
+                self._withdraw(advertisement.name)
+                registration = None
+            if registration is None:
+                self._register(advertisement, interfaces, rate)
+                continue
+            if not registration.probing.done():
+                continue
+            if not registration.announced():
+                self._failed(advertisement.name)
+                continue
+            if abs(rate - registration.rate_hz) <= _RATE_CHANGE * max(registration.rate_hz, 1.0):
+                rate = registration.rate_hz
+            properties = txt_properties(advertisement, rate)
+            if properties != registration.info.decoded_properties or advertisement.port != registration.info.port:
+                info = self._info(registration.info.name, advertisement, interfaces, properties)
+                registration.zeroconf.update_service(info)
+                registration.info, registration.rate_hz = info, rate
+                self.updates += 1
+
+    def _info(self, name: str, advertisement: Advertisement, interfaces: frozenset[str],
+              properties: dict[str, str]) -> ServiceInfo:
+        host = socket.gethostname().split(".")[0]
+        return ServiceInfo(SERVICE_TYPE, name, port=advertisement.port, properties=properties,
+                           parsed_addresses=sorted(interfaces), server=f"{host}.local.")
+
+    def _register(self, advertisement: Advertisement, interfaces: frozenset[str], rate: float) -> None:
+        zc = self._zeroconf(interfaces)
+        name = f"{instance_name(self.options.name, advertisement)}.{SERVICE_TYPE}"
+        info = self._info(name, advertisement, interfaces, txt_properties(advertisement, rate))
+        # Submitted, not awaited: probing for the name takes a second, which would hold up the
+        # daemon's stop; a clash renames the service (allow_name_change) while it probes.
+        loop = zc.loop
+        assert loop is not None  # a Zeroconf that is not closed has its loop running
+        probing = asyncio.run_coroutine_threadsafe(zc.async_register_service(info, allow_name_change=True), loop)
+        self._registered[advertisement.name] = _Registration(info, interfaces, zc, rate, probing)
+        log.info("announcing %s on %s", info.name, ", ".join(sorted(interfaces)))
+
+    def _failed(self, output: str) -> None:
+        """Count a registration that failed and forget it, to be tried again on the next sync."""
+        registration = self._registered.pop(output)
+        exc = registration.probing.exception()
+        self.errors += 1
+        self.last_error = f"{registration.info.name}: {exc}"
+        log.warning("discovery: cannot announce %s: %s", registration.info.name, exc)
+
+    def _withdraw(self, output: str) -> None:
+        registration = self._registered.pop(output)
+        if registration.announced():
+            registration.zeroconf.unregister_service(registration.info)
+        else:
+            registration.probing.cancel()
+
+    def status(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "announced": {o: {"service": r.info.name, "interfaces": sorted(r.interfaces),
+                              "probing": not r.probing.done()} for o, r in self._registered.items()},
+            "updates": self.updates,
+            "errors": self.errors,
+            "last_error": self.last_error,
+        }
+
+    def close(self) -> None:
+        for output in list(self._registered):
+            try:
+                self._withdraw(output)
+            except (ZeroconfError, OSError) as exc:
+                log.warning("discovery: withdrawing %s: %s", output, exc)
+        for zc in self._zeroconfs.values():
+            zc.close()
+        self._zeroconfs.clear()
+
+
+@dataclass(frozen=True)
+class Stream:
+    """One capd stream another daemon announces."""
+
+    name: str
+    addresses: tuple[str, ...]
+    port: int
+    properties: dict[str, str]
+
+
+def browse(stop: threading.Event, timeout_s: float, interfaces: Sequence[str] = ()) -> list[Stream]:
+    """The ``_osc._udp`` services with capd's TXT keys seen within ``timeout_s`` (or until ``stop``)."""
+    zc = Zeroconf(interfaces=list(interfaces)) if interfaces else Zeroconf()
+    names: list[str] = []
+
+    def changed(zeroconf: Zeroconf, service_type: str, name: str, state_change: ServiceStateChange) -> None:
+        if state_change is ServiceStateChange.Added:
+            names.append(name)
+
+    try:
+        browser = ServiceBrowser(zc, SERVICE_TYPE, handlers=[changed])
+        stop.wait(timeout_s)
+        browser.cancel()
+        streams = []
+        for name in list(names):
+            info = zc.get_service_info(SERVICE_TYPE, name, timeout=1000)
+            if info is None:
+                continue
+            properties = {k: v or "" for k, v in info.decoded_properties.items()}
+            if properties.get("txtvers") and properties.get("schema") in ("capd", "vmc"):
+                streams.append(Stream(name, tuple(info.parsed_addresses()), info.port or 0, properties))
+        return streams
+    finally:
+        zc.close()

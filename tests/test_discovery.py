@@ -1,0 +1,125 @@
+"""Discovery: outputs announced as _osc._udp on loopback, resolved by a python-zeroconf browser with their
+TXT keys, updated on change, renamed on a clash, withdrawn on stop."""
+
+from __future__ import annotations
+
+import queue
+import time
+from collections.abc import Iterator
+from typing import cast
+
+import pytest
+from zeroconf import ServiceBrowser, ServiceStateChange, Zeroconf
+
+import capd
+from capd.clock import FakeClock
+from capd.discovery import SERVICE_TYPE, Discovery, DiscoveryOptions
+from capd.frame import Channel, ChannelKind, RigLayout
+from capd.outputs.osc import OscOptions, OscOutput
+from capd.outputs.vmc import VmcOptions, VmcOutput
+from capd.pipeline import Pipeline
+
+LAYOUT = RigLayout("stage", [Channel(f"fastrak-{i}", ChannelKind.SENSOR, "fastrak", i) for i in range(1, 5)])
+WAIT_S = 10.0
+
+
+class RigStub:
+    """What Discovery reads from a pipeline: its outputs and its measured rate."""
+
+    def __init__(self, outputs: list[object], rate_hz: float) -> None:
+        self.outputs = outputs
+        self.rate = rate_hz
+
+    def rate_hz(self) -> float:
+        return self.rate
+
+
+class Browser:
+    """A python-zeroconf browser on loopback; ``events`` receives (change, name)."""
+
+    def __init__(self) -> None:
+        self.zeroconf = Zeroconf(interfaces=["127.0.0.1"])
+        self.events: queue.Queue[tuple[ServiceStateChange, str]] = queue.Queue()
+        self.browser = ServiceBrowser(self.zeroconf, SERVICE_TYPE, handlers=[self._changed])
+
+    def _changed(self, zeroconf: Zeroconf, service_type: str, name: str, state_change: ServiceStateChange) -> None:
+        self.events.put((state_change, name))
+
+    def wait_for(self, change: ServiceStateChange, names: set[str] | None = None) -> str:
+        deadline = time.monotonic() + WAIT_S
+        while True:
+            got, name = self.events.get(timeout=max(0.01, deadline - time.monotonic()))
+            if got is change and (names is None or name in names):
+                return name
+
+    def properties(self, name: str) -> dict[str, str | None]:
+        info = self.zeroconf.get_service_info(SERVICE_TYPE, name, timeout=3000)
+        assert info is not None, f"{name} did not resolve"
+        return dict(info.decoded_properties)
+
+    def close(self) -> None:
+        self.browser.cancel()
+        self.zeroconf.close()
+
+
+@pytest.fixture
+def browser() -> Iterator[Browser]:
+    made = Browser()
+    yield made
+    made.close()
+
+
+def outputs(clock: FakeClock) -> list[object]:
+    osc = OscOutput(OscOptions(destinations=["127.0.0.1:9000"]), LAYOUT, clock)
+    vmc = VmcOutput(VmcOptions(destinations=["127.0.0.1:39539"], rate_hz=60.0), LAYOUT, clock)
+    osc.open()
+    vmc.open()
+    return [osc, vmc]
+
+
+def discovery(rig: RigStub, name: str = "") -> Discovery:
+    return Discovery(DiscoveryOptions(name=name), cast(Pipeline, rig))
+
+
+def test_each_output_is_resolved_with_its_txt_keys_on_loopback_only(browser: Browser, fake_clock: FakeClock) -> None:
+    rig = RigStub(outputs(fake_clock), rate_hz=120.0)
+    service = discovery(rig, name="capd-test-a")
+    try:
+        service.sync()
+        found = {browser.wait_for(ServiceStateChange.Added), browser.wait_for(ServiceStateChange.Added)}
+        by_schema = {browser.properties(n)["schema"]: browser.properties(n) for n in found}
+        announced = service.status()["announced"]
+        assert {a["interfaces"][0] for a in announced.values()} == {"127.0.0.1"}
+        assert by_schema["capd"] == {"txtvers": "1", "schema": "capd", "schemavers": "2", "rig": "stage",
+                                     "rate": "120", "version": capd.__version__, "output": "osc"}
+        assert by_schema["vmc"]["rate"] == "60"
+        assert by_schema["vmc"]["schemavers"] == "27"
+        info = browser.zeroconf.get_service_info(SERVICE_TYPE, next(n for n in found if "vmc" in n), timeout=3000)
+        assert info is not None and info.port == 39539 and info.parsed_addresses() == ["127.0.0.1"]
+
+        rig.rate = 240.0  # the rig's measured rate changed: the capd stream's TXT record follows
+        service.sync()
+        assert service.updates == 1
+        name = next(n for n in found if "osc" in n)
+        browser.wait_for(ServiceStateChange.Updated, {name})
+        assert browser.properties(name)["rate"] == "240"
+    finally:
+        service.close()
+    assert browser.wait_for(ServiceStateChange.Removed) in found
+
+
+def test_a_name_clash_is_resolved_by_renaming(browser: Browser, fake_clock: FakeClock) -> None:
+    first = discovery(RigStub(outputs(fake_clock)[:1], 100.0), name="capd-clash")
+    second = discovery(RigStub(outputs(fake_clock)[:1], 100.0), name="capd-clash")
+    try:
+        first.sync()
+        browser.wait_for(ServiceStateChange.Added)
+        second.sync()
+        browser.wait_for(ServiceStateChange.Added)
+        names = {d.status()["announced"]["osc"]["service"] for d in (first, second)}
+        assert len(names) == 2
+        assert all(n.startswith("capd-clash osc") for n in names)
+        assert second.errors == 0
+    finally:
+        first.close()
+        second.close()
