@@ -68,7 +68,7 @@ class LibertyModel:
     _line: SerialLine = field(init=False)
     _origin_ns: int = 0
     _timestamp_origin_ns: int = 0
-    _next_cycle_ns: int | None = None
+    _next_cycle: int | None = None  # the index of the next cycle to send while continuous
     _deaf_until_ns: int = 0
 
     def __post_init__(self) -> None:
@@ -101,8 +101,13 @@ class LibertyModel:
         """The true pose of ``station`` at monotonic time ``t_ns``, in capd's conventions."""
         return true_pose(station, (t_ns - self._origin_ns) / 1e9)
 
+    def cycle_start_ns(self, cycle: int) -> int:
+        """When the unit sampled cycle ``cycle`` (its frame count) on its own grid."""
+        return self._origin_ns + round(cycle * self.cycle_ns)
+
     def frame_count_at(self, t_ns: int) -> int:
-        return max(0, math.floor((t_ns - self._origin_ns) / self.cycle_ns))
+        """The cycle sampled last at ``t_ns``."""
+        return max(0, math.floor((t_ns - self._origin_ns + 0.5) / self.cycle_ns))
 
     def record_for(self, station: int, t_ns: int, command: int) -> lp.PnoRecord:
         pose = self.pose_at(station, t_ns)
@@ -175,11 +180,13 @@ class LibertyModel:
         letter, args = command.letter, command.args
         if letter == "C":
             self.continuous = True
-            self._next_cycle_ns = max(now_ns, self._next_cycle_ns or now_ns)
+            cycle = self.frame_count_at(now_ns)
+            cycle += 1 if self.cycle_start_ns(cycle) < now_ns else 0
+            self._next_cycle = max(cycle, self._next_cycle or 0)
         elif letter == "P":
             if self.continuous:
                 self.continuous = False
-                self._next_cycle_ns = None
+                self._next_cycle = None
             else:
                 self._single(now_ns)
         elif letter in ("F", "U"):
@@ -237,7 +244,7 @@ class LibertyModel:
             self.hemispheres[station] = (x, y, z)
 
     def _single(self, now_ns: int) -> None:
-        sampled = self._origin_ns + round(self.frame_count_at(now_ns) * self.cycle_ns)
+        sampled = self.cycle_start_ns(self.frame_count_at(now_ns))
         for station in self._stations():
             self._line.send(self._frame(station, sampled, lp.CMD_SINGLE), now_ns)
             self.records_sent += 1
@@ -247,7 +254,7 @@ class LibertyModel:
         self.continuous = self.binary = self.metric = False
         self.lists.clear()
         self.hemispheres.clear()
-        self._next_cycle_ns = None
+        self._next_cycle = None
         self._line.clear()
         self._timestamp_origin_ns = now_ns
 
@@ -270,8 +277,8 @@ class LibertyModel:
     def poll(self, now_ns: int) -> bytes:
         """Everything the unit has finished putting on the line by ``now_ns``."""
         cycle_ns = self.cycle_ns
-        while self.continuous and self._next_cycle_ns is not None and self._next_cycle_ns <= now_ns:
-            sampled = self._next_cycle_ns
+        while self.continuous and self._next_cycle is not None and self.cycle_start_ns(self._next_cycle) <= now_ns:
+            sampled = self.cycle_start_ns(self._next_cycle)
             stations = self._stations()
             frames = b"".join(self._frame(s, sampled, lp.CMD_CONTINUOUS) for s in stations)
             if frames and self._line.send(frames, sampled, drop_late_ns=cycle_ns):
@@ -279,12 +286,13 @@ class LibertyModel:
                 self.sent.extend((s, sampled) for s in stations)
             elif frames:
                 self.cycles_dropped += 1
-            self._next_cycle_ns = round(sampled + cycle_ns)
+            self._next_cycle += 1
         return self._line.poll(now_ns)
 
     def next_event_ns(self) -> int | None:
         """When ``poll`` next has something to give, or None when idle."""
-        times = [self._line.next_event_ns(), self._next_cycle_ns if self.continuous else None]
+        next_cycle = self._next_cycle
+        times = [self._line.next_event_ns(), self.cycle_start_ns(next_cycle) if next_cycle is not None else None]
         due = [t for t in times if t is not None]
         return min(due) if due else None
 
