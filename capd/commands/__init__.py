@@ -8,4 +8,6 @@ COMMANDS: tuple[str, ...] = (
     "replay",
     "takes",
     "convert",
+    "fill",
+    "angles",
 )

@@ -128,6 +128,8 @@ class LiveFiller:
         out = positions.copy()
         spread = self.spread()
         for marker in missing.tolist():
+            if self.candidates[marker].size == 0:
+                continue  # a channel the skeleton does not place (a model output, an unlabelled point)
             prediction = self._rigid(marker, positions, valid, spread)
             if prediction is None:
                 prediction = self._extrapolate(marker, positions, valid)
@@ -275,7 +277,10 @@ def fill_offline(
     rate_hz: float,
     options: OfflineFillOptions | None = None,
 ) -> tuple[FloatArray, BoolArray, FillReport]:
-    """Fill every gap of a take; returns positions, the filled mask and the report."""
+    """Fill every gap of a take; returns positions, the filled mask and the report.
+
+    Channels with no donor candidates are not the skeleton's markers: they are left alone.
+    """
     options = options or OfflineFillOptions()
     out = positions.copy()
     filled = np.zeros_like(valid)
@@ -286,7 +291,10 @@ def fill_offline(
     max_gap = None if options.max_gap_s is None else round(options.max_gap_s * rate_hz)
     candidate_arrays = [np.asarray(c, dtype=np.intp) for c in candidates]
     pending: list[Gap] = []
+    placed = np.array([c.size > 0 for c in candidate_arrays], dtype=bool)
     for gap in find_gaps(valid):
+        if not placed[gap.marker]:
+            continue  # a channel the skeleton does not place (a model output, an unlabelled point)
         if max_gap is not None and gap.length > max_gap:
             report.gaps.append(FilledGap(gap, None))
             continue
@@ -315,7 +323,8 @@ def fill_offline(
         report.gaps.append(FilledGap(gap, method))
     if pending:
         seen_share = valid.mean(axis=0)
-        imputed = low_rank_fill(positions, valid)
+        imputed = np.zeros_like(positions)
+        imputed[:, placed] = low_rank_fill(positions[:, placed], valid[:, placed])
         for gap in pending:
             if seen_share[gap.marker] < options.pca_min_seen:
                 report.gaps.append(FilledGap(gap, None))

@@ -47,6 +47,7 @@ def relative_angles(entering: FloatArray, leaving: FloatArray, min_projection: f
 def robust_lengths(links: FloatArray, valid: BoolArray) -> FloatArray:
     """Per link, the median length over the frames where it is valid: (T, L, 3) → (L,), NaN if never."""
     lengths = np.where(valid, np.linalg.norm(links, axis=-1), np.nan)
-    with np.errstate(all="ignore"):
-        result: FloatArray = np.nanmedian(lengths, axis=0) if np.any(valid) else np.full(links.shape[1], np.nan)
+    result: FloatArray = np.full(links.shape[1], np.nan)
+    seen = np.any(valid, axis=0)
+    result[seen] = np.nanmedian(lengths[:, seen], axis=0)
     return result

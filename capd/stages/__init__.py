@@ -39,7 +39,11 @@ class StageSpec:
     build: Callable[[Any, RigLayout], Stage]
 
 
-STAGES: dict[str, str] = {}
+STAGES: dict[str, str] = {
+    "fill": "capd.stages.fill",
+    "angles": "capd.stages.angles",
+    "smooth": "capd.stages.smooth",
+}
 
 
 def stage_spec(kind: str) -> StageSpec | None:
