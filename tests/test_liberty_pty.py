@@ -1,0 +1,107 @@
+"""The Liberty and Patriot drivers through real pyserial on a pseudo-terminal served by the simulator."""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from capd import quat
+from capd.clock import MonotonicClock
+from capd.drivers.liberty.driver import LIBERTY, LibertyDriver, LibertyOptions, PatriotDriver, PatriotOptions
+from capd.drivers.lifecycle import Backoff, DeviceRunner, DeviceState, Driver
+from capd.drivers.links import SerialSettings
+from capd.drivers.links.serial import SerialLink
+from capd.frame import Sample
+from capd.simulators.liberty import LibertyModel
+from capd.simulators.pty import PtyServer
+
+pytestmark = pytest.mark.pty
+WAIT_S = 10.0
+
+
+class ServedUnit:
+    """A simulated unit on a pty, served by a test thread until the test ends."""
+
+    def __init__(self, link_path: Path, family: str, sensors: int) -> None:
+        self.clock = MonotonicClock()
+        self.model = LibertyModel(family, sensors=sensors)
+        self.model.set_origin(self.clock.now_ns())
+        self.server = PtyServer(self.model, self.clock, link_path)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self.server.serve, args=(self.stop,), name="test-sim")
+        self.thread.start()
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(5)
+        self.server.close()
+
+
+@pytest.fixture(params=["liberty", "patriot"])
+def unit(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[ServedUnit]:
+    served = ServedUnit(tmp_path / request.param, request.param, 2)
+    yield served
+    served.close()
+
+
+def runner_for(unit: ServedUnit, baud: int = 115200) -> DeviceRunner:
+    clock = MonotonicClock()
+    driver: Driver
+    if unit.model.family == "patriot":
+        driver = PatriotDriver("pat", PatriotOptions(), clock)
+    else:
+        driver = LibertyDriver("lib", LibertyOptions(sensors=[1, 2]), clock)
+    link = SerialLink(str(unit.server.link_path), SerialSettings(baud=baud))
+    return DeviceRunner(driver, link, clock, Backoff(0.05, 0.2))
+
+
+def read_samples(runner: DeviceRunner, count: int) -> list[Sample]:
+    clock = MonotonicClock()
+    deadline = clock.now_ns() + WAIT_S * 1e9
+    samples: list[Sample] = []
+    while len(samples) < count and clock.now_ns() < deadline:
+        samples += [s for s in runner.step() if isinstance(s, Sample)]
+    assert len(samples) >= count, f"{len(samples)} samples in {WAIT_S} s; status {runner.status}"
+    return samples
+
+
+def test_decoded_poses_equal_the_simulators_true_poses(unit: ServedUnit) -> None:
+    runner = runner_for(unit)
+    try:
+        samples = read_samples(runner, 120)
+    finally:
+        runner.close()
+    for sample in samples:
+        assert sample.device_seq is not None
+        truth = unit.model.pose_at(sample.channel, unit.model.cycle_start_ns(sample.device_seq))
+        assert math.dist(sample.position, truth.position) < 1e-6
+        assert sample.orientation is not None
+        assert quat.angle_between_degrees(sample.orientation, truth.orientation) < 2e-3
+    assert {s.channel for s in samples} == {1, 2}
+    assert runner.status.garbage_bytes == 0
+    assert runner.state is DeviceState.STREAMING
+
+
+def test_a_driver_at_the_wrong_baud_rate_says_so_within_seconds(unit: ServedUnit) -> None:
+    right = runner_for(unit)
+    try:
+        read_samples(right, 10)  # leaves the unit streaming, as a crashed program would
+    finally:
+        right.close()
+    wrong = runner_for(unit, baud=9600)
+    clock = MonotonicClock()
+    started = clock.now_ns()
+    try:
+        while wrong.status.last_error is None and clock.now_ns() < started + WAIT_S * 1e9:
+            wrong.step()
+    finally:
+        wrong.close()
+    message = wrong.status.last_error or ""
+    assert (clock.now_ns() - started) / 1e9 < 4.0
+    assert f"no valid {wrong.driver.display_name} record on {unit.server.link_path} at 9600 baud" in message
+    assert "is the unit set to another rate?" in message
+    assert LIBERTY.serial_defaults.baud == unit.model.baud
