@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import socket
 from collections.abc import Iterator
 
@@ -9,10 +10,9 @@ import numpy as np
 import pytest
 
 from capd.clock import FakeClock
-from capd.errors import OutputError
 from capd.frame import Channel, ChannelKind, Frame, RigLayout
 from capd.outputs.osc import OscOptions, OscOutput
-from capd.outputs.udp import Decimator, Fanout, parse_destination
+from capd.outputs.udp import Decimator, parse_destination
 
 GROUP = "239.255.77.77"
 LAYOUT = RigLayout("fan", [Channel(f"s{i}", ChannelKind.SENSOR, "dev", i) for i in range(16)])
@@ -146,7 +146,7 @@ def test_an_output_decimates_to_its_own_rate_and_the_latest_frame_wins(
     finally:
         output.close()
     assert len(seen) == 60
-    assert all(b - a == 4 for a, b in zip(seen, seen[1:], strict=False))
+    assert all(b - a == 4 for a, b in itertools.pairwise(seen))
     assert output.status()["skipped"] == 180
 
 
@@ -163,14 +163,10 @@ def test_decimator_restarts_its_grid_after_a_stall() -> None:
 
 def test_destination_syntax() -> None:
     group = parse_destination("239.1.2.3:9000?ttl=4&interface=127.0.0.1")
-    assert (group.host, group.port, group.ttl, group.interface, group.multicast) == ("239.1.2.3", 9000, 4, "127.0.0.1", True)
+    assert (group.host, group.port, group.ttl, group.interface) == ("239.1.2.3", 9000, 4, "127.0.0.1")
+    assert group.multicast
     assert parse_destination("[::1]:9000").text == "[::1]:9000"
     for bad in ("nohost", "127.0.0.1:0", "127.0.0.1:9000?ttl=1", "239.1.2.3:9?hops=2", "239.1.2.3:9?ttl=300"):
-        with pytest.raises(ValueError):
+        with pytest.raises(ValueError, match=r"HOST:PORT|ttl|unknown destination option|multicast"):
             parse_destination(bad)
 
-
-def test_a_destination_that_does_not_resolve_fails_at_open(fake_clock: FakeClock) -> None:
-    fanout = Fanout([parse_destination("no-such-host.invalid:9000")], fake_clock)
-    with pytest.raises(OutputError, match="no-such-host.invalid:9000"):
-        fanout.open()

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import struct
+from typing import Any
 
 import numpy as np
 import pytest
@@ -27,7 +29,7 @@ float32 = st.floats(allow_nan=False, allow_infinity=False, width=32)
 names = st.text(st.characters(codec="utf-8", exclude_characters="\x00"), min_size=0, max_size=12)
 
 
-def built(address: str, tags: str, args: list[object]) -> bytes:
+def built(address: str, tags: str, args: list[Any]) -> bytes:
     builder = OscMessageBuilder(address)
     for tag, arg in zip(tags, args, strict=True):
         builder.add_arg(arg, tag)
@@ -89,7 +91,7 @@ def test_a_whole_frame_is_python_oscs_bundle_byte_for_byte() -> None:
             joints.euler_orders[j], *joints.positions[j], *joints.local_rotations[j], *joints.global_rotations[j],
             *joints.euler_deg[j], int(joints.valid[j])]))
     for message in expected:
-        reference.add_content(OscPacket(message).messages[0].message)  # type: ignore[arg-type]
+        reference.add_content(OscPacket(message).messages[0].message)
     assert datagram == reference.build().dgram
 
 
@@ -146,10 +148,8 @@ def test_the_decoder_reads_what_python_osc_builds() -> None:
 
 @given(st.binary(max_size=200))
 def test_the_decoder_raises_only_protocol_errors_on_garbage(data: bytes) -> None:
-    try:
+    with contextlib.suppress(ProtocolError):
         osc.parse_packet(data)
-    except ProtocolError:
-        pass
 
 
 def test_the_decoder_rejects_every_truncation_of_a_message() -> None:

@@ -151,7 +151,7 @@ def test_a_bvh_pose_through_unitys_frame_comes_back_within_a_hundredth_of_a_degr
             original = parent * Rotation.from_euler(order, angles, degrees=True)
         else:
             original = Rotation.from_euler(order, angles, degrees=True)
-            assert back_in_bvh.as_euler(order, degrees=True) == pytest.approx(angles, abs=0.01)
+            assert back_in_bvh.as_euler(order, degrees=True) == pytest.approx(angles, abs=0.01)  # type: ignore[call-overload]
         worst = max(worst, float(np.degrees((original.inv() * back_in_bvh).magnitude())))
     assert worst < 0.01
     hips = bones["Hips"][:3]
@@ -206,7 +206,8 @@ def test_the_default_rigs_four_sensors_drive_hips_head_and_hands(fake_clock: Fak
 def _default_layout() -> RigLayout:
     """The default rig's layout, as the pipeline names its channels (``<device>-<station>``)."""
     (device,) = default_config().devices
-    return RigLayout("default", [Channel(f"{device.name}-{i}", ChannelKind.SENSOR, device.name, i) for i in range(1, 5)])
+    channels = [Channel(f"{device.name}-{i}", ChannelKind.SENSOR, device.name, i) for i in range(1, 5)]
+    return RigLayout("default", channels)
 
 
 def test_bundles_stay_within_1200_bytes_and_the_default_port_is_the_marionettes(fake_clock: FakeClock) -> None:
