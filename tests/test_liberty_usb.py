@@ -91,7 +91,7 @@ def test_the_usb_cable_pulled_and_plugged_back(served: SimulatedDevice) -> None:
         assert "device gone" in (runner.status.last_error or "")
         device.plug()
         read_samples(runner, 40)
-        assert runner.state is DeviceState.STREAMING
+        assert runner.status.state.value == "streaming"  # (the property's narrowing above misleads mypy)
         assert runner.status.reopens >= 1
     finally:
         runner.close()
