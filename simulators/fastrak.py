@@ -192,6 +192,21 @@ class FastrakModel:
             return
         self.formats[station] = items
 
+    # ---------------------------------------------------------------------------- faults
+
+    @property
+    def sensor_count(self) -> int:
+        return self.stations
+
+    def power_cycle(self, now_ns: int) -> None:
+        """Lose power and boot again (``simulators.faults``): defaults, and the line's bytes lost."""
+        self._reset()
+        self._out.clear()
+
+    def connect_sensor(self, sensor: int, connected: bool) -> None:
+        """Plug a receiver in or out (``simulators.faults``): its station reports or falls silent."""
+        (self.active.add if connected else self.active.discard)(sensor)
+
     # ---------------------------------------------------------------------------- output
 
     def poll(self, now_ns: int) -> bytes:
@@ -231,8 +246,10 @@ def model_from_params(params: Mapping[str, str]) -> FastrakModel:
 
 def start(params: Mapping[str, str], clock: Clock) -> SimulatedDevice:
     """Serve a simulated FASTRAK on a new pseudo-terminal (for ``sim://fastrak`` links)."""
-    from capd.simulators.pty import serve_on_pty  # noqa: PLC0415 - keeps the model importable alone
+    from capd.simulators.faults import with_faults  # noqa: PLC0415 - keeps the model importable alone
+    from capd.simulators.pty import serve_on_pty  # noqa: PLC0415
 
     model = model_from_params(params)
     model.set_origin(clock.now_ns())
-    return serve_on_pty(model, clock, FAMILY.serial_defaults, params.get("link"))
+    served = with_faults(model, params.get("fault"), clock.now_ns())
+    return serve_on_pty(served, clock, FAMILY.serial_defaults, params.get("link"))

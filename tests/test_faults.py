@@ -15,11 +15,13 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from capd.clock import FakeClock
+from capd.drivers.fastrak.driver import FastrakDriver, FastrakOptions
 from capd.drivers.flock.driver import FlockDriver, FlockOptions
 from capd.drivers.isotrak.driver import IsotrakDriver, IsotrakOptions
 from capd.drivers.liberty.driver import LibertyDriver, LibertyOptions, PatriotDriver, PatriotOptions
 from capd.drivers.lifecycle import Backoff, DeviceRunner, DeviceState, Driver
 from capd.frame import Sample
+from capd.simulators.fastrak import FastrakModel
 from capd.simulators.faults import FAULT_KINDS, Fault, FaultableModel, FaultInjector, parse_fault, parse_faults
 from capd.simulators.flock import FlockModel
 from capd.simulators.isotrak import IsotrakModel
@@ -39,6 +41,12 @@ class Unit:
 
 
 UNITS = [
+    Unit(
+        "fastrak",
+        lambda: FastrakModel(stations=2),
+        lambda c: FastrakDriver("d", FastrakOptions(stations=[1, 2]), c),
+        (1, 2),
+    ),
     Unit(
         "liberty",
         lambda: LibertyModel(sensors=2),

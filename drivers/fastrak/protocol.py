@@ -371,7 +371,8 @@ def encode_output_list(record: OutputListRecord) -> bytes:
 
 
 def encode_error(record: ErrorRecord) -> bytes:
-    return f"2 E*ERROR*{record.command}*ERROR* EC{record.code}".encode("ascii") + CRLF
+    # "replace": the echoed command may hold line noise that is not ASCII.
+    return f"2 E*ERROR*{record.command}*ERROR* EC{record.code}".encode("ascii", "replace") + CRLF
 
 
 def encode_reply(record: StatusRecord | StationStateRecord | OutputListRecord | ErrorRecord) -> bytes:
