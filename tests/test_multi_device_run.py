@@ -1,0 +1,73 @@
+"""``capd run`` with three simulated devices of three families: one frame of the actor per cycle over OSC."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tests.osc_receiver import OscReceiver
+
+CAPD = [sys.executable, "-m", "capd"]
+CHANNELS = ["lib-1", "fob-1", "fob-2", "iso-1"]
+
+
+@pytest.fixture
+def receiver() -> Iterator[OscReceiver]:
+    osc = OscReceiver()
+    yield osc
+    osc.close()
+
+
+def frames_of(messages: list[tuple[str, list[Any]]], rig: str) -> list[dict[str, list[Any]]]:
+    """The messages regrouped per frame: each ``/frame`` and the sensor messages after it."""
+    frames: list[dict[str, list[Any]]] = []
+    for address, args in messages:
+        if address == f"/capd/{rig}/frame":
+            frames.append({"frame": args})
+        elif address.startswith(f"/capd/{rig}/sensor/") and frames:
+            frames[-1][address.rsplit("/", 1)[1]] = args
+    return frames
+
+
+def test_three_families_stream_one_frame_per_leader_cycle(tmp_path: Path, receiver: OscReceiver) -> None:
+    config = tmp_path / "studio.toml"
+    config.write_text(
+        '[rig]\nname = "studio"\n\n'
+        '[[device]]\nname = "lib"\ndriver = "liberty"\nlink = "sim://liberty?sensors=1"\nsensors = [1]\n\n'
+        '[[device]]\nname = "fob"\ndriver = "flock"\nlink = "sim://flock?sensors=2"\nbirds = 2\n\n'
+        '[[device]]\nname = "iso"\ndriver = "isotrak"\nlink = "sim://isotrak?sensors=1"\nstations = [1]\n\n'
+        f'[[output]]\nkind = "osc"\ndestinations = ["127.0.0.1:{receiver.port}"]\n'
+    )
+    check = subprocess.run([*CAPD, "check", str(config)], capture_output=True, text=True, timeout=60, check=False)
+    assert check.returncode == 0, check.stderr
+    process = subprocess.Popen([*CAPD, "run", "-c", str(config)], stderr=subprocess.PIPE, text=True)
+    try:
+        receiver.wait_for("/capd/studio/sensor/iso-1", 1, 20)
+        receiver.wait_for("/capd/studio/frame", 600, 20)
+    finally:
+        process.send_signal(signal.SIGTERM)
+        _, err = process.communicate(timeout=10)
+    assert process.returncode == 0, err
+    assert "Traceback" not in err
+    with receiver._changed:
+        messages = list(receiver.received.messages)
+    frames = frames_of(messages, "studio")
+    assert all(set(CHANNELS) <= set(frame) for frame in frames), "every frame carries every sensor"
+    streaming = [f for f in frames if all(f[c][7] == 1 for c in CHANNELS)]
+    assert len(streaming) >= 200, "all three devices valid together"
+    last = streaming[-200:]
+    sequences = [f["frame"][0] for f in last]
+    assert sequences == list(range(sequences[0], sequences[0] + len(last))), "no frame lost or repeated"
+    span_s = (last[-1]["frame"][1] - last[0]["frame"][1]) / 1e9
+    assert (len(last) - 1) / span_s == pytest.approx(240.0, rel=0.1), "one frame per Liberty cycle"
+    for frame in last:
+        for channel in CHANNELS:
+            x, y, z, qx, qy, qz, qw = frame[channel][:7]
+            assert abs(qx * qx + qy * qy + qz * qz + qw * qw - 1.0) < 1e-3
+            assert 0.2 < x < 1.0  # every performer stands about 0.6 m in front of its source
