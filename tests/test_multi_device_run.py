@@ -68,6 +68,6 @@ def test_three_families_stream_one_frame_per_leader_cycle(tmp_path: Path, receiv
     assert (len(last) - 1) / span_s == pytest.approx(240.0, rel=0.1), "one frame per Liberty cycle"
     for frame in last:
         for channel in CHANNELS:
-            x, y, z, qx, qy, qz, qw = frame[channel][:7]
+            x, _y, _z, qx, qy, qz, qw = frame[channel][:7]
             assert abs(qx * qx + qy * qy + qz * qz + qw * qw - 1.0) < 1e-3
             assert 0.2 < x < 1.0  # every performer stands about 0.6 m in front of its source
