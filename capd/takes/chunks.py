@@ -127,7 +127,7 @@ def read_chunk(buffer: Buffer | memoryview, start: int) -> Chunk | BadChunk | No
     if start + CHUNK_HEAD.size > size:
         return None
     length, kind, reserved = CHUNK_HEAD.unpack_from(view, start)
-    if reserved != 0 or length > MAX_PAYLOAD or kind not in Kind._value2member_map_:
+    if reserved != 0 or length > MAX_PAYLOAD:
         return BadChunk(start, start + CHUNK_HEAD.size, "chunk head is damaged")
     end = start + CHUNK_OVERHEAD + length
     if end > size:
@@ -275,9 +275,7 @@ def encode_frames(block: FrameBlock, with_rotations: bool) -> bytes:
         counts = np.array([_NO_UNLABELLED if u is None else len(u) for u in block.unlabelled], dtype="<u4")
         unlabelled_total = int(counts[counts != _NO_UNLABELLED].sum())
         parts.append(counts.tobytes())
-        parts.extend(
-            np.ascontiguousarray(u, dtype="<f8").tobytes() for u in block.unlabelled if u is not None
-        )
+        parts.extend(np.ascontiguousarray(u, dtype="<f8").tobytes() for u in block.unlabelled if u is not None)
     return _FRAMES_HEAD.pack(count, channels, flags, unlabelled_total) + b"".join(parts)
 
 

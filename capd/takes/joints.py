@@ -89,9 +89,7 @@ class Skeleton:
                 result[:, index] = parent.inv().apply(positions[:, index] - positions[:, joint.parent])
         return result
 
-    def end_site_positions(
-        self, positions: FloatArray, global_rotations: FloatArray
-    ) -> dict[str, FloatArray]:
+    def end_site_positions(self, positions: FloatArray, global_rotations: FloatArray) -> dict[str, FloatArray]:
         """(T, 3) global position of each joint's end site, by joint name."""
         sites: dict[str, FloatArray] = {}
         for index, joint in enumerate(self.joints):

@@ -258,10 +258,7 @@ class FrameBlock:
                 return None
             if name in ("t_device_ns", "t_last_byte_ns"):
                 return np.concatenate(
-                    [
-                        np.full(len(b), NO_TIME) if a is None else a
-                        for a, b in zip(arrays, blocks, strict=True)
-                    ]
+                    [np.full(len(b), NO_TIME) if a is None else a for a, b in zip(arrays, blocks, strict=True)]
                 )
             raise ValueError(f"blocks disagree on whether they have {name}")
 

@@ -102,9 +102,7 @@ class TakeFile:
         if not due:
             return
         start = self.offset
-        self._chunk(
-            Kind.SYNC, chunks.encode_sync(SyncPoint(self.frames_written, t_host_ns, self.raw_written))
-        )
+        self._chunk(Kind.SYNC, chunks.encode_sync(SyncPoint(self.frames_written, t_host_ns, self.raw_written)))
         self._last_sync_ns = t_host_ns
         self._sync_frames.append(self.frames_written)
         self._sync_times.append(t_host_ns)
@@ -133,9 +131,7 @@ class TakeFile:
         while start < len(frames):
             key = _joint_key(frames[start])
             end = start + 1
-            while (
-                end < len(frames) and end - start < self.frames_per_chunk and _joint_key(frames[end]) == key
-            ):
+            while end < len(frames) and end - start < self.frames_per_chunk and _joint_key(frames[end]) == key:
                 end += 1
             self.write_block(FrameBlock.from_frames(frames[start:end]))
             start = end
@@ -147,9 +143,7 @@ class TakeFile:
     def sync_to_disk(self) -> None:
         os.fsync(self._fd)
 
-    def summary(
-        self, recovered: bool = False, damage: list[dict[str, object]] | None = None
-    ) -> dict[str, object]:
+    def summary(self, recovered: bool = False, damage: list[dict[str, object]] | None = None) -> dict[str, object]:
         return {
             "frames": self.frames_written,
             "raw_records": self.raw_written,

@@ -3,12 +3,12 @@ protocol knowledge (the real driver decodes them as if the unit were there).
 
 URL: ``replay:///path/to/NAME.take?device=NAME[&speed=X][&loop=1]``. ``device`` may be left out
 when the take holds raw bytes from one device only. Bytes become readable when their arrival
-time, counted from the start of the recording as from ``open`` (the pipeline opens its links as
-it did when recording), comes round, ``speed`` times faster; everything already due is returned
-in one read. ``discard_input`` drops nothing: the take holds only bytes the driver did read. Writes (the driver's configuration commands) are accepted and dropped: a
-recording cannot answer them, so a driver that waits for replies gets the recorded ones, in the
-order they came. After the last record the link stays open and silent, or starts over with
-``loop=1``.
+time comes round, counted from the start of the recording as from ``open`` (the pipeline opens
+its links as it did when recording), ``speed`` times faster; everything already due is returned
+in one read. ``discard_input`` drops nothing: the take holds only bytes the driver did read.
+Writes (the driver's configuration commands) are accepted and dropped: a recording cannot answer
+them, so a driver that waits for replies gets the recorded ones, in the order they came. After
+the last record the link stays open and silent, or starts over with ``loop=1``.
 """
 
 from __future__ import annotations
