@@ -19,7 +19,10 @@ from scipy.spatial.transform import Rotation
 from capd.formats.bvh import axis_matrix, read_bvh
 from capd.formats.c3d import read_c3d
 from capd.formats.convert import ConvertOptions, convert, load
+from capd.frame import Channel, ChannelKind, RigLayout
+from capd.takes.model import FrameBlock, TakeData, TakeHeader, regular_times_ns
 from capd.takes.reader import read_take
+from capd.takes.writer import write_take
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 C3D_FILES = sorted((DATA / "c3d").glob("*.c3d")) if DATA.is_dir() else []
@@ -46,6 +49,24 @@ def test_c3d_to_take_to_c3d_keeps_values_gaps_labels_and_rate(tmp_path: Path, so
     np.testing.assert_allclose(back.positions, original.positions, rtol=0, atol=resolution_m)
     residual_step_m = max(1e-5, float(original.residual.max()) / 255) * 1.001  # one byte of steps
     np.testing.assert_allclose(back.residual, original.residual, rtol=0, atol=residual_step_m)
+
+
+def test_a_take_longer_than_65535_frames_goes_to_c3d_and_back(tmp_path: Path) -> None:
+    count = 70_000
+    layout = RigLayout("long", [Channel(name, ChannelKind.MARKER, "cam", i) for i, name in enumerate("AB")])
+    block = FrameBlock.of_size(count, 2)
+    block.t_host_ns = regular_times_ns(0, count, 240.0)
+    block.positions = np.random.default_rng(3).uniform(-2, 2, size=(count, 2, 3))
+    block.valid[:] = True
+    block.valid[1000:1010, 1] = False
+    block.positions[~block.valid] = 0.0
+    write_take(tmp_path / "long.take", TakeData(TakeHeader(layout, 240.0, 0, 0), block))
+    convert(str(tmp_path / "long.take"), str(tmp_path / "long.c3d"), ConvertOptions())
+    back = read_c3d(tmp_path / "long.c3d")
+    assert back.frame_count == count
+    assert back.rate_hz == 240.0
+    np.testing.assert_array_equal(back.valid, block.valid)
+    np.testing.assert_allclose(back.positions, block.positions, rtol=0, atol=1e-6)
 
 
 @needs_data

@@ -268,14 +268,17 @@ def test_not_a_take_is_one_line_and_exit_2(tmp_path: Path, content: bytes, capsy
 
 
 def test_list_and_info_show_devices_duration_and_state(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    data = TakeData(header(), FrameBlock.from_frames(make_frames(240)))
+    frames = make_frames(243)
+    del frames[100:103]  # three frames the device never delivered
+    data = TakeData(header(), FrameBlock.from_frames(frames))
     data.header.devices = [{"name": "fastrak", "family": "fastrak"}]
     write_take(tmp_path / "one.take", data)
     _unclosed_take(tmp_path, make_frames(10))
     assert main(["takes", "list", "--takes", str(tmp_path)]) == 0
     listing = capsys.readouterr().out
     assert "one.take" in listing
-    assert "1.00 s" in listing
+    assert "1.01 s" in listing
+    assert "3 missing" in listing
     assert "fastrak" in listing
     assert "crashed.take.part" in listing
     assert "not closed" in listing
@@ -283,4 +286,6 @@ def test_list_and_info_show_devices_duration_and_state(tmp_path: Path, capsys: p
     info = capsys.readouterr().out
     assert "frames:    240" in info
     assert "rate:      240 Hz" in info
+    assert "gaps:      3 frames missing in 1 gaps" in info
+    assert "3 after seq 99" in info
     assert os.fspath(tmp_path / "one.take") in info

@@ -72,9 +72,10 @@ def run_list(args: argparse.Namespace) -> int:
         try:
             with TakeReader(path) as reader:
                 devices = ",".join(str(d.get("name", "?")) for d in reader.header.devices) or "-"
+                missing = reader.summary.get("missing_frames", 0)
                 print(
                     f"{path.name}\t{_started(reader)}\t{reader.duration_s:.2f} s\t{reader.frame_count} frames"
-                    f"\t{devices}\t{_state(reader)}"
+                    f"\t{missing} missing\t{devices}\t{_state(reader)}"
                 )
         except FormatError as error:
             print(f"{path.name}\tunreadable: {error.what}")
@@ -97,6 +98,11 @@ def run_info(args: argparse.Namespace) -> int:
         print(f"started:   {_started(reader)}")
         print(f"duration:  {reader.duration_s:.3f} s")
         print(f"frames:    {reader.frame_count}")
+        gaps = summary.get("gaps", [])
+        missing = summary.get("missing_frames", 0)
+        print(f"gaps:      {missing} frames missing in {len(gaps)} gaps" if gaps else "gaps:      none")
+        for before, count in gaps[:10]:
+            print(f"           {count} after seq {before}")
         print(f"raw bytes: {summary.get('raw_records', 0)} records")
         if header.skeleton is not None:
             print(f"skeleton:  {len(header.skeleton)} joints")

@@ -346,6 +346,13 @@ class TakeData:
         return np.asarray((self.frames.t_host_ns - self.frames.t_host_ns[0]) / 1e9, dtype=np.float64)
 
 
+def seq_gaps(previous_seq: int | None, seqs: IntArray) -> list[tuple[int, int]]:
+    """Where ``seqs`` (after ``previous_seq``) skip numbers: (seq before the gap, frames missing)."""
+    all_seqs = seqs if previous_seq is None else np.concatenate([[previous_seq], seqs])
+    steps = np.diff(all_seqs)
+    return [(int(all_seqs[i]), int(steps[i] - 1)) for i in np.nonzero(steps > 1)[0]]
+
+
 def regular_times_ns(start_ns: int, frame_count: int, rate_hz: float) -> IntArray:
     """Host times of ``frame_count`` frames at ``rate_hz`` from ``start_ns``, rounded to whole ns."""
     return start_ns + np.round(np.arange(frame_count) * (1e9 / rate_hz)).astype(np.int64)

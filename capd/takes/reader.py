@@ -23,8 +23,8 @@ import numpy as np
 from capd.errors import FormatError
 from capd.takes import chunks
 from capd.takes.chunks import BadChunk, Chunk, Index, Kind
-from capd.takes.model import FrameBlock, RawRecord, TakeData, TakeHeader
-from capd.takes.writer import PART_SUFFIX, TAKE_SUFFIX, publish
+from capd.takes.model import FrameBlock, RawRecord, TakeData, TakeHeader, seq_gaps
+from capd.takes.writer import GAPS_KEPT, PART_SUFFIX, TAKE_SUFFIX, publish
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,6 +77,8 @@ class ScanReport:
                 "t_first_ns": self.t_first_ns,
                 "t_last_ns": self.t_last_ns,
                 "joint_layout_offsets": self.joint_layout_offsets,
+                "missing_frames": sum(missing for _, missing in self.seq_gaps),
+                "gaps": [list(gap) for gap in self.seq_gaps[:GAPS_KEPT]],
                 "recovered": recovered,
                 "damage": [d.to_json() for d in self.damage],
             },
@@ -202,10 +204,7 @@ class TakeReader:
                     seqs, times = block.seq, block.t_host_ns
                     if len(block) == 0:
                         continue
-                    all_seqs = seqs if last_seq is None else np.concatenate([[last_seq], seqs])
-                    seq_steps = np.diff(all_seqs)
-                    for position in np.nonzero(seq_steps > 1)[0]:
-                        report.seq_gaps.append((int(all_seqs[position]), int(seq_steps[position] - 1)))
+                    report.seq_gaps.extend(seq_gaps(last_seq, seqs))
                     if gap_ns is not None:
                         all_times = times if last_t is None else np.concatenate([[last_t], times])
                         steps = np.diff(all_times)

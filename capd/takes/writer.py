@@ -26,12 +26,13 @@ from capd.errors import FormatError, OutputError
 from capd.frame import Frame
 from capd.takes import chunks
 from capd.takes.chunks import Index, Kind, SyncPoint
-from capd.takes.model import FrameBlock, RawRecord, TakeData, TakeHeader
+from capd.takes.model import FrameBlock, RawRecord, TakeData, TakeHeader, seq_gaps
 
 TAKE_SUFFIX = ".take"
 PART_SUFFIX = ".take.part"
 DEFAULT_SYNC_INTERVAL_S = 0.25
 _NAME_LIMIT = 120
+GAPS_KEPT = 1000  # gaps listed in an index summary (all are counted in missing_frames)
 
 
 def default_takes_folder() -> Path:
@@ -71,6 +72,9 @@ class TakeFile:
         self.raw_written = 0
         self.t_first_ns: int | None = None
         self.t_last_ns: int | None = None
+        self.gaps: list[tuple[int, int]] = []  # (seq before, frames missing), the first GAPS_KEPT
+        self.missing_frames = 0
+        self._last_seq: int | None = None
         self._last_sync_ns: int | None = None
         self._sync_frames: list[int] = []
         self._sync_times: list[int] = []
@@ -121,6 +125,11 @@ class TakeFile:
                     self._joint_layout = layout
             self._chunk(Kind.FRAMES, chunks.encode_frames(part, self.with_rotations))
             self.frames_written += len(part)
+            for gap in seq_gaps(self._last_seq, part.seq):
+                self.missing_frames += gap[1]
+                if len(self.gaps) < GAPS_KEPT:
+                    self.gaps.append(gap)
+            self._last_seq = int(part.seq[-1])
             if self.t_first_ns is None:
                 self.t_first_ns = int(part.t_host_ns[0])
             self.t_last_ns = int(part.t_host_ns[-1])
@@ -150,6 +159,8 @@ class TakeFile:
             "t_first_ns": self.t_first_ns,
             "t_last_ns": self.t_last_ns,
             "joint_layout_offsets": self._joint_layout_offsets,
+            "missing_frames": self.missing_frames,
+            "gaps": [list(gap) for gap in self.gaps],
             "recovered": recovered,
             "damage": damage or [],
         }
