@@ -10,4 +10,5 @@ COMMANDS: tuple[str, ...] = (
     "convert",
     "fill",
     "angles",
+    "devices",
 )
