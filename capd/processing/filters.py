@@ -34,8 +34,16 @@ class OneEuro:
     """
 
     def __init__(
-        self, channels: int, rate_hz: float, min_cutoff_hz: float = 1.0, beta: float = 0.0, d_cutoff_hz: float = 1.0
+        self,
+        channels: int,
+        rate_hz: float,
+        *,
+        min_cutoff_hz: float = 1.0,
+        beta: float = 0.0,
+        d_cutoff_hz: float = 1.0,
+        rotating: BoolArray | None = None,
     ) -> None:
+        """``rotating`` marks the channels whose rotations are filtered (default all)."""
         self.dt = 1.0 / rate_hz
         self.min_cutoff_hz = min_cutoff_hz
         self.beta = beta
@@ -45,6 +53,7 @@ class OneEuro:
         self.rotation = np.tile([0.0, 0.0, 0.0, 1.0], (channels, 1))
         self.rotation_speed = np.zeros((channels, 3))
         self.started = np.zeros(channels, dtype=bool)
+        self.rotating = np.ones(channels, dtype=bool) if rotating is None else rotating
 
     def step(self, positions: FloatArray, rotations: FloatArray, valid: BoolArray) -> tuple[FloatArray, FloatArray]:
         """Filter one frame; channels not ``valid`` pass through and do not disturb the state."""
@@ -63,6 +72,13 @@ class OneEuro:
         self.position = np.where(
             running[:, None], self.position + alpha[:, None] * (positions - self.position), self.position
         )
+        if self.rotating.any():
+            self._step_rotations(rotations, running & self.rotating)
+        out_positions = np.where(valid[:, None], self.position, positions)
+        out_rotations = np.where((valid & self.rotating)[:, None], self.rotation, rotations)
+        return out_positions, out_rotations
+
+    def _step_rotations(self, rotations: FloatArray, running: BoolArray) -> None:
         previous = Rotation.from_quat(self.rotation)
         step = (previous.inv() * Rotation.from_quat(rotations)).as_rotvec()
         self.rotation_speed = np.where(
@@ -73,9 +89,6 @@ class OneEuro:
         alpha = _smoothing(self.min_cutoff_hz + self.beta * np.linalg.norm(self.rotation_speed, axis=1), self.dt)
         moved = (previous * Rotation.from_rotvec(step * alpha[:, None])).as_quat()
         self.rotation = np.where(running[:, None], moved, self.rotation)
-        out_positions = np.where(valid[:, None], self.position, positions)
-        out_rotations = np.where(valid[:, None], self.rotation, rotations)
-        return out_positions, out_rotations
 
 
 def _runs(valid: BoolArray) -> list[tuple[int, int]]:

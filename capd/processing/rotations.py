@@ -1,9 +1,10 @@
 """Joint rotations: segment frames from points or joint positions, local rotations, Euler angles.
 
 Arrays over (T, J): quaternions scalar-last, rotation matrices (T, J, 3, 3). No SDF and no
-frames here. Euler angles are intrinsic (scipy's uppercase sequences), unwrapped over time, and
-quaternion signs are kept continuous (q and −q are the same rotation; filters and slerp need
-neighbours on the same hemisphere).
+frames here. Work is batched over joints (a ``RotationSolver`` plans it once per skeleton, level
+by level of the tree) so that one live frame costs a few dozen array operations. Euler angles are
+intrinsic (scipy's uppercase sequences), unwrapped over time, and quaternion signs are kept
+continuous (q and −q are the same rotation; filters and slerp need neighbours on one hemisphere).
 """
 
 from __future__ import annotations
@@ -12,13 +13,32 @@ from collections.abc import Sequence
 from typing import Any, cast
 
 import numpy as np
+import numpy.typing as npt
 from scipy.spatial.transform import Rotation
 
 from capd.frame import BoolArray, FloatArray
-from capd.processing.rigid import kabsch
+
+IndexArray = npt.NDArray[np.intp]
 
 _MIN_LENGTH_M = 1e-9
 _MIN_SPREAD = 0.05  # children closer than this to one line (share of the largest spread) count as one
+
+
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    result: FloatArray = np.stack(
+        [
+            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
+        ],
+        axis=-1,
+    )
+    return result
+
+
+def _unit(v: FloatArray) -> FloatArray:
+    result: FloatArray = v / np.maximum(np.sqrt(np.sum(v * v, axis=-1, keepdims=True)), _MIN_LENGTH_M)
+    return result
 
 
 def nearest_rotation(matrices: FloatArray) -> FloatArray:
@@ -32,113 +52,179 @@ def nearest_rotation(matrices: FloatArray) -> FloatArray:
 
 def frames_from_points(origin: FloatArray, x: FloatArray, y: FloatArray, z: FloatArray) -> FloatArray:
     """Segment rotation matrices (..., 3, 3) whose columns point from ``origin`` to ``x``, ``y``, ``z``."""
-    axes = np.stack([x - origin, y - origin, z - origin], axis=-1)
-    lengths = np.linalg.norm(axes, axis=-2, keepdims=True)
-    return nearest_rotation(axes / np.maximum(lengths, _MIN_LENGTH_M))
+    axes = np.stack([_unit(x - origin), _unit(y - origin), _unit(z - origin)], axis=-1)
+    return nearest_rotation(axes)
 
 
 def align(a: FloatArray, b: FloatArray) -> FloatArray:
-    """The smallest rotations (..., 3, 3) turning directions ``a`` onto ``b`` (..., 3)."""
-    a = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), _MIN_LENGTH_M)
-    b = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), _MIN_LENGTH_M)
-    axis = np.cross(a, b)
-    sine = np.linalg.norm(axis, axis=-1)
-    cosine = np.sum(a * b, axis=-1)
-    fallback = np.cross(a, np.where(np.abs(a[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]))
-    axis = np.where((sine < 1e-12)[..., None], fallback, axis)
-    axis = axis / np.maximum(np.linalg.norm(axis, axis=-1, keepdims=True), _MIN_LENGTH_M)
-    angle = np.arctan2(sine, cosine)
-    matrices: FloatArray = Rotation.from_rotvec((axis * angle[..., None]).reshape(-1, 3)).as_matrix()
-    return matrices.reshape((*a.shape[:-1], 3, 3))
+    """The smallest rotations (..., 3, 3) turning directions ``a`` onto ``b`` (..., 3).
 
-
-def rotations_from_positions(
-    positions: FloatArray,
-    valid: BoolArray,
-    parents: Sequence[int],
-    rest: FloatArray,
-    *,
-    known: FloatArray | None = None,
-    known_valid: BoolArray | None = None,
-    counted: BoolArray | None = None,
-) -> tuple[FloatArray, BoolArray]:
-    """Global rotation matrices (T, J, 3, 3) of joints from their and their children's positions.
-
-    ``rest`` (J, 3) or (T, J, 3): each joint's offset from its parent in the parent's frame at
-    rest. A joint whose children span more than a line gets the rotation that best turns their
-    rest offsets onto their current offsets (Kabsch); one with a single child (or children in a
-    line) gets its parent's rotation followed by the smallest swing that points the child right
-    (the twist about the bone is not observable); a leaf gets its parent's rotation.
-    ``known`` rotations (T, J, 3, 3) where ``known_valid`` are kept as given (segment frames,
-    sensors). Only ``counted`` joints (default all) count as children: joints no input observes
-    do not steer their parents. Joints are in parent-before-child order.
+    Rodrigues with k = a×b and c = a·b (unit vectors): R = I + [k]× + [k]×² / (1 + c);
+    opposite directions turn 180° about an axis perpendicular to ``a``.
     """
-    frames, joints = valid.shape
-    rest_offsets = np.broadcast_to(rest, (frames, joints, 3))
-    children: list[list[int]] = [[] for _ in range(joints)]
-    for child, parent in enumerate(parents):
-        if parent >= 0 and (counted is None or counted[child]):
-            children[parent].append(child)
-    result = np.broadcast_to(np.eye(3), (frames, joints, 3, 3)).copy()
-    result_valid = np.zeros((frames, joints), dtype=bool)
-    for joint in range(joints):
-        parent = parents[joint]
-        parent_rotation = result[:, parent] if parent >= 0 else np.broadcast_to(np.eye(3), (frames, 3, 3))
-        parent_valid = result_valid[:, parent] if parent >= 0 else np.ones(frames, dtype=bool)
-        kids = children[joint]
-        if not kids:
-            result[:, joint] = parent_rotation
-            result_valid[:, joint] = parent_valid & valid[:, joint]
-        else:
-            rests = rest_offsets[:, kids]
-            current = positions[:, kids] - positions[:, joint, None, :]
-            here_valid = valid[:, joint] & valid[:, kids].all(axis=1)
-            singular = np.linalg.svd(rests[0], compute_uv=False) if len(kids) > 1 else np.zeros(3)
-            if len(kids) > 1 and singular[1] > _MIN_SPREAD * singular[0]:
-                zero = np.zeros((frames, 1, 3))
-                rotation, _ = kabsch(np.concatenate([zero, rests], 1), np.concatenate([zero, current], 1))
-                result[:, joint] = rotation
-                result_valid[:, joint] = here_valid
-            else:
-                pointed = np.einsum("tij,tj->ti", parent_rotation, rests[:, 0])
-                result[:, joint] = align(pointed, current[:, 0]) @ parent_rotation
-                result_valid[:, joint] = here_valid
-        if known is not None and known_valid is not None:
-            keep = known_valid[:, joint]
-            result[keep, joint] = known[keep, joint]
-            result_valid[:, joint] |= keep
-    return result, result_valid
+    a, b = _unit(a), _unit(b)
+    k = _cross(a, b)
+    c = np.sum(a * b, axis=-1)[..., None, None]
+    if np.any(c < -1.0 + 1e-9):
+        helper = np.where(np.abs(a[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+        half_turn = 2.0 * _outer(_unit(_cross(a, helper))) - np.eye(3)
+        opposite = c < -1.0 + 1e-9
+        c = np.where(opposite, 0.0, c)
+        return np.where(opposite, half_turn, align_general(k, c))
+    return align_general(k, c)
+
+
+def _outer(v: FloatArray) -> FloatArray:
+    result: FloatArray = v[..., :, None] * v[..., None, :]
+    return result
+
+
+def align_general(k: FloatArray, c: FloatArray) -> FloatArray:
+    """Rodrigues' rotation from k = a×b and c = a·b (c as (..., 1, 1)), away from c = −1."""
+    zero = np.zeros(k.shape[:-1])
+    skew = np.stack([zero, -k[..., 2], k[..., 1], k[..., 2], zero, -k[..., 0], -k[..., 1], k[..., 0], zero], -1)
+    skew = skew.reshape((*k.shape[:-1], 3, 3))
+    result: FloatArray = np.eye(3) + skew + (skew @ skew) / (1.0 + c)
+    return result
+
+
+class RotationSolver:
+    """Global segment rotations of a skeleton's joints from joint positions, planned once.
+
+    ``parents`` in parent-before-child order; ``rest`` (J, 3) each joint's offset from its parent
+    at rest (in the parent's frame); only ``counted`` joints count as children (joints no input
+    observes do not steer their parents). A joint whose counted children span more than a line
+    gets the rotation that best turns their rest offsets onto their current offsets (Kabsch on
+    the offset vectors); one with a single child (or children in a line) its parent's rotation
+    followed by the smallest swing that points the child right (twist about a bone is not
+    observable from positions); one without children its parent's rotation.
+    """
+
+    def __init__(self, parents: Sequence[int], rest: FloatArray, counted: BoolArray) -> None:
+        joints = len(parents)
+        self.parents = np.asarray(parents, dtype=np.intp)
+        children: list[list[int]] = [[] for _ in range(joints)]
+        for child, parent in enumerate(parents):
+            if parent >= 0 and counted[child]:
+                children[parent].append(child)
+        multi: list[int] = []
+        single: list[int] = []
+        for joint, kids in enumerate(children):
+            spread = np.linalg.svd(rest[kids], compute_uv=False) if len(kids) > 1 else np.zeros(3)
+            if len(kids) > 1 and spread[1] > _MIN_SPREAD * spread[0]:
+                multi.append(joint)
+            elif kids:
+                single.append(joint)
+        widest = max((len(children[j]) for j in multi), default=1)
+        self.multi = np.asarray(multi, dtype=np.intp)
+        self.multi_children = np.zeros((len(multi), widest), dtype=np.intp)
+        self.multi_mask = np.zeros((len(multi), widest), dtype=bool)
+        for row, joint in enumerate(multi):
+            self.multi_children[row, : len(children[joint])] = children[joint]
+            self.multi_mask[row, : len(children[joint])] = True
+        self.multi_rest = np.where(self.multi_mask[..., None], rest[self.multi_children], 0.0)
+        self.rest = rest
+        depth = np.zeros(joints, dtype=np.intp)
+        for joint, parent in enumerate(parents):
+            depth[joint] = depth[parent] + 1 if parent >= 0 else 0
+        single_child = {j: children[j][0] for j in single}
+        world = np.where(self.parents >= 0, self.parents, joints)
+        self.levels: list[
+            tuple[IndexArray, IndexArray, IndexArray, IndexArray, FloatArray, IndexArray, IndexArray]
+        ] = []
+        for level in range(int(depth.max(initial=0)) + 1):
+            at = [j for j in range(joints) if depth[j] == level]
+            swing = [j for j in at if j in single_child]
+            leaf = [j for j in at if not children[j]]
+            swing_children = np.asarray([single_child[j] for j in swing], dtype=np.intp)
+            self.levels.append(
+                (
+                    np.asarray(at, dtype=np.intp),
+                    np.asarray(swing, dtype=np.intp),
+                    swing_children,
+                    world[np.asarray(swing, dtype=np.intp)],
+                    rest[swing_children].reshape(-1, 3),
+                    np.asarray(leaf, dtype=np.intp),
+                    world[np.asarray(leaf, dtype=np.intp)],
+                )
+            )
+
+    def solve(
+        self,
+        positions: FloatArray,
+        valid: BoolArray,
+        known: FloatArray | None = None,
+        known_valid: BoolArray | None = None,
+    ) -> tuple[FloatArray, BoolArray]:
+        """(T, J, 3, 3) global rotations and validity; ``known`` rotations win where ``known_valid``."""
+        frames, joints = valid.shape
+        if known_valid is not None and not known_valid.any():
+            known = known_valid = None
+        result = np.empty((frames, joints + 1, 3, 3))  # the last slot is the world, parent of roots
+        result[:] = np.eye(3)
+        result_valid = np.zeros((frames, joints + 1), dtype=bool)
+        result_valid[:, joints] = True
+        if self.multi.size:
+            current = positions[:, self.multi_children] - positions[:, self.multi, None, :]
+            current = np.where(self.multi_mask[..., None], current, 0.0)
+            covariance = np.einsum("jki,tjkl->tjil", self.multi_rest, current)
+            u, _, vt = np.linalg.svd(covariance)
+            d = np.sign(np.linalg.det(u @ vt))
+            vt[..., 2, :] *= np.where(d == 0, 1.0, d)[..., None]
+            result[:, self.multi] = np.swapaxes(u @ vt, -1, -2)
+            kids_valid = np.all(valid[:, self.multi_children] | ~self.multi_mask, axis=-1)
+            result_valid[:, self.multi] = valid[:, self.multi] & kids_valid
+        for at, swing, child, swing_parent, swing_rest, leaf, leaf_parent in self.levels:
+            if swing.size:
+                parent_rotation = result[:, swing_parent]
+                pointed = (parent_rotation @ swing_rest[..., None])[..., 0]
+                current = positions[:, child] - positions[:, swing]
+                result[:, swing] = align(pointed, current) @ parent_rotation
+                result_valid[:, swing] = valid[:, swing] & valid[:, child]
+            if leaf.size:
+                result[:, leaf] = result[:, leaf_parent]
+                result_valid[:, leaf] = result_valid[:, leaf_parent] & valid[:, leaf]
+            if known is not None and known_valid is not None:
+                keep = known_valid[:, at]
+                if keep.any():
+                    result[:, at] = np.where(keep[..., None, None], known[:, at], result[:, at])
+                    result_valid[:, at] |= keep
+        return result[:, :joints], result_valid[:, :joints]
 
 
 def local_rotations(
-    global_matrices: FloatArray, valid: BoolArray, parents: Sequence[int]
+    global_matrices: FloatArray, valid: BoolArray, references: Sequence[int]
 ) -> tuple[FloatArray, BoolArray]:
-    """Each joint's rotation in its parent's frame, (T, J, 3, 3); the root's is its global one."""
-    local = global_matrices.copy()
-    local_valid = valid.copy()
-    for joint, parent in enumerate(parents):
-        if parent >= 0:
-            local[:, joint] = np.swapaxes(global_matrices[:, parent], -1, -2) @ global_matrices[:, joint]
-            local_valid[:, joint] &= valid[:, parent]
+    """Each joint's rotation in its reference joint's frame (its parent, usually), (T, J, 3, 3).
+
+    A joint whose reference is -1 (the root) keeps its global rotation.
+    """
+    reference = np.asarray(references, dtype=np.intp)
+    has = reference >= 0
+    frame = np.where(has[None, :, None, None], global_matrices[:, np.maximum(reference, 0)], np.eye(3))
+    local: FloatArray = np.swapaxes(frame, -1, -2) @ global_matrices
+    local_valid = valid & np.where(has[None, :], valid[:, np.maximum(reference, 0)], True)
     return local, local_valid
 
 
 def to_quaternions(matrices: FloatArray) -> FloatArray:
     """Scalar-last quaternions (..., 4) of rotation matrices (..., 3, 3)."""
-    flat = Rotation.from_matrix(matrices.reshape(-1, 3, 3)).as_quat()
+    flat = Rotation.from_matrix(matrices.reshape(-1, 3, 3), assume_valid=True).as_quat()
     result: FloatArray = flat.reshape((*matrices.shape[:-2], 4))
     return result
 
 
 def continuous_signs(quaternions: FloatArray, previous: FloatArray | None = None) -> FloatArray:
     """``quaternions`` (T, J, 4) with signs flipped so each is within 90° of the one before it."""
-    result = quaternions.copy()
-    last = previous
-    for t in range(len(result)):
-        if last is not None:
-            flip = np.sum(result[t] * last, axis=-1) < 0.0
-            result[t, flip] *= -1.0
-        last = result[t]
+    if previous is None:
+        steps = np.sign(np.sum(quaternions[1:] * quaternions[:-1], axis=-1))
+        first = np.ones((1, *quaternions.shape[1:-1]))
+    else:
+        chain = np.concatenate([previous[None], quaternions])
+        steps = np.sign(np.sum(chain[1:] * chain[:-1], axis=-1))[1:]
+        first = np.sign(np.sum(quaternions[:1] * previous[None], axis=-1))
+    signs = np.cumprod(np.concatenate([np.where(first == 0, 1.0, first), np.where(steps == 0, 1.0, steps)]), axis=0)
+    result: FloatArray = quaternions * signs[..., None]
     return result
 
 
@@ -153,29 +239,36 @@ def euler_degrees(
     ``previous`` (J, 3) is the last frame's output, so a live stage unwraps across calls.
     """
     frames, joints = valid.shape
-    result = np.full((frames, joints, 3), np.nan)
-    for joint, order in enumerate(orders):
-        rotation = Rotation.from_matrix(local_matrices[:, joint])
+    raw = np.zeros((frames, joints, 3))
+    for order in sorted(set(orders)):
+        members = [j for j, o in enumerate(orders) if o == order]
+        rotation = Rotation.from_matrix(local_matrices[:, members].reshape(-1, 3, 3), assume_valid=True)
         # At gimbal lock scipy's own choice of the third angle is kept, without a warning per frame.
         angles = rotation.as_euler(cast(Any, order), degrees=True, suppress_warnings=True)
-        start = None if previous is None else previous[joint]
-        result[:, joint] = _unwrap(angles, valid[:, joint], start)
-    return result
+        raw[:, members] = angles.reshape(frames, len(members), 3)
+    return unwrap_degrees(raw, valid, previous)
 
 
-def _unwrap(angles: FloatArray, valid: BoolArray, start: FloatArray | None) -> FloatArray:
-    """Degrees (T, 3) made continuous across the valid frames (and from ``start``), NaN elsewhere."""
-    out = np.full(angles.shape, np.nan)
-    rows = np.flatnonzero(valid)
-    if rows.size == 0:
-        return out
-    series = angles[rows]
-    if start is not None and np.all(np.isfinite(start)):
-        series = np.concatenate([start[None, :], series])
-        out[rows] = np.degrees(np.unwrap(np.radians(series), axis=0))[1:]
-    else:
-        out[rows] = np.degrees(np.unwrap(np.radians(series), axis=0))
-    return out
+def unwrap_degrees(angles: FloatArray, valid: BoolArray, previous: FloatArray | None = None) -> FloatArray:
+    """Degrees (T, J, 3) made continuous over the valid frames of each joint (and from ``previous``)."""
+    series = np.where(valid[..., None], angles, np.nan)
+    if previous is not None:
+        series = np.concatenate([previous[None], series])
+    filled = series.copy()
+    frames = len(filled)
+    index = np.where(np.isfinite(filled), np.arange(frames)[:, None, None], 0)
+    np.maximum.accumulate(index, axis=0, out=index)
+    carried = np.take_along_axis(filled, index, axis=0)
+    before = np.concatenate([np.full_like(carried[:1], np.nan), carried[:-1]])
+    difference = series - before
+    step = np.where(
+        np.isfinite(series) & np.isfinite(before),
+        difference - 360.0 * np.round(difference / 360.0),
+        np.where(np.isfinite(series), series, 0.0),  # the first valid value starts the path as it is
+    )
+    path = np.cumsum(step, axis=0)
+    result: FloatArray = np.where(np.isfinite(series), path, np.nan)
+    return result[1:] if previous is not None else result
 
 
 def apply_conventions(

@@ -20,12 +20,12 @@ from capd.errors import Problem, SkeletonError
 from capd.frame import BoolArray, FloatArray, Frame, JointFrame, RigLayout
 from capd.processing.paper_angles import absolute_angles, relative_angles, robust_lengths
 from capd.processing.rotations import (
+    RotationSolver,
     apply_conventions,
     continuous_signs,
     euler_degrees,
     frames_from_points,
     local_rotations,
-    rotations_from_positions,
     to_quaternions,
 )
 from capd.ring import Ring
@@ -132,6 +132,7 @@ class JointModel:
                 ],
             )
         self.reference = [self._observable_ancestor(j) for j in range(count)]
+        self.solver = RotationSolver(self.parents, self.rest, self.observable)
         link_names = list(skeleton.links)
         self.link_names = link_names
         self.link_ends = np.array(
@@ -176,15 +177,7 @@ class JointModel:
     ) -> JointAngles:
         """Every angle of T frames of channel data (``rotations`` for sensor or BVH sources)."""
         joint_positions, joint_valid, known, known_valid = self.pose(positions, valid, rotations)
-        global_matrices, global_valid = rotations_from_positions(
-            joint_positions,
-            joint_valid,
-            self.parents,
-            self.rest,
-            known=known,
-            known_valid=known_valid,
-            counted=self.observable,
-        )
+        global_matrices, global_valid = self.solver.solve(joint_positions, joint_valid, known, known_valid)
         local_matrices, local_valid = local_rotations(global_matrices, global_valid, self.reference)
         previous_q = state.quaternions if state else None
         global_q = to_quaternions(global_matrices)

@@ -8,8 +8,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from capd.errors import Problem
-from capd.frame import Frame, RigLayout
+from capd.frame import ChannelKind, Frame, RigLayout
 from capd.processing.filters import OneEuro
 from capd.ring import Ring
 from capd.stages import StageSpec
@@ -33,12 +35,20 @@ class SmoothOptions:
 
 
 class SmoothStage:
-    """Low-latency smoothing of positions and rotations; filled samples are smoothed too."""
+    """Low-latency smoothing of positions, and of rotations of sensor and joint channels (markers have none)."""
 
     name = "smooth"
 
     def __init__(self, options: SmoothOptions, layout: RigLayout) -> None:
-        self.filter = OneEuro(len(layout), options.rate_hz, options.min_cutoff_hz, options.beta, options.d_cutoff_hz)
+        rotating = np.array([c.kind is not ChannelKind.MARKER for c in layout.channels], dtype=bool)
+        self.filter = OneEuro(
+            len(layout),
+            options.rate_hz,
+            min_cutoff_hz=options.min_cutoff_hz,
+            beta=options.beta,
+            d_cutoff_hz=options.d_cutoff_hz,
+            rotating=rotating,
+        )
 
     def process(self, frame: Frame, ring: Ring) -> Frame:
         frame.positions, frame.rotations = self.filter.step(frame.positions, frame.rotations, frame.valid)

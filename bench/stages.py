@@ -1,0 +1,118 @@
+"""Stage cost benchmark: live fill/angles/smooth per frame for 41 markers, offline fill + angles × real time.
+
+Not a test: prints figures. The live stages run frame by frame over ``cmu_85_02.c3d`` with two
+markers occluded at any moment (so the fill works every frame); the offline path fills a copy of
+the take with 40 cut gaps and extracts every angle over the whole take, on one core.
+
+    .venv/bin/python bench/stages.py [--repeat 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from capd.formats.c3d import MarkerData, read_c3d
+from capd.frame import Channel, ChannelKind, Frame, RigLayout
+from capd.processing.fill import fill_offline
+from capd.ring import Ring
+from capd.skeleton import load_sdf
+from capd.stages import Stage
+from capd.stages.angles import AnglesOptions, JointModel, source_for
+from capd.stages.angles import build as build_angles
+from capd.stages.fill import FillOptions, donor_candidates, marker_source
+from capd.stages.fill import build as build_fill
+from capd.stages.smooth import SmoothOptions
+from capd.stages.smooth import build as build_smooth
+
+TAKE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "c3d" / "cmu_85_02.c3d"
+
+
+def occluded(take: MarkerData, seed: int = 0) -> np.ndarray:
+    """``take.valid`` with two markers missing in every frame, changing every half second."""
+    rng = np.random.default_rng(seed)
+    valid = take.valid.copy()
+    block = int(take.rate_hz // 2)
+    for start in range(0, take.frame_count, block):
+        valid[start : start + block, rng.choice(take.marker_count, 2, replace=False)] = False
+    return valid
+
+
+def live(take: MarkerData, repeat: int) -> None:
+    layout = RigLayout("cmu", [Channel(n, ChannelKind.MARKER, "c3d", i) for i, n in enumerate(take.labels)])
+    valid = occluded(take)
+    builds: dict[str, Callable[[], Stage]] = {
+        "fill": lambda: build_fill(FillOptions(rate_hz=take.rate_hz), layout),
+        "angles": lambda: build_angles(AnglesOptions(), layout),
+        "smooth": lambda: build_smooth(SmoothOptions(rate_hz=take.rate_hz), layout),
+    }
+    frames = []
+    for t in range(take.frame_count):
+        frame = Frame.empty(take.marker_count, seq=t)
+        frame.positions = take.positions[t].copy()
+        frame.valid = valid[t].copy()
+        frames.append(frame)
+    totals: dict[str, list[float]] = {name: [] for name in builds}
+    for _ in range(repeat):
+        stages: dict[str, Stage] = {name: make() for name, make in builds.items()}
+        ring = Ring(256, take.marker_count)
+        for frame in frames:
+            current = frame.copy()
+            for name, stage in stages.items():
+                began = time.perf_counter()
+                current = stage.process(current, ring)
+                totals[name].append(time.perf_counter() - began)
+            ring.push(current)
+    print(f"live stages, {take.marker_count} markers, 2 occluded per frame, {repeat} × {take.frame_count} frames:")
+    chain = np.zeros(len(totals["fill"]))
+    for name, seconds in totals.items():
+        values = np.array(seconds) * 1e3
+        chain += values
+        print(f"  {name:<7} median {np.median(values):.3f} ms/frame, p99 {np.percentile(values, 99):.3f} ms")
+    print(f"  all     median {np.median(chain):.3f} ms/frame, p99 {np.percentile(chain, 99):.3f} ms")
+
+
+def offline(take: MarkerData, repeat: int) -> None:
+    skeleton = load_sdf("cmu-41")
+    source = marker_source(skeleton, None)
+    candidates, _ = donor_candidates(skeleton, source, take.labels)
+    rng = np.random.default_rng(1)
+    valid = take.valid.copy()
+    for _ in range(40):
+        length = int(rng.integers(6, 120))
+        start = int(rng.integers(20, take.frame_count - length - 20))
+        valid[start : start + length, int(rng.integers(take.marker_count))] = False
+    duration_s = take.frame_count / take.rate_hz
+    best_fill = best_angles = float("inf")
+    for _ in range(repeat):
+        began = time.perf_counter()
+        positions, filled, _ = fill_offline(take.positions, valid, candidates, take.rate_hz)
+        middle = time.perf_counter()
+        model = JointModel(skeleton, source_for(skeleton, None), take.labels)
+        model.angles(positions, valid | filled)
+        ended = time.perf_counter()
+        best_fill = min(best_fill, middle - began)
+        best_angles = min(best_angles, ended - middle)
+    total = best_fill + best_angles
+    print(f"offline, {duration_s:.2f} s take with 40 gaps (best of {repeat}):")
+    print(f"  fill   {best_fill * 1e3:7.1f} ms  ({duration_s / best_fill:6.0f}× real time)")
+    print(f"  angles {best_angles * 1e3:7.1f} ms  ({duration_s / best_angles:6.0f}× real time)")
+    print(f"  both   {total * 1e3:7.1f} ms  ({duration_s / total:6.0f}× real time)")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--take", type=Path, default=TAKE)
+    args = parser.parse_args()
+    take = read_c3d(args.take)
+    live(take, args.repeat)
+    offline(take, args.repeat)
+
+
+if __name__ == "__main__":
+    main()
