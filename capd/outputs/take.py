@@ -90,6 +90,7 @@ class TakeOutput:
         self.path: Path | None = None
         self.error: str | None = None
         self.dropped = 0
+        self._dropping = False
         self.not_recorded = 0
         self.fsyncs = 0
         self._last_fsync_ns = 0
@@ -130,7 +131,12 @@ class TakeOutput:
         try:
             self._queue.put_nowait(item)
         except queue.Full:
+            if not self._dropping:
+                log.warning("take queue full (the disk is too slow): dropping until it drains")
+            self._dropping = True
             self.dropped += 1
+        else:
+            self._dropping = False
 
     def send(self, frame: Frame) -> None:
         self._enqueue(frame)
