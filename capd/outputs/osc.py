@@ -7,7 +7,7 @@ Every address, with its types, is documented in ``docs/osc-schema.md``. Per fram
   (ns, -1 if none), measured latency (ms, last byte in → this frame encoded);
 * ``/capd/<rig>/timecode ,s`` when the frame has one;
 * ``/capd/<rig>/sensor/<channel> ,fffffffiif`` per 6-DOF channel: x y z, qx qy qz qw, valid,
-  filled, residual;
+  filled, residual (sensors in the rig's order, then markers);
 * ``/capd/<rig>/marker/<channel> ,fffiif`` per marker: x y z, valid, filled, residual;
 * ``/capd/<rig>/unlabelled ,ifff`` per unlabelled marker: index, x y z;
 * ``/capd/<rig>/joint/<joint> ,sffffffffffffffi`` per joint when the stages computed them:
@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
+import numpy.typing as npt
 
 import capd
 from capd.clock import Clock
@@ -90,6 +91,25 @@ class AxisConversion:
         return out
 
 
+class _PackedMessages:
+    """Fixed-layout messages of one kind for many channels, packed by numpy in one go.
+
+    Each message is a constant prefix (address, type tags, constant strings) and ``cell_count``
+    4-byte big-endian arguments: one (N, cell_count) float32 array whose int32 columns are
+    written through an int32 view of the same memory, then cut into N bodies."""
+
+    def __init__(self, templates: Sequence[MessageTemplate], cell_count: int) -> None:
+        self.prefixes = [t.prefix for t in templates]
+        self.body_size = 4 * cell_count
+        self.cells = np.zeros((len(templates), cell_count), dtype=">f4")
+        self.int_cells = self.cells.view(">i4")
+
+    def messages(self) -> list[bytes]:
+        raw = self.cells.tobytes()
+        size = self.body_size
+        return [prefix + raw[k * size:(k + 1) * size] for k, prefix in enumerate(self.prefixes)]
+
+
 class FrameEncoder:
     """capd-schema datagrams for one rig's frames, from templates built once per channel."""
 
@@ -102,29 +122,48 @@ class FrameEncoder:
         self.frame_template = MessageTemplate(f"/capd/{rig}/frame", "ihhf")
         self.timecode_address = f"/capd/{rig}/timecode"
         self.unlabelled_template = MessageTemplate(f"/capd/{rig}/unlabelled", "ifff")
-        self.channel_templates: list[tuple[MessageTemplate, bool]] = []
-        for channel in layout.channels:
+        sensor_templates, marker_templates = [], []
+        sensors, markers = [], []
+        for index, channel in enumerate(layout.channels):
             if channel.kind is ChannelKind.MARKER:
-                template = MessageTemplate(f"/capd/{rig}/marker/{channel.name}", "fffiif")
+                marker_templates.append(MessageTemplate(f"/capd/{rig}/marker/{channel.name}", "fffiif"))
+                markers.append(index)
             else:
-                template = MessageTemplate(f"/capd/{rig}/sensor/{channel.name}", "fffffffiif")
+                sensor_templates.append(MessageTemplate(f"/capd/{rig}/sensor/{channel.name}", "fffffffiif"))
+                sensors.append(index)
+        for template in (*sensor_templates, *marker_templates):
             self._check_fits(template)
-            self.channel_templates.append((template, channel.kind is not ChannelKind.MARKER))
+        self.sensor_index = np.array(sensors, dtype=np.intp)
+        self.marker_index = np.array(markers, dtype=np.intp)
+        self.sensors = _PackedMessages(sensor_templates, 10)  # x y z qx qy qz qw, valid filled (i), residual
+        self.markers = _PackedMessages(marker_templates, 6)  # x y z, valid filled (i), residual
         self._joint_names: Sequence[str] | None = None
-        self._joint_templates: list[MessageTemplate] = []
+        self._joints: _PackedMessages | None = None
 
     def _check_fits(self, template: MessageTemplate) -> None:
         if template.size + _ELEMENT_OVERHEAD > self.payload:
             raise OutputError(f"OSC payload of {self.payload} bytes cannot carry {template.address}")
 
-    def _joint_templates_for(self, joints: JointFrame) -> list[MessageTemplate]:
-        if joints.names is not self._joint_names:
+    def _joint_messages(self, joints: JointFrame) -> _PackedMessages:
+        if joints.names is not self._joint_names or self._joints is None:
             templates = [MessageTemplate(f"/capd/{self.rig}/joint/{name}", "s" + "f" * 14 + "i", [order])
                          for name, order in zip(joints.names, joints.euler_orders, strict=True)]
             for template in templates:
                 self._check_fits(template)
-            self._joint_names, self._joint_templates = joints.names, templates
-        return self._joint_templates
+            self._joint_names, self._joints = joints.names, _PackedMessages(templates, 15)
+        return self._joints
+
+    @staticmethod
+    def _fill_channels(packed: _PackedMessages, index: npt.NDArray[np.intp], frame: Frame, *,
+                       positions: FloatArray, rotations: FloatArray | None, residual_scale: float) -> None:
+        cells, ints = packed.cells, packed.int_cells
+        cells[:, 0:3] = positions[index]
+        if rotations is not None:
+            cells[:, 3:7] = rotations[index]
+        first_int = 3 if rotations is None else 7
+        ints[:, first_int] = frame.valid[index]
+        ints[:, first_int + 1] = frame.filled[index]
+        cells[:, first_int + 2] = frame.residual[index] * residual_scale
 
     def messages(self, frame: Frame, latency_ms: float) -> list[bytes]:
         convert = self.conversion
@@ -133,32 +172,29 @@ class FrameEncoder:
             -1 if frame.t_device_ns is None else frame.t_device_ns, latency_ms)]
         if frame.timecode is not None:
             out.append(message(self.timecode_address, [frame.timecode]))
-        positions = convert.positions(frame.positions).tolist()
-        rotations = convert.rotations(frame.rotations).tolist()
-        valid = frame.valid.tolist()
-        filled = frame.filled.tolist()
-        residual = (frame.residual * convert.scale).tolist()
-        for index, (template, oriented) in enumerate(self.channel_templates):
-            x, y, z = positions[index]
-            if oriented:
-                qx, qy, qz, qw = rotations[index]
-                out.append(template.pack(x, y, z, qx, qy, qz, qw, valid[index], filled[index], residual[index]))
-            else:
-                out.append(template.pack(x, y, z, valid[index], filled[index], residual[index]))
+        positions = convert.positions(frame.positions)
+        if len(self.sensor_index):
+            self._fill_channels(self.sensors, self.sensor_index, frame, positions=positions,
+                                rotations=convert.rotations(frame.rotations), residual_scale=convert.scale)
+            out.extend(self.sensors.messages())
+        if len(self.marker_index):
+            self._fill_channels(self.markers, self.marker_index, frame, positions=positions, rotations=None,
+                                residual_scale=convert.scale)
+            out.extend(self.markers.messages())
         if frame.unlabelled is not None:
             pack = self.unlabelled_template.pack
             for k, (x, y, z) in enumerate(convert.positions(frame.unlabelled).tolist()):
                 out.append(pack(k, x, y, z))
         joints = frame.joints
         if joints is not None:
-            templates = self._joint_templates_for(joints)
-            joint_positions = convert.positions(joints.positions).tolist()
-            local = convert.rotations(joints.local_rotations).tolist()
-            glob = convert.rotations(joints.global_rotations).tolist()
-            euler = joints.euler_deg.tolist()
-            joint_valid = joints.valid.tolist()
-            for j, template in enumerate(templates):
-                out.append(template.pack(*joint_positions[j], *local[j], *glob[j], *euler[j], joint_valid[j]))
+            packed = self._joint_messages(joints)
+            cells = packed.cells
+            cells[:, 0:3] = convert.positions(joints.positions)
+            cells[:, 3:7] = convert.rotations(joints.local_rotations)
+            cells[:, 7:11] = convert.rotations(joints.global_rotations)
+            cells[:, 11:14] = joints.euler_deg
+            packed.int_cells[:, 14] = joints.valid
+            out.extend(packed.messages())
         return out
 
     def datagrams(self, frame: Frame, timetag: int, latency_ms: float) -> list[bytes]:

@@ -56,13 +56,13 @@ HUMAN_BODY_BONES = (
 
 def to_unity_position(x: float, y: float, z: float) -> tuple[float, float, float]:
     """A capd vector (X forward, Y left, Z up) in Unity's axes (X right, Y up, Z forward)."""
-    return (-y, z, x)
+    return (0.0 - y, z, x)  # 0.0 - y, not -y: no "-0.0" on the wire for a zero
 
 
 def to_unity_rotation(q: Quaternion) -> Quaternion:
     """A capd rotation (scalar-last) as a Unity quaternion (x, y, z, w)."""
     x, y, z, w = q
-    return (y, -z, -x, w)
+    return (y, 0.0 - z, 0.0 - x, w)
 
 
 def from_unity_rotation(q: Quaternion) -> Quaternion:
@@ -108,6 +108,9 @@ class BoneMap:
         self.names = list(bones.joints)
         index = {name: i for i, name in enumerate(self.names)}
         self.parents = bones.parent_indices()
+        self.ancestors: list[list[int]] = []  # nearest first
+        for parent in self.parents:
+            self.ancestors.append([] if parent < 0 else [parent, *self.ancestors[parent]])
         self.rest_offsets = [to_unity_position(*j.offset) for j in bones.joints.values()]
         self.root = index[bones.root]
         self.bone_of_joint = {joint: index[bone] for joint, bone in source.joint_names.items()}
@@ -137,12 +140,18 @@ class VmcEncoder:
         self.map = bone_map
         self.payload = payload
         self.bone_templates = [MessageTemplate("/VMC/Ext/Bone/Pos", "sfffffff", [name]) for name in bone_map.names]
-        self.root_template = MessageTemplate("/VMC/Ext/Root/Pos", "sfffffff", ["root"])
+        # A bone nothing drives sends its rest offset and identity: the same bytes every frame.
+        self.rest_messages = [t.pack(*offset, *_IDENTITY)
+                              for t, offset in zip(self.bone_templates, bone_map.rest_offsets, strict=True)]
+        self.root_message = MessageTemplate("/VMC/Ext/Root/Pos", "sfffffff", ["root"]).pack(0.0, 0.0, 0.0, *_IDENTITY)
         self.ok_message = MessageTemplate("/VMC/Ext/OK", "iiii").pack(1, 3, 0, 1)
         self.time_template = MessageTemplate("/VMC/Ext/T", "f")
 
-    def pose(self, frame: Frame) -> tuple[list[Quaternion], tuple[float, float, float] | None]:
-        """Each bone's local rotation (capd axes) and the hips position, if something drives it."""
+    def pose(self, frame: Frame) -> tuple[dict[int, Quaternion], tuple[float, float, float] | None]:
+        """The local rotation (capd axes) of each bone something drives, and the hips position.
+
+        Every other bone's local rotation is identity, so a driven bone's parent rotation is
+        that of its nearest driven ancestor."""
         bone_map = self.map
         driven: dict[int, Quaternion] = {}
         hips: tuple[float, float, float] | None = None
@@ -160,26 +169,23 @@ class VmcEncoder:
                 if bone == bone_map.root:
                     px, py, pz = positions[source_index].tolist()
                     hips = (px, py, pz)
-        global_rotations: list[Quaternion] = []
-        local: list[Quaternion] = []
-        for bone, parent in enumerate(bone_map.parents):
-            parent_rotation = global_rotations[parent] if parent >= 0 else _IDENTITY
-            rotation = driven.get(bone, parent_rotation)
-            global_rotations.append(rotation)
-            local.append(multiply(_inverse(parent_rotation), rotation) if bone in driven else _IDENTITY)
+        local: dict[int, Quaternion] = {}
+        for bone, rotation in driven.items():
+            parent = next((driven[a] for a in bone_map.ancestors[bone] if a in driven), None)
+            local[bone] = rotation if parent is None else multiply(_inverse(parent), rotation)
         return local, hips
 
     def datagrams(self, frame: Frame, timetag: int, seconds: float) -> list[bytes]:
         local, hips = self.pose(frame)
         bone_map = self.map
-        bones = []
-        for bone, template in enumerate(self.bone_templates):
+        bones = list(self.rest_messages)
+        for bone, rotation in local.items():
             if bone == bone_map.root and hips is not None:
                 position = to_unity_position(*hips)
             else:
                 position = bone_map.rest_offsets[bone]
-            bones.append(template.pack(*position, *to_unity_rotation(local[bone])))
-        rest = [self.root_template.pack(0.0, 0.0, 0.0, *_IDENTITY), self.ok_message, self.time_template.pack(seconds)]
+            bones[bone] = self.bone_templates[bone].pack(*position, *to_unity_rotation(rotation))
+        rest = [self.root_message, self.ok_message, self.time_template.pack(seconds)]
         return split_into_bundles(timetag, bones, self.payload) + split_into_bundles(timetag, rest, self.payload)
 
 
