@@ -3,6 +3,7 @@ C3D/BVH files as takes, and the replay:// link re-delivering raw device bytes.""
 
 from __future__ import annotations
 
+import socket
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -11,9 +12,11 @@ import numpy as np
 import pytest
 
 from capd.clock import FakeClock
+from capd.config import build_config
 from capd.drivers.links import open_link
 from capd.errors import LinkError, UsageError
 from capd.frame import Channel, ChannelKind, Frame, RigLayout
+from capd.pipeline import Pipeline
 from capd.takes import chunks
 from capd.takes.chunks import BadChunk, Chunk
 from capd.takes.model import FrameBlock, RawRecord, TakeData, TakeHeader
@@ -166,3 +169,28 @@ def test_replay_link_names_what_is_missing(tmp_path: Path) -> None:
     (tmp_path / "bad.take").write_bytes(b"nope" * 10)
     with pytest.raises(LinkError, match="not a capd take"):
         open_link(f"replay://{tmp_path / 'bad.take'}").open()
+
+
+def test_a_replayed_take_runs_through_the_pipeline_to_osc(tmp_path: Path) -> None:
+    write_example(tmp_path / "t.take", seconds=0.5)
+    receiver = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    receiver.bind(("127.0.0.1", 0))
+    receiver.settimeout(2.0)
+    config = build_config(
+        {
+            "rig": {"name": "replayed"},
+            "output": [{"kind": "osc", "destinations": [f"127.0.0.1:{receiver.getsockname()[1]}"]}],
+        },
+        "(test)",
+    )
+    clock = FakeClock()
+    source = ReplaySource(tmp_path / "t.take", clock, speed=4.0)
+    try:
+        with Pipeline(config, clock, source) as pipeline:
+            assert source.finished.wait(10.0)
+            datagrams = [receiver.recv(65536) for _ in range(60)]
+        assert pipeline.frames_out == 60
+        assert all(d.startswith(b"#bundle") for d in datagrams)
+    finally:
+        receiver.close()
+        source.close()
