@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 from scipy.spatial.transform import Rotation
 
 from capd.optical.camera import Camera, CameraRig, Intrinsics
 from capd.optical.epipolar import NO_BLOB, match
-from capd.optical.rigid import RigidBody, kabsch
+from capd.optical.rigid import RigidBody
 from capd.optical.triangulate import triangulate
 from capd.simulators.volume import ring_of_cameras
 
@@ -100,24 +99,6 @@ def test_epipolar_matching_recovers_shuffled_points() -> None:
         for c in range(len(rig)):
             if found.views[p, c] != NO_BLOB:
                 assert order[c][found.views[p, c]] == marker
-
-
-def test_kabsch_recovers_a_rotation_batched() -> None:
-    rng = np.random.default_rng(5)
-    source = rng.normal(size=(8, 5, 3))
-    rotations = Rotation.random(8, random_state=6).as_matrix()
-    shifts = rng.normal(size=(8, 3))
-    target = np.einsum("bij,bnj->bni", rotations, source) + shifts[:, None]
-    found_r, found_t = kabsch(source, target)
-    assert np.allclose(found_r, rotations, atol=1e-9)
-    assert np.allclose(found_t, shifts, atol=1e-9)
-
-
-def test_kabsch_never_reflects() -> None:
-    source = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
-    mirrored = source * np.array([1.0, 1.0, -1.0])
-    rotation, _ = kabsch(source, mirrored)
-    assert np.linalg.det(rotation) == pytest.approx(1.0)
 
 
 def test_rigid_body_found_among_clutter() -> None:

@@ -1,9 +1,8 @@
-"""Rigid-body solving: Kabsch fits and 6-DOF poses of marker clusters; no tracking state here.
+"""Rigid-body solving: 6-DOF poses of marker clusters (props, a head); no tracking state here.
 
-``kabsch`` fits the rotation and translation that carry one point set onto another (least
-squares, no reflection), batched. ``RigidBody`` is a cluster of markers at known positions in
-its own frame (a prop, a head); ``RigidBody.solve`` finds which of the unlabelled points are its
-markers by their pairwise distances, then fits the pose.
+A ``RigidBody`` is a cluster of markers at known positions in its own frame; ``RigidBody.solve``
+finds which of the unlabelled points are its markers by their pairwise distances, then fits the
+pose with the shared weighted Kabsch fit (``capd.processing.rigid``).
 """
 
 from __future__ import annotations
@@ -15,34 +14,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from capd.frame import FloatArray
-
-
-def kabsch(source: FloatArray, target: FloatArray, weights: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
-    """Rotations (B, 3, 3) and translations (B, 3) with ``target ≈ R @ source + t``.
-
-    ``source`` and ``target`` are (B, N, 3) (or (N, 3) for one fit); ``weights`` (B, N) lets
-    missing points count zero. Fits need three non-collinear weighted points to fix a rotation.
-    """
-    single = source.ndim == 2
-    src = source[None] if single else source
-    dst = target[None] if single else target
-    w = np.ones(src.shape[:2]) if weights is None else (weights[None] if single else weights)
-    total = np.maximum(w.sum(axis=1), 1e-12)
-    src_mean = (src * w[..., None]).sum(axis=1) / total[:, None]
-    dst_mean = (dst * w[..., None]).sum(axis=1) / total[:, None]
-    a = (src - src_mean[:, None]) * w[..., None]
-    b = dst - dst_mean[:, None]
-    covariance = np.einsum("bni,bnj->bij", a, b)
-    u, _, vt = np.linalg.svd(covariance)
-    sign = np.sign(np.linalg.det(np.einsum("bij,bjk->bik", u, vt)))
-    sign[sign == 0] = 1.0
-    fix = np.ones((len(src), 3))
-    fix[:, 2] = sign
-    rotation = np.einsum("bji,bj,bkj->bik", vt, fix, u)
-    translation = dst_mean - np.einsum("bij,bj->bi", rotation, src_mean)
-    if single:
-        return rotation[0], translation[0]
-    return rotation, translation
+from capd.processing.rigid import kabsch
 
 
 @dataclass(frozen=True)

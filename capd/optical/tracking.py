@@ -1,0 +1,246 @@
+"""Frame-to-frame tracking and labelling of a marker set from camera rays; no I/O, no threads.
+
+``MarkerTracker`` keeps the labelled markers of one rig (an SDF's marker set) from frame to
+frame. It starts from a labelled start pose: the first frame whose reconstructed points match
+most of the pose (Hungarian assignment within ``acquire_gate_m``) gives the labels. From then on
+each frame is solved around a prediction: every labelled marker's predicted position is
+projected into each camera, where the markers and the blobs are paired by the assignment with
+the smallest total miss (Hungarian), each pair within the gate; each marker is triangulated from
+the blobs it took, dropping the worst ray while the rays disagree (a blob of two merged markers
+pulls its ray off both), and is not taken at all if they still do. The blobs no marker took are
+matched across cameras by epipolar geometry; those points either re-acquire a lost marker near
+its prediction (keeping its distances to the markers that move rigidly with it) or pass on as
+unlabelled.
+
+A marker seen in the last frames is predicted at constant acceleration (or velocity); a lost one
+is predicted by the live gap filler's code, following its donors' rigid motion since it was last
+seen (``capd.processing.fill.LiveFiller``, the same prediction that fills it downstream).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from capd.frame import BoolArray, FloatArray
+from capd.optical.camera import CameraRig
+from capd.optical.epipolar import NO_BLOB, match
+from capd.optical.triangulate import ray_distances, triangulate
+from capd.processing.fill import LiveFiller
+
+
+@dataclass(frozen=True)
+class TrackerSettings:
+    gate_m: float = 0.02  # how far a marker seen last frame may land from its prediction
+    two_view_gate_m: float = 0.012  # the same for a point from two rays (its depth error is unseen)
+    reacquire_gate_m: float = 0.03  # how far a lost marker may be found from its prediction
+    acquire_gate_m: float = 0.08  # how far from the start pose a point may be to take its label
+    min_acquired: float = 0.6  # share of the start pose that must match before tracking starts
+    outlier_m: float = 0.0015  # a point whose rays miss it by more (RMS) drops its worst ray
+    max_residual_m: float = 0.0025  # a point whose rays still miss it by more is not taken
+    match_tolerance_px: float = 2.0  # epipolar tolerance for the blobs no marker took
+    rigid_tolerance_m: float = 0.01  # a re-acquired point must keep its distances to steady peers
+
+
+@dataclass(frozen=True)
+class TrackResult:
+    """One frame: labelled positions (N, 3), valid (N,), residual (N,) metres, and the points
+    seen but not labelled (K, 3)."""
+
+    positions: FloatArray
+    valid: BoolArray
+    residual: FloatArray
+    unlabelled: FloatArray
+
+
+class MarkerTracker:
+    """Labels the markers of one rig frame after frame."""
+
+    def __init__(
+        self,
+        rig: CameraRig,
+        start_pose: FloatArray,
+        donors: Sequence[Sequence[int]],
+        rate_hz: float,
+        *,
+        settings: TrackerSettings | None = None,
+        link_peers: Sequence[Sequence[int]] | None = None,
+    ) -> None:
+        self.rig = rig
+        self.start_pose = np.asarray(start_pose, dtype=float)
+        self.settings = settings or TrackerSettings()
+        self.count = len(self.start_pose)
+        self.donors = donors
+        self.rate_hz = rate_hz
+        self.link_peers = link_peers
+        self.acquired = False
+        self.predictor = self._new_predictor()
+        self._prediction = np.zeros((self.count, 3))
+        self._has_prediction = np.zeros(self.count, dtype=bool)
+        self._history = np.zeros((3, self.count, 3))  # the last three frames, newest first
+        self._history_valid = np.zeros((3, self.count), dtype=bool)
+        self.acquisitions = 0
+        self.reacquired = 0  # lost markers found again among the unmatched points
+
+    def _new_predictor(self) -> LiveFiller:
+        return LiveFiller(self.donors, self.rate_hz, max_extrapolate_s=0.05, link_peers=self.link_peers)
+
+    def reset(self) -> None:
+        """Forget the labels; the next frames acquire them again from the start pose."""
+        self.acquired = False
+        self.predictor = self._new_predictor()
+        self._has_prediction[:] = False
+        self._history_valid[:] = False
+
+    def update(self, directions: Sequence[FloatArray]) -> TrackResult:
+        """Label one frame from each camera's blob rays (``directions[c]`` is (K_c, 3))."""
+        result = self._track(directions) if self.acquired else self._acquire(directions)
+        self._predict(result.positions, result.valid)
+        return result
+
+    def _acquire(self, directions: Sequence[FloatArray]) -> TrackResult:
+        found = match(self.rig, list(directions), self.settings.match_tolerance_px)
+        positions = np.zeros((self.count, 3))
+        valid = np.zeros(self.count, dtype=bool)
+        residual = np.zeros(self.count)
+        taken = _assign(self.start_pose, np.ones(self.count, dtype=bool), found.positions, self.settings.acquire_gate_m)
+        if len(taken) >= self.settings.min_acquired * self.count:
+            self.acquired = True
+            self.acquisitions += 1
+            for marker, point in taken:
+                positions[marker] = found.positions[point]
+                residual[marker] = found.residual[point]
+                valid[marker] = True
+            rest = np.setdiff1d(np.arange(len(found.positions)), [p for _, p in taken])
+            return TrackResult(positions, valid, residual, found.positions[rest])
+        return TrackResult(positions, valid, residual, found.positions)
+
+    def _track(self, directions: Sequence[FloatArray]) -> TrackResult:
+        settings = self.settings
+        rig = self.rig
+        cameras = len(rig)
+        predicted = self._prediction
+        has = self._has_prediction
+        views = np.full((self.count, cameras), NO_BLOB, dtype=np.int64)
+        rays = np.zeros((self.count, cameras, 3))
+        for c in range(cameras):
+            blobs = directions[c]
+            if len(blobs) == 0 or not has.any():
+                continue
+            markers = np.flatnonzero(has)
+            offset = predicted[markers] - rig.centres[c]
+            depth = np.linalg.norm(offset, axis=1)
+            unit = offset / np.maximum(depth, 1e-9)[:, None]
+            cosines = np.clip(unit @ blobs.T, -1.0, 1.0)
+            # How far each blob's ray passes from each prediction, at the prediction's depth.
+            miss = np.sqrt(np.maximum(2.0 * (1.0 - cosines), 0.0)) * depth[:, None]
+            rows, cols = linear_sum_assignment(np.where(miss < settings.gate_m, miss, _FAR))
+            close = miss[rows, cols] < settings.gate_m
+            chosen = markers[rows[close]]
+            views[chosen, c] = cols[close]
+            rays[chosen, c] = blobs[cols[close]]
+        mask = views != NO_BLOB
+        positions, residual = triangulate(rig.centres, rays, mask)
+        for _ in range(2):
+            worse = (residual > settings.outlier_m) & (mask.sum(axis=1) >= 3)
+            if not worse.any():
+                break
+            distances = ray_distances(positions[worse], rig.centres, rays[worse])
+            distances[~mask[worse]] = -1.0
+            worst = np.argmax(distances, axis=1)
+            rows = np.flatnonzero(worse)
+            mask[rows, worst] = False
+            views[rows, worst] = NO_BLOB
+            positions[worse], residual[worse] = triangulate(rig.centres, rays[worse], mask[worse])
+        valid = np.isfinite(residual) & (residual < settings.max_residual_m)
+        off = np.linalg.norm(np.where(valid[:, None], positions, 0.0) - predicted, axis=1)
+        valid &= off < np.where(mask.sum(axis=1) >= 3, settings.gate_m, settings.two_view_gate_m)
+        views[~valid] = NO_BLOB
+        remaining = []
+        for c in range(cameras):
+            used = np.zeros(len(directions[c]), dtype=bool)
+            used[views[:, c][views[:, c] != NO_BLOB]] = True
+            remaining.append(directions[c][~used])
+        found = match(rig, remaining, settings.match_tolerance_px)
+        lost = ~valid & has
+        sound = np.where((found.residual < settings.max_residual_m)[:, None], found.positions, np.inf)
+        consistency = self._consistency(positions, valid, sound)
+        taken = _assign(
+            predicted,
+            lost,
+            sound,
+            settings.reacquire_gate_m,
+            inconsistency=consistency,
+            tolerance_m=settings.rigid_tolerance_m,
+        )
+        for marker, point in taken:
+            positions[marker] = found.positions[point]
+            residual[marker] = found.residual[point]
+            valid[marker] = True
+        self.reacquired += len(taken)
+        rest = np.setdiff1d(np.arange(len(found.positions)), [p for _, p in taken])
+        positions[~valid] = 0.0
+        residual[~valid] = 0.0
+        return TrackResult(positions, valid, residual, found.positions[rest])
+
+    def _consistency(self, positions: FloatArray, valid: BoolArray, points: FloatArray) -> FloatArray:
+        """(N, P): how far each point is from keeping each marker's distances to the markers that
+        stay at a steady distance from it and are seen now (0 where nothing can be checked)."""
+        if len(points) == 0:
+            return np.zeros((self.count, 0))
+        filler = self.predictor
+        steady = (filler.spread() < self.settings.rigid_tolerance_m / 3) & valid[None, :]
+        np.fill_diagonal(steady, False)
+        distance = np.linalg.norm(points[None, :, :] - positions[:, None, :], axis=2)  # (peer, point)
+        error = np.abs(distance[None, :, :] - filler.mean_distance[:, :, None])  # (marker, peer, point)
+        error = np.where(steady[:, :, None] & np.isfinite(error), error, 0.0)
+        worst: FloatArray = error.max(axis=1)
+        return worst
+
+    def _predict(self, positions: FloatArray, valid: BoolArray) -> None:
+        filled, predicted = self.predictor.step(positions, valid)
+        self._history = np.roll(self._history, 1, axis=0)
+        self._history_valid = np.roll(self._history_valid, 1, axis=0)
+        self._history[0] = positions
+        self._history_valid[0] = valid
+        x1, x2, x3 = self._history
+        v1, v2, v3 = self._history_valid
+        ahead = filled.copy()
+        # Seen in the last three frames: constant acceleration (limbs swing at up to ~10 m/s);
+        # in the last two: constant velocity; lost: where the gap filler puts it.
+        steady = v1 & v2 & v3
+        ahead[steady] = 3.0 * x1[steady] - 3.0 * x2[steady] + x3[steady]
+        moving = v1 & v2 & ~v3
+        ahead[moving] = 2.0 * x1[moving] - x2[moving]
+        self._prediction = ahead
+        self._has_prediction = valid | predicted
+        if self.acquired and not self._has_prediction.any():
+            self.reset()
+
+
+_FAR = 1e6  # the cost of a pairing outside the gate: the assignment takes it only when it must
+
+
+def _assign(
+    predicted: FloatArray,
+    wanted: BoolArray,
+    points: FloatArray,
+    gate_m: float,
+    *,
+    inconsistency: FloatArray | None = None,
+    tolerance_m: float = 0.01,
+) -> list[tuple[int, int]]:
+    """(marker, point) pairs: the assignment of points to the wanted markers' predictions with the
+    smallest total distance, each pair within ``gate_m`` (and, given ``inconsistency`` (N, P),
+    keeping the marker's distances to its steady peers within ``tolerance_m``)."""
+    markers = np.flatnonzero(wanted)
+    if len(markers) == 0 or len(points) == 0:
+        return []
+    cost = np.linalg.norm(predicted[markers][:, None] - points[None], axis=2)
+    if inconsistency is not None:
+        cost = np.where(inconsistency[markers] < tolerance_m, cost, np.inf)
+    rows, cols = linear_sum_assignment(np.where(cost < gate_m, cost, _FAR))
+    return [(int(markers[r]), int(c)) for r, c in zip(rows, cols, strict=True) if cost[r, c] < gate_m]
