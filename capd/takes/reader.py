@@ -144,7 +144,10 @@ class TakeReader:
             raise self._fail(f"the index is damaged: {error}") from error
 
     def close(self) -> None:
-        self._map.close()
+        # A chunk still pointing into the map (a generator not yet finished) makes close fail:
+        # the map is then released with the last of them instead.
+        with contextlib.suppress(BufferError):
+            self._map.close()
 
     def prefix(self, end: int) -> bytes:
         """The file's first ``end`` bytes (recovery copies the good part of a take)."""
