@@ -84,7 +84,9 @@ def list_serial_ports(directory: Path = BY_ID) -> list[SerialPortInfo]:
     return ports
 
 
-def list_hid_devices(vendors: set[int], enumerate_hid: Callable[[], list[dict[str, Any]]] | None = None) -> list[HidDeviceInfo]:
+def list_hid_devices(
+    vendors: set[int], enumerate_hid: Callable[[], list[dict[str, Any]]] | None = None
+) -> list[HidDeviceInfo]:
     """HID devices of ``vendors``; [] when hidapi is missing or cannot enumerate."""
     if enumerate_hid is None:
         try:
