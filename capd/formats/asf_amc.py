@@ -4,7 +4,8 @@ Forward kinematics follows the Acclaim convention as the CMU files use it: a bon
 rotation is ``G = G_parent · C · M · C⁻¹`` where ``C`` is the bone's ``axis`` rotation and ``M``
 the frame's rotation from its ``dof`` values, each applied about fixed axes in the order listed;
 the bone's end is its start plus ``length · G · direction``. The root's rotation uses its
-``axis`` order and ``orientation``; its AMC values follow its ``order`` line.
+``axis`` order and ``orientation``; its AMC values follow its ``order`` line and give its
+position directly (the ASF's root ``position``, zero in the CMU files, is not added).
 
 In the take each bone becomes a joint placed at the bone's start (its parent's end) with the
 bone's rotation, so the bone's vector is the offset of its children (and the end site of a leaf):
