@@ -12,6 +12,7 @@ import pytest
 from zeroconf import ServiceBrowser, ServiceStateChange, Zeroconf
 
 import capd
+from capd.cli import main
 from capd.clock import FakeClock
 from capd.discovery import SERVICE_TYPE, Discovery, DiscoveryOptions
 from capd.frame import Channel, ChannelKind, RigLayout
@@ -123,3 +124,16 @@ def test_a_name_clash_is_resolved_by_renaming(browser: Browser, fake_clock: Fake
     finally:
         first.close()
         second.close()
+
+
+def test_capd_discover_lists_the_streams(fake_clock: FakeClock, capsys: pytest.CaptureFixture[str]) -> None:
+    service = discovery(RigStub(outputs(fake_clock), 90.0), name="capd-listed")
+    try:
+        service.sync()
+        status = main(["discover", "--interface", "127.0.0.1", "--timeout", "2.5"])
+    finally:
+        service.close()
+    lines = capsys.readouterr().out.splitlines()
+    assert status == 0
+    assert any(line.startswith("capd v2  rig stage  90 Hz  at 127.0.0.1:9000  (capd-listed osc") for line in lines)
+    assert any(line.startswith("vmc v27  rig stage  60 Hz  at 127.0.0.1:39539") for line in lines)
