@@ -11,4 +11,5 @@ COMMANDS: tuple[str, ...] = (
     "fill",
     "angles",
     "devices",
+    "discover",
 )

@@ -1,7 +1,8 @@
 """``capd discover``: list the capd streams announced over mDNS (``_osc._udp`` with capd's TXT keys); no daemon.
 
 Prints one line per stream: its schema and version, rig, rate, the announced address and port
-(the sending host's interface and the stream's first destination port) and the service name; ``--json`` prints the same as a JSON list. Waits ``--timeout`` seconds for answers.
+(the sending host's interface and the stream's first destination port) and the service name;
+``--json`` prints the same as a JSON list. Waits ``--timeout`` seconds for answers.
 """
 
 from __future__ import annotations
