@@ -203,3 +203,20 @@ def test_fuzzing_both_control_interfaces_never_stops_the_stream(tmp_path: Path, 
         assert pipeline.output_errors == 0
     assert osc_counters["malformed"] > 100
     assert http_counters["malformed"] > 10
+
+
+def test_a_destination_is_added_over_osc_while_streaming(tmp_path: Path, stream: OscReceiver) -> None:
+    second = OscReceiver()
+    try:
+        with Pipeline(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+            client = Client(pipeline)
+            try:
+                destination = f"127.0.0.1:{second.port}"
+                assert client.ask("/capd/destination/add", "osc", destination)[1] == 1
+                second.wait_for("/capd/default/frame", 5)
+                assert client.ask("/capd/destination/remove", "osc", destination)[1] == 1
+                assert client.ask("/capd/destination/remove", "osc", destination)[1] == 0
+            finally:
+                client.close()
+    finally:
+        second.close()

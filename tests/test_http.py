@@ -86,3 +86,21 @@ def test_a_non_local_api_refuses_requests_without_its_token(tmp_path: Path, stre
     assert counters["refused"] == 2
     assert counters["last_refused_from"] == "127.0.0.1"
     assert (tmp_path / "ok.take").exists()
+
+
+def test_a_destination_is_added_and_removed_over_http_while_streaming(tmp_path: Path, stream: OscReceiver) -> None:
+    second = OscReceiver()
+    try:
+        with Pipeline(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+            target = {"output": "osc", "destination": f"127.0.0.1:{second.port}"}
+            code, added = request(pipeline, "POST", "/api/destinations/add", json.dumps(target).encode())
+            assert code == 200 and f"127.0.0.1:{second.port}" in added["data"]
+            second.wait_for("/capd/default/frame", 5)
+            code, removed = request(pipeline, "POST", "/api/destinations/remove", json.dumps(target).encode())
+            assert code == 200 and list(removed["data"]) == [f"127.0.0.1:{stream.port}"]
+            bad = {"output": "nope", "destination": "127.0.0.1:9"}
+            assert request(pipeline, "POST", "/api/destinations/add", json.dumps(bad).encode())[0] == 409
+            bad = {"output": "osc", "destination": "not a destination"}
+            assert request(pipeline, "POST", "/api/destinations/add", json.dumps(bad).encode())[0] == 409
+    finally:
+        second.close()

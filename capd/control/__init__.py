@@ -2,7 +2,8 @@
 
 ``Controller`` is what the OSC control port (``capd.control.osc``) and the HTTP API
 (``capd.control.http``) call: start and stop recording (a take output attached to the running
-pipeline, detached and closed on stop), start and stop replay, status, devices, takes. Every
+pipeline, detached and closed on stop), start and stop replay, add and remove an output's
+destinations, status, devices, takes. Every
 action answers an ``Answer`` (ok, text, data) instead of raising, so a bad request is a refused
 answer and never reaches the frame path.
 
@@ -22,6 +23,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 from capd.errors import CapdError, Problem
 from capd.outputs.take import TakeOptions, TakeOutput
+from capd.outputs.udp import DatagramOutput
 from capd.takes.writer import default_takes_folder
 
 if TYPE_CHECKING:
@@ -153,6 +155,22 @@ class Controller:
     def recording(self) -> dict[str, Any] | None:
         take = self._recording
         return None if take is None else take.status()
+
+    def change_destination(self, output_name: str, *, add: str | None = None, remove: str | None = None) -> Answer:
+        """Add or remove one destination of a UDP output (OSC or VMC) while it runs."""
+        output = next((o for o in self.pipeline.outputs if o.name == output_name), None)
+        if not isinstance(output, DatagramOutput):
+            names = [o.name for o in self.pipeline.outputs if isinstance(o, DatagramOutput)]
+            return Answer(False, f"no UDP output called {output_name!r} (outputs: {', '.join(names)})")
+        if add is not None:
+            try:
+                output.add_destination(add)
+            except (ValueError, CapdError) as exc:
+                return Answer(False, f"cannot add {add!r}: {exc}")
+            return Answer(True, f"{output_name} now also sends to {add}", output.status()["destinations"])
+        if remove is not None and output.remove_destination(remove):
+            return Answer(True, f"{output_name} no longer sends to {remove}", output.status()["destinations"])
+        return Answer(False, f"{output_name} has no destination {remove!r}")
 
     def status(self) -> Answer:
         status = self.pipeline.status()

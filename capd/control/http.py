@@ -6,7 +6,9 @@ Routes (default 127.0.0.1:8740; answers are JSON objects):
   the recording in progress);
 * ``GET /api/devices``, ``GET /api/takes``;
 * ``POST /api/record/start`` (body ``{"take": NAME}``, optional), ``POST /api/record/stop``,
-  ``POST /api/replay/start`` (body ``{"take": NAME}``), ``POST /api/replay/stop``.
+  ``POST /api/replay/start`` (body ``{"take": NAME}``), ``POST /api/replay/stop``;
+* ``POST /api/destinations/add`` and ``/api/destinations/remove`` (body ``{"output": NAME,
+  "destination": "HOST:PORT"}``).
 
 With a token configured, every request must carry ``Authorization: Bearer TOKEN``; one without is
 answered 401 and counted as refused. Bodies that are not a JSON object, unknown routes and
@@ -179,6 +181,8 @@ class HttpApi:
             "/api/record/stop": lambda body: controller.stop_recording() if not body else None,
             "/api/replay/start": self._replay_start,
             "/api/replay/stop": lambda body: controller.stop_replay() if not body else None,
+            "/api/destinations/add": lambda body: self._destination(body, "add"),
+            "/api/destinations/remove": lambda body: self._destination(body, "remove"),
         }
 
     def _record_start(self, body: dict[str, Any]) -> Answer | None:
@@ -186,6 +190,14 @@ class HttpApi:
         if set(body) - {"take"} or not (take is None or isinstance(take, str)):
             return None
         return self.controller.start_recording(take)
+
+    def _destination(self, body: dict[str, Any], change: str) -> Answer | None:
+        output, destination = body.get("output"), body.get("destination")
+        if set(body) != {"output", "destination"} or not isinstance(output, str) or not isinstance(destination, str):
+            return None
+        if change == "add":
+            return self.controller.change_destination(output, add=destination)
+        return self.controller.change_destination(output, remove=destination)
 
     def _replay_start(self, body: dict[str, Any]) -> Answer | None:
         take = body.get("take")

@@ -5,6 +5,7 @@ is the token):
 
 * ``/capd/record/start [,s take]``, ``/capd/record/stop``;
 * ``/capd/replay/start ,s take``, ``/capd/replay/stop``;
+* ``/capd/destination/add ,ss output destination``, ``/capd/destination/remove ,ss``;
 * ``/capd/status``: answered with ``/capd/status ,s`` (the status as JSON).
 
 Every command is answered to the sender with ``/capd/reply ,sis``: the command's address, 1 if it
@@ -51,6 +52,8 @@ class OscControl:
             "/capd/replay/start": self._replay_start,
             "/capd/replay/stop": self._no_arguments(controller.stop_replay),
             "/capd/status": self._no_arguments(controller.status),
+            "/capd/destination/add": lambda args: self._destination(args, "add"),
+            "/capd/destination/remove": lambda args: self._destination(args, "remove"),
         }
 
     def open(self) -> None:
@@ -140,6 +143,14 @@ class OscControl:
         if len(args) > 1 or (args and not isinstance(args[0], str)):
             return None
         return self.controller.start_recording(str(args[0]) if args else None)
+
+    def _destination(self, args: list[OscArgument], change: str) -> Answer | None:
+        if len(args) != 2 or not all(isinstance(a, str) for a in args):
+            return None
+        output, destination = str(args[0]), str(args[1])
+        if change == "add":
+            return self.controller.change_destination(output, add=destination)
+        return self.controller.change_destination(output, remove=destination)
 
     def _replay_start(self, args: list[OscArgument]) -> Answer | None:
         if len(args) != 1 or not isinstance(args[0], str):
