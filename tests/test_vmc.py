@@ -227,3 +227,9 @@ def test_a_bones_sdf_with_a_name_unity_does_not_have_is_refused(tmp_path: Path, 
                     '[links]\nTailBone = { from = "Hips", to = "Tail" }\n')
     with pytest.raises(SkeletonError, match="Tail"):
         VmcOutput(VmcOptions(bones=str(path)), RigLayout("r", []), fake_clock)
+
+
+def test_the_config_names_skeleton_files_that_do_not_exist() -> None:
+    problems = VmcOptions(bones="no-such-bones", sensors="no-such-rig").check()
+    assert [p.where for p in problems] == ["bones", "sensors"]
+    assert VmcOptions(sensors="").check() == []

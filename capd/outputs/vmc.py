@@ -26,7 +26,7 @@ bone carries the pelvis position, the other bones their rest offsets from the bo
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 from capd.clock import Clock
 from capd.errors import Problem, SkeletonError
@@ -35,7 +35,7 @@ from capd.osc import MessageTemplate, split_into_bundles
 from capd.outputs import OutputSpec
 from capd.outputs.udp import DatagramOutput, check_datagram_options
 from capd.quat import Quaternion, multiply
-from capd.skeleton import Skeleton, load_sdf
+from capd.skeleton import Skeleton, load_sdf, resolve_sdf, shipped_names
 
 VMC_PORT = 39539
 VMC_VERSION = 27  # the VMC protocol version whose /VMC/Ext/OK this output sends (2.7)
@@ -90,7 +90,11 @@ class VmcOptions:
     name: str = "vmc"
 
     def check(self) -> list[Problem]:
-        return check_datagram_options(self.destinations, self.payload, self.rate_hz)
+        problems = check_datagram_options(self.destinations, self.payload, self.rate_hz)
+        for key, name in (("bones", self.bones), ("sensors", self.sensors)):
+            if (name or key == "bones") and not resolve_sdf(name).is_file():
+                problems.append(Problem(key, f"no skeleton file {name!r} (shipped: {', '.join(shipped_names())})"))
+        return problems
 
 
 class BoneMap:
@@ -211,6 +215,10 @@ class VmcOutput(DatagramOutput):
 
     def encode(self, frame: Frame, timetag: int) -> list[bytes]:
         return self.encoder.datagrams(frame, timetag, (frame.t_host_ns - self._opened_ns) / 1e9)
+
+    def status(self) -> dict[str, Any]:
+        # How many rig channels drive a bone: 0 on a sensor rig means the sensors SDF does not fit it.
+        return {**super().status(), "sensor_bones": len(self.bone_map.channel_bones)}
 
 
 def _build(options: VmcOptions, layout: RigLayout, clock: Clock) -> VmcOutput:
