@@ -270,7 +270,7 @@ def amc_motion(skeleton: AsfSkeleton, values: dict[str, FloatArray], rate_hz: fl
         local[:, index] = rotations_to_internal(rotation, axes)
     internal_order, _ = euler_to_internal(_EULER_ORDER_IN_TAKE, axes)
     rotations: list[Any] = [Rotation.from_quat(local[:, j]) for j in range(len(joints))]  # stubs want a literal
-    euler = np.stack([r.as_euler(internal_order, degrees=True) for r in rotations], axis=1)
+    euler = np.stack([r.as_euler(internal_order, degrees=True, suppress_warnings=True) for r in rotations], axis=1)
     return JointMotion(Skeleton(tuple(joints)), rate_hz, local, translations, euler, [internal_order] * len(joints))
 
 

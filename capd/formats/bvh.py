@@ -453,4 +453,4 @@ def _file_angles(joints: JointBlock, index: int, letters: str, axes: FloatArray,
     if len(letters) != 3:
         raise FormatError(path, f"cannot state a joint's rotation in the {len(letters)} channels {letters}")
     rotation: Any = rotations_to_file(joints.local_rotations[:, index], axes)  # scipy-stubs want a literal order
-    return np.asarray(rotation.as_euler(letters, degrees=True))
+    return np.asarray(rotation.as_euler(letters, degrees=True, suppress_warnings=True))
