@@ -53,12 +53,14 @@ class ReplaySource:
             header = self._reader.header
             first = self._reader.t_first_ns
             last = self._reader.t_last_ns
+            count = self._reader.frame_count
         else:
             self._data = load(path, options)
             header = self._data.header
             times = self._data.frames.t_host_ns
             first = int(times[0]) if len(times) else None
             last = int(times[-1]) if len(times) else None
+            count = len(times)
         self.layout: RigLayout = header.layout
         self.rate_hz = header.rate_hz
         if first is None or last is None:
@@ -70,7 +72,10 @@ class ReplaySource:
         if self.start_ns > last:
             self.close()
             raise UsageError(f"--from {start_s:g}: the take is only {(last - first) / 1e9:.3f} s long")
-        frame_ns = round(1e9 / self.rate_hz) if self.rate_hz else 0
+        if self.rate_hz:
+            frame_ns = round(1e9 / self.rate_hz)
+        else:  # a live recording that did not state its rate: its mean frame period
+            frame_ns = (last - first) // (count - 1) if count > 1 else 0
         self.pass_ns = self.end_ns - self.start_ns + frame_ns  # one pass, and the gap before the next
         self.finished = threading.Event()
         self.frames_emitted = 0
