@@ -14,7 +14,9 @@ Values stay in the unit's units (inches, degrees) and axes (X forward, Y right, 
 from __future__ import annotations
 
 import struct
+from array import array
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 from capd.drivers.lifecycle import DecoderBase
 from capd.errors import ProtocolError
@@ -254,9 +256,10 @@ def decode_word(data: bytes) -> int:
 # ------------------------------------------------------------------------------------ records
 
 
-@dataclass(frozen=True, slots=True)
-class BirdRecord:
-    """One bird's data record as rebuilt 16-bit words (their two low bits are always 0)."""
+class BirdRecord(NamedTuple):
+    """One bird's data record as rebuilt 16-bit words (their two low bits are always 0).
+
+    A named tuple rather than a frozen dataclass, which costs several times more to build."""
 
     format: int
     words: tuple[int, ...]
@@ -318,9 +321,13 @@ def encode_record(record: BirdRecord) -> bytes:
     return bytes(out)
 
 
-def _rebuild_word(ls: int, ms: int) -> int:
-    raw = (((ms & 0x7F) << 7) | (ls & 0x7F)) << 2
-    return raw - 0x10000 if raw & 0x8000 else raw
+def _rebuild_word(raw: int) -> int:
+    """The word from its two wire bytes read as one little-endian 16-bit value."""
+    word = (((raw >> 1) & 0x3F80) | (raw & 0x7F)) << 2
+    return word - 0x10000 if word & 0x8000 else word
+
+
+_WORD_OF_RAW = array("h", (_rebuild_word(raw) for raw in range(0x10000)))  # 128 kB: decode by lookup
 
 
 class RecordDecoder(DecoderBase[BirdRecord]):
@@ -343,19 +350,19 @@ class RecordDecoder(DecoderBase[BirdRecord]):
         self.button_mode = button_mode
         self.group_mode = group_mode
         self.length = record_length(fmt, button_mode, group_mode)
-        self._words = LAYOUTS[fmt].words
+        self._words = struct.Struct(f"<{LAYOUTS[fmt].words}H")
 
     def decode_one(self, buffer: bytes | bytearray, start: int) -> tuple[BirdRecord, int] | None:
         if not buffer[start] & PHASING_BIT:
             raise ProtocolError(f"byte {buffer[start]:#04x} has no phasing bit")
         end = start + self.length
-        for pos in range(start + 1, min(len(buffer), end)):
-            if buffer[pos] & PHASING_BIT:
-                raise ProtocolError(f"phasing bit inside a record (byte {pos - start})")
+        rest = buffer[start + 1 : end]
+        if rest and max(rest) & PHASING_BIT:
+            raise ProtocolError("phasing bit inside a record")
         if len(buffer) < end:
             return None
-        words = tuple(_rebuild_word(buffer[start + 2 * i], buffer[start + 2 * i + 1]) for i in range(self._words))
-        pos = start + 2 * self._words
+        words = tuple(map(_WORD_OF_RAW.__getitem__, self._words.unpack_from(buffer, start)))
+        pos = start + self._words.size
         button: int | None = None
         address: int | None = None
         if self.button_mode:

@@ -18,9 +18,9 @@ ASCII message.
 
 from __future__ import annotations
 
-import math
 import struct
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 from capd.drivers.lifecycle import DecoderBase
 from capd.errors import ProtocolError
@@ -109,9 +109,11 @@ def check_output_list(items: tuple[int, ...]) -> None:
         raise ValueError(f"output list {items} names a value twice")
 
 
-@dataclass(frozen=True, slots=True)
-class PnoRecord:
-    """One station's position-and-orientation frame, in the unit's units and axes."""
+class PnoRecord(NamedTuple):
+    """One station's position-and-orientation frame, in the unit's units and axes.
+
+    A named tuple rather than a frozen dataclass: a Liberty HS sends 3840 of these a second and
+    a frozen dataclass costs several times more to build."""
 
     station: int
     preamble: bytes = PREAMBLES["liberty"]
@@ -287,37 +289,60 @@ def encode_record(record: Record, items: tuple[int, ...] = DEFAULT_OUTPUT_LIST) 
     return encode_reply(record)
 
 
-def _plausible(values: tuple[float, ...], name: str) -> None:
-    """Reject what no unit sends (NaN, huge values, a quaternion far from unit length), so garbage
-    that happens to carry a valid header fails here instead of becoming a pose."""
-    if not all(math.isfinite(v) and abs(v) < _MAX_PLAUSIBLE for v in values):
-        raise ProtocolError(f"{name} {values} is not a plausible value")
-    if name == "quaternion" and abs(math.fsum(v * v for v in values) - 1.0) > 0.05:
-        raise ProtocolError(f"quaternion {values} is not of unit length")
+_RECORD_FIELDS = PnoRecord._fields
+_VALUE_FIELDS = _RECORD_FIELDS[4:]  # position ... sync, after station, preamble, command, error
 
 
-def _decode_pno(
-    buffer: bytes | bytearray, start: int, header: tuple[bytes, int, int, int, int, int], items: tuple[int, ...]
-) -> PnoRecord:
-    preamble, station, command, error, _, _ = header
-    pos = start + HEADER_LENGTH
-    values: dict[str, object] = {}
-    for item in items:
-        if item in _SEPARATORS:
-            expected = _SEPARATORS[item]
-            if buffer[pos : pos + len(expected)] != expected:
+class _Layout:
+    """One output list compiled for decoding: one struct for the whole payload and where each
+    value lands among the record's fields."""
+
+    def __init__(self, items: tuple[int, ...]) -> None:
+        check_output_list(items)
+        fmt = "<"
+        self.values: list[tuple[int, int, int]] = []  # (record value index, first, count) in the unpacked tuple
+        self.floats: list[tuple[int, int]] = []  # (first, count) of float values to check
+        self.separators: list[tuple[int, bytes]] = []  # (index in the unpacked tuple, expected bytes)
+        self.quaternion_at: int | None = None
+        index = 0
+        for item in items:
+            if item in _SEPARATORS:
+                fmt += f"{len(_SEPARATORS[item])}s"
+                self.separators.append((index, _SEPARATORS[item]))
+                index += 1
+                continue
+            name, item_fmt = _VALUE_ITEMS[item]
+            count = struct.calcsize("<" + item_fmt) // 4
+            fmt += item_fmt
+            self.values.append((_VALUE_FIELDS.index(name), index, count if name in _FLOAT_FIELDS else 0))
+            if name in _FLOAT_FIELDS:
+                self.floats.append((index, count))
+            if name == "quaternion":
+                self.quaternion_at = index
+            index += count
+        self.items = items
+        self.struct = struct.Struct(fmt)
+        self.size = self.struct.size
+
+    def decode(self, buffer: bytes | bytearray, start: int, header: tuple[bytes, int, int, int, int, int]) -> PnoRecord:
+        numbers = self.struct.unpack_from(buffer, start + HEADER_LENGTH)
+        for index, expected in self.separators:
+            if numbers[index] != expected:
                 raise ProtocolError("frame separator missing")
-            pos += len(expected)
-            continue
-        name, fmt = _VALUE_ITEMS[item]
-        numbers = struct.unpack_from("<" + fmt, buffer, pos)
-        pos += struct.calcsize("<" + fmt)
-        if name in _FLOAT_FIELDS:
-            _plausible(numbers, name)
-            values[name] = numbers
-        else:
-            values[name] = numbers[0]
-    return PnoRecord(station, preamble, command, error, **values)  # type: ignore[arg-type]
+        for first, count in self.floats:
+            for value in numbers[first : first + count]:
+                if not -_MAX_PLAUSIBLE < value < _MAX_PLAUSIBLE:  # NaN fails this too
+                    raise ProtocolError(f"value {value} is not plausible")
+        q = self.quaternion_at
+        if q is not None:
+            w, x, y, z = numbers[q : q + 4]
+            if abs(w * w + x * x + y * y + z * z - 1.0) > 0.05:
+                raise ProtocolError("quaternion is not of unit length")
+        values: list[object] = [None] * len(_VALUE_FIELDS)
+        for field_index, first, count in self.values:
+            values[field_index] = numbers[first : first + count] if count else numbers[first]
+        preamble, station, command, error, _, _ = header
+        return PnoRecord(station, preamble, command, error, *values)  # type: ignore[arg-type]
 
 
 class RecordDecoder(DecoderBase[Record]):
@@ -333,26 +358,31 @@ class RecordDecoder(DecoderBase[Record]):
         super().__init__()
         self.preambles = preambles or frozenset(PREAMBLES.values())
         self._first_bytes = frozenset(p[0] for p in self.preambles)
-        self.default_list = default_list
-        self.lists: dict[int, tuple[int, ...]] = {}
+        self._preamble_codes = frozenset(p[0] | p[1] << 8 for p in self.preambles)
+        self._default = _Layout(default_list)
+        self._layouts: dict[int, _Layout] = {}
+
+    @property
+    def default_list(self) -> tuple[int, ...]:
+        return self._default.items
 
     def set_output_list(self, items: tuple[int, ...], stations: list[int] | None = None) -> None:
         """Expect ``items`` from ``stations`` (from every station when None)."""
-        check_output_list(items)
+        layout = _Layout(items)
         if stations is None:
-            self.default_list = items
-            self.lists.clear()
+            self._default = layout
+            self._layouts.clear()
         else:
-            self.lists.update({s: items for s in stations})
+            self._layouts.update(dict.fromkeys(stations, layout))
 
     def list_for(self, station: int) -> tuple[int, ...]:
-        return self.lists.get(station, self.default_list)
+        return self._layouts.get(station, self._default).items
 
     def decode_one(self, buffer: bytes | bytearray, start: int) -> tuple[Record, int] | None:
         if buffer[start] not in self._first_bytes:
             raise ProtocolError(f"byte {buffer[start]:#04x} does not start a frame")
         available = len(buffer) - start
-        if available >= 2 and bytes(buffer[start : start + 2]) not in self.preambles:
+        if available >= 2 and buffer[start] | buffer[start + 1] << 8 not in self._preamble_codes:
             raise ProtocolError("not a frame preamble")
         if available < HEADER_LENGTH:
             return None
@@ -360,17 +390,21 @@ class RecordDecoder(DecoderBase[Record]):
         preamble, station, command, error, _, size = header
         if station > MAX_STATIONS:
             raise ProtocolError(f"station {station} is outside 0-{MAX_STATIONS}")
-        if size > MAX_PAYLOAD:
-            raise ProtocolError(f"payload size {size} is too large")
+        end = start + HEADER_LENGTH + size
         if command in PNO_COMMANDS:
             if station == 0:
                 raise ProtocolError("a P&O frame from station 0")
             if error not in NO_ERROR and error not in REALTIME_ERRORS:
                 raise ProtocolError(f"error byte {error:#04x} is not a known code")
-            items = self.list_for(station)
-            if size != payload_length(items):
-                raise ProtocolError(f"frame of {size} bytes where the output list gives {payload_length(items)}")
-        elif command == CMD_STATION_MAP:
+            layout = self._layouts.get(station, self._default)
+            if size != layout.size:
+                raise ProtocolError(f"frame of {size} bytes where the output list gives {layout.size}")
+            if len(buffer) < end:
+                return None
+            return layout.decode(buffer, start, header), end
+        if size > MAX_PAYLOAD:
+            raise ProtocolError(f"payload size {size} is too large")
+        if command == CMD_STATION_MAP:
             if size != 4:
                 raise ProtocolError(f"station map of {size} bytes")
         elif command == CMD_WHOAMI:
@@ -378,14 +412,11 @@ class RecordDecoder(DecoderBase[Record]):
                 raise ProtocolError(f"WhoAmI reply of {size} bytes")
         elif not 0x20 < command < 0x7F or (error not in NO_ERROR and error not in _COMMAND_ERRORS):
             raise ProtocolError(f"command byte {command:#04x} with error {error:#04x} is no reply")
-        end = start + HEADER_LENGTH + size
         if len(buffer) < end:
             return None
         body = bytes(buffer[start + HEADER_LENGTH : end])
         record: Record
-        if command in PNO_COMMANDS:
-            record = _decode_pno(buffer, start, header, items)
-        elif command == CMD_STATION_MAP:
+        if command == CMD_STATION_MAP:
             detected, active = struct.unpack("<HH", body)
             record = StationMapRecord(detected, active, preamble, station)
         elif command == CMD_WHOAMI:
