@@ -40,7 +40,7 @@ class Decoder(Protocol[R_co]):
     garbage_bytes: int  # bytes skipped while looking for a valid record
     resyncs: int  # times the decoder lost and regained sync
 
-    def feed(self, data: bytes) -> list[R_co]:
+    def feed(self, data: bytes) -> Sequence[R_co]:
         """Append ``data`` and return every complete record now available; never raises."""
         ...
 
