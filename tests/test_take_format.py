@@ -289,3 +289,51 @@ def test_list_and_info_show_devices_duration_and_state(tmp_path: Path, capsys: p
     assert "gaps:      3 frames missing in 1 gaps" in info
     assert "3 after seq 99" in info
     assert os.fspath(tmp_path / "one.take") in info
+
+
+@pytest.fixture(scope="module")
+def unclosed_bytes(tmp_path_factory: pytest.TempPathFactory) -> tuple[bytes, int, list[int]]:
+    """A never-closed take's bytes (one frame per chunk), where its chunks start, its frames' seqs."""
+    folder = tmp_path_factory.mktemp("cut")
+    take = RecordingTake(folder, "cut", header(), 0.02)
+    frames = make_frames(60)
+    for frame in frames:
+        take.file.write_frames([frame])
+    take.abandon()
+    data = take.part_path.read_bytes()
+    with TakeReader(take.part_path) as reader:
+        data_start = reader.data_start
+    return data, data_start, [f.seq for f in frames]
+
+
+@given(cut=st.integers(0, 10**6))
+def test_a_take_cut_anywhere_after_its_header_reads_as_a_prefix(
+    tmp_path_factory: pytest.TempPathFactory, unclosed_bytes: tuple[bytes, int, list[int]], cut: int
+) -> None:
+    data, data_start, seqs = unclosed_bytes
+    cut = data_start + cut % (len(data) - data_start + 1)
+    path = tmp_path_factory.mktemp("cut") / "cut.take.part"
+    path.write_bytes(data[:cut])
+    with TakeReader(path) as reader:
+        read = [int(s) for block in reader.blocks() for s in block.seq]
+    whole_chunks = [c for c in chunks.walk(data[:cut], data_start) if isinstance(c, Chunk) and c.kind == Kind.FRAMES]
+    assert read == seqs[: len(whole_chunks)]
+
+
+@given(position=st.integers(0, 10**6), value=st.integers(1, 255))
+def test_a_byte_damaged_anywhere_after_the_header_never_stops_the_reader(
+    tmp_path_factory: pytest.TempPathFactory, unclosed_bytes: tuple[bytes, int, list[int]], position: int, value: int
+) -> None:
+    data, data_start, seqs = unclosed_bytes
+    position = data_start + position % (len(data) - data_start)
+    damaged = bytearray(data)
+    damaged[position] ^= value
+    path = tmp_path_factory.mktemp("flip") / "flip.take.part"
+    path.write_bytes(bytes(damaged))
+    with TakeReader(path) as reader:
+        read = [int(s) for block in reader.blocks() for s in block.seq]
+        report = reader.scan()
+    assert report.damage
+    assert read == sorted(read)
+    assert set(read) <= set(seqs)
+    assert len(read) >= len(seqs) - 6  # one chunk, or at most a sync interval of them
