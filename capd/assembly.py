@@ -38,7 +38,7 @@ class AssemblerSpec:
     build: Callable[[Any, Sequence[tuple[str, list[int]]], str], Assembler]
 
 
-ASSEMBLERS: dict[str, str] = {}
+ASSEMBLERS: dict[str, str] = {"optical": "capd.optical.assembler"}
 
 
 def assembler_spec(kind: str) -> AssemblerSpec | None:

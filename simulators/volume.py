@@ -53,7 +53,8 @@ def ring_of_cameras(
 class MarkerPaths(Protocol):
     """Where every marker truly is at any time."""
 
-    labels: list[str]
+    @property
+    def labels(self) -> list[str]: ...
 
     def at(self, t_s: float) -> tuple[FloatArray, BoolArray]:
         """Positions (N, 3) metres and which markers exist at ``t_s`` seconds."""

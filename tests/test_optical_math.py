@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from capd.optical.camera import Camera, CameraRig, Intrinsics
+from capd.optical.camera import Camera, CameraRig, Intrinsics, UndistortTable
 from capd.optical.epipolar import NO_BLOB, match
 from capd.optical.rigid import RigidBody
 from capd.optical.triangulate import triangulate
@@ -23,6 +23,13 @@ def test_undistort_inverts_distort() -> None:
     normalised = rng.uniform(-0.5, 0.5, size=(200, 2))
     pixels = LENS.distort(normalised)
     assert np.allclose(LENS.undistort(pixels), normalised, atol=1e-9)
+
+
+def test_undistort_table_matches_the_iteration() -> None:
+    rng = np.random.default_rng(8)
+    pixels = rng.uniform([0.0, 0.0], [640.0, 480.0], size=(500, 2))
+    table = UndistortTable(LENS)
+    assert np.max(np.abs(table.undistort(pixels) - LENS.undistort(pixels)) * LENS.fx) < 1e-3
 
 
 def test_looking_at_puts_the_target_on_the_principal_point() -> None:

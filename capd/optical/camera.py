@@ -146,11 +146,46 @@ def _triple(values: FloatArray) -> tuple[float, float, float]:
     return (float(values[0]), float(values[1]), float(values[2]))
 
 
+class UndistortTable:
+    """``Intrinsics.undistort`` precomputed on a grid over the sensor and read back bilinearly:
+    a dozen array operations per call instead of a dozen iterations (the live path's cost)."""
+
+    def __init__(self, intrinsics: Intrinsics, step_px: float = 2.0) -> None:
+        self.intrinsics = intrinsics
+        self.step = step_px
+        margin = 2 * step_px
+        self.u0 = -margin
+        self.v0 = -margin
+        us = np.arange(self.u0, intrinsics.width + margin + step_px, step_px)
+        vs = np.arange(self.v0, intrinsics.height + margin + step_px, step_px)
+        grid_u, grid_v = np.meshgrid(us, vs)
+        pixels = np.stack([grid_u.ravel(), grid_v.ravel()], axis=1)
+        self.table = intrinsics.undistort(pixels).reshape(len(vs), len(us), 2)
+
+    def undistort(self, pixels: FloatArray) -> FloatArray:
+        gu = (pixels[:, 0] - self.u0) / self.step
+        gv = (pixels[:, 1] - self.v0) / self.step
+        rows, cols = self.table.shape[:2]
+        inside = (gu >= 0) & (gv >= 0) & (gu < cols - 1) & (gv < rows - 1)
+        if not inside.all():
+            return self.intrinsics.undistort(pixels)
+        iu = gu.astype(np.intp)
+        iv = gv.astype(np.intp)
+        fu = (gu - iu)[:, None]
+        fv = (gv - iv)[:, None]
+        table = self.table
+        top = table[iv, iu] * (1.0 - fu) + table[iv, iu + 1] * fu
+        bottom = table[iv + 1, iu] * (1.0 - fu) + table[iv + 1, iu + 1] * fu
+        result: FloatArray = top * (1.0 - fv) + bottom * fv
+        return result
+
+
 class CameraRig:
     """The calibrated cameras of one rig, with their poses stacked for vectorised work."""
 
     def __init__(self, cameras: list[Camera]) -> None:
         self.cameras = cameras
+        self.undistorters = [UndistortTable(c.intrinsics) for c in cameras]
         self.names = [c.name for c in cameras]
         self.index = {c.name: i for i, c in enumerate(cameras)}
         self.rotations = np.stack([c.rotation for c in cameras])  # (C, 3, 3)
@@ -160,6 +195,10 @@ class CameraRig:
 
     def __len__(self) -> int:
         return len(self.cameras)
+
+    def blob_directions(self, camera: int, pixels: FloatArray) -> FloatArray:
+        """World unit directions (N, 3) of the rays through pixels (N, 2) of one camera."""
+        return self.directions(camera, self.undistorters[camera].undistort(pixels))
 
     def directions(self, camera: int, normalised: FloatArray) -> FloatArray:
         """World unit directions (N, 3) of normalised image points (N, 2) of one camera."""

@@ -304,3 +304,20 @@ def stripes_to_blobs(stripes: tuple[Stripe, ...] | list[Stripe]) -> FloatArray:
         total[3] += stripe.hstop - stripe.hstart + 1
     blobs = np.array([[sx / w, sy / w, n] for sx, sy, w, n in sums.values()])
     return blobs
+
+
+class PacketDecoder:
+    """Packets from whole USB transfers (one per ``feed``), counting what is not the protocol."""
+
+    def __init__(self) -> None:
+        self.garbage_bytes = 0
+        self.resyncs = 0
+
+    def feed(self, data: bytes) -> list[Packet]:
+        try:
+            packet = decode_packet(data)
+        except ProtocolError:
+            self.garbage_bytes += len(data)
+            self.resyncs += 1
+            return []
+        return [] if packet is None else [packet]

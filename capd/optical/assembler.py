@@ -1,0 +1,320 @@
+"""The optical rig assembler: camera exposures in, frames of labelled 3-D markers out; no I/O.
+
+Registered as rig kind ``"optical"``. The ``[rig]`` table names the calibration file, the SDF
+whose marker source gives the rig's channels (one MARKER channel per marker, in the source's
+order), a labelled start pose (the first frame of a C3D take with the same labels) and, for
+props or a head, rigid bodies solved to 6-DOF SENSOR channels::
+
+    [rig]
+    kind = "optical"
+    [rig.assembler]
+    calibration = "studio.toml"
+    sdf = "cmu-41"
+    start_pose = "calibration-pose.c3d"
+    bodies = [{ name = "wand", markers = [[0, 0, 0], [0.1, 0, 0], [0, 0.15, 0], [0.04, 0.05, 0.08]] }]
+
+One exposure of every camera makes one frame: an exposure from a camera that already gave one
+to the frame being gathered closes it with what has arrived, and a camera silent for longer than
+``camera_timeout_s`` is no longer waited for (it joins again with its next exposure). A camera
+with no entry in the calibration file, blobs outside the image the calibration describes, or
+more than ``max_blobs`` blobs in one exposure (sunlight, a reflection) is left out of that
+frame, the rig goes on with the others, and ``status()`` counts each case.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from capd.assembly import AssemblerSpec
+from capd.errors import ConfigError, FormatError, Problem, SkeletonError
+from capd.frame import CameraExposure, Channel, ChannelKind, FloatArray, Frame, Reading, RigLayout
+from capd.optical.calibration import load_calibration
+from capd.optical.camera import Camera, CameraRig
+from capd.optical.rigid import RigidBody
+from capd.optical.tracking import MarkerTracker, TrackerSettings
+
+log = logging.getLogger("capd.optical")
+
+CAMERA_DEVICE_CHANNEL = 0
+
+
+@dataclass(frozen=True)
+class OpticalOptions:
+    """``[rig.assembler]`` keys of an optical rig."""
+
+    calibration: str
+    sdf: str = "cmu-41"  # "" for a rig of rigid bodies only
+    source: str | None = None  # the SDF's marker source; its first one if unset
+    start_pose: str | None = None  # C3D take whose frame ``start_frame`` is the labelled start pose
+    start_frame: int = 0
+    bodies: list[dict[str, Any]] = field(default_factory=list)
+    rate_hz: float = 120.0
+    camera_timeout_s: float = 0.1
+    max_blobs: int = 64
+    gate_m: float = 0.02
+    max_residual_m: float = 0.0025
+    match_tolerance_px: float = 2.0
+    body_tolerance_m: float = 0.004
+
+
+@dataclass
+class CameraCounters:
+    exposures: int = 0
+    flooded: int = 0  # exposures dropped for carrying more than max_blobs blobs
+    outside: int = 0  # blobs outside the calibrated image
+    missing: int = 0  # frames made without this camera
+    dropouts: int = 0  # times the rig stopped waiting for it
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(vars(self))
+
+
+class OpticalAssembler:
+    """Frames of labelled markers (and rigid bodies) from the exposures of calibrated cameras."""
+
+    def __init__(
+        self,
+        layout: RigLayout,
+        rig: CameraRig,
+        tracker: MarkerTracker | None,
+        bodies: list[RigidBody],
+        *,
+        options: OpticalOptions,
+        uncalibrated: Sequence[str] = (),
+    ) -> None:
+        self.layout = layout
+        self.rig = rig
+        self.tracker = tracker
+        self.bodies = bodies
+        self.options = options
+        self.marker_count = 0 if tracker is None else tracker.count
+        self.counters = {name: CameraCounters() for name in rig.names}
+        self.uncalibrated = dict.fromkeys(uncalibrated, 0)
+        self._pending: dict[int, CameraExposure] = {}
+        self._last_seen_ns: dict[int, int] = {}
+        self._expected: set[int] = set(range(len(rig)))
+        self._seq = 0
+        self.frames = 0
+        self.frames_partial = 0
+
+    def status(self) -> dict[str, Any]:
+        """Counters: per camera, frames made, re-acquisitions of the labels."""
+        return {
+            "frames": self.frames,
+            "frames_partial": self.frames_partial,
+            "cameras": {name: c.as_dict() for name, c in self.counters.items()},
+            "cameras_waited_for": sorted(self.rig.names[i] for i in self._expected),
+            "uncalibrated_exposures": dict(self.uncalibrated),
+            "acquisitions": 0 if self.tracker is None else self.tracker.acquisitions,
+        }
+
+    def add(self, device: str, readings: Sequence[Reading]) -> list[Frame]:
+        frames: list[Frame] = []
+        camera = self.rig.index.get(device)
+        for reading in readings:
+            if not isinstance(reading, CameraExposure):
+                continue
+            if camera is None:
+                if device in self.uncalibrated and self.uncalibrated[device] == 0:
+                    log.warning("camera %s is not in the calibration file; its exposures are ignored", device)
+                self.uncalibrated[device] = self.uncalibrated.get(device, 0) + 1
+                continue
+            self.counters[device].exposures += 1
+            now = reading.t_host_ns
+            self._last_seen_ns[camera] = now
+            if camera not in self._expected:
+                log.info("camera %s is back", device)
+                self._expected.add(camera)
+            if camera in self._pending:
+                frames.append(self._emit())
+            self._pending[camera] = reading
+            self._forget_silent(now)
+            if self._expected <= self._pending.keys():
+                frames.append(self._emit())
+        return frames
+
+    def _forget_silent(self, now_ns: int) -> None:
+        timeout_ns = round(self.options.camera_timeout_s * 1e9)
+        for camera in list(self._expected):
+            if now_ns - self._last_seen_ns.get(camera, now_ns) > timeout_ns:
+                self._expected.discard(camera)
+                name = self.rig.names[camera]
+                self.counters[name].dropouts += 1
+                log.warning("camera %s sent nothing for %.2f s; the rig goes on without it", name,
+                            self.options.camera_timeout_s)  # fmt: skip
+
+    def _directions(self) -> list[FloatArray]:
+        directions: list[FloatArray] = []
+        for index, camera in enumerate(self.rig.cameras):
+            exposure = self._pending.get(index)
+            counters = self.counters[camera.name]
+            if exposure is None:
+                counters.missing += 1
+                directions.append(np.zeros((0, 3)))
+                continue
+            blobs = np.asarray(exposure.blobs, dtype=float).reshape(-1, 3)
+            if len(blobs) > self.options.max_blobs:
+                if counters.flooded == 0:
+                    log.warning("camera %s sees %d blobs (more than %d): a reflection or sunlight? "
+                                "Its exposures are left out while it does", camera.name, len(blobs),
+                                self.options.max_blobs)  # fmt: skip
+                counters.flooded += 1
+                directions.append(np.zeros((0, 3)))
+                continue
+            pixels = blobs[:, :2]
+            inside = camera.intrinsics.inside(pixels)
+            if not inside.all():
+                if counters.outside == 0:
+                    lens = camera.intrinsics
+                    log.warning(
+                        "camera %s reports blobs outside its calibrated %dx%d image: does the calibration "
+                        "file match this camera?", camera.name, lens.width, lens.height,
+                    )  # fmt: skip
+                counters.outside += int((~inside).sum())
+                pixels = pixels[inside]
+            directions.append(self.rig.blob_directions(index, pixels))
+        return directions
+
+    def _emit(self) -> Frame:
+        exposures = list(self._pending.values())
+        directions = self._directions()
+        if len(exposures) < len(self.rig):
+            self.frames_partial += 1
+        self._pending = {}
+        frame = Frame.empty(len(self.layout), self._seq)
+        self._seq += 1
+        self.frames += 1
+        last = max(e.t_host_ns for e in exposures)
+        frame.t_host_ns = last
+        frame.t_last_byte_ns = last
+        frame.t_device_ns = exposures[0].t_device_ns
+        unlabelled = np.zeros((0, 3))
+        if self.tracker is not None:
+            result = self.tracker.update(directions)
+            count = self.marker_count
+            frame.positions[:count] = result.positions
+            frame.valid[:count] = result.valid
+            frame.residual[:count] = result.residual
+            unlabelled = result.unlabelled
+        elif self.bodies:
+            from capd.optical.epipolar import match  # noqa: PLC0415 - only rigs of bodies alone need it
+
+            unlabelled = match(self.rig, directions, self.options.match_tolerance_px).positions
+        for offset, body in enumerate(self.bodies):
+            pose = body.solve(unlabelled)
+            if pose is None:
+                continue
+            index = self.marker_count + offset
+            frame.positions[index] = pose.position
+            frame.rotations[index] = pose.quaternion
+            frame.valid[index] = True
+            frame.residual[index] = pose.residual
+            unlabelled = unlabelled[np.setdiff1d(np.arange(len(unlabelled)), pose.markers[pose.markers >= 0])]
+        frame.unlabelled = unlabelled
+        return frame
+
+
+def _bodies(options: OpticalOptions, problems: list[Problem]) -> list[RigidBody]:
+    bodies: list[RigidBody] = []
+    for i, table in enumerate(options.bodies):
+        where = f"rig.assembler.bodies[{i}]"
+        name = table.get("name")
+        markers = table.get("markers")
+        if not isinstance(name, str) or not name:
+            problems.append(Problem(where, "needs a name"))
+            continue
+        try:
+            points = np.asarray(markers, dtype=float)
+        except (TypeError, ValueError):
+            points = np.zeros((0,))
+        if points.ndim != 2 or points.shape[1] != 3 or len(points) < 3:
+            problems.append(Problem(where, "markers must be a list of at least three [x, y, z] (metres)"))
+            continue
+        bodies.append(RigidBody(name, points, options.body_tolerance_m))
+    return bodies
+
+
+def _start_pose(options: OpticalOptions, keys: list[str], label_key: Any, problems: list[Problem]) -> FloatArray | None:
+    if options.start_pose is None:
+        problems.append(Problem("rig.assembler.start_pose", "an optical rig with markers needs a labelled start pose"))
+        return None
+    from capd.formats.c3d import read_c3d  # noqa: PLC0415 - the C3D reader only when a rig needs it
+
+    data = read_c3d(options.start_pose)
+    column = {label_key(label): i for i, label in enumerate(data.labels)}
+    missing = [k for k in keys if k not in column]
+    if missing:
+        problems.append(
+            Problem("rig.assembler.start_pose", f"{options.start_pose} has no marker(s) {', '.join(missing)}")
+        )
+        return None
+    if not 0 <= options.start_frame < data.frame_count:
+        problems.append(Problem("rig.assembler.start_frame", f"{options.start_pose} has {data.frame_count} frames"))
+        return None
+    frame = options.start_frame
+    pose = data.positions[frame, [column[k] for k in keys]]
+    unseen = [k for k in keys if not data.valid[frame, column[k]]]
+    if unseen:
+        problems.append(Problem("rig.assembler.start_pose", f"frame {frame} misses marker(s) {', '.join(unseen)}"))
+        return None
+    return pose
+
+
+def build(options: OpticalOptions, devices: Sequence[tuple[str, list[int]]], rig_name: str) -> OpticalAssembler:
+    """The assembler for a rig whose devices are cameras named as in the calibration file."""
+    where = "rig.assembler"
+    problems: list[Problem] = []
+    try:
+        calibrated = {c.name: c for c in load_calibration(options.calibration)}
+    except FormatError as exc:
+        raise ConfigError(where, [Problem("calibration", str(exc))]) from None
+    names = [name for name, _ in devices]
+    cameras: list[Camera] = [calibrated[n] for n in names if n in calibrated]
+    uncalibrated = [n for n in names if n not in calibrated]
+    if uncalibrated:
+        log.error("calibration file %s has no camera %s (it has %s); the rig runs without it",
+                  options.calibration, ", ".join(uncalibrated), ", ".join(calibrated))  # fmt: skip
+    if len(cameras) < 2:
+        problems.append(
+            Problem("calibration", f"{options.calibration} calibrates {len(cameras)} of the rig's cameras "
+                    f"({', '.join(names) or 'none'}; the file has {', '.join(calibrated)}): need two or more")
+        )  # fmt: skip
+    camera_rig = CameraRig(cameras)
+    bodies = _bodies(options, problems)
+    channels: list[Channel] = []
+    tracker: MarkerTracker | None = None
+    if options.sdf:
+        from capd.skeleton import load_sdf  # noqa: PLC0415 - the SDF only for rigs of markers
+        from capd.stages.fill import donor_candidates, marker_source  # noqa: PLC0415
+
+        try:
+            skeleton = load_sdf(options.sdf)
+            source = marker_source(skeleton, options.source)
+        except SkeletonError as exc:
+            raise ConfigError(where, [Problem("sdf", line) for line in exc.lines()]) from None
+        keys = [m for markers in source.links.values() for m in markers]
+        start = _start_pose(options, keys, source.label_key, problems)
+        if start is not None and not problems:
+            candidates, peers = donor_candidates(skeleton, source, keys)
+            settings = TrackerSettings(
+                gate_m=options.gate_m,
+                max_residual_m=options.max_residual_m,
+                match_tolerance_px=options.match_tolerance_px,
+            )
+            tracker = MarkerTracker(camera_rig, start, candidates, options.rate_hz, settings=settings, link_peers=peers)
+        channels += [Channel(k, ChannelKind.MARKER, rig_name, i) for i, k in enumerate(keys)]
+    elif not bodies:
+        problems.append(Problem(where, "an optical rig needs an sdf (markers) or bodies"))
+    channels += [Channel(b.name, ChannelKind.SENSOR, rig_name, len(channels) + i) for i, b in enumerate(bodies)]
+    if problems:
+        raise ConfigError(where, problems)
+    layout = RigLayout(rig_name, channels)
+    return OpticalAssembler(layout, camera_rig, tracker, bodies, options=options, uncalibrated=uncalibrated)
+
+
+SPEC = AssemblerSpec(kind="optical", options=OpticalOptions, build=build)

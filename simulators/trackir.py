@@ -1,0 +1,201 @@
+"""A simulated TrackIR 5 camera behind the fake pyusb backend, seeing the virtual capture volume.
+
+The model answers the commands of ``drivers.trackir.protocol`` (status with the firmware
+reported as loaded, configuration reload, LEDs, FIFO flush, video on/off) and, while the video is
+on, sends one TIR5 frame (8-byte stripes) per exposure. Every camera of a studio exposes on the
+same grid of the clock (``k / rate`` seconds), as genlocked cameras do, and sees the volume at
+that instant: each marker is rendered as a Gaussian spot, the spots are summed, thresholded and
+cut into runs of lit pixels, so merging, sub-pixel centroids and sizes come out of the same
+stripes a real camera sends. ``flood`` adds a field of spurious spots (sunlight on a floor).
+
+``start(params, clock)`` (``sim://trackir?camera=N&cameras=6&take=PATH``) puts one camera of a
+six-camera studio around a C3D take on its own fake USB bus and returns the driver's link to it.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from capd.clock import Clock
+from capd.drivers.links.usb import UsbBulkLink
+from capd.drivers.trackir import protocol as tir
+from capd.errors import ProtocolError
+from capd.frame import FloatArray
+from capd.optical.camera import Camera, Intrinsics
+from capd.simulators import SimulatedDevice
+from capd.simulators.fakeusb import FakeEndpoint, FakeUsbBackend, FakeUsbDevice
+from capd.simulators.volume import CapsuleSet, TakePaths, Volume, ring_of_cameras
+
+PRODUCT = 0x0157
+RATE_HZ = 120.0
+LENS = Intrinsics(tir.WIDTH, tir.HEIGHT, 660.0, 660.0, 319.5, 239.5, (-0.06, 0.01, 0.0, 0.0, 0.0))
+THRESHOLD = 30
+DEFAULT_TAKE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "c3d" / "cmu_85_02.c3d"
+
+
+def studio(paths: TakePaths, count: int = 6) -> list[Camera]:
+    """The simulated studio: ``count`` TrackIR cameras on a 4.5 m circle round the take's middle."""
+    middle = paths.positions[paths.valid].mean(axis=0)
+    return ring_of_cameras(
+        count, LENS, centre=(float(middle[0]), float(middle[1]), 1.0), radius_m=4.5, height_m=2.6, aim_height_m=0.9
+    )
+
+
+def render(pixels: FloatArray, sizes: FloatArray, rng: np.random.Generator, noise: float = 2.0) -> list[tir.Stripe]:
+    """The stripes of spots at ``pixels`` (K, 2) with diameters ``sizes`` (K,): intensity summed,
+    saturated at 255, thresholded, cut into runs per line (ordered by line, then column)."""
+    if len(pixels) == 0:
+        return []
+    sigma = np.maximum(sizes / 2.5, 0.7)
+    reach = int(np.ceil(3.0 * sigma.max()))
+    window = np.arange(-reach, reach + 1)
+    corner = np.round(pixels).astype(np.int64)
+    xs = corner[:, 0, None, None] + window[None, None, :]  # (K, 1, W)
+    ys = corner[:, 1, None, None] + window[None, :, None]  # (K, W, 1)
+    spread = 2.0 * sigma[:, None, None] ** 2
+    values = 255.0 * np.exp(-((xs - pixels[:, 0, None, None]) ** 2 + (ys - pixels[:, 1, None, None]) ** 2) / spread)
+    x = np.broadcast_to(xs, values.shape).ravel()
+    y = np.broadcast_to(ys, values.shape).ravel()
+    on_sensor = (x >= 0) & (x < tir.WIDTH) & (y >= 0) & (y < tir.HEIGHT)
+    index = (y * tir.WIDTH + x)[on_sensor]
+    unique, inverse = np.unique(index, return_inverse=True)
+    intensity = np.bincount(inverse, weights=values.ravel()[on_sensor])
+    intensity = np.minimum(np.floor(intensity + rng.normal(0.0, noise, len(intensity))), 255.0)
+    lit = intensity >= THRESHOLD
+    unique, weight = unique[lit], intensity[lit].astype(np.int64)
+    if len(unique) == 0:
+        return []
+    # Runs of consecutive lit pixels on one line (a run never wraps onto the next line).
+    starts = np.flatnonzero(np.r_[True, (np.diff(unique) != 1) | (unique[1:] % tir.WIDTH == 0)])
+    first = unique[starts]
+    lengths = np.diff(np.r_[starts, len(unique)])
+    offsets = np.arange(len(unique)) - np.repeat(starts, lengths)
+    sums = np.add.reduceat(weight, starts)
+    x_sums = np.add.reduceat(offsets * weight, starts)
+    lines, columns = np.divmod(first, tir.WIDTH)
+    return [
+        tir.Stripe(int(line), int(column), int(column + n - 1), int(x_sum), int(total))
+        for line, column, n, x_sum, total in zip(lines, columns, lengths, x_sums, sums, strict=True)
+    ]
+
+
+class TrackIRCamera(FakeUsbDevice):
+    """One TrackIR 5 on the fake USB bus: the camera's half of the protocol."""
+
+    def __init__(self, volume: Volume, camera_index: int, clock: Clock, *, serial: str, flood: int = 0) -> None:
+        super().__init__(
+            vendor=tir.VENDOR,
+            product=PRODUCT,
+            endpoints=(FakeEndpoint(tir.EP_IN, max_packet=512), FakeEndpoint(tir.EP_OUT_TIR4_TIR5)),
+            serial=serial,
+            manufacturer="NaturalPoint",
+            product_name="TrackIR 5",
+        )
+        self.volume = volume
+        self.camera_index = camera_index
+        self.clock = clock
+        self.flood = flood
+        self.video = False
+        self.leds = 0
+        self.config_state = tir.CONFIG_NEEDS_RELOAD  # as after power-up: the host must reload it
+        self.counter = 0
+        self.frames_sent = 0
+        self.rng = np.random.default_rng(volume.seed + 1000 + camera_index)
+        self._next_ns: int | None = None
+        self._lock = threading.Lock()
+
+    def on_write(self, endpoint: int, data: bytes) -> None:
+        try:
+            command = tir.decode_command(data)
+        except ProtocolError:
+            return  # a real camera ignores what it cannot parse
+        with self._lock:
+            if command.code == tir.GET_STATUS[0]:
+                self.send(tir.EP_IN, tir.encode_status(tir.Status(True, 0x5A3C, self.config_state)))
+            elif command.code == tir.CONFIG_RELOAD[0]:
+                self.config_state = tir.CONFIG_READY
+            elif command.code == 0x14:
+                self.video = command.args == b"\x00"
+            elif command.code == tir.CAMERA_STOP[0]:
+                self.video = False
+            elif command.code == 0x10:
+                leds, mask = command.args
+                self.leds = (self.leds & ~mask) | (leds & mask)
+
+    def plug(self) -> None:
+        super().plug()
+        with self._lock:
+            self.video = False
+            self.config_state = tir.CONFIG_NEEDS_RELOAD
+
+    def frame_at(self, t_ns: int) -> bytes:
+        """The transfer of the exposure at ``t_ns`` (the volume's time is the clock's)."""
+        blobs = self.volume.observe(self.camera_index, t_ns / 1e9)
+        pixels, sizes = blobs.pixels, blobs.sizes
+        if self.flood:
+            spurious = self.rng.uniform([0.0, 0.0], [tir.WIDTH, tir.HEIGHT], size=(self.flood, 2))
+            pixels = np.concatenate([pixels, spurious])
+            sizes = np.concatenate([sizes, np.full(self.flood, 2.0)])
+        stripes = render(pixels, sizes, self.rng)
+        frame = tir.Frame(self.counter, tir.SUBTYPE_STRIPES8, tuple(stripes))
+        self.counter = (self.counter + 1) % 256
+        return tir.encode_frame(frame)
+
+    def serve_once(self, stop: threading.Event | None = None) -> None:
+        """Wait for the next exposure on the clock's grid and send it if the video is on."""
+        period_ns = 1e9 / RATE_HZ
+        now = self.clock.now_ns()
+        if self._next_ns is None or self._next_ns < now - period_ns:
+            self._next_ns = round(math.ceil(now / period_ns) * period_ns)
+        if self.clock.wait(max(0.0, (self._next_ns - now) / 1e9), stop):
+            return
+        exposure = self._next_ns
+        self._next_ns = round(exposure + period_ns)
+        with self._lock:
+            streaming = self.video and self.plugged
+        if streaming:
+            self.send(tir.EP_IN, self.frame_at(exposure))
+            self.frames_sent += 1
+
+    def serve(self, stop: threading.Event) -> None:
+        """Serve until ``stop`` is set (the pipeline runs this on a thread of its own)."""
+        while not stop.is_set():
+            self.serve_once(stop)
+
+
+def volume_for(params: Mapping[str, str]) -> Volume:
+    """The studio volume a ``sim://trackir`` URL describes (take, cameras, noise, seed)."""
+    take = params.get("take", str(DEFAULT_TAKE))
+    paths = TakePaths.from_c3d(take)
+    count = int(params.get("cameras", "6"))
+    cameras = studio(paths, count)
+    first = int(np.argmax(paths.valid.all(axis=1))) if paths.valid.all(axis=1).any() else 0
+    capsules = CapsuleSet.from_sdf(params.get("sdf", "cmu-41"), paths.labels, paths.positions[first])
+    return Volume(
+        paths,
+        cameras,
+        capsules,
+        noise_px=0.0,  # the rendered spots and the sensor noise make the centroid error
+        dropout=float(params.get("dropout", "0.0")),
+        merge=False,  # overlapping spots merge in the rendering itself
+        seed=int(params.get("seed", "0")),
+    )
+
+
+def start(params: Mapping[str, str], clock: Clock) -> SimulatedDevice:
+    """One camera of a simulated studio (``camera`` = 1..``cameras``) on a fake USB bus."""
+    index = int(params.get("camera", "1")) - 1
+    volume = volume_for(params)
+    if not 0 <= index < len(volume.cameras):
+        raise ValueError(f"camera must be 1-{len(volume.cameras)}")
+    device = TrackIRCamera(volume, index, clock, serial=f"SIM{index + 1:04d}", flood=int(params.get("flood", "0")))
+    backend = FakeUsbBackend([device])
+    link = UsbBulkLink(
+        tir.VENDOR, PRODUCT, ep_in=tir.EP_IN, ep_out=tir.EP_OUT_TIR4_TIR5, serial=device.serial, backend=backend
+    )
+    return SimulatedDevice(link=link, serve=device.serve, close=device.unplug)
