@@ -71,3 +71,32 @@ def test_three_families_stream_one_frame_per_leader_cycle(tmp_path: Path, receiv
             x, _y, _z, qx, qy, qz, qw = frame[channel][:7]
             assert abs(qx * qx + qy * qy + qz * qz + qw * qw - 1.0) < 1e-3
             assert 0.2 < x < 1.0  # every performer stands about 0.6 m in front of its source
+
+
+@pytest.mark.parametrize(("family", "sensors"), [("liberty", 4), ("patriot", 2), ("isotrak", 2), ("flock", 1)])
+def test_capd_sim_and_capd_run_agree_with_no_options(
+    family: str, sensors: int, tmp_path: Path, receiver: OscReceiver
+) -> None:
+    link = tmp_path / f"{family}0"
+    sim = subprocess.Popen(
+        [*CAPD, "sim", family, "--link", str(link)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    try:
+        assert sim.stdout is not None
+        assert sim.stdout.readline().strip() == str(link)
+        run = subprocess.Popen(
+            [*CAPD, "run", "--device", f"{family}=serial://{link}", "--osc", f"127.0.0.1:{receiver.port}"],
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            last = receiver.wait_for(f"/capd/default/sensor/{family}-{sensors}", 20, 20)
+        finally:
+            run.send_signal(signal.SIGTERM)
+            _, err = run.communicate(timeout=10)
+        assert run.returncode == 0, err
+    finally:
+        sim.send_signal(signal.SIGTERM)
+        _, sim_err = sim.communicate(timeout=10)
+    assert sim.returncode == 0, sim_err
+    assert any(args[7] == 1 for args in last)
