@@ -29,7 +29,7 @@ from scipy.spatial.transform import Rotation
 from capd.errors import FormatError
 from capd.frame import FloatArray
 from capd.takes.joints import Skeleton, SkeletonJoint
-from capd.takes.model import JointBlock, TakeData
+from capd.takes.model import JointBlock, ProgressCallback, TakeData
 from capd.takes.motion import JointMotion, motion_to_take
 
 METRES_PER_UNIT = {"mm": 1e-3, "cm": 1e-2, "m": 1.0, "in": 0.0254}
@@ -38,6 +38,7 @@ ROTATION_CHANNELS = {"Xrotation": "X", "Yrotation": "Y", "Zrotation": "Z"}
 DEFAULT_ORDER = "ZXY"
 _AXIS = {"X": 0, "Y": 1, "Z": 2}
 _LETTER = "XYZ"
+_PROGRESS_STEP = 2048  # motion lines formatted between progress reports
 
 
 @dataclass(frozen=True, slots=True)
@@ -205,7 +206,7 @@ def depth_first_order(parents: Sequence[int]) -> list[int]:
     return order
 
 
-def format_bvh(bvh: BvhFile) -> str:
+def format_bvh(bvh: BvhFile, progress: ProgressCallback | None = None) -> str:
     """The BVH text of ``bvh`` (tabs for nesting, six decimals); joints are written depth first
     and the motion's columns follow that order."""
     lines = ["HIERARCHY"]
@@ -245,7 +246,11 @@ def format_bvh(bvh: BvhFile) -> str:
     lines.append(f"Frames: {len(bvh.values)}")
     lines.append(f"Frame Time: {bvh.frame_time_s:.10g}")
     values = bvh.values[:, columns]
-    lines.extend(" ".join(_number(v) for v in row) for row in values.tolist())
+    for begin in range(0, len(values), _PROGRESS_STEP):
+        rows = values[begin : begin + _PROGRESS_STEP].tolist()
+        lines.extend(" ".join(_number(v) for v in row) for row in rows)
+        if progress is not None:
+            progress(begin + len(rows), len(values))
     return "\n".join(lines) + "\n"
 
 
@@ -279,8 +284,10 @@ def write_text_atomically(path: str | os.PathLike[str], text: str, force: bool) 
         raise
 
 
-def write_bvh(path: str | os.PathLike[str], bvh: BvhFile, force: bool = False) -> None:
-    write_text_atomically(path, format_bvh(bvh), force)
+def write_bvh(
+    path: str | os.PathLike[str], bvh: BvhFile, force: bool = False, progress: ProgressCallback | None = None
+) -> None:
+    write_text_atomically(path, format_bvh(bvh, progress), force)
 
 
 # ------------------------------------------------------------------------------ axes

@@ -180,13 +180,13 @@ def save(
     if Path(path).exists() and not options.force:
         raise FormatError(name, "exists already (use --force to overwrite)")
     if kind == "take":
-        write_take(path, data, options.force)
+        write_take(path, data, options.force, progress)
     elif kind == "c3d":
         c3d.write_c3d(path, take_to_markers(data), options.force)
     elif kind == "bvh":
         check_order(options.order)
         order = None if options.order is None else options.order.upper()
-        bvh.write_bvh(path, bvh.take_to_bvh(data, name, order), options.force)
+        bvh.write_bvh(path, bvh.take_to_bvh(data, name, order), options.force, progress)
     else:
         csv_export.write_csv(path, data, options.force, progress)
 

@@ -10,15 +10,13 @@ written with six decimals (a micrometre).
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
 
 import numpy as np
 
 from capd.formats.bvh import write_text_atomically
 from capd.frame import ChannelKind
-from capd.takes.model import TakeData
+from capd.takes.model import ProgressCallback, TakeData
 
-ProgressCallback = Callable[[int, int], None]
 _ROWS_PER_STEP = 2048
 
 

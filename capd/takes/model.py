@@ -7,7 +7,7 @@ every converter reads and writes.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -19,6 +19,8 @@ from capd.frame import BoolArray, Channel, ChannelKind, FloatArray, Frame, Joint
 from capd.takes.joints import Skeleton
 
 IntArray = npt.NDArray[np.int64]
+ProgressCallback = Callable[[int, int], None]
+"""Told ``(done, total)`` frames as a long conversion goes on."""
 
 NO_TIME = np.iinfo(np.int64).min  # stands for ``None`` in arrays of optional times
 

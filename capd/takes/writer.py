@@ -26,12 +26,13 @@ from capd.errors import FormatError, OutputError
 from capd.frame import Frame
 from capd.takes import chunks
 from capd.takes.chunks import Index, Kind, SyncPoint
-from capd.takes.model import FrameBlock, RawRecord, TakeData, TakeHeader, seq_gaps
+from capd.takes.model import FrameBlock, ProgressCallback, RawRecord, TakeData, TakeHeader, seq_gaps
 
 TAKE_SUFFIX = ".take"
 PART_SUFFIX = ".take.part"
 DEFAULT_SYNC_INTERVAL_S = 0.25
 _NAME_LIMIT = 120
+_PROGRESS_STEP = 4096  # frames written between progress reports
 GAPS_KEPT = 1000  # gaps listed in an index summary (all are counted in missing_frames)
 
 
@@ -270,7 +271,9 @@ class RecordingTake:
         self.file.close()
 
 
-def write_take(path: str | os.PathLike[str], data: TakeData, force: bool = False) -> None:
+def write_take(
+    path: str | os.PathLike[str], data: TakeData, force: bool = False, progress: ProgressCallback | None = None
+) -> None:
     """Write a whole take to ``path`` atomically; refuse an existing file unless ``force``.
 
     Raw records are placed before the first frames chunk that is not older than they are, so a
@@ -284,15 +287,20 @@ def write_take(path: str | os.PathLike[str], data: TakeData, force: bool = False
     try:
         raw = sorted(data.raw, key=lambda record: record.t_host_ns)
         times = data.frames.t_host_ns
+        total = len(data.frames)
         written = 0
+
+        def frames_until(end: int) -> int:
+            for begin in range(written, end, _PROGRESS_STEP):
+                take.write_block(data.frames.select(slice(begin, min(begin + _PROGRESS_STEP, end))))
+                if progress is not None:
+                    progress(min(begin + _PROGRESS_STEP, end), total)
+            return max(written, end)
+
         for record in raw:
-            upto = int(np.searchsorted(times, record.t_host_ns, side="left"))
-            if upto > written:
-                take.write_block(data.frames.select(slice(written, upto)))
-                written = upto
+            written = frames_until(int(np.searchsorted(times, record.t_host_ns, side="left")))
             take.write_raw(record)
-        if written < len(data.frames):
-            take.write_block(data.frames.select(slice(written, None)))
+        frames_until(total)
         take.finish()
         take.close()
         if force:
