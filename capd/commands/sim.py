@@ -26,7 +26,9 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--rate", type=float, help="records (or cycles) per second, for load tests")
     parser.add_argument("--simultaneous", action="store_true",
                         help="every station in every cycle (a load test, faster than the real unit)")
-    parser.add_argument("--fault", action="append", default=[], help="misbehave: FAULT[@SECONDS] (repeatable)")
+    parser.add_argument("--fault", action="append", default=[],
+                        help="misbehave: KIND[@SECONDS][:ARG[:DURATION]], KIND one of garbage, torn, reset, "
+                             "unplug, silent, baud (repeatable; see capd/simulators/faults.py)")
     parser.add_argument("--link", type=Path, help="also keep a symlink to the pty at this path")
     parser.set_defaults(func=run)
 
