@@ -3,6 +3,7 @@ TXT keys, updated on change, renamed on a clash, withdrawn on stop."""
 
 from __future__ import annotations
 
+import os
 import queue
 import time
 from collections.abc import Iterator
@@ -22,6 +23,7 @@ from capd.pipeline import Pipeline
 
 LAYOUT = RigLayout("stage", [Channel(f"fastrak-{i}", ChannelKind.SENSOR, "fastrak", i) for i in range(1, 5)])
 WAIT_S = 10.0
+PREFIX = f"capd-test-{os.getpid()}"
 
 
 class RigStub:
@@ -46,11 +48,13 @@ class Browser:
     def _changed(self, zeroconf: Zeroconf, service_type: str, name: str, state_change: ServiceStateChange) -> None:
         self.events.put((state_change, name))
 
-    def wait_for(self, change: ServiceStateChange, names: set[str] | None = None) -> str:
+    def wait_for(self, change: ServiceStateChange, prefix: str) -> str:
+        """The next service whose name starts with ``prefix`` to change so (other capd daemons on
+        this machine may announce on loopback too: only this test's own names count)."""
         deadline = time.monotonic() + WAIT_S
         while True:
             got, name = self.events.get(timeout=max(0.01, deadline - time.monotonic()))
-            if got is change and (names is None or name in names):
+            if got is change and name.startswith(prefix):
                 return name
 
     def properties(self, name: str) -> dict[str, str | None]:
@@ -84,10 +88,10 @@ def discovery(rig: RigStub, name: str = "") -> Discovery:
 
 def test_each_output_is_resolved_with_its_txt_keys_on_loopback_only(browser: Browser, fake_clock: FakeClock) -> None:
     rig = RigStub(outputs(fake_clock), rate_hz=120.0)
-    service = discovery(rig, name="capd-test-a")
+    service = discovery(rig, name=f"{PREFIX}-a")
     try:
         service.sync()
-        found = {browser.wait_for(ServiceStateChange.Added), browser.wait_for(ServiceStateChange.Added)}
+        found = {browser.wait_for(ServiceStateChange.Added, PREFIX), browser.wait_for(ServiceStateChange.Added, PREFIX)}
         by_schema = {browser.properties(n)["schema"]: browser.properties(n) for n in found}
         announced = service.status()["announced"]
         assert {a["interfaces"][0] for a in announced.values()} == {"127.0.0.1"}
@@ -95,31 +99,31 @@ def test_each_output_is_resolved_with_its_txt_keys_on_loopback_only(browser: Bro
                                      "rate": "120", "version": capd.__version__, "output": "osc"}
         assert by_schema["vmc"]["rate"] == "60"
         assert by_schema["vmc"]["schemavers"] == "27"
-        info = browser.zeroconf.get_service_info(SERVICE_TYPE, next(n for n in found if "vmc" in n), timeout=3000)
+        info = browser.zeroconf.get_service_info(SERVICE_TYPE, next(n for n in found if " vmc." in n), timeout=3000)
         assert info is not None and info.port == 39539 and info.parsed_addresses() == ["127.0.0.1"]
 
         rig.rate = 240.0  # the rig's measured rate changed: the capd stream's TXT record follows
         service.sync()
         assert service.updates == 1
-        name = next(n for n in found if "osc" in n)
-        browser.wait_for(ServiceStateChange.Updated, {name})
+        name = next(n for n in found if " osc." in n)
+        browser.wait_for(ServiceStateChange.Updated, name)
         assert browser.properties(name)["rate"] == "240"
     finally:
         service.close()
-    assert browser.wait_for(ServiceStateChange.Removed) in found
+    assert browser.wait_for(ServiceStateChange.Removed, PREFIX) in found
 
 
 def test_a_name_clash_is_resolved_by_renaming(browser: Browser, fake_clock: FakeClock) -> None:
-    first = discovery(RigStub(outputs(fake_clock)[:1], 100.0), name="capd-clash")
-    second = discovery(RigStub(outputs(fake_clock)[:1], 100.0), name="capd-clash")
+    first = discovery(RigStub(outputs(fake_clock)[:1], 100.0), name=f"{PREFIX}-clash")
+    second = discovery(RigStub(outputs(fake_clock)[:1], 100.0), name=f"{PREFIX}-clash")
     try:
         first.sync()
-        browser.wait_for(ServiceStateChange.Added)
+        browser.wait_for(ServiceStateChange.Added, PREFIX)
         second.sync()
-        browser.wait_for(ServiceStateChange.Added)
+        browser.wait_for(ServiceStateChange.Added, PREFIX)
         names = {d.status()["announced"]["osc"]["service"] for d in (first, second)}
         assert len(names) == 2
-        assert all(n.startswith("capd-clash osc") for n in names)
+        assert all(n.startswith(f"{PREFIX}-clash osc") for n in names)
         assert second.errors == 0
     finally:
         first.close()
@@ -127,7 +131,7 @@ def test_a_name_clash_is_resolved_by_renaming(browser: Browser, fake_clock: Fake
 
 
 def test_capd_discover_lists_the_streams(fake_clock: FakeClock, capsys: pytest.CaptureFixture[str]) -> None:
-    service = discovery(RigStub(outputs(fake_clock), 90.0), name="capd-listed")
+    service = discovery(RigStub(outputs(fake_clock), 90.0), name=f"{PREFIX}-listed")
     try:
         service.sync()
         status = main(["discover", "--interface", "127.0.0.1", "--timeout", "2.5"])
@@ -135,5 +139,5 @@ def test_capd_discover_lists_the_streams(fake_clock: FakeClock, capsys: pytest.C
         service.close()
     lines = capsys.readouterr().out.splitlines()
     assert status == 0
-    assert any(line.startswith("capd v2  rig stage  90 Hz  at 127.0.0.1:9000  (capd-listed osc") for line in lines)
-    assert any(line.startswith("vmc v27  rig stage  60 Hz  at 127.0.0.1:39539") for line in lines)
+    assert f"capd v2  rig stage  90 Hz  at 127.0.0.1:9000  ({PREFIX}-listed osc)" in lines
+    assert f"vmc v27  rig stage  60 Hz  at 127.0.0.1:39539  ({PREFIX}-listed vmc)" in lines

@@ -130,6 +130,9 @@ def test_tshark_finds_no_malformed_packet_in_the_live_streams(tmp_path: Path) ->
     data["http"] = {"enabled": False}
     data["discovery"] = {"enabled": False}
     with Pipeline(build_config(data, "(test rig)"), MonotonicClock()) as pipeline:
+        deadline = time.monotonic() + WAIT_S
+        while pipeline.frames_out < 30 and time.monotonic() < deadline:  # the capture is surely running by now
+            pipeline.stop_event.wait(0.05)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as control_sample:
             # One bundle that lies about its element's size: the check below must see exactly this one.
             control_sample.sendto(BROKEN_BUNDLE, ("127.0.0.1", osc_port))
