@@ -150,9 +150,7 @@ class UsbBulkLink:
                 return b""
             remaining = deadline - time.monotonic()
             try:
-                data = device.read(
-                    self.ep_in, self.packet_size, _timeout_ms(min(max(remaining, 0), _SLICE_S))
-                )
+                data = device.read(self.ep_in, self.packet_size, _timeout_ms(min(max(remaining, 0), _SLICE_S)))
             except usb.core.USBTimeoutError:
                 if remaining <= _SLICE_S:
                     return b""
@@ -271,9 +269,7 @@ def _string(device: Any, attribute: str) -> str | None:
 def list_usb_devices(vendors: set[int], backend: Any = None) -> list[UsbDeviceInfo]:
     """The connected USB devices whose vendor ID is in ``vendors``; [] without a USB backend."""
     try:
-        found = list(
-            usb.core.find(find_all=True, backend=backend, custom_match=lambda d: d.idVendor in vendors)
-        )
+        found = list(usb.core.find(find_all=True, backend=backend, custom_match=lambda d: d.idVendor in vendors))
     except (usb.core.NoBackendError, usb.core.USBError):
         return []
     return [
