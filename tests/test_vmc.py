@@ -3,6 +3,10 @@ python-osc's server decoding every message, 1200-byte bundles."""
 
 from __future__ import annotations
 
+import argparse
+import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -15,6 +19,7 @@ from pythonosc.osc_server import BlockingOSCUDPServer
 from scipy.spatial.transform import Rotation
 
 from capd.clock import FakeClock
+from capd.commands.run import rig_config
 from capd.config import default_config
 from capd.errors import SkeletonError
 from capd.frame import Channel, ChannelKind, Frame, JointFrame, RigLayout
@@ -27,6 +32,7 @@ from capd.outputs.vmc import (
     to_unity_position,
     to_unity_rotation,
 )
+from tests.osc_receiver import OscReceiver
 
 BVH_TO_CAPD = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # capd (x, y, z) = BVH (z, x, y)
 BANDAI_TO_UNITY = {
@@ -233,3 +239,29 @@ def test_the_config_names_skeleton_files_that_do_not_exist() -> None:
     problems = VmcOptions(bones="no-such-bones", sensors="no-such-rig").check()
     assert [p.where for p in problems] == ["bones", "sensors"]
     assert VmcOptions(sensors="").check() == []
+
+
+def test_capd_run_with_vmc_streams_the_default_rigs_bones_out_of_the_box() -> None:
+    receiver = OscReceiver()
+    process = subprocess.Popen([sys.executable, "-m", "capd", "run", "--vmc", f"127.0.0.1:{receiver.port}",
+                                "--http", "127.0.0.1:0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        bones = receiver.wait_for("/VMC/Ext/Bone/Pos", 3 * 21)
+        receiver.wait_for("/VMC/Ext/OK", 2)
+    finally:
+        process.send_signal(signal.SIGTERM)
+        _, err = process.communicate(timeout=10)
+        receiver.close()
+    assert process.returncode == 0, err
+    moving = {args[0] for args in bones if args[4:8] != [0.0, 0.0, 0.0, 1.0]}
+    assert {"Hips", "Head", "LeftHand", "RightHand"} <= moving
+    assert moving <= {"Hips", "Head", "LeftHand", "RightHand"}
+
+
+def test_run_options_add_a_vmc_output_and_move_the_http_api() -> None:
+    args = argparse.Namespace(config=None, device=[], osc=[], vmc=["127.0.0.1:39555"], http="127.0.0.1:18740")
+    config = rig_config(args)
+    (vmc,) = [o.options for o in config.outputs if o.spec.kind == "vmc"]
+    assert vmc.destinations == ["127.0.0.1:39555"]
+    assert config.section("http").listen == "127.0.0.1:18740"
+    assert [o.spec.kind for o in default_config().outputs] == ["osc", "vmc"]
