@@ -11,6 +11,8 @@ from typing import Any
 
 import pytest
 
+from capd.config import build_config, parse_toml
+from capd.errors import ConfigError
 from tests.osc_receiver import OscReceiver
 
 CAPD = [sys.executable, "-m", "capd"]
@@ -100,3 +102,36 @@ def test_capd_sim_and_capd_run_agree_with_no_options(
         _, sim_err = sim.communicate(timeout=10)
     assert sim.returncode == 0, sim_err
     assert any(args[7] == 1 for args in last)
+
+
+def test_check_lists_every_problem_of_every_family_at_once() -> None:
+    text = (
+        '[[device]]\nname = "lib"\ndriver = "liberty"\nlink = "sim://liberty"\nsensors = [0, 17]\nunits = "feet"\n\n'
+        '[[device]]\nname = "pat"\ndriver = "patriot"\nlink = "serial:///dev/ttyUSB0"\nsensors = [3]\n\n'
+        '[[device]]\nname = "iso"\ndriver = "isotrak"\nlink = "sim://isotrak"\nhemisphere = [1, 0]\n\n'
+        '[[device]]\nname = "fob"\ndriver = "flock"\nlink = "sim://flock"\nrecord_format = "matrix"\n'
+        'init = ["F1 4C"]\nboresight = true\n'
+    )
+    with pytest.raises(ConfigError) as caught:
+        build_config(parse_toml(text, "studio.toml"), "studio.toml")
+    where = sorted(p.where for p in caught.value.problems)
+    assert where == [
+        "device[0].units",
+        "device[1].sensors",
+        "device[2].hemisphere",
+        "device[3].boresight",
+        "device[3].record_format",
+    ]
+    good = build_config(
+        parse_toml(
+            text.replace('units = "feet"', "")
+            .replace("[0, 17]", "[1, 16]")
+            .replace("[3]", "[2]")
+            .replace("[1, 0]", "[0, 0, 1]")
+            .replace('"matrix"', '"position/matrix"')
+            .replace("boresight = true", ""),
+            "studio.toml",
+        ),
+        "studio.toml",
+    )
+    assert [d.family.name for d in good.devices] == ["liberty", "patriot", "isotrak", "flock"]
