@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from scipy.interpolate import CubicSpline
+from scipy.interpolate import Akima1DInterpolator, CubicSpline, PchipInterpolator
 
 from capd.frame import BoolArray, FloatArray
 from capd.processing.gaps import Gap, IndexArray, context_frames, find_gaps, low_rank_fill, pattern_fill, spline_fill
@@ -211,6 +211,7 @@ class OfflineFillOptions:
 
     donors: int = 4
     spline_max_s: float = 0.15
+    akima_max_s: float = 0.4
     context_s: float = 0.1
     rigidity_s: float = 2.0
     pca_min_seen: float = 0.5
@@ -226,8 +227,14 @@ def _rigid_window(
     donors: int,
     context: int,
     rigidity: int,
+    spline_max: int,
+    akima_max: int,
 ) -> FloatArray | None:
-    """The local-coordinate rigid fill of one gap, or None with fewer than three donors."""
+    """The local-coordinate rigid fill of one gap, or None with fewer than three donors.
+
+    The marker's path in the donors' frame is a cubic spline across short gaps; longer ones take
+    shape-preserving interpolants (Akima, then PCHIP), which do not overshoot over a long span.
+    """
     before, after = context_frames(valid, gap, context)
     if before.size == 0 and after.size == 0:
         return None
@@ -259,11 +266,15 @@ def _rigid_window(
     local = np.einsum("tij,tj->ti", inverse[offset], positions[seen, gap.marker] - translation[offset])
     gap_offset = np.arange(gap.start, gap.end) - lo
     if before.size and after.size:
-        if seen.size >= 4:
+        if gap.length > spline_max:
+            shape_preserving = Akima1DInterpolator if gap.length <= akima_max else PchipInterpolator
+            path = shape_preserving(seen, local, axis=0)(np.arange(gap.start, gap.end))
+        elif seen.size >= 4:
             path = CubicSpline(seen, local, axis=0)(np.arange(gap.start, gap.end))
         else:
-            fraction = (np.arange(gap.start, gap.end) - seen[0]) / (seen[-1] - seen[0])
-            path = local[0] + fraction[:, None] * (local[-1] - local[0])
+            edge = before.size - 1
+            fraction = (np.arange(gap.start, gap.end) - seen[edge]) / (seen[edge + 1] - seen[edge])
+            path = local[edge] + fraction[:, None] * (local[edge + 1] - local[edge])
     else:
         path = np.broadcast_to(local[-1] if before.size else local[0], (gap.length, 3))
     result: FloatArray = apply(rotation[gap_offset], translation[gap_offset], path)
@@ -307,6 +318,8 @@ def fill_offline(
             donors=options.donors,
             context=context,
             rigidity=rigidity,
+            spline_max=spline_max,
+            akima_max=round(options.akima_max_s * rate_hz),
         )
         if values is not None:
             method = "rigid"
@@ -323,10 +336,11 @@ def fill_offline(
         report.gaps.append(FilledGap(gap, method))
     if pending:
         seen_share = valid.mean(axis=0)
-        imputed = np.zeros_like(positions)
-        imputed[:, placed] = low_rank_fill(positions[:, placed], valid[:, placed])
+        imputed = _low_rank_with_ramps(positions, valid, placed, pending)
         for gap in pending:
-            if seen_share[gap.marker] < options.pca_min_seen:
+            if seen_share[gap.marker] < options.pca_min_seen or not np.all(
+                np.isfinite(imputed[gap.start : gap.end, gap.marker])
+            ):
                 report.gaps.append(FilledGap(gap, None))
                 continue
             out[gap.start : gap.end, gap.marker] = imputed[gap.start : gap.end, gap.marker]
@@ -334,6 +348,31 @@ def fill_offline(
             report.gaps.append(FilledGap(gap, "pca"))
     report.gaps.sort(key=lambda g: (g.gap.marker, g.gap.start))
     return out, filled, report
+
+
+def _low_rank_with_ramps(positions: FloatArray, valid: BoolArray, placed: BoolArray, gaps: Sequence[Gap]) -> FloatArray:
+    """The low-rank fill of ``gaps``, shifted by a linear ramp so it meets the data at both borders.
+
+    The regression is also run on the frame before and after each gap (hidden for the purpose):
+    its error there is the offset to remove, blended linearly across the gap (Tits et al. 2018).
+    """
+    hidden = valid.copy()
+    for gap in gaps:
+        hidden[max(0, gap.start - 1) : gap.end + 1, gap.marker] = False
+    columns = np.flatnonzero(placed)
+    imputed = np.full(positions.shape, np.nan)
+    imputed[:, columns] = low_rank_fill(positions[:, columns], hidden[:, columns])
+    imputed[:, columns] = np.where(hidden[:, columns, None], positions[:, columns], imputed[:, columns])
+    for gap in gaps:
+        marker = gap.marker
+        borders = [t for t in (gap.start - 1, gap.end) if 0 <= t < len(valid)]
+        if not borders:
+            continue
+        offsets = [positions[t, marker] - imputed[t, marker] for t in borders]
+        first, last = offsets[0], offsets[-1]
+        fraction = (np.arange(gap.start, gap.end) - gap.start + 1) / (gap.length + 1)
+        imputed[gap.start : gap.end, marker] += first + fraction[:, None] * (last - first)
+    return imputed
 
 
 def _pattern(

@@ -92,30 +92,48 @@ def pattern_fill(positions: FloatArray, valid: BoolArray, gap: Gap, donor: int) 
     return result
 
 
-def low_rank_fill(positions: FloatArray, valid: BoolArray, energy: float = 0.995, iterations: int = 40) -> FloatArray:
-    """Missing samples imputed by an iterated truncated SVD of the (T, 3N) trajectory matrix.
+def low_rank_fill(positions: FloatArray, valid: BoolArray, energy: float = 0.995, ridge: float = 1e-3) -> FloatArray:
+    """Missing samples predicted from the other markers by principal-component regression.
 
-    Markers are z-scored over their valid frames; missing entries start from the marker's mean
-    and are replaced by the rank-r reconstruction (r keeps ``energy`` of the variance) until
-    they settle. Returns the whole array; only entries where ``valid`` is False changed.
+    Coordinates are taken about the centroid of the markers seen in every frame (the body moves
+    through the room; its shape is what correlates). The principal components (``energy`` of
+    the variance) come from the frames where every
+    marker is seen, on coordinates z-scored over their valid frames. Each frame with missing
+    markers is projected onto them from its known coordinates (ridge least squares) and the
+    missing coordinates are read back. Returns the whole array; only missing entries change.
+    Frames whose every coordinate is missing, or a take with too few complete frames, are
+    returned unchanged (still missing).
     """
     frames, markers = valid.shape
-    matrix = positions.reshape(frames, markers * 3).copy()
+    always = valid.all(axis=0)
+    centre = positions[:, always].mean(axis=1, keepdims=True) if always.any() else np.zeros((frames, 1, 3))
+    matrix = (positions - centre).reshape(frames, markers * 3)
     known = np.repeat(valid, 3, axis=1)
     counts = np.maximum(known.sum(axis=0), 1)
     mean = np.where(known, matrix, 0.0).sum(axis=0) / counts
-    centred = np.where(known, matrix - mean, 0.0)
-    scale = np.sqrt((centred**2).sum(axis=0) / counts)
+    scale = np.sqrt(np.where(known, (matrix - mean) ** 2, 0.0).sum(axis=0) / counts)
     scale[scale < 1e-9] = 1.0
-    work = centred / scale
-    for _ in range(iterations):
-        u, s, vt = np.linalg.svd(work, full_matrices=False)
-        share = np.cumsum(s**2) / max(float((s**2).sum()), 1e-30)
-        rank = int(np.searchsorted(share, energy) + 1)
-        estimate = (u[:, :rank] * s[:rank]) @ vt[:rank]
-        change = float(np.abs(np.where(known, 0.0, estimate - work)).max(initial=0.0))
-        work = np.where(known, work, estimate)
-        if change < 1e-6:
-            break
-    result: FloatArray = (work * scale + mean).reshape(frames, markers, 3)
-    return np.where(valid[:, :, None], positions, result)
+    work = (matrix - mean) / scale
+    complete = known.all(axis=1)
+    result = matrix.copy()
+    if complete.sum() < 10:
+        return positions.copy()
+    result_centre = np.broadcast_to(centre, positions.shape).reshape(frames, markers * 3)
+    _, s, vt = np.linalg.svd(work[complete], full_matrices=False)
+    share = np.cumsum(s**2) / max(float((s**2).sum()), 1e-30)
+    rank = int(np.searchsorted(share, energy) + 1)
+    basis = vt[:rank].T  # (3N, r)
+    patterns: dict[bytes, list[int]] = {}
+    for t in np.flatnonzero(~complete):
+        patterns.setdefault(known[t].tobytes(), []).append(int(t))
+    for rows in patterns.values():
+        seen = known[rows[0]]
+        if not seen.any():
+            continue
+        a = basis[seen]
+        gram = a.T @ a + ridge * np.eye(rank)
+        coefficients = np.linalg.solve(gram, a.T @ work[rows][:, seen].T)  # (r, len(rows))
+        estimate = (basis[~seen] @ coefficients).T
+        result[np.ix_(rows, np.flatnonzero(~seen))] = estimate * scale[~seen] + mean[~seen]
+    filled: FloatArray = (result + result_centre).reshape(frames, markers, 3)
+    return np.where(valid[:, :, None], positions, filled)
