@@ -21,6 +21,7 @@ from capd.clock import FakeClock
 from capd.errors import ProtocolError
 from capd.frame import Channel, ChannelKind, Frame, JointFrame, RigLayout
 from capd.outputs.osc import SCHEMA_VERSION, AxisConversion, FrameEncoder, OscOptions, OscOutput
+from tests.test_vmc import python_osc_server_messages, server_and_messages
 
 LAYOUT = RigLayout("studio", [Channel("head", ChannelKind.SENSOR, "fastrak", 1),
                               Channel("LKNE", ChannelKind.MARKER, "cams", 1)])
@@ -159,3 +160,24 @@ def test_the_decoder_rejects_every_truncation_of_a_message() -> None:
         if cut != address_only:
             with pytest.raises(ProtocolError):
                 osc.parse_packet(data[:cut])
+
+
+def test_python_oscs_server_decodes_every_message_of_a_sent_frame(fake_clock: FakeClock) -> None:
+    server, received = server_and_messages()
+    output = OscOutput(OscOptions(destinations=[f"127.0.0.1:{server.server_address[1]}"], payload=508),
+                       LAYOUT, fake_clock)
+    output.open()
+    try:
+        frame = full_frame()
+        frame.t_host_ns = fake_clock.now_ns()
+        output.send(frame)
+        python_osc_server_messages(server, received, 9)
+    finally:
+        output.close()
+        server.server_close()
+    assert [a for a, _ in received] == [
+        "/capd/studio/schema", "/capd/studio/frame", "/capd/studio/timecode", "/capd/studio/sensor/head",
+        "/capd/studio/marker/LKNE", "/capd/studio/unlabelled", "/capd/studio/unlabelled",
+        "/capd/studio/joint/pelvis", "/capd/studio/joint/left_knee"]
+    sensor = received[3][1]
+    assert sensor[:3] == pytest.approx([0.1, 0.2, 1.7]) and sensor[7:9] == [1, 0]

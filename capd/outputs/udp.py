@@ -37,7 +37,7 @@ class Destination:
     host: str
     port: int
     ttl: int = 1  # multicast only: how many routers the datagrams may cross
-    interface: str | None = None  # multicast only: the local address of the interface to send on
+    interface: str | None = None  # multicast only: the interface's local IPv4 address, or an IPv6 interface's name
 
     @property
     def text(self) -> str:
