@@ -134,6 +134,6 @@ def low_rank_fill(positions: FloatArray, valid: BoolArray, energy: float = 0.995
         gram = a.T @ a + ridge * np.eye(rank)
         coefficients = np.linalg.solve(gram, a.T @ work[rows][:, seen].T)  # (r, len(rows))
         estimate = (basis[~seen] @ coefficients).T
-        result[np.ix_(rows, np.flatnonzero(~seen))] = estimate * scale[~seen] + mean[~seen]
+        result[np.ix_(np.asarray(rows, dtype=np.intp), np.flatnonzero(~seen))] = estimate * scale[~seen] + mean[~seen]
     filled: FloatArray = (result + result_centre).reshape(frames, markers, 3)
     return np.where(valid[:, :, None], positions, filled)
