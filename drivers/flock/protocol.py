@@ -62,7 +62,6 @@ LAYOUTS: dict[int, Layout] = {
     FORMAT_POSITION_QUATERNION: Layout("POSITION/QUATERNION", 7, 8, position=0, quaternion=3),
 }
 FORMAT_BY_NAME = {layout.name: code for code, layout in LAYOUTS.items()}
-FORMAT_BY_STATUS_CODE = {layout.status_code: code for code, layout in LAYOUTS.items()}
 
 # Buttons (a bird mouse): not independent bits.
 BUTTONS = {0x00: "none", 0x10: "left", 0x30: "middle", 0x70: "right"}
@@ -122,16 +121,25 @@ _DATA_LENGTHS = {BUTTON_MODE: 1, HEMISPHERE: 2, NEXT_TRANSMITTER: 1, EXAMINE: 1,
 
 # Bird-status word (parameter 0) and per-unit FBB status byte (parameter 36).
 STATUS_MASTER, STATUS_INITIALISED, STATUS_ERROR, STATUS_RUNNING = 0x8000, 0x4000, 0x2000, 0x1000
-STATUS_EXPANDED, STATUS_SLEEPING, STATUS_STREAMING = 0x0400, 0x0020, 0x0001
+STATUS_SLEEPING, STATUS_STREAMING = 0x0020, 0x0001
 UNIT_ACCESSIBLE, UNIT_RUNNING, UNIT_SENSOR, UNIT_ERT = 0x80, 0x40, 0x20, 0x10
 
-# Error codes (parameter 10).
-ERROR_NONE, ERROR_INVALID_COMMAND, ERROR_OVERRUN, ERROR_NO_FBB_RESPONSE = 0, 6, 11, 13
-ERROR_SENSOR_SATURATED, ERROR_WATCHDOG = 32, 34
+# Error codes (parameter 10), the ones capd names; VRPN's printError has all 36.
+ERROR_NONE, ERROR_INVALID_COMMAND, ERROR_NO_FBB_RESPONSE = 0, 6, 13
+ERROR_MEANINGS = {
+    ERROR_NONE: "no error",
+    ERROR_INVALID_COMMAND: "invalid RS-232 command",
+    11: "RS-232 overrun or framing error",
+    ERROR_NO_FBB_RESPONSE: "no response on the Fast Bird Bus",
+    29: "transmitter not accessible",
+    30: "extended range transmitter not attached",
+    32: "sensor saturated",
+    34: "watchdog",
+}
 
-# Scales: inches of full scale by parameter 3 (an ERT doubles the long range again).
+# Scales: inches of full scale by parameter 3 (an extended range transmitter, which capd does not
+# drive, has 144 in).
 POSITION_FULL_SCALE_IN = {0: 36.0, 1: 72.0}
-ERT_FULL_SCALE_IN = 144.0
 ANGLE_FULL_SCALE_DEG = 180.0
 WORD_SCALE = 32768.0
 

@@ -95,11 +95,6 @@ def item_size(item: int) -> int:
     return struct.calcsize("<" + _VALUE_ITEMS[item][1])
 
 
-def payload_length(items: tuple[int, ...]) -> int:
-    """The payload bytes one P&O frame carries for output list ``items``."""
-    return sum(item_size(i) for i in items)
-
-
 def check_output_list(items: tuple[int, ...]) -> None:
     """Raise ``ValueError`` for an output list capd cannot read (unknown or repeated values)."""
     names = [_VALUE_ITEMS[i][0] for i in items if i in _VALUE_ITEMS]
@@ -348,8 +343,9 @@ class _Layout:
 class RecordDecoder(DecoderBase[Record]):
     """The host's side: bytes into frames, resyncing on garbage, torn frames or size mismatches.
 
-    ``preambles`` are the units accepted (every family's by default); ``lists`` says each
-    station's output list (what the driver configured), ``default_list`` covers the others.
+    ``preambles`` are the units accepted (every family's by default); ``set_output_list`` says
+    which output list each station's frames follow (what the driver configured), ``default_list``
+    covering the stations not named.
     """
 
     def __init__(
@@ -362,10 +358,6 @@ class RecordDecoder(DecoderBase[Record]):
         self._default = _Layout(default_list)
         self._layouts: dict[int, _Layout] = {}
 
-    @property
-    def default_list(self) -> tuple[int, ...]:
-        return self._default.items
-
     def set_output_list(self, items: tuple[int, ...], stations: list[int] | None = None) -> None:
         """Expect ``items`` from ``stations`` (from every station when None)."""
         layout = _Layout(items)
@@ -374,9 +366,6 @@ class RecordDecoder(DecoderBase[Record]):
             self._layouts.clear()
         else:
             self._layouts.update(dict.fromkeys(stations, layout))
-
-    def list_for(self, station: int) -> tuple[int, ...]:
-        return self._layouts.get(station, self._default).items
 
     def decode_one(self, buffer: bytes | bytearray, start: int) -> tuple[Record, int] | None:
         if buffer[start] not in self._first_bytes:
