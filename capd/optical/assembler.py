@@ -35,7 +35,7 @@ from capd.errors import ConfigError, FormatError, Problem, SkeletonError
 from capd.frame import CameraExposure, Channel, ChannelKind, FloatArray, Frame, Reading, RigLayout
 from capd.optical.calibration import load_calibration
 from capd.optical.camera import Camera, CameraRig
-from capd.optical.rigid import RigidBody
+from capd.optical.rigid import RigidBody, refine
 from capd.optical.tracking import MarkerTracker, TrackerSettings
 
 log = logging.getLogger("capd.optical")
@@ -194,6 +194,7 @@ class OpticalAssembler:
         frame.t_last_byte_ns = last
         frame.t_device_ns = exposures[0].t_device_ns
         unlabelled = np.zeros((0, 3))
+        views: np.ndarray | None = None  # per unlabelled point, its blob in each camera
         if self.tracker is not None:
             result = self.tracker.update(directions)
             count = self.marker_count
@@ -204,17 +205,25 @@ class OpticalAssembler:
         elif self.bodies:
             from capd.optical.epipolar import match  # noqa: PLC0415 - only rigs of bodies alone need it
 
-            unlabelled = match(self.rig, directions, self.options.match_tolerance_px).positions
+            matches = match(self.rig, directions, self.options.match_tolerance_px)
+            unlabelled, views = matches.positions, matches.views
         for offset, body in enumerate(self.bodies):
             pose = body.solve(unlabelled)
             if pose is None:
                 continue
+            if views is not None:
+                seen = pose.markers >= 0
+                body_views = np.full((len(body.markers), len(self.rig)), -1, dtype=np.int64)
+                body_views[seen] = views[pose.markers[seen]]
+                pose = refine(body, pose, self.rig.centres, directions, body_views)
             index = self.marker_count + offset
             frame.positions[index] = pose.position
             frame.rotations[index] = pose.quaternion
             frame.valid[index] = True
             frame.residual[index] = pose.residual
-            unlabelled = unlabelled[np.setdiff1d(np.arange(len(unlabelled)), pose.markers[pose.markers >= 0])]
+            rest = np.setdiff1d(np.arange(len(unlabelled)), pose.markers[pose.markers >= 0])
+            unlabelled = unlabelled[rest]
+            views = None if views is None else views[rest]
         frame.unlabelled = unlabelled
         return frame
 

@@ -11,6 +11,7 @@ import itertools
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from capd.frame import FloatArray
@@ -58,6 +59,32 @@ class RigidBody:
             if best is None or (seen.sum(), -residual) > ((best.markers >= 0).sum(), -best.residual):
                 best = Pose(translation, Rotation.from_matrix(rotation).as_quat(), residual, assignment)
         return best
+
+
+def refine(body: RigidBody, pose: Pose, centres: FloatArray, directions: list[FloatArray], views: np.ndarray) -> Pose:
+    """``pose`` adjusted so the body's markers lie closest (in angle) to the rays that saw them.
+
+    ``views`` (M, C) holds, per body marker and camera, the index of its blob among that camera's
+    ``directions`` (-1 where unseen). Fitting the rays directly, rather than the triangulated
+    points, uses every camera's view at its own precision.
+    """
+    marker, camera = np.nonzero(views >= 0)
+    if len(marker) < 4:
+        return pose
+    observed = np.stack([directions[c][views[m, c]] for m, c in zip(marker, camera, strict=True)])
+    local = body.markers[marker]
+    origin = centres[camera]
+
+    def residual(params: FloatArray) -> FloatArray:
+        world = Rotation.from_rotvec(params[:3]).apply(local) + params[3:]
+        towards = world - origin
+        towards /= np.linalg.norm(towards, axis=1, keepdims=True)
+        miss: FloatArray = np.cross(towards, observed).ravel()
+        return miss
+
+    start = np.concatenate([Rotation.from_quat(pose.quaternion).as_rotvec(), pose.position])
+    fit = least_squares(residual, start, method="lm")
+    return Pose(fit.x[3:], Rotation.from_rotvec(fit.x[:3]).as_quat(), pose.residual, pose.markers)
 
 
 def _assignments(body: FloatArray, points: FloatArray, tolerance: float, min_markers: int) -> list[np.ndarray]:

@@ -15,7 +15,7 @@ import numpy as np
 
 from capd.clock import Clock
 from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, Family
-from capd.drivers.links import SerialSettings
+from capd.drivers.links import Link, SerialSettings
 from capd.drivers.trackir import protocol as tir
 from capd.errors import DeviceError, Problem
 from capd.frame import CameraExposure, ChannelKind, Reading
@@ -122,9 +122,8 @@ class TrackIRDriver(Driver):
             readings.append(CameraExposure(self.name, t_host_ns, blobs, device_seq=packet.counter))
         return readings
 
-    def silence_message(self, link: object, seconds: float, garbage: bool) -> str:
-        description = getattr(link, "description", "its link")
-        return f"no frames from the TrackIR on {description} in {seconds:g} s (video off, or unplugged?)"
+    def silence_message(self, link: Link, seconds: float, garbage: bool) -> str:
+        return f"no frames from the TrackIR on {link.description} in {seconds:g} s (video off, or unplugged?)"
 
 
 def _build(name: str, options: TrackIROptions, clock: Clock) -> TrackIRDriver:
