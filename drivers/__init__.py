@@ -16,6 +16,8 @@ FAMILIES: dict[str, str] = {
     "patriot": "capd.drivers.liberty.patriot",
     "isotrak": "capd.drivers.isotrak.driver",
     "flock": "capd.drivers.flock.driver",
+    "trackir": "capd.drivers.trackir.driver",
+    "wiimote": "capd.drivers.wiimote.driver",
 }
 
 

@@ -37,6 +37,8 @@ SIMULATORS: dict[str, str] = {
     "patriot": "capd.simulators.patriot",
     "isotrak": "capd.simulators.isotrak",
     "flock": "capd.simulators.flock",
+    "trackir": "capd.simulators.trackir",
+    "wiimote": "capd.simulators.wiimote",
 }
 
 
