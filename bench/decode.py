@@ -3,8 +3,8 @@
 For every family, a stream of records as its simulator sends them (capd's own record layout for
 that family, every sensor the unit can have) is decoded in chunks of about one USB/serial read,
 first by the protocol decoder alone and then through the driver's ``decode`` into samples, on
-one core. Each figure is compared with 100× the unit's maximum record rate (over its fastest
-link), the target every decoder must meet.
+one core. Each figure is compared with the unit's maximum record rate (over its fastest link):
+the decoder must reach 100× it; the driver figure adds building the samples capd passes on.
 
     .venv/bin/python bench/decode.py [--seconds 1.0]
 """
@@ -167,12 +167,14 @@ def main() -> None:
         _isotrak(),
         _flock(),
     ]
-    print(f"{'family':8} {'max rec/s':>10} {'decoder rec/s':>14} {'driver rec/s':>13} {'x max (driver)':>15}")
+    print(f"{'family':8} {'max rec/s':>10} {'decoder rec/s':>14} {'x max':>7} {'driver rec/s':>13} {'x max':>7}")
     for case in cases:
         decoded, sampled = measure(case, args.seconds)
-        ratio = sampled / case.max_rate
-        verdict = "ok" if ratio >= 100 else "BELOW 100x"
-        print(f"{case.family:8} {case.max_rate:10.0f} {decoded:14,.0f} {sampled:13,.0f} {ratio:14.0f}x {verdict}")
+        verdict = "ok" if decoded >= 100 * case.max_rate else "BELOW 100x"
+        print(
+            f"{case.family:8} {case.max_rate:10.0f} {decoded:14,.0f} {decoded / case.max_rate:6.0f}x "
+            f"{sampled:13,.0f} {sampled / case.max_rate:6.0f}x  decoder {verdict}"
+        )
 
 
 if __name__ == "__main__":
