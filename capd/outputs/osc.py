@@ -91,6 +91,19 @@ class AxisConversion:
         return out
 
 
+_Selector = slice | npt.NDArray[np.intp]
+
+
+def _selector(indices: list[int]) -> _Selector:
+    """Rows ``indices`` of a frame's arrays: a slice (a view, no copy) when they are consecutive."""
+    if not indices:
+        return slice(0, 0)
+    first = indices[0]
+    if indices == list(range(first, first + len(indices))):
+        return slice(first, first + len(indices))
+    return np.array(indices, dtype=np.intp)
+
+
 class _PackedMessages:
     """Fixed-layout messages of one kind for many channels, packed by numpy in one go.
 
@@ -133,8 +146,8 @@ class FrameEncoder:
                 sensors.append(index)
         for template in (*sensor_templates, *marker_templates):
             self._check_fits(template)
-        self.sensor_index = np.array(sensors, dtype=np.intp)
-        self.marker_index = np.array(markers, dtype=np.intp)
+        self.sensor_index = _selector(sensors)
+        self.marker_index = _selector(markers)
         self.sensors = _PackedMessages(sensor_templates, 10)  # x y z qx qy qz qw, valid filled (i), residual
         self.markers = _PackedMessages(marker_templates, 6)  # x y z, valid filled (i), residual
         self._joint_names: Sequence[str] | None = None
@@ -154,7 +167,7 @@ class FrameEncoder:
         return self._joints
 
     @staticmethod
-    def _fill_channels(packed: _PackedMessages, index: npt.NDArray[np.intp], frame: Frame, *,
+    def _fill_channels(packed: _PackedMessages, index: _Selector, frame: Frame, *,
                        positions: FloatArray, rotations: FloatArray | None, residual_scale: float) -> None:
         cells, ints = packed.cells, packed.int_cells
         cells[:, 0:3] = positions[index]
@@ -173,11 +186,11 @@ class FrameEncoder:
         if frame.timecode is not None:
             out.append(message(self.timecode_address, [frame.timecode]))
         positions = convert.positions(frame.positions)
-        if len(self.sensor_index):
+        if len(self.sensors.prefixes):
             self._fill_channels(self.sensors, self.sensor_index, frame, positions=positions,
                                 rotations=convert.rotations(frame.rotations), residual_scale=convert.scale)
             out.extend(self.sensors.messages())
-        if len(self.marker_index):
+        if len(self.markers.prefixes):
             self._fill_channels(self.markers, self.marker_index, frame, positions=positions, rotations=None,
                                 residual_scale=convert.scale)
             out.extend(self.markers.messages())
