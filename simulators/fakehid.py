@@ -43,6 +43,11 @@ class FakeHidModel:
             self._queue.append(bytes(report))
             self._changed.notify_all()
 
+    def pending(self) -> int:
+        """Input reports queued that the host has not read."""
+        with self._changed:
+            return len(self._queue)
+
     def unplug(self) -> None:
         with self._changed:
             self.plugged = False
