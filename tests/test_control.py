@@ -220,3 +220,17 @@ def test_a_destination_is_added_over_osc_while_streaming(tmp_path: Path, stream:
                 client.close()
     finally:
         second.close()
+
+
+def test_a_take_that_cannot_be_created_is_a_refused_answer(tmp_path: Path, stream: OscReceiver) -> None:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    config = rig_config(tmp_path, stream.port, control={"takes_folder": str(blocker / "takes")})
+    with Pipeline(config, MonotonicClock()) as pipeline:
+        client = Client(pipeline)
+        try:
+            command, done, text = client.ask("/capd/record/start", "nowhere")
+            assert (command, done) == ("/capd/record/start", 0) and "cannot" in text
+            assert client.ask("/capd/record/stop")[1] == 0
+        finally:
+            client.close()

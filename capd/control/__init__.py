@@ -1,11 +1,10 @@
-"""Remote control of a running rig: the actions both control interfaces offer, and the services list; no sockets.
+"""Remote control of a running rig: the actions both control interfaces offer; no sockets.
 
 ``Controller`` is what the OSC control port (``capd.control.osc``) and the HTTP API
 (``capd.control.http``) call: start and stop recording (a take output attached to the running
 pipeline, detached and closed on stop), start and stop replay, add and remove an output's
-destinations, status, devices, takes. Every
-action answers an ``Answer`` (ok, text, data) instead of raising, so a bad request is a refused
-answer and never reaches the frame path.
+destinations, status, devices, takes. Every action answers an ``Answer`` (ok, text, data)
+instead of raising, so a bad request is a refused answer and never reaches the frame path.
 
 ``Service`` is what the pipeline runs beside its outputs (``capd.control.services`` builds them
 from the config).
@@ -131,7 +130,7 @@ class Controller:
             take = TakeOutput(options, self.pipeline.layout, self.pipeline.clock)
             try:
                 self.pipeline.attach_output(take)
-            except CapdError as exc:
+            except (CapdError, OSError) as exc:
                 return Answer(False, f"cannot start recording: {exc}")
             self._recording = take
             return Answer(True, f"recording into {take.path}", {"path": str(take.path)})
@@ -165,7 +164,7 @@ class Controller:
         if add is not None:
             try:
                 output.add_destination(add)
-            except (ValueError, CapdError) as exc:
+            except (ValueError, CapdError, OSError) as exc:
                 return Answer(False, f"cannot add {add!r}: {exc}")
             return Answer(True, f"{output_name} now also sends to {add}", output.status()["destinations"])
         if remove is not None and output.remove_destination(remove):

@@ -58,9 +58,9 @@ class _Server(HTTPServer):
     api: HttpApi
 
     def handle_error(self, request: Any, client_address: Any) -> None:
-        # A handler that failed on a client's request is that client's problem, not the daemon's.
-        self.api.counters.malformed += 1
-        log.debug("HTTP API: request from %s failed", client_address, exc_info=True)
+        # A request whose handling failed (the client hung up, an action's bug) must not stop the API.
+        self.api.counters.failed += 1
+        log.warning("HTTP API: request from %s failed", client_address, exc_info=True)
 
 
 class _IPv6Server(_Server):

@@ -87,7 +87,11 @@ class OscControl:
                     return
                 log.warning("OSC control: %s", exc)
                 continue
-            self.handle(data, sender)
+            try:
+                self.handle(data, sender)
+            except Exception:  # an action's bug must not close the control port; it is logged and counted
+                self.counters.failed += 1
+                log.exception("OSC control: handling a request from %s failed", sender)
 
     def handle(self, data: bytes, sender: Any) -> None:
         """Act on one datagram and answer its sender; never raises for what a client sent."""
