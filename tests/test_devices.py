@@ -85,6 +85,15 @@ def test_probe_walks_the_rates_until_the_unit_answers(serve: Callable[[SerialMod
     assert (found.family, found.baud, found.model) == ("isotrak", 9600, "Isotrak II, version 2.0")
 
 
+def test_a_flock_at_another_rate_is_found_after_the_noise_of_the_rates_before(
+    serve: Callable[[SerialModel], Served],
+) -> None:
+    served = serve(FlockModel(birds=3, baud=38400))
+    found, _ = probe(str(served.server.link_path), (115200, 57600, 38400), seconds=0.2)
+    assert found is not None
+    assert (found.family, found.baud) == ("flock", 38400)
+
+
 def test_a_streaming_liberty_is_identified_and_keeps_streaming(serve: Callable[[SerialModel], Served]) -> None:
     model = LibertyModel(sensors=2)
     model.receive(b"F1\rC\r", MonotonicClock().now_ns())

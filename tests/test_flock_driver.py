@@ -132,6 +132,13 @@ def test_buttons_are_read_in_button_mode() -> None:
     assert runner.status.extra["button"] == "none"
 
 
+def test_an_error_code_left_from_before_is_not_taken_for_a_refusal() -> None:
+    runner, model, _ = paired()
+    model.error_code = fp.ERROR_INVALID_COMMAND  # from whatever talked to the unit last
+    collect(runner, 5)
+    assert runner.status.reopens == 0
+
+
 def test_a_refused_init_command_is_caught_through_the_error_code() -> None:
     runner, _, _ = paired(FlockOptions(init=["50 23 01"]))  # group mode on a standalone bird
     for _ in range(60):

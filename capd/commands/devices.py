@@ -70,8 +70,13 @@ def _ask(link: Link, question: bytes, seconds: float) -> bytes:
 
 
 def _flock(link: Link, baud: int, seconds: float) -> ProbeResult | None:
-    answer = _ask(link, FLOCK_MODEL, seconds)
-    if len(answer) != fp.EXAMINE_LENGTHS[fp.P_MODEL_ID] or not all(0x20 <= b < 0x7F for b in answer):
+    # Asked twice: line noise from the rates tried before may have left the Flock holding half a
+    # command (an FBB address prefix, say), which the first question then completes.
+    for _ in range(2):
+        answer = _ask(link, FLOCK_MODEL, seconds)
+        if len(answer) == fp.EXAMINE_LENGTHS[fp.P_MODEL_ID] and all(0x20 <= b < 0x7F for b in answer):
+            break
+    else:
         return None
     revision = _ask(link, FLOCK_REVISION, seconds)
     model = answer.decode("ascii").strip()

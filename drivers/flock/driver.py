@@ -128,6 +128,7 @@ class FlockDriver(Driver):
             garbage = bool(heard) or model is not None
             raise DeviceError(self.silence_message(io.link, options.answer_timeout_s, garbage))
         revision = self._examine(io, fp.P_REVISION)
+        self._examine(io, fp.P_ERROR_CODE)  # reading clears it: an old error must not look like ours
         status.model = model.decode("ascii").strip() + (f" rev {revision[0]}.{revision[1]:02d}" if revision else "")
         if self.group_mode:
             self._join_flock(io, status)
