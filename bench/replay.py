@@ -51,19 +51,21 @@ def synthetic_take(path: Path, channels: int, kind: ChannelKind, rate_hz: float,
     write_take(path, TakeData(TakeHeader(layout, rate_hz, 0, 0), block))
 
 
-def send_lateness(path: Path) -> np.ndarray:
-    """Per frame: (datagram sent) - (due on the schedule), in ms."""
+def send_lateness(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame, in ms: (datagram sent) - (due on the schedule), and (handed over) - (due)."""
     clock = MonotonicClock()
     source = ReplaySource(path, clock)
     receiver = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     receiver.bind(("127.0.0.1", 0))
     osc = OSC_SPEC.build(OscOptions(destinations=[f"127.0.0.1:{receiver.getsockname()[1]}"]), source.layout, clock)
     osc.open()
-    lateness: list[int] = []
+    sent: list[int] = []
+    woken: list[int] = []
 
     def emit(frame: Frame) -> None:
+        woken.append(clock.now_ns() - frame.t_host_ns)
         osc.send(frame)
-        lateness.append(clock.now_ns() - frame.t_host_ns)
+        sent.append(clock.now_ns() - frame.t_host_ns)
 
     stop = threading.Event()
     try:
@@ -72,7 +74,7 @@ def send_lateness(path: Path) -> np.ndarray:
         osc.close()
         receiver.close()
         source.close()
-    return np.array(lateness) / 1e6
+    return np.array(sent) / 1e6, np.array(woken) / 1e6
 
 
 def write_hour(path: Path, rate_hz: float) -> int:
@@ -131,11 +133,15 @@ def main() -> None:
         for label, (channels, kind, rate) in CASES.items():
             path = Path(folder) / f"{rate:g}.take"
             synthetic_take(path, channels, kind, rate, args.seconds)
-            late = send_lateness(path)
+            late, woken = send_lateness(path)
             print(
                 f"replay {label}, {len(late)} frames: send - schedule median {np.median(late):.3f} ms, "
-                f"p99 {np.percentile(late, 99):.3f} ms, max {late.max():.3f} ms"
+                f"p99 {np.percentile(late, 99):.3f} ms, max {late.max():.3f} ms "
+                f"(of which waking late: median {np.median(woken):.3f}, p99 {np.percentile(woken, 99):.3f} ms)"
             )
+        print(
+            f"load average while measuring: {' '.join(f'{v:.2f}' for v in os.getloadavg())} on {os.cpu_count()} cores"
+        )
         if args.skip_hour:
             return
         hour = Path(folder) / "hour.take"
