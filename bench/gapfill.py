@@ -83,7 +83,10 @@ class Bench:
         filler = LiveFiller(self.candidates, self.take.rate_hz, link_peers=self.peers)
         out = np.zeros((trial.end - trial.start, len(trial.markers), 3))
         for t in range(first, trial.end):
-            positions, _ = filler.step(self.take.positions[t], valid[t])
+            earlier = slice(max(0, t - filler.history_frames), t)
+            positions, _ = filler.step(
+                self.take.positions[t], valid[t], lambda s=earlier: (self.take.positions[s], valid[s])
+            )
             if t >= trial.start:
                 out[t - trial.start] = positions[list(trial.markers)]
         return out, trial.end - first

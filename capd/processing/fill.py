@@ -19,7 +19,7 @@ missing and is counted.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -59,6 +59,84 @@ def choose_donors(ranked: IndexArray, points: FloatArray, count: int) -> IndexAr
     return ranked[:chosen]
 
 
+History = Callable[[], tuple[FloatArray, BoolArray]]
+
+_RIDGE = 1e-4
+
+
+@dataclass(frozen=True)
+class _DeformationModel:
+    """How a missing marker sits in its donors' frame, as a linear function of where its
+    neighbours sit in that frame, learnt from frames where all are seen: a rigid-body
+    prediction that also follows the pose-dependent drift of skin markers across joints."""
+
+    donors: IndexArray
+    neighbours: IndexArray
+    reference: FloatArray  # (D, 3) the donors in the frame that defines the donor frame
+    weights: FloatArray
+    mean: FloatArray
+    scale: FloatArray
+    coefficients: FloatArray  # (3 * neighbours + 1, 3)
+
+    @staticmethod
+    def fit(
+        history: FloatArray,
+        marker: int,
+        *,
+        donors: IndexArray,
+        neighbours: IndexArray,
+        reference: FloatArray,
+        weights: FloatArray,
+        recency: FloatArray | None = None,
+    ) -> _DeformationModel:
+        """Fit on ``history`` (T, N, 3) frames; ``recency`` (T,) weighs them (default equally)."""
+        rotation, translation = kabsch(
+            np.broadcast_to(reference, (len(history), donors.size, 3)), history[:, donors], weights
+        )
+        inverse = np.swapaxes(rotation, -1, -2)
+        target = np.einsum("tij,tj->ti", inverse, history[:, marker] - translation)
+        features = np.einsum("tij,tkj->tki", inverse, history[:, neighbours] - translation[:, None]).reshape(
+            len(history), -1
+        )
+        mean = features.mean(axis=0)
+        scale = features.std(axis=0) + 1e-6
+        design = np.hstack([(features - mean) / scale, np.ones((len(history), 1))])
+        weighted = design if recency is None else design * recency[:, None]
+        gram = design.T @ weighted + _RIDGE * len(history) * np.eye(design.shape[1])
+        coefficients = np.linalg.solve(gram, weighted.T @ target)
+        return _DeformationModel(donors, neighbours, reference, weights, mean, scale, coefficients)
+
+    def donor_frame(self, positions: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """The donor frame's rotation and translation in frames (..., N, 3)."""
+        shape = (*positions.shape[:-2], self.donors.size, 3)
+        return kabsch(np.broadcast_to(self.reference, shape), positions[..., self.donors, :], self.weights)
+
+    def local(self, positions: FloatArray, rotation: FloatArray, translation: FloatArray) -> FloatArray:
+        """The marker's predicted coordinates in the donor frame (..., 3) of frames (..., N, 3)."""
+        features = np.einsum(
+            "...ji,...kj->...ki", rotation, positions[..., self.neighbours, :] - translation[..., None, :]
+        )
+        flat = features.reshape((*features.shape[:-2], -1))
+        design = np.concatenate([(flat - self.mean) / self.scale, np.ones((*flat.shape[:-1], 1))], axis=-1)
+        result: FloatArray = design @ self.coefficients
+        return result
+
+
+@dataclass(frozen=True)
+class _LiveGap:
+    """A gap being filled live: its deformation model, shifted to meet the last frame seen."""
+
+    model: _DeformationModel
+    offset: FloatArray
+
+    def predict(self, positions: FloatArray, valid: BoolArray) -> FloatArray | None:
+        if not (valid[self.model.donors].all() and valid[self.model.neighbours].all()):
+            return None
+        rotation, translation = self.model.donor_frame(positions)
+        result: FloatArray = rotation @ (self.model.local(positions, rotation, translation) + self.offset) + translation
+        return result
+
+
 class LiveFiller:
     """Causal gap filling for one rig of N markers; keeps only the state it needs between frames."""
 
@@ -71,8 +149,14 @@ class LiveFiller:
         max_extrapolate_s: float = 0.1,
         stats_halflife_s: float = 4.0,
         link_peers: Sequence[Sequence[int]] | None = None,
+        neighbours: int = 4,
+        history_s: float = 3.0,
     ) -> None:
         count = len(candidates)
+        self.neighbours = neighbours
+        self.history_frames = round(history_s * rate_hz)
+        self.recency_frames = rate_hz  # the deformation model weighs the last second most
+        self.models: dict[int, _LiveGap] = {}
         self.candidates = [np.asarray(c, dtype=np.intp) for c in candidates]
         self.link_peers = [np.asarray(p, dtype=np.intp) for p in (link_peers or [[] for _ in range(count)])]
         self.donors = donors
@@ -117,20 +201,38 @@ class LiveFiller:
         self.reference_valid[valid] = valid
         self.last_position[valid] = positions[valid]
 
-    def step(self, positions: FloatArray, valid: BoolArray) -> tuple[FloatArray, BoolArray]:
-        """Fill one frame: returns positions with predictions and the mask of filled markers."""
+    def step(
+        self, positions: FloatArray, valid: BoolArray, history: History | None = None
+    ) -> tuple[FloatArray, BoolArray]:
+        """Fill one frame: returns positions with predictions and the mask of filled markers.
+
+        ``history`` gives the measured frames before this one (positions (T, N, 3), valid (T, N),
+        oldest first); it is called only when a gap opens, to fit that gap's deformation model.
+        """
         self._learn(positions, valid)
         self.frames_missing = np.where(valid, 0, self.frames_missing + 1)
+        for marker in [m for m in self.models if valid[m]]:
+            del self.models[marker]
         filled = np.zeros_like(valid)
         missing = np.flatnonzero(~valid)
         if missing.size == 0:
             return positions, filled
         out = positions.copy()
         spread = self.spread()
+        past: tuple[FloatArray, BoolArray] | None = None
         for marker in missing.tolist():
             if self.candidates[marker].size == 0:
                 continue  # a channel the skeleton does not place (a model output, an unlabelled point)
-            prediction = self._rigid(marker, positions, valid, spread)
+            if self.frames_missing[marker] == 1 and history is not None:
+                past = past if past is not None else history()
+                model = self._fit(marker, valid, spread, past)
+                if model is not None:
+                    self.models[marker] = model
+            prediction = None
+            if marker in self.models:
+                prediction = self.models[marker].predict(positions, valid)
+            if prediction is None:
+                prediction = self._rigid(marker, positions, valid, spread)
             if prediction is None:
                 prediction = self._extrapolate(marker, positions, valid)
             if prediction is not None:
@@ -149,6 +251,38 @@ class LiveFiller:
         rotation, translation = kabsch(self.reference[marker, chosen], positions[chosen], weights)
         result: FloatArray = apply(rotation, translation, self.reference[marker, marker])
         return result
+
+    def _fit(
+        self, marker: int, valid: BoolArray, spread: FloatArray, past: tuple[FloatArray, BoolArray]
+    ) -> _LiveGap | None:
+        candidates = self.candidates[marker]
+        usable = candidates[valid[candidates] & self.reference_valid[marker, candidates]]
+        if usable.size < 3 + 1:
+            return None
+        ranked = usable[np.argsort(spread[marker, usable], kind="stable")]
+        chosen = choose_donors(ranked, self.reference[marker, ranked], self.donors)
+        others = np.array([c for c in ranked if c not in set(chosen.tolist())], dtype=np.intp)[: self.neighbours]
+        if others.size == 0:
+            return None
+        positions, seen = past
+        positions, seen = positions[-self.history_frames :], seen[-self.history_frames :]
+        rows = np.flatnonzero(seen[:, marker] & seen[:, chosen].all(axis=1) & seen[:, others].all(axis=1))
+        if rows.size < 4 * (others.size * 3 + 1):
+            return None
+        age = len(seen) - 1 - rows
+        model = _DeformationModel.fit(
+            positions[rows],
+            marker,
+            donors=chosen,
+            neighbours=others,
+            reference=self.reference[marker, chosen],
+            weights=_donor_weights(spread[marker, chosen]),
+            recency=np.exp(-age / self.recency_frames),
+        )
+        last = self.reference[marker]  # every marker in the frame this one was last seen
+        rotation, translation = model.donor_frame(last)
+        offset = rotation.T @ (last[marker] - translation) - model.local(last, rotation, translation)
+        return _LiveGap(model, offset)
 
     def _extrapolate(self, marker: int, positions: FloatArray, valid: BoolArray) -> FloatArray | None:
         missing_for = int(self.frames_missing[marker])
@@ -212,6 +346,7 @@ class OfflineFillOptions:
     donors: int = 4
     spline_max_s: float = 0.15
     akima_max_s: float = 0.4
+    neighbours: int = 8
     context_s: float = 0.1
     rigidity_s: float = 2.0
     pca_min_seen: float = 0.5
@@ -229,11 +364,15 @@ def _rigid_window(
     rigidity: int,
     spline_max: int,
     akima_max: int,
+    neighbours: int,
 ) -> FloatArray | None:
     """The local-coordinate rigid fill of one gap, or None with fewer than three donors.
 
-    The marker's path in the donors' frame is a cubic spline across short gaps; longer ones take
-    shape-preserving interpolants (Akima, then PCHIP), which do not overshoot over a long span.
+    The marker's path in the donors' frame is a cubic spline across short gaps and an Akima
+    interpolant (shape-preserving, no overshoot) across longer ones. Past ``akima_max`` frames,
+    a deformation model learnt around the gap (the marker's place in the donors' frame as a
+    linear function of its neighbours' places) predicts the path, ramped to meet both borders;
+    PCHIP interpolation stands in when too few frames show all of them.
     """
     before, after = context_frames(valid, gap, context)
     if before.size == 0 and after.size == 0:
@@ -252,8 +391,8 @@ def _rigid_window(
     mean = np.where(both, distance, 0.0).sum(axis=0) / count
     spread = np.sqrt(np.where(both, (distance - mean) ** 2, 0.0).sum(axis=0) / count)
     reference = int(before[-1]) if before.size else int(after[0])
-    order = np.argsort(spread, kind="stable")
-    order = choose_donors(order, positions[reference, usable[order]], donors)
+    order_all = np.argsort(spread, kind="stable")
+    order = choose_donors(order_all, positions[reference, usable[order_all]], donors)
     chosen = usable[order]
     weights = _donor_weights(spread[order])
     rotation, translation = kabsch(
@@ -266,7 +405,23 @@ def _rigid_window(
     local = np.einsum("tij,tj->ti", inverse[offset], positions[seen, gap.marker] - translation[offset])
     gap_offset = np.arange(gap.start, gap.end) - lo
     if before.size and after.size:
-        if gap.length > spline_max:
+        modelled = None
+        if gap.length > akima_max:
+            others = np.array([c for c in usable[order_all] if c not in set(chosen.tolist())], dtype=np.intp)
+            modelled = _modelled_path(
+                positions,
+                valid,
+                gap,
+                around=around,
+                donor_set=(chosen, others[:neighbours], weights),
+                rotation=rotation,
+                translation=translation,
+                lo=lo,
+                borders=(local[before.size - 1], local[before.size], int(before[-1]), int(after[0])),
+            )
+        if modelled is not None:
+            path = modelled
+        elif gap.length > spline_max:
             shape_preserving = Akima1DInterpolator if gap.length <= akima_max else PchipInterpolator
             path = shape_preserving(seen, local, axis=0)(np.arange(gap.start, gap.end))
         elif seen.size >= 4:
@@ -278,6 +433,44 @@ def _rigid_window(
     else:
         path = np.broadcast_to(local[-1] if before.size else local[0], (gap.length, 3))
     result: FloatArray = apply(rotation[gap_offset], translation[gap_offset], path)
+    return result
+
+
+def _modelled_path(
+    positions: FloatArray,
+    valid: BoolArray,
+    gap: Gap,
+    *,
+    around: slice,
+    donor_set: tuple[IndexArray, IndexArray, FloatArray],
+    rotation: FloatArray,
+    translation: FloatArray,
+    lo: int,
+    borders: tuple[FloatArray, FloatArray, int, int],
+) -> FloatArray | None:
+    """The deformation model's path of a gap's marker in the donor frame, or None without data."""
+    donors, neighbours, weights = donor_set
+    first_local, last_local, first, last = borders
+    if neighbours.size == 0:
+        return None
+    frames = np.arange(around.start, around.stop)
+    rows = frames[valid[frames, gap.marker] & valid[frames][:, donors].all(1) & valid[frames][:, neighbours].all(1)]
+    if rows.size < 4 * (3 * neighbours.size + 1):
+        return None
+    model = _DeformationModel.fit(
+        positions[rows],
+        gap.marker,
+        donors=donors,
+        neighbours=neighbours,
+        reference=positions[first, donors],
+        weights=weights,
+    )
+    span = np.arange(gap.start - 1, gap.end + 1)
+    predicted = model.local(positions[span], rotation[span - lo], translation[span - lo])
+    start_error = first_local - predicted[0]
+    end_error = last_local - predicted[-1]
+    fraction = (np.arange(gap.start, gap.end) - first) / (last - first)
+    result: FloatArray = predicted[1:-1] + start_error + fraction[:, None] * (end_error - start_error)
     return result
 
 
@@ -320,6 +513,7 @@ def fill_offline(
             rigidity=rigidity,
             spline_max=spline_max,
             akima_max=round(options.akima_max_s * rate_hz),
+            neighbours=options.neighbours,
         )
         if values is not None:
             method = "rigid"

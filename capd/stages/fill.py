@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from capd.errors import Problem, SkeletonError
-from capd.frame import Frame, RigLayout
+from capd.frame import BoolArray, FloatArray, Frame, RigLayout
 from capd.processing.fill import LiveFiller
 from capd.ring import Ring
 from capd.skeleton import Skeleton, Source, load_sdf
@@ -111,7 +111,12 @@ class FillStage:
 
     def process(self, frame: Frame, ring: Ring) -> Frame:
         measured = frame.valid & ~frame.filled
-        positions, filled = self.filler.step(frame.positions, measured)
+
+        def history() -> tuple[FloatArray, BoolArray]:
+            window = ring.window(self.filler.history_frames)
+            return window.positions, window.valid & ~window.filled
+
+        positions, filled = self.filler.step(frame.positions, measured, history)
         frame.positions = positions
         frame.filled = frame.filled | filled
         frame.valid = frame.valid | filled
