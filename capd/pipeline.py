@@ -4,9 +4,11 @@ Threads, all joined on ``stop``: one per simulated device (its serving loop), on
 device (``DeviceRunner.step`` in a loop), one per output with a ``worker`` (the take writer),
 one per service with a ``worker`` (control ports, discovery: ``capd.control.services``),
 and one for a frame source (a replayed take) when there is one. ``attach_output`` and
-``detach_output`` add and remove an output while running (a take started remotely). A frame is processed on the
-thread of the reader that completed it: assembly, stages, ring, outputs, with no queue between
-the last byte read and the datagram sent, which is what keeps the added latency down.
+``detach_output`` add and remove an output while running (a take started remotely);
+``attach_source`` plays a frame source in place of the live devices (a replay started remotely).
+A frame is processed on the thread of the reader that completed it: assembly, stages, ring,
+outputs, with no queue between the last byte read and the datagram sent, which is what keeps
+the added latency down.
 """
 
 from __future__ import annotations
@@ -97,6 +99,7 @@ class Pipeline:
         self.stop_event = threading.Event()
         self._threads: list[threading.Thread] = []
         self._attached: dict[int, tuple[threading.Event, threading.Thread | None]] = {}
+        self.live_muted = False  # a replay is playing: the devices keep reading, their frames go nowhere
         self._lock = threading.Lock()
         self.devices: list[RunningDevice] = []
         self.frames_in = 0
@@ -179,7 +182,7 @@ class Pipeline:
         name = running.config.name
         while not self.stop_event.is_set():
             readings = runner.step()
-            if readings:
+            if readings and not self.live_muted:
                 with self._lock:
                     for frame in self.assembler.add(name, readings):
                         self.process(frame)
@@ -245,6 +248,28 @@ class Pipeline:
             thread.join(JOIN_TIMEOUT_S)
             self._threads.remove(thread)
         output.close()
+
+    def attach_source(self, source: FrameSource) -> None:
+        """Play ``source`` through the stages and outputs in place of the devices until it ends or
+        ``detach_source``; its frames must have the rig's layout."""
+        stop = threading.Event()
+
+        def play() -> None:
+            try:
+                source.run(stop, self._emit)
+            finally:
+                self.live_muted = False
+
+        self.live_muted = True
+        self._attached[id(source)] = (stop, self._spawn("replay", play))
+
+    def detach_source(self, source: FrameSource) -> None:
+        """Stop an attached source (the live devices' frames flow again)."""
+        stop, thread = self._attached.pop(id(source))
+        stop.set()
+        if thread is not None:
+            thread.join(JOIN_TIMEOUT_S)
+            self._threads.remove(thread)
 
     def stop(self) -> None:
         """Stop every thread, close links, outputs, services and simulators; safe to call twice."""

@@ -96,7 +96,9 @@ def test_a_take_starts_and_stops_over_osc_and_status_answers_the_sender(tmp_path
             stopped = client.ask("/capd/record/stop")
             assert stopped[:2] == ["/capd/record/stop", 1]
             assert client.ask("/capd/record/stop")[1] == 0
-            assert client.ask("/capd/replay/start", "scene-1")[1] == 0  # not available while running: said so
+            assert client.ask("/capd/replay/start", "scene-1")[:2] == ["/capd/replay/start", 1]
+            assert client.ask("/capd/replay/stop")[:2] == ["/capd/replay/stop", 1]
+            assert client.ask("/capd/replay/stop")[1] == 0
         finally:
             client.close()
     with TakeReader(tmp_path / "scene-1.take") as take:

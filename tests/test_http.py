@@ -59,7 +59,6 @@ def test_status_devices_and_a_take_over_http(tmp_path: Path, stream: OscReceiver
         assert code == 200 and stopped["data"]["frames"] >= 10
         takes = request(pipeline, "GET", "/api/takes")[1]["data"]
         assert [t["name"] for t in takes] == ["http-take.take"]
-        assert request(pipeline, "POST", "/api/replay/start", b'{"take": "http-take"}')[0] == 409
 
         assert request(pipeline, "POST", "/api/record/start", b"{not json")[0] == 400
         assert request(pipeline, "POST", "/api/record/start", b'{"take": "../escape"}')[0] == 409
@@ -67,7 +66,7 @@ def test_status_devices_and_a_take_over_http(tmp_path: Path, stream: OscReceiver
         assert request(pipeline, "GET", "/api/nothing")[0] == 404
         counters = service_of(pipeline, HttpApi).status()
     assert counters["malformed"] == 3
-    assert counters["failed"] == 3
+    assert counters["failed"] == 2
 
 
 def test_a_non_local_api_refuses_requests_without_its_token(tmp_path: Path, stream: OscReceiver) -> None:
@@ -104,3 +103,31 @@ def test_a_destination_is_added_and_removed_over_http_while_streaming(tmp_path: 
             assert request(pipeline, "POST", "/api/destinations/add", json.dumps(bad).encode())[0] == 409
     finally:
         second.close()
+
+
+def test_a_recorded_take_replays_in_place_of_the_live_devices(tmp_path: Path, stream: OscReceiver) -> None:
+    with Pipeline(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+        stream.wait_for("/capd/default/frame", 40)  # live sequence numbers are past the take's length
+        assert request(pipeline, "POST", "/api/record/start", b'{"take": "to-replay"}')[0] == 200
+        seen = stream.count("/capd/default/frame")
+        stream.wait_for("/capd/default/frame", seen + 20)
+        code, stopped = request(pipeline, "POST", "/api/record/stop")
+        recorded = stopped["data"]["frames"]
+        assert stream.wait_for("/capd/default/frame", 1)[-1][0] > recorded
+
+        seen = stream.count("/capd/default/frame")
+        code, started = request(pipeline, "POST", "/api/replay/start", b'{"take": "to-replay"}')
+        assert code == 200, started
+        sequences = [args[0] for args in stream.wait_for("/capd/default/frame", seen + 10)[seen:]]
+        first = sequences.index(0)  # a live frame already on its way may come before the take's first
+        assert sequences[first:first + 8] == list(range(8))  # the take from its start, live muted
+        code, status = request(pipeline, "GET", "/api/status")
+        assert status["data"]["replay"]["frames"] >= 1
+        assert request(pipeline, "POST", "/api/replay/start", b'{"take": "to-replay"}')[0] == 409
+        code, ended = request(pipeline, "POST", "/api/replay/stop")
+        assert code == 200 and ended["data"]["frames"] >= 1
+        assert request(pipeline, "POST", "/api/replay/start", b'{"take": "missing"}')[0] == 409
+        assert request(pipeline, "POST", "/api/replay/start", b'{"take": "../../x"}')[0] == 409
+        seen = stream.count("/capd/default/frame")
+        after = stream.wait_for("/capd/default/frame", seen + 5)[-1][0]
+        assert after > recorded  # live again

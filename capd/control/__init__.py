@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 from capd.errors import CapdError, Problem
 from capd.outputs.take import TakeOptions, TakeOutput
 from capd.outputs.udp import DatagramOutput
+from capd.takes.replay import ReplaySource
 from capd.takes.writer import default_takes_folder
 
 if TYPE_CHECKING:
@@ -118,6 +119,7 @@ class Controller:
     pipeline: Pipeline
     takes_folder: Path = field(default_factory=default_takes_folder)
     _recording: TakeOutput | None = None
+    _replay: ReplaySource | None = None
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
     def start_recording(self, name: str | None) -> Answer:
@@ -145,11 +147,50 @@ class Controller:
             detail = {"path": str(take.path), "frames": frames}
             return Answer(True, f"take written: {take.path} ({frames} frames)", detail)
 
-    def start_replay(self, take: str | None) -> Answer:
-        return Answer(False, "replay cannot start in a running daemon yet: run a config with a replay:// device")
+    def start_replay(self, take: str) -> Answer:
+        """Play a take of the takes folder (recorded from this rig) in place of the live devices."""
+        stem = take.removesuffix(".take")
+        if not _TAKE_NAME.match(stem):
+            return Answer(False, f"takes are named by letters, digits, '.', '_', '-' (no paths), not {take!r}")
+        path = self.takes_folder / f"{stem}.take"
+        with self._lock:
+            if self._replay is not None and not self._replay.finished.is_set():
+                return Answer(False, f"already replaying {self._replay.path}")
+            self._end_replay()
+            if not path.is_file():
+                return Answer(False, f"no take {stem!r} in {self.takes_folder}")
+            try:
+                source = ReplaySource(path, self.pipeline.clock)
+            except (CapdError, OSError) as exc:
+                return Answer(False, f"cannot replay {path}: {exc}")
+            if [c.name for c in source.layout.channels] != self.pipeline.layout.names:
+                source.close()
+                return Answer(False, f"{path} was not recorded from this rig: its channels differ")
+            self.pipeline.attach_source(source)
+            self._replay = source
+            return Answer(True, f"replaying {path} in place of the live devices", {"path": str(path)})
 
     def stop_replay(self) -> Answer:
-        return Answer(False, "no replay is running")
+        with self._lock:
+            source = self._replay
+            if source is None:
+                return Answer(False, "no replay is running")
+            frames = source.frames_emitted
+            self._end_replay()
+            return Answer(True, f"replay of {source.path} stopped after {frames} frames; live again",
+                          {"path": str(source.path), "frames": frames})
+
+    def _end_replay(self) -> None:
+        source, self._replay = self._replay, None
+        if source is not None:
+            self.pipeline.detach_source(source)
+            source.close()
+
+    def replay(self) -> dict[str, Any] | None:
+        source = self._replay
+        if source is None:
+            return None
+        return {"path": str(source.path), "frames": source.frames_emitted, "finished": source.finished.is_set()}
 
     def recording(self) -> dict[str, Any] | None:
         take = self._recording
@@ -174,6 +215,7 @@ class Controller:
     def status(self) -> Answer:
         status = self.pipeline.status()
         status["recording"] = self.recording()
+        status["replay"] = self.replay()
         return Answer(True, "status", status)
 
     def devices(self) -> Answer:
