@@ -124,3 +124,12 @@ def test_progress_shows_on_a_terminal_only(monkeypatch: pytest.MonkeyPatch) -> N
     assert "reading x" in shown.getvalue()
     assert "100%" in shown.getvalue()
     assert shown.getvalue().count("\r") == 5
+
+
+@needs_data
+def test_an_output_folder_that_does_not_exist_is_one_line_and_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    target = tmp_path / "missing" / "out.take"
+    assert main(["convert", str(DATA / "bvh" / "fairmotion_sinusoidal.bvh"), str(target)]) == 2
+    assert "cannot write" in one_error_line(capsys, target)

@@ -209,6 +209,10 @@ def convert(
     data = load(source, options, reading)
     reading.finish()
     writing = Progress(f"writing {Path(target).name}", enabled)
-    save(data, target, options, writing)
-    writing.finish()
+    try:
+        save(data, target, options, writing)
+    except OSError as error:
+        raise FormatError(target, f"cannot write: {error.strerror or error}") from error
+    finally:
+        writing.finish()
     return data
