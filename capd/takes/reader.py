@@ -322,6 +322,22 @@ def recovered_path(part: Path) -> Path:
     return part.with_name(stem + TAKE_SUFFIX)
 
 
+def _write_recovered(reader: TakeReader, report: ScanReport, target: Path) -> None:
+    descriptor, temporary = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
+    try:
+        with os.fdopen(descriptor, "wb") as out:
+            out.write(reader.prefix(report.good_end))
+            out.write(chunks.encode_chunk(Kind.INDEX, chunks.encode_index(report.index(recovered=True))))
+            out.write(chunks.encode_trailer(report.good_end))
+            out.flush()
+            os.fsync(out.fileno())
+        publish(Path(temporary), target)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(temporary)
+        raise
+
+
 def recover(part: str | os.PathLike[str]) -> tuple[Path, ScanReport]:
     """Make a closed take from a never-closed one: its good chunks, a new index, a trailer.
 
@@ -336,19 +352,9 @@ def recover(part: str | os.PathLike[str]) -> tuple[Path, ScanReport]:
         target = recovered_path(source)
         if target.exists():
             raise FormatError(str(target), "exists already; move it away to recover into it")
-        descriptor, temporary = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=source.parent)
         try:
-            with os.fdopen(descriptor, "wb") as out:
-                out.write(reader.prefix(report.good_end))
-                index_offset = report.good_end
-                out.write(chunks.encode_chunk(Kind.INDEX, chunks.encode_index(report.index(recovered=True))))
-                out.write(chunks.encode_trailer(index_offset))
-                out.flush()
-                os.fsync(out.fileno())
-            publish(Path(temporary), target)
-        except BaseException:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(temporary)
-            raise
+            _write_recovered(reader, report, target)
+        except OSError as error:
+            raise FormatError(str(target), f"cannot write the recovered take: {error.strerror or error}") from error
     source.unlink()
     return target, report
