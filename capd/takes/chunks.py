@@ -195,7 +195,8 @@ def _next_sync(buffer: Buffer, start: int, end: int) -> int:
 
 
 def encode_json(value: Any) -> bytes:
-    return json.dumps(value, separators=(",", ":"), sort_keys=True).encode()
+    """Compact JSON; values JSON has no type for (paths, enums in device options) as text."""
+    return json.dumps(value, separators=(",", ":"), sort_keys=True, default=str).encode()
 
 
 def decode_json(payload: memoryview) -> Any:
