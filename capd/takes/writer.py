@@ -194,7 +194,7 @@ def _joint_key(frame: Frame) -> tuple[tuple[str, ...], tuple[str, ...]] | None:
 def publish(source: Path, target: Path) -> None:
     """Move ``source`` to ``target`` without ever replacing a file already at ``target``."""
     try:
-        os.link(source, target)
+        os.link(source, target)  # fails with FileExistsError, never replaces
     except FileExistsError:
         raise
     except OSError:
