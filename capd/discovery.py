@@ -84,10 +84,10 @@ def txt_properties(advertisement: Advertisement, rate_hz: float) -> dict[str, st
 
 def instance_name(prefix: str, advertisement: Advertisement) -> str:
     """The DNS-SD instance name of an output (at most 63 bytes, as DNS labels allow)."""
-    host = socket.gethostname().split(".")[0]
-    base = prefix or f"capd {advertisement.rig} {advertisement.name} on {host}"
     if prefix:
         base = f"{prefix} {advertisement.name}"
+    else:
+        base = f"capd {advertisement.rig} {advertisement.name} on {socket.gethostname().split('.')[0]}"
     return base.encode("utf-8")[:_MAX_INSTANCE_BYTES].decode("utf-8", "ignore")
 
 

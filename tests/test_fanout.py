@@ -81,11 +81,14 @@ def multicast_receiver() -> Receiver:
         pytest.skip(f"this machine's loopback cannot join multicast group {GROUP}: {exc}")
 
 
-def test_every_live_receiver_gets_every_frame_beside_a_refusing_one_and_a_group(
+def test_every_live_receiver_gets_every_frame_beside_a_refusing_a_stuck_one_and_a_group(
         receivers: list[Receiver], fake_clock: FakeClock) -> None:
     group = multicast_receiver()
     refusing = closed_port()
-    destinations = [f"127.0.0.1:{refusing}", f"127.0.0.1:{receivers[0].port}",
+    stuck = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # a consumer that never reads: its buffer fills
+    stuck.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1024)
+    stuck.bind(("127.0.0.1", 0))
+    destinations = [f"127.0.0.1:{refusing}", f"127.0.0.1:{receivers[0].port}", f"127.0.0.1:{stuck.getsockname()[1]}",
                     f"{GROUP}:{group.port}?ttl=0&interface=127.0.0.1", f"127.0.0.1:{receivers[1].port}"]
     output = OscOutput(OscOptions(destinations=destinations), LAYOUT, fake_clock)
     output.open()
@@ -98,6 +101,7 @@ def test_every_live_receiver_gets_every_frame_beside_a_refusing_one_and_a_group(
     finally:
         output.close()
         group.close()
+        stuck.close()
     for seen in got:
         assert seen == list(range(FRAMES))
     refused = status[f"127.0.0.1:{refusing}"]
