@@ -337,3 +337,16 @@ def test_a_byte_damaged_anywhere_after_the_header_never_stops_the_reader(
     assert read == sorted(read)
     assert set(read) <= set(seqs)
     assert len(read) >= len(seqs) - 6  # one chunk, or at most a sync interval of them
+
+
+def test_frames_before_joints_were_solved_read_as_missing_joints(tmp_path: Path) -> None:
+    frames = make_frames(20, joints=True)
+    for frame in frames[:8]:
+        frame.joints = None
+    take = RecordingTake(tmp_path, "solve", header(), 0.25)
+    take.file.write_frames(frames)
+    data = read_take(take.finish())
+    assert data.frames.joints is not None
+    assert not data.frames.joints.valid[:8].any()
+    np.testing.assert_array_equal(data.frames.joints.valid[8:], [[True, False]] * 12)
+    assert data.frames.frame(3).joints is not None

@@ -134,6 +134,22 @@ class JointBlock:
             valid=np.stack([j.valid for j in joints]).astype(bool),
         )
 
+    @classmethod
+    def missing(cls, names: list[str], euler_orders: list[str], frame_count: int) -> JointBlock:
+        """``frame_count`` frames in which no joint is known (frames recorded before a solve)."""
+        joints = len(names)
+        identity = np.zeros((frame_count, joints, 4))
+        identity[..., 3] = 1.0
+        return cls(
+            names,
+            euler_orders,
+            np.zeros((frame_count, joints, 3)),
+            identity,
+            identity.copy(),
+            np.zeros((frame_count, joints, 3)),
+            np.zeros((frame_count, joints), dtype=bool),
+        )
+
     def select(self, rows: slice | IntArray) -> JointBlock:
         return JointBlock(
             self.names,
@@ -254,15 +270,13 @@ class FrameBlock:
         if len(blocks) == 1:
             return blocks[0]
 
-        def joined(name: str) -> Any:
+        def joined_times(name: str) -> IntArray | None:
             arrays = [getattr(b, name) for b in blocks]
             if all(a is None for a in arrays):
                 return None
-            if name in ("t_device_ns", "t_last_byte_ns"):
-                return np.concatenate(
-                    [np.full(len(b), NO_TIME) if a is None else a for a, b in zip(arrays, blocks, strict=True)]
-                )
-            raise ValueError(f"blocks disagree on whether they have {name}")
+            return np.concatenate(
+                [np.full(len(b), NO_TIME) if a is None else a for a, b in zip(arrays, blocks, strict=True)]
+            )
 
         def joined_list(name: str) -> Any:
             lists = [getattr(b, name) for b in blocks]
@@ -270,20 +284,21 @@ class FrameBlock:
                 return None
             return [v for item, b in zip(lists, blocks, strict=True) for v in (item or [None] * len(b))]
 
-        joint_blocks = [b.joints for b in blocks]
+        present = [b.joints for b in blocks if b.joints is not None]
         joints = None
-        if any(j is not None for j in joint_blocks):
-            present = [j for j in joint_blocks if j is not None]
-            if len(present) != len(joint_blocks) or any(j.names != present[0].names for j in present):
+        if present:
+            names, orders = present[0].names, present[0].euler_orders
+            if any(j.names != names for j in present):
                 raise ValueError("blocks disagree on their joints")
+            parts = [b.joints or JointBlock.missing(names, orders, len(b)) for b in blocks]
             joints = JointBlock(
-                present[0].names,
-                present[0].euler_orders,
-                np.concatenate([j.positions for j in present]),
-                np.concatenate([j.local_rotations for j in present]),
-                np.concatenate([j.global_rotations for j in present]),
-                np.concatenate([j.euler_deg for j in present]),
-                np.concatenate([j.valid for j in present]),
+                names,
+                orders,
+                np.concatenate([j.positions for j in parts]),
+                np.concatenate([j.local_rotations for j in parts]),
+                np.concatenate([j.global_rotations for j in parts]),
+                np.concatenate([j.euler_deg for j in parts]),
+                np.concatenate([j.valid for j in parts]),
             )
         return cls(
             seq=np.concatenate([b.seq for b in blocks]),
@@ -293,8 +308,8 @@ class FrameBlock:
             valid=np.concatenate([b.valid for b in blocks]),
             filled=np.concatenate([b.filled for b in blocks]),
             residual=np.concatenate([b.residual for b in blocks]),
-            t_device_ns=joined("t_device_ns"),
-            t_last_byte_ns=joined("t_last_byte_ns"),
+            t_device_ns=joined_times("t_device_ns"),
+            t_last_byte_ns=joined_times("t_last_byte_ns"),
             timecodes=joined_list("timecodes"),
             joints=joints,
             unlabelled=joined_list("unlabelled"),
