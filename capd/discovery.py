@@ -148,7 +148,7 @@ class Discovery:
         """Register new outputs, update changed ones, withdraw those gone; errors are counted."""
         try:
             self._sync()
-        except (ZeroconfError, OSError) as exc:
+        except (ZeroconfError, OSError, ValueError, RuntimeError) as exc:  # an interface gone, a bad address
             self.errors += 1
             self.last_error = str(exc)
             log.warning("discovery: %s", exc)
