@@ -265,3 +265,8 @@ def test_run_options_add_a_vmc_output_and_move_the_http_api() -> None:
     assert vmc.destinations == ["127.0.0.1:39555"]
     assert config.section("http").listen == "127.0.0.1:18740"
     assert [o.spec.kind for o in default_config().outputs] == ["osc", "vmc"]
+
+
+def test_a_sensors_sdf_without_a_sensors_source_is_refused(fake_clock: FakeClock) -> None:
+    with pytest.raises(SkeletonError, match="no sensors source"):
+        VmcOutput(VmcOptions(sensors="capd-human"), _default_layout(), fake_clock)

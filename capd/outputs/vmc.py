@@ -25,6 +25,7 @@ bone carries the pelvis position, the other bones their rest offsets from the bo
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -120,18 +121,21 @@ class BoneMap:
         self.bone_of_joint = {joint: index[bone] for joint, bone in source.joint_names.items()}
         self.channel_bones: list[tuple[int, int]] = []  # (rig channel index, bone index)
         if sensors is not None:
-            channels = sensors.source(kind="sensors").channels
+            sensor_source = next((s for s in sensors.sources.values() if s.kind == "sensors"), None)
+            if sensor_source is None:
+                missing = Problem("sources", "no sensors source saying which rig channel rides which joint")
+                raise SkeletonError(sensors.path, [missing])
+            channels = sensor_source.channels
             for c, channel in enumerate(layout.channels):
                 joint = channels.get(channel.name)
                 if joint is not None and joint in self.bone_of_joint:
                     self.channel_bones.append((c, self.bone_of_joint[joint]))
-        self._joint_names: object = None
+        self._joint_names: Sequence[str] | None = None
         self._joint_bones: list[tuple[int, int]] = []
 
-    def joint_bones(self, names: object) -> list[tuple[int, int]]:
+    def joint_bones(self, names: Sequence[str]) -> list[tuple[int, int]]:
         """(joint index, bone index) for a JointFrame's names (cached while the names object lasts)."""
         if names is not self._joint_names:
-            assert isinstance(names, list | tuple)
             self._joint_bones = [(j, self.bone_of_joint[n]) for j, n in enumerate(names) if n in self.bone_of_joint]
             self._joint_names = names
         return self._joint_bones
