@@ -66,6 +66,7 @@ def run_case(case: Case, seconds: float) -> np.ndarray:
     with tempfile.TemporaryDirectory() as folder:
         config = Path(folder) / "bench.toml"
         config.write_text(
+            "[http]\nenabled = false\n\n[control]\nenabled = false\n\n[discovery]\nenabled = false\n\n"
             f'[rig]\nname = "bench"\n\n[[device]]\nname = "unit"\ndriver = "{case.family}"\n'
             f'link = "serial://{os.ttyname(slave)}?baud={case.baud}"\n{case.device_keys}\nwatchdog_s = 2.0\n\n'
             f'[[output]]\nkind = "osc"\ndestinations = ["127.0.0.1:{port}"]\n'

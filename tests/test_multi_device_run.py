@@ -1,4 +1,4 @@
-"""``capd run`` with three simulated devices of three families: one frame of the actor per cycle over OSC."""
+"""``capd run`` with simulated devices of several families in one rig: one frame of the actor per cycle over OSC."""
 
 from __future__ import annotations
 
@@ -16,7 +16,9 @@ from capd.errors import ConfigError
 from tests.osc_receiver import OscReceiver
 
 CAPD = [sys.executable, "-m", "capd"]
-CHANNELS = ["lib-1", "fob-1", "fob-2", "iso-1"]
+CHANNELS = ["lib-1", "lib2-1", "fob-1", "fob-2", "iso-1"]
+# No HTTP API, OSC control port or mDNS: their fixed ports would collide with other capd runs.
+QUIET = "[http]\nenabled = false\n\n[control]\nenabled = false\n\n[discovery]\nenabled = false\n\n"
 
 
 @pytest.fixture
@@ -37,11 +39,14 @@ def frames_of(messages: list[tuple[str, list[Any]]], rig: str) -> list[dict[str,
     return frames
 
 
-def test_three_families_stream_one_frame_per_leader_cycle(tmp_path: Path, receiver: OscReceiver) -> None:
+def test_two_liberties_a_flock_and_an_isotrak_stream_one_frame_per_leader_cycle(
+    tmp_path: Path, receiver: OscReceiver
+) -> None:
     config = tmp_path / "studio.toml"
     config.write_text(
-        '[rig]\nname = "studio"\n\n'
+        QUIET + '[rig]\nname = "studio"\n\n'
         '[[device]]\nname = "lib"\ndriver = "liberty"\nlink = "sim://liberty?sensors=1"\nsensors = [1]\n\n'
+        '[[device]]\nname = "lib2"\ndriver = "liberty"\nlink = "sim://liberty?sensors=1"\nsensors = [1]\n\n'
         '[[device]]\nname = "fob"\ndriver = "flock"\nlink = "sim://flock?sensors=2"\nbirds = 2\n\n'
         '[[device]]\nname = "iso"\ndriver = "isotrak"\nlink = "sim://isotrak?sensors=1"\nstations = [1]\n\n'
         f'[[output]]\nkind = "osc"\ndestinations = ["127.0.0.1:{receiver.port}"]\n'
@@ -80,6 +85,8 @@ def test_capd_sim_and_capd_run_agree_with_no_options(
     family: str, sensors: int, tmp_path: Path, receiver: OscReceiver
 ) -> None:
     link = tmp_path / f"{family}0"
+    quiet = tmp_path / "quiet.toml"
+    quiet.write_text(QUIET)
     sim = subprocess.Popen(
         [*CAPD, "sim", family, "--link", str(link)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
@@ -87,7 +94,16 @@ def test_capd_sim_and_capd_run_agree_with_no_options(
         assert sim.stdout is not None
         assert sim.stdout.readline().strip() == str(link)
         run = subprocess.Popen(
-            [*CAPD, "run", "--device", f"{family}=serial://{link}", "--osc", f"127.0.0.1:{receiver.port}"],
+            [
+                *CAPD,
+                "run",
+                "-c",
+                str(quiet),
+                "--device",
+                f"{family}=serial://{link}",
+                "--osc",
+                f"127.0.0.1:{receiver.port}",
+            ],
             stderr=subprocess.PIPE,
             text=True,
         )
@@ -135,3 +151,25 @@ def test_check_lists_every_problem_of_every_family_at_once() -> None:
         "studio.toml",
     )
     assert [d.family.name for d in good.devices] == ["liberty", "patriot", "isotrak", "flock"]
+
+
+def test_a_liberty_hs_on_usb_streams_every_sensor_at_240_hz(tmp_path: Path, receiver: OscReceiver) -> None:
+    config = tmp_path / "hs.toml"
+    config.write_text(
+        QUIET
+        + '[rig]\nname = "hs"\n\n[[device]]\nname = "hs"\ndriver = "liberty"\nlink = "sim://liberty?usb=1&sensors=8"\n'
+        f'sensors = {list(range(1, 9))}\n\n[[output]]\nkind = "osc"\ndestinations = ["127.0.0.1:{receiver.port}"]\n'
+    )
+    process = subprocess.Popen([*CAPD, "run", "-c", str(config)], stderr=subprocess.PIPE, text=True)
+    try:
+        receiver.wait_for("/capd/hs/frame", 720, 20)
+    finally:
+        process.send_signal(signal.SIGTERM)
+        _, err = process.communicate(timeout=10)
+    assert process.returncode == 0, err
+    with receiver._changed:
+        frames = frames_of(list(receiver.received.messages), "hs")[-480:]
+    assert all({f"hs-{s}" for s in range(1, 9)} <= set(frame) for frame in frames)
+    span_s = (frames[-1]["frame"][1] - frames[0]["frame"][1]) / 1e9
+    assert (len(frames) - 1) / span_s == pytest.approx(240.0, rel=0.05)
+    assert all(frame["frame"][2] >= 0 for frame in frames), "the unit's own time stamp is passed on"
