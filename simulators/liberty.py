@@ -339,7 +339,7 @@ def _serve_on_usb(family: str, served: SerialModel, clock: Clock) -> SimulatedDe
     )
     backend = FakeUsbBackend([device])
     link = UsbBulkLink(lp.USB_VENDOR, USB_PRODUCT[family], ep_in=lp.USB_EP_IN, ep_out=lp.USB_EP_OUT, backend=backend)
-    return SimulatedDevice(link=link, serve=device.serve, close=device.unplug, path=link.description)
+    return SimulatedDevice(link=link, serve=device.serve, close=device.unplug)  # in memory: no path
 
 
 def start(params: Mapping[str, str], clock: Clock) -> SimulatedDevice:
