@@ -136,6 +136,28 @@ def test_live_stage_fills_100_ms_gaps_and_marks_them(take: MarkerData) -> None:
     assert np.median(errors) < 6.0
 
 
+def test_live_deformation_model_improves_rigid_prediction_on_long_gaps(take: MarkerData) -> None:
+    layout = RigLayout("cmu", [Channel(n, ChannelKind.MARKER, "c3d", i) for i, n in enumerate(take.labels)])
+    errors: dict[int, list[float]] = {0: [], 4: []}
+    for marker, start in _gaps(take, 120, 8, seed=11):
+        for neighbours, found in errors.items():
+            stage = build_fill(FillOptions(rate_hz=take.rate_hz, neighbours=neighbours), layout)
+            ring = Ring(stage.filler.history_frames + 1, take.marker_count)
+            estimates = []
+            for t in range(max(0, start - 360), start + 120):
+                frame = Frame.empty(take.marker_count, seq=t)
+                frame.positions = take.positions[t].copy()
+                frame.valid = take.valid[t].copy()
+                frame.valid[marker] = t < start
+                out = stage.process(frame, ring)
+                ring.push(out)
+                if t >= start:
+                    estimates.append(out.positions[marker].copy())
+            found.append(_rmse_mm(np.array(estimates), take.positions[start : start + 120, marker]))
+    assert np.median(errors[4]) < 25.0
+    assert np.median(errors[4]) < np.median(errors[0])
+
+
 def test_live_extrapolation_gives_up_after_its_limit(take: MarkerData) -> None:
     lonely: list[list[int]] = [[] for _ in range(take.marker_count)]
     lonely[3] = [take.index("Male:LFWT")]  # too few donors: constant velocity only

@@ -62,7 +62,8 @@ def fill_live(take: MarkerData, skeleton: Skeleton, source_name: str | None) -> 
 
     positions = np.zeros_like(take.positions)
     filled = np.zeros_like(take.valid)
-    for frame in run_offline([stage], frames(), Ring(4, take.marker_count)):
+    ring = Ring(stage.filler.history_frames + 1, take.marker_count)
+    for frame in run_offline([stage], frames(), ring):
         positions[frame.seq] = frame.positions
         filled[frame.seq] = frame.filled & ~take.filled[frame.seq]
     return positions, filled

@@ -5,13 +5,16 @@ link, then of the links beside it; the SDF glue in ``capd.stages.fill`` builds t
 most rigid visible donors by the spread of their distance to the marker.
 
 Live (``LiveFiller``): a missing marker is predicted from the rigid motion of its donors since
-the last frame it was seen (weighted Kabsch), or, with fewer than three donors, extrapolated at
-constant velocity for at most ``max_extrapolate_s`` and pulled back onto the distances it keeps
-to visible markers of its own link. Past that it stays missing.
+the last frame it was seen (weighted Kabsch), averaged with a deformation model fitted on the
+ring's recent history when the gap opens (its place in the donors' frame as a linear function of
+its neighbours' places). With fewer than three donors it is extrapolated at constant velocity
+for at most ``max_extrapolate_s`` and pulled back onto the distances it keeps to visible markers
+of its own link (limb-length constraint). Past that it stays missing.
 
 Offline (``fill_offline``): with three or more donors visible over a gap and its borders, the
 marker's path in the donors' moving frame (local coordinates) is interpolated across the gap
-and mapped back: a rigid-body fill that also follows slow non-rigid drift. Without donors, a
+(or, for long gaps, predicted by the deformation model fitted around the gap and ramped onto
+both borders) and mapped back: a rigid-body fill that also follows non-rigid drift. Without donors, a
 short gap gets a cubic spline, a gap with one or two donors a pattern fill, and the rest a
 low-rank (PCA) fill, provided the marker is seen in most of the take. Anything else stays
 missing and is counted.
@@ -223,16 +226,17 @@ class LiveFiller:
         for marker in missing.tolist():
             if self.candidates[marker].size == 0:
                 continue  # a channel the skeleton does not place (a model output, an unlabelled point)
-            if self.frames_missing[marker] == 1 and history is not None:
+            if self.frames_missing[marker] == 1 and history is not None and self.neighbours > 0:
                 past = past if past is not None else history()
                 model = self._fit(marker, valid, spread, past)
                 if model is not None:
                     self.models[marker] = model
-            prediction = None
-            if marker in self.models:
-                prediction = self.models[marker].predict(positions, valid)
-            if prediction is None:
-                prediction = self._rigid(marker, positions, valid, spread)
+            prediction = self._rigid(marker, positions, valid, spread)
+            modelled = self.models[marker].predict(positions, valid) if marker in self.models else None
+            if modelled is not None:
+                # The average of the rigid and the deformation-model predictions beats either alone
+                # (median and tail, bench/gapfill.py): their errors are only loosely correlated.
+                prediction = modelled if prediction is None else 0.5 * (prediction + modelled)
             if prediction is None:
                 prediction = self._extrapolate(marker, positions, valid)
             if prediction is not None:

@@ -31,6 +31,8 @@ class FillOptions:
     donors: int = 4
     max_extrapolate_s: float = 0.1  # constant-velocity fallback, at most this long
     stats_halflife_s: float = 4.0  # memory of the donor rigidity statistics
+    neighbours: int = 4  # markers whose place steers a long gap's deformation model (0: rigid only)
+    history_s: float = 3.0  # the ring history a gap's model learns from (rig.ring_frames must hold it)
 
     def check(self) -> list[Problem]:
         problems = []
@@ -38,6 +40,8 @@ class FillOptions:
             problems.append(Problem("rate_hz", "must be positive"))
         if self.donors < 3:
             problems.append(Problem("donors", "a rigid fit needs at least 3"))
+        if self.neighbours < 0 or self.history_s < 0:
+            problems.append(Problem("neighbours" if self.neighbours < 0 else "history_s", "must not be negative"))
         return problems
 
 
@@ -107,6 +111,8 @@ class FillStage:
             max_extrapolate_s=options.max_extrapolate_s,
             stats_halflife_s=options.stats_halflife_s,
             link_peers=peers,
+            neighbours=options.neighbours,
+            history_s=options.history_s,
         )
 
     def process(self, frame: Frame, ring: Ring) -> Frame:
