@@ -68,3 +68,30 @@ def angle_between_degrees(a: Quaternion, b: Quaternion) -> float:
     """The angle of the rotation taking ``a`` to ``b``, in degrees (sign-insensitive)."""
     dot = abs(sum(p * q for p, q in zip(a, b, strict=True)))
     return math.degrees(2.0 * math.acos(min(1.0, dot)))
+
+
+def to_matrix(q: Quaternion) -> tuple[float, ...]:
+    """The rotation matrix of ``q``, row by row (nine numbers)."""
+    x, y, z, w = q
+    return (
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    )  # fmt: skip
+
+
+def from_matrix(m: tuple[float, ...]) -> Quaternion:
+    """The inverse of ``to_matrix`` (Shepperd's method), not normalised."""
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
+    trace = m00 + m11 + m22
+    if trace > 0:
+        s = 2.0 * math.sqrt(trace + 1.0)
+        return ((m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s)
+    if m00 >= m11 and m00 >= m22:
+        s = 2.0 * math.sqrt(max(1.0 + m00 - m11 - m22, 1e-12))
+        return (0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s)
+    if m11 >= m22:
+        s = 2.0 * math.sqrt(max(1.0 + m11 - m00 - m22, 1e-12))
+        return ((m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s)
+    s = 2.0 * math.sqrt(max(1.0 + m22 - m00 - m11, 1e-12))
+    return ((m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s)

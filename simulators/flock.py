@@ -129,7 +129,7 @@ class FlockModel:
         if layout.quaternion is not None:
             words[layout.quaternion : layout.quaternion + 4] = (fp.word_from(v, 1.0) for v in (qw, qx, qy, qz))
         if layout.matrix is not None:
-            matrix = fp.matrix_from_quaternion(qw, qx, qy, qz)
+            matrix = quat.to_matrix(wire)
             words[layout.matrix : layout.matrix + 9] = (fp.word_from(v, 1.0) for v in matrix)
         return fp.BirdRecord(
             fmt,

@@ -125,7 +125,7 @@ class LibertyModel:
             command=command,
             position=position,
             euler=quat.to_zyx_degrees(wire),
-            matrix=(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0),
+            matrix=quat.to_matrix(wire),
             quaternion=(qw, qx, qy, qz),
             timestamp_ms=((t_ns - self._timestamp_origin_ns) // 1_000_000) & 0xFFFFFFFF,
             frame_count=self.frame_count_at(t_ns) & 0xFFFFFFFF,

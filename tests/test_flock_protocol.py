@@ -8,7 +8,9 @@ import itertools
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
 
+from capd import quat
 from capd.drivers.flock import protocol as fp
 from capd.errors import ProtocolError
 
@@ -170,3 +172,13 @@ def test_a_record_after_any_garbage_is_found(
 @given(st.binary(max_size=40))
 def test_command_decoder_never_raises(data: bytes) -> None:
     fp.CommandDecoder().feed(data)
+
+
+@given(st.tuples(*[st.floats(-1, 1)] * 4).filter(lambda q: sum(v * v for v in q) > 0.01))
+def test_the_matrix_convention_is_scipys_rotation_matrix_row_by_row(values: tuple[float, ...]) -> None:
+    norm = sum(v * v for v in values) ** 0.5
+    x, y, z, w = (v / norm for v in values)
+    matrix = quat.to_matrix((x, y, z, w))
+    assert matrix == pytest.approx(tuple(Rotation.from_quat([x, y, z, w]).as_matrix().flatten()), abs=1e-9)
+    back = quat.normalized(quat.from_matrix(matrix))
+    assert quat.angle_between_degrees(back, (x, y, z, w)) < 1e-5

@@ -213,7 +213,7 @@ class FlockDriver(Driver):
         if record.quaternion is not None:
             w, qx, qy, qz = record.quaternion
         elif record.matrix is not None:
-            w, qx, qy, qz = fp.quaternion_from_matrix(record.matrix)
+            qx, qy, qz, w = quat.from_matrix(record.matrix)
         elif record.angles_deg is not None:
             qx, qy, qz, w = quat.from_zyx_degrees(*record.angles_deg)
         else:

@@ -386,39 +386,12 @@ class RecordDecoder(DecoderBase[BirdRecord]):
 
 
 # ------------------------------------------------------------------ orientation conventions
+# MATRIX records: the reference leaves the element order open (IGSTK reads columns); capd's
+# simulator and driver both send and read the rows of the matrix that rotates sensor axes into
+# transmitter axes (``capd.quat.to_matrix``), the rotation the ANGLES and QUATERNION records give.
 
 
 def hemisphere_vector(axis: int, sign: int) -> tuple[float, float, float]:
     """The unit vector toward a hemisphere given as HEMISPHERE data (axis 0/6/12, sign 0/1)."""
     unit = -1.0 if sign else 1.0
     return {0x00: (unit, 0.0, 0.0), 0x06: (0.0, unit, 0.0), 0x0C: (0.0, 0.0, unit)}[axis]
-
-
-def matrix_from_quaternion(w: float, x: float, y: float, z: float) -> tuple[float, ...]:
-    """The nine MATRIX elements for a rotation, row by row of its rotation matrix.
-
-    The reference leaves the Flock's element order open (IGSTK reads columns); capd's simulator
-    and driver both use rows of the matrix that rotates sensor axes into transmitter axes, the
-    rotation the ANGLES and QUATERNION records describe."""
-    return (
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    )  # fmt: skip
-
-
-def quaternion_from_matrix(m: tuple[float, ...]) -> tuple[float, float, float, float]:
-    """The inverse of ``matrix_from_quaternion``: (w, x, y, z), not normalised."""
-    m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
-    trace = m00 + m11 + m22
-    if trace > 0:
-        s = 2.0 * (trace + 1.0) ** 0.5
-        return (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
-    if m00 >= m11 and m00 >= m22:
-        s = 2.0 * max(1.0 + m00 - m11 - m22, 1e-12) ** 0.5
-        return ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
-    if m11 >= m22:
-        s = 2.0 * max(1.0 + m11 - m00 - m22, 1e-12) ** 0.5
-        return ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
-    s = 2.0 * max(1.0 + m22 - m00 - m11, 1e-12) ** 0.5
-    return ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
