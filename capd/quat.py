@@ -49,11 +49,11 @@ def to_zyx_degrees(q: Quaternion) -> tuple[float, float, float]:
 
 
 def normalized(q: Quaternion) -> Quaternion:
-    norm = math.sqrt(sum(v * v for v in q))
+    x, y, z, w = q
+    norm = math.sqrt(x * x + y * y + z * z + w * w)  # written out: drivers call this per record
     if norm == 0.0:
         raise ValueError("a zero quaternion has no rotation")
-    x, y, z, w = (v / norm for v in q)
-    return (x, y, z, w)
+    return (x / norm, y / norm, z / norm, w / norm)
 
 
 def flip_y_z(q: Quaternion) -> Quaternion:
