@@ -147,7 +147,10 @@ def test_replay_link_delivers_raw_bytes_at_their_recorded_times(tmp_path: Path) 
     link = open_link(f"replay://{tmp_path / 't.take'}?device=fastrak")
     link.clock = clock  # type: ignore[attr-defined]
     link.open()
-    link.write(b"configure commands are dropped")
+    link.write(b"\rc")  # stop the unit: before the flush, nothing is released
+    assert link.read(0.01) == b""
+    link.discard_input()
+    link.write(b"S")  # the first question after the flush: its answer is the first record
     assert link.read(0.001) == b"\x00" * 3
     assert link.read(0.001) == b""
     assert link.read(0.05) == b"\x01" * 3
@@ -155,6 +158,25 @@ def test_replay_link_delivers_raw_bytes_at_their_recorded_times(tmp_path: Path) 
     assert link.read(0.0) == b"\x02" * 3 + b"\x03" * 3
     assert link.read(0.05) == b"\x04" * 3
     assert link.read(0.05) == b""
+    link.close()
+
+
+def test_replay_link_of_a_driver_that_never_flushes_keeps_the_recorded_timing(tmp_path: Path) -> None:
+    raw = [RawRecord("dev", START_NS + 200_000_000 + i * 10_000_000, bytes([i])) for i in range(3)]
+    write_example(tmp_path / "t.take", seconds=0.1, raw=raw)
+    clock = FakeClock()
+    link = open_link(f"replay://{tmp_path / 't.take'}")
+    link.clock = clock  # type: ignore[attr-defined]
+    opened = clock.now_ns()
+    link.open()
+    received: list[tuple[bytes, int]] = []
+    while len(received) < 3 and clock.now_ns() - opened < 2e9:
+        data = link.read(0.05)
+        if data:
+            received.append((data, clock.now_ns() - opened))
+    assert [d for d, _ in received] == [b"\x00", b"\x01", b"\x02"]
+    assert received[0][1] == pytest.approx(0.5e9, abs=0.06e9)  # held for the grace period
+    assert received[2][1] - received[0][1] == pytest.approx(20e6, abs=1e6)
     link.close()
 
 

@@ -18,6 +18,7 @@ from capd.clock import MonotonicClock
 from capd.commands.run import install_stop_handlers, rig_config
 from capd.commands.takes import resolve_take
 from capd.config import build_config, parse_toml
+from capd.drivers.links.replay import ReplayLink
 from capd.errors import ConfigError, Problem, UsageError
 from capd.formats.bvh import METRES_PER_UNIT
 from capd.formats.convert import ConvertOptions
@@ -25,6 +26,9 @@ from capd.pipeline import Pipeline
 from capd.takes.reader import TakeReader
 from capd.takes.replay import ReplaySource
 from capd.takes.writer import default_takes_folder
+
+_POLL_S = 0.1
+_RAW_SETUP_ALLOWANCE_S = 10.0  # configuring, and reopening after a failed attempt
 
 
 def register(subparsers: Any) -> None:
@@ -67,6 +71,20 @@ def _raw_config(args: argparse.Namespace, path: Path) -> Any:
     return build_config(data, f"{args.config} (replaying {path})")
 
 
+def _wait_for_raw_replay(pipeline: Pipeline, stop: threading.Event, limit_s: float | None) -> None:
+    """Until every replay link has delivered its last bytes (and they were read), ``stop``, or
+    ``limit_s`` (the take's length plus time for the drivers to set up)."""
+    links = [getattr(d.runner.link, "inner", d.runner.link) for d in pipeline.devices]
+    waited = 0.0
+    while not stop.wait(_POLL_S):
+        waited += _POLL_S
+        if all(isinstance(link, ReplayLink) and link.exhausted for link in links):
+            stop.wait(_POLL_S)  # the reader threads decode what they read last
+            return
+        if limit_s is not None and waited >= limit_s:
+            return
+
+
 def run(args: argparse.Namespace) -> int:
     folder = Path(args.takes).expanduser() if args.takes else default_takes_folder()
     path = resolve_take(args.take, folder)
@@ -78,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
             duration_s = reader.duration_s / args.speed
         pipeline = Pipeline(_raw_config(args, path), clock)
         with pipeline:
-            stop.wait(None if args.loop else duration_s + 1.0)
+            _wait_for_raw_replay(pipeline, stop, None if args.loop else duration_s + _RAW_SETUP_ALLOWANCE_S)
         print(f"replayed the raw bytes of {path}: {pipeline.frames_out} frames")
         return 0
     config = rig_config(argparse.Namespace(config=args.config, device=[], osc=args.osc))

@@ -2,13 +2,16 @@
 protocol knowledge (the real driver decodes them as if the unit were there).
 
 URL: ``replay:///path/to/NAME.take?device=NAME[&speed=X][&loop=1]``. ``device`` may be left out
-when the take holds raw bytes from one device only. Bytes become readable when their arrival
-time comes round, counted from the start of the recording as from ``open`` (the pipeline opens
-its links as it did when recording), ``speed`` times faster; everything already due is returned
-in one read. ``discard_input`` drops nothing: the take holds only bytes the driver did read.
-Writes (the driver's configuration commands) are accepted and dropped: a recording cannot answer
-them, so a driver that waits for replies gets the recorded ones, in the order they came. After
-the last record the link stays open and silent, or starts over with ``loop=1``.
+when the take holds raw bytes from one device only.
+
+When the bytes start: the take holds only what the driver read, answers included, but not what
+it wrote, so the link lines the recording up with the driver's own conversation. Drivers stop
+the unit, drain and flush (``discard_input``), then ask their first question; the first recorded
+bytes are that answer, so they are released by the first write after the first flush, and the
+rest follow at their recorded spacing (``speed`` times faster). A driver that does not flush
+within ``ANCHOR_GRACE_S`` of ``open`` gets the first bytes then, the rest likewise. Everything
+already due is returned in one read; ``discard_input`` drops nothing. Writes are accepted and
+dropped. After the last record the link stays open and silent, or starts over with ``loop=1``.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from capd.takes.model import RawRecord
 from capd.takes.reader import TakeReader
 
 _KEYS = {"device", "speed", "loop"}
+ANCHOR_GRACE_S = 0.5
 
 
 class ReplayLink:
@@ -42,7 +46,9 @@ class ReplayLink:
         self._pending: deque[RawRecord] = deque()
         self._origin_ns = 0
         self._first_ns = 0
-        self._recording_start_ns = 0
+        self._opened_ns = 0
+        self._anchored = False
+        self._flushed = False
         self._cancel = threading.Event()
         self.bytes_written = 0
 
@@ -71,7 +77,6 @@ class ReplayLink:
         try:
             with TakeReader(self.path) as reader:
                 records = [r for r in reader.records() if isinstance(r, RawRecord)]
-                self._recording_start_ns = reader.header.host_start_ns
         except FormatError as error:
             raise LinkError(str(error)) from error
         devices = sorted({r.device for r in records})
@@ -88,12 +93,25 @@ class ReplayLink:
         if self._records is None:
             self._records = self._load()
         self._restart()
+        self._opened_ns = self.clock.now_ns()
+        self._anchored = False
+        self._flushed = False
 
     def _restart(self) -> None:
         assert self._records is not None
         self._pending = deque(self._records)
-        self._first_ns = min(self._recording_start_ns, self._records[0].t_host_ns)
-        self._origin_ns = self.clock.now_ns()
+        self._anchor(self.clock.now_ns(), self._records[0].t_host_ns)
+
+    def _anchor(self, origin_ns: int, first_ns: int) -> None:
+        """From now on, a record recorded at ``first_ns`` is due at ``origin_ns``."""
+        self._origin_ns = origin_ns
+        self._first_ns = first_ns
+        self._anchored = True
+
+    @property
+    def exhausted(self) -> bool:
+        """Every recorded byte delivered, and no loop to start over."""
+        return self._anchored and not self._pending and not self.loop
 
     def close(self) -> None:
         self._pending.clear()
@@ -104,6 +122,12 @@ class ReplayLink:
     def read(self, timeout_s: float) -> bytes:
         if self._records is None:
             raise LinkError(f"{self.description} is not open")
+        if not self._anchored:
+            held_ns = self._opened_ns + round(ANCHOR_GRACE_S * 1e9) - self.clock.now_ns()
+            if held_ns > 0:
+                self._wait(min(timeout_s, held_ns / 1e9))
+                return b""
+            self._anchor(self.clock.now_ns(), self._records[0].t_host_ns)
         if not self._pending:
             if not self.loop:
                 self._wait(timeout_s)
@@ -131,9 +155,13 @@ class ReplayLink:
 
     def write(self, data: bytes) -> None:
         self.bytes_written += len(data)
+        if not self._anchored and self._flushed and self._pending:
+            self._anchor(self.clock.now_ns(), self._pending[0].t_host_ns)
 
     def discard_input(self) -> None:
-        """Nothing to drop: the take holds only bytes the driver read, so all are delivered."""
+        """Drops nothing (the take holds only bytes the driver read); the first flush marks the
+        start of the driver's conversation."""
+        self._flushed = True
 
     def cancel(self) -> None:
         self._cancel.set()
