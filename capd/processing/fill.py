@@ -132,10 +132,8 @@ class _LiveGap:
     model: _DeformationModel
     offset: FloatArray
 
-    def predict(self, positions: FloatArray, valid: BoolArray) -> FloatArray | None:
-        if not (valid[self.model.donors].all() and valid[self.model.neighbours].all()):
-            return None
-        rotation, translation = self.model.donor_frame(positions)
+    def predict(self, positions: FloatArray, rotation: FloatArray, translation: FloatArray) -> FloatArray:
+        """The marker in world coordinates, given this frame's donor frame."""
         result: FloatArray = rotation @ (self.model.local(positions, rotation, translation) + self.offset) + translation
         return result
 
@@ -160,6 +158,7 @@ class LiveFiller:
         self.history_frames = round(history_s * rate_hz)
         self.recency_frames = rate_hz  # the deformation model weighs the last second most
         self.models: dict[int, _LiveGap] = {}
+        self.donor_sets: dict[int, tuple[IndexArray, FloatArray, IndexArray]] = {}  # donors, weights, ranked
         self.candidates = [np.asarray(c, dtype=np.intp) for c in candidates]
         self.link_peers = [np.asarray(p, dtype=np.intp) for p in (link_peers or [[] for _ in range(count)])]
         self.donors = donors
@@ -180,6 +179,12 @@ class LiveFiller:
         """Per marker pair, the running standard deviation of their distance (inf if never seen)."""
         variance = np.maximum(self.mean_square_distance - self.mean_distance**2, 0.0)
         result: FloatArray = np.where(self.pair_seen, np.sqrt(variance), np.inf)
+        return result
+
+    def spread_to(self, marker: int) -> FloatArray:
+        """One row of ``spread``: each marker's distance spread to ``marker``."""
+        variance = np.maximum(self.mean_square_distance[marker] - self.mean_distance[marker] ** 2, 0.0)
+        result: FloatArray = np.where(self.pair_seen[marker], np.sqrt(variance), np.inf)
         return result
 
     def _learn(self, positions: FloatArray, valid: BoolArray) -> None:
@@ -214,29 +219,33 @@ class LiveFiller:
         """
         self._learn(positions, valid)
         self.frames_missing = np.where(valid, 0, self.frames_missing + 1)
-        for marker in [m for m in self.models if valid[m]]:
-            del self.models[marker]
+        for marker in [m for m in self.donor_sets if valid[m]]:
+            del self.donor_sets[marker]
+            self.models.pop(marker, None)
         filled = np.zeros_like(valid)
         missing = np.flatnonzero(~valid)
         if missing.size == 0:
             return positions, filled
         out = positions.copy()
-        spread = self.spread()
         past: tuple[FloatArray, BoolArray] | None = None
         for marker in missing.tolist():
             if self.candidates[marker].size == 0:
                 continue  # a channel the skeleton does not place (a model output, an unlabelled point)
-            if self.frames_missing[marker] == 1 and history is not None and self.neighbours > 0:
+            donor_frame = self._donor_frame(marker, positions, valid)
+            if self.frames_missing[marker] == 1 and history is not None and self.neighbours > 0 and donor_frame:
                 past = past if past is not None else history()
-                model = self._fit(marker, valid, spread, past)
+                model = self._fit(marker, past)
                 if model is not None:
                     self.models[marker] = model
-            prediction = self._rigid(marker, positions, valid, spread)
-            modelled = self.models[marker].predict(positions, valid) if marker in self.models else None
-            if modelled is not None:
-                # The average of the rigid and the deformation-model predictions beats either alone
-                # (median and tail, bench/gapfill.py): their errors are only loosely correlated.
-                prediction = modelled if prediction is None else 0.5 * (prediction + modelled)
+            prediction = None
+            if donor_frame is not None:
+                rotation, translation = donor_frame
+                prediction = rotation @ self.reference[marker, marker] + translation
+                gap = self.models.get(marker)
+                if gap is not None and valid[gap.model.neighbours].all():
+                    # The average of the rigid and the deformation-model predictions beats either
+                    # alone (median and tail, bench/gapfill.py): their errors are loosely correlated.
+                    prediction = 0.5 * (prediction + gap.predict(positions, rotation, translation))
             if prediction is None:
                 prediction = self._extrapolate(marker, positions, valid)
             if prediction is not None:
@@ -244,43 +253,47 @@ class LiveFiller:
                 filled[marker] = True
         return out, filled
 
-    def _rigid(self, marker: int, positions: FloatArray, valid: BoolArray, spread: FloatArray) -> FloatArray | None:
-        candidates = self.candidates[marker]
-        usable = candidates[valid[candidates] & self.reference_valid[marker, candidates]]
-        if usable.size < 3:
-            return None
-        ranked = usable[np.argsort(spread[marker, usable], kind="stable")]
-        chosen = choose_donors(ranked, positions[ranked], self.donors)
-        weights = _donor_weights(spread[marker, chosen])
-        rotation, translation = kabsch(self.reference[marker, chosen], positions[chosen], weights)
-        result: FloatArray = apply(rotation, translation, self.reference[marker, marker])
-        return result
+    def _donor_frame(
+        self, marker: int, positions: FloatArray, valid: BoolArray
+    ) -> tuple[FloatArray, FloatArray] | None:
+        """The rigid motion of the marker's donors since it was last seen, or None (< 3 donors).
 
-    def _fit(
-        self, marker: int, valid: BoolArray, spread: FloatArray, past: tuple[FloatArray, BoolArray]
-    ) -> _LiveGap | None:
-        candidates = self.candidates[marker]
-        usable = candidates[valid[candidates] & self.reference_valid[marker, candidates]]
-        if usable.size < 3 + 1:
-            return None
-        ranked = usable[np.argsort(spread[marker, usable], kind="stable")]
-        chosen = choose_donors(ranked, self.reference[marker, ranked], self.donors)
-        others = np.array([c for c in ranked if c not in set(chosen.tolist())], dtype=np.intp)[: self.neighbours]
+        The donors are chosen when the gap opens and kept while they stay in view, so the
+        prediction does not jump as rankings shift; a lost donor means choosing again.
+        """
+        chosen = self.donor_sets.get(marker)
+        if chosen is None or not valid[chosen[0]].all():
+            self.models.pop(marker, None)
+            candidates = self.candidates[marker]
+            usable = candidates[valid[candidates] & self.reference_valid[marker, candidates]]
+            if usable.size < 3:
+                self.donor_sets.pop(marker, None)
+                return None
+            spread = self.spread_to(marker)
+            ranked = usable[np.argsort(spread[usable], kind="stable")]
+            donors = choose_donors(ranked, self.reference[marker, ranked], self.donors)
+            chosen = (donors, _donor_weights(spread[donors]), ranked)
+            self.donor_sets[marker] = chosen
+        return kabsch(self.reference[marker, chosen[0]], positions[chosen[0]], chosen[1])
+
+    def _fit(self, marker: int, past: tuple[FloatArray, BoolArray]) -> _LiveGap | None:
+        donors, weights, ranked = self.donor_sets[marker]
+        others = np.array([c for c in ranked if c not in set(donors.tolist())], dtype=np.intp)[: self.neighbours]
         if others.size == 0:
             return None
         positions, seen = past
         positions, seen = positions[-self.history_frames :], seen[-self.history_frames :]
-        rows = np.flatnonzero(seen[:, marker] & seen[:, chosen].all(axis=1) & seen[:, others].all(axis=1))
+        rows = np.flatnonzero(seen[:, marker] & seen[:, donors].all(axis=1) & seen[:, others].all(axis=1))
         if rows.size < 4 * (others.size * 3 + 1):
             return None
         age = len(seen) - 1 - rows
         model = _DeformationModel.fit(
             positions[rows],
             marker,
-            donors=chosen,
+            donors=donors,
             neighbours=others,
-            reference=self.reference[marker, chosen],
-            weights=_donor_weights(spread[marker, chosen]),
+            reference=self.reference[marker, donors],
+            weights=weights,
             recency=np.exp(-age / self.recency_frames),
         )
         last = self.reference[marker]  # every marker in the frame this one was last seen

@@ -13,6 +13,8 @@ def kabsch(source: FloatArray, target: FloatArray, weights: FloatArray | None = 
     ``source`` and ``target`` are (..., K, 3) with K >= 3 non-collinear points; ``weights`` (K,)
     or (..., K). Returns R (..., 3, 3) and t (..., 3) with ``target ≈ source @ R.T + t``.
     """
+    if source.ndim == 2:
+        return _kabsch_one(source, target, np.ones(len(source)) if weights is None else weights)
     if weights is None:
         weights = np.ones(source.shape[:-1])
     w = np.broadcast_to(weights, source.shape[:-1])[..., None]
@@ -28,6 +30,20 @@ def kabsch(source: FloatArray, target: FloatArray, weights: FloatArray | None = 
     correction[..., 2] = np.where(d == 0, 1.0, d)
     rotation = np.einsum("...ji,...j,...kj->...ik", vt, correction, u)
     translation: FloatArray = target_centre - np.einsum("...ij,...j->...i", rotation, source_centre)
+    return rotation, translation
+
+
+def _kabsch_one(source: FloatArray, target: FloatArray, weights: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """``kabsch`` for one point set, without the batch machinery (the live fill's hot path)."""
+    share = weights / weights.sum()
+    source_centre = share @ source
+    target_centre = share @ target
+    covariance = ((source - source_centre) * share[:, None]).T @ (target - target_centre)
+    u, _, vt = np.linalg.svd(covariance)
+    if np.linalg.det(u @ vt) < 0:
+        vt[2] *= -1.0
+    rotation: FloatArray = (u @ vt).T
+    translation: FloatArray = target_centre - rotation @ source_centre
     return rotation, translation
 
 
