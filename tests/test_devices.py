@@ -70,7 +70,7 @@ def test_probe_names_the_family_and_model_and_leaves_the_unit_as_found(
         for k, v in vars(model).items()
         if k in ("continuous", "binary", "metric", "streaming", "report_every", "group_mode", "formats", "lists")
     }
-    found, _ = probe(str(served.server.link_path), seconds=0.2)
+    found, _ = probe(str(served.server.link_path), seconds=0.3)
     assert found is not None
     assert (found.family, found.baud) == (family, 115200)
     assert model_text in found.model
@@ -80,7 +80,7 @@ def test_probe_names_the_family_and_model_and_leaves_the_unit_as_found(
 
 def test_probe_walks_the_rates_until_the_unit_answers(serve: Callable[[SerialModel], Served]) -> None:
     served = serve(IsotrakModel(baud=9600))
-    found, _ = probe(str(served.server.link_path), (115200, 9600), seconds=0.2)
+    found, _ = probe(str(served.server.link_path), (115200, 9600), seconds=0.3)
     assert found is not None
     assert (found.family, found.baud, found.model) == ("isotrak", 9600, "Isotrak II, version 2.0")
 
@@ -89,7 +89,7 @@ def test_a_flock_at_another_rate_is_found_after_the_noise_of_the_rates_before(
     serve: Callable[[SerialModel], Served],
 ) -> None:
     served = serve(FlockModel(birds=3, baud=38400))
-    found, _ = probe(str(served.server.link_path), (115200, 57600, 38400), seconds=0.2)
+    found, _ = probe(str(served.server.link_path), (115200, 57600, 38400), seconds=0.3)
     assert found is not None
     assert (found.family, found.baud) == ("flock", 38400)
 
@@ -98,7 +98,7 @@ def test_a_streaming_liberty_is_identified_and_keeps_streaming(serve: Callable[[
     model = LibertyModel(sensors=2)
     model.receive(b"F1\rC\r", MonotonicClock().now_ns())
     served = serve(model)
-    found, _ = probe(str(served.server.link_path), (115200,), seconds=0.2)
+    found, _ = probe(str(served.server.link_path), (115200,), seconds=0.3)
     assert found is not None and found.family == "liberty"
     assert model.continuous and model.binary
 

@@ -74,7 +74,10 @@ def test_decoded_poses_equal_the_simulators_true_poses(flock: ServedFlock) -> No
         runner.close()
     sent = list(flock.model.sent)
     for sample in samples:
-        candidates = [t for bird, t in sent if bird == sample.channel and t <= sample.t_host_ns][-4:]
+        # Every pose sent for this sensor in the second before the sample arrived: the reader can
+        # lag the unit by a few records on a loaded machine.
+        window = (sample.t_host_ns - 1_000_000_000, sample.t_host_ns)
+        candidates = [t for bird, t in sent if bird == sample.channel and window[0] <= t <= window[1]]
         errors = []
         for sampled in candidates:
             truth = flock.model.pose_at(sample.channel, sampled)

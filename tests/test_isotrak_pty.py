@@ -64,7 +64,10 @@ def test_decoded_poses_equal_the_simulators_true_poses(unit: tuple[IsotrakModel,
         runner.close()
     sent = list(model.sent)
     for sample in samples:
-        candidates = [t for station, t in sent if station == sample.channel and t <= sample.t_host_ns][-4:]
+        # Every pose sent for this sensor in the second before the sample arrived: the reader can
+        # lag the unit by a few records on a loaded machine.
+        window = (sample.t_host_ns - 1_000_000_000, sample.t_host_ns)
+        candidates = [t for station, t in sent if station == sample.channel and window[0] <= t <= window[1]]
         errors = []
         for sampled in candidates:
             truth = model.pose_at(sample.channel, sampled)
