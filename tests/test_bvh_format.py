@@ -10,6 +10,8 @@ from scipy.spatial.transform import Rotation
 
 from capd.errors import FormatError
 from capd.formats.bvh import (
+    BvhFile,
+    BvhJoint,
     axis_matrix,
     bvh_to_take,
     euler_to_internal,
@@ -127,3 +129,36 @@ def test_a_take_without_a_skeleton_cannot_become_bvh() -> None:
     take.header.skeleton = None
     with pytest.raises(FormatError, match="no skeleton"):
         take_to_bvh(take, "out.bvh")
+
+
+@st.composite
+def bvh_files(draw: st.DrawFn) -> BvhFile:
+    count = draw(st.integers(1, 6))
+    joints = []
+    for index in range(count):
+        parent = -1 if index == 0 else draw(st.integers(-1, index - 1))
+        rotations = draw(st.permutations(["Xrotation", "Yrotation", "Zrotation"]))
+        positions = draw(st.permutations(["Xposition", "Yposition", "Zposition"]))
+        channels = tuple(rotations) if draw(st.booleans()) and parent >= 0 else tuple(positions + rotations)
+        offset = tuple(draw(st.lists(st.floats(-50, 50), min_size=3, max_size=3)))
+        site = tuple(draw(st.lists(st.floats(-20, 20), min_size=3, max_size=3))) if draw(st.booleans()) else None
+        joints.append(BvhJoint(f"j{index}", parent, offset, channels, site))  # type: ignore[arg-type]
+    width = sum(len(j.channels) for j in joints)
+    frames = draw(st.integers(1, 4))
+    values = np.array(draw(st.lists(st.floats(-170, 170), min_size=frames * width, max_size=frames * width)))
+    return BvhFile(tuple(joints), 1 / 30, values.reshape(frames, width))
+
+
+@given(bvh_files(), st.sampled_from(["cm", "mm", "in"]), st.sampled_from(["y", "z"]))
+def test_any_bvh_round_trips_through_a_take_within_1e_4(bvh: BvhFile, unit: str, up: str) -> None:
+    text = format_bvh(bvh)
+    parsed = parse_bvh(text)
+    back = take_to_bvh(bvh_to_take(parsed, "any.bvh", length_unit=unit, up=up), "any.bvh")
+    again = parse_bvh(format_bvh(back))
+    order = {j.name: i for i, j in enumerate(parsed.joints)}
+    assert sorted(order) == sorted(j.name for j in again.joints)
+    np.testing.assert_allclose(again.values, parsed.values, rtol=0, atol=1e-4)
+    for joint in again.joints:
+        source = parsed.joints[order[joint.name]]
+        assert joint.channels == source.channels
+        np.testing.assert_allclose(joint.offset, source.offset, rtol=0, atol=1e-4)
