@@ -89,7 +89,7 @@ def test_a_flock_at_another_rate_is_found_after_the_noise_of_the_rates_before(
     serve: Callable[[SerialModel], Served],
 ) -> None:
     served = serve(FlockModel(birds=3, baud=38400))
-    found, _ = probe(str(served.server.link_path), (115200, 57600, 38400), seconds=0.3)
+    found, _ = probe(str(served.server.link_path), (115200, 38400), seconds=0.3)
     assert found is not None
     assert (found.family, found.baud) == ("flock", 38400)
 

@@ -69,10 +69,10 @@ def _ask(link: Link, question: bytes, seconds: float) -> bytes:
     return _listen(link, seconds)
 
 
-def _flock(link: Link, baud: int, seconds: float) -> ProbeResult | None:
-    # Asked twice: line noise from the rates tried before may have left the Flock holding half a
+def _flock(link: Link, baud: int, seconds: float, attempts: int) -> ProbeResult | None:
+    # Asked twice after other rates: their line noise may have left the Flock holding half a
     # command (an FBB address prefix, say), which the first question then completes.
-    for _ in range(2):
+    for _ in range(attempts):
         answer = _ask(link, FLOCK_MODEL, seconds)
         if len(answer) == fp.EXAMINE_LENGTHS[fp.P_MODEL_ID] and all(0x20 <= b < 0x7F for b in answer):
             break
@@ -113,7 +113,7 @@ def _liberty(link: Link, baud: int, seconds: float) -> ProbeResult | None:
 def probe(port: str, bauds: tuple[int, ...] = BAUDS, seconds: float = 0.3) -> tuple[ProbeResult | None, list[str]]:
     """The first family that answers on ``port``, and a note per rate where bytes came but no answer."""
     notes: list[str] = []
-    for baud in bauds:
+    for tried, baud in enumerate(bauds):
         link = open_link(f"serial://{port}?baud={baud}", where=port)
         try:
             link.open()
@@ -121,10 +121,13 @@ def probe(port: str, bauds: tuple[int, ...] = BAUDS, seconds: float = 0.3) -> tu
             raise UsageError(f"capd devices --probe: {exc}") from None
         try:
             heard = _listen(link, seconds)
-            for ask in (_flock, _fastrak_or_isotrak, _liberty):
-                found = ask(link, baud, seconds)
-                if found is not None:
-                    return found, notes
+            found = (
+                _flock(link, baud, seconds, 2 if tried else 1)
+                or _fastrak_or_isotrak(link, baud, seconds)
+                or _liberty(link, baud, seconds)
+            )
+            if found is not None:
+                return found, notes
             if heard:
                 notes.append(
                     f"{baud} baud: {len(heard)} bytes arrived unasked but nothing answered "
