@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import ClassVar, Literal
+from typing import ClassVar, Literal, TypeGuard
 
 from capd import quat
 from capd.clock import Clock
@@ -70,6 +70,10 @@ class PatriotOptions(LibertyOptions):
     max_sensors: ClassVar[int] = 2
 
 
+def _is_refusal(record: lp.Record) -> TypeGuard[lp.ReplyRecord]:
+    return isinstance(record, lp.ReplyRecord) and record.error not in lp.NO_ERROR
+
+
 class LibertyDriver(Driver):
     family = "liberty"
     display_name = "Polhemus Liberty"
@@ -95,11 +99,13 @@ class LibertyDriver(Driver):
     def _send(self, io: DeviceIO, command: lp.Command) -> None:
         io.write(lp.encode_command(command))
 
-    def _ask(self, io: DeviceIO, command: lp.Command, kind: type[lp.Record]) -> lp.Record | None:
+    def _ask(
+        self, io: DeviceIO, command: lp.Command, kind: type[lp.IdentityRecord | lp.StationMapRecord]
+    ) -> lp.Record | None:
         """Send ``command`` and wait for a ``kind`` record, or a refusal (raised)."""
         self._send(io, command)
-        reply = io.expect(self.decoder, lambda r: isinstance(r, kind | lp.ReplyRecord), self.options.answer_timeout_s)
-        if isinstance(reply, lp.ReplyRecord) and kind is not lp.ReplyRecord:
+        reply = io.expect(self.decoder, lambda r: isinstance(r, kind) or _is_refusal(r), self.options.answer_timeout_s)
+        if isinstance(reply, lp.ReplyRecord):
             raise DeviceError(
                 f"{self.display_name} on {io.link.description} refused {chr(reply.command)!r}: {reply.message}"
             )
@@ -157,7 +163,7 @@ class LibertyDriver(Driver):
         refusal: list[lp.ReplyRecord] = []
 
         def answered(record: lp.Record) -> bool:
-            if isinstance(record, lp.ReplyRecord):
+            if _is_refusal(record):
                 refusal.append(record)
                 return True
             if isinstance(record, lp.PnoRecord):
@@ -199,7 +205,7 @@ class LibertyDriver(Driver):
             status.records += 1
             if isinstance(record, lp.PnoRecord):
                 samples.append(self._sample(record, t_host_ns, status))
-            elif isinstance(record, lp.ReplyRecord) and record.error not in lp.NO_ERROR:
+            elif _is_refusal(record):
                 status.last_error = f"unit refused {chr(record.command)!r}: {record.message}"
         return samples
 
