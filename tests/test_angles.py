@@ -9,7 +9,7 @@ import pytest
 
 from capd.frame import Channel, ChannelKind, Frame, RigLayout
 from capd.processing.paper_angles import absolute_angles, relative_angles, robust_lengths
-from capd.processing.rotations import continuous_signs, euler_degrees
+from capd.processing.rotations import continuous_signs, euler_degrees, to_quaternions
 from capd.ring import Ring
 from capd.stages.angles import AnglesOptions
 from capd.stages.angles import build as build_angles
@@ -87,9 +87,10 @@ def test_euler_angles_unwrap_across_180_degrees() -> None:
     for t, a in enumerate(angles):
         c, s = math.cos(a), math.sin(a)
         matrices[t, 0] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    euler = euler_degrees(matrices, np.ones((len(angles), 1), dtype=bool), ["ZXY"])
+    quaternions = to_quaternions(matrices)
+    euler = euler_degrees(quaternions, np.ones((len(angles), 1), dtype=bool), ["ZXY"])
     assert euler[:, 0, 0] == pytest.approx(np.arange(150.0, 220.0, 10.0))
-    later = euler_degrees(matrices[-1:], np.ones((1, 1), dtype=bool), ["ZXY"], previous=euler[-2, :, :])
+    later = euler_degrees(quaternions[-1:], np.ones((1, 1), dtype=bool), ["ZXY"], previous=euler[-2, :, :])
     assert later[0, 0, 0] == pytest.approx(210.0)
 
 

@@ -65,6 +65,7 @@ def choose_donors(ranked: IndexArray, points: FloatArray, count: int) -> IndexAr
 History = Callable[[], tuple[FloatArray, BoolArray]]
 
 _RIDGE = 1e-4
+_MODEL_ROWS = 160  # frames an offline deformation model is fitted on, at most
 
 
 @dataclass(frozen=True)
@@ -474,6 +475,7 @@ def _modelled_path(
     rows = frames[valid[frames, gap.marker] & valid[frames][:, donors].all(1) & valid[frames][:, neighbours].all(1)]
     if rows.size < 4 * (3 * neighbours.size + 1):
         return None
+    rows = rows[:: max(1, rows.size // _MODEL_ROWS)]  # neighbouring frames add little but cost
     model = _DeformationModel.fit(
         positions[rows],
         gap.marker,

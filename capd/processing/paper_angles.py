@@ -20,27 +20,29 @@ from capd.frame import BoolArray, FloatArray
 PLANES: tuple[tuple[str, int, int], ...] = (("xy", 0, 1), ("yz", 1, 2), ("zx", 2, 0))
 
 
+_FIRST = [first for _, first, _ in PLANES]
+_SECOND = [second for _, _, second in PLANES]
+
+
 def absolute_angles(links: FloatArray, min_projection: float) -> FloatArray:
     """Degrees (..., 3) for planes XY, YZ, ZX of link vectors (..., 3); NaN where degenerate."""
-    result = np.empty(links.shape)
-    for k, (_, first, second) in enumerate(PLANES):
-        u, v = links[..., first], links[..., second]
-        angle = np.degrees(np.arctan2(v, u)) % 360.0
-        result[..., k] = np.where(np.hypot(u, v) >= min_projection, angle, np.nan)
+    u, v = links[..., _FIRST], links[..., _SECOND]
+    angle = np.degrees(np.arctan2(v, u))
+    angle = np.where(angle < 0.0, angle + 360.0, angle)
+    result: FloatArray = np.where(u * u + v * v >= min_projection**2, angle, np.nan)
     return result
 
 
 def relative_angles(entering: FloatArray, leaving: FloatArray, min_projection: float) -> FloatArray:
     """Degrees (..., 3) in [0, 360) from ``entering`` to ``leaving`` in each plane; NaN where degenerate."""
-    result = np.empty(np.broadcast_shapes(entering.shape, leaving.shape))
-    for k, (_, first, second) in enumerate(PLANES):
-        a1, a2 = entering[..., first], entering[..., second]
-        b1, b2 = leaving[..., first], leaving[..., second]
-        leftness = a1 * b2 - a2 * b1
-        alpha = np.degrees(np.arctan2(np.abs(leftness), a1 * b1 + a2 * b2))
-        angle = np.where(leftness >= 0.0, alpha, 360.0 - alpha) % 360.0
-        long_enough = (np.hypot(a1, a2) >= min_projection) & (np.hypot(b1, b2) >= min_projection)
-        result[..., k] = np.where(long_enough, angle, np.nan)
+    a1, a2 = entering[..., _FIRST], entering[..., _SECOND]
+    b1, b2 = leaving[..., _FIRST], leaving[..., _SECOND]
+    leftness = a1 * b2 - a2 * b1
+    alpha = np.degrees(np.arctan2(np.abs(leftness), a1 * b1 + a2 * b2))
+    angle = np.where(leftness >= 0.0, alpha, 360.0 - alpha)  # leftness < 0 means alpha > 0: below 360
+    limit = min_projection**2
+    long_enough = (a1 * a1 + a2 * a2 >= limit) & (b1 * b1 + b2 * b2 >= limit)
+    result: FloatArray = np.where(long_enough, angle, np.nan)
     return result
 
 

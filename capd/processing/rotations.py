@@ -193,18 +193,39 @@ class RotationSolver:
 
 
 def local_rotations(
-    global_matrices: FloatArray, valid: BoolArray, references: Sequence[int]
+    global_quaternions: FloatArray, valid: BoolArray, references: Sequence[int]
 ) -> tuple[FloatArray, BoolArray]:
-    """Each joint's rotation in its reference joint's frame (its parent, usually), (T, J, 3, 3).
+    """Each joint's rotation (T, J, 4) in its reference joint's frame (its parent, usually).
 
     A joint whose reference is -1 (the root) keeps its global rotation.
     """
     reference = np.asarray(references, dtype=np.intp)
     has = reference >= 0
-    frame = np.where(has[None, :, None, None], global_matrices[:, np.maximum(reference, 0)], np.eye(3))
-    local: FloatArray = np.swapaxes(frame, -1, -2) @ global_matrices
+    frame = np.where(has[None, :, None], global_quaternions[:, np.maximum(reference, 0)], [0.0, 0.0, 0.0, 1.0])
+    local = multiply(conjugate(frame), global_quaternions)
     local_valid = valid & np.where(has[None, :], valid[:, np.maximum(reference, 0)], True)
     return local, local_valid
+
+
+def conjugate(q: FloatArray) -> FloatArray:
+    result: FloatArray = q * np.array([-1.0, -1.0, -1.0, 1.0])
+    return result
+
+
+def multiply(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Hamilton products ``a * b`` of scalar-last quaternions (..., 4) (apply ``b``, then ``a``)."""
+    ax, ay, az, aw = np.moveaxis(a, -1, 0)
+    bx, by, bz, bw = np.moveaxis(b, -1, 0)
+    result: FloatArray = np.stack(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ],
+        axis=-1,
+    )
+    return result
 
 
 def to_quaternions(matrices: FloatArray) -> FloatArray:
@@ -229,12 +250,13 @@ def continuous_signs(quaternions: FloatArray, previous: FloatArray | None = None
 
 
 def euler_degrees(
-    local_matrices: FloatArray,
+    quaternions: FloatArray,
     valid: BoolArray,
     orders: Sequence[str],
     previous: FloatArray | None = None,
 ) -> FloatArray:
-    """Intrinsic Euler angles (T, J, 3) in each joint's order, unwrapped over time (NaN where invalid).
+    """Intrinsic Euler angles (T, J, 3) of (T, J, 4) rotations in each joint's order, unwrapped
+    over time (NaN where invalid).
 
     ``previous`` (J, 3) is the last frame's output, so a live stage unwraps across calls.
     """
@@ -242,7 +264,7 @@ def euler_degrees(
     raw = np.zeros((frames, joints, 3))
     for order in sorted(set(orders)):
         members = [j for j, o in enumerate(orders) if o == order]
-        rotation = Rotation.from_matrix(local_matrices[:, members].reshape(-1, 3, 3), assume_valid=True)
+        rotation = Rotation.from_quat(quaternions[:, members].reshape(-1, 4))
         # At gimbal lock scipy's own choice of the third angle is kept, without a warning per frame.
         angles = rotation.as_euler(cast(Any, order), degrees=True, suppress_warnings=True)
         raw[:, members] = angles.reshape(frames, len(members), 3)
@@ -251,6 +273,9 @@ def euler_degrees(
 
 def unwrap_degrees(angles: FloatArray, valid: BoolArray, previous: FloatArray | None = None) -> FloatArray:
     """Degrees (T, J, 3) made continuous over the valid frames of each joint (and from ``previous``)."""
+    if previous is None and valid.all():
+        unwrapped: FloatArray = np.degrees(np.unwrap(np.radians(angles), axis=0))
+        return unwrapped
     series = np.where(valid[..., None], angles, np.nan)
     if previous is not None:
         series = np.concatenate([previous[None], series])

@@ -149,11 +149,17 @@ class JointModel:
 
     def pose(
         self, positions: FloatArray, valid: BoolArray, rotations: FloatArray | None = None
-    ) -> tuple[FloatArray, BoolArray, FloatArray, BoolArray]:
-        """Joint positions (T, J, 3) with validity and known segment rotations (T, J, 3, 3) with validity."""
-        joint_positions = np.einsum("jn,tnk->tjk", self.weights, np.where(valid[..., None], positions, 0.0))
-        joint_valid = self.observable & ~np.any(self.needs[None] & ~valid[:, None, :], axis=2)
+    ) -> tuple[FloatArray, BoolArray, FloatArray | None, BoolArray | None]:
+        """Joint positions (T, J, 3) with validity, and known segment rotations (T, J, 3, 3) with
+        validity (None when the source measures none)."""
+        joint_positions: FloatArray = self.weights @ np.where(valid[..., None], positions, 0.0)
+        lacking = (~valid).astype(np.float64) @ self.needs.T.astype(np.float64)
+        joint_valid: BoolArray = self.observable & (lacking == 0.0)
         frames, joints = joint_valid.shape
+        has_frames = bool(np.any(self.frame_points[:, 0] >= 0))
+        has_rotations = rotations is not None and bool(np.any(self.rotation_channel >= 0))
+        if not (has_frames or has_rotations):
+            return joint_positions, joint_valid, None, None
         known = np.broadcast_to(np.eye(3), (frames, joints, 3, 3)).copy()
         known_valid = np.zeros((frames, joints), dtype=bool)
         for joint in np.flatnonzero(self.frame_points[:, 0] >= 0):
@@ -178,11 +184,10 @@ class JointModel:
         """Every angle of T frames of channel data (``rotations`` for sensor or BVH sources)."""
         joint_positions, joint_valid, known, known_valid = self.pose(positions, valid, rotations)
         global_matrices, global_valid = self.solver.solve(joint_positions, joint_valid, known, known_valid)
-        local_matrices, local_valid = local_rotations(global_matrices, global_valid, self.reference)
-        previous_q = state.quaternions if state else None
         global_q = to_quaternions(global_matrices)
-        local_q = continuous_signs(to_quaternions(local_matrices), previous_q)
-        raw = euler_degrees(local_matrices, local_valid, self.orders, state.euler if state else None)
+        local_q, local_valid = local_rotations(global_q, global_valid, self.reference)
+        local_q = continuous_signs(local_q, state.quaternions if state else None)
+        raw = euler_degrees(local_q, local_valid, self.orders, state.euler if state else None)
         if state is not None:
             state.quaternions = local_q[-1]
             state.euler = np.where(np.isfinite(raw[-1]), raw[-1], state.euler if state.euler is not None else np.nan)
