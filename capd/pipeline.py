@@ -14,6 +14,7 @@ the added latency down.
 from __future__ import annotations
 
 import logging
+import sys
 import threading
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -40,6 +41,7 @@ from capd.stages import Stage
 
 log = logging.getLogger("capd.pipeline")
 JOIN_TIMEOUT_S = 5.0
+SWITCH_INTERVAL_S = 0.0002
 
 
 class FrameSource(Protocol):
@@ -198,6 +200,9 @@ class Pipeline:
 
     def start(self) -> None:
         """Open outputs, then start every thread; raises ``OutputError`` if an output fails."""
+        # A reader woken by its device's bytes waits for the GIL up to the switch interval when
+        # another thread runs Python code; CPython's default 5 ms would be the p99 latency.
+        sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
         opened: list[Output] = []
         try:
             for output in self.outputs:

@@ -65,6 +65,12 @@ class DecoderBase(ABC, Generic[R]):
     @abstractmethod
     def decode_one(self, buffer: bytes | bytearray, start: int) -> tuple[R, int] | None: ...
 
+    def decode_run(self, buffer: bytes | bytearray, start: int) -> tuple[list[R], int] | None:
+        """Optionally decode a run of clean records at ``start`` in one go (a family's fast path
+        for bursts); None hands the bytes to ``decode_one``. Must give the records
+        ``decode_one`` would."""
+        return None
+
     def reset(self) -> None:
         """Forget any partial record (after the link was flushed or reopened)."""
         self._buffer.clear()
@@ -76,6 +82,11 @@ class DecoderBase(ABC, Generic[R]):
         start = 0
         buffer = self._buffer
         while start < len(buffer):
+            run = None if self._in_garbage else self.decode_run(buffer, start)
+            if run is not None:
+                records += run[0]
+                start = run[1]
+                continue
             try:
                 result = self.decode_one(buffer, start)
             except ProtocolError:

@@ -174,3 +174,18 @@ def test_garbage_raises_only_protocol_error_and_feed_never_raises(garbage: bytes
     good = ft.PoseRecord(4, " ", (1.0, 2.0, 3.0), quaternion=(1.0, 0.0, 0.0, 0.0))
     records = decoder.feed(b"\r\n" + ft.encode_pose(good, decoder.default_format))
     assert records[-1:] == [good] or any(r == good for r in records)
+
+
+def test_a_burst_with_a_bad_record_inside_decodes_like_one_record_at_a_time() -> None:
+    fmt = ft.RecordFormat(binary=True, items=(2, 11, 1))
+    good = [ft.PoseRecord(s, " ", (float(s), -2.5, 0.25), quaternion=(1.0, 0.0, 0.0, 0.0)) for s in range(1, 17)]
+    bad = bytearray(ft.encode_pose(good[0], fmt))
+    bad[15:19] = b"\x00\x00\xc0\x7f"  # a NaN where the quaternion's w is: garbage that looks like a record
+    stream = b"".join(ft.encode_pose(r, fmt) for r in good[:8]) + bytes(bad) + \
+        b"".join(ft.encode_pose(r, fmt) for r in good[8:])
+    burst = ft.RecordDecoder(fmt)
+    records = burst.feed(stream)
+    assert records == good
+    assert burst.garbage_bytes == len(bad)
+    one_at_a_time = decode_all(stream, fmt, chunk=1)
+    assert one_at_a_time == good

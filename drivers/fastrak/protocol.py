@@ -17,6 +17,9 @@ import functools
 import math
 import struct
 from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
 
 from capd.drivers.lifecycle import DecoderBase
 from capd.errors import ProtocolError
@@ -423,6 +426,67 @@ def _decode_reply(line: bytes) -> Record:
 
 # ---------------------------------------------------------------------------------- decoder
 
+_STATION_OF_BYTE = np.zeros(256, dtype=np.int64)
+_STATION_OF_BYTE[[ord(c) for c in STATION_CHARS]] = np.arange(1, MAX_STATIONS + 1)
+_ERROR_BYTE_OK = np.zeros(256, dtype=bool)
+_ERROR_BYTE_OK[[0x20, *(ord(c) for c in "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz")]] = True
+
+
+@dataclass(frozen=True)
+class _BurstLayout:
+    """A numpy view of consecutive binary records of one layout, for checking a burst at once.
+
+    It applies exactly the checks ``decode_one`` does, to every record of a burst in one pass,
+    and stops at the first record that fails them, which then goes the one-byte-at-a-time way.
+    """
+
+    fmt: RecordFormat
+    dtype: np.dtype[np.void]
+    length: int
+
+    @classmethod
+    @functools.cache
+    def of(cls, fmt: RecordFormat) -> _BurstLayout:
+        fields: list[tuple[str, str, tuple[int, ...]]] = [("head", "u1", (3,))]
+        for index, (name, count, fixed) in enumerate(_binary_layout(fmt).fields):
+            if fixed is None:
+                fields.append((name, "<f4", (count,)))
+            else:
+                fields.append((f"{name}{index}", "u1", (len(fixed) if fixed else 2,)))
+        dtype = np.dtype(fields)
+        return cls(fmt, dtype, dtype.itemsize)
+
+    def decode(self, data: bytes, start: int) -> tuple[list[Record], int] | None:
+        view = np.frombuffer(data, dtype=self.dtype)
+        head = view["head"]
+        stations = _STATION_OF_BYTE[head[:, 1]]
+        good = (head[:, 0] == 0x30) & (stations > 0) & _ERROR_BYTE_OK[head[:, 2]]
+        columns: dict[str, list[Any]] = {}
+        for index, (name, _count, fixed) in enumerate(_binary_layout(self.fmt).fields):
+            if fixed is None:
+                values = view[name].astype(np.float64)
+                good &= np.isfinite(values).all(axis=1) & (np.abs(values) < 1e5).all(axis=1)
+                if name == "quaternion":
+                    good &= np.abs((values * values).sum(axis=1) - 1.0) <= 0.05
+                columns[name] = [tuple(v) for v in values.tolist()]
+            elif fixed:
+                good &= (view[f"{name}{index}"] == np.frombuffer(fixed, dtype=np.uint8)).all(axis=1)
+            else:
+                stylus = view[f"{name}{index}"][:, 1]
+                good &= (stylus == 0x30) | (stylus == 0x31)
+                columns["stylus"] = (stylus == 0x31).tolist()
+        clean = int(good.argmin()) if not good.all() else len(good)
+        if clean == 0:
+            return None
+        station_list = stations.tolist()
+        errors = [chr(b) for b in head[:clean, 2].tolist()]
+        records: list[Record] = [
+            PoseRecord(station_list[i], errors[i], **{name: column[i] for name, column in columns.items()})
+            for i in range(clean)
+        ]
+        return records, start + clean * self.length
+
+
 
 class RecordDecoder(DecoderBase[Record]):
     """The host's side: bytes from the unit into records, resyncing on garbage or torn records.
@@ -435,6 +499,8 @@ class RecordDecoder(DecoderBase[Record]):
         super().__init__()
         self.default_format = default_format or RecordFormat()
         self.formats: dict[int, RecordFormat] = {}
+        self._burst: _BurstLayout | None = None
+        self.set_format(self.default_format)
 
     def format_for(self, station: int) -> RecordFormat:
         return self.formats.get(station, self.default_format)
@@ -446,6 +512,18 @@ class RecordDecoder(DecoderBase[Record]):
             self.formats.clear()
         else:
             self.formats.update({s: fmt for s in stations})
+        uniform = {self.default_format, *self.formats.values()}
+        self._burst = _BurstLayout.of(fmt) if len(uniform) == 1 and fmt.binary else None
+
+    def decode_run(self, buffer: bytes | bytearray, start: int) -> tuple[list[Record], int] | None:
+        """A burst of binary records (a cycle of every station) checked and unpacked at once."""
+        burst = self._burst
+        if burst is None or buffer[start] != 0x30:
+            return None
+        count = (len(buffer) - start) // burst.length
+        if count < 2:
+            return None
+        return burst.decode(bytes(buffer[start : start + count * burst.length]), start)
 
     def decode_one(self, buffer: bytes | bytearray, start: int) -> tuple[Record, int] | None:
         kind = buffer[start]
