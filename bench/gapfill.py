@@ -84,9 +84,11 @@ class Bench:
         out = np.zeros((trial.end - trial.start, len(trial.markers), 3))
         for t in range(first, trial.end):
             earlier = slice(max(0, t - filler.history_frames), t)
-            positions, _ = filler.step(
-                self.take.positions[t], valid[t], lambda s=earlier: (self.take.positions[s], valid[s])
-            )
+
+            def history(span: slice = earlier) -> tuple[FloatArray, BoolArray]:
+                return self.take.positions[span], valid[span]  # what the ring would hold: measured frames
+
+            positions, _ = filler.step(self.take.positions[t], valid[t], history)
             if t >= trial.start:
                 out[t - trial.start] = positions[list(trial.markers)]
         return out, trial.end - first

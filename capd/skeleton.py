@@ -134,6 +134,13 @@ def resolve_sdf(name: str) -> Path:
     return SHIPPED_DIR / f"{name}.toml"
 
 
+def sdf_problems(name: str) -> list[Problem]:
+    """A config's check of an ``sdf`` option: the file exists (it is fully checked when loaded)."""
+    if resolve_sdf(name).is_file():
+        return []
+    return [Problem("sdf", f"no skeleton file {name!r} (shipped SDFs: {', '.join(shipped_names())})")]
+
+
 def shipped_names() -> list[str]:
     return sorted(p.stem for p in SHIPPED_DIR.glob("*.toml"))
 

@@ -8,7 +8,9 @@ import pytest
 
 from capd.errors import SkeletonError
 from capd.formats.c3d import read_c3d
+from capd.options import parse_options
 from capd.skeleton import load_sdf, resolve_sdf, shipped_names
+from capd.stages import stage_spec
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "c3d"
 
@@ -138,3 +140,16 @@ def test_toml_syntax_error_is_one_problem(tmp_path: Path) -> None:
     bad.write_text("[skeleton\nroot = 1\n", encoding="utf-8")
     with pytest.raises(SkeletonError, match="not valid TOML"):
         load_sdf(bad)
+
+
+def test_stage_options_name_a_missing_sdf_in_config_checks() -> None:
+    for kind in ("fill", "angles"):
+        spec = stage_spec(kind)
+        assert spec is not None
+        options, problems = parse_options(spec.options, {"kind": kind, "sdf": "nope"}, "stage[0]", frozenset({"kind"}))
+        assert options is None
+        assert [p.where for p in problems] == ["stage[0].sdf"]
+        good, none = parse_options(spec.options, {"sdf": "cmu-41"}, "stage[0]")
+        assert good is not None and none == []
+    smooth = stage_spec("smooth")
+    assert smooth is not None and parse_options(smooth.options, {"beta": -1}, "s")[0] is None

@@ -29,7 +29,7 @@ from capd.processing.rotations import (
     to_quaternions,
 )
 from capd.ring import Ring
-from capd.skeleton import Skeleton, Source, load_sdf
+from capd.skeleton import Skeleton, Source, load_sdf, sdf_problems
 from capd.stages import StageSpec
 
 
@@ -43,7 +43,7 @@ class AnglesOptions:
     length_window: int = 240  # frames over which link lengths are a running median
 
     def check(self) -> list[Problem]:
-        problems = []
+        problems = sdf_problems(self.sdf)
         if self.min_projection_m < 0:
             problems.append(Problem("min_projection_m", "must not be negative"))
         if self.length_window < 1:

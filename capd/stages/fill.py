@@ -15,7 +15,7 @@ from capd.errors import Problem, SkeletonError
 from capd.frame import BoolArray, FloatArray, Frame, RigLayout
 from capd.processing.fill import LiveFiller
 from capd.ring import Ring
-from capd.skeleton import Skeleton, Source, load_sdf
+from capd.skeleton import Skeleton, Source, load_sdf, sdf_problems
 from capd.stages import StageSpec
 
 _HOPS = 2
@@ -35,7 +35,7 @@ class FillOptions:
     history_s: float = 3.0  # the ring history a gap's model learns from (rig.ring_frames must hold it)
 
     def check(self) -> list[Problem]:
-        problems = []
+        problems = sdf_problems(self.sdf)
         if self.rate_hz <= 0:
             problems.append(Problem("rate_hz", "must be positive"))
         if self.donors < 3:
