@@ -23,8 +23,6 @@ from capd.frame import Frame, RigLayout
 from capd.takes.model import TakeData
 from capd.takes.reader import TakeReader
 
-_PLAIN_SLEEP_NS = 20_000_000  # waits up to this long are one sleep; stop is seen within it
-
 
 class ReplaySource:
     """Plays a recorded file as a rig: ``layout`` and ``run(stop, emit)``."""
@@ -102,16 +100,10 @@ class ReplaySource:
                 yield frames.frame(k)
 
     def _wait_until(self, due_ns: int, stop: threading.Event) -> bool:
-        """Wait for ``due_ns``; True when ``stop`` was set. Long waits wake on ``stop``; the last
-        stretch is a plain sleep, whose wake-up is sharper than an event's (measured: p99 about
-        0.3 ms against 0.6-2.7 ms on a loaded 2-core machine)."""
+        """Wait for ``due_ns`` on the clock; True when ``stop`` was set."""
         wait_ns = due_ns - self.clock.now_ns()
-        if wait_ns > _PLAIN_SLEEP_NS:
-            if self.clock.wait((wait_ns - _PLAIN_SLEEP_NS) / 1e9, stop):
-                return True
-            wait_ns = due_ns - self.clock.now_ns()
-        if wait_ns > 0:
-            self.clock.wait(wait_ns / 1e9)
+        if wait_ns > 0 and self.clock.wait(wait_ns / 1e9, stop):
+            return True
         return stop.is_set()
 
     def run(self, stop: threading.Event, emit: Callable[[Frame], None]) -> None:
