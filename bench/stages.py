@@ -1,8 +1,8 @@
-"""Stage cost benchmark: live fill/angles/smooth per frame for 41 markers, offline fill + angles × real time.
+"""Stage cost benchmark (live ms per frame for 41 markers, offline × real time); prints figures, not a test.
 
 Not a test: prints figures. The live stages run frame by frame over ``cmu_85_02.c3d`` with two
 markers occluded at any moment (so the fill works every frame); the offline path fills a copy of
-the take with 40 cut gaps and extracts every angle over the whole take, on one core.
+the take with 0, 10 and 40 cut gaps and extracts every angle over the whole take, on one core.
 
     .venv/bin/python bench/stages.py [--repeat 3]
 """
@@ -76,13 +76,13 @@ def live(take: MarkerData, repeat: int) -> None:
     print(f"  all     median {np.median(chain):.3f} ms/frame, p99 {np.percentile(chain, 99):.3f} ms")
 
 
-def offline(take: MarkerData, repeat: int) -> None:
+def offline(take: MarkerData, repeat: int, gaps: int) -> None:
     skeleton = load_sdf("cmu-41")
     source = marker_source(skeleton, None)
     candidates, _ = donor_candidates(skeleton, source, take.labels)
     rng = np.random.default_rng(1)
     valid = take.valid.copy()
-    for _ in range(40):
+    for _ in range(gaps):
         length = int(rng.integers(6, 120))
         start = int(rng.integers(20, take.frame_count - length - 20))
         valid[start : start + length, int(rng.integers(take.marker_count))] = False
@@ -98,7 +98,7 @@ def offline(take: MarkerData, repeat: int) -> None:
         best_fill = min(best_fill, middle - began)
         best_angles = min(best_angles, ended - middle)
     total = best_fill + best_angles
-    print(f"offline, {duration_s:.2f} s take with 40 gaps (best of {repeat}):")
+    print(f"offline, {duration_s:.2f} s take with {gaps} gaps of 50 ms to 1 s (best of {repeat}):")
     print(f"  fill   {best_fill * 1e3:7.1f} ms  ({duration_s / best_fill:6.0f}× real time)")
     print(f"  angles {best_angles * 1e3:7.1f} ms  ({duration_s / best_angles:6.0f}× real time)")
     print(f"  both   {total * 1e3:7.1f} ms  ({duration_s / total:6.0f}× real time)")
@@ -111,7 +111,9 @@ def main() -> None:
     args = parser.parse_args()
     take = read_c3d(args.take)
     live(take, args.repeat)
-    offline(take, args.repeat)
+    offline(take, args.repeat, gaps=0)
+    offline(take, args.repeat, gaps=10)
+    offline(take, args.repeat, gaps=40)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""Marker gap filling, live (causal, frame by frame) and offline (whole take); arrays in, arrays out.
+"""Marker gap filling, live (frame by frame) and offline (whole take), on arrays; no SDF, no frames.
 
 Both take, per marker, its donor candidates (column indices, best first: markers of the same
 link, then of the links beside it; the SDF glue in ``capd.stages.fill`` builds them) and pick the

@@ -1,4 +1,4 @@
-"""Smoothing filters: One Euro (causal, live) and zero-phase Butterworth (offline), positions and rotations.
+"""Smoothing filters, One Euro (live) and zero-phase Butterworth (offline), on positions and rotations; no stage.
 
 Rotations are filtered in tangent space, never as Euler angles or raw quaternion components:
 One Euro steps each rotation towards the new one along the geodesic (a fraction of the

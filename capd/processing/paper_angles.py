@@ -1,6 +1,6 @@
-"""The 1997 paper's link angles: projections on coordinate planes and leftness-signed relative angles.
+"""The 1997 paper's link angles (plane projections, leftness-signed relative angles); no rotations.
 
-Not a rotation decomposition (twist about a link is lost; see ``capd.processing.rotations``).
+This is not a rotation decomposition (twist about a link is lost; see ``capd.processing.rotations``).
 A link is the vector from its proximal joint to its distal one. Its absolute angles are the
 directions of its projections on the XY, YZ and ZX planes of a frame at its proximal joint (capd's
 axes: X forward, Y left, Z up), each measured from the plane's first axis towards its second

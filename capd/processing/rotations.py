@@ -1,4 +1,4 @@
-"""Joint rotations: segment frames from points or joint positions, local rotations, Euler angles.
+"""Joint rotations (segment frames from points or joint positions, local rotations, Euler); no SDF.
 
 Arrays over (T, J): quaternions scalar-last, rotation matrices (T, J, 3, 3). No SDF and no
 frames here. Work is batched over joints (a ``RotationSolver`` plans it once per skeleton, level

@@ -1,4 +1,4 @@
-"""The angle-extraction stage and the SDF glue that turns a rig's channels into a skeleton pose.
+"""The angle-extraction stage and the SDF glue from a rig's channels to a skeleton pose; numerics elsewhere.
 
 A ``JointModel`` is built once from an SDF source and a rig's channel names: how each joint's
 position comes from markers (weighted means), sensors or a skeleton-shaped source (BVH joints),

@@ -1,4 +1,4 @@
-"""The live smoothing stage: One Euro on every channel's position and rotation; numerics elsewhere.
+"""The live smoothing stage: One Euro on positions and on sensor and joint rotations; numerics elsewhere.
 
 Offline, zero-phase Butterworth smoothing of a whole take is ``capd.processing.filters``
 (``butterworth_positions`` / ``butterworth_rotations``); it is not causal, so it is no stage.
