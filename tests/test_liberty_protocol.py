@@ -109,8 +109,10 @@ def test_patriot_only_decoder_rejects_liberty_frames() -> None:
     assert decoder.feed(VECTOR_3) == [RECORD_3]
 
 
-def test_nan_position_is_rejected() -> None:
-    bad = VECTOR_1[:8] + struct.pack("<f", float("nan")) + VECTOR_1[12:]
+@pytest.mark.parametrize("offset", [8, 20, 32], ids=["position", "quaternion", "quaternion-z"])
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), 3e9])
+def test_impossible_values_are_rejected(offset: int, value: float) -> None:
+    bad = VECTOR_1[:offset] + struct.pack("<f", value) + VECTOR_1[offset + 4 :]
     with pytest.raises(ProtocolError):
         _decoder().decode_one(bad, 0)
 

@@ -295,10 +295,10 @@ class _Layout:
     def __init__(self, items: tuple[int, ...]) -> None:
         check_output_list(items)
         fmt = "<"
-        self.values: list[tuple[int, int, int]] = []  # (record value index, first, count) in the unpacked tuple
-        self.floats: list[tuple[int, int]] = []  # (first, count) of float values to check
+        self.values: list[tuple[int, slice | int]] = []  # (record value index, where in the unpacked tuple)
+        self.ranged: list[slice] = []  # float values to range-check (the quaternion has its own check)
         self.separators: list[tuple[int, bytes]] = []  # (index in the unpacked tuple, expected bytes)
-        self.quaternion_at: int | None = None
+        self.quaternion: slice | None = None
         index = 0
         for item in items:
             if item in _SEPARATORS:
@@ -307,35 +307,39 @@ class _Layout:
                 index += 1
                 continue
             name, item_fmt = _VALUE_ITEMS[item]
-            count = struct.calcsize("<" + item_fmt) // 4
             fmt += item_fmt
-            self.values.append((_VALUE_FIELDS.index(name), index, count if name in _FLOAT_FIELDS else 0))
             if name in _FLOAT_FIELDS:
-                self.floats.append((index, count))
-            if name == "quaternion":
-                self.quaternion_at = index
-            index += count
+                where = slice(index, index + struct.calcsize("<" + item_fmt) // 4)
+                self.values.append((_VALUE_FIELDS.index(name), where))
+                if name == "quaternion":
+                    self.quaternion = where
+                else:
+                    self.ranged.append(where)
+                index = where.stop
+            else:
+                self.values.append((_VALUE_FIELDS.index(name), index))
+                index += 1
         self.items = items
         self.struct = struct.Struct(fmt)
         self.size = self.struct.size
+        self._no_values: list[object] = [None] * len(_VALUE_FIELDS)
 
     def decode(self, buffer: bytes | bytearray, start: int, header: tuple[bytes, int, int, int, int, int]) -> PnoRecord:
         numbers = self.struct.unpack_from(buffer, start + HEADER_LENGTH)
         for index, expected in self.separators:
             if numbers[index] != expected:
                 raise ProtocolError("frame separator missing")
-        for first, count in self.floats:
-            for value in numbers[first : first + count]:
+        for where in self.ranged:
+            for value in numbers[where]:
                 if not -_MAX_PLAUSIBLE < value < _MAX_PLAUSIBLE:  # NaN fails this too
                     raise ProtocolError(f"value {value} is not plausible")
-        q = self.quaternion_at
-        if q is not None:
-            w, x, y, z = numbers[q : q + 4]
-            if abs(w * w + x * x + y * y + z * z - 1.0) > 0.05:
+        if self.quaternion is not None:
+            w, x, y, z = numbers[self.quaternion]
+            if not abs(w * w + x * x + y * y + z * z - 1.0) <= 0.05:  # written so that NaN fails
                 raise ProtocolError("quaternion is not of unit length")
-        values: list[object] = [None] * len(_VALUE_FIELDS)
-        for field_index, first, count in self.values:
-            values[field_index] = numbers[first : first + count] if count else numbers[first]
+        values = self._no_values.copy()
+        for field_index, place in self.values:
+            values[field_index] = numbers[place]
         preamble, station, command, error, _, _ = header
         return PnoRecord(station, preamble, command, error, *values)  # type: ignore[arg-type]
 
