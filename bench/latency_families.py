@@ -1,8 +1,8 @@
-"""Added latency per tracker family: the unit's last byte written to a pty → the frame's OSC datagram.
+"""Added latency per tracker family, last byte on the pty → the frame's OSC datagram; not a test.
 
     python bench/latency_families.py [--seconds 10] [--family liberty|patriot|isotrak|flock|all]
 
-Not a test: prints figures. For each family its simulator model runs on this side of a real
+It prints figures. For each family its simulator model runs on this side of a real
 pseudo-terminal at its own pace (Liberty 16 sensors at 240 Hz, as a Liberty HS delivers; Patriot
 2 at 60 Hz; Isotrak II 2 sharing 60 Hz; a 4-bird Flock at 103 Hz), answering the real driver's
 set-up; ``capd run`` reads the pty in another process and sends capd-schema OSC to a loopback

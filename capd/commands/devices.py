@@ -1,4 +1,4 @@
-"""``capd devices``: list serial ports and USB/HID trackers; ``--probe PORT`` asks which tracker answers.
+"""``capd devices``: list ports and USB/HID trackers, ``--probe PORT`` asks who answers; configures nothing.
 
 The listing only reads what the system says (pyserial's port list with the stable
 ``/dev/serial/by-id`` names, pyusb and hidapi filtered by tracker vendor IDs). A probe opens
