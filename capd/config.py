@@ -168,8 +168,12 @@ def build_config(data: Mapping[str, Any], source: str) -> Config:
                     if names.count(n) > 1)
     if rig is not None and rig.leader is not None and rig.leader not in names:
         problems.append(Problem("rig.leader", f"no device is called {rig.leader!r}"))
-    if rig is not None and rig.kind != "sensors" and assembler_spec(rig.kind) is None:
-        problems.append(Problem("rig.kind", f"unknown rig kind {rig.kind!r}"))
+    if rig is not None and rig.kind != "sensors":
+        spec = assembler_spec(rig.kind)
+        if spec is None:
+            problems.append(Problem("rig.kind", f"unknown rig kind {rig.kind!r}"))
+        else:
+            problems.extend(parse_options(spec.options, rig.assembler, "rig.assembler")[1])
     stages = [_kinded(t, f"stage[{i}]", STAGES, problems, stage_spec)
               for i, t in enumerate(_tables(data, "stage", problems))]
     outputs = [_kinded(t, f"output[{i}]", OUTPUTS, problems, output_spec)

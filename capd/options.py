@@ -50,6 +50,10 @@ def _convert(value: Any, tp: Any, where: str, problems: list[Problem]) -> Any:
         if value not in get_args(tp):
             problems.append(Problem(where, f"expected {_describe(tp)}, got {value!r}"))
         return value
+    if origin is dict or tp is dict:
+        if not isinstance(value, dict):
+            problems.append(Problem(where, f"expected a table, got {value!r}"))
+        return value
     if origin in (list, tuple):
         if not isinstance(value, list):
             problems.append(Problem(where, f"expected {_describe(tp)}, got {value!r}"))

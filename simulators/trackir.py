@@ -3,10 +3,11 @@
 The model answers the commands of ``drivers.trackir.protocol`` (status with the firmware
 reported as loaded, configuration reload, LEDs, FIFO flush, video on/off) and, while the video is
 on, sends one TIR5 frame (8-byte stripes) per exposure. Every camera of a studio exposes on the
-same grid of the clock (``k / rate`` seconds), as genlocked cameras do, and sees the volume at
-that instant: each marker is rendered as a Gaussian spot, the spots are summed, thresholded and
-cut into runs of lit pixels, so merging, sub-pixel centroids and sizes come out of the same
-stripes a real camera sends. ``flood`` adds a field of spurious spots (sunlight on a floor).
+same grid of the clock (``k / rate`` seconds), as genlocked cameras do, numbers the frame ``k``
+(mod 256) and sees the volume at that instant: each marker is rendered as a Gaussian spot, the
+spots are summed, thresholded and cut into runs of lit pixels, so merging, sub-pixel centroids
+and sizes come out of the same stripes a real camera sends. ``flood`` adds a field of spurious
+spots (sunlight on a floor).
 
 ``start(params, clock)`` (``sim://trackir?camera=N&cameras=6&take=PATH``) puts one camera of a
 six-camera studio around a C3D take on its own fake USB bus and returns the driver's link to it.
@@ -46,11 +47,11 @@ def studio(paths: TakePaths, count: int = 6) -> list[Camera]:
     )
 
 
-def render(pixels: FloatArray, sizes: FloatArray, rng: np.random.Generator, noise: float = 2.0) -> list[tir.Stripe]:
+def render(pixels: FloatArray, sizes: FloatArray, rng: np.random.Generator, noise: float = 2.0) -> tir.StripeTable:
     """The stripes of spots at ``pixels`` (K, 2) with diameters ``sizes`` (K,): intensity summed,
     saturated at 255, thresholded, cut into runs per line (ordered by line, then column)."""
     if len(pixels) == 0:
-        return []
+        return np.zeros((0, 5), dtype=np.int64)
     sigma = np.maximum(sizes / 2.5, 0.7)
     reach = int(np.ceil(3.0 * sigma.max()))
     window = np.arange(-reach, reach + 1)
@@ -69,7 +70,7 @@ def render(pixels: FloatArray, sizes: FloatArray, rng: np.random.Generator, nois
     lit = intensity >= THRESHOLD
     unique, weight = unique[lit], intensity[lit].astype(np.int64)
     if len(unique) == 0:
-        return []
+        return np.zeros((0, 5), dtype=np.int64)
     # Runs of consecutive lit pixels on one line (a run never wraps onto the next line).
     starts = np.flatnonzero(np.r_[True, (np.diff(unique) != 1) | (unique[1:] % tir.WIDTH == 0)])
     first = unique[starts]
@@ -78,10 +79,7 @@ def render(pixels: FloatArray, sizes: FloatArray, rng: np.random.Generator, nois
     sums = np.add.reduceat(weight, starts)
     x_sums = np.add.reduceat(offsets * weight, starts)
     lines, columns = np.divmod(first, tir.WIDTH)
-    return [
-        tir.Stripe(int(line), int(column), int(column + n - 1), int(x_sum), int(total))
-        for line, column, n, x_sum, total in zip(lines, columns, lengths, x_sums, sums, strict=True)
-    ]
+    return np.stack([lines, columns, columns + lengths - 1, x_sums, sums], axis=1).astype(np.int64)
 
 
 class TrackIRCamera(FakeUsbDevice):
@@ -103,10 +101,11 @@ class TrackIRCamera(FakeUsbDevice):
         self.video = False
         self.leds = 0
         self.config_state = tir.CONFIG_NEEDS_RELOAD  # as after power-up: the host must reload it
-        self.counter = 0
         self.frames_sent = 0
         self.rng = np.random.default_rng(volume.seed + 1000 + camera_index)
         self._next_ns: int | None = None
+        self._rendered: dict[int, tir.StripeTable] = {}
+        self._loop = 0
         self._lock = threading.Lock()
 
     def on_write(self, endpoint: int, data: bytes) -> None:
@@ -133,18 +132,35 @@ class TrackIRCamera(FakeUsbDevice):
             self.video = False
             self.config_state = tir.CONFIG_NEEDS_RELOAD
 
-    def frame_at(self, t_ns: int) -> bytes:
-        """The transfer of the exposure at ``t_ns`` (the volume's time is the clock's)."""
+    def stripes_at(self, t_ns: int) -> tir.StripeTable:
+        """The stripes of the exposure at ``t_ns`` (the volume's time is the clock's)."""
+        index = round(t_ns * RATE_HZ / 1e9)
+        cached = self._rendered.get(index % self._loop) if self._loop else None
+        if cached is not None and not self.flood:
+            return cached
         blobs = self.volume.observe(self.camera_index, t_ns / 1e9)
         pixels, sizes = blobs.pixels, blobs.sizes
         if self.flood:
             spurious = self.rng.uniform([0.0, 0.0], [tir.WIDTH, tir.HEIGHT], size=(self.flood, 2))
             pixels = np.concatenate([pixels, spurious])
             sizes = np.concatenate([sizes, np.full(self.flood, 2.0)])
-        stripes = render(pixels, sizes, self.rng)
-        frame = tir.Frame(self.counter, tir.SUBTYPE_STRIPES8, tuple(stripes))
-        self.counter = (self.counter + 1) % 256
-        return tir.encode_frame(frame)
+        return render(pixels, sizes, self.rng)
+
+    def prerender(self) -> None:
+        """Render one loop of the take ahead, so serving in real time costs only the encoding
+        (a looping take then shows the same sensor noise on every loop)."""
+        paths = self.volume.paths
+        if not isinstance(paths, TakePaths) or paths.rate_hz != RATE_HZ:
+            return
+        frames = len(paths.positions)
+        self._rendered = {k: self.stripes_at(round(k * 1e9 / RATE_HZ)) for k in range(frames)}
+        self._loop = frames
+
+    def frame_at(self, t_ns: int) -> bytes:
+        """The transfer of the exposure at ``t_ns``."""
+        # Genlocked cameras share the frame counter: the exposure's number on the clock's grid.
+        counter = round(t_ns * RATE_HZ / 1e9) % 256
+        return tir.encode_frame(tir.Frame(counter, tir.SUBTYPE_STRIPES8, self.stripes_at(t_ns)))
 
     def serve_once(self, stop: threading.Event | None = None) -> None:
         """Wait for the next exposure on the clock's grid and send it if the video is on."""
@@ -194,6 +210,8 @@ def start(params: Mapping[str, str], clock: Clock) -> SimulatedDevice:
     if not 0 <= index < len(volume.cameras):
         raise ValueError(f"camera must be 1-{len(volume.cameras)}")
     device = TrackIRCamera(volume, index, clock, serial=f"SIM{index + 1:04d}", flood=int(params.get("flood", "0")))
+    if params.get("prerender", "1") in ("1", "true", "yes"):
+        device.prerender()
     backend = FakeUsbBackend([device])
     link = UsbBulkLink(
         tir.VENDOR, PRODUCT, ep_in=tir.EP_IN, ep_out=tir.EP_OUT_TIR4_TIR5, serial=device.serial, backend=backend

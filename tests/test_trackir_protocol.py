@@ -30,15 +30,15 @@ def test_start_sequence_fragments() -> None:
 
 def test_tir5_header_and_length_vector() -> None:
     stripes = (tir.Stripe(100, 300, 303, 10, 40), tir.Stripe(101, 299, 304, 20, 60))
-    data = tir.encode_frame(tir.Frame(0x12, tir.SUBTYPE_STRIPES8, stripes))
+    data = tir.encode_frame(tir.Frame.from_stripes(0x12, tir.SUBTYPE_STRIPES8, stripes))
     assert data[:4] == bytes.fromhex("12 10 05 AD")
     assert len(data) == 24
     assert data[-4:] == bytes.fromhex("00 00 00 10")
-    assert tir.decode_packet(data) == tir.Frame(0x12, tir.SUBTYPE_STRIPES8, stripes)
+    assert tir.decode_packet(data) == tir.Frame.from_stripes(0x12, tir.SUBTYPE_STRIPES8, stripes)
 
 
 def test_bad_header_or_length_is_refused() -> None:
-    data = bytearray(tir.encode_frame(tir.Frame(3, tir.SUBTYPE_STRIPES8, (tir.Stripe(1, 2, 3, 1, 9),))))
+    data = bytearray(tir.encode_frame(tir.Frame.from_stripes(3, tir.SUBTYPE_STRIPES8, [tir.Stripe(1, 2, 3, 1, 9)])))
     data[3] ^= 1
     with pytest.raises(ProtocolError, match="XOR"):
         tir.decode_packet(bytes(data))
@@ -61,13 +61,17 @@ stripe8 = st.builds(
     lambda row, start, count, x_sum, weight: tir.Stripe(row, start, start + count - 1, x_sum, weight),
     line, st.integers(0, 600), st.integers(1, 40), st.integers(0, 0xFFFFF), st.integers(1, 0x7FFF),
 )  # fmt: skip
-stripe4 = st.builds(
+stripe4 = st.builds(  # line 0 would allow the all-zero word that ends a TIR4 frame
     lambda row, start, count: tir.Stripe.uniform(row, start, start + count - 1),
-    line, st.integers(0, 600), st.integers(1, 40),
+    st.integers(1, 479), st.integers(0, 600), st.integers(1, 40),
 )  # fmt: skip
 frames = st.one_of(
-    st.builds(tir.Frame, st.integers(0, 255), st.just(tir.SUBTYPE_STRIPES8), st.lists(stripe8, max_size=20).map(tuple)),
-    st.builds(tir.Frame, st.integers(0, 255), st.just(tir.SUBTYPE_STRIPES4), st.lists(stripe4, max_size=20).map(tuple)),
+    st.builds(
+        tir.Frame.from_stripes, st.integers(0, 255), st.just(tir.SUBTYPE_STRIPES8), st.lists(stripe8, max_size=20)
+    ),
+    st.builds(
+        tir.Frame.from_stripes, st.integers(0, 255), st.just(tir.SUBTYPE_STRIPES4), st.lists(stripe4, max_size=20)
+    ),
 )
 
 
@@ -109,7 +113,7 @@ def _render(u: float, v: float, sigma: float) -> list[tir.Stripe]:
 
 def test_weighted_centroid_is_sub_pixel() -> None:
     stripes = _render(321.37, 210.81, 1.6) + _render(100.5, 400.25, 1.2)
-    blobs = tir.stripes_to_blobs(stripes)
+    blobs = tir.stripes_to_blobs(tir.stripe_table(stripes))
     assert blobs.shape == (2, 3)
     assert np.allclose(blobs[0, :2], [321.37, 210.81], atol=0.06)
     assert np.allclose(blobs[1, :2], [100.5, 400.25], atol=0.06)
@@ -118,8 +122,8 @@ def test_weighted_centroid_is_sub_pixel() -> None:
 
 def test_touching_runs_join_and_separate_runs_do_not() -> None:
     stripes = [tir.Stripe.uniform(10, 5, 8), tir.Stripe.uniform(11, 8, 9), tir.Stripe.uniform(11, 20, 22)]
-    blobs = tir.stripes_to_blobs(stripes)
+    blobs = tir.stripes_to_blobs(tir.stripe_table(stripes))
     assert len(blobs) == 2
     assert blobs[0, 2] == 6
     assert blobs[1].tolist() == [21.0, 11.0, 3.0]
-    assert tir.stripes_to_blobs([]).shape == (0, 3)
+    assert tir.stripes_to_blobs(tir.stripe_table([])).shape == (0, 3)

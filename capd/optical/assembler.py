@@ -13,9 +13,12 @@ props or a head, rigid bodies solved to 6-DOF SENSOR channels::
     start_pose = "calibration-pose.c3d"
     bodies = [{ name = "wand", markers = [[0, 0, 0], [0.1, 0, 0], [0, 0.15, 0], [0.04, 0.05, 0.08]] }]
 
-One exposure of every camera makes one frame: an exposure from a camera that already gave one
-to the frame being gathered closes it with what has arrived, and a camera silent for longer than
-``camera_timeout_s`` is no longer waited for (it joins again with its next exposure). A camera
+One exposure of every camera makes one frame. Exposures of one instant are found by the frame
+counter the cameras share (genlocked cameras; ``group_by = "counter"``, the default) or, for
+cameras without one (Wii Remotes), by host arrival times within half a frame of each other
+(``group_by = "host_time"``). An instant is emitted once every camera has given its exposure, or
+with what it has once it is 1.5 frames old or a later instant is whole; a camera silent for
+longer than ``camera_timeout_s`` is no longer waited for (it joins again with its next exposure). A camera
 with no entry in the calibration file, blobs outside the image the calibration describes, or
 more than ``max_blobs`` blobs in one exposure (sunlight, a reflection) is left out of that
 frame, the rig goes on with the others, and ``status()`` counts each case.
@@ -26,7 +29,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -40,7 +43,7 @@ from capd.optical.tracking import MarkerTracker, TrackerSettings
 
 log = logging.getLogger("capd.optical")
 
-CAMERA_DEVICE_CHANNEL = 0
+LAG_INSTANTS = 4  # an instant this many behind the newest is emitted with the cameras it has
 
 
 @dataclass(frozen=True)
@@ -54,7 +57,8 @@ class OpticalOptions:
     start_frame: int = 0
     bodies: list[dict[str, Any]] = field(default_factory=list)
     rate_hz: float = 120.0
-    camera_timeout_s: float = 0.1
+    group_by: Literal["counter", "host_time"] = "counter"  # how exposures of one instant are found
+    camera_timeout_s: float = 0.25
     max_blobs: int = 64
     gate_m: float = 0.02
     max_residual_m: float = 0.0025
@@ -68,6 +72,7 @@ class CameraCounters:
     flooded: int = 0  # exposures dropped for carrying more than max_blobs blobs
     outside: int = 0  # blobs outside the calibrated image
     missing: int = 0  # frames made without this camera
+    late: int = 0  # exposures that came after their instant had been emitted
     dropouts: int = 0  # times the rig stopped waiting for it
 
     def as_dict(self) -> dict[str, int]:
@@ -95,7 +100,11 @@ class OpticalAssembler:
         self.marker_count = 0 if tracker is None else tracker.count
         self.counters = {name: CameraCounters() for name in rig.names}
         self.uncalibrated = dict.fromkeys(uncalibrated, 0)
-        self._pending: dict[int, CameraExposure] = {}
+        # Exposures gathered per instant, oldest first: keyed by the cameras' shared frame counter,
+        # or (``group_by = "host_time"``) by the host time of the first exposure of the instant.
+        self._groups: dict[int, dict[int, CameraExposure]] = {}
+        self._period_ns = round(1e9 / options.rate_hz)
+        self._emitted: int | None = None  # the frame counter of the newest instant emitted
         self._last_seen_ns: dict[int, int] = {}
         self._expected: set[int] = set(range(len(rig)))
         self._seq = 0
@@ -130,12 +139,45 @@ class OpticalAssembler:
             if camera not in self._expected:
                 log.info("camera %s is back", device)
                 self._expected.add(camera)
-            if camera in self._pending:
-                frames.append(self._emit())
-            self._pending[camera] = reading
+            key = self._key(reading)
+            if key >= 0 and self._emitted is not None and 0 <= (self._emitted - key) % 256 < 128:
+                self.counters[device].late += 1  # its instant has gone out already
+                continue
+            group = self._groups.get(key)
+            if group is not None and camera in group:
+                frames.append(self._emit(self._groups.pop(key)))  # a camera's next instant, same key
+                group = None
+            if group is None:
+                group = self._groups[key] = {}
+            group[camera] = reading
             self._forget_silent(now)
-            if self._expected <= self._pending.keys():
-                frames.append(self._emit())
+            frames += self._ripe(now)
+        return frames
+
+    def _key(self, exposure: CameraExposure) -> int:
+        if self.options.group_by == "counter" and exposure.device_seq is not None:
+            return exposure.device_seq
+        for key, group in reversed(self._groups.items()):
+            first = next(iter(group.values()))
+            if abs(exposure.t_host_ns - first.t_host_ns) < self._period_ns // 2:
+                return key
+        return -exposure.t_host_ns  # negative: never a camera's counter
+
+    def _ripe(self, now_ns: int) -> list[Frame]:
+        """Frames for the gathered instants that are whole, and the older ones that will never be:
+        those ``LAG_INSTANTS`` behind the newest (every camera has moved on) or
+        ``camera_timeout_s`` old."""
+        keys = list(self._groups)
+        whole = [i for i, k in enumerate(keys) if self._expected <= self._groups[k].keys()]
+        newest_whole = whole[-1] if whole else -1
+        timeout_ns = round(self.options.camera_timeout_s * 1e9)
+        frames: list[Frame] = []
+        for position, key in enumerate(keys):
+            group = self._groups[key]
+            first = min(e.t_host_ns for e in group.values())
+            passed = len(keys) - position > LAG_INSTANTS
+            if position <= newest_whole or passed or now_ns - first > timeout_ns:
+                frames.append(self._emit(self._groups.pop(key)))
         return frames
 
     def _forget_silent(self, now_ns: int) -> None:
@@ -148,10 +190,10 @@ class OpticalAssembler:
                 log.warning("camera %s sent nothing for %.2f s; the rig goes on without it", name,
                             self.options.camera_timeout_s)  # fmt: skip
 
-    def _directions(self) -> list[FloatArray]:
+    def _directions(self, group: dict[int, CameraExposure]) -> list[FloatArray]:
         directions: list[FloatArray] = []
         for index, camera in enumerate(self.rig.cameras):
-            exposure = self._pending.get(index)
+            exposure = group.get(index)
             counters = self.counters[camera.name]
             if exposure is None:
                 counters.missing += 1
@@ -180,12 +222,14 @@ class OpticalAssembler:
             directions.append(self.rig.blob_directions(index, pixels))
         return directions
 
-    def _emit(self) -> Frame:
-        exposures = list(self._pending.values())
-        directions = self._directions()
+    def _emit(self, group: dict[int, CameraExposure]) -> Frame:
+        exposures = list(group.values())
+        counter = exposures[0].device_seq
+        if self.options.group_by == "counter" and counter is not None:
+            self._emitted = counter
+        directions = self._directions(group)
         if len(exposures) < len(self.rig):
             self.frames_partial += 1
-        self._pending = {}
         frame = Frame.empty(len(self.layout), self._seq)
         self._seq += 1
         self.frames += 1

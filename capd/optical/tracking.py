@@ -30,6 +30,7 @@ from capd.optical.camera import CameraRig
 from capd.optical.epipolar import NO_BLOB, match
 from capd.optical.triangulate import ray_distances, triangulate
 from capd.processing.fill import LiveFiller
+from capd.processing.rigid import apply, kabsch
 
 
 @dataclass(frozen=True)
@@ -106,7 +107,17 @@ class MarkerTracker:
         positions = np.zeros((self.count, 3))
         valid = np.zeros(self.count, dtype=bool)
         residual = np.zeros(self.count)
-        taken = _assign(self.start_pose, np.ones(self.count, dtype=bool), found.positions, self.settings.acquire_gate_m)
+        everyone = np.ones(self.count, dtype=bool)
+        taken = _assign(self.start_pose, everyone, found.positions, self.settings.acquire_gate_m)
+        if len(taken) >= 3:
+            # The performer stands near, not on, the start pose: move the pose onto the matches as
+            # one rigid body, match again tighter, and keep only the markers whose distances to
+            # their donors are the start pose's.
+            markers = np.array([m for m, _ in taken])
+            rotation, translation = kabsch(self.start_pose[markers], found.positions[[p for _, p in taken]])
+            moved = apply(rotation, translation, self.start_pose)
+            taken = _assign(moved, everyone, found.positions, self.settings.reacquire_gate_m * 2)
+            taken = self._keeping_shape(taken, found.positions)
         if len(taken) >= self.settings.min_acquired * self.count:
             self.acquired = True
             self.acquisitions += 1
@@ -117,6 +128,22 @@ class MarkerTracker:
             rest = np.setdiff1d(np.arange(len(found.positions)), [p for _, p in taken])
             return TrackResult(positions, valid, residual, found.positions[rest])
         return TrackResult(positions, valid, residual, found.positions)
+
+    def _keeping_shape(self, taken: list[tuple[int, int]], points: FloatArray) -> list[tuple[int, int]]:
+        """The pairs whose point keeps, to the other matched donors of its marker, the distances the
+        start pose has (within ``rigid_tolerance_m``, twice for the bending of a joint)."""
+        where = dict(taken)
+        kept = []
+        for marker, point in taken:
+            donors = [d for d in list(self.donors[marker])[:4] if d in where]
+            if len(donors) < 2:
+                kept.append((marker, point))
+                continue
+            seen = np.linalg.norm(points[[where[d] for d in donors]] - points[point], axis=1)
+            rest = np.linalg.norm(self.start_pose[donors] - self.start_pose[marker], axis=1)
+            if np.median(np.abs(seen - rest)) < 2 * self.settings.rigid_tolerance_m:
+                kept.append((marker, point))
+        return kept
 
     def _track(self, directions: Sequence[FloatArray]) -> TrackResult:
         settings = self.settings
@@ -188,7 +215,8 @@ class MarkerTracker:
 
     def _consistency(self, positions: FloatArray, valid: BoolArray, points: FloatArray) -> FloatArray:
         """(N, P): how far each point is from keeping each marker's distances to the markers that
-        stay at a steady distance from it and are seen now (0 where nothing can be checked)."""
+        stay at a steady distance from it and are seen now; infinite for a marker with none to check
+        against (a lost marker's prediction alone is too loose to trust)."""
         if len(points) == 0:
             return np.zeros((self.count, 0))
         filler = self.predictor
@@ -198,6 +226,7 @@ class MarkerTracker:
         error = np.abs(distance[None, :, :] - filler.mean_distance[:, :, None])  # (marker, peer, point)
         error = np.where(steady[:, :, None] & np.isfinite(error), error, 0.0)
         worst: FloatArray = error.max(axis=1)
+        worst[steady.sum(axis=1) < 1] = np.inf
         return worst
 
     def _predict(self, positions: FloatArray, valid: BoolArray) -> None:

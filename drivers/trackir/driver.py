@@ -11,8 +11,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import numpy as np
-
 from capd.clock import Clock
 from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, Family
 from capd.drivers.links import Link, SerialSettings
@@ -113,7 +111,7 @@ class TrackIRDriver(Driver):
                 skipped = (packet.counter - self._last_counter - 1) % 256
                 status.extra["frames_lost"] = int(status.extra.get("frames_lost", 0)) + skipped
             self._last_counter = packet.counter
-            blobs = tir.stripes_to_blobs(packet.stripes) if packet.stripes else np.zeros((0, 3))
+            blobs = tir.stripes_to_blobs(packet.table)
             if len(blobs) > self.options.max_blobs:
                 status.extra["flooded"] = int(status.extra.get("flooded", 0)) + 1
                 status.last_error = (

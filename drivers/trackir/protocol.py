@@ -25,9 +25,11 @@ Firmware is never shipped nor uploaded: a camera that reports none loaded is ref
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from capd.errors import ProtocolError
 from capd.frame import FloatArray
@@ -128,13 +130,39 @@ class Stripe:
         return cls(line, hstart, hstop, count * (count - 1) // 2, count)
 
 
-@dataclass(frozen=True, slots=True)
+StripeTable = npt.NDArray[np.int64]
+"""Stripes as rows (N, 5): line, hstart, hstop, x-sum, weight (the live path keeps no objects)."""
+
+
+def stripe_table(stripes: Sequence[Stripe]) -> StripeTable:
+    table = np.array([(s.line, s.hstart, s.hstop, s.x_sum, s.weight) for s in stripes], dtype=np.int64)
+    return table.reshape(-1, 5)
+
+
+@dataclass(frozen=True, eq=False)
 class Frame:
     """One camera frame: its packet counter, the stripe format it came in, and its stripes."""
 
     counter: int
     subtype: int
-    stripes: tuple[Stripe, ...]
+    table: StripeTable
+
+    @classmethod
+    def from_stripes(cls, counter: int, subtype: int, stripes: Sequence[Stripe]) -> Frame:
+        return cls(counter, subtype, stripe_table(stripes))
+
+    @property
+    def stripes(self) -> tuple[Stripe, ...]:
+        return tuple(Stripe(*row) for row in self.table.tolist())
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Frame):
+            return NotImplemented
+        same = (self.counter, self.subtype) == (other.counter, other.subtype)
+        return same and np.array_equal(self.table, other.table)
+
+    def __hash__(self) -> int:
+        return hash((self.counter, self.subtype, self.table.tobytes()))
 
 
 Packet = Status | Info | Frame
@@ -153,31 +181,9 @@ def encode_status(status: Status) -> bytes:
     )
 
 
-def _encode_stripe8(stripe: Stripe) -> bytes:
-    count = stripe.hstop - stripe.hstart + 1
-    value = (
-        (stripe.hstart & 0x3FF) << 54
-        | (stripe.line & 0x1FF) << 45
-        | (count & 0x3FF) << 35
-        | (stripe.x_sum & 0xFFFFF) << 15
-        | (stripe.weight & 0x7FFF)
-    )
-    return value.to_bytes(8, "big")
-
-
-def _decode_stripe8(data: bytes | bytearray, offset: int) -> Stripe:
-    value = int.from_bytes(data[offset : offset + 8], "big")
-    hstart = value >> 54
-    count = (value >> 35) & 0x3FF
-    if count == 0:
-        raise ProtocolError("stripe of zero pixels")
-    weight = value & 0x7FFF
-    if weight == 0:
-        raise ProtocolError("stripe of zero intensity")
-    return Stripe((value >> 45) & 0x1FF, hstart, hstart + count - 1, (value >> 15) & 0xFFFFF, weight)
-
-
 def _encode_stripe4(stripe: Stripe) -> bytes:
+    if stripe.line == stripe.hstart == stripe.hstop == 0:
+        raise ValueError("a one-pixel stripe at (0, 0) is the all-zero word that ends a TIR4 frame")
     flags = (
         (0x20 if stripe.line & 0x100 else 0)
         | (0x80 if stripe.hstart & 0x100 else 0)
@@ -198,10 +204,34 @@ def _decode_stripe4(data: bytes | bytearray, offset: int) -> Stripe:
     return Stripe.uniform(line, hstart, hstop)
 
 
+def _encode_stripes8(table: StripeTable) -> bytes:
+    if not len(table):
+        return b""
+    line, hstart, hstop, x_sum, weight = table.T
+    fields = np.stack([hstart, line, hstop - hstart + 1, x_sum, weight], axis=1).astype(np.uint64)
+    masks = np.array([0x3FF, 0x1FF, 0x3FF, 0xFFFFF, 0x7FFF], dtype=np.uint64)
+    shifts = np.array([54, 45, 35, 15, 0], dtype=np.uint64)
+    values = np.bitwise_or.reduce((fields & masks) << shifts, axis=1)
+    packed: bytes = values.astype(">u8").tobytes()
+    return packed
+
+
+def _decode_stripes8(data: bytes | bytearray, start: int, size: int) -> StripeTable:
+    values = np.frombuffer(bytes(data[start : start + size]), dtype=">u8").astype(np.uint64)
+    hstart = (values >> np.uint64(54)).astype(np.int64)
+    line = ((values >> np.uint64(45)) & np.uint64(0x1FF)).astype(np.int64)
+    count = ((values >> np.uint64(35)) & np.uint64(0x3FF)).astype(np.int64)
+    x_sum = ((values >> np.uint64(15)) & np.uint64(0xFFFFF)).astype(np.int64)
+    weight = (values & np.uint64(0x7FFF)).astype(np.int64)
+    if len(values) and (count.min() == 0 or weight.min() == 0):
+        raise ProtocolError("stripe of zero pixels or zero intensity")
+    return np.stack([line, hstart, hstart + count - 1, x_sum, weight], axis=1)
+
+
 def encode_frame(frame: Frame) -> bytes:
     """A TIR5 frame transfer (subtype 5 or 0); stripes in the order given (by line, as a camera)."""
     if frame.subtype == SUBTYPE_STRIPES8:
-        payload = b"".join(_encode_stripe8(s) for s in frame.stripes)
+        payload = _encode_stripes8(frame.table)
     elif frame.subtype == SUBTYPE_STRIPES4:
         payload = b"".join(_encode_stripe4(s) for s in frame.stripes)
     else:
@@ -250,9 +280,9 @@ def _decode_tir5(data: bytes | bytearray) -> Frame | None:
         raise ProtocolError(f"unknown TIR5 frame subtype {subtype}")
     if size % width:
         raise ProtocolError(f"TIR5 payload of {size} bytes is not whole {width}-byte stripes")
-    decode = _decode_stripe8 if width == 8 else _decode_stripe4
-    stripes = tuple(decode(data, 4 + i) for i in range(0, size, width))
-    return Frame(data[0], subtype, stripes)
+    if width == 8:
+        return Frame(data[0], subtype, _decode_stripes8(data, 4, size))
+    return Frame.from_stripes(data[0], subtype, [_decode_stripe4(data, 4 + i) for i in range(0, size, width)])
 
 
 def _decode_tir4(data: bytes | bytearray) -> Frame:
@@ -267,43 +297,41 @@ def _decode_tir4(data: bytes | bytearray) -> Frame:
         if stripes and stripe.line < stripes[-1].line:
             break
         stripes.append(stripe)
-    return Frame(0, SUBTYPE_STRIPES4, tuple(stripes))
+    return Frame.from_stripes(0, SUBTYPE_STRIPES4, stripes)
 
 
-def stripes_to_blobs(stripes: tuple[Stripe, ...] | list[Stripe]) -> FloatArray:
+def stripes_to_blobs(table: StripeTable) -> FloatArray:
     """Blobs (K, 3) ``u, v, pixel count`` from stripes: runs on neighbouring lines that share a
     column belong to one blob; the centroid is weighted by intensity (pixel centres at integer
     coordinates). Blobs come out in the order of their first stripe."""
-    count = len(stripes)
-    if count == 0:
+    if not len(table):
         return np.zeros((0, 3))
-    parent = list(range(count))
-
-    def root(i: int) -> int:
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
-
-    by_line: dict[int, list[int]] = {}
-    for index, stripe in enumerate(stripes):
-        by_line.setdefault(stripe.line, []).append(index)
-    for index, stripe in enumerate(stripes):
-        for other in by_line.get(stripe.line - 1, ()):
-            above = stripes[other]
-            if above.hstart <= stripe.hstop and stripe.hstart <= above.hstop:
-                a, b = root(index), root(other)
-                if a != b:
-                    parent[max(a, b)] = min(a, b)
-    sums: dict[int, list[float]] = {}
-    for index, stripe in enumerate(stripes):
-        total = sums.setdefault(root(index), [0.0, 0.0, 0.0, 0.0])
-        total[0] += stripe.hstart * stripe.weight + stripe.x_sum
-        total[1] += stripe.line * stripe.weight
-        total[2] += stripe.weight
-        total[3] += stripe.hstop - stripe.hstart + 1
-    blobs = np.array([[sx / w, sy / w, n] for sx, sy, w, n in sums.values()])
-    return blobs
+    line, hstart, hstop, x_sum, weight = table.T
+    touching = (
+        (line[:, None] - line[None, :] == 1) & (hstart[:, None] <= hstop[None, :]) & (hstart[None, :] <= hstop[:, None])
+    )
+    first_of_pair, second_of_pair = np.nonzero(touching)
+    labels = np.arange(len(table))
+    while True:  # each stripe takes the smallest label among its touching ones, until none changes
+        spread = labels.copy()
+        np.minimum.at(spread, first_of_pair, labels[second_of_pair])
+        np.minimum.at(spread, second_of_pair, labels[first_of_pair])
+        spread = spread[spread]
+        if np.array_equal(spread, labels):
+            break
+        labels = spread
+    # Number blobs by their first stripe, as the camera lists them.
+    _, first, inverse = np.unique(labels, return_index=True, return_inverse=True)
+    order = np.argsort(first)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    blob = rank[inverse]
+    count = len(order)
+    total = np.bincount(blob, weights=weight, minlength=count)
+    u = np.bincount(blob, weights=hstart * weight + x_sum, minlength=count) / total
+    v = np.bincount(blob, weights=line * weight, minlength=count) / total
+    pixels = np.bincount(blob, weights=hstop - hstart + 1, minlength=count)
+    return np.stack([u, v, pixels], axis=1)
 
 
 class PacketDecoder:

@@ -59,7 +59,6 @@ class WiimoteDriver(Driver):
         self.report_mode = wii.REPORT_FOR_IR_MODE[IR_MODES[options.ir_mode]]
         self._mode_lost = False
         self._first_half: wii.IrReport | None = None
-        self._exposures = 0
 
     @property
     def channels(self) -> list[int]:
@@ -147,8 +146,7 @@ class WiimoteDriver(Driver):
         blobs = np.zeros((len(seen), 3))
         for i, dot in enumerate(seen):
             blobs[i] = (wii.IR_WIDTH - 1 - dot.x if self.options.mirror_x else dot.x, dot.y, dot.size or 0)
-        self._exposures += 1
-        return CameraExposure(self.name, t_host_ns, blobs, device_seq=self._exposures)
+        return CameraExposure(self.name, t_host_ns, blobs)  # the remote numbers nothing
 
     def silence_message(self, link: Link, seconds: float, garbage: bool) -> str:
         return f"no IR reports from the Wii Remote on {link.description} in {seconds:g} s (out of range? battery?)"
