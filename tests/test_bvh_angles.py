@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from capd.cli import main
 from capd.formats.bvh import bvh_to_take, read_bvh
 from capd.processing.paper_angles import relative_angles
 from capd.skeleton import Skeleton, load_sdf
@@ -125,3 +126,22 @@ def test_shipped_bandai_sdf_matches_the_files_skeleton() -> None:
     assert take.header.skeleton is not None
     for joint in take.header.skeleton.joints:
         assert np.allclose(shipped.joints[joint.name].offset, joint.offset, atol=1e-6)
+
+
+@needs_data
+def test_angles_command_on_bvh_uses_the_files_rotations(tmp_path: Path) -> None:
+    out = tmp_path / "walk.csv"
+    assert main(["angles", str(BVH / FILES[0]), "--sdf", "bandai-bvh", "-o", str(out)]) == 0
+    lines = out.read_text(encoding="utf-8").splitlines()
+    header = lines[1].split(",")
+    assert len(lines) == 2 + 31
+    column = header.index("LowerLeg_L:Y:deg")
+    bvh = read_bvh(BVH / FILES[0])
+    take = bvh_to_take(bvh, FILES[0])
+    block = take.frames.joints
+    assert block is not None
+    knee = list(block.names).index("LowerLeg_L")
+    # The SDF restates the file's Z X Y order about capd's axes with signs that give back its angles.
+    first_angle = bvh.values[:, sum(len(j.channels) for j in bvh.joints[:knee]) + 3]
+    values = np.array([float(line.split(",")[column]) for line in lines[2:]])
+    assert np.allclose(values, first_angle, atol=1e-3)
