@@ -9,6 +9,7 @@ of ``capd check`` lists them all.
 
 from __future__ import annotations
 
+import dataclasses
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -99,6 +100,11 @@ class Config:
     @property
     def leader(self) -> str | None:
         return self.rig.leader or (self.devices[0].name if self.devices else None)
+
+    def describe_devices(self) -> list[dict[str, Any]]:
+        """The devices and their settings, as a take's header records them."""
+        return [{"name": d.name, "family": d.family.name, "link": d.link, "options": dataclasses.asdict(d.options)}
+                for d in self.devices]
 
 
 _DEVICE_KEYS = frozenset({"name", "driver", "link", "channel_names"})
@@ -222,7 +228,8 @@ def load_config(path: str | Path) -> Config:
 
 
 def default_config_text() -> str:
-    """The embedded default: a simulated 4-station FASTRAK streaming OSC to 127.0.0.1:9000."""
+    """The embedded default: a simulated 4-station FASTRAK streaming OSC to 127.0.0.1:9000 and
+    VMC to 127.0.0.1:39539."""
     return resources.files("capd").joinpath(DEFAULT_CONFIG_NAME).read_text(encoding="utf-8")
 
 
@@ -231,12 +238,13 @@ def default_config() -> Config:
 
 
 def config_with_overrides(base: Mapping[str, Any], source: str, devices: list[str], osc: list[str], *,
-                          vmc: Sequence[str] = (), http: str | None = None) -> Config:
+                          vmc: Sequence[str] = (), http: str | None = None, takes: str | None = None) -> Config:
     """``base`` (a parsed config) with ``--device FAMILY=URL``, ``--osc HOST:PORT``, ``--vmc
     HOST:PORT`` and ``--http HOST:PORT`` applied.
 
     Devices named on the command line replace the file's; ``--osc`` replaces its OSC outputs and
-    ``--vmc`` its VMC outputs; ``--http`` sets where the HTTP API listens."""
+    ``--vmc`` its VMC outputs; ``--http`` sets where the HTTP API listens; ``--takes`` is the
+    folder of takes recorded by the config and by the control interfaces."""
     data: dict[str, Any] = dict(base)
     problems: list[Problem] = []
     if devices:
@@ -258,6 +266,9 @@ def config_with_overrides(base: Mapping[str, Any], source: str, devices: list[st
         data["output"].append({"kind": "vmc", "destinations": list(vmc)})
     if http is not None:
         data["http"] = {**data.get("http", {}), "listen": http}
+    if takes is not None:
+        data["control"] = {**data.get("control", {}), "takes_folder": takes}
+        data["output"] = [{**t, "folder": takes} if t.get("kind") == "take" else t for t in data.get("output", [])]
     if problems:
         raise ConfigError(source, problems)
     return build_config(data, source)

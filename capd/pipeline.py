@@ -17,7 +17,7 @@ import logging
 import sys
 import threading
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 from urllib.parse import urlsplit
@@ -144,9 +144,16 @@ class Pipeline:
         self.outputs: list[Output] = [o.spec.build(o.options, self.layout, self.clock) for o in config.outputs]
         self.services: list[Service] = build_services(self)
         for output in self.outputs:
+            self._describe_rig_to(output)
             if getattr(output, "accepts_raw", False):
                 for running in self.devices:
                     self._tee(running, output)
+
+    def _describe_rig_to(self, output: Output) -> None:
+        """Tell an output that records the rig (a take) which devices it has, with their settings."""
+        describe = getattr(output, "describe", None)
+        if describe is not None:
+            describe(self.config.describe_devices())
 
     def _tee(self, running: RunningDevice, output: Output) -> None:
         name = running.config.name
@@ -235,6 +242,7 @@ class Pipeline:
 
     def attach_output(self, output: Output) -> None:
         """Open ``output`` and feed it every frame from now on (the pipeline is running)."""
+        self._describe_rig_to(output)
         output.open()
         work = output.worker()
         stop = threading.Event()
@@ -331,17 +339,42 @@ class Pipeline:
         }
 
 
+def _device_text(device: dict[str, Any]) -> str:
+    text = f"{device['name']} {device['state']} {device['records']} rec"
+    counters = [f"{label} {device[key]}" for key, label in
+                (("resyncs", "resyncs"), ("duplicates", "dups"), ("reopens", "reopens"),
+                 ("device_errors", "unit errors")) if device.get(key)]
+    if counters:
+        text += f" ({', '.join(counters)})"
+    if device["state"] != "streaming" and device["last_error"]:
+        text += f": {device['last_error']}"
+    return text
+
+
+def _output_texts(outputs: list[dict[str, Any]]) -> list[str]:
+    """Only what a person must see: a take being recorded, and outputs in trouble."""
+    texts = []
+    for output in outputs:
+        if output.get("kind") == "take":
+            if output.get("recording") or output.get("error"):
+                text = f"take {output['frames']} frames"
+                if output.get("dropped"):
+                    text += f", {output['dropped']} DROPPED"
+                if output.get("error"):
+                    text += f": {output['error']}"
+                texts.append(text)
+            continue
+        troubled = [f"{name} {c['state']}" for name, c in output.get("destinations", {}).items()
+                    if c.get("state", "ok") != "ok"]
+        if troubled:
+            texts.append(f"{output.get('name', output.get('kind'))}: {', '.join(troubled)}")
+    return texts
+
+
 def status_line(status: dict[str, Any]) -> str:
-    """The one-line live status: devices, frames in and out, rate, latency, errors."""
-    parts = []
-    for device in status["devices"]:
-        text = f"{device['name']} {device['state']}"
-        problems = device["garbage_bytes"] or device["resyncs"] or device["reopens"]
-        if problems:
-            text += f" (resyncs {device['resyncs']}, reopens {device['reopens']})"
-        if device["state"] != "streaming" and device["last_error"]:
-            text += f": {device['last_error']}"
-        parts.append(text)
+    """The one-line live status: devices and their counters, frames in and out, rate, latency,
+    errors, and the outputs that need attention."""
+    parts = [_device_text(device) for device in status["devices"]]
     latency = status["latency_ms"]
     latency_text = (f"latency {latency['median']:.2f}/{latency['p99']:.2f} ms (median/p99)"
                     if latency else "latency -")
@@ -350,9 +383,5 @@ def status_line(status: dict[str, Any]) -> str:
     parts.append(f"frames in {status['frames_in']} out {status['frames_out']} {status['rate_hz']:.1f} Hz")
     parts.append(latency_text)
     parts.append(f"errors {errors}")
+    parts.extend(_output_texts(status["outputs"]))
     return " | ".join(parts)
-
-
-def running_threads(names: Sequence[str] = ("capd-",)) -> list[str]:
-    """Names of live capd threads (for shutdown checks)."""
-    return [t.name for t in threading.enumerate() if t.name.startswith(tuple(names))]

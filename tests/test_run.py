@@ -209,3 +209,21 @@ def test_on_a_terminal_the_status_is_one_redrawn_line(receiver: OscReceiver) -> 
     assert "Hz" in last
     assert "latency" in last
     assert "errors 0" in last
+
+
+def test_run_records_the_configs_take_into_the_takes_folder_with_the_device_settings(
+        tmp_path: Path, receiver: OscReceiver) -> None:
+    config = tmp_path / "rig.toml"
+    config.write_text('[[device]]\nname = "fastrak"\ndriver = "fastrak"\nlink = "sim://fastrak?stations=4"\n'
+                      'units = "inches"\n\n[[output]]\nkind = "take"\nname = "studio"\n')
+    takes = tmp_path / "takes"
+    process = start("run", "-c", str(config), "--takes", str(takes), "--osc", f"127.0.0.1:{receiver.port}")
+    try:
+        receiver.wait_for("/capd/default/frame", 20)
+    finally:
+        status, _, err = stop(process)
+    assert status == 0, err
+    info = run_capd("takes", "info", str(takes / "studio.take"))
+    assert info.returncode == 0, info.stderr
+    assert "'units': 'inches'" in info.stdout
+    assert "fastrak-4" in info.stdout

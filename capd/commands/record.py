@@ -39,14 +39,6 @@ def register(subparsers: Any) -> None:
     parser.set_defaults(func=run)
 
 
-def describe_devices(config: Config) -> list[dict[str, Any]]:
-    """The devices and their settings as a take's header records them."""
-    return [
-        {"name": d.name, "family": d.family.name, "link": d.link, "options": dataclasses.asdict(d.options)}
-        for d in config.devices
-    ]
-
-
 def recording_config(config: Config, name: str | None, folder: str | None) -> Config:
     """``config`` with one take output only (the config's own take options, if it has some)."""
     spec = output_spec("take")
@@ -61,7 +53,6 @@ def record(config: Config, clock: Clock, stop: threading.Event, duration_s: floa
     pipeline = Pipeline(config, clock)
     output = pipeline.outputs[0]
     assert isinstance(output, TakeOutput)
-    output.describe(describe_devices(config))
     pipeline.start()
     on_terminal = sys.stderr.isatty()
     started = clock.now_ns()

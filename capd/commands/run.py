@@ -41,6 +41,8 @@ def add_rig_arguments(parser: argparse.ArgumentParser) -> None:
 def register(subparsers: Any) -> None:
     parser = subparsers.add_parser("run", help="run a rig: devices in, OSC (and takes) out")
     add_rig_arguments(parser)
+    parser.add_argument("--takes", metavar="DIR",
+                        help="the takes folder for recording (default $XDG_DATA_HOME/capd/takes)")
     parser.set_defaults(func=run)
 
 
@@ -55,10 +57,11 @@ def rig_config(args: argparse.Namespace) -> Config:
     else:
         text, source = default_config_text(), "(embedded default)"
     # Commands that build their own Namespace (record, replay) need not carry --vmc and --http.
-    vmc, http = getattr(args, "vmc", []), getattr(args, "http", None)
-    if args.device or args.osc or vmc or http:
+    vmc, http, takes = getattr(args, "vmc", []), getattr(args, "http", None), getattr(args, "takes", None)
+    if args.device or args.osc or vmc or http or takes:
         source = f"{source} with command-line options" if args.config else "(command line)"
-    return config_with_overrides(parse_toml(text, source), source, args.device, args.osc, vmc=vmc, http=http)
+    return config_with_overrides(parse_toml(text, source), source, args.device, args.osc, vmc=vmc, http=http,
+                                 takes=takes)
 
 
 def install_stop_handlers(stop: threading.Event) -> None:
