@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -18,31 +17,18 @@ from capd.simulators.fastrak import FastrakModel
 from capd.simulators.flock import FlockModel
 from capd.simulators.isotrak import IsotrakModel
 from capd.simulators.liberty import LibertyModel
-from capd.simulators.pty import PtyServer, SerialModel
+from capd.simulators.pty import SerialModel
+from tests.units import ServedUnit
 
 CAPD = [sys.executable, "-m", "capd"]
 
 
-class Served:
-    def __init__(self, model: SerialModel, path: Path) -> None:
-        self.model = model
-        self.server = PtyServer(model, MonotonicClock(), path)
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self.server.serve, args=(self.stop,), name="test-sim")
-        self.thread.start()
-
-    def close(self) -> None:
-        self.stop.set()
-        self.thread.join(5)
-        self.server.close()
-
-
 @pytest.fixture
-def serve(tmp_path: Path) -> Iterator[Callable[[SerialModel], Served]]:
-    started: list[Served] = []
+def serve(tmp_path: Path) -> Iterator[Callable[[SerialModel], ServedUnit]]:
+    started: list[ServedUnit] = []
 
-    def start(model: SerialModel) -> Served:
-        served = Served(model, tmp_path / f"unit{len(started)}")
+    def start(model: SerialModel) -> ServedUnit:
+        served = ServedUnit(model, tmp_path / f"unit{len(started)}")
         started.append(served)
         return served
 
@@ -62,7 +48,7 @@ def serve(tmp_path: Path) -> Iterator[Callable[[SerialModel], Served]]:
     ids=["flock", "liberty", "patriot", "fastrak"],
 )
 def test_probe_names_the_family_and_model_and_leaves_the_unit_as_found(
-    serve: Callable[[SerialModel], Served], model: SerialModel, family: str, model_text: str
+    serve: Callable[[SerialModel], ServedUnit], model: SerialModel, family: str, model_text: str
 ) -> None:
     served = serve(model)
     before = {
@@ -78,7 +64,7 @@ def test_probe_names_the_family_and_model_and_leaves_the_unit_as_found(
     assert after == before
 
 
-def test_probe_walks_the_rates_until_the_unit_answers(serve: Callable[[SerialModel], Served]) -> None:
+def test_probe_walks_the_rates_until_the_unit_answers(serve: Callable[[SerialModel], ServedUnit]) -> None:
     served = serve(IsotrakModel(baud=9600))
     found, _ = probe(str(served.server.link_path), (115200, 9600), seconds=0.3)
     assert found is not None
@@ -86,7 +72,7 @@ def test_probe_walks_the_rates_until_the_unit_answers(serve: Callable[[SerialMod
 
 
 def test_a_flock_at_another_rate_is_found_after_the_noise_of_the_rates_before(
-    serve: Callable[[SerialModel], Served],
+    serve: Callable[[SerialModel], ServedUnit],
 ) -> None:
     served = serve(FlockModel(birds=3, baud=38400))
     found, _ = probe(str(served.server.link_path), (115200, 38400), seconds=0.3)
@@ -94,7 +80,7 @@ def test_a_flock_at_another_rate_is_found_after_the_noise_of_the_rates_before(
     assert (found.family, found.baud) == ("flock", 38400)
 
 
-def test_a_streaming_liberty_is_identified_and_keeps_streaming(serve: Callable[[SerialModel], Served]) -> None:
+def test_a_streaming_liberty_is_identified_and_keeps_streaming(serve: Callable[[SerialModel], ServedUnit]) -> None:
     model = LibertyModel(sensors=2)
     model.receive(b"F1\rC\r", MonotonicClock().now_ns())
     served = serve(model)

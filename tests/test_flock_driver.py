@@ -6,16 +6,15 @@ import math
 
 import pytest
 
-from capd import quat
 from capd.clock import FakeClock
 from capd.drivers import family
 from capd.drivers.flock import protocol as fp
 from capd.drivers.flock.driver import FAMILY, FlockDriver, FlockOptions
 from capd.drivers.lifecycle import Backoff, DeviceRunner, DeviceState
-from capd.frame import Sample
 from capd.options import parse_options
 from capd.simulators.flock import FlockModel
 from capd.simulators.memory import ModelLink
+from tests.units import collect, error_to_truth
 
 INCH = 0.0254
 # Words keep 14 bits: 4 counts of 36 in / 32768 per axis; angles 4 x 180/32768 degrees each.
@@ -32,32 +31,6 @@ def paired(options: FlockOptions | None = None, birds: int = 1) -> tuple[DeviceR
     return DeviceRunner(driver, link, clock, Backoff(0.25, 1.0)), model, link
 
 
-def collect(runner: DeviceRunner, count: int, max_steps: int = 40_000) -> list[Sample]:
-    samples: list[Sample] = []
-    for _ in range(max_steps):
-        samples += [s for s in runner.step() if isinstance(s, Sample)]
-        if len(samples) >= count:
-            return samples
-    raise AssertionError(f"only {len(samples)} samples after {max_steps} steps; status {runner.status}")
-
-
-def error_to_truth(model: FlockModel, sample: Sample, full_scale_in: float = 36.0) -> tuple[float, float]:
-    """Position (m) and angle (deg) error against the closest of the last poses the unit sent."""
-    sent = [t for bird, t in model.sent if bird == sample.channel and t <= sample.t_host_ns][-3:]
-    assert sent
-    errors = []
-    for sampled in sent:
-        truth = model.pose_at(sample.channel, sampled)
-        assert sample.orientation is not None
-        errors.append(
-            (
-                math.dist(sample.position, truth.position) * 36.0 / full_scale_in,
-                quat.angle_between_degrees(sample.orientation, truth.orientation),
-            )
-        )
-    return min(errors)
-
-
 @pytest.mark.parametrize("record_format", ["position/angles", "position/quaternion", "position/matrix"])
 @pytest.mark.parametrize("birds", [1, 3])
 def test_records_decode_to_the_true_poses_within_fourteen_bits(record_format: str, birds: int) -> None:
@@ -66,7 +39,7 @@ def test_records_decode_to_the_true_poses_within_fourteen_bits(record_format: st
     assert runner.state is DeviceState.STREAMING
     assert {s.channel for s in samples} == set(range(1, birds + 1))
     for sample in samples:
-        position_error, angle_error = error_to_truth(model, sample)
+        position_error, angle_error = error_to_truth(sample, model.sent, model.pose_at)
         assert position_error <= POSITION_TOLERANCE_M
         assert angle_error <= ANGLE_TOLERANCE_DEG
     assert runner.status.model == "6DFOB rev 3.67"

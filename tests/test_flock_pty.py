@@ -3,48 +3,33 @@
 from __future__ import annotations
 
 import math
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-from capd import quat
 from capd.clock import MonotonicClock
 from capd.drivers.flock.driver import FAMILY, FlockDriver, FlockOptions
 from capd.drivers.lifecycle import Backoff, DeviceRunner, DeviceState
 from capd.drivers.links import SerialSettings
 from capd.drivers.links.serial import SerialLink
-from capd.frame import Sample
 from capd.simulators.flock import FlockModel
-from capd.simulators.pty import PtyServer
+from tests.units import ServedUnit, error_to_truth, read_samples
 
 pytestmark = pytest.mark.pty
 WAIT_S = 10.0
+
+
+class ServedFlock(ServedUnit):
+    model: FlockModel
+
+
 POSITION_TOLERANCE_M = 4 * 36 / 32768 * 0.0254 * math.sqrt(3)
-
-
-class ServedFlock:
-    """A simulated flock on a pty, served by a test thread until the test ends."""
-
-    def __init__(self, link_path: Path, birds: int) -> None:
-        self.clock = MonotonicClock()
-        self.model = FlockModel(birds=birds)
-        self.model.set_origin(self.clock.now_ns())
-        self.server = PtyServer(self.model, self.clock, link_path)
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self.server.serve, args=(self.stop,), name="test-sim")
-        self.thread.start()
-
-    def close(self) -> None:
-        self.stop.set()
-        self.thread.join(5)
-        self.server.close()
 
 
 @pytest.fixture(params=[1, 3], ids=["standalone", "three-birds"])
 def flock(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[ServedFlock]:
-    served = ServedFlock(tmp_path / "flock0", request.param)
+    served = ServedFlock(FlockModel(birds=request.param), tmp_path / "flock0")
     yield served
     served.close()
 
@@ -56,16 +41,6 @@ def runner_for(flock: ServedFlock, baud: int = 115200) -> DeviceRunner:
     return DeviceRunner(driver, link, clock, Backoff(0.05, 0.2))
 
 
-def read_samples(runner: DeviceRunner, count: int) -> list[Sample]:
-    clock = MonotonicClock()
-    deadline = clock.now_ns() + WAIT_S * 1e9
-    samples: list[Sample] = []
-    while len(samples) < count and clock.now_ns() < deadline:
-        samples += [s for s in runner.step() if isinstance(s, Sample)]
-    assert len(samples) >= count, f"{len(samples)} samples in {WAIT_S} s; status {runner.status}"
-    return samples
-
-
 def test_decoded_poses_equal_the_simulators_true_poses(flock: ServedFlock) -> None:
     runner = runner_for(flock)
     try:
@@ -74,21 +49,7 @@ def test_decoded_poses_equal_the_simulators_true_poses(flock: ServedFlock) -> No
         runner.close()
     sent = list(flock.model.sent)
     for sample in samples:
-        # Every pose sent for this sensor in the second before the sample arrived: the reader can
-        # lag the unit by a few records on a loaded machine.
-        window = (sample.t_host_ns - 1_000_000_000, sample.t_host_ns)
-        candidates = [t for bird, t in sent if bird == sample.channel and window[0] <= t <= window[1]]
-        errors = []
-        for sampled in candidates:
-            truth = flock.model.pose_at(sample.channel, sampled)
-            assert sample.orientation is not None
-            errors.append(
-                (
-                    math.dist(sample.position, truth.position),
-                    quat.angle_between_degrees(sample.orientation, truth.orientation),
-                )
-            )
-        position_error, angle_error = min(errors)
+        position_error, angle_error = error_to_truth(sample, sent, flock.model.pose_at)
         assert position_error <= POSITION_TOLERANCE_M
         assert angle_error <= 0.08
     assert {s.channel for s in samples} == set(range(1, flock.model.birds + 1))

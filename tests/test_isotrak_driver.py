@@ -6,16 +6,15 @@ import math
 
 import pytest
 
-from capd import quat
 from capd.clock import FakeClock
 from capd.drivers import family
 from capd.drivers.isotrak import protocol as ip
 from capd.drivers.isotrak.driver import FAMILY, IsotrakDriver, IsotrakOptions
 from capd.drivers.lifecycle import Backoff, DeviceRunner, DeviceState
-from capd.frame import Sample
 from capd.options import parse_options
 from capd.simulators.isotrak import IsotrakModel
 from capd.simulators.memory import ModelLink
+from tests.units import collect, error_to_truth
 
 # One count per axis, and a count per quaternion component, at most.
 POSITION_TOLERANCE_M = ip.METRES_PER_COUNT * math.sqrt(3)
@@ -31,39 +30,12 @@ def paired(options: IsotrakOptions | None = None, **model_args: int) -> tuple[De
     return DeviceRunner(driver, link, clock, Backoff(0.25, 1.0)), model, link
 
 
-def collect(runner: DeviceRunner, count: int, max_steps: int = 40_000) -> list[Sample]:
-    samples: list[Sample] = []
-    for _ in range(max_steps):
-        samples += [s for s in runner.step() if isinstance(s, Sample)]
-        if len(samples) >= count:
-            return samples
-    raise AssertionError(f"only {len(samples)} samples after {max_steps} steps; status {runner.status}")
-
-
-def error_to_truth(model: IsotrakModel, sample: Sample, mirrored: bool = False) -> tuple[float, float]:
-    """Position (m) and angle (deg) error against the closest of the last poses the unit sent."""
-    sent = [t for station, t in model.sent if station == sample.channel and t <= sample.t_host_ns][-3:]
-    assert sent, "the unit sent nothing for this station before the sample arrived"
-    sign = -1.0 if mirrored else 1.0
-    errors = []
-    for sampled in sent:
-        truth = model.pose_at(sample.channel, sampled)
-        assert sample.orientation is not None
-        errors.append(
-            (
-                math.dist(sample.position, tuple(sign * v for v in truth.position)),
-                quat.angle_between_degrees(sample.orientation, truth.orientation),
-            )
-        )
-    return min(errors)
-
-
 def test_binary_records_decode_to_the_true_poses_within_one_count() -> None:
     runner, model, _ = paired()
     samples = collect(runner, 120)
     assert runner.state is DeviceState.STREAMING
     for sample in samples:
-        position_error, angle_error = error_to_truth(model, sample)
+        position_error, angle_error = error_to_truth(sample, model.sent, model.pose_at)
         assert position_error <= POSITION_TOLERANCE_M
         assert angle_error <= ANGLE_TOLERANCE_DEG
     assert runner.status.model == "Isotrak II 2.0"
@@ -105,7 +77,7 @@ def test_polled_mode_and_duplicates() -> None:
 def test_a_wrong_hemisphere_mirrors_positions() -> None:
     runner, model, _ = paired(IsotrakOptions(stations=[1], hemisphere=[-1.0, 0.0, 0.0]), stations=1)
     for sample in collect(runner, 20):
-        assert error_to_truth(model, sample, mirrored=True)[0] <= POSITION_TOLERANCE_M
+        assert error_to_truth(sample, model.sent, model.pose_at, mirrored=True)[0] <= POSITION_TOLERANCE_M
 
 
 def test_options_and_registry() -> None:

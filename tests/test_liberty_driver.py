@@ -22,6 +22,7 @@ from capd.frame import Sample
 from capd.options import parse_options
 from capd.simulators.liberty import USB_BAUD_EQUIVALENT, LibertyModel
 from capd.simulators.memory import ModelLink
+from tests.units import collect
 
 
 def paired(
@@ -37,15 +38,6 @@ def paired(
     else:
         driver = LibertyDriver("lib", options or LibertyOptions(sensors=list(range(1, sensors + 1))), clock)
     return DeviceRunner(driver, link, clock, Backoff(0.25, 1.0)), model, link
-
-
-def collect(runner: DeviceRunner, count: int, max_steps: int = 40_000) -> list[Sample]:
-    samples: list[Sample] = []
-    for _ in range(max_steps):
-        samples += [s for s in runner.step() if isinstance(s, Sample)]
-        if len(samples) >= count:
-            return samples
-    raise AssertionError(f"only {len(samples)} samples after {max_steps} steps; status {runner.status}")
 
 
 def truth_for(model: LibertyModel, sample: Sample) -> tuple[tuple[float, float, float], quat.Quaternion]:

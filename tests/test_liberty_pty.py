@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -15,40 +14,25 @@ from capd.drivers.liberty.driver import LIBERTY, LibertyDriver, LibertyOptions, 
 from capd.drivers.lifecycle import Backoff, DeviceRunner, DeviceState, Driver
 from capd.drivers.links import SerialSettings
 from capd.drivers.links.serial import SerialLink
-from capd.frame import Sample
 from capd.simulators.liberty import LibertyModel
-from capd.simulators.pty import PtyServer
+from tests.units import ServedUnit, read_samples
 
 pytestmark = pytest.mark.pty
 WAIT_S = 10.0
 
 
-class ServedUnit:
-    """A simulated unit on a pty, served by a test thread until the test ends."""
-
-    def __init__(self, link_path: Path, family: str, sensors: int) -> None:
-        self.clock = MonotonicClock()
-        self.model = LibertyModel(family, sensors=sensors)
-        self.model.set_origin(self.clock.now_ns())
-        self.server = PtyServer(self.model, self.clock, link_path)
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self.server.serve, args=(self.stop,), name="test-sim")
-        self.thread.start()
-
-    def close(self) -> None:
-        self.stop.set()
-        self.thread.join(5)
-        self.server.close()
+class ServedLiberty(ServedUnit):
+    model: LibertyModel
 
 
 @pytest.fixture(params=["liberty", "patriot"])
-def unit(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[ServedUnit]:
-    served = ServedUnit(tmp_path / request.param, request.param, 2)
+def unit(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[ServedLiberty]:
+    served = ServedLiberty(LibertyModel(request.param, sensors=2), tmp_path / request.param)
     yield served
     served.close()
 
 
-def runner_for(unit: ServedUnit, baud: int = 115200) -> DeviceRunner:
+def runner_for(unit: ServedLiberty, baud: int = 115200) -> DeviceRunner:
     clock = MonotonicClock()
     driver: Driver
     if unit.model.family == "patriot":
@@ -59,17 +43,7 @@ def runner_for(unit: ServedUnit, baud: int = 115200) -> DeviceRunner:
     return DeviceRunner(driver, link, clock, Backoff(0.05, 0.2))
 
 
-def read_samples(runner: DeviceRunner, count: int) -> list[Sample]:
-    clock = MonotonicClock()
-    deadline = clock.now_ns() + WAIT_S * 1e9
-    samples: list[Sample] = []
-    while len(samples) < count and clock.now_ns() < deadline:
-        samples += [s for s in runner.step() if isinstance(s, Sample)]
-    assert len(samples) >= count, f"{len(samples)} samples in {WAIT_S} s; status {runner.status}"
-    return samples
-
-
-def test_decoded_poses_equal_the_simulators_true_poses(unit: ServedUnit) -> None:
+def test_decoded_poses_equal_the_simulators_true_poses(unit: ServedLiberty) -> None:
     runner = runner_for(unit)
     try:
         samples = read_samples(runner, 120)
@@ -86,7 +60,7 @@ def test_decoded_poses_equal_the_simulators_true_poses(unit: ServedUnit) -> None
     assert runner.state is DeviceState.STREAMING
 
 
-def test_a_driver_at_the_wrong_baud_rate_says_so_within_seconds(unit: ServedUnit) -> None:
+def test_a_driver_at_the_wrong_baud_rate_says_so_within_seconds(unit: ServedLiberty) -> None:
     right = runner_for(unit)
     try:
         read_samples(right, 10)  # leaves the unit streaming, as a crashed program would

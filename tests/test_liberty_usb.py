@@ -15,10 +15,10 @@ from capd.drivers.liberty.driver import LibertyDriver, LibertyOptions
 from capd.drivers.lifecycle import Backoff, DeviceRunner, DeviceState
 from capd.drivers.links import open_link
 from capd.drivers.links.usb import UsbBulkLink, list_usb_devices, register_backend, unregister_backend
-from capd.frame import Sample
 from capd.simulators import SimulatedDevice
 from capd.simulators.fakeusb import FakeUsbBackend, SerialModelUsbDevice
 from capd.simulators.liberty import LibertyModel, start_family
+from tests.units import read_samples
 
 WAIT_S = 10.0
 
@@ -34,16 +34,6 @@ def served() -> Iterator[SimulatedDevice]:
     stop.set()
     thread.join(5)
     device.close()
-
-
-def read_samples(runner: DeviceRunner, count: int) -> list[Sample]:
-    clock = MonotonicClock()
-    deadline = clock.now_ns() + WAIT_S * 1e9
-    samples: list[Sample] = []
-    while len(samples) < count and clock.now_ns() < deadline:
-        samples += [s for s in runner.step() if isinstance(s, Sample)]
-    assert len(samples) >= count, f"{len(samples)} samples in {WAIT_S} s; status {runner.status}"
-    return samples
 
 
 def usb_device(device: SimulatedDevice) -> SerialModelUsbDevice:
