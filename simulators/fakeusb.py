@@ -23,13 +23,14 @@ from collections import deque
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from types import SimpleNamespace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import usb.backend
 import usb.core
 
-from capd.clock import Clock
-from capd.simulators.pty import SerialModel
+if TYPE_CHECKING:
+    from capd.clock import Clock
+    from capd.simulators.pty import SerialModel
 
 ENDPOINT_BULK = 0x02
 ENDPOINT_INTERRUPT = 0x03
