@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
+from capd.formats.c3d import read_c3d
 from capd.frame import Channel, ChannelKind, Frame, RigLayout
 from capd.processing.paper_angles import absolute_angles, relative_angles, robust_lengths
 from capd.processing.rotations import continuous_signs, euler_degrees, to_quaternions
 from capd.ring import Ring
-from capd.stages.angles import AnglesOptions
+from capd.skeleton import load_sdf
+from capd.stages.angles import AnglesOptions, JointModel
 from capd.stages.angles import build as build_angles
 
 
@@ -117,3 +121,25 @@ def test_angles_stage_fills_joint_frame_from_sensors() -> None:
     assert joints.valid[head] and joints.valid[pelvis]
     assert joints.euler_deg[head][0] == pytest.approx(90.0)  # ZXY: first angle about Z
     assert np.allclose(joints.positions[head], [0.0, 0.0, 1.6])
+
+
+TAKE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "c3d" / "cmu_85_02.c3d"
+
+
+@pytest.mark.skipif(not TAKE.is_file(), reason=f"CMU take not found at {TAKE}")
+def test_joint_angles_do_not_depend_on_where_the_actor_stands() -> None:
+    take = read_c3d(TAKE)
+    skeleton = load_sdf("cmu-41")
+    model = JointModel(skeleton, skeleton.source("c3d"), take.labels)
+    positions = take.positions[:60]
+    moved = Rotation.from_euler("z", 70, degrees=True).apply(positions.reshape(-1, 3)).reshape(positions.shape)
+    moved += [5.0, -3.0, 0.2]
+    here = model.angles(positions, take.valid[:60])
+    there = model.angles(moved, take.valid[:60])
+    assert np.array_equal(here.rotations_valid, there.rotations_valid)
+    not_root = [i for i, p in enumerate(model.parents) if p >= 0]
+    valid = here.rotations_valid[:, not_root]
+    assert valid.sum() > 0.8 * valid.size
+    a = here.local_rotations[:, not_root][valid]
+    b = there.local_rotations[:, not_root][valid]
+    assert np.allclose(np.abs(np.sum(a * b, axis=-1)), 1.0, atol=1e-9)

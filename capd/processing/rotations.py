@@ -97,7 +97,7 @@ class RotationSolver:
     gets the rotation that best turns their rest offsets onto their current offsets (Kabsch on
     the offset vectors); one with a single child (or children in a line) its parent's rotation
     followed by the smallest swing that points the child right (twist about a bone is not
-    observable from positions); one without children its parent's rotation.
+    observable from positions); one without children, or not observed itself, its parent's.
     """
 
     def __init__(self, parents: Sequence[int], rest: FloatArray, counted: BoolArray) -> None:
@@ -110,6 +110,8 @@ class RotationSolver:
         multi: list[int] = []
         single: list[int] = []
         for joint, kids in enumerate(children):
+            if not counted[joint]:
+                continue  # unobserved: it has no position to turn about, so it follows its parent
             spread = np.linalg.svd(rest[kids], compute_uv=False) if len(kids) > 1 else np.zeros(3)
             if len(kids) > 1 and spread[1] > _MIN_SPREAD * spread[0]:
                 multi.append(joint)
@@ -135,7 +137,7 @@ class RotationSolver:
         for level in range(int(depth.max(initial=0)) + 1):
             at = [j for j in range(joints) if depth[j] == level]
             swing = [j for j in at if j in single_child]
-            leaf = [j for j in at if not children[j]]
+            leaf = [j for j in at if j not in single_child and j not in multi]
             swing_children = np.asarray([single_child[j] for j in swing], dtype=np.intp)
             self.levels.append(
                 (
