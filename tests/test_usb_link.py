@@ -74,7 +74,14 @@ def test_serial_number_selects_among_identical_devices() -> None:
 
 def test_missing_device_is_a_link_error_naming_it() -> None:
     link = UsbBulkLink(0x0F44, 0xFF20, ep_in=0x88, ep_out=0x04, backend=FakeUsbBackend())
-    with pytest.raises(LinkError, match="usb://0F44:FF20"):
+    with pytest.raises(LinkError, match=r"usb://0F44:FF20: no such USB device is connected$"):
+        link.open()
+
+
+def test_a_unit_still_waiting_for_its_firmware_is_named_in_the_error() -> None:
+    before_download = FakeUsbDevice(vendor=0x0F44, product=0xFF21, endpoints=(FakeEndpoint(0x81),))
+    link = UsbBulkLink(0x0F44, 0xFF20, ep_in=0x88, ep_out=0x04, backend=FakeUsbBackend([before_download]))
+    with pytest.raises(LinkError, match=r"this vendor's devices here: 0F44:FF21"):
         link.open()
 
 

@@ -99,12 +99,22 @@ class UsbBulkLink:
         except usb.core.USBError as exc:
             raise LinkError(f"{self.description}: {exc}") from exc
 
+    def _same_vendor_hint(self) -> str:
+        """What else of this vendor is plugged in: often the same unit before its firmware download
+        (a Polhemus Liberty HS is 0F44:FF21 until then, 0F44:FF20 after)."""
+        try:
+            found = usb.core.find(find_all=True, idVendor=self.vendor, backend=self.backend)
+            others = sorted(f"{d.idVendor:04X}:{d.idProduct:04X}" for d in found)
+        except (usb.core.NoBackendError, usb.core.USBError):
+            return ""
+        return f" (this vendor's devices here: {', '.join(others)})" if others else ""
+
     def open(self) -> None:
         if self._device is not None:
             return
         device = self._find()
         if device is None:
-            raise LinkError(f"{self.description}: no such USB device is connected")
+            raise LinkError(f"{self.description}: no such USB device is connected{self._same_vendor_hint()}")
         try:
             try:
                 if device.is_kernel_driver_active(self.interface):
