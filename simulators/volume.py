@@ -285,3 +285,46 @@ def _merge(
         alive[b] = False
     keep = np.flatnonzero(alive)
     return pixels[keep], sizes[keep], [sources[i] for i in keep]
+
+
+def wand_wave(
+    cameras: Sequence[Camera],
+    offsets: Sequence[float],
+    frames: int,
+    *,
+    centre: Sequence[float],
+    spread: Sequence[float],
+    noise_px: float,
+    seed: int = 0,
+) -> dict[str, list[FloatArray]]:
+    """What each camera sees of a calibration wand (markers at ``offsets`` along a line) waved
+    through a box of half-sizes ``spread`` about ``centre``: per camera, per frame, blobs (K, 2)
+    in no particular order."""
+    rng = np.random.default_rng(seed)
+    along = np.asarray(offsets, dtype=float)
+    along = along - along.mean()
+    seen: dict[str, list[FloatArray]] = {c.name: [] for c in cameras}
+    middle = np.asarray(centre, dtype=float)
+    half = np.asarray(spread, dtype=float)
+    for _ in range(frames):
+        position = middle + rng.uniform(-half, half)
+        direction = Rotation.random(random_state=int(rng.integers(1 << 31))).apply([1.0, 0.0, 0.0])
+        points = position + along[:, None] * direction
+        for camera in cameras:
+            seen[camera.name].append(rng.permutation(_blobs_of(camera, points, noise_px, rng)))
+    return seen
+
+
+def still_markers(
+    cameras: Sequence[Camera], points: FloatArray, frames: int, *, noise_px: float, seed: int = 0
+) -> dict[str, list[FloatArray]]:
+    """What each camera sees of markers that stay put (an L-frame on the floor), frame by frame."""
+    rng = np.random.default_rng(seed)
+    return {c.name: [rng.permutation(_blobs_of(c, points, noise_px, rng)) for _ in range(frames)] for c in cameras}
+
+
+def _blobs_of(camera: Camera, points: FloatArray, noise_px: float, rng: np.random.Generator) -> FloatArray:
+    pixels, in_front = camera.project(points)
+    keep = in_front & camera.intrinsics.inside(pixels, margin=2.0)
+    noisy: FloatArray = pixels[keep] + rng.normal(0.0, noise_px, (int(keep.sum()), 2))
+    return noisy

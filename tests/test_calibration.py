@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from capd.cli import main
 from capd.errors import FormatError
 from capd.optical.calibration import (
     LFrame,
@@ -19,7 +20,7 @@ from capd.optical.calibration import (
     solve_pnp,
 )
 from capd.optical.camera import Camera, Intrinsics
-from capd.simulators.volume import ring_of_cameras
+from capd.simulators.volume import ring_of_cameras, still_markers, wand_wave
 
 LENS = Intrinsics(640, 480, 600.0, 600.0, 319.5, 239.5, (-0.1, 0.02, 0.0005, -0.0004, 0.0))
 NOISE_PX = 0.08
@@ -29,29 +30,15 @@ def _truth() -> list[Camera]:
     return ring_of_cameras(6, LENS, centre=(0.0, 0.0, 1.0), radius_m=3.5, height_m=2.5, aim_height_m=0.8)
 
 
-def _seen(camera: Camera, points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    pixels, in_front = camera.project(points)
-    keep = in_front & camera.intrinsics.inside(pixels, margin=2.0)
-    return pixels[keep] + rng.normal(0.0, NOISE_PX, (int(keep.sum()), 2))  # type: ignore[no-any-return]
-
-
 Recording = dict[str, list[np.ndarray]]
 
 
 def _recordings(truth: list[Camera], frames: int, seed: int) -> tuple[Recording, Recording]:
-    rng = np.random.default_rng(seed)
-    lframe = LFrame().points
-    lframe_blobs = {c.name: [rng.permutation(_seen(c, lframe, rng)) for _ in range(360)] for c in truth}
-    wand = Wand()
-    offsets = np.asarray(wand.offsets)
-    wand_blobs: dict[str, list[np.ndarray]] = {c.name: [] for c in truth}
-    for _ in range(frames):
-        centre = rng.uniform([-1.0, -1.0, 0.3], [1.0, 1.0, 1.9])
-        direction = Rotation.random(random_state=rng.integers(1 << 30)).apply([1.0, 0.0, 0.0])
-        points = centre + (offsets - offsets.mean())[:, None] * direction
-        for camera in truth:
-            wand_blobs[camera.name].append(rng.permutation(_seen(camera, points, rng)))
-    return lframe_blobs, wand_blobs
+    lframe = still_markers(truth, LFrame().points, 360, noise_px=NOISE_PX, seed=seed)
+    wand = wand_wave(
+        truth, Wand().offsets, frames, centre=(0.0, 0.0, 1.1), spread=(1.0, 1.0, 0.8), noise_px=NOISE_PX, seed=seed
+    )
+    return lframe, wand
 
 
 def test_lframe_labelling_survives_shuffling() -> None:
@@ -120,3 +107,40 @@ def test_bad_calibration_files_name_the_problem(tmp_path: Path, text: str, messa
     with pytest.raises(FormatError, match=message) as caught:
         load_calibration(path)
     assert str(path) in str(caught.value)
+
+
+def _write_csv(path: Path, recording: Recording) -> None:
+    lines = ["frame,camera,u,v"]
+    for name, frames in recording.items():
+        for index, blobs in enumerate(frames):
+            lines += [f"{index},{name},{float(u)!r},{float(v)!r}" for u, v in blobs]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_capd_calibrate_from_csv_recordings(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    truth = _truth()
+    lframe, wand = _recordings(truth, 200, seed=3)
+    save_calibration(tmp_path / "lenses.toml", truth)  # only names and intrinsics are read
+    _write_csv(tmp_path / "lframe.csv", lframe)
+    _write_csv(tmp_path / "wand.csv", wand)
+    out = tmp_path / "studio.toml"
+    argv = ["calibrate", "--cameras", str(tmp_path / "lenses.toml"), "--lframe", str(tmp_path / "lframe.csv"),
+            "--wand", str(tmp_path / "wand.csv"), "-o", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    assert "6 cameras from" in capsys.readouterr().out
+    for found, true in zip(load_calibration(out), truth, strict=True):
+        assert np.linalg.norm(found.centre - true.centre) < 0.002
+    assert main(argv) == 2  # never replaces a file without --force
+    assert "exists" in capsys.readouterr().err
+    (tmp_path / "wand.csv").write_text("frame,camera,u,v\n0,cam1,12.5\n")
+    assert main([*argv, "--force"]) == 2
+    assert "wand.csv: line 2" in capsys.readouterr().err
+
+
+def test_capd_calibrate_a_simulated_studio(tmp_path: Path) -> None:
+    out = tmp_path / "sim.toml"
+    assert main(["calibrate", "--simulate", "wiimote", "--frames", "300", "-o", str(out)]) == 0
+    from capd.simulators.wiimote import remotes  # noqa: PLC0415 - the simulator only in this test
+
+    for found, true in zip(load_calibration(out), remotes(3), strict=True):
+        assert np.linalg.norm(found.centre - true.centre) < 0.005

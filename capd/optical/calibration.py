@@ -413,3 +413,36 @@ def _camera_from_table(where: str, index: int, table: Any) -> Camera:
     rx, ry, rz = numbers("rotvec", 3)
     tx, ty, tz = numbers("translation", 3)
     return Camera(name, lens, (rx, ry, rz), (tx, ty, tz))
+
+
+def read_blob_csv(path: str | Path) -> dict[str, list[FloatArray]]:
+    """A blob recording: CSV rows ``frame,camera,u,v`` (a header line first), frames numbered
+    from 0; every camera gets every frame, empty where it saw nothing. ``FormatError`` on a
+    malformed row, naming the line."""
+    where = str(path)
+    rows: list[tuple[int, str, float, float]] = []
+    try:
+        with open(path, encoding="utf-8") as handle:
+            lines = handle.read().splitlines()
+    except OSError as exc:
+        raise FormatError(where, f"cannot read: {exc.strerror or exc}") from exc
+    if not lines or [c.strip() for c in lines[0].split(",")] != ["frame", "camera", "u", "v"]:
+        raise FormatError(where, "the first line must be the header frame,camera,u,v")
+    for number, line in enumerate(lines[1:], start=2):
+        if not line.strip():
+            continue
+        cells = [c.strip() for c in line.split(",")]
+        try:
+            if len(cells) != 4 or not cells[1]:
+                raise ValueError
+            rows.append((int(cells[0]), cells[1], float(cells[2]), float(cells[3])))
+        except ValueError:
+            raise FormatError(where, f"line {number}: expected frame,camera,u,v, got {line!r}") from None
+        if rows[-1][0] < 0:
+            raise FormatError(where, f"line {number}: frame numbers start at 0")
+    frames = 1 + max((r[0] for r in rows), default=-1)
+    cameras = sorted({r[1] for r in rows})
+    points: dict[str, list[list[tuple[float, float]]]] = {c: [[] for _ in range(frames)] for c in cameras}
+    for frame, camera, u, v in rows:
+        points[camera][frame].append((u, v))
+    return {c: [np.asarray(f, dtype=float).reshape(-1, 2) for f in points[c]] for c in cameras}
