@@ -12,4 +12,5 @@ COMMANDS: tuple[str, ...] = (
     "angles",
     "devices",
     "discover",
+    "calibrate",
 )
