@@ -66,6 +66,7 @@ History = Callable[[], tuple[FloatArray, BoolArray]]
 
 _RIDGE = 1e-4
 _MODEL_ROWS = 160  # frames an offline deformation model is fitted on, at most
+_LIVE_MODEL_ROWS = 64  # the same when a gap opens live: the fit must stay well under a millisecond
 
 
 @dataclass(frozen=True)
@@ -287,6 +288,7 @@ class LiveFiller:
         rows = np.flatnonzero(seen[:, marker] & seen[:, donors].all(axis=1) & seen[:, others].all(axis=1))
         if rows.size < 4 * (others.size * 3 + 1):
             return None
+        rows = rows[::-1][:: max(1, rows.size // _LIVE_MODEL_ROWS)][::-1]  # the newest frame, then thinned
         age = len(seen) - 1 - rows
         model = _DeformationModel.fit(
             positions[rows],
