@@ -9,17 +9,20 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from capd.clock import FakeClock
+from capd.clock import Clock, FakeClock, MonotonicClock
 from capd.drivers.fastrak.driver import FastrakDriver, FastrakOptions
 from capd.drivers.flock.driver import FlockDriver, FlockOptions
 from capd.drivers.isotrak.driver import IsotrakDriver, IsotrakOptions
 from capd.drivers.liberty.driver import LibertyDriver, LibertyOptions, PatriotDriver, PatriotOptions
 from capd.drivers.lifecycle import Backoff, DeviceRunner, DeviceState, Driver
+from capd.drivers.links import SerialSettings
+from capd.drivers.links.serial import SerialLink
 from capd.frame import Sample
 from capd.simulators.fastrak import FastrakModel
 from capd.simulators.faults import FAULT_KINDS, Fault, FaultableModel, FaultInjector, parse_fault, parse_faults
@@ -27,6 +30,7 @@ from capd.simulators.flock import FlockModel
 from capd.simulators.isotrak import IsotrakModel
 from capd.simulators.liberty import LibertyModel
 from capd.simulators.memory import ModelLink
+from tests.units import ServedUnit, read_samples
 
 FAULT_AT_S = 1.5
 RUN_S = 8.0
@@ -36,7 +40,7 @@ RUN_S = 8.0
 class Unit:
     name: str
     model: Callable[[], FaultableModel]
-    driver: Callable[[FakeClock], Driver]
+    driver: Callable[[Clock], Driver]
     sensors: tuple[int, ...]
 
 
@@ -149,3 +153,31 @@ def test_a_simulator_takes_any_bytes_without_raising(unit: Unit, data: bytes) ->
     model = unit.model()
     model.receive(data, 1_000_000_000)
     model.poll(2_000_000_000)
+
+
+@pytest.mark.pty
+@pytest.mark.parametrize("unit", [UNITS[1], UNITS[4]], ids=lambda u: u.name)
+def test_faults_over_a_real_pty_with_pyserial(unit: Unit, tmp_path: Path) -> None:
+    clock = MonotonicClock()
+    model = unit.model()
+    now = clock.now_ns()
+    model.set_origin(now)  # type: ignore[attr-defined]
+    injector = FaultInjector(model, parse_faults("garbage@0.8:100,torn@1.2,reset@1.6"), now)
+    served = ServedUnit(injector, tmp_path / unit.name)
+    driver = unit.driver(clock)
+    runner = DeviceRunner(driver, SerialLink(served.path, SerialSettings(baud=model.baud)), clock, Backoff(0.1, 0.5))
+    try:
+        read_samples(runner, 20)
+        deadline = now + 8_000_000_000
+        while len(injector.fired) < 3 and clock.now_ns() < deadline:
+            runner.step()
+        after_faults = read_samples(runner, 40)
+    finally:
+        runner.close()
+        served.close()
+    status = runner.status
+    assert [kind for kind, _ in injector.fired] == ["garbage", "torn", "reset"]
+    assert {s.channel for s in after_faults} == set(unit.sensors)
+    assert status.garbage_bytes > 0
+    assert status.resyncs >= 1
+    assert status.reopens >= 1
