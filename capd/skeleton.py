@@ -13,7 +13,7 @@ A name without a slash or ``.toml`` suffix is a shipped SDF (``capd/sdf/<name>.t
 from __future__ import annotations
 
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -489,8 +489,3 @@ class _Builder:
         for source_joint, joint in source.joint_names.items():
             if joint not in self.joint_tables:
                 self.problem(f"{where}.joints.{source_joint}", f"unknown joint {joint!r}")
-
-
-def marker_columns(source: Source, labels: Sequence[str]) -> dict[str, int]:
-    """Map each of a source's marker names to its column in a file's ``labels``."""
-    return {source.label_key(label): column for column, label in enumerate(labels)}
