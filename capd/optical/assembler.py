@@ -337,6 +337,7 @@ def build(options: OpticalOptions, devices: Sequence[tuple[str, list[int]]], rig
             Problem("calibration", f"{options.calibration} calibrates {len(cameras)} of the rig's cameras "
                     f"({', '.join(names) or 'none'}; the file has {', '.join(calibrated)}): need two or more")
         )  # fmt: skip
+        raise ConfigError(where, problems)
     camera_rig = CameraRig(cameras)
     bodies = _bodies(options, problems)
     channels: list[Channel] = []

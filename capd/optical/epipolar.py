@@ -93,6 +93,8 @@ def match(
     candidates = np.concatenate(midpoints)
     count = len(candidates)
     views = np.full((count, cameras), NO_BLOB, dtype=np.int64)
+    seed_a = np.concatenate([np.full(len(ia), a) for a, _, ia, _ in seeds])
+    seed_b = np.concatenate([np.full(len(ia), b) for _, b, ia, _ in seeds])
     row = 0
     for a, b, ia, ib in seeds:
         views[row : row + len(ia), a] = ia
@@ -109,30 +111,19 @@ def match(
     order = np.lexsort((residual, -view_count))
     seeded = [np.zeros(len(d), dtype=bool) for d in directions]
     accepted: list[int] = []
-    for index in order:
-        if view_count[index] < min_views or not np.isfinite(residual[index]):
-            continue
-        a, b = _seed_cameras(index, seeds)
+    usable = (view_count >= min_views) & np.isfinite(residual)
+    for index in order[usable[order]].tolist():
+        a, b = seed_a[index], seed_b[index]
         if seeded[a][views[index, a]] or seeded[b][views[index, b]]:
             continue
         if accepted and np.min(np.linalg.norm(positions[accepted] - positions[index], axis=1)) < min_separation_m:
             continue
-        accepted.append(int(index))
-        for c in range(cameras):
-            if views[index, c] != NO_BLOB:
-                seeded[c][views[index, c]] = True
+        accepted.append(index)
+        for c in np.flatnonzero(views[index] != NO_BLOB).tolist():
+            seeded[c][views[index, c]] = True
     chosen = views[accepted]
     final_positions, final_residual = _triangulate_views(rig, directions, chosen)
     return Matches(final_positions, final_residual, chosen)
-
-
-def _seed_cameras(index: int, seeds: list[tuple[int, int, np.ndarray, np.ndarray]]) -> tuple[int, int]:
-    start = 0
-    for a, b, ia, _ in seeds:
-        if index < start + len(ia):
-            return a, b
-        start += len(ia)
-    raise IndexError(index)
 
 
 def _triangulate_views(

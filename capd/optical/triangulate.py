@@ -47,10 +47,9 @@ def _solve(centres: FloatArray, directions: FloatArray, weights: FloatArray) -> 
     eye = np.eye(3)
     projector = eye[None, None] - directions[..., :, None] * directions[..., None, :]
     weighted = projector * weights[..., None, None]
-    lhs = weighted.sum(axis=1)
+    # A tiny ridge keeps the systems of unseen points (all weights zero) solvable; the caller
+    # marks points with fewer than two rays as missing.
+    lhs = weighted.sum(axis=1) + 1e-12 * eye
     rhs = np.einsum("mcij,cj->mi", weighted, centres)
-    singular = np.abs(np.linalg.det(lhs)) < 1e-12
-    lhs[singular] = eye
     points: FloatArray = np.linalg.solve(lhs, rhs[..., None])[..., 0]
-    points[singular] = np.nan
     return points

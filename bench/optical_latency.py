@@ -1,0 +1,128 @@
+"""Added latency of the optical path: the last camera packet of an exposure in → its OSC datagram out.
+
+    python bench/optical_latency.py [--frames N] [--no-fill]
+
+Six simulated TrackIR cameras (the studio of ``capd.simulators.trackir``) watch the 41 markers of
+``cmu_85_02.c3d``; their frame transfers are rendered ahead of time. The bench then replays them
+at 120 Hz, in one thread, through what ``capd run`` does with them: each camera's driver decodes
+its packet (stripes joined into blobs), the optical assembler matches, triangulates and labels
+the exposure, the live gap filler fills the occluded markers, the ring keeps the frame and the
+OSC output sends it to a loopback socket. The clock starts just before the last camera's packet
+of an exposure is decoded (the other five arrived before it) and stops when the frame's last
+datagram has been received. Prints median, p99 and max, and the same for the assembler alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import socket
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from capd.clock import FakeClock, MonotonicClock
+from capd.drivers.lifecycle import DeviceStatus
+from capd.drivers.trackir.driver import FAMILY
+from capd.frame import Frame
+from capd.optical.assembler import OpticalOptions, build
+from capd.optical.calibration import save_calibration
+from capd.outputs.osc import SPEC as OSC
+from capd.outputs.osc import OscOptions
+from capd.ring import Ring
+from capd.simulators.trackir import DEFAULT_TAKE, RATE_HZ, TrackIRCamera, volume_for
+from capd.stages.fill import FillOptions
+from capd.stages.fill import build as build_fill
+
+SETTLE_FRAMES = 30
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=1620, help="exposures to time (the take has 810)")
+    parser.add_argument("--no-fill", action="store_true", help="leave the gap filler out")
+    args = parser.parse_args()
+
+    volume = volume_for({})
+    render_clock = FakeClock()
+    cameras = [TrackIRCamera(volume, i, render_clock, serial=f"B{i}") for i in range(len(volume.cameras))]
+    for camera in cameras:
+        camera.prerender()
+    packets = [[c.frame_at(round(k * 1e9 / RATE_HZ)) for c in cameras] for k in range(args.frames)]
+
+    clock = MonotonicClock()
+    drivers = [FAMILY.build(c.name, FAMILY.options(), clock) for c in volume.cameras]
+    statuses = [DeviceStatus(c.name, "trackir", "bench") for c in volume.cameras]
+    receiver = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    receiver.bind(("127.0.0.1", 0))
+    receiver.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+    with tempfile.TemporaryDirectory() as folder:
+        calibration = Path(folder) / "studio.toml"
+        save_calibration(calibration, volume.cameras)
+        devices = [(c.name, [0]) for c in volume.cameras]
+        assembler = build(OpticalOptions(calibration=str(calibration), start_pose=str(DEFAULT_TAKE)), devices, "bench")
+    layout = assembler.layout
+    stages = [] if args.no_fill else [build_fill(FillOptions(), layout)]
+    ring = Ring(256, len(layout))
+    output = OSC.build(OscOptions(destinations=[f"127.0.0.1:{receiver.getsockname()[1]}"]), layout, clock)
+    output.open()
+    receiver.setblocking(False)
+    total: list[int] = []
+    assembling: list[int] = []
+    datagrams_per_frame = 0
+    period_s = 1.0 / RATE_HZ
+    next_s = time.monotonic()
+    try:
+        for k, exposure in enumerate(packets):
+            next_s += period_s
+            now = time.monotonic()
+            if next_s > now:
+                time.sleep(next_s - now)  # pace the replay at the cameras' rate
+            frames: list[Frame] = []
+            for i in range(len(cameras) - 1):
+                readings = drivers[i].decode(exposure[i], clock.now_ns(), statuses[i])
+                frames += assembler.add(volume.cameras[i].name, readings)
+            last = len(cameras) - 1
+            start = time.perf_counter_ns()
+            readings = drivers[last].decode(exposure[last], clock.now_ns(), statuses[last])
+            before = time.perf_counter_ns()
+            frames += assembler.add(volume.cameras[last].name, readings)
+            assembled = time.perf_counter_ns()
+            for assembled_frame in frames:
+                frame = assembled_frame
+                for stage in stages:
+                    frame = stage.process(frame, ring)
+                ring.push(frame)
+                output.send(frame)
+            received = 0
+            while True:
+                try:
+                    receiver.recv(65535)
+                    received += 1
+                except BlockingIOError:
+                    if received >= max(datagrams_per_frame, 1):
+                        break
+            done = time.perf_counter_ns()
+            if k == SETTLE_FRAMES:
+                datagrams_per_frame = received
+            if k >= SETTLE_FRAMES and len(frames) == 1:
+                total.append(done - start)
+                assembling.append(assembled - before)
+    finally:
+        output.close()
+        receiver.close()
+    status = assembler.status()
+    report("packet in -> OSC out", np.asarray(total))
+    report("assembler (match, triangulate, label)", np.asarray(assembling))
+    print(f"41 markers, {len(cameras)} cameras, {RATE_HZ:g} Hz, {len(total)} frames timed, "
+          f"fill {'off' if args.no_fill else 'on'}, {status['frames_partial']} partial frames")  # fmt: skip
+
+
+def report(name: str, values_ns: np.ndarray) -> None:
+    ms = values_ns / 1e6
+    print(f"{name}: median {np.median(ms):.3f} ms, p99 {np.percentile(ms, 99):.3f} ms, max {ms.max():.3f} ms")
+
+
+if __name__ == "__main__":
+    main()
