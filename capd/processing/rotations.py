@@ -57,34 +57,31 @@ def frames_from_points(origin: FloatArray, x: FloatArray, y: FloatArray, z: Floa
 
 
 def align(a: FloatArray, b: FloatArray) -> FloatArray:
-    """The smallest rotations (..., 3, 3) turning directions ``a`` onto ``b`` (..., 3).
+    """The smallest rotations (..., 3, 3) turning directions ``a`` onto ``b`` (..., 3)."""
+    return _swing(_unit(a), _unit(b))
 
-    Rodrigues with k = a×b and c = a·b (unit vectors): R = I + [k]× + [k]×² / (1 + c);
-    opposite directions turn 180° about an axis perpendicular to ``a``.
-    """
-    a, b = _unit(a), _unit(b)
+
+def _swing(a: FloatArray, b: FloatArray) -> FloatArray:
+    """``align`` for unit vectors: Rodrigues with k = a×b and c = a·b, R = I + [k]× + [k]×²/(1 + c),
+    where [k]×² = k·kᵀ − |k|²·I; opposite directions turn 180° about an axis perpendicular to ``a``."""
     k = _cross(a, b)
     c = np.sum(a * b, axis=-1)[..., None, None]
-    if np.any(c < -1.0 + 1e-9):
+    opposite = c < -1.0 + 1e-9
+    if np.any(opposite):
         helper = np.where(np.abs(a[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
-        half_turn = 2.0 * _outer(_unit(_cross(a, helper))) - np.eye(3)
-        opposite = c < -1.0 + 1e-9
-        c = np.where(opposite, 0.0, c)
-        return np.where(opposite, half_turn, align_general(k, c))
-    return align_general(k, c)
+        perpendicular = _unit(_cross(a, helper))
+        half_turn = 2.0 * perpendicular[..., :, None] * perpendicular[..., None, :] - np.eye(3)
+        safe = np.where(opposite, 0.0, c)
+        return np.where(opposite, half_turn, _rodrigues(k, safe))
+    return _rodrigues(k, c)
 
 
-def _outer(v: FloatArray) -> FloatArray:
-    result: FloatArray = v[..., :, None] * v[..., None, :]
-    return result
-
-
-def align_general(k: FloatArray, c: FloatArray) -> FloatArray:
-    """Rodrigues' rotation from k = a×b and c = a·b (c as (..., 1, 1)), away from c = −1."""
-    zero = np.zeros(k.shape[:-1])
-    skew = np.stack([zero, -k[..., 2], k[..., 1], k[..., 2], zero, -k[..., 0], -k[..., 1], k[..., 0], zero], -1)
-    skew = skew.reshape((*k.shape[:-1], 3, 3))
-    result: FloatArray = np.eye(3) + skew + (skew @ skew) / (1.0 + c)
+def _rodrigues(k: FloatArray, c: FloatArray) -> FloatArray:
+    kx, ky, kz = k[..., 0], k[..., 1], k[..., 2]
+    zero = np.zeros_like(kx)
+    skew = np.stack([zero, -kz, ky, kz, zero, -kx, -ky, kx, zero], -1).reshape((*k.shape[:-1], 3, 3))
+    square = k[..., :, None] * k[..., None, :] - (1.0 - c * c) * np.eye(3)
+    result: FloatArray = np.eye(3) + skew + square / (1.0 + c)
     return result
 
 
@@ -130,10 +127,13 @@ class RotationSolver:
         for joint, parent in enumerate(parents):
             depth[joint] = depth[parent] + 1 if parent >= 0 else 0
         single_child = {j: children[j][0] for j in single}
+        self.swing_all = np.asarray(
+            [j for level in range(int(depth.max(initial=0)) + 1) for j in single if depth[j] == level], dtype=np.intp
+        )
+        self.swing_children_all = np.asarray([single_child[j] for j in self.swing_all], dtype=np.intp)
         world = np.where(self.parents >= 0, self.parents, joints)
-        self.levels: list[
-            tuple[IndexArray, IndexArray, IndexArray, IndexArray, FloatArray, IndexArray, IndexArray]
-        ] = []
+        self.levels: list[tuple[IndexArray, IndexArray, slice, IndexArray, FloatArray, IndexArray, IndexArray]] = []
+        first = 0
         for level in range(int(depth.max(initial=0)) + 1):
             at = [j for j in range(joints) if depth[j] == level]
             swing = [j for j in at if j in single_child]
@@ -143,13 +143,14 @@ class RotationSolver:
                 (
                     np.asarray(at, dtype=np.intp),
                     np.asarray(swing, dtype=np.intp),
-                    swing_children,
+                    slice(first, first + len(swing)),  # this level's share of swing_all
                     world[np.asarray(swing, dtype=np.intp)],
-                    rest[swing_children].reshape(-1, 3),
+                    _unit(rest[swing_children].reshape(-1, 3)),
                     np.asarray(leaf, dtype=np.intp),
                     world[np.asarray(leaf, dtype=np.intp)],
                 )
             )
+            first += len(swing)
 
     def solve(
         self,
@@ -176,13 +177,13 @@ class RotationSolver:
             result[:, self.multi] = np.swapaxes(u @ vt, -1, -2)
             kids_valid = np.all(valid[:, self.multi_children] | ~self.multi_mask, axis=-1)
             result_valid[:, self.multi] = valid[:, self.multi] & kids_valid
-        for at, swing, child, swing_parent, swing_rest, leaf, leaf_parent in self.levels:
+        toward = _unit(positions[:, self.swing_children_all] - positions[:, self.swing_all])
+        result_valid[:, self.swing_all] = valid[:, self.swing_all] & valid[:, self.swing_children_all]
+        for at, swing, share, swing_parent, swing_rest, leaf, leaf_parent in self.levels:
             if swing.size:
                 parent_rotation = result[:, swing_parent]
                 pointed = (parent_rotation @ swing_rest[..., None])[..., 0]
-                current = positions[:, child] - positions[:, swing]
-                result[:, swing] = align(pointed, current) @ parent_rotation
-                result_valid[:, swing] = valid[:, swing] & valid[:, child]
+                result[:, swing] = _swing(pointed, toward[:, share]) @ parent_rotation
             if leaf.size:
                 result[:, leaf] = result[:, leaf_parent]
                 result_valid[:, leaf] = result_valid[:, leaf_parent] & valid[:, leaf]
