@@ -71,7 +71,7 @@ def test_two_liberties_a_flock_and_an_isotrak_stream_one_frame_per_leader_cycle(
     last = streaming[-200:]
     sequences = [f["frame"][0] for f in last]
     assert sequences == list(range(sequences[0], sequences[0] + len(last))), "no frame lost or repeated"
-    span_s = (last[-1]["frame"][1] - last[0]["frame"][1]) / 1e9
+    span_s = (last[-1]["frame"][2] - last[0]["frame"][2]) / 1e9  # the Liberty's own clock, not the reader's
     assert (len(last) - 1) / span_s == pytest.approx(240.0, rel=0.1), "one frame per Liberty cycle"
     for frame in last:
         for channel in CHANNELS:
@@ -170,6 +170,6 @@ def test_a_liberty_hs_on_usb_streams_every_sensor_at_240_hz(tmp_path: Path, rece
     with receiver._changed:
         frames = frames_of(list(receiver.received.messages), "hs")[-480:]
     assert all({f"hs-{s}" for s in range(1, 9)} <= set(frame) for frame in frames)
-    span_s = (frames[-1]["frame"][1] - frames[0]["frame"][1]) / 1e9
+    span_s = (frames[-1]["frame"][2] - frames[0]["frame"][2]) / 1e9  # the unit's own clock, not the reader's
     assert (len(frames) - 1) / span_s == pytest.approx(240.0, rel=0.05)
     assert all(frame["frame"][2] >= 0 for frame in frames), "the unit's own time stamp is passed on"
