@@ -33,11 +33,9 @@ from capd.frame import BoolArray, FloatArray
 from capd.processing.gaps import Gap, IndexArray, context_frames, find_gaps, low_rank_fill, pattern_fill, spline_fill
 from capd.processing.rigid import apply, kabsch
 
-FillMethod = Literal["rigid", "spline", "pattern", "pca", "extrapolate"]
+FillMethod = Literal["rigid", "spline", "pattern", "pca"]
 
 _DONOR_SPREAD_FLOOR_M = 0.5e-3  # a donor never weighs more than one whose distance varies by 0.5 mm
-
-
 _MIN_FLATNESS = 0.2  # donors whose second spread axis is under this share of the first are collinear
 
 
@@ -160,6 +158,7 @@ class LiveFiller:
         self.history_frames = round(history_s * rate_hz)
         self.recency_frames = rate_hz  # the deformation model weighs the last second most
         self.models: dict[int, _LiveGap] = {}
+        self.awaiting_fit: list[int] = []
         self.donor_sets: dict[int, tuple[IndexArray, FloatArray, IndexArray]] = {}  # donors, weights, ranked
         self.candidates = [np.asarray(c, dtype=np.intp) for c in candidates]
         self.link_peers = [np.asarray(p, dtype=np.intp) for p in (link_peers or [[] for _ in range(count)])]
@@ -191,16 +190,11 @@ class LiveFiller:
 
     def _learn(self, positions: FloatArray, valid: BoolArray) -> None:
         both = valid[:, None] & valid[None, :]
-        distance = np.linalg.norm(positions[:, None, :] - positions[None, :, :], axis=2)
-        first = both & ~self.pair_seen
-        self.mean_distance = np.where(first, distance, self.mean_distance)
-        self.mean_square_distance = np.where(first, distance**2, self.mean_square_distance)
-        update = both & ~first
-        a = self.alpha
-        self.mean_distance = np.where(update, (1 - a) * self.mean_distance + a * distance, self.mean_distance)
-        self.mean_square_distance = np.where(
-            update, (1 - a) * self.mean_square_distance + a * distance**2, self.mean_square_distance
-        )
+        difference = positions[:, None, :] - positions[None, :, :]
+        square = np.einsum("ijk,ijk->ij", difference, difference)
+        rate = np.where(self.pair_seen, self.alpha, 1.0) * both  # a pair seen for the first time takes its value
+        self.mean_distance += rate * (np.sqrt(square) - self.mean_distance)
+        self.mean_square_distance += rate * (square - self.mean_square_distance)
         self.pair_seen |= both
         consecutive = valid & (self.frames_missing == 0)
         step = (positions - self.last_position) / self.dt
@@ -217,7 +211,8 @@ class LiveFiller:
         """Fill one frame: returns positions with predictions and the mask of filled markers.
 
         ``history`` gives the measured frames before this one (positions (T, N, 3), valid (T, N),
-        oldest first); it is called only when a gap opens, to fit that gap's deformation model.
+        oldest first). It is called after a gap opens, to fit that gap's deformation model: one
+        fit per frame at most, so gaps opening together do not stall one frame.
         """
         self._learn(positions, valid)
         self.frames_missing = np.where(valid, 0, self.frames_missing + 1)
@@ -229,16 +224,12 @@ class LiveFiller:
         if missing.size == 0:
             return positions, filled
         out = positions.copy()
-        past: tuple[FloatArray, BoolArray] | None = None
         for marker in missing.tolist():
             if self.candidates[marker].size == 0:
                 continue  # a channel the skeleton does not place (a model output, an unlabelled point)
             donor_frame = self._donor_frame(marker, positions, valid)
-            if self.frames_missing[marker] == 1 and history is not None and self.neighbours > 0 and donor_frame:
-                past = past if past is not None else history()
-                model = self._fit(marker, past)
-                if model is not None:
-                    self.models[marker] = model
+            if self.frames_missing[marker] == 1 and donor_frame is not None:
+                self.awaiting_fit.append(marker)
             prediction = None
             if donor_frame is not None:
                 rotation, translation = donor_frame
@@ -253,7 +244,19 @@ class LiveFiller:
             if prediction is not None:
                 out[marker] = prediction
                 filled[marker] = True
+        self._fit_one(valid, history)
         return out, filled
+
+    def _fit_one(self, valid: BoolArray, history: History | None) -> None:
+        """Fit the deformation model of the oldest gap still waiting for one."""
+        while self.awaiting_fit:
+            marker = self.awaiting_fit.pop(0)
+            if valid[marker] or marker not in self.donor_sets or history is None or self.neighbours == 0:
+                continue
+            model = self._fit(marker, history())
+            if model is not None:
+                self.models[marker] = model
+            return
 
     def _donor_frame(
         self, marker: int, positions: FloatArray, valid: BoolArray
