@@ -10,11 +10,13 @@ the exposure, the live gap filler fills the occluded markers, the ring keeps the
 OSC output sends it to a loopback socket. The clock starts just before the last camera's packet
 of an exposure is decoded (the other five arrived before it) and stops when the frame's last
 datagram has been received. Prints median, p99 and max, and the same for the assembler alone.
+By default the start-up heap is frozen (``gc.freeze``) first, as a long-running daemon would.
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import socket
 import tempfile
 import time
@@ -40,8 +42,11 @@ SETTLE_FRAMES = 30
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=1620, help="exposures to time (the take has 810)")
+    parser.add_argument(
+        "--frames", type=int, default=800, help="exposures (the take has 810; past it the performer jumps back)"
+    )
     parser.add_argument("--no-fill", action="store_true", help="leave the gap filler out")
+    parser.add_argument("--no-freeze", dest="freeze", action="store_false", help="leave gc.freeze() out")
     args = parser.parse_args()
 
     volume = volume_for({})
@@ -68,6 +73,11 @@ def main() -> None:
     output = OSC.build(OscOptions(destinations=[f"127.0.0.1:{receiver.getsockname()[1]}"]), layout, clock)
     output.open()
     receiver.setblocking(False)
+    if args.freeze:
+        # What a daemon does once it is set up: move the start-up heap (the take, the rendered
+        # packets) out of the collector's way, so a full collection does not stall a frame.
+        gc.collect()
+        gc.freeze()
     total: list[int] = []
     assembling: list[int] = []
     datagrams_per_frame = 0
@@ -116,7 +126,8 @@ def main() -> None:
     report("packet in -> OSC out", np.asarray(total))
     report("assembler (match, triangulate, label)", np.asarray(assembling))
     print(f"41 markers, {len(cameras)} cameras, {RATE_HZ:g} Hz, {len(total)} frames timed, "
-          f"fill {'off' if args.no_fill else 'on'}, {status['frames_partial']} partial frames")  # fmt: skip
+          f"fill {'off' if args.no_fill else 'on'}, gc.freeze {'on' if args.freeze else 'off'}, "
+          f"{status['frames_partial']} partial frames")  # fmt: skip
 
 
 def report(name: str, values_ns: np.ndarray) -> None:

@@ -35,34 +35,21 @@ class Matches:
         return cls(np.zeros((0, 3)), np.zeros(0), np.zeros((0, camera_count), dtype=np.int64))
 
 
-def closest_approach(
-    centre_a: FloatArray, dirs_a: FloatArray, centre_b: FloatArray, dirs_b: FloatArray
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """For every ray of A (Ka, 3) against every ray of B (Kb, 3): the distance of closest approach,
-    the depths along A and B there (Ka, Kb), and the midpoints (Ka, Kb, 3)."""
-    w0 = centre_a - centre_b
-    b = dirs_a @ dirs_b.T
-    d = dirs_a @ w0
-    e = dirs_b @ w0
+def closest_approach(centres: FloatArray, dirs: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """For every pair of rays (K, 3 centres and unit directions): the distance of closest
+    approach, the depths along the first and the second ray there (K, K), and the midpoints
+    (K, K, 3)."""
+    w0 = centres[:, None, :] - centres[None, :, :]
+    b = dirs @ dirs.T
+    d = np.einsum("ij,ikj->ik", dirs, w0)
+    e = np.einsum("kj,ikj->ik", dirs, w0)
     denom = np.maximum(1.0 - b * b, 1e-12)
-    s = (b * e[None, :] - d[:, None]) / denom
-    t = (e[None, :] - b * d[:, None]) / denom
-    on_a = centre_a + s[..., None] * dirs_a[:, None, :]
-    on_b = centre_b + t[..., None] * dirs_b[None, :, :]
-    gap = np.linalg.norm(on_a - on_b, axis=2)
-    return gap, s, t, (on_a + on_b) / 2.0
-
-
-def nearest_rays(points: FloatArray, centre: FloatArray, dirs: FloatArray) -> tuple[np.ndarray, FloatArray]:
-    """For points (P, 3): the index of the nearest ray among ``dirs`` (K, 3) from ``centre`` by
-    angle, and that angle (radians, small-angle) (P,)."""
-    offset = points - centre
-    depth = np.linalg.norm(offset, axis=1)
-    unit = offset / np.maximum(depth, 1e-9)[:, None]
-    cosines = unit @ dirs.T
-    nearest = np.argmax(cosines, axis=1)
-    best = np.clip(cosines[np.arange(len(points)), nearest], -1.0, 1.0)
-    return nearest, np.sqrt(np.maximum(2.0 * (1.0 - best), 0.0))
+    s = (b * e - d) / denom
+    t = (e - b * d) / denom
+    on_first = centres[:, None, :] + s[..., None] * dirs[:, None, :]
+    on_second = centres[None, :, :] + t[..., None] * dirs[None, :, :]
+    gap = np.linalg.norm(on_first - on_second, axis=2)
+    return gap, s, t, (on_first + on_second) / 2.0
 
 
 def match(
@@ -74,42 +61,47 @@ def match(
 ) -> Matches:
     """Unlabelled points from the blob rays of every camera (``directions[c]`` is (K_c, 3))."""
     cameras = len(rig)
-    seeds: list[tuple[int, int, np.ndarray, np.ndarray]] = []
-    midpoints: list[FloatArray] = []
-    for a in range(cameras):
-        for b in range(a + 1, cameras):
-            if len(directions[a]) == 0 or len(directions[b]) == 0:
-                continue
-            gap, s, t, mid = closest_approach(rig.centres[a], directions[a], rig.centres[b], directions[b])
-            depth = np.minimum(s, t)
-            focal = min(rig.focal[a], rig.focal[b])
-            ok = (depth > 0.05) & (gap * focal < tolerance_px * np.maximum(depth, 0.05))
-            ia, ib = np.nonzero(ok)
-            if len(ia):
-                seeds.append((a, b, ia, ib))
-                midpoints.append(mid[ia, ib])
-    if not seeds:
+    sizes = [len(d) for d in directions]
+    if sum(1 for size in sizes if size) < 2:
         return Matches.none(cameras)
-    candidates = np.concatenate(midpoints)
+    camera_of = np.repeat(np.arange(cameras), sizes)
+    local = np.concatenate([np.arange(size) for size in sizes])
+    dirs = np.concatenate([d for d in directions if len(d)])
+    centres = rig.centres[camera_of]
+    focal = rig.focal[camera_of]
+    gap, s, t, mid = closest_approach(centres, dirs)
+    depth = np.maximum(np.minimum(s, t), 0.05)
+    pair_focal = np.minimum(focal[:, None], focal[None, :])
+    ok = (camera_of[:, None] < camera_of[None, :]) & (np.minimum(s, t) > 0.05)
+    ok &= gap * pair_focal < tolerance_px * depth
+    first, second = np.nonzero(ok)
+    if not len(first):
+        return Matches.none(cameras)
+    candidates = mid[first, second]
     count = len(candidates)
     views = np.full((count, cameras), NO_BLOB, dtype=np.int64)
-    seed_a = np.concatenate([np.full(len(ia), a) for a, _, ia, _ in seeds])
-    seed_b = np.concatenate([np.full(len(ia), b) for _, b, ia, _ in seeds])
-    row = 0
-    for a, b, ia, ib in seeds:
-        views[row : row + len(ia), a] = ia
-        views[row : row + len(ia), b] = ib
-        row += len(ia)
-    for c in range(cameras):
-        if len(directions[c]) == 0:
-            continue
-        nearest, angle = nearest_rays(candidates, rig.centres[c], directions[c])
-        support = (views[:, c] == NO_BLOB) & (angle * rig.focal[c] < tolerance_px)
-        views[support, c] = nearest[support]
+    seed_a = camera_of[first]
+    seed_b = camera_of[second]
+    rows = np.arange(count)
+    views[rows, seed_a] = local[first]
+    views[rows, seed_b] = local[second]
+    offset = candidates[:, None, :] - centres[None, :, :]
+    unit = offset / np.maximum(np.linalg.norm(offset, axis=2, keepdims=True), 1e-9)
+    cosines = np.einsum("pkj,kj->pk", unit, dirs)
+    start = 0
+    for c, size in enumerate(sizes):
+        if size:
+            block = cosines[:, start : start + size]
+            nearest = np.argmax(block, axis=1)
+            best = np.clip(block[rows, nearest], -1.0, 1.0)
+            angle = np.sqrt(np.maximum(2.0 * (1.0 - best), 0.0))
+            support = (views[:, c] == NO_BLOB) & (angle * rig.focal[c] < tolerance_px)
+            views[support, c] = nearest[support]
+        start += size
     positions, residual = _triangulate_views(rig, directions, views)
     view_count = (views != NO_BLOB).sum(axis=1)
     order = np.lexsort((residual, -view_count))
-    seeded = [np.zeros(len(d), dtype=bool) for d in directions]
+    seeded = [np.zeros(size, dtype=bool) for size in sizes]
     accepted: list[int] = []
     usable = (view_count >= min_views) & np.isfinite(residual)
     for index in order[usable[order]].tolist():

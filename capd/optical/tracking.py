@@ -153,22 +153,31 @@ class MarkerTracker:
         has = self._has_prediction
         views = np.full((self.count, cameras), NO_BLOB, dtype=np.int64)
         rays = np.zeros((self.count, cameras, 3))
-        for c in range(cameras):
-            blobs = directions[c]
-            if len(blobs) == 0 or not has.any():
-                continue
-            markers = np.flatnonzero(has)
-            offset = predicted[markers] - rig.centres[c]
-            depth = np.linalg.norm(offset, axis=1)
-            unit = offset / np.maximum(depth, 1e-9)[:, None]
-            cosines = np.clip(unit @ blobs.T, -1.0, 1.0)
-            # How far each blob's ray passes from each prediction, at the prediction's depth.
-            miss = np.sqrt(np.maximum(2.0 * (1.0 - cosines), 0.0)) * depth[:, None]
-            rows, cols = linear_sum_assignment(np.where(miss < settings.gate_m, miss, _FAR))
-            close = miss[rows, cols] < settings.gate_m
-            chosen = markers[rows[close]]
-            views[chosen, c] = cols[close]
-            rays[chosen, c] = blobs[cols[close]]
+        sizes = [len(d) for d in directions]
+        markers = np.flatnonzero(has)
+        if len(markers) and sum(sizes):
+            # How far each blob's ray passes from each prediction, at the prediction's depth, for
+            # all cameras at once; then one assignment per camera.
+            camera_of = np.repeat(np.arange(cameras), sizes)
+            blobs = np.concatenate([d for d in directions if len(d)])
+            offset = predicted[markers][:, None, :] - rig.centres[None, :, :]  # (M, C, 3)
+            depth = np.linalg.norm(offset, axis=2)
+            unit = offset / np.maximum(depth, 1e-9)[..., None]
+            cosines = np.clip(np.einsum("mkj,kj->mk", unit[:, camera_of], blobs), -1.0, 1.0)
+            miss = np.sqrt(np.maximum(2.0 * (1.0 - cosines), 0.0)) * depth[:, camera_of]
+            gated = np.where(miss < settings.gate_m, miss, _FAR)
+            start = 0
+            for c, size in enumerate(sizes):
+                if size:
+                    block = gated[:, start : start + size]
+                    near = block.min(axis=1) < settings.gate_m
+                    if near.any():
+                        rows, cols = linear_sum_assignment(block[near])
+                        close = block[near][rows, cols] < settings.gate_m
+                        chosen = markers[near][rows[close]]
+                        views[chosen, c] = cols[close]
+                        rays[chosen, c] = directions[c][cols[close]]
+                start += size
         mask = views != NO_BLOB
         positions, residual = triangulate(rig.centres, rays, mask)
         for _ in range(2):
