@@ -14,6 +14,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -32,9 +33,11 @@ class ChannelKind(Enum):
     JOINT = "joint"  # a skeleton joint computed by the stages
 
 
-@dataclass(frozen=True, slots=True)
-class Sample:
-    """One reading of one device channel, already in the internal conventions."""
+class Sample(NamedTuple):
+    """One reading of one device channel, already in the internal conventions.
+
+    A named tuple rather than a frozen dataclass: drivers make thousands a second on the frame
+    path, and a tuple is built several times faster while being just as immutable."""
 
     device: str
     channel: int  # the device's own channel number (FASTRAK station, Flock bird, ...)
