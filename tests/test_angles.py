@@ -143,3 +143,20 @@ def test_joint_angles_do_not_depend_on_where_the_actor_stands() -> None:
     a = here.local_rotations[:, not_root][valid]
     b = there.local_rotations[:, not_root][valid]
     assert np.allclose(np.abs(np.sum(a * b, axis=-1)), 1.0, atol=1e-9)
+
+
+PIG = TAKE.with_name("PiG_Motion-FlatFoot-Full.c3d")
+
+
+@pytest.mark.skipif(not PIG.is_file(), reason=f"takes not found beside {TAKE}")
+@pytest.mark.parametrize(("path", "sdf"), [(TAKE, "cmu-41"), (PIG, "plug-in-gait")])
+def test_a_live_frame_gets_the_rotations_of_the_whole_take_path(path: Path, sdf: str) -> None:
+    take = read_c3d(path)
+    skeleton = load_sdf(sdf)
+    model = JointModel(skeleton, skeleton.source("c3d"), take.labels)
+    whole = model.angles(take.positions[:25], take.valid[:25])
+    for t in range(25):
+        one = model.angles(take.positions[t : t + 1], take.valid[t : t + 1])
+        assert np.array_equal(one.rotations_valid[0], whole.rotations_valid[t])
+        same = np.abs(np.sum(one.global_rotations[0] * whole.global_rotations[t], axis=-1))
+        assert np.allclose(same, 1.0, atol=1e-12)

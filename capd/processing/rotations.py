@@ -9,6 +9,8 @@ continuous (q and −q are the same rotation; filters and slerp need neighbours 
 
 from __future__ import annotations
 
+import functools
+import math
 from collections.abc import Sequence
 from typing import Any, cast
 
@@ -151,6 +153,60 @@ class RotationSolver:
                 )
             )
             first += len(swing)
+        self.frame_levels = [
+            (
+                at.tolist(),
+                [
+                    (int(j), int(c), int(p), tuple(r))
+                    for j, c, p, r in zip(swing, self.swing_children_all[share], parent, rest_units, strict=True)
+                ],
+                list(zip(leaf.tolist(), leaf_parent.tolist(), strict=True)),
+            )
+            for at, swing, share, parent, rest_units, leaf, leaf_parent in self.levels
+        ]
+
+    def _multi_rotations(self, positions: FloatArray, valid: BoolArray) -> tuple[FloatArray, BoolArray]:
+        """Kabsch rotations (T, M, 3, 3) of the joints with several children, and their validity."""
+        current = positions[:, self.multi_children] - positions[:, self.multi, None, :]
+        current = np.where(self.multi_mask[..., None], current, 0.0)
+        covariance = np.einsum("jki,tjkl->tjil", self.multi_rest, current)
+        u, _, vt = np.linalg.svd(covariance)
+        d = np.sign(np.linalg.det(u @ vt))
+        vt[..., 2, :] *= np.where(d == 0, 1.0, d)[..., None]
+        kids_valid = np.all(valid[:, self.multi_children] | ~self.multi_mask, axis=-1)
+        return np.swapaxes(u @ vt, -1, -2), valid[:, self.multi] & kids_valid
+
+    def _solve_frame(
+        self, positions: FloatArray, valid: BoolArray, known: FloatArray | None, known_valid: BoolArray | None
+    ) -> tuple[FloatArray, BoolArray]:
+        """``solve`` for one frame, in plain floats: a live frame is a few hundred operations on
+        3-vectors, where numpy's cost per call would outweigh the arithmetic several times."""
+        joints = len(valid)
+        identity = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+        rotation: list[tuple[float, ...]] = [identity] * (joints + 1)
+        ok = [False] * joints + [True]
+        if self.multi.size:
+            multi, multi_valid = self._multi_rotations(positions[None], valid[None])
+            for row, joint in enumerate(self.multi.tolist()):
+                rotation[joint] = tuple(multi[0, row].ravel().tolist())
+                ok[joint] = bool(multi_valid[0, row])
+        points = positions.tolist()
+        seen = valid.tolist()
+        known_rows = None if known is None or known_valid is None else (known[0], known_valid[0].tolist())
+        for at, swings, leaves in self.frame_levels:
+            for joint, child, parent, (rx, ry, rz) in swings:
+                rotation[joint] = _swing_floats(rotation[parent], (rx, ry, rz), points[joint], points[child])
+                ok[joint] = seen[joint] and seen[child]
+            for joint, parent in leaves:
+                rotation[joint] = rotation[parent]
+                ok[joint] = ok[parent] and seen[joint]
+            if known_rows is not None:
+                for joint in at:
+                    if known_rows[1][joint]:
+                        rotation[joint] = tuple(known_rows[0][joint].ravel().tolist())
+                        ok[joint] = True
+        matrices: FloatArray = np.array(rotation[:joints]).reshape(1, joints, 3, 3)
+        return matrices, np.array([ok[:joints]], dtype=bool)
 
     def solve(
         self,
@@ -163,20 +219,14 @@ class RotationSolver:
         frames, joints = valid.shape
         if known_valid is not None and not known_valid.any():
             known = known_valid = None
+        if frames == 1:
+            return self._solve_frame(positions[0], valid[0], known, known_valid)
         result = np.empty((frames, joints + 1, 3, 3))  # the last slot is the world, parent of roots
         result[:] = np.eye(3)
         result_valid = np.zeros((frames, joints + 1), dtype=bool)
         result_valid[:, joints] = True
         if self.multi.size:
-            current = positions[:, self.multi_children] - positions[:, self.multi, None, :]
-            current = np.where(self.multi_mask[..., None], current, 0.0)
-            covariance = np.einsum("jki,tjkl->tjil", self.multi_rest, current)
-            u, _, vt = np.linalg.svd(covariance)
-            d = np.sign(np.linalg.det(u @ vt))
-            vt[..., 2, :] *= np.where(d == 0, 1.0, d)[..., None]
-            result[:, self.multi] = np.swapaxes(u @ vt, -1, -2)
-            kids_valid = np.all(valid[:, self.multi_children] | ~self.multi_mask, axis=-1)
-            result_valid[:, self.multi] = valid[:, self.multi] & kids_valid
+            result[:, self.multi], result_valid[:, self.multi] = self._multi_rotations(positions, valid)
         toward = _unit(positions[:, self.swing_children_all] - positions[:, self.swing_all])
         result_valid[:, self.swing_all] = valid[:, self.swing_all] & valid[:, self.swing_children_all]
         for at, swing, share, swing_parent, swing_rest, leaf, leaf_parent in self.levels:
@@ -193,6 +243,41 @@ class RotationSolver:
                     result[:, at] = np.where(keep[..., None, None], known[:, at], result[:, at])
                     result_valid[:, at] |= keep
         return result[:, :joints], result_valid[:, :joints]
+
+
+def _swing_floats(
+    parent: tuple[float, ...], rest: tuple[float, float, float], start: list[float], end: list[float]
+) -> tuple[float, ...]:
+    """One swing joint's rotation (row-major 3×3): ``_swing`` of the parent-rotated unit rest
+    direction onto the unit direction ``start`` → ``end``, times the parent's rotation."""
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = parent
+    rx, ry, rz = rest
+    ux, uy, uz = a0 * rx + a1 * ry + a2 * rz, a3 * rx + a4 * ry + a5 * rz, a6 * rx + a7 * ry + a8 * rz
+    bx, by, bz = end[0] - start[0], end[1] - start[1], end[2] - start[2]
+    length = math.sqrt(bx * bx + by * by + bz * bz)
+    if length < _MIN_LENGTH_M:
+        return parent
+    bx, by, bz = bx / length, by / length, bz / length
+    c = ux * bx + uy * by + uz * bz
+    if c < -1.0 + 1e-9:  # opposite directions: the half turn of ``_swing``
+        half_turn = _swing(np.array([ux, uy, uz]), np.array([bx, by, bz]))
+        return tuple((half_turn @ np.array(parent).reshape(3, 3)).ravel().tolist())
+    kx, ky, kz = uy * bz - uz * by, uz * bx - ux * bz, ux * by - uy * bx
+    f = 1.0 / (1.0 + c)
+    s0, s1, s2 = 1.0 - (ky * ky + kz * kz) * f, -kz + kx * ky * f, ky + kx * kz * f
+    s3, s4, s5 = kz + kx * ky * f, 1.0 - (kx * kx + kz * kz) * f, -kx + ky * kz * f
+    s6, s7, s8 = -ky + kx * kz * f, kx + ky * kz * f, 1.0 - (kx * kx + ky * ky) * f
+    return (
+        s0 * a0 + s1 * a3 + s2 * a6,
+        s0 * a1 + s1 * a4 + s2 * a7,
+        s0 * a2 + s1 * a5 + s2 * a8,
+        s3 * a0 + s4 * a3 + s5 * a6,
+        s3 * a1 + s4 * a4 + s5 * a7,
+        s3 * a2 + s4 * a5 + s5 * a8,
+        s6 * a0 + s7 * a3 + s8 * a6,
+        s6 * a1 + s7 * a4 + s8 * a7,
+        s6 * a2 + s7 * a5 + s8 * a8,
+    )
 
 
 def local_rotations(
@@ -263,15 +348,59 @@ def euler_degrees(
 
     ``previous`` (J, 3) is the last frame's output, so a live stage unwraps across calls.
     """
-    frames, joints = valid.shape
-    raw = np.zeros((frames, joints, 3))
-    for order in sorted(set(orders)):
-        members = [j for j, o in enumerate(orders) if o == order]
-        rotation = Rotation.from_quat(quaternions[:, members].reshape(-1, 4))
-        # At gimbal lock scipy's own choice of the third angle is kept, without a warning per frame.
-        angles = rotation.as_euler(cast(Any, order), degrees=True, suppress_warnings=True)
-        raw[:, members] = angles.reshape(frames, len(members), 3)
+    raw = _tait_bryan(quaternions, tuple(orders))
     return unwrap_degrees(raw, valid, previous)
+
+
+@functools.lru_cache(maxsize=64)
+def _axes_of(orders: tuple[str, ...]) -> tuple[IndexArray, IndexArray, IndexArray, FloatArray]:
+    """Per joint, the axis indices i, j, k of its intrinsic order and the parity sign of (i, j, k)."""
+    axes = np.array([["XYZ".index(letter) for letter in order] for order in orders], dtype=np.intp).reshape(-1, 3)
+    cyclic = (axes[:, 1] - axes[:, 0]) % 3 == 1
+    return axes[:, 0], axes[:, 1], axes[:, 2], np.where(cyclic, 1.0, -1.0)
+
+
+def _tait_bryan(quaternions: FloatArray, orders: tuple[str, ...]) -> FloatArray:
+    """Intrinsic Tait-Bryan angles (T, J, 3) in degrees, R = R_i(a)·R_j(b)·R_k(c) per joint.
+
+    Closed form on the rotation matrix: b = asin(ε·R_ik), a = atan2(−ε·R_jk, R_kk),
+    c = atan2(−ε·R_ij, R_ii) with ε the parity of (i, j, k). Near gimbal lock (|R_ik| ≈ 1) the
+    rows go to scipy, which keeps the first angle and sets the third to zero.
+    """
+    i, j, k, parity = _axes_of(orders)
+    matrices = _quaternion_matrices(quaternions)
+    joint = np.arange(len(orders))
+    sine = np.clip(parity * matrices[:, joint, i, k], -1.0, 1.0)
+    first = np.arctan2(-parity * matrices[:, joint, j, k], matrices[:, joint, k, k])
+    third = np.arctan2(-parity * matrices[:, joint, i, j], matrices[:, joint, i, i])
+    result: FloatArray = np.degrees(np.stack([first, np.arcsin(sine), third], axis=-1))
+    locked = np.abs(sine) > 1.0 - 1e-9
+    if locked.any():
+        for t, joint_index in zip(*np.nonzero(locked), strict=True):
+            rotation = Rotation.from_quat(quaternions[t, joint_index])
+            order = cast(Any, orders[joint_index])
+            result[t, joint_index] = rotation.as_euler(order, degrees=True, suppress_warnings=True)
+    return result
+
+
+def _quaternion_matrices(q: FloatArray) -> FloatArray:
+    """Rotation matrices (..., 3, 3) of unit scalar-last quaternions (..., 4)."""
+    x, y, z, w = np.moveaxis(q, -1, 0)
+    result: FloatArray = np.stack(
+        [
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - z * w),
+            2 * (x * z + y * w),
+            2 * (x * y + z * w),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - x * w),
+            2 * (x * z - y * w),
+            2 * (y * z + x * w),
+            1 - 2 * (x * x + y * y),
+        ],
+        axis=-1,
+    ).reshape((*q.shape[:-1], 3, 3))
+    return result
 
 
 def unwrap_degrees(angles: FloatArray, valid: BoolArray, previous: FloatArray | None = None) -> FloatArray:
