@@ -220,6 +220,50 @@ class DeviceIO:
         return None
 
 
+def feed_counted(decoder: DecoderBase[R], data: bytes, status: DeviceStatus) -> list[R]:
+    """Feed ``data`` to ``decoder``; count its records, garbage and resyncs in ``status``."""
+    garbage, resyncs = decoder.garbage_bytes, decoder.resyncs
+    records = decoder.feed(data)
+    status.garbage_bytes += decoder.garbage_bytes - garbage
+    status.resyncs += decoder.resyncs - resyncs
+    status.records += len(records)
+    return records
+
+
+class DuplicateCounter:
+    """Counts records identical to the same channel's previous one: a unit polled faster than it
+    samples repeats itself."""
+
+    def __init__(self) -> None:
+        self._last: dict[int, object] = {}
+
+    def clear(self) -> None:
+        self._last.clear()
+
+    def check(self, channel: int, record: object, status: DeviceStatus) -> None:
+        if self._last.get(channel) == record:
+            status.duplicates += 1
+        self._last[channel] = record
+
+
+class PollPacer:
+    """When a polled-mode driver sends its next request: every ``1/hz`` seconds, and after a
+    stall from now on rather than in a burst of requests to catch up."""
+
+    def __init__(self, hz: float) -> None:
+        self.period_ns = round(1e9 / hz)
+        self.next_ns = 0
+
+    def restart(self, now_ns: int) -> None:
+        self.next_ns = now_ns
+
+    def due(self, now_ns: int) -> bool:
+        if now_ns < self.next_ns:
+            return False
+        self.next_ns = max(self.next_ns + self.period_ns, now_ns)
+        return True
+
+
 class Driver(ABC):
     """The family-specific half of a device: configure it, decode its bytes into samples."""
 
@@ -253,6 +297,9 @@ class Driver(ABC):
     def resync(self, io: DeviceIO) -> None:
         """Called when the stream went silent: by default drop input and partial records."""
         io.link.discard_input()
+        decoder = getattr(self, "decoder", None)  # the family's decoder, when it keeps one there
+        if isinstance(decoder, DecoderBase):
+            decoder.reset()
 
     def poll(self, io: DeviceIO, now_ns: int) -> None:  # noqa: B027 - optional hook
         """Called before each read while streaming; polled-mode drivers send their request here."""

@@ -7,15 +7,14 @@ arrive in the unit's units (inches or cm) and axes (X forward, Z down); samples 
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
-from capd import quat
 from capd.clock import Clock
+from capd.drivers.axes import position_z_up, rotation_z_up
 from capd.drivers.fastrak import protocol as ft
-from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, Family
+from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, DuplicateCounter, Family, PollPacer, feed_counted
 from capd.drivers.links import SerialSettings
 from capd.errors import DeviceError, Problem
 from capd.frame import Reading, Sample
@@ -63,9 +62,9 @@ class FastrakDriver(Driver):
         self.format = ft.RecordFormat(options.record_format == "binary", CAPD_OUTPUT_LIST)
         self.decoder = ft.RecordDecoder()
         self._scale = METRES_PER_UNIT[options.units]
-        self._last_record: dict[int, ft.PoseRecord] = {}
+        self._duplicates = DuplicateCounter()
         self._failed_attempts = 0
-        self._next_poll_ns = 0
+        self._pacer = PollPacer(options.poll_hz)
 
     @property
     def channels(self) -> list[int]:
@@ -116,30 +115,18 @@ class FastrakDriver(Driver):
             raise DeviceError(f"FASTRAK on {io.link.description} did not take the output list: {readback}")
         self.decoder.set_format(self.format)
         self._failed_attempts = 0
-        self._last_record.clear()
+        self._duplicates.clear()
         if options.mode == "continuous":
             self._send(io, ft.Command("C"))
-        self._next_poll_ns = self.clock.now_ns()
+        self._pacer.restart(self.clock.now_ns())
 
     def poll(self, io: DeviceIO, now_ns: int) -> None:
-        if self.options.mode != "polled" or now_ns < self._next_poll_ns:
-            return
-        self._send(io, ft.Command("P"))
-        self._next_poll_ns = max(self._next_poll_ns + round(1e9 / self.options.poll_hz), now_ns)
-
-    def resync(self, io: DeviceIO) -> None:
-        io.link.discard_input()
-        self.decoder.reset()
+        if self.options.mode == "polled" and self._pacer.due(now_ns):
+            self._send(io, ft.Command("P"))
 
     def decode(self, data: bytes, t_host_ns: int, status: DeviceStatus) -> Sequence[Reading]:
-        garbage_before = self.decoder.garbage_bytes
-        resyncs_before = self.decoder.resyncs
-        records = self.decoder.feed(data)
-        status.garbage_bytes += self.decoder.garbage_bytes - garbage_before
-        status.resyncs += self.decoder.resyncs - resyncs_before
         samples: list[Sample] = []
-        for record in records:
-            status.records += 1
+        for record in feed_counted(self.decoder, data, status):
             if isinstance(record, ft.PoseRecord):
                 samples.append(self._sample(record, t_host_ns, status))
             elif isinstance(record, ft.ErrorRecord):
@@ -147,27 +134,15 @@ class FastrakDriver(Driver):
         return samples
 
     def _sample(self, record: ft.PoseRecord, t_host_ns: int, status: DeviceStatus) -> Sample:
-        if self._last_record.get(record.station) == record:
-            status.duplicates += 1
-        self._last_record[record.station] = record
+        self._duplicates.check(record.station, record, status)
         if record.error != " ":
             status.device_errors += 1
-        x, y, z = record.position or (0.0, 0.0, 0.0)
-        scale = self._scale
-        if record.quaternion is not None:
-            w, qx, qy, qz = record.quaternion
-            norm = math.sqrt(w * w + qx * qx + qy * qy + qz * qz)  # float32 leaves it off by ~1e-7
-            wire: quat.Quaternion = (qx / norm, qy / norm, qz / norm, w / norm)
-        elif record.euler is not None:
-            wire = quat.from_zyx_degrees(*record.euler)
-        else:
-            wire = (0.0, 0.0, 0.0, 1.0)
         return Sample(
             device=self.name,
             channel=record.station,
             t_host_ns=t_host_ns,
-            position=(x * scale, -y * scale, -z * scale),
-            orientation=quat.flip_y_z(wire),
+            position=position_z_up(record.position, self._scale),
+            orientation=rotation_z_up(record.quaternion, record.euler),
             valid=record.position is not None,
         )
 

@@ -15,10 +15,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
-from capd import quat
 from capd.clock import Clock
+from capd.drivers.axes import position_z_up, rotation_z_up
 from capd.drivers.flock import protocol as fp
-from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, Family
+from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, DuplicateCounter, Family, PollPacer, feed_counted
 from capd.drivers.links import SerialSettings
 from capd.errors import DeviceError, Problem
 from capd.frame import Reading, Sample
@@ -73,8 +73,8 @@ class FlockDriver(Driver):
         self.format = FORMATS[options.record_format]
         self.group_mode = options.birds > 1
         self.decoder = fp.RecordDecoder(self.format, button_mode=options.buttons, group_mode=self.group_mode)
-        self._last_words: dict[int, tuple[int, ...]] = {}
-        self._next_poll_ns = 0
+        self._duplicates = DuplicateCounter()
+        self._pacer = PollPacer(options.poll_hz)
         self._awaiting: set[int] = set()
 
     @property
@@ -150,11 +150,11 @@ class FlockDriver(Driver):
         if crystal and count and fp.decode_word(crystal) and fp.decode_word(count):
             status.extra["rate_hz"] = round(fp.measurement_rate_hz(fp.decode_word(crystal), fp.decode_word(count)), 2)
         self.decoder.reset()
-        self._last_words.clear()
+        self._duplicates.clear()
         self._awaiting.clear()
         if options.mode == "continuous":
             self._send(io, fp.Command(fp.STREAM))
-        self._next_poll_ns = self.clock.now_ns()
+        self._pacer.restart(self.clock.now_ns())
 
     def _join_flock(self, io: DeviceIO, status: DeviceStatus) -> None:
         """Auto-configure the flock, group mode on, and check every bird is on the bus and running."""
@@ -175,60 +175,35 @@ class FlockDriver(Driver):
         status.extra["sensors_missing"] = [a for a in range(1, birds + 1) if not system[a - 1] & fp.UNIT_SENSOR]
 
     def poll(self, io: DeviceIO, now_ns: int) -> None:
-        if self.options.mode != "polled" or now_ns < self._next_poll_ns:
+        if self.options.mode != "polled":
             return
-        if self._awaiting and now_ns < self._next_poll_ns + round(1e9 / self.options.poll_hz):
+        if self._awaiting and now_ns < self._pacer.next_ns + self._pacer.period_ns:
             return  # the Flock complains if asked again before every bird has answered
-        self._send(io, fp.Command(fp.POINT))
-        self._awaiting = set(self.channels)
-        self._next_poll_ns = max(self._next_poll_ns + round(1e9 / self.options.poll_hz), now_ns)
-
-    def resync(self, io: DeviceIO) -> None:
-        io.link.discard_input()
-        self.decoder.reset()
+        if self._pacer.due(now_ns):
+            self._send(io, fp.Command(fp.POINT))
+            self._awaiting = set(self.channels)
 
     def decode(self, data: bytes, t_host_ns: int, status: DeviceStatus) -> Sequence[Reading]:
-        garbage_before = self.decoder.garbage_bytes
-        resyncs_before = self.decoder.resyncs
-        records = self.decoder.feed(data)
-        status.garbage_bytes += self.decoder.garbage_bytes - garbage_before
-        status.resyncs += self.decoder.resyncs - resyncs_before
         samples: list[Sample] = []
-        for record in records:
-            status.records += 1
+        for record in feed_counted(self.decoder, data, status):
             bird = record.address if record.address is not None else 1
             self._awaiting.discard(bird)
-            if self._last_words.get(bird) == record.words:
-                status.duplicates += 1
-            self._last_words[bird] = record.words
+            self._duplicates.check(bird, record.words, status)
             if record.button is not None:
                 status.extra["button"] = fp.BUTTONS[record.button]
             samples.append(self._sample(bird, record, t_host_ns))
         return samples
 
     def _sample(self, bird: int, record: fp.BirdRecord, t_host_ns: int) -> Sample:
-        x, y, z = record.position_in(float(self.options.range_in)) or (0.0, 0.0, 0.0)
-        wire: quat.Quaternion = (0.0, 0.0, 0.0, 1.0)
-        valid = True
-        if record.quaternion is not None:
-            w, qx, qy, qz = record.quaternion
-        elif record.matrix is not None:
-            qx, qy, qz, w = quat.from_matrix(record.matrix)
-        elif record.angles_deg is not None:
-            qx, qy, qz, w = quat.from_zyx_degrees(*record.angles_deg)
-        else:
-            w, qx, qy, qz = 1.0, 0.0, 0.0, 0.0
-        try:
-            wire = quat.normalized((qx, qy, qz, w))
-        except ValueError:
-            valid = False  # an all-zero quaternion: no orientation in this record
+        stated = record.quaternion is not None or record.matrix is not None or record.angles_deg is not None
+        orientation = rotation_z_up(record.quaternion, record.angles_deg, record.matrix)
         return Sample(
             device=self.name,
             channel=bird,
             t_host_ns=t_host_ns,
-            position=(x * METRES_PER_INCH, -y * METRES_PER_INCH, -z * METRES_PER_INCH),
-            orientation=quat.flip_y_z(wire),
-            valid=valid,
+            position=position_z_up(record.position_in(float(self.options.range_in)), METRES_PER_INCH),
+            orientation=orientation if stated else (0.0, 0.0, 0.0, 1.0),
+            valid=orientation is not None or not stated,  # an all-zero quaternion has no orientation
         )
 
 

@@ -11,11 +11,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
-from capd import quat
 from capd.clock import Clock
+from capd.drivers.axes import position_z_up, rotation_z_up
 from capd.drivers.fastrak import protocol as ft
 from capd.drivers.isotrak import protocol as ip
-from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, Family
+from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, DuplicateCounter, Family, PollPacer, feed_counted
 from capd.drivers.links import SerialSettings
 from capd.errors import DeviceError, Problem
 from capd.frame import Reading, Sample
@@ -55,9 +55,9 @@ class IsotrakDriver(Driver):
         super().__init__(name, clock)
         self.options = options
         self.decoder = ip.RecordDecoder()
-        self._last_record: dict[int, ip.PoseRecord] = {}
+        self._duplicates = DuplicateCounter()
         self._failed_attempts = 0
-        self._next_poll_ns = 0
+        self._pacer = PollPacer(options.poll_hz)
 
     @property
     def channels(self) -> list[int]:
@@ -106,49 +106,32 @@ class IsotrakDriver(Driver):
             self._failed_attempts += 1
             raise DeviceError(f"{self.display_name} on {io.link.description} did not switch to binary output")
         self._failed_attempts = 0
-        self._last_record.clear()
+        self._duplicates.clear()
         if options.mode == "continuous":
             self._send(io, ft.Command("C"))
-        self._next_poll_ns = self.clock.now_ns()
+        self._pacer.restart(self.clock.now_ns())
 
     def poll(self, io: DeviceIO, now_ns: int) -> None:
-        if self.options.mode != "polled" or now_ns < self._next_poll_ns:
-            return
-        self._send(io, ft.Command("P"))
-        self._next_poll_ns = max(self._next_poll_ns + round(1e9 / self.options.poll_hz), now_ns)
-
-    def resync(self, io: DeviceIO) -> None:
-        io.link.discard_input()
-        self.decoder.reset()
+        if self.options.mode == "polled" and self._pacer.due(now_ns):
+            self._send(io, ft.Command("P"))
 
     def decode(self, data: bytes, t_host_ns: int, status: DeviceStatus) -> Sequence[Reading]:
-        garbage_before = self.decoder.garbage_bytes
-        resyncs_before = self.decoder.resyncs
-        records = self.decoder.feed(data)
-        status.garbage_bytes += self.decoder.garbage_bytes - garbage_before
-        status.resyncs += self.decoder.resyncs - resyncs_before
         samples: list[Sample] = []
-        for record in records:
-            status.records += 1
+        for record in feed_counted(self.decoder, data, status):
             if isinstance(record, ip.PoseRecord):
                 samples.append(self._sample(record, t_host_ns, status))
         return samples
 
     def _sample(self, record: ip.PoseRecord, t_host_ns: int, status: DeviceStatus) -> Sample:
-        if self._last_record.get(record.station) == record:
-            status.duplicates += 1
-        self._last_record[record.station] = record
-        x, y, z = ip.scaled_position(record)
-        w, qx, qy, qz = ip.scaled_quaternion(record)
-        valid = any(record.quaternion)
-        wire = quat.normalized((qx, qy, qz, w)) if valid else (0.0, 0.0, 0.0, 1.0)
+        self._duplicates.check(record.station, record, status)
+        orientation = rotation_z_up(ip.scaled_quaternion(record))
         return Sample(
             device=self.name,
             channel=record.station,
             t_host_ns=t_host_ns,
-            position=(x, -y, -z),
-            orientation=quat.flip_y_z(wire),
-            valid=valid,
+            position=position_z_up(ip.scaled_position(record), 1.0),
+            orientation=orientation,
+            valid=orientation is not None,
         )
 
 

@@ -14,10 +14,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import ClassVar, Literal, TypeGuard
 
-from capd import quat
 from capd.clock import Clock
+from capd.drivers.axes import position_z_up, rotation_z_up
 from capd.drivers.liberty import protocol as lp
-from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, Family
+from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, Family, PollPacer, feed_counted
 from capd.drivers.links import SerialSettings
 from capd.errors import DeviceError, Problem
 from capd.frame import Reading, Sample
@@ -86,7 +86,7 @@ class LibertyDriver(Driver):
         self._scale = METRES_PER_UNIT[options.units]
         self._last_count: dict[int, int] = {}
         self._failed_attempts = 0
-        self._next_poll_ns = 0
+        self._pacer = PollPacer(options.poll_hz)
 
     @property
     def channels(self) -> list[int]:
@@ -155,7 +155,7 @@ class LibertyDriver(Driver):
         self._last_count.clear()
         if options.mode == "continuous":
             self._send(io, lp.Command("C"))
-        self._next_poll_ns = self.clock.now_ns()
+        self._pacer.restart(self.clock.now_ns())
 
     def _check_every_station_answers(self, io: DeviceIO, stations: list[int]) -> None:
         """One ``P``: every station must answer in the new output list (or the unit refused it)."""
@@ -185,24 +185,12 @@ class LibertyDriver(Driver):
             )
 
     def poll(self, io: DeviceIO, now_ns: int) -> None:
-        if self.options.mode != "polled" or now_ns < self._next_poll_ns:
-            return
-        self._send(io, lp.Command("P"))
-        self._next_poll_ns = max(self._next_poll_ns + round(1e9 / self.options.poll_hz), now_ns)
-
-    def resync(self, io: DeviceIO) -> None:
-        io.link.discard_input()
-        self.decoder.reset()
+        if self.options.mode == "polled" and self._pacer.due(now_ns):
+            self._send(io, lp.Command("P"))
 
     def decode(self, data: bytes, t_host_ns: int, status: DeviceStatus) -> Sequence[Reading]:
-        garbage_before = self.decoder.garbage_bytes
-        resyncs_before = self.decoder.resyncs
-        records = self.decoder.feed(data)
-        status.garbage_bytes += self.decoder.garbage_bytes - garbage_before
-        status.resyncs += self.decoder.resyncs - resyncs_before
         samples: list[Sample] = []
-        for record in records:
-            status.records += 1
+        for record in feed_counted(self.decoder, data, status):
             if isinstance(record, lp.PnoRecord):
                 samples.append(self._sample(record, t_host_ns, status))
             elif _is_refusal(record):
@@ -225,21 +213,12 @@ class LibertyDriver(Driver):
         self._count(record, status)
         if record.has_error:
             status.device_errors += 1
-        x, y, z = record.position or (0.0, 0.0, 0.0)
-        scale = self._scale
-        if record.quaternion is not None:
-            w, qx, qy, qz = record.quaternion
-            wire: quat.Quaternion = quat.normalized((qx, qy, qz, w))
-        elif record.euler is not None:
-            wire = quat.from_zyx_degrees(*record.euler)
-        else:
-            wire = (0.0, 0.0, 0.0, 1.0)
         return Sample(
             device=self.name,
             channel=record.station,
             t_host_ns=t_host_ns,
-            position=(x * scale, -y * scale, -z * scale),
-            orientation=quat.flip_y_z(wire),
+            position=position_z_up(record.position, self._scale),
+            orientation=rotation_z_up(record.quaternion, record.euler),
             t_device_ns=None if record.timestamp_ms is None else record.timestamp_ms * 1_000_000,
             device_seq=record.frame_count,
             valid=record.position is not None and not record.has_error,
