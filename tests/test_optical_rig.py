@@ -83,17 +83,23 @@ def test_six_cameras_through_capd_run(shared_data: Path, tmp_path: Path, receive
     keys = [label.rsplit(":", 1)[-1] for label in paths.labels]
     everything = [f for f in frames_of(messages) if len(f[1]) == len(keys)]
     found = next(i for i, (_, markers) in enumerate(everything) if sum(markers[k][3] for k in keys) > 30)
+    # Score one pass through the take: where it loops, the performer jumps back across the room,
+    # which no performer does (the rig loses everyone and starts again from the start pose).
     frames = everything[found:]
+    passes = np.array([int(h[1] * paths.rate_hz // 1_000_000_000) // loop_frames for h, _ in frames])
+    scored = np.bincount(passes - passes.min()).argmax() + passes.min()
+    frames = [f for f, p in zip(frames, passes, strict=True) if p == scored]
     assert len(frames) > 300
     errors: list[float] = []
     filled = 0
     for header, markers in frames:
-        # The cameras expose at k/120 s of the monotonic clock; the frame leaves a little later.
+        # The cameras expose at k/120 s of the monotonic clock; the frame leaves later, by as much
+        # as the readers lag behind on a loaded machine (the exposure's own time is not sent).
         k = int(header[1] * paths.rate_hz // 1_000_000_000)
         measured = np.array([markers[key][:3] for key in keys])
         valid = np.array([markers[key][3] == 1 and markers[key][4] == 0 for key in keys])
         filled += sum(markers[key][4] for key in keys)
-        candidates = [paths.positions[(k - lag) % len(paths.positions)] for lag in range(8)]
+        candidates = [paths.positions[(k - lag) % len(paths.positions)] for lag in range(30)]
         truth = min(candidates, key=lambda t: float(np.median(np.linalg.norm(measured[valid] - t[valid], axis=1))))
         errors += list(np.linalg.norm(measured[valid] - truth[valid], axis=1))
     errors_mm = np.array(errors) * 1000

@@ -40,6 +40,8 @@ class TrackerSettings:
     reacquire_gate_m: float = 0.03  # how far a lost marker may be found from its prediction
     acquire_gate_m: float = 0.08  # how far from the start pose a point may be to take its label
     min_acquired: float = 0.6  # share of the start pose that must match before tracking starts
+    min_kept: float = 0.2  # below this share of the markers seen ...
+    thin_frames: int = 60  # ... for more frames than this, the labels are found again from scratch
     outlier_m: float = 0.0015  # a point whose rays miss it by more (RMS) drops its worst ray
     max_residual_m: float = 0.0025  # a point whose rays still miss it by more is not taken
     match_tolerance_px: float = 2.0  # epipolar tolerance for the blobs no marker took
@@ -83,6 +85,7 @@ class MarkerTracker:
         self._has_prediction = np.zeros(self.count, dtype=bool)
         self._history = np.zeros((3, self.count, 3))  # the last three frames, newest first
         self._history_valid = np.zeros((3, self.count), dtype=bool)
+        self._thin_frames = 0
         self.acquisitions = 0
         self.reacquired = 0  # lost markers found again among the unmatched points
 
@@ -95,6 +98,7 @@ class MarkerTracker:
         self.predictor = self._new_predictor()
         self._has_prediction[:] = False
         self._history_valid[:] = False
+        self._thin_frames = 0
 
     def update(self, directions: Sequence[FloatArray]) -> TrackResult:
         """Label one frame from each camera's blob rays (``directions[c]`` is (K_c, 3))."""
@@ -255,7 +259,10 @@ class MarkerTracker:
         ahead[moving] = 2.0 * x1[moving] - x2[moving]
         self._prediction = ahead
         self._has_prediction = valid | predicted
-        if self.acquired and not self._has_prediction.any():
+        # Too few markers for too long: the performer has gone (or never was where the labels
+        # say); start again from the start pose rather than follow stray points.
+        self._thin_frames = self._thin_frames + 1 if valid.sum() < self.settings.min_kept * self.count else 0
+        if self.acquired and (not self._has_prediction.any() or self._thin_frames > self.settings.thin_frames):
             self.reset()
 
 
