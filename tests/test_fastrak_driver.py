@@ -7,37 +7,22 @@ import math
 import pytest
 
 from capd import quat
-from capd.clock import FakeClock
 from capd.drivers.fastrak.driver import FastrakDriver, FastrakOptions
-from capd.drivers.lifecycle import Backoff, DeviceRunner, DeviceState
+from capd.drivers.lifecycle import DeviceRunner, DeviceState
 from capd.frame import Sample
 from capd.simulators.fastrak import FastrakModel
 from capd.simulators.memory import ModelLink
+from tests.units import collect, paired_in_memory, state_now
 
 INCH = 0.0254
 
 
 def paired(options: FastrakOptions | None = None, stations: int = 4) -> tuple[DeviceRunner, FastrakModel, ModelLink]:
-    clock = FakeClock()
     model = FastrakModel(stations=stations)
-    model.set_origin(clock.now_ns())
-    link = ModelLink(model, clock)
-    driver = FastrakDriver("fastrak", options or FastrakOptions(), clock)
-    return DeviceRunner(driver, link, clock, Backoff(0.25, 2.0)), model, link
-
-
-def state_now(runner: DeviceRunner) -> DeviceState:
-    """The runner's state, read again (a step may have changed it)."""
-    return runner.state
-
-
-def collect(runner: DeviceRunner, count: int, max_steps: int = 20_000) -> list[Sample]:
-    samples: list[Sample] = []
-    for _ in range(max_steps):
-        samples += [s for s in runner.step() if isinstance(s, Sample)]
-        if len(samples) >= count:
-            return samples
-    raise AssertionError(f"only {len(samples)} samples after {max_steps} steps; status {runner.status}")
+    runner, link = paired_in_memory(
+        model, lambda clock: FastrakDriver("fastrak", options or FastrakOptions(), clock), max_backoff_s=2.0
+    )
+    return runner, model, link
 
 
 def assert_matches_truth(samples: list[Sample], model: FastrakModel, position_tol_m: float,

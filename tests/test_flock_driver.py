@@ -10,11 +10,11 @@ from capd.clock import FakeClock
 from capd.drivers import family
 from capd.drivers.flock import protocol as fp
 from capd.drivers.flock.driver import FAMILY, FlockDriver, FlockOptions
-from capd.drivers.lifecycle import Backoff, DeviceRunner, DeviceState
+from capd.drivers.lifecycle import DeviceRunner, DeviceState
 from capd.options import parse_options
 from capd.simulators.flock import FlockModel
 from capd.simulators.memory import ModelLink
-from tests.units import collect, error_to_truth
+from tests.units import collect, error_to_truth, paired_in_memory
 
 INCH = 0.0254
 # Words keep 14 bits: 4 counts of 36 in / 32768 per axis; angles 4 x 180/32768 degrees each.
@@ -23,12 +23,11 @@ ANGLE_TOLERANCE_DEG = 0.08
 
 
 def paired(options: FlockOptions | None = None, birds: int = 1) -> tuple[DeviceRunner, FlockModel, ModelLink]:
-    clock = FakeClock()
     model = FlockModel(birds=birds)
-    model.set_origin(clock.now_ns())
-    link = ModelLink(model, clock)
-    driver = FlockDriver("fob", options or FlockOptions(birds=birds), clock)
-    return DeviceRunner(driver, link, clock, Backoff(0.25, 1.0)), model, link
+    runner, link = paired_in_memory(
+        model, lambda clock: FlockDriver("fob", options or FlockOptions(birds=birds), clock)
+    )
+    return runner, model, link
 
 
 @pytest.mark.parametrize("record_format", ["position/angles", "position/quaternion", "position/matrix"])

@@ -10,14 +10,11 @@ import pytest
 
 from capd.clock import MonotonicClock
 from capd.drivers.flock.driver import FAMILY, FlockDriver, FlockOptions
-from capd.drivers.lifecycle import Backoff, DeviceRunner, DeviceState
-from capd.drivers.links import SerialSettings
-from capd.drivers.links.serial import SerialLink
+from capd.drivers.lifecycle import DeviceRunner, DeviceState
 from capd.simulators.flock import FlockModel
-from tests.units import ServedUnit, error_to_truth, read_samples
+from tests.units import ServedUnit, error_to_truth, pty_runner, read_and_close, step_until_error
 
 pytestmark = pytest.mark.pty
-WAIT_S = 10.0
 
 
 class ServedFlock(ServedUnit):
@@ -35,18 +32,12 @@ def flock(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[ServedFloc
 
 
 def runner_for(flock: ServedFlock, baud: int = 115200) -> DeviceRunner:
-    clock = MonotonicClock()
-    driver = FlockDriver("fob", FlockOptions(birds=flock.model.birds), clock)
-    link = SerialLink(str(flock.server.link_path), SerialSettings(baud=baud))
-    return DeviceRunner(driver, link, clock, Backoff(0.05, 0.2))
+    return pty_runner(FlockDriver("fob", FlockOptions(birds=flock.model.birds), MonotonicClock()), flock.path, baud)
 
 
 def test_decoded_poses_equal_the_simulators_true_poses(flock: ServedFlock) -> None:
     runner = runner_for(flock)
-    try:
-        samples = read_samples(runner, 150)
-    finally:
-        runner.close()
+    samples = read_and_close(runner, 150)
     sent = list(flock.model.sent)
     for sample in samples:
         position_error, angle_error = error_to_truth(sample, sent, flock.model.pose_at)
@@ -58,21 +49,11 @@ def test_decoded_poses_equal_the_simulators_true_poses(flock: ServedFlock) -> No
 
 
 def test_a_driver_at_the_wrong_baud_rate_says_so_within_seconds(flock: ServedFlock) -> None:
-    right = runner_for(flock)
-    try:
-        read_samples(right, 10)  # leaves the flock streaming, as a crashed program would
-    finally:
-        right.close()
+    read_and_close(runner_for(flock), 10)  # leaves the flock streaming, as a crashed program would
     wrong = runner_for(flock, baud=9600)
-    clock = MonotonicClock()
-    started = clock.now_ns()
-    try:
-        while wrong.status.last_error is None and clock.now_ns() < started + WAIT_S * 1e9:
-            wrong.step()
-    finally:
-        wrong.close()
+    elapsed_s = step_until_error(wrong)
     message = wrong.status.last_error or ""
-    assert (clock.now_ns() - started) / 1e9 < 4.0
+    assert elapsed_s < 4.0
     assert message == (
         f"no valid Flock of Birds record on {flock.server.link_path} at 9600 baud in 1 s; "
         "is the unit set to another rate?"

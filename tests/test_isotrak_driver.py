@@ -10,11 +10,11 @@ from capd.clock import FakeClock
 from capd.drivers import family
 from capd.drivers.isotrak import protocol as ip
 from capd.drivers.isotrak.driver import FAMILY, IsotrakDriver, IsotrakOptions
-from capd.drivers.lifecycle import Backoff, DeviceRunner, DeviceState
+from capd.drivers.lifecycle import DeviceRunner, DeviceState
 from capd.options import parse_options
 from capd.simulators.isotrak import IsotrakModel
 from capd.simulators.memory import ModelLink
-from tests.units import collect, error_to_truth
+from tests.units import collect, error_to_truth, paired_in_memory
 
 # One count per axis, and a count per quaternion component, at most.
 POSITION_TOLERANCE_M = ip.METRES_PER_COUNT * math.sqrt(3)
@@ -22,12 +22,9 @@ ANGLE_TOLERANCE_DEG = 0.02
 
 
 def paired(options: IsotrakOptions | None = None, **model_args: int) -> tuple[DeviceRunner, IsotrakModel, ModelLink]:
-    clock = FakeClock()
     model = IsotrakModel(**model_args)  # type: ignore[arg-type]
-    model.set_origin(clock.now_ns())
-    link = ModelLink(model, clock)
-    driver = IsotrakDriver("iso", options or IsotrakOptions(), clock)
-    return DeviceRunner(driver, link, clock, Backoff(0.25, 1.0)), model, link
+    runner, link = paired_in_memory(model, lambda clock: IsotrakDriver("iso", options or IsotrakOptions(), clock))
+    return runner, model, link
 
 
 def test_binary_records_decode_to_the_true_poses_within_one_count() -> None:

@@ -17,27 +17,26 @@ from capd.drivers.liberty.driver import (
     PatriotDriver,
     PatriotOptions,
 )
-from capd.drivers.lifecycle import Backoff, DeviceRunner, DeviceState
+from capd.drivers.lifecycle import DeviceRunner, DeviceState
 from capd.frame import Sample
 from capd.options import parse_options
 from capd.simulators.liberty import USB_BAUD_EQUIVALENT, LibertyModel
 from capd.simulators.memory import ModelLink
-from tests.units import collect
+from tests.units import collect, paired_in_memory
 
 
 def paired(
     options: LibertyOptions | None = None, *, family_name: str = "liberty", sensors: int = 4, baud: int = 115200
 ) -> tuple[DeviceRunner, LibertyModel, ModelLink]:
-    clock = FakeClock()
     model = LibertyModel(family_name, sensors=sensors, baud=baud)
-    model.set_origin(clock.now_ns())
-    link = ModelLink(model, clock)
-    driver: LibertyDriver
-    if family_name == "patriot":
-        driver = PatriotDriver("pat", options or PatriotOptions(), clock)
-    else:
-        driver = LibertyDriver("lib", options or LibertyOptions(sensors=list(range(1, sensors + 1))), clock)
-    return DeviceRunner(driver, link, clock, Backoff(0.25, 1.0)), model, link
+
+    def driver(clock: FakeClock) -> LibertyDriver:
+        if family_name == "patriot":
+            return PatriotDriver("pat", options or PatriotOptions(), clock)
+        return LibertyDriver("lib", options or LibertyOptions(sensors=list(range(1, sensors + 1))), clock)
+
+    runner, link = paired_in_memory(model, driver)
+    return runner, model, link
 
 
 def truth_for(model: LibertyModel, sample: Sample) -> tuple[tuple[float, float, float], quat.Quaternion]:

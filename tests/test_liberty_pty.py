@@ -11,14 +11,11 @@ import pytest
 from capd import quat
 from capd.clock import MonotonicClock
 from capd.drivers.liberty.driver import LIBERTY, LibertyDriver, LibertyOptions, PatriotDriver, PatriotOptions
-from capd.drivers.lifecycle import Backoff, DeviceRunner, DeviceState, Driver
-from capd.drivers.links import SerialSettings
-from capd.drivers.links.serial import SerialLink
+from capd.drivers.lifecycle import DeviceRunner, DeviceState, Driver
 from capd.simulators.liberty import LibertyModel
-from tests.units import ServedUnit, read_samples
+from tests.units import ServedUnit, pty_runner, read_and_close, step_until_error
 
 pytestmark = pytest.mark.pty
-WAIT_S = 10.0
 
 
 class ServedLiberty(ServedUnit):
@@ -39,16 +36,12 @@ def runner_for(unit: ServedLiberty, baud: int = 115200) -> DeviceRunner:
         driver = PatriotDriver("pat", PatriotOptions(), clock)
     else:
         driver = LibertyDriver("lib", LibertyOptions(sensors=[1, 2]), clock)
-    link = SerialLink(str(unit.server.link_path), SerialSettings(baud=baud))
-    return DeviceRunner(driver, link, clock, Backoff(0.05, 0.2))
+    return pty_runner(driver, unit.path, baud)
 
 
 def test_decoded_poses_equal_the_simulators_true_poses(unit: ServedLiberty) -> None:
     runner = runner_for(unit)
-    try:
-        samples = read_samples(runner, 120)
-    finally:
-        runner.close()
+    samples = read_and_close(runner, 120)
     for sample in samples:
         assert sample.device_seq is not None
         truth = unit.model.pose_at(sample.channel, unit.model.cycle_start_ns(sample.device_seq))
@@ -61,21 +54,11 @@ def test_decoded_poses_equal_the_simulators_true_poses(unit: ServedLiberty) -> N
 
 
 def test_a_driver_at_the_wrong_baud_rate_says_so_within_seconds(unit: ServedLiberty) -> None:
-    right = runner_for(unit)
-    try:
-        read_samples(right, 10)  # leaves the unit streaming, as a crashed program would
-    finally:
-        right.close()
+    read_and_close(runner_for(unit), 10)  # leaves the unit streaming, as a crashed program would
     wrong = runner_for(unit, baud=9600)
-    clock = MonotonicClock()
-    started = clock.now_ns()
-    try:
-        while wrong.status.last_error is None and clock.now_ns() < started + WAIT_S * 1e9:
-            wrong.step()
-    finally:
-        wrong.close()
+    elapsed_s = step_until_error(wrong)
     message = wrong.status.last_error or ""
-    assert (clock.now_ns() - started) / 1e9 < 4.0
+    assert elapsed_s < 4.0
     assert f"no valid {wrong.driver.display_name} record on {unit.server.link_path} at 9600 baud" in message
     assert "is the unit set to another rate?" in message
     assert LIBERTY.serial_defaults.baud == unit.model.baud

@@ -1,8 +1,10 @@
 """Helpers for tests of simulated tracker units and their drivers; no tests here.
 
-``collect`` steps a runner on a fake clock, ``read_samples`` on the real one; ``ServedUnit``
-serves a simulator model on a pseudo-terminal from a test thread; ``error_to_truth`` compares a
-decoded sample with the poses the simulator really sent.
+``paired_in_memory`` runs a driver against a simulator model on a fake clock and ``collect``
+steps it; ``ServedUnit`` serves a model on a pseudo-terminal from a test thread, ``pty_runner``
+reads it through pyserial and ``read_samples`` / ``read_and_close`` / ``step_until_error`` step
+that runner on the real clock; ``error_to_truth`` compares a decoded sample with the poses the
+simulator really sent.
 """
 
 from __future__ import annotations
@@ -11,15 +13,41 @@ import math
 import threading
 from collections.abc import Callable, Iterable
 from pathlib import Path
+from typing import Protocol
 
 from capd import quat
-from capd.clock import MonotonicClock
-from capd.drivers.lifecycle import DeviceRunner
+from capd.clock import FakeClock, MonotonicClock
+from capd.drivers.lifecycle import Backoff, DeviceRunner, DeviceState, Driver
+from capd.drivers.links import SerialSettings
+from capd.drivers.links.serial import SerialLink
 from capd.frame import Sample
+from capd.simulators.memory import ModelLink
 from capd.simulators.motion import Pose
 from capd.simulators.pty import PtyServer, SerialModel
 
 WAIT_S = 10.0
+
+
+class TimedModel(SerialModel, Protocol):
+    """A simulator model whose motion starts at an origin the test sets."""
+
+    def set_origin(self, t_ns: int) -> None: ...
+
+
+def paired_in_memory(
+    model: TimedModel, build: Callable[[FakeClock], Driver], max_backoff_s: float = 1.0
+) -> tuple[DeviceRunner, ModelLink]:
+    """A runner for the driver ``build`` makes, linked in memory to ``model`` (its motion starting
+    now) on a new fake clock."""
+    clock = FakeClock()
+    model.set_origin(clock.now_ns())
+    link = ModelLink(model, clock)
+    return DeviceRunner(build(clock), link, clock, Backoff(0.25, max_backoff_s)), link
+
+
+def state_now(runner: DeviceRunner) -> DeviceState:
+    """The runner's state, read again (a step may have changed it)."""
+    return runner.state
 
 
 def collect(runner: DeviceRunner, count: int, max_steps: int = 40_000) -> list[Sample]:
@@ -41,6 +69,33 @@ def read_samples(runner: DeviceRunner, count: int, timeout_s: float = WAIT_S) ->
         samples += [s for s in runner.step() if isinstance(s, Sample)]
     assert len(samples) >= count, f"{len(samples)} samples in {timeout_s} s; status {runner.status}"
     return samples
+
+
+def read_and_close(runner: DeviceRunner, count: int) -> list[Sample]:
+    """``read_samples``, then close the runner's link whatever happened."""
+    try:
+        return read_samples(runner, count)
+    finally:
+        runner.close()
+
+
+def step_until_error(runner: DeviceRunner, timeout_s: float = WAIT_S) -> float:
+    """Step ``runner`` (on the real clock) until it reports an error or ``timeout_s`` passes, then
+    close it; the seconds that took."""
+    clock = MonotonicClock()
+    started = clock.now_ns()
+    try:
+        while runner.status.last_error is None and clock.now_ns() < started + timeout_s * 1e9:
+            runner.step()
+    finally:
+        runner.close()
+    return (clock.now_ns() - started) / 1e9
+
+
+def pty_runner(driver: Driver, path: str | Path, baud: int) -> DeviceRunner:
+    """A runner for ``driver`` on its own clock, reading the pty at ``path`` through pyserial at ``baud``."""
+    link = SerialLink(str(path), SerialSettings(baud=baud))
+    return DeviceRunner(driver, link, driver.clock, Backoff(0.05, 0.2))
 
 
 class ServedUnit:
