@@ -281,39 +281,19 @@ def _swing_floats(
 
 
 def local_rotations(
-    global_quaternions: FloatArray, valid: BoolArray, references: Sequence[int]
+    global_matrices: FloatArray, valid: BoolArray, references: Sequence[int]
 ) -> tuple[FloatArray, BoolArray]:
-    """Each joint's rotation (T, J, 4) in its reference joint's frame (its parent, usually).
+    """Each joint's rotation matrix (T, J, 3, 3) in its reference joint's frame (its parent, usually).
 
     A joint whose reference is -1 (the root) keeps its global rotation.
     """
     reference = np.asarray(references, dtype=np.intp)
     has = reference >= 0
-    frame = np.where(has[None, :, None], global_quaternions[:, np.maximum(reference, 0)], [0.0, 0.0, 0.0, 1.0])
-    local = multiply(conjugate(frame), global_quaternions)
-    local_valid = valid & np.where(has[None, :], valid[:, np.maximum(reference, 0)], True)
+    frame = global_matrices[:, np.maximum(reference, 0)]
+    frame[:, ~has] = np.eye(3)
+    local: FloatArray = np.swapaxes(frame, -1, -2) @ global_matrices
+    local_valid = valid & (valid[:, np.maximum(reference, 0)] | ~has)
     return local, local_valid
-
-
-def conjugate(q: FloatArray) -> FloatArray:
-    result: FloatArray = q * np.array([-1.0, -1.0, -1.0, 1.0])
-    return result
-
-
-def multiply(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Hamilton products ``a * b`` of scalar-last quaternions (..., 4) (apply ``b``, then ``a``)."""
-    ax, ay, az, aw = np.moveaxis(a, -1, 0)
-    bx, by, bz, bw = np.moveaxis(b, -1, 0)
-    result: FloatArray = np.stack(
-        [
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ],
-        axis=-1,
-    )
-    return result
 
 
 def to_quaternions(matrices: FloatArray) -> FloatArray:
@@ -325,14 +305,15 @@ def to_quaternions(matrices: FloatArray) -> FloatArray:
 
 def continuous_signs(quaternions: FloatArray, previous: FloatArray | None = None) -> FloatArray:
     """``quaternions`` (T, J, 4) with signs flipped so each is within 90° of the one before it."""
+    steps = np.sign(np.sum(quaternions[1:] * quaternions[:-1], axis=-1))
     if previous is None:
-        steps = np.sign(np.sum(quaternions[1:] * quaternions[:-1], axis=-1))
         first = np.ones((1, *quaternions.shape[1:-1]))
     else:
-        chain = np.concatenate([previous[None], quaternions])
-        steps = np.sign(np.sum(chain[1:] * chain[:-1], axis=-1))[1:]
-        first = np.sign(np.sum(quaternions[:1] * previous[None], axis=-1))
-    signs = np.cumprod(np.concatenate([np.where(first == 0, 1.0, first), np.where(steps == 0, 1.0, steps)]), axis=0)
+        first = np.sign(np.sum(quaternions[:1] * previous, axis=-1))
+    signs = np.concatenate([first, steps]) if len(steps) else first
+    signs[signs == 0] = 1.0  # a quaternion at 90° from the one before keeps its sign
+    if len(steps):
+        signs = np.cumprod(signs, axis=0)
     result: FloatArray = quaternions * signs[..., None]
     return result
 
@@ -348,36 +329,50 @@ def euler_degrees(
 
     ``previous`` (J, 3) is the last frame's output, so a live stage unwraps across calls.
     """
-    raw = _tait_bryan(quaternions, tuple(orders))
-    return unwrap_degrees(raw, valid, previous)
+    return euler_from_matrices(_quaternion_matrices(quaternions), valid, orders, previous)
+
+
+def euler_from_matrices(
+    matrices: FloatArray,
+    valid: BoolArray,
+    orders: Sequence[str],
+    previous: FloatArray | None = None,
+) -> FloatArray:
+    """``euler_degrees`` of rotation matrices (T, J, 3, 3)."""
+    return unwrap_degrees(_tait_bryan(matrices, tuple(orders)), valid, previous)
 
 
 @functools.lru_cache(maxsize=64)
-def _axes_of(orders: tuple[str, ...]) -> tuple[IndexArray, IndexArray, IndexArray, FloatArray]:
-    """Per joint, the axis indices i, j, k of its intrinsic order and the parity sign of (i, j, k)."""
+def _axes_of(orders: tuple[str, ...]) -> tuple[IndexArray, FloatArray, FloatArray]:
+    """Per joint, the flat indices (joint·9 + row·3 + column) of the matrix entries R_ik, R_jk,
+    R_kk, R_ij and R_ii of its intrinsic order (i, j, k), as rows of one array; the parity sign
+    ε of (i, j, k) and −ε."""
     axes = np.array([["XYZ".index(letter) for letter in order] for order in orders], dtype=np.intp).reshape(-1, 3)
     cyclic = (axes[:, 1] - axes[:, 0]) % 3 == 1
-    return axes[:, 0], axes[:, 1], axes[:, 2], np.where(cyclic, 1.0, -1.0)
+    i, j, k = axes[:, 0], axes[:, 1], axes[:, 2]
+    base = 9 * np.arange(len(orders))
+    entries = np.stack([base + 3 * a + b for a, b in ((i, k), (j, k), (k, k), (i, j), (i, i))])
+    return entries, np.where(cyclic, 1.0, -1.0), np.where(cyclic, -1.0, 1.0)
 
 
-def _tait_bryan(quaternions: FloatArray, orders: tuple[str, ...]) -> FloatArray:
-    """Intrinsic Tait-Bryan angles (T, J, 3) in degrees, R = R_i(a)·R_j(b)·R_k(c) per joint.
+def _tait_bryan(matrices: FloatArray, orders: tuple[str, ...]) -> FloatArray:
+    """Intrinsic Tait-Bryan angles (T, J, 3) in degrees of rotation matrices (T, J, 3, 3),
+    R = R_i(a)·R_j(b)·R_k(c) per joint.
 
-    Closed form on the rotation matrix: b = asin(ε·R_ik), a = atan2(−ε·R_jk, R_kk),
-    c = atan2(−ε·R_ij, R_ii) with ε the parity of (i, j, k). Near gimbal lock (|R_ik| ≈ 1) the
-    rows go to scipy, which keeps the first angle and sets the third to zero.
+    Closed form: b = asin(ε·R_ik), a = atan2(−ε·R_jk, R_kk), c = atan2(−ε·R_ij, R_ii) with ε the
+    parity of (i, j, k). Near gimbal lock (|R_ik| ≈ 1) the rows go to scipy, which keeps the
+    first angle and sets the third to zero.
     """
-    i, j, k, parity = _axes_of(orders)
-    matrices = _quaternion_matrices(quaternions)
-    joint = np.arange(len(orders))
-    sine = np.clip(parity * matrices[:, joint, i, k], -1.0, 1.0)
-    first = np.arctan2(-parity * matrices[:, joint, j, k], matrices[:, joint, k, k])
-    third = np.arctan2(-parity * matrices[:, joint, i, j], matrices[:, joint, i, i])
+    entries, parity, negated = _axes_of(orders)
+    ik, jk, kk, ij, ii = matrices.reshape(len(matrices), -1)[:, entries].transpose(1, 0, 2)
+    sine = np.clip(parity * ik, -1.0, 1.0)
+    first = np.arctan2(negated * jk, kk)
+    third = np.arctan2(negated * ij, ii)
     result: FloatArray = np.degrees(np.stack([first, np.arcsin(sine), third], axis=-1))
     locked = np.abs(sine) > 1.0 - 1e-9
     if locked.any():
         for t, joint_index in zip(*np.nonzero(locked), strict=True):
-            rotation = Rotation.from_quat(quaternions[t, joint_index])
+            rotation = Rotation.from_matrix(matrices[t, joint_index])
             order = cast(Any, orders[joint_index])
             result[t, joint_index] = rotation.as_euler(order, degrees=True, suppress_warnings=True)
     return result
@@ -408,6 +403,11 @@ def unwrap_degrees(angles: FloatArray, valid: BoolArray, previous: FloatArray | 
     if previous is None and valid.all():
         unwrapped: FloatArray = np.degrees(np.unwrap(np.radians(angles), axis=0))
         return unwrapped
+    if previous is not None and len(angles) == 1:  # a live frame: the general path's one step
+        difference = angles - previous
+        step = previous + (difference - 360.0 * np.round(difference / 360.0))
+        one: FloatArray = np.where(valid[..., None], np.where(np.isfinite(previous), step, angles), np.nan)
+        return one
     series = np.where(valid[..., None], angles, np.nan)
     if previous is not None:
         series = np.concatenate([previous[None], series])
@@ -429,10 +429,10 @@ def unwrap_degrees(angles: FloatArray, valid: BoolArray, previous: FloatArray | 
 
 
 def apply_conventions(
-    euler: FloatArray, signs: FloatArray, columns: Sequence[Sequence[int]], offsets: FloatArray
+    euler: FloatArray, signs: FloatArray, columns: IndexArray | Sequence[Sequence[int]], offsets: FloatArray
 ) -> FloatArray:
     """Reported angles: ``signs[j, k] * euler[..., j, columns[j][k]] + offsets[j, k]``."""
     index = np.asarray(columns, dtype=np.intp)
-    picked = np.take_along_axis(euler, np.broadcast_to(index, euler.shape), axis=-1)
+    picked = euler[..., np.arange(len(index))[:, None], index]
     result: FloatArray = picked * signs + offsets
     return result

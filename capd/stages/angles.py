@@ -23,7 +23,7 @@ from capd.processing.rotations import (
     RotationSolver,
     apply_conventions,
     continuous_signs,
-    euler_degrees,
+    euler_from_matrices,
     frames_from_points,
     local_rotations,
     to_quaternions,
@@ -85,7 +85,7 @@ class JointModel:
         self.rest = np.array([j.offset for j in joints], dtype=np.float64).reshape(-1, 3)
         self.orders = [j.euler_order for j in joints]
         self.signs = np.array([j.euler_signs for j in joints], dtype=np.float64).reshape(-1, 3)
-        self.columns = [j.euler_columns for j in joints]
+        self.columns = np.array([j.euler_columns for j in joints], dtype=np.intp).reshape(-1, 3)
         self.offsets = np.array([j.euler_offsets_deg for j in joints], dtype=np.float64).reshape(-1, 3)
         count, channels = len(joints), len(channel_names)
         index = {name: i for i, name in enumerate(self.names)}
@@ -184,21 +184,22 @@ class JointModel:
         """Every angle of T frames of channel data (``rotations`` for sensor or BVH sources)."""
         joint_positions, joint_valid, known, known_valid = self.pose(positions, valid, rotations)
         global_matrices, global_valid = self.solver.solve(joint_positions, joint_valid, known, known_valid)
-        global_q = to_quaternions(global_matrices)
-        local_q, local_valid = local_rotations(global_q, global_valid, self.reference)
-        local_q = continuous_signs(local_q, state.quaternions if state else None)
-        raw = euler_degrees(local_q, local_valid, self.orders, state.euler if state else None)
+        local_matrices, local_valid = local_rotations(global_matrices, global_valid, self.reference)
+        quaternions = to_quaternions(np.concatenate([global_matrices, local_matrices], axis=1))
+        joints = len(self.names)
+        global_q = quaternions[:, :joints]
+        local_q = continuous_signs(quaternions[:, joints:], state.quaternions if state else None)
+        raw = euler_from_matrices(local_matrices, local_valid, self.orders, state.euler if state else None)
         if state is not None:
             state.quaternions = local_q[-1]
             state.euler = np.where(np.isfinite(raw[-1]), raw[-1], state.euler if state.euler is not None else np.nan)
         reported = apply_conventions(raw, self.signs, self.columns, self.offsets)
-        proximal, distal = self.link_ends[:, 0], self.link_ends[:, 1]
-        vectors = joint_positions[:, distal] - joint_positions[:, proximal]
-        link_valid = joint_valid[:, distal] & joint_valid[:, proximal]
-        vectors = np.where(link_valid[..., None], vectors, np.nan)
+        vectors = joint_positions[:, self.link_ends[:, 1]] - joint_positions[:, self.link_ends[:, 0]]
+        link_valid = joint_valid[:, self.link_ends[:, 1]] & joint_valid[:, self.link_ends[:, 0]]
+        vectors[~link_valid] = np.nan
         absolute = absolute_angles(vectors, min_projection_m)
-        has_entering = self.entering >= 0
-        entering_vectors = np.where(has_entering[None, :, None], vectors[:, np.maximum(self.entering, 0)], np.nan)
+        entering_vectors = vectors[:, self.entering]
+        entering_vectors[:, self.entering < 0] = np.nan
         relative = relative_angles(entering_vectors, vectors, min_projection_m)
         return JointAngles(
             positions=joint_positions,
