@@ -91,7 +91,7 @@ def test_six_cameras_through_capd_run(shared_data: Path, tmp_path: Path, receive
     frames = [f for f, p in zip(frames, passes, strict=True) if p == scored]
     assert len(frames) > 300
     errors: list[float] = []
-    filled = 0
+    filled = wrong = labelled = 0
     for header, markers in frames:
         # The cameras expose at k/120 s of the monotonic clock; the frame leaves later, by as much
         # as the readers lag behind on a loaded machine (the exposure's own time is not sent).
@@ -101,8 +101,12 @@ def test_six_cameras_through_capd_run(shared_data: Path, tmp_path: Path, receive
         filled += sum(markers[key][4] for key in keys)
         candidates = [paths.positions[(k - lag) % len(paths.positions)] for lag in range(30)]
         truth = min(candidates, key=lambda t: float(np.median(np.linalg.norm(measured[valid] - t[valid], axis=1))))
-        errors += list(np.linalg.norm(measured[valid] - truth[valid], axis=1))
-    errors_mm = np.array(errors) * 1000
-    assert np.median(errors_mm) < 1.0
-    assert np.mean(errors_mm > 10) < 0.002  # wrong labels (or a frame matched to the wrong instant)
+        nearest = np.linalg.norm(measured[valid][:, None] - truth[None], axis=2).argmin(axis=1)
+        right = nearest == np.flatnonzero(valid)
+        labelled += int(valid.sum())
+        wrong += int((~right).sum())
+        errors += list(np.linalg.norm(measured[valid][right] - truth[valid][right], axis=1))
+    rms_mm = float(np.sqrt(np.mean(np.square(errors)))) * 1000
+    assert rms_mm < 1.0, f"RMS {rms_mm:.2f} mm"
+    assert wrong / labelled < 0.001, f"{wrong} of {labelled} labels wrong"
     assert filled > 0  # the occluded markers come filled, and flagged so
