@@ -336,6 +336,8 @@ class Pipeline:
             "devices": [d.runner.status.as_dict() for d in self.devices],
             "outputs": [o.status() for o in self.outputs],
             "services": [s.status() for s in self.services],
+            # Rig kinds with counters of their own (the optical rig's per-camera counts).
+            "assembler": self.assembler.status() if hasattr(self.assembler, "status") else {},
         }
 
 
