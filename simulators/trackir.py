@@ -1,4 +1,4 @@
-"""A simulated TrackIR 5 camera behind the fake pyusb backend, seeing the virtual capture volume.
+"""A simulated TrackIR 5 behind the fake pyusb backend, seeing the virtual volume; starts no thread itself.
 
 The model answers the commands of ``drivers.trackir.protocol`` (status with the firmware
 reported as loaded, configuration reload, LEDs, FIFO flush, video on/off) and, while the video is

@@ -1,4 +1,4 @@
-"""A simulated Wii Remote behind the fake hidapi, its IR camera seeing the virtual capture volume.
+"""A simulated Wii Remote behind the fake hidapi, seeing the virtual volume; starts no thread itself.
 
 The model answers the output reports of ``drivers.wiimote.protocol``: status requests (after
 which, like the real remote, it drops back to buttons-only reports until the host sets the

@@ -1,4 +1,4 @@
-"""``capd calibrate``: camera poses from an L-frame and a wand wave, saved as a calibration file.
+"""``capd calibrate``: camera poses from an L-frame and a wand wave into a calibration file; runs no rig.
 
 The recordings are blob CSV files (``frame,camera,u,v``); the cameras' names and intrinsics come
 from a calibration file (its poses are ignored). ``--simulate trackir|wiimote`` records the L-frame

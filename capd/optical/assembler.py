@@ -1,4 +1,4 @@
-"""The optical rig assembler: camera exposures in, frames of labelled 3-D markers out; no I/O.
+"""The optical rig assembler: camera exposures in, frames of labelled 3-D markers out; no device I/O.
 
 Registered as rig kind ``"optical"``. The ``[rig]`` table names the calibration file, the SDF
 whose marker source gives the rig's channels (one MARKER channel per marker, in the source's

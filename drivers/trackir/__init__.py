@@ -1,1 +1,1 @@
-"""The NaturalPoint TrackIR / SmartNav camera family (USB bulk): protocol module and driver."""
+"""The NaturalPoint TrackIR / SmartNav camera family (USB bulk): protocol module and driver; no firmware."""

@@ -1,1 +1,1 @@
-"""The Nintendo Wii Remote IR camera family (HID): protocol module and driver."""
+"""The Nintendo Wii Remote IR camera family (HID): protocol module and driver; no simulator here."""
