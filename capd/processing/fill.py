@@ -190,8 +190,9 @@ class LiveFiller:
 
     def _learn(self, positions: FloatArray, valid: BoolArray) -> None:
         both = valid[:, None] & valid[None, :]
-        difference = positions[:, None, :] - positions[None, :, :]
-        square = np.einsum("ijk,ijk->ij", difference, difference)
+        x, y, z = positions.T  # per coordinate: (N, N) differences are several times cheaper than (N, N, 3)
+        dx, dy, dz = x[:, None] - x, y[:, None] - y, z[:, None] - z
+        square = dx * dx + dy * dy + dz * dz
         rate = np.where(self.pair_seen, self.alpha, 1.0) * both  # a pair seen for the first time takes its value
         self.mean_distance += rate * (np.sqrt(square) - self.mean_distance)
         self.mean_square_distance += rate * (square - self.mean_square_distance)

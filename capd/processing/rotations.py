@@ -24,6 +24,7 @@ IndexArray = npt.NDArray[np.intp]
 
 _MIN_LENGTH_M = 1e-9
 _MIN_SPREAD = 0.05  # children closer than this to one line (share of the largest spread) count as one
+_IDENTITY = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
 
 
 def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -123,7 +124,8 @@ class RotationSolver:
         for row, joint in enumerate(multi):
             self.multi_children[row, : len(children[joint])] = children[joint]
             self.multi_mask[row, : len(children[joint])] = True
-        self.multi_rest = np.where(self.multi_mask[..., None], rest[self.multi_children], 0.0)
+        self.multi_list = multi
+        self.multi_rest_t = np.swapaxes(np.where(self.multi_mask[..., None], rest[self.multi_children], 0.0), -1, -2)
         self.rest = rest
         depth = np.zeros(joints, dtype=np.intp)
         for joint, parent in enumerate(parents):
@@ -157,7 +159,7 @@ class RotationSolver:
             (
                 at.tolist(),
                 [
-                    (int(j), int(c), int(p), tuple(r))
+                    (int(j), int(c), int(p), tuple(r.tolist()))
                     for j, c, p, r in zip(swing, self.swing_children_all[share], parent, rest_units, strict=True)
                 ],
                 list(zip(leaf.tolist(), leaf_parent.tolist(), strict=True)),
@@ -168,13 +170,15 @@ class RotationSolver:
     def _multi_rotations(self, positions: FloatArray, valid: BoolArray) -> tuple[FloatArray, BoolArray]:
         """Kabsch rotations (T, M, 3, 3) of the joints with several children, and their validity."""
         current = positions[:, self.multi_children] - positions[:, self.multi, None, :]
-        current = np.where(self.multi_mask[..., None], current, 0.0)
-        covariance = np.einsum("jki,tjkl->tjil", self.multi_rest, current)
+        covariance = self.multi_rest_t @ np.where(self.multi_mask[..., None], current, 0.0)
         u, _, vt = np.linalg.svd(covariance)
-        d = np.sign(np.linalg.det(u @ vt))
-        vt[..., 2, :] *= np.where(d == 0, 1.0, d)[..., None]
+        rotation = u @ vt
+        reflected = np.linalg.det(rotation) < 0.0
+        if reflected.any():
+            vt[reflected, 2, :] *= -1.0
+            rotation = u @ vt
         kids_valid = np.all(valid[:, self.multi_children] | ~self.multi_mask, axis=-1)
-        return np.swapaxes(u @ vt, -1, -2), valid[:, self.multi] & kids_valid
+        return np.swapaxes(rotation, -1, -2), valid[:, self.multi] & kids_valid
 
     def _solve_frame(
         self, positions: FloatArray, valid: BoolArray, known: FloatArray | None, known_valid: BoolArray | None
@@ -182,20 +186,20 @@ class RotationSolver:
         """``solve`` for one frame, in plain floats: a live frame is a few hundred operations on
         3-vectors, where numpy's cost per call would outweigh the arithmetic several times."""
         joints = len(valid)
-        identity = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
-        rotation: list[tuple[float, ...]] = [identity] * (joints + 1)
+        rotation: list[Sequence[float]] = [_IDENTITY] * (joints + 1)
         ok = [False] * joints + [True]
         if self.multi.size:
             multi, multi_valid = self._multi_rotations(positions[None], valid[None])
-            for row, joint in enumerate(self.multi.tolist()):
-                rotation[joint] = tuple(multi[0, row].ravel().tolist())
-                ok[joint] = bool(multi_valid[0, row])
+            rows = zip(self.multi_list, multi[0].reshape(-1, 9).tolist(), multi_valid[0].tolist(), strict=True)
+            for joint, matrix, good in rows:
+                rotation[joint] = matrix
+                ok[joint] = good
         points = positions.tolist()
         seen = valid.tolist()
         known_rows = None if known is None or known_valid is None else (known[0], known_valid[0].tolist())
         for at, swings, leaves in self.frame_levels:
-            for joint, child, parent, (rx, ry, rz) in swings:
-                rotation[joint] = _swing_floats(rotation[parent], (rx, ry, rz), points[joint], points[child])
+            for joint, child, parent, rest in swings:
+                rotation[joint] = _swing_floats(rotation[parent], rest, points[joint], points[child])
                 ok[joint] = seen[joint] and seen[child]
             for joint, parent in leaves:
                 rotation[joint] = rotation[parent]
@@ -203,7 +207,7 @@ class RotationSolver:
             if known_rows is not None:
                 for joint in at:
                     if known_rows[1][joint]:
-                        rotation[joint] = tuple(known_rows[0][joint].ravel().tolist())
+                        rotation[joint] = known_rows[0][joint].ravel().tolist()
                         ok[joint] = True
         matrices: FloatArray = np.array(rotation[:joints]).reshape(1, joints, 3, 3)
         return matrices, np.array([ok[:joints]], dtype=bool)
@@ -246,8 +250,8 @@ class RotationSolver:
 
 
 def _swing_floats(
-    parent: tuple[float, ...], rest: tuple[float, float, float], start: list[float], end: list[float]
-) -> tuple[float, ...]:
+    parent: Sequence[float], rest: tuple[float, float, float], start: list[float], end: list[float]
+) -> Sequence[float]:
     """One swing joint's rotation (row-major 3×3): ``_swing`` of the parent-rotated unit rest
     direction onto the unit direction ``start`` → ``end``, times the parent's rotation."""
     a0, a1, a2, a3, a4, a5, a6, a7, a8 = parent
