@@ -2,7 +2,9 @@
 
 Not a test: prints figures. The live stages run frame by frame over ``cmu_85_02.c3d`` with two
 markers occluded at any moment (so the fill works every frame); the offline path fills a copy of
-the take with 0, 10 and 40 cut gaps and extracts every angle over the whole take, on one core.
+the take with 0, 10 and 40 cut gaps and extracts every angle over the whole take, on one core:
+the bench re-runs itself with one BLAS thread and times CPU time (``time.process_time``), so
+other work on a shared machine does not count and BLAS threads do not spin on the other core.
 
     .venv/bin/python bench/stages.py [--repeat 3]
 """
@@ -10,6 +12,8 @@ the take with 0, 10 and 40 cut gaps and extracts every angle over the whole take
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -63,9 +67,9 @@ def live(take: MarkerData, repeat: int) -> None:
         for frame in frames:
             current = frame.copy()
             for name, stage in stages.items():
-                began = time.perf_counter()
+                began = time.process_time()
                 current = stage.process(current, ring)
-                totals[name].append(time.perf_counter() - began)
+                totals[name].append(time.process_time() - began)
             ring.push(current)
     print(f"live stages, {take.marker_count} markers, 2 occluded per frame, {repeat} × {take.frame_count} frames:")
     chain = np.zeros(len(totals["fill"]))
@@ -89,12 +93,12 @@ def offline(take: MarkerData, repeat: int, gaps: int) -> None:
     duration_s = take.frame_count / take.rate_hz
     best_fill = best_angles = float("inf")
     for _ in range(repeat):
-        began = time.perf_counter()
+        began = time.process_time()
         positions, filled, _ = fill_offline(take.positions, valid, candidates, take.rate_hz)
-        middle = time.perf_counter()
+        middle = time.process_time()
         model = JointModel(skeleton, source_for(skeleton, None), take.labels)
         model.angles(positions, valid | filled)
-        ended = time.perf_counter()
+        ended = time.process_time()
         best_fill = min(best_fill, middle - began)
         best_angles = min(best_angles, ended - middle)
     total = best_fill + best_angles
@@ -105,6 +109,9 @@ def offline(take: MarkerData, repeat: int, gaps: int) -> None:
 
 
 def main() -> None:
+    if os.environ.get("OPENBLAS_NUM_THREADS") != "1":
+        os.environ.update(OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+        os.execv(sys.executable, [sys.executable, *sys.argv])
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--take", type=Path, default=TAKE)
