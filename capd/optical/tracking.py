@@ -199,11 +199,21 @@ class MarkerTracker:
         off = np.linalg.norm(np.where(valid[:, None], positions, 0.0) - predicted, axis=1)
         valid &= off < np.where(mask.sum(axis=1) >= 3, settings.gate_m, settings.two_view_gate_m)
         views[~valid] = NO_BLOB
+        # The blobs left over, less those a labelled marker explains (its blob in a camera whose
+        # view it was not triangulated from): they would come back as copies of it.
         remaining = []
+        seen_points = positions[valid]
         for c in range(cameras):
             used = np.zeros(len(directions[c]), dtype=bool)
             used[views[:, c][views[:, c] != NO_BLOB]] = True
-            remaining.append(directions[c][~used])
+            left = directions[c][~used]
+            if len(left) and len(seen_points):
+                towards = seen_points - rig.centres[c]
+                towards /= np.linalg.norm(towards, axis=1, keepdims=True)
+                closest = np.clip((left @ towards.T).max(axis=1), -1.0, 1.0)
+                explained = np.sqrt(np.maximum(2.0 * (1.0 - closest), 0.0)) * rig.focal[c] < settings.match_tolerance_px
+                left = left[~explained]
+            remaining.append(left)
         found = match(rig, remaining, settings.match_tolerance_px)
         lost = ~valid & has
         sound = np.where((found.residual < settings.max_residual_m)[:, None], found.positions, np.inf)
