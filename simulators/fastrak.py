@@ -11,68 +11,111 @@ FASTRAK) emits every station each cycle at ``rate_hz``.
 
 from __future__ import annotations
 
-import math
-from collections import deque
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 from capd import quat
 from capd.clock import Clock
 from capd.drivers.fastrak import protocol as ft
 from capd.drivers.fastrak.driver import FAMILY
 from capd.simulators import SimulatedDevice
-from capd.simulators.motion import Pose, true_pose
+from capd.simulators.line import Cycles, LineUnit, SerialLine
 
 UNITS_PER_METRE = {False: 1.0 / 0.0254, True: 100.0}  # keyed by "metric"
 SYSTEM_RATE_HZ = 120.0
 
 
+@dataclass(kw_only=True)
+class ThreeSpaceUnit(LineUnit[ft.Command]):
+    """What the FASTRAK-style units (the FASTRAK, the Isotrak II) share: ``ft`` commands, the
+    output modes one letter switches (c/C continuous, f/F binary, u/U metric) and the status
+    flags that report them, and stations that take turns cycle by cycle."""
+
+    continuous: bool = False
+    binary: bool = False
+    metric: bool = False
+    _cycles: Cycles = field(default_factory=Cycles)
+
+    continuous_restarts_cycles: ClassVar[bool] = False  # C: a cycle at once (or keep the one due)
+
+    def __post_init__(self) -> None:
+        self._commands = ft.CommandDecoder()
+
+    def _switch_mode(self, letter: str, now_ns: int) -> bool:
+        """Carry out a one-letter mode command; False when ``letter`` is none."""
+        if letter == "c":
+            self.continuous = False
+            self._cycles.stop()
+        elif letter == "C":
+            self.continuous = True
+            (self._cycles.restart if self.continuous_restarts_cycles else self._cycles.start)(now_ns)
+        elif letter in "fF":
+            self.binary = letter == "f"
+        elif letter in "uU":
+            self.metric = letter == "u"
+        else:
+            return False
+        return True
+
+    def _reset_modes(self) -> None:
+        self.continuous = self.binary = self.metric = False
+        self._cycles.stop()
+
+    def _status_flags(self) -> int:
+        flags = ft.FLAGS_ALWAYS_SET
+        flags |= ft.FLAG_BINARY if self.binary else 0
+        flags |= ft.FLAG_METRIC if self.metric else 0
+        flags |= ft.FLAG_CONTINUOUS if self.continuous else 0
+        return flags
+
+    def _cycles_due(self, now_ns: int, cycle_ns: float, every_station: bool = False) -> Iterator[tuple[int, list[int]]]:
+        """Each cycle due by ``now_ns`` while continuous: when it samples and the stations it
+        reports, the connected ones in turn (or all of them, ``every_station``)."""
+        if not self.continuous:
+            return
+        for sampled in self._cycles.due(now_ns, cycle_ns):
+            stations = sorted(self.connected)
+            if stations:
+                yield sampled, stations if every_station else [stations[self._cycles.index % len(stations)]]
+
+    def _cycle_due_ns(self) -> int | None:
+        return self._cycles.next_ns if self.continuous else None
+
+
 @dataclass
-class FastrakModel:
-    """The unit's state machine; the simulator's half of ``drivers.fastrak.protocol``."""
+class FastrakModel(ThreeSpaceUnit):
+    """The unit's state machine; the simulator's half of ``drivers.fastrak.protocol``.
+
+    ``connected`` holds the stations on (``l`` switches them, as does a receiver plugged in or out)."""
 
     stations: int = 4
     baud: int = FAMILY.serial_defaults.baud
     rate_hz: float = SYSTEM_RATE_HZ
     simultaneous: bool = False
-    continuous: bool = False
-    binary: bool = False
-    metric: bool = False
-    active: set[int] = field(default_factory=set)
     formats: dict[int, tuple[int, ...]] = field(default_factory=dict)  # output list per station
-    records_sent: int = 0
-    sent: deque[tuple[int, int]] = field(default_factory=lambda: deque(maxlen=100_000))  # (station, sampled at)
-    cycles_dropped: int = 0
-    _commands: ft.CommandDecoder = field(default_factory=ft.CommandDecoder)
-    _out: deque[tuple[int, bytes]] = field(default_factory=deque)  # (release time, bytes)
-    _line_free_ns: int = 0
-    _next_cycle_ns: int | None = None
-    _cycle_index: int = 0
-    _origin_ns: int = 0
+
+    continuous_restarts_cycles = True
 
     def __post_init__(self) -> None:
         if not 1 <= self.stations <= ft.MAX_STATIONS:
             raise ValueError(f"a simulated FASTRAK has 1-{ft.MAX_STATIONS} stations")
-        self.active = set(range(1, self.stations + 1))
+        super().__post_init__()
+        self._line = SerialLine(self.baud)
+        self.connected = set(range(1, self.stations + 1))
+
+    @property
+    def sensor_count(self) -> int:
+        return self.stations
 
     # ------------------------------------------------------------------ what the unit reports
 
-    def pose_at(self, station: int, t_ns: int) -> Pose:
-        """The true pose of ``station`` at monotonic time ``t_ns``, in capd's conventions."""
-        return true_pose(station, (t_ns - self._origin_ns) / 1e9)
-
-    def set_origin(self, t_ns: int) -> None:
-        self._origin_ns = t_ns
-
     def record_for(self, station: int, t_ns: int) -> ft.PoseRecord:
-        pose = self.pose_at(station, t_ns)
-        scale = UNITS_PER_METRE[self.metric]
-        x, y, z = pose.position
-        wire = quat.flip_y_z(pose.orientation)  # Z up -> the unit's Z down (its own inverse)
+        position, wire = self._device_pose(station, t_ns, UNITS_PER_METRE[self.metric])
         qx, qy, qz, qw = wire
         return ft.PoseRecord(
             station=station,
-            position=(x * scale, -y * scale, -z * scale),
+            position=position,
             euler=quat.to_zyx_degrees(wire),
             quaternion=(qw, qx, qy, qz),
             x_cosines=(1.0, 0.0, 0.0),
@@ -85,44 +128,21 @@ class FastrakModel:
         return ft.RecordFormat(self.binary, self.formats.get(station, ft.DEFAULT_OUTPUT_LIST))
 
     def _status(self) -> ft.StatusRecord:
-        flags = ft.FLAGS_ALWAYS_SET
-        flags |= ft.FLAG_BINARY if self.binary else 0
-        flags |= ft.FLAG_METRIC if self.metric else 0
-        flags |= ft.FLAG_CONTINUOUS if self.continuous else 0
-        sensor_map = sum(1 << (s - 1) for s in self.active if s <= 4)
-        return ft.StatusRecord(1, flags, "   ", sensor_map)
+        sensor_map = sum(1 << (s - 1) for s in self.connected if s <= 4)
+        return ft.StatusRecord(1, self._status_flags(), "   ", sensor_map)
 
     # ---------------------------------------------------------------------------- the line
 
-    def _transmit(self, data: bytes, ready_ns: int, may_drop: bool = True) -> bool:
-        """Queue ``data`` to finish at the line's pace; in continuous mode a solution that
-        would wait more than a cycle for the line is dropped instead (False)."""
-        start = max(ready_ns, self._line_free_ns)
-        if may_drop and start - ready_ns > 1e9 / self.rate_hz:
-            return False
-        done = start + math.ceil(len(data) * 10 * 1e9 / self.baud)
-        self._line_free_ns = done
-        self._out.append((done, data))
-        return True
-
     def _reply(self, record: ft.StatusRecord | ft.StationStateRecord | ft.OutputListRecord | ft.ErrorRecord,
                now_ns: int) -> None:
-        self._transmit(ft.encode_reply(record), now_ns, may_drop=False)
+        self._line.send(ft.encode_reply(record), now_ns)
 
     def _emit_pose(self, station: int, t_ns: int, may_drop: bool = True) -> None:
-        fmt = self.format_for(station)
-        if self._transmit(ft.encode_pose(self.record_for(station, t_ns), fmt), t_ns, may_drop):
-            self.records_sent += 1
-            self.sent.append((station, t_ns))
-        else:
-            self.cycles_dropped += 1
+        """In continuous mode a solution that would wait more than a cycle for the line is dropped."""
+        data = ft.encode_pose(self.record_for(station, t_ns), self.format_for(station))
+        self._send_records(data, [station], t_ns, drop_late_ns=1e9 / self.rate_hz if may_drop else None)
 
     # ------------------------------------------------------------------------- commands
-
-    def receive(self, data: bytes, now_ns: int) -> None:
-        """Act on bytes the host sent."""
-        for command in self._commands.feed(data):
-            self._act(command, now_ns)
 
     def _station_arg(self, command: ft.Command, index: int = 0) -> int | None:
         if len(command.args) <= index:
@@ -133,18 +153,10 @@ class FastrakModel:
 
     def _act(self, command: ft.Command, now_ns: int) -> None:
         letter = command.letter
-        if letter == "c":
-            self.continuous = False
-            self._next_cycle_ns = None
-        elif letter == "C":
-            self.continuous = True
-            self._next_cycle_ns = now_ns
-        elif letter in "fF":
-            self.binary = letter == "f"
-        elif letter in "uU":
-            self.metric = letter == "u"
-        elif letter == "P":
-            for station in sorted(self.active):
+        if self._switch_mode(letter, now_ns):
+            return
+        if letter == "P":
+            for station in sorted(self.connected):
                 self._emit_pose(station, now_ns, may_drop=False)
         elif letter == "S":
             self._reply(self._status(), now_ns)
@@ -160,10 +172,9 @@ class FastrakModel:
             self._reply(ft.ErrorRecord(letter + ",".join(command.args), -99), now_ns)
 
     def _reset(self) -> None:
-        self.continuous = self.binary = self.metric = False
+        self._reset_modes()
         self.formats.clear()
-        self.active = set(range(1, self.stations + 1))
-        self._next_cycle_ns = None
+        self.connected = set(range(1, self.stations + 1))
 
     def _station_state(self, command: ft.Command, now_ns: int) -> None:
         station = self._station_arg(command) or 1
@@ -171,10 +182,10 @@ class FastrakModel:
             if command.args[1].strip() not in ("0", "1") or self._station_arg(command) is None:
                 self._reply(ft.ErrorRecord("l" + ",".join(command.args), -3), now_ns)
                 return
-            (self.active.add if command.args[1].strip() == "1" else self.active.discard)(station)
+            self.connect_sensor(station, command.args[1].strip() == "1")
             return
         order = [station, *[s for s in range(2, 5) if s != station]][:4]
-        self._reply(ft.StationStateRecord(station, tuple(s in self.active for s in order)), now_ns)
+        self._reply(ft.StationStateRecord(station, tuple(s in self.connected for s in order)), now_ns)
 
     def _output_list(self, command: ft.Command, now_ns: int) -> None:
         station = self._station_arg(command)
@@ -194,44 +205,19 @@ class FastrakModel:
 
     # ---------------------------------------------------------------------------- faults
 
-    @property
-    def sensor_count(self) -> int:
-        return self.stations
-
     def power_cycle(self, now_ns: int) -> None:
         """Lose power and boot again (``simulators.faults``): defaults, and the line's bytes lost."""
         self._reset()
-        self._out.clear()
-
-    def connect_sensor(self, sensor: int, connected: bool) -> None:
-        """Plug a receiver in or out (``simulators.faults``): its station reports or falls silent."""
-        (self.active.add if connected else self.active.discard)(sensor)
+        self._line.clear()
 
     # ---------------------------------------------------------------------------- output
 
     def poll(self, now_ns: int) -> bytes:
         """Everything the unit has finished putting on the line by ``now_ns``."""
-        cycle_ns = 1e9 / self.rate_hz
-        while self.continuous and self._next_cycle_ns is not None and self._next_cycle_ns <= now_ns:
-            stations = sorted(self.active)
-            if stations:
-                if self.simultaneous:
-                    for station in stations:
-                        self._emit_pose(station, self._next_cycle_ns)
-                else:
-                    self._emit_pose(stations[self._cycle_index % len(stations)], self._next_cycle_ns)
-            self._cycle_index += 1
-            self._next_cycle_ns = round(self._next_cycle_ns + cycle_ns)
-        out = bytearray()
-        while self._out and self._out[0][0] <= now_ns:
-            out += self._out.popleft()[1]
-        return bytes(out)
-
-    def next_event_ns(self) -> int | None:
-        """When ``poll`` next has something to give, or None when idle."""
-        times = [t for t in (self._next_cycle_ns if self.continuous else None,
-                             self._out[0][0] if self._out else None) if t is not None]
-        return min(times) if times else None
+        for sampled, stations in self._cycles_due(now_ns, 1e9 / self.rate_hz, every_station=self.simultaneous):
+            for station in stations:
+                self._emit_pose(station, sampled)
+        return self._line.poll(now_ns)
 
 
 def model_from_params(params: Mapping[str, str]) -> FastrakModel:

@@ -78,6 +78,10 @@ class FaultableModel(Protocol):
 
     def next_event_ns(self) -> int | None: ...
 
+    def set_origin(self, t_ns: int) -> None:
+        """Start the simulated motion at ``t_ns``."""
+        ...
+
     def power_cycle(self, now_ns: int) -> None:
         """Lose power and come back: forget the set-up, fall silent until configured."""
         ...

@@ -17,7 +17,6 @@ unit) it answers with silence and an error code that EXAMINE VALUE 10 reads, as 
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -27,8 +26,7 @@ from capd.drivers.flock import protocol as fp
 from capd.drivers.flock.driver import FAMILY
 from capd.simulators import SimulatedDevice
 from capd.simulators.faults import with_faults
-from capd.simulators.line import SerialLine
-from capd.simulators.motion import Pose, true_pose
+from capd.simulators.line import Cycles, LineUnit, SerialLine
 
 INCHES_PER_METRE = 1.0 / 0.0254
 CRYSTAL_MHZ = 20  # [inferred] with RATE_COUNT, gives the unit's familiar 103.3 Hz
@@ -39,7 +37,7 @@ _DEAF_AFTER = {fp.FBB_RESET: fp.FBB_RESET_WAIT_S}
 
 
 @dataclass
-class FlockModel:
+class FlockModel(LineUnit[fp.Command]):
     """The unit's state machine; the simulator's half of ``drivers.flock.protocol``."""
 
     birds: int = 1
@@ -56,21 +54,13 @@ class FlockModel:
     error_code: int = fp.ERROR_NONE
     formats: dict[int, int] = field(default_factory=dict)  # by bird
     hemispheres: dict[int, tuple[int, int]] = field(default_factory=dict)  # by bird
-    connected: set[int] = field(default_factory=set)
-    records_sent: int = 0
-    cycles_dropped: int = 0
-    sent: deque[tuple[int, int]] = field(default_factory=lambda: deque(maxlen=100_000))  # (bird, sampled at)
-    _commands: fp.CommandDecoder = field(default_factory=fp.CommandDecoder)
-    _line: SerialLine = field(init=False)
-    _origin_ns: int = 0
-    _next_cycle_ns: int | None = None
-    _cycle_index: int = 0
-    _deaf_until_ns: int = 0
+    _cycles: Cycles = field(default_factory=lambda: Cycles(advance=math.floor))
 
     def __post_init__(self) -> None:
         if not 1 <= self.birds <= 14:
             raise ValueError("a simulated Flock of Birds has 1-14 birds (normal addressing)")
         self._line = SerialLine(self.baud)
+        self._commands = fp.CommandDecoder()
         self.connected = set(range(1, self.birds + 1))
         self.autoconfigured = self.standalone
 
@@ -97,25 +87,13 @@ class FlockModel:
 
     # ------------------------------------------------------------------ what the unit reports
 
-    def set_origin(self, t_ns: int) -> None:
-        self._origin_ns = t_ns
-
-    def pose_at(self, bird: int, t_ns: int) -> Pose:
-        """The true pose of ``bird`` at monotonic time ``t_ns``, in capd's conventions."""
-        return true_pose(bird, (t_ns - self._origin_ns) / 1e9)
-
     @property
     def full_scale_in(self) -> float:
         return fp.POSITION_FULL_SCALE_IN[self.position_scaling]
 
     def record_for(self, bird: int, t_ns: int) -> fp.BirdRecord:
-        pose = self.pose_at(bird, t_ns)
-        x, y, z = (v * INCHES_PER_METRE for v in pose.position)
-        position = (x, -y, -z)  # capd's Z up -> the Flock's X forward, Y right, Z down
         toward = fp.hemisphere_vector(*self.hemispheres.get(bird, fp.HEMISPHERES["forward"]))
-        if sum(p * h for p, h in zip(position, toward, strict=True)) < 0:
-            position = (-position[0], -position[1], -position[2])
-        wire = quat.flip_y_z(pose.orientation)
+        position, wire = self._device_pose(bird, t_ns, INCHES_PER_METRE, toward)  # X forward, Y right, Z down
         qx, qy, qz, qw = wire
         fmt = self.formats.get(bird, fp.FORMAT_POSITION_ANGLES)
         layout = fp.LAYOUTS[fmt]
@@ -146,13 +124,6 @@ class FlockModel:
 
     # ---------------------------------------------------------------------------- commands
 
-    def receive(self, data: bytes, now_ns: int) -> None:
-        """Act on bytes the host sent."""
-        for command in self._commands.feed(data):
-            if now_ns < self._deaf_until_ns:
-                continue
-            self._act(command, now_ns)
-
     def _refuse(self, code: int = fp.ERROR_INVALID_COMMAND) -> None:
         self.error_code = code
 
@@ -164,15 +135,13 @@ class FlockModel:
             return
         if code == fp.POINT:
             self.streaming = False
-            self._next_cycle_ns = None
+            self._cycles.stop()
             birds = [b for b in self._reporting_birds(bird) if b in self.connected]
-            self._line.send(self._records(now_ns, birds), now_ns)
-            self.records_sent += len(birds)
-            self.sent.extend((b, now_ns) for b in birds)
+            self._send_records(self._records(now_ns, birds), birds, now_ns)
         elif code == fp.STREAM:
             if not self.asleep:
                 self.streaming = True
-                self._next_cycle_ns = max(now_ns, self._next_cycle_ns or now_ns)
+                self._cycles.start(now_ns)
         elif code in fp.LAYOUTS:
             self.formats[bird] = code
         elif code == fp.BUTTON_MODE:
@@ -187,7 +156,7 @@ class FlockModel:
             self.asleep, self.streaming = True, False
         elif code == fp.FBB_RESET:
             self._reset()
-            self._deaf_until_ns = now_ns + round(_DEAF_AFTER[code] * 1e9)
+            self._deaf_for(now_ns, _DEAF_AFTER[code])
         elif code == fp.EXAMINE:
             reply = self._examine(data[0], bird)
             if reply is None:
@@ -260,7 +229,7 @@ class FlockModel:
         elif parameter == fp.P_AUTOCONFIG and not self.standalone:
             if 1 <= value[0] <= self.birds:
                 self.autoconfigured = True
-                self._deaf_until_ns = now_ns + round(fp.AUTOCONFIG_WAIT_S * 1e9)
+                self._deaf_for(now_ns, fp.AUTOCONFIG_WAIT_S)
             else:
                 self.autoconfigured = False
                 self._refuse(fp.ERROR_NO_FBB_RESPONSE)
@@ -276,9 +245,9 @@ class FlockModel:
         self.report_every = 1
         self.formats.clear()
         self.hemispheres.clear()
-        self._next_cycle_ns = None
+        self._cycles.stop()
         self._line.clear()
-        self._commands.reset()
+        self._commands = fp.CommandDecoder()
 
     # ------------------------------------------------------------------------------ faults
 
@@ -286,34 +255,24 @@ class FlockModel:
         """Lose power (or a pulse on the reset line) and boot: defaults, deaf for ``RESET_WAIT_S``."""
         self._reset()
         self.error_code = fp.ERROR_NONE
-        self._deaf_until_ns = now_ns + round(fp.RESET_WAIT_S * 1e9)
-
-    def connect_sensor(self, sensor: int, connected: bool) -> None:
-        (self.connected.add if connected else self.connected.discard)(sensor)
+        self._deaf_for(now_ns, fp.RESET_WAIT_S)
 
     # ------------------------------------------------------------------------------ output
 
     def poll(self, now_ns: int) -> bytes:
         """Everything the unit has finished putting on the line by ``now_ns``."""
         cycle_ns = 1e9 / self.rate_hz
-        while self.streaming and self._next_cycle_ns is not None and self._next_cycle_ns <= now_ns:
-            sampled = self._next_cycle_ns
-            if self._cycle_index % self.report_every == 0:
-                birds = [b for b in self._reporting_birds(1) if b in self.connected]
-                records = self._records(sampled, birds)
-                if records and self._line.send(records, sampled, drop_late_ns=cycle_ns * self.report_every):
-                    self.records_sent += len(birds)
-                    self.sent.extend((b, sampled) for b in birds)
-                elif records:
-                    self.cycles_dropped += 1
-            self._cycle_index += 1
-            self._next_cycle_ns = math.floor(sampled + cycle_ns)
+        if self.streaming:
+            for sampled in self._cycles.due(now_ns, cycle_ns):
+                if self._cycles.index % self.report_every == 0:
+                    birds = [b for b in self._reporting_birds(1) if b in self.connected]
+                    records = self._records(sampled, birds)
+                    if records:
+                        self._send_records(records, birds, sampled, drop_late_ns=cycle_ns * self.report_every)
         return self._line.poll(now_ns)
 
-    def next_event_ns(self) -> int | None:
-        times = [self._line.next_event_ns(), self._next_cycle_ns if self.streaming else None]
-        due = [t for t in times if t is not None]
-        return min(due) if due else None
+    def _cycle_due_ns(self) -> int | None:
+        return self._cycles.next_ns if self.streaming else None
 
 
 def model_from_params(params: Mapping[str, str]) -> FlockModel:

@@ -12,7 +12,6 @@ ignored, as the reference gives no error record for the Isotrak [inferred].
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -22,9 +21,9 @@ from capd.drivers.fastrak import protocol as ft
 from capd.drivers.isotrak import protocol as ip
 from capd.drivers.isotrak.driver import FAMILY
 from capd.simulators import SimulatedDevice
+from capd.simulators.fastrak import ThreeSpaceUnit
 from capd.simulators.faults import with_faults
 from capd.simulators.line import SerialLine
-from capd.simulators.motion import Pose, true_pose
 
 SYSTEM_RATE_HZ = 60.0
 INCHES_PER_METRE = 1.0 / 0.0254
@@ -34,31 +33,19 @@ _ASCII_LIST = ft.RecordFormat(False, ft.DEFAULT_OUTPUT_LIST)
 
 
 @dataclass
-class IsotrakModel:
+class IsotrakModel(ThreeSpaceUnit):
     """The unit's state machine; the simulator's half of ``drivers.isotrak.protocol``."""
 
     stations: int = 2
     baud: int = FAMILY.serial_defaults.baud
     rate_hz: float = SYSTEM_RATE_HZ
-    continuous: bool = False
-    binary: bool = False
-    metric: bool = False
     binary_list: bool = False  # whether ``O2,11`` was given
     hemispheres: dict[int, tuple[float, float, float]] = field(default_factory=dict)
-    connected: set[int] = field(default_factory=set)
-    records_sent: int = 0
-    cycles_dropped: int = 0
-    sent: deque[tuple[int, int]] = field(default_factory=lambda: deque(maxlen=100_000))  # (station, sampled at)
-    _commands: ft.CommandDecoder = field(default_factory=ft.CommandDecoder)
-    _line: SerialLine = field(init=False)
-    _origin_ns: int = 0
-    _next_cycle_ns: int | None = None
-    _cycle_index: int = 0
-    _deaf_until_ns: int = 0
 
     def __post_init__(self) -> None:
         if not 1 <= self.stations <= ip.MAX_STATIONS:
             raise ValueError(f"a simulated Isotrak II has 1-{ip.MAX_STATIONS} stations")
+        super().__post_init__()
         self._line = SerialLine(self.baud)
         self.connected = set(range(1, self.stations + 1))
 
@@ -66,25 +53,12 @@ class IsotrakModel:
     def sensor_count(self) -> int:
         return self.stations
 
-    def set_origin(self, t_ns: int) -> None:
-        self._origin_ns = t_ns
-
-    def pose_at(self, station: int, t_ns: int) -> Pose:
-        """The true pose of ``station`` at monotonic time ``t_ns``, in capd's conventions."""
-        return true_pose(station, (t_ns - self._origin_ns) / 1e9)
-
-    def _device_pose(self, station: int, t_ns: int) -> tuple[tuple[float, float, float], quat.Quaternion]:
+    def _pose_metres(self, station: int, t_ns: int) -> tuple[tuple[float, float, float], quat.Quaternion]:
         """Position (metres) and orientation in the unit's Z-down axes and chosen hemisphere."""
-        pose = self.pose_at(station, t_ns)
-        x, y, z = pose.position
-        position = (x, -y, -z)
-        hemisphere = self.hemispheres.get(station, DEFAULT_HEMISPHERE)
-        if sum(p * h for p, h in zip(position, hemisphere, strict=True)) < 0:
-            position = (-position[0], -position[1], -position[2])
-        return position, quat.flip_y_z(pose.orientation)
+        return self._device_pose(station, t_ns, 1.0, self.hemispheres.get(station, DEFAULT_HEMISPHERE))
 
     def record_for(self, station: int, t_ns: int) -> ip.PoseRecord:
-        position, (qx, qy, qz, qw) = self._device_pose(station, t_ns)
+        position, (qx, qy, qz, qw) = self._pose_metres(station, t_ns)
         return ip.PoseRecord(
             station,
             ip.NO_STYLUS,
@@ -99,7 +73,7 @@ class IsotrakModel:
     def _record_bytes(self, station: int, t_ns: int) -> bytes:
         if self.binary and self.binary_list:
             return ip.encode_pose(self.record_for(station, t_ns))
-        position, wire = self._device_pose(station, t_ns)
+        position, wire = self._pose_metres(station, t_ns)
         scale = 100.0 if self.metric else INCHES_PER_METRE
         record = ft.PoseRecord(
             station=station,
@@ -109,39 +83,17 @@ class IsotrakModel:
         return ft.encode_pose(record, _ASCII_LIST)
 
     def _status(self) -> ip.StatusRecord:
-        flags = ft.FLAGS_ALWAYS_SET
-        flags |= ft.FLAG_BINARY if self.binary else 0
-        flags |= ft.FLAG_METRIC if self.metric else 0
-        flags |= ft.FLAG_CONTINUOUS if self.continuous else 0
-        return ip.StatusRecord(1, flags, "   ", "2.0")
+        return ip.StatusRecord(1, self._status_flags(), "   ", "2.0")
 
     # ---------------------------------------------------------------------------- commands
 
-    def receive(self, data: bytes, now_ns: int) -> None:
-        """Act on bytes the host sent."""
-        commands = self._commands.feed(data)
-        if now_ns < self._deaf_until_ns:
-            return
-        for command in commands:
-            self._act(command, now_ns)
-
     def _act(self, command: ft.Command, now_ns: int) -> None:
         letter = command.letter
-        if letter == "c":
-            self.continuous = False
-            self._next_cycle_ns = None
-        elif letter == "C":
-            self.continuous = True
-            self._next_cycle_ns = max(now_ns, self._next_cycle_ns or now_ns)
-        elif letter in "fF":
-            self.binary = letter == "f"
-        elif letter in "uU":
-            self.metric = letter == "u"
-        elif letter == "P":
+        if self._switch_mode(letter, now_ns):
+            return
+        if letter == "P":
             for station in sorted(self.connected):
-                self._line.send(self._record_bytes(station, now_ns), now_ns)
-                self.records_sent += 1
-                self.sent.append((station, now_ns))
+                self._send_records(self._record_bytes(station, now_ns), [station], now_ns)
         elif letter == "S":
             self._line.send(ip.encode_status(self._status()), now_ns)
         elif letter == "O":
@@ -161,9 +113,9 @@ class IsotrakModel:
             self.hemispheres[station] = (x, y, z)
 
     def _reset(self) -> None:
-        self.continuous = self.binary = self.metric = self.binary_list = False
+        self._reset_modes()
+        self.binary_list = False
         self.hemispheres.clear()
-        self._next_cycle_ns = None
         self._line.clear()
 
     # ------------------------------------------------------------------------------ faults
@@ -172,34 +124,16 @@ class IsotrakModel:
         """Lose power and boot again: defaults, and deaf for ``BOOT_S``."""
         self._reset()
         self._commands = ft.CommandDecoder()
-        self._deaf_until_ns = now_ns + round(BOOT_S * 1e9)
-
-    def connect_sensor(self, sensor: int, connected: bool) -> None:
-        (self.connected.add if connected else self.connected.discard)(sensor)
+        self._deaf_for(now_ns, BOOT_S)
 
     # ------------------------------------------------------------------------------ output
 
     def poll(self, now_ns: int) -> bytes:
         """Everything the unit has finished putting on the line by ``now_ns``."""
         cycle_ns = 1e9 / self.rate_hz
-        while self.continuous and self._next_cycle_ns is not None and self._next_cycle_ns <= now_ns:
-            sampled = self._next_cycle_ns
-            stations = sorted(self.connected)
-            if stations:
-                station = stations[self._cycle_index % len(stations)]
-                if self._line.send(self._record_bytes(station, sampled), sampled, drop_late_ns=cycle_ns):
-                    self.records_sent += 1
-                    self.sent.append((station, sampled))
-                else:
-                    self.cycles_dropped += 1
-            self._cycle_index += 1
-            self._next_cycle_ns = round(sampled + cycle_ns)
+        for sampled, (station,) in self._cycles_due(now_ns, cycle_ns):
+            self._send_records(self._record_bytes(station, sampled), [station], sampled, drop_late_ns=cycle_ns)
         return self._line.poll(now_ns)
-
-    def next_event_ns(self) -> int | None:
-        times = [self._line.next_event_ns(), self._next_cycle_ns if self.continuous else None]
-        due = [t for t in times if t is not None]
-        return min(due) if due else None
 
 
 def model_from_params(params: Mapping[str, str]) -> IsotrakModel:

@@ -15,7 +15,6 @@ refused with an error frame (in ASCII mode, a line of text).
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -26,8 +25,7 @@ from capd.drivers.liberty import protocol as lp
 from capd.drivers.liberty.driver import LIBERTY, PATRIOT
 from capd.simulators import SimulatedDevice
 from capd.simulators.faults import with_faults
-from capd.simulators.line import SerialLine
-from capd.simulators.motion import Pose, true_pose
+from capd.simulators.line import LineUnit, SerialLine
 
 if TYPE_CHECKING:
     from capd.simulators.pty import SerialModel
@@ -48,7 +46,7 @@ DEFAULT_HEMISPHERE = (1.0, 0.0, 0.0)
 
 
 @dataclass
-class LibertyModel:
+class LibertyModel(LineUnit[lp.Command]):
     """The unit's state machine; the simulator's half of ``drivers.liberty.protocol``."""
 
     family: str = "liberty"
@@ -60,16 +58,8 @@ class LibertyModel:
     metric: bool = False
     lists: dict[int, tuple[int, ...]] = field(default_factory=dict)
     hemispheres: dict[int, tuple[float, float, float]] = field(default_factory=dict)
-    connected: set[int] = field(default_factory=set)
-    records_sent: int = 0
-    cycles_dropped: int = 0
-    sent: deque[tuple[int, int]] = field(default_factory=lambda: deque(maxlen=100_000))  # (station, sampled at)
-    _commands: lp.CommandDecoder = field(default_factory=lp.CommandDecoder)
-    _line: SerialLine = field(init=False)
-    _origin_ns: int = 0
     _timestamp_origin_ns: int = 0
     _next_cycle: int | None = None  # the index of the next cycle to send while continuous
-    _deaf_until_ns: int = 0
 
     def __post_init__(self) -> None:
         if self.family not in RATE_HZ:
@@ -78,6 +68,7 @@ class LibertyModel:
             raise ValueError(f"a simulated {self.family} has 1-{MAX_SENSORS[self.family]} sensors")
         self.rate_hz = self.rate_hz or RATE_HZ[self.family]
         self._line = SerialLine(self.baud)
+        self._commands = lp.CommandDecoder()
         self.connected = set(range(1, self.sensors + 1))
 
     @property
@@ -95,11 +86,8 @@ class LibertyModel:
     # ------------------------------------------------------------------ what the unit reports
 
     def set_origin(self, t_ns: int) -> None:
-        self._origin_ns = self._timestamp_origin_ns = t_ns
-
-    def pose_at(self, station: int, t_ns: int) -> Pose:
-        """The true pose of ``station`` at monotonic time ``t_ns``, in capd's conventions."""
-        return true_pose(station, (t_ns - self._origin_ns) / 1e9)
+        super().set_origin(t_ns)
+        self._timestamp_origin_ns = t_ns
 
     def cycle_start_ns(self, cycle: int) -> int:
         """When the unit sampled cycle ``cycle`` (its frame count) on its own grid."""
@@ -110,14 +98,8 @@ class LibertyModel:
         return max(0, math.floor((t_ns - self._origin_ns + 0.5) / self.cycle_ns))
 
     def record_for(self, station: int, t_ns: int, command: int) -> lp.PnoRecord:
-        pose = self.pose_at(station, t_ns)
-        scale = UNITS_PER_METRE[self.metric]
-        x, y, z = pose.position
-        position = (x * scale, -y * scale, -z * scale)  # capd's Z up -> the unit's Z down
         hemisphere = self.hemispheres.get(station, DEFAULT_HEMISPHERE)
-        if sum(p * h for p, h in zip(position, hemisphere, strict=True)) < 0:
-            position = (-position[0], -position[1], -position[2])
-        wire = quat.flip_y_z(pose.orientation)
+        position, wire = self._device_pose(station, t_ns, UNITS_PER_METRE[self.metric], hemisphere)
         qx, qy, qz, qw = wire
         return lp.PnoRecord(
             station=station,
@@ -157,14 +139,6 @@ class LibertyModel:
         )
 
     # --------------------------------------------------------------------------- commands
-
-    def receive(self, data: bytes, now_ns: int) -> None:
-        """Act on bytes the host sent."""
-        commands = self._commands.feed(data)
-        if now_ns < self._deaf_until_ns:
-            return
-        for command in commands:
-            self._act(command, now_ns)
 
     def _station_arg(self, text: str) -> list[int] | None:
         """The stations ``text`` names (``*``: all), or None if it names none the unit has."""
@@ -246,9 +220,7 @@ class LibertyModel:
     def _single(self, now_ns: int) -> None:
         sampled = self.cycle_start_ns(self.frame_count_at(now_ns))
         for station in self._stations():
-            self._line.send(self._frame(station, sampled, lp.CMD_SINGLE), now_ns)
-            self.records_sent += 1
-            self.sent.append((station, sampled))
+            self._send_records(self._frame(station, sampled, lp.CMD_SINGLE), [station], sampled, ready_ns=now_ns)
 
     def _reset(self, now_ns: int) -> None:
         self.continuous = self.binary = self.metric = False
@@ -264,13 +236,10 @@ class LibertyModel:
         """Lose power and boot again: defaults, deaf for ``BOOT_S``, then (Patriot) a banner."""
         self._reset(now_ns)
         self._commands = lp.CommandDecoder()
-        self._deaf_until_ns = now_ns + round(BOOT_S * 1e9)
+        self._deaf_for(now_ns, BOOT_S)
         ready = READY.get(self.family)
         if ready:
             self._line.send(ready, self._deaf_until_ns)
-
-    def connect_sensor(self, sensor: int, connected: bool) -> None:
-        (self.connected.add if connected else self.connected.discard)(sensor)
 
     # ----------------------------------------------------------------------------- output
 
@@ -281,20 +250,13 @@ class LibertyModel:
             sampled = self.cycle_start_ns(self._next_cycle)
             stations = self._stations()
             frames = b"".join(self._frame(s, sampled, lp.CMD_CONTINUOUS) for s in stations)
-            if frames and self._line.send(frames, sampled, drop_late_ns=cycle_ns):
-                self.records_sent += len(stations)
-                self.sent.extend((s, sampled) for s in stations)
-            elif frames:
-                self.cycles_dropped += 1
+            if frames:
+                self._send_records(frames, stations, sampled, drop_late_ns=cycle_ns)
             self._next_cycle += 1
         return self._line.poll(now_ns)
 
-    def next_event_ns(self) -> int | None:
-        """When ``poll`` next has something to give, or None when idle."""
-        next_cycle = self._next_cycle
-        times = [self._line.next_event_ns(), self.cycle_start_ns(next_cycle) if next_cycle is not None else None]
-        due = [t for t in times if t is not None]
-        return min(due) if due else None
+    def _cycle_due_ns(self) -> int | None:
+        return None if self._next_cycle is None else self.cycle_start_ns(self._next_cycle)
 
 
 def model_from_params(family: str, params: Mapping[str, str]) -> LibertyModel:

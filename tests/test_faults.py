@@ -69,7 +69,7 @@ UNITS = [
 def run_with(unit: Unit, fault: str) -> tuple[DeviceRunner, FaultInjector, list[Sample], set[DeviceState]]:
     clock = FakeClock()
     model = unit.model()
-    model.set_origin(clock.now_ns())  # type: ignore[attr-defined]
+    model.set_origin(clock.now_ns())
     injector = FaultInjector(model, parse_faults(fault), clock.now_ns())
     runner = DeviceRunner(unit.driver(clock), ModelLink(injector, clock), clock, Backoff(0.25, 1.0))
     end_ns = clock.now_ns() + round(RUN_S * 1e9)
@@ -161,7 +161,7 @@ def test_faults_over_a_real_pty_with_pyserial(unit: Unit, tmp_path: Path) -> Non
     clock = MonotonicClock()
     model = unit.model()
     now = clock.now_ns()
-    model.set_origin(now)  # type: ignore[attr-defined]
+    model.set_origin(now)
     injector = FaultInjector(model, parse_faults("garbage@0.8:100,torn@1.2,reset@1.6"), now)
     served = ServedUnit(injector, tmp_path / unit.name)
     driver = unit.driver(clock)
