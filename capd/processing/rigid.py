@@ -17,20 +17,44 @@ def kabsch(source: FloatArray, target: FloatArray, weights: FloatArray | None = 
         return _kabsch_one(source, target, np.ones(len(source)) if weights is None else weights)
     if weights is None:
         weights = np.ones(source.shape[:-1])
-    w = np.broadcast_to(weights, source.shape[:-1])[..., None]
-    total = w.sum(axis=-2)
-    source_centre = (w * source).sum(axis=-2) / total
-    target_centre = (w * target).sum(axis=-2) / total
-    a = source - source_centre[..., None, :]
-    b = target - target_centre[..., None, :]
-    covariance = np.einsum("...ki,...kj->...ij", w * a, b)
-    u, _, vt = np.linalg.svd(covariance)
-    d = np.sign(np.linalg.det(np.einsum("...ij,...jk->...ik", u, vt)))
-    correction = np.ones(covariance.shape[:-1])
-    correction[..., 2] = np.where(d == 0, 1.0, d)
-    rotation = np.einsum("...ji,...j,...kj->...ik", vt, correction, u)
-    translation: FloatArray = target_centre - np.einsum("...ij,...j->...i", rotation, source_centre)
+    w = np.broadcast_to(weights, source.shape[:-1])
+    share = (w / w.sum(axis=-1, keepdims=True))[..., None, :]  # (..., 1, K)
+    source_centre = share @ source  # (..., 1, 3)
+    target_centre = share @ target
+    covariance = np.swapaxes((source - source_centre) * np.swapaxes(share, -1, -2), -1, -2) @ (target - target_centre)
+    rotation = _best_rotations(covariance)
+    translation: FloatArray = (target_centre - source_centre @ np.swapaxes(rotation, -1, -2))[..., 0, :]
     return rotation, translation
+
+
+def _best_rotations(covariance: FloatArray) -> FloatArray:
+    """The rotations R (..., 3, 3) maximising trace(R·H) for covariances H = Σ w·a·bᵀ (..., 3, 3).
+
+    With H = U·S·Vᵀ, Kabsch's R = V·diag(1, 1, d)·Uᵀ is v₁u₁ᵀ + v₂u₂ᵀ + (v₁×v₂)(u₁×u₂)ᵀ: only the
+    two leading singular pairs are needed (a planar donor set has no third), and the cross
+    products give the reflection correction d for free. V comes from the symmetric eigenproblem
+    of HᵀH, about twice as fast as a batched SVD of 3×3 matrices, and uᵢ = H·vᵢ normalised.
+    Point sets on a line (no second pair) go to the SVD.
+    """
+    _, vectors = np.linalg.eigh(np.swapaxes(covariance, -1, -2) @ covariance)  # ascending eigenvalues
+    v1, v2 = vectors[..., :, 2], vectors[..., :, 1]
+    u1 = (covariance @ v1[..., None])[..., 0]
+    u2 = (covariance @ v2[..., None])[..., 0]
+    with np.errstate(invalid="ignore", divide="ignore"):  # a line's u₂ is zero: NaN, then the SVD
+        u1 /= np.sqrt(np.sum(u1 * u1, axis=-1, keepdims=True))
+        u2 -= np.sum(u1 * u2, axis=-1, keepdims=True) * u1
+        u2 /= np.sqrt(np.sum(u2 * u2, axis=-1, keepdims=True))
+    v3, u3 = np.cross(v1, v2), np.cross(u1, u2)
+    rotation: FloatArray = (
+        v1[..., :, None] * u1[..., None, :] + v2[..., :, None] * u2[..., None, :] + v3[..., :, None] * u3[..., None, :]
+    )
+    collinear = ~np.isfinite(rotation).all(axis=(-1, -2))
+    if collinear.any():
+        u, _, vt = np.linalg.svd(covariance[collinear])
+        reflected = np.linalg.det(u @ vt) < 0.0
+        vt[reflected, 2, :] *= -1.0
+        rotation[collinear] = np.swapaxes(u @ vt, -1, -2)
+    return rotation
 
 
 def _kabsch_one(source: FloatArray, target: FloatArray, weights: FloatArray) -> tuple[FloatArray, FloatArray]:
