@@ -26,6 +26,11 @@ def _smoothing(cutoff_hz: FloatArray | float, dt: float) -> FloatArray:
     return result
 
 
+def _norms(vectors: FloatArray) -> FloatArray:
+    result: FloatArray = np.sqrt(np.einsum("ij,ij->i", vectors, vectors))
+    return result
+
+
 class OneEuro:
     """One Euro filters (Casiez, Roussel & Vogel 2012) over N channels of positions and rotations.
 
@@ -54,27 +59,28 @@ class OneEuro:
         self.rotation_speed = np.zeros((channels, 3))
         self.started = np.zeros(channels, dtype=bool)
         self.rotating = np.ones(channels, dtype=bool) if rotating is None else rotating
+        self.any_rotating = bool(self.rotating.any())
 
     def step(self, positions: FloatArray, rotations: FloatArray, valid: BoolArray) -> tuple[FloatArray, FloatArray]:
         """Filter one frame; channels not ``valid`` pass through and do not disturb the state."""
         fresh = valid & ~self.started
-        self.position[fresh] = positions[fresh]
-        self.rotation[fresh] = rotations[fresh]
-        self.position_speed[fresh] = 0.0
-        self.rotation_speed[fresh] = 0.0
-        self.started |= valid
-        running = valid & ~fresh
+        if fresh.any():
+            self.position[fresh] = positions[fresh]
+            self.rotation[fresh] = rotations[fresh]
+            self.position_speed[fresh] = 0.0
+            self.rotation_speed[fresh] = 0.0
+            self.started |= valid
+        running = (valid & ~fresh)[:, None]
         speed = (positions - self.position) / self.dt
         self.position_speed = np.where(
-            running[:, None], self.position_speed + self.d_alpha * (speed - self.position_speed), self.position_speed
+            running, self.position_speed + self.d_alpha * (speed - self.position_speed), self.position_speed
         )
-        alpha = _smoothing(self.min_cutoff_hz + self.beta * np.linalg.norm(self.position_speed, axis=1), self.dt)
-        self.position = np.where(
-            running[:, None], self.position + alpha[:, None] * (positions - self.position), self.position
-        )
-        if self.rotating.any():
-            self._step_rotations(rotations, running & self.rotating)
+        alpha = _smoothing(self.min_cutoff_hz + self.beta * _norms(self.position_speed), self.dt)
+        self.position = np.where(running, self.position + alpha[:, None] * (positions - self.position), self.position)
         out_positions = np.where(valid[:, None], self.position, positions)
+        if not self.any_rotating:
+            return out_positions, rotations
+        self._step_rotations(rotations, running[:, 0] & self.rotating)
         out_rotations = np.where((valid & self.rotating)[:, None], self.rotation, rotations)
         return out_positions, out_rotations
 
@@ -86,7 +92,7 @@ class OneEuro:
             self.rotation_speed + self.d_alpha * (step / self.dt - self.rotation_speed),
             self.rotation_speed,
         )
-        alpha = _smoothing(self.min_cutoff_hz + self.beta * np.linalg.norm(self.rotation_speed, axis=1), self.dt)
+        alpha = _smoothing(self.min_cutoff_hz + self.beta * _norms(self.rotation_speed), self.dt)
         moved = (previous * Rotation.from_rotvec(step * alpha[:, None])).as_quat()
         self.rotation = np.where(running[:, None], moved, self.rotation)
 
