@@ -404,13 +404,13 @@ def _rigid_window(
     lo = int(before[0]) if before.size else gap.start
     hi = int(after[-1]) + 1 if after.size else gap.end
     window = np.arange(lo, hi)
-    usable = candidates[valid[lo:hi][:, candidates].all(axis=0)] if candidates.size else candidates
+    usable = candidates[valid[lo:hi, candidates].all(axis=0)] if candidates.size else candidates
     if usable.size < 3:
         return None
     seen = np.concatenate([before, after])
     around = slice(max(0, gap.start - rigidity), min(len(valid), gap.end + rigidity))
-    both = valid[around][:, usable] & valid[around, gap.marker][:, None]
-    distance = np.linalg.norm(positions[around][:, usable] - positions[around, gap.marker][:, None, :], axis=2)
+    both = valid[around, usable] & valid[around, gap.marker][:, None]
+    distance = np.linalg.norm(positions[around, usable] - positions[around, gap.marker][:, None, :], axis=2)
     count = np.maximum(both.sum(axis=0), 1)
     mean = np.where(both, distance, 0.0).sum(axis=0) / count
     spread = np.sqrt(np.where(both, (distance - mean) ** 2, 0.0).sum(axis=0) / count)
@@ -421,7 +421,7 @@ def _rigid_window(
     weights = _donor_weights(spread[order])
     rotation, translation = kabsch(
         np.broadcast_to(positions[reference, chosen], (window.size, chosen.size, 3)),
-        positions[window][:, chosen],
+        positions[lo:hi, chosen],
         weights,
     )
     inverse = np.swapaxes(rotation, -1, -2)
@@ -478,7 +478,8 @@ def _modelled_path(
     if neighbours.size == 0:
         return None
     frames = np.arange(around.start, around.stop)
-    rows = frames[valid[frames, gap.marker] & valid[frames][:, donors].all(1) & valid[frames][:, neighbours].all(1)]
+    seen = valid[around]
+    rows = frames[seen[:, gap.marker] & seen[:, donors].all(1) & seen[:, neighbours].all(1)]
     if rows.size < 4 * (3 * neighbours.size + 1):
         return None
     rows = rows[:: max(1, rows.size // _MODEL_ROWS)]  # neighbouring frames add little but cost
