@@ -20,7 +20,7 @@ from capd.clock import Clock
 from capd.drivers.fastrak import protocol as ft
 from capd.drivers.fastrak.driver import FAMILY
 from capd.simulators import SimulatedDevice
-from capd.simulators.line import Cycles, LineUnit, SerialLine
+from capd.simulators.line import Cycles, LineUnit
 
 UNITS_PER_METRE = {False: 1.0 / 0.0254, True: 100.0}  # keyed by "metric"
 SYSTEM_RATE_HZ = 120.0
@@ -38,9 +38,6 @@ class ThreeSpaceUnit(LineUnit[ft.Command]):
     _cycles: Cycles = field(default_factory=Cycles)
 
     continuous_restarts_cycles: ClassVar[bool] = False  # C: a cycle at once (or keep the one due)
-
-    def __post_init__(self) -> None:
-        self._commands = ft.CommandDecoder()
 
     def _switch_mode(self, letter: str, now_ns: int) -> bool:
         """Carry out a one-letter mode command; False when ``letter`` is none."""
@@ -100,9 +97,7 @@ class FastrakModel(ThreeSpaceUnit):
     def __post_init__(self) -> None:
         if not 1 <= self.stations <= ft.MAX_STATIONS:
             raise ValueError(f"a simulated FASTRAK has 1-{ft.MAX_STATIONS} stations")
-        super().__post_init__()
-        self._line = SerialLine(self.baud)
-        self.connected = set(range(1, self.stations + 1))
+        self._power_on(ft.CommandDecoder(), self.baud, self.stations)
 
     @property
     def sensor_count(self) -> int:
@@ -232,10 +227,8 @@ def model_from_params(params: Mapping[str, str]) -> FastrakModel:
 
 def start(params: Mapping[str, str], clock: Clock) -> SimulatedDevice:
     """Serve a simulated FASTRAK on a new pseudo-terminal (for ``sim://fastrak`` links)."""
-    from capd.simulators.faults import with_faults  # noqa: PLC0415 - keeps the model importable alone
+    from capd.simulators.faults import started  # noqa: PLC0415 - keeps the model importable alone
     from capd.simulators.pty import serve_on_pty  # noqa: PLC0415
 
-    model = model_from_params(params)
-    model.set_origin(clock.now_ns())
-    served = with_faults(model, params.get("fault"), clock.now_ns())
+    served = started(model_from_params(params), params, clock)
     return serve_on_pty(served, clock, FAMILY.serial_defaults, params.get("link"))

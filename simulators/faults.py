@@ -10,9 +10,11 @@ itself (a reset, a sensor unplugged) call the model's ``power_cycle`` and ``conn
 from __future__ import annotations
 
 import random
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Protocol
 
+from capd.clock import Clock
 from capd.simulators.pty import garble
 
 FAULT_KINDS: dict[str, str] = {
@@ -167,3 +169,10 @@ def with_faults(model: FaultableModel, fault_text: str | None, origin_ns: int) -
     """``model`` wrapped in the faults ``fault_text`` names, or ``model`` itself when none."""
     faults = parse_faults(fault_text or "")
     return FaultInjector(model, faults, origin_ns) if faults else model
+
+
+def started(model: FaultableModel, params: Mapping[str, str], clock: Clock) -> FaultableModel | FaultInjector:
+    """``model`` moving from now, with the faults a ``sim://`` link's ``fault=`` names scheduled
+    from now: what a simulator's ``start`` serves."""
+    model.set_origin(clock.now_ns())
+    return with_faults(model, params.get("fault"), clock.now_ns())

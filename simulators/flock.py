@@ -25,8 +25,8 @@ from capd.clock import Clock
 from capd.drivers.flock import protocol as fp
 from capd.drivers.flock.driver import FAMILY
 from capd.simulators import SimulatedDevice
-from capd.simulators.faults import with_faults
-from capd.simulators.line import Cycles, LineUnit, SerialLine
+from capd.simulators.faults import started
+from capd.simulators.line import Cycles, LineUnit
 
 INCHES_PER_METRE = 1.0 / 0.0254
 CRYSTAL_MHZ = 20  # [inferred] with RATE_COUNT, gives the unit's familiar 103.3 Hz
@@ -59,9 +59,7 @@ class FlockModel(LineUnit[fp.Command]):
     def __post_init__(self) -> None:
         if not 1 <= self.birds <= 14:
             raise ValueError("a simulated Flock of Birds has 1-14 birds (normal addressing)")
-        self._line = SerialLine(self.baud)
-        self._commands = fp.CommandDecoder()
-        self.connected = set(range(1, self.birds + 1))
+        self._power_on(fp.CommandDecoder(), self.baud, self.birds)
         self.autoconfigured = self.standalone
 
     @property
@@ -288,7 +286,5 @@ def start(params: Mapping[str, str], clock: Clock) -> SimulatedDevice:
     """Serve a simulated Flock of Birds on a new pseudo-terminal (for ``sim://flock`` links)."""
     from capd.simulators.pty import serve_on_pty  # noqa: PLC0415 - keeps the model importable alone
 
-    model = model_from_params(params)
-    model.set_origin(clock.now_ns())
-    served = with_faults(model, params.get("fault"), clock.now_ns())
+    served = started(model_from_params(params), params, clock)
     return serve_on_pty(served, clock, FAMILY.serial_defaults, params.get("link"))

@@ -22,8 +22,7 @@ from capd.drivers.isotrak import protocol as ip
 from capd.drivers.isotrak.driver import FAMILY
 from capd.simulators import SimulatedDevice
 from capd.simulators.fastrak import ThreeSpaceUnit
-from capd.simulators.faults import with_faults
-from capd.simulators.line import SerialLine
+from capd.simulators.faults import started
 
 SYSTEM_RATE_HZ = 60.0
 INCHES_PER_METRE = 1.0 / 0.0254
@@ -45,9 +44,7 @@ class IsotrakModel(ThreeSpaceUnit):
     def __post_init__(self) -> None:
         if not 1 <= self.stations <= ip.MAX_STATIONS:
             raise ValueError(f"a simulated Isotrak II has 1-{ip.MAX_STATIONS} stations")
-        super().__post_init__()
-        self._line = SerialLine(self.baud)
-        self.connected = set(range(1, self.stations + 1))
+        self._power_on(ft.CommandDecoder(), self.baud, self.stations)
 
     @property
     def sensor_count(self) -> int:
@@ -149,7 +146,5 @@ def start(params: Mapping[str, str], clock: Clock) -> SimulatedDevice:
     """Serve a simulated Isotrak II on a new pseudo-terminal (for ``sim://isotrak`` links)."""
     from capd.simulators.pty import serve_on_pty  # noqa: PLC0415 - keeps the model importable alone
 
-    model = model_from_params(params)
-    model.set_origin(clock.now_ns())
-    served = with_faults(model, params.get("fault"), clock.now_ns())
+    served = started(model_from_params(params), params, clock)
     return serve_on_pty(served, clock, FAMILY.serial_defaults, params.get("link"))

@@ -24,8 +24,8 @@ from capd.clock import Clock
 from capd.drivers.liberty import protocol as lp
 from capd.drivers.liberty.driver import LIBERTY, PATRIOT
 from capd.simulators import SimulatedDevice
-from capd.simulators.faults import with_faults
-from capd.simulators.line import LineUnit, SerialLine
+from capd.simulators.faults import started
+from capd.simulators.line import LineUnit
 
 if TYPE_CHECKING:
     from capd.simulators.pty import SerialModel
@@ -67,9 +67,7 @@ class LibertyModel(LineUnit[lp.Command]):
         if not 1 <= self.sensors <= MAX_SENSORS[self.family]:
             raise ValueError(f"a simulated {self.family} has 1-{MAX_SENSORS[self.family]} sensors")
         self.rate_hz = self.rate_hz or RATE_HZ[self.family]
-        self._line = SerialLine(self.baud)
-        self._commands = lp.CommandDecoder()
-        self.connected = set(range(1, self.sensors + 1))
+        self._power_on(lp.CommandDecoder(), self.baud, self.sensors)
 
     @property
     def sensor_count(self) -> int:
@@ -273,9 +271,7 @@ def model_from_params(family: str, params: Mapping[str, str]) -> LibertyModel:
 
 def start_family(family: str, params: Mapping[str, str], clock: Clock) -> SimulatedDevice:
     """Serve a simulated ``family`` unit on a pty, or on a fake USB backend with ``usb=1``."""
-    model = model_from_params(family, params)
-    model.set_origin(clock.now_ns())
-    served = with_faults(model, params.get("fault"), clock.now_ns())
+    served = started(model_from_params(family, params), params, clock)
     defaults = (LIBERTY if family == "liberty" else PATRIOT).serial_defaults
     if params.get("usb", "0") in ("1", "true", "yes"):
         return _serve_on_usb(family, served, clock)

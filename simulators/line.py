@@ -115,9 +115,9 @@ def in_hemisphere(position: Position, toward: Position) -> Position:
 class LineUnit(ABC, Generic[C]):
     """The half of a simulated serial tracker every family shares (a family model's base).
 
-    A family's ``__post_init__`` opens ``_line`` at its baud rate, makes ``_commands`` its
-    decoder and plugs its sensors into ``connected``; ``_act`` carries out one command and
-    ``_cycle_due_ns`` says when its next continuous-mode cycle is due."""
+    A family's ``__post_init__`` calls ``_power_on`` with its command decoder, baud rate and
+    sensor count; ``_act`` carries out one command and ``_cycle_due_ns`` says when its next
+    continuous-mode cycle is due."""
 
     records_sent: int = 0
     cycles_dropped: int = 0
@@ -135,6 +135,12 @@ class LineUnit(ABC, Generic[C]):
     @abstractmethod
     def _cycle_due_ns(self) -> int | None:
         """When the next continuous-mode cycle is due, or None when the unit is not streaming."""
+
+    def _power_on(self, commands: CommandFeed[C], baud: int, sensors: int) -> None:
+        """Listen with ``commands``, talk on a line at ``baud``, sensors 1 to ``sensors`` plugged in."""
+        self._commands = commands
+        self._line = SerialLine(baud)
+        self.connected = set(range(1, sensors + 1))
 
     # ------------------------------------------------------------------ what the unit reports
 
