@@ -31,7 +31,7 @@ from scipy.interpolate import Akima1DInterpolator, CubicSpline, PchipInterpolato
 
 from capd.frame import BoolArray, FloatArray
 from capd.processing.gaps import Gap, IndexArray, context_frames, find_gaps, low_rank_fill, pattern_fill, spline_fill
-from capd.processing.rigid import apply, kabsch
+from capd.processing.rigid import FixedSource, apply, kabsch
 
 FillMethod = Literal["rigid", "spline", "pattern", "pca"]
 
@@ -77,9 +77,8 @@ class _DeformationModel:
     neighbours: IndexArray
     reference: FloatArray  # (D, 3) the donors in the frame that defines the donor frame
     weights: FloatArray
-    mean: FloatArray
-    scale: FloatArray
-    coefficients: FloatArray  # (3 * neighbours + 1, 3)
+    linear: FloatArray  # (3 * neighbours, 3): the standardised regression folded onto raw features
+    constant: FloatArray  # (3,)
 
     @staticmethod
     def fit(
@@ -107,7 +106,8 @@ class _DeformationModel:
         weighted = design if recency is None else design * recency[:, None]
         gram = design.T @ weighted + _RIDGE * len(history) * np.eye(design.shape[1])
         coefficients = np.linalg.solve(gram, weighted.T @ target)
-        return _DeformationModel(donors, neighbours, reference, weights, mean, scale, coefficients)
+        linear = coefficients[:-1] / scale[:, None]
+        return _DeformationModel(donors, neighbours, reference, weights, linear, coefficients[-1] - mean @ linear)
 
     def donor_frame(self, positions: FloatArray) -> tuple[FloatArray, FloatArray]:
         """The donor frame's rotation and translation in frames (..., N, 3)."""
@@ -116,13 +116,21 @@ class _DeformationModel:
 
     def local(self, positions: FloatArray, rotation: FloatArray, translation: FloatArray) -> FloatArray:
         """The marker's predicted coordinates in the donor frame (..., 3) of frames (..., N, 3)."""
-        features = np.einsum(
-            "...ji,...kj->...ki", rotation, positions[..., self.neighbours, :] - translation[..., None, :]
-        )
+        features = (positions[..., self.neighbours, :] - translation[..., None, :]) @ rotation
         flat = features.reshape((*features.shape[:-2], -1))
-        design = np.concatenate([(flat - self.mean) / self.scale, np.ones((*flat.shape[:-1], 1))], axis=-1)
-        result: FloatArray = design @ self.coefficients
+        result: FloatArray = flat @ self.linear + self.constant
         return result
+
+
+@dataclass(frozen=True)
+class _DonorSet:
+    """A live gap's donors (chosen when it opens), their weights, every usable candidate ranked,
+    and the rigid fit from where the donors were when the marker was last seen."""
+
+    donors: IndexArray
+    weights: FloatArray
+    ranked: IndexArray
+    motion: FixedSource
 
 
 @dataclass(frozen=True)
@@ -159,7 +167,7 @@ class LiveFiller:
         self.recency_frames = rate_hz  # the deformation model weighs the last second most
         self.models: dict[int, _LiveGap] = {}
         self.awaiting_fit: list[int] = []
-        self.donor_sets: dict[int, tuple[IndexArray, FloatArray, IndexArray]] = {}  # donors, weights, ranked
+        self.donor_sets: dict[int, _DonorSet] = {}
         self.candidates = [np.asarray(c, dtype=np.intp) for c in candidates]
         self.link_peers = [np.asarray(p, dtype=np.intp) for p in (link_peers or [[] for _ in range(count)])]
         self.donors = donors
@@ -167,6 +175,7 @@ class LiveFiller:
         self.max_extrapolate_frames = round(max_extrapolate_s * rate_hz)
         self.alpha = 1.0 - 0.5 ** (self.dt / stats_halflife_s)
         self.pair_seen = np.zeros((count, count), dtype=bool)
+        self.every_pair_seen = False
         self.mean_distance = np.zeros((count, count))
         self.mean_square_distance = np.zeros((count, count))
         self.reference = np.zeros((count, count, 3))  # row m: all markers when m was last seen
@@ -193,10 +202,14 @@ class LiveFiller:
         x, y, z = positions.T  # per coordinate: (N, N) differences are several times cheaper than (N, N, 3)
         dx, dy, dz = x[:, None] - x, y[:, None] - y, z[:, None] - z
         square = dx * dx + dy * dy + dz * dz
-        rate = np.where(self.pair_seen, self.alpha, 1.0) * both  # a pair seen for the first time takes its value
+        rate = self.alpha * both
+        if not self.every_pair_seen:
+            rate[both & ~self.pair_seen] = 1.0  # a pair seen for the first time takes its value
         self.mean_distance += rate * (np.sqrt(square) - self.mean_distance)
         self.mean_square_distance += rate * (square - self.mean_square_distance)
-        self.pair_seen |= both
+        if not self.every_pair_seen:
+            self.pair_seen |= both
+            self.every_pair_seen = bool(self.pair_seen.all())
         consecutive = valid & (self.frames_missing == 0)
         step = (positions - self.last_position) / self.dt
         smoothed = np.where(self.has_velocity[:, None], 0.5 * self.velocity + 0.5 * step, step)
@@ -268,7 +281,7 @@ class LiveFiller:
         prediction does not jump as rankings shift; a lost donor means choosing again.
         """
         chosen = self.donor_sets.get(marker)
-        if chosen is None or not valid[chosen[0]].all():
+        if chosen is None or not valid[chosen.donors].all():
             self.models.pop(marker, None)
             candidates = self.candidates[marker]
             usable = candidates[valid[candidates] & self.reference_valid[marker, candidates]]
@@ -278,12 +291,14 @@ class LiveFiller:
             spread = self.spread_to(marker)
             ranked = usable[np.argsort(spread[usable], kind="stable")]
             donors = choose_donors(ranked, self.reference[marker, ranked], self.donors)
-            chosen = (donors, _donor_weights(spread[donors]), ranked)
+            weights = _donor_weights(spread[donors])
+            chosen = _DonorSet(donors, weights, ranked, FixedSource(self.reference[marker, donors], weights))
             self.donor_sets[marker] = chosen
-        return kabsch(self.reference[marker, chosen[0]], positions[chosen[0]], chosen[1])
+        return chosen.motion.fit(positions[chosen.donors])
 
     def _fit(self, marker: int, past: tuple[FloatArray, BoolArray]) -> _LiveGap | None:
-        donors, weights, ranked = self.donor_sets[marker]
+        chosen = self.donor_sets[marker]
+        donors, weights, ranked = chosen.donors, chosen.weights, chosen.ranked
         others = np.array([c for c in ranked if c not in set(donors.tolist())], dtype=np.intp)[: self.neighbours]
         if others.size == 0:
             return None

@@ -14,7 +14,7 @@ def kabsch(source: FloatArray, target: FloatArray, weights: FloatArray | None = 
     or (..., K). Returns R (..., 3, 3) and t (..., 3) with ``target ≈ source @ R.T + t``.
     """
     if source.ndim == 2:
-        return _kabsch_one(source, target, np.ones(len(source)) if weights is None else weights)
+        return FixedSource(source, np.ones(len(source)) if weights is None else weights).fit(target)
     if weights is None:
         weights = np.ones(source.shape[:-1])
     w = np.broadcast_to(weights, source.shape[:-1])
@@ -57,18 +57,26 @@ def _best_rotations(covariance: FloatArray) -> FloatArray:
     return rotation
 
 
-def _kabsch_one(source: FloatArray, target: FloatArray, weights: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """``kabsch`` for one point set, without the batch machinery (the live fill's hot path)."""
-    share = weights / weights.sum()
-    source_centre = share @ source
-    target_centre = share @ target
-    covariance = ((source - source_centre) * share[:, None]).T @ (target - target_centre)
-    u, _, vt = np.linalg.svd(covariance)
-    if np.linalg.det(u @ vt) < 0:
-        vt[2] *= -1.0
-    rotation: FloatArray = (u @ vt).T
-    translation: FloatArray = target_centre - rotation @ source_centre
-    return rotation, translation
+class FixedSource:
+    """One source point set (K, 3) fitted onto many targets: ``kabsch`` with the source's side
+    (weighted centre, weighted centred points) computed once, as a live gap keeps its donors."""
+
+    def __init__(self, source: FloatArray, weights: FloatArray) -> None:
+        self.share: FloatArray = weights / weights.sum()
+        self.centre: FloatArray = self.share @ source
+        # Σ shareₖ·(sₖ − centre) = 0, so the covariance needs no centring of the target.
+        self.weighted_centred: FloatArray = ((source - self.centre) * self.share[:, None]).T
+
+    def fit(self, target: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """R (3, 3) and t (3,) with ``target ≈ source @ R.T + t``."""
+        u, _, vt = np.linalg.svd(self.weighted_centred @ target)
+        rotation: FloatArray = u @ vt
+        if np.linalg.det(rotation) < 0:
+            vt[2] *= -1.0
+            rotation = u @ vt
+        rotation = rotation.T
+        translation: FloatArray = self.share @ target - rotation @ self.centre
+        return rotation, translation
 
 
 def apply(rotation: FloatArray, translation: FloatArray, points: FloatArray) -> FloatArray:
