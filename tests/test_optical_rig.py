@@ -113,7 +113,7 @@ def test_six_cameras_through_capd_run(shared_data: Path, tmp_path: Path, receive
     rms_mm = float(np.sqrt(np.mean(np.square(errors)))) * 1000
     assert rms_mm < 1.0, f"RMS {rms_mm:.2f} mm"
     # Live, on a shared machine, readers fall behind and some frames go out without a camera or
-    # two; the labels then slip more often than the 0.1 % the deterministic run of
-    # tests/test_optical_volume.py holds to (measured live: 0 to 0.35 %).
+    # two; the bound is looser than the 0.1 % the deterministic run of tests/test_optical_volume.py
+    # holds to (measured live: 0 wrong labels in three runs of ~25 000 marker-frames).
     assert wrong / labelled < 0.005, f"{wrong} of {labelled} labels wrong"
     assert filled > 0  # the occluded markers come filled, and flagged so

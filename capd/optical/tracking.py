@@ -36,6 +36,7 @@ from capd.processing.rigid import apply, kabsch
 @dataclass(frozen=True)
 class TrackerSettings:
     gate_m: float = 0.02  # how far a marker seen last frame may land from its prediction
+    guided_frames: int = 3  # a marker lost for longer is no longer looked for around its prediction
     two_view_gate_m: float = 0.012  # the same for a point from two rays (its depth error is unseen)
     reacquire_gate_m: float = 0.03  # how far a lost marker may be found from its prediction
     acquire_gate_m: float = 0.08  # how far from the start pose a point may be to take its label
@@ -158,7 +159,11 @@ class MarkerTracker:
         views = np.full((self.count, cameras), NO_BLOB, dtype=np.int64)
         rays = np.zeros((self.count, cameras, 3))
         sizes = [len(d) for d in directions]
-        markers = np.flatnonzero(has)
+        # Only the markers seen in the last few frames look for their blobs around their
+        # predictions; a longer-lost one's prediction is too loose for that, and it is found again
+        # among the points instead (where it must keep its shape).
+        recent = self.predictor.frames_missing <= settings.guided_frames
+        markers = np.flatnonzero(has & recent)
         if len(markers) and sum(sizes):
             # How far each blob's ray passes from each prediction, at the prediction's depth, for
             # all cameras at once; then one assignment per camera.
