@@ -227,8 +227,6 @@ def model_from_params(params: Mapping[str, str]) -> FastrakModel:
 
 def start(params: Mapping[str, str], clock: Clock) -> SimulatedDevice:
     """Serve a simulated FASTRAK on a new pseudo-terminal (for ``sim://fastrak`` links)."""
-    from capd.simulators.faults import started  # noqa: PLC0415 - keeps the model importable alone
-    from capd.simulators.pty import serve_on_pty  # noqa: PLC0415
+    from capd.simulators.pty import serve_started  # noqa: PLC0415 - keeps the model importable alone
 
-    served = started(model_from_params(params), params, clock)
-    return serve_on_pty(served, clock, FAMILY.serial_defaults, params.get("link"))
+    return serve_started(model_from_params(params), params, clock, FAMILY.serial_defaults)

@@ -25,7 +25,6 @@ from capd.clock import Clock
 from capd.drivers.flock import protocol as fp
 from capd.drivers.flock.driver import FAMILY
 from capd.simulators import SimulatedDevice
-from capd.simulators.faults import started
 from capd.simulators.line import Cycles, LineUnit
 
 INCHES_PER_METRE = 1.0 / 0.0254
@@ -284,7 +283,6 @@ def model_from_params(params: Mapping[str, str]) -> FlockModel:
 
 def start(params: Mapping[str, str], clock: Clock) -> SimulatedDevice:
     """Serve a simulated Flock of Birds on a new pseudo-terminal (for ``sim://flock`` links)."""
-    from capd.simulators.pty import serve_on_pty  # noqa: PLC0415 - keeps the model importable alone
+    from capd.simulators.pty import serve_started  # noqa: PLC0415 - keeps the model importable alone
 
-    served = started(model_from_params(params), params, clock)
-    return serve_on_pty(served, clock, FAMILY.serial_defaults, params.get("link"))
+    return serve_started(model_from_params(params), params, clock, FAMILY.serial_defaults)

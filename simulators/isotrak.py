@@ -22,7 +22,6 @@ from capd.drivers.isotrak import protocol as ip
 from capd.drivers.isotrak.driver import FAMILY
 from capd.simulators import SimulatedDevice
 from capd.simulators.fastrak import ThreeSpaceUnit
-from capd.simulators.faults import started
 
 SYSTEM_RATE_HZ = 60.0
 INCHES_PER_METRE = 1.0 / 0.0254
@@ -144,7 +143,6 @@ def model_from_params(params: Mapping[str, str]) -> IsotrakModel:
 
 def start(params: Mapping[str, str], clock: Clock) -> SimulatedDevice:
     """Serve a simulated Isotrak II on a new pseudo-terminal (for ``sim://isotrak`` links)."""
-    from capd.simulators.pty import serve_on_pty  # noqa: PLC0415 - keeps the model importable alone
+    from capd.simulators.pty import serve_started  # noqa: PLC0415 - keeps the model importable alone
 
-    served = started(model_from_params(params), params, clock)
-    return serve_on_pty(served, clock, FAMILY.serial_defaults, params.get("link"))
+    return serve_started(model_from_params(params), params, clock, FAMILY.serial_defaults)

@@ -188,10 +188,16 @@ class LibertyModel(LineUnit[lp.Command]):
         else:
             self._refuse(command, lp.ERROR_INVALID_COMMAND, f"unknown command {letter!r}", now_ns)
 
-    def _output_list(self, command: lp.Command, now_ns: int) -> None:
+    def _stations_named(self, command: lp.Command, now_ns: int) -> list[int] | None:
+        """The stations ``command``'s first argument names, or None (refused) when it names none."""
         stations = self._station_arg(command.args[0]) if command.args else None
         if stations is None:
             self._refuse(command, lp.ERROR_INVALID_STATION, "no such station", now_ns)
+        return stations
+
+    def _output_list(self, command: lp.Command, now_ns: int) -> None:
+        stations = self._stations_named(command, now_ns)
+        if stations is None:
             return
         try:
             items = tuple(int(a) for a in command.args[1:])
@@ -203,9 +209,8 @@ class LibertyModel(LineUnit[lp.Command]):
             self.lists[station] = items or lp.DEFAULT_OUTPUT_LIST
 
     def _hemisphere(self, command: lp.Command, now_ns: int) -> None:
-        stations = self._station_arg(command.args[0]) if command.args else None
+        stations = self._stations_named(command, now_ns)
         if stations is None:
-            self._refuse(command, lp.ERROR_INVALID_STATION, "no such station", now_ns)
             return
         try:
             x, y, z = (float(a) for a in command.args[1:])

@@ -16,13 +16,17 @@ import select
 import termios
 import threading
 import tty
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 from capd.clock import Clock
 from capd.drivers.links import SerialSettings
 from capd.drivers.links.serial import SerialLink
 from capd.simulators import SimulatedDevice
+
+if TYPE_CHECKING:
+    from capd.simulators.faults import FaultableModel
 
 _SPEEDS = {getattr(termios, f"B{rate}"): rate for rate in
            (1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600)
@@ -144,3 +148,13 @@ def serve_on_pty(model: SerialModel, clock: Clock, defaults: SerialSettings,
                               defaults.rtscts)
     link = SerialLink(server.path, settings)
     return SimulatedDevice(link=link, serve=server.serve, close=server.close, path=server.path)
+
+
+def serve_started(
+    model: FaultableModel, params: Mapping[str, str], clock: Clock, defaults: SerialSettings
+) -> SimulatedDevice:
+    """``model`` moving from now, with the faults ``params`` name, served on a new pty (a stable
+    symlink at ``params["link"]`` when given): a serial simulator's ``start``."""
+    from capd.simulators.faults import started  # noqa: PLC0415 - that module imports this one
+
+    return serve_on_pty(started(model, params, clock), clock, defaults, params.get("link"))
