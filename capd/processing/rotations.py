@@ -177,7 +177,7 @@ class RotationSolver:
         if reflected.any():
             vt[reflected, 2, :] *= -1.0
             rotation = u @ vt
-        kids_valid = np.all(valid[:, self.multi_children] | ~self.multi_mask, axis=-1)
+        kids_valid = (valid[:, self.multi_children] | ~self.multi_mask).all(axis=-1)
         return np.swapaxes(rotation, -1, -2), valid[:, self.multi] & kids_valid
 
     def _solve_frame(

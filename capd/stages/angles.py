@@ -121,6 +121,9 @@ class JointModel:
                 self.rotation_channel[index[joint]] = found
         self.missing = sorted(set(missing))
         self.observable: BoolArray = np.any(self.needs, axis=1)
+        self.needed_by = self.needs.T.astype(np.float64)
+        self.has_frames = bool(np.any(self.frame_points[:, 0] >= 0))
+        self.has_rotation_channels = bool(np.any(self.rotation_channel >= 0))
         if not self.observable.any():
             raise SkeletonError(
                 skeleton.path,
@@ -153,12 +156,11 @@ class JointModel:
         """Joint positions (T, J, 3) with validity, and known segment rotations (T, J, 3, 3) with
         validity (None when the source measures none)."""
         joint_positions: FloatArray = self.weights @ np.where(valid[..., None], positions, 0.0)
-        lacking = (~valid).astype(np.float64) @ self.needs.T.astype(np.float64)
+        lacking = (~valid).astype(np.float64) @ self.needed_by
         joint_valid: BoolArray = self.observable & (lacking == 0.0)
         frames, joints = joint_valid.shape
-        has_frames = bool(np.any(self.frame_points[:, 0] >= 0))
-        has_rotations = rotations is not None and bool(np.any(self.rotation_channel >= 0))
-        if not (has_frames or has_rotations):
+        has_rotations = rotations is not None and self.has_rotation_channels
+        if not (self.has_frames or has_rotations):
             return joint_positions, joint_valid, None, None
         known = np.broadcast_to(np.eye(3), (frames, joints, 3, 3)).copy()
         known_valid = np.zeros((frames, joints), dtype=bool)
