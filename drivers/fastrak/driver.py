@@ -9,12 +9,21 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Generic, Literal, Protocol, TypeVar
 
 from capd.clock import Clock
 from capd.drivers.axes import position_z_up, rotation_z_up
 from capd.drivers.fastrak import protocol as ft
-from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, DuplicateCounter, Family, PollPacer, feed_counted
+from capd.drivers.lifecycle import (
+    DecoderBase,
+    DeviceIO,
+    DeviceStatus,
+    Driver,
+    DuplicateCounter,
+    Family,
+    PollPacer,
+    feed_counted,
+)
 from capd.drivers.links import SerialSettings
 from capd.errors import DeviceError, Problem
 from capd.frame import Reading, Sample
@@ -53,15 +62,40 @@ class FastrakOptions:
         return problems
 
 
-class FastrakDriver(Driver):
-    family = "fastrak"
+class ThreeSpaceOptions(Protocol):
+    """The options every FASTRAK-style driver reads."""
 
-    def __init__(self, name: str, options: FastrakOptions, clock: Clock) -> None:
+    @property
+    def stations(self) -> list[int]: ...
+    @property
+    def mode(self) -> Literal["continuous", "polled"]: ...
+    @property
+    def poll_hz(self) -> float: ...
+    @property
+    def hemisphere(self) -> list[float]: ...
+    @property
+    def init(self) -> list[str]: ...
+    @property
+    def watchdog_s(self) -> float: ...
+    @property
+    def answer_timeout_s(self) -> float: ...
+    @property
+    def reset_wait_s(self) -> float: ...
+
+
+OptionsT = TypeVar("OptionsT", bound=ThreeSpaceOptions)
+
+
+class ThreeSpaceDriver(Driver, Generic[OptionsT]):
+    """What the drivers of FASTRAK-style units (the FASTRAK, the Isotrak II) share: ``ft``
+    commands, stopping and flushing the unit (reinitialising one that ignored two rounds), a
+    hemisphere per station, the user's extra commands, and streaming continuously or polled."""
+
+    decoder: DecoderBase[Any]
+
+    def __init__(self, name: str, options: OptionsT, clock: Clock) -> None:
         super().__init__(name, clock)
         self.options = options
-        self.format = ft.RecordFormat(options.record_format == "binary", CAPD_OUTPUT_LIST)
-        self.decoder = ft.RecordDecoder()
-        self._scale = METRES_PER_UNIT[options.units]
         self._duplicates = DuplicateCounter()
         self._failed_attempts = 0
         self._pacer = PollPacer(options.poll_hz)
@@ -77,15 +111,50 @@ class FastrakDriver(Driver):
     def _send(self, io: DeviceIO, command: ft.Command) -> None:
         io.write(ft.encode_command(command))
 
-    def configure(self, io: DeviceIO, status: DeviceStatus) -> None:
+    def _stop_and_flush(self, io: DeviceIO) -> bytes:
+        """Stop the unit's output and drop what it had sent; what arrived meanwhile."""
         if self._failed_attempts >= 2:
             # VRPN's escalation: a unit that ignored two rounds gets reinitialised.
             io.write(ft.REINITIALIZE.encode())
             io.wait(self.options.reset_wait_s)
         io.write(b"\rc")  # end any half-sent command, then stop continuous output
-        io.drain(0.1)
+        heard = io.drain(0.1)
         io.link.discard_input()
         self.decoder.reset()
+        return heard
+
+    def _hemisphere_command(self, station: int) -> ft.Command:
+        return ft.Command("H", (ft.station_char(station), *(f"{v:g}" for v in self.options.hemisphere)))
+
+    def _send_init(self, io: DeviceIO) -> None:
+        for text in self.options.init:
+            io.write(text.encode("ascii") + (b"" if text in ft.SINGLE_CHAR_COMMANDS else b"\r"))
+
+    def _start_stream(self, io: DeviceIO) -> None:
+        """Set-up done: start continuous output (or the poll clock) from a clean slate."""
+        self._failed_attempts = 0
+        self._duplicates.clear()
+        if self.options.mode == "continuous":
+            self._send(io, ft.Command("C"))
+        self._pacer.restart(self.clock.now_ns())
+
+    def poll(self, io: DeviceIO, now_ns: int) -> None:
+        if self.options.mode == "polled" and self._pacer.due(now_ns):
+            self._send(io, ft.Command("P"))
+
+
+class FastrakDriver(ThreeSpaceDriver[FastrakOptions]):
+    family = "fastrak"
+    decoder: ft.RecordDecoder
+
+    def __init__(self, name: str, options: FastrakOptions, clock: Clock) -> None:
+        super().__init__(name, options, clock)
+        self.format = ft.RecordFormat(options.record_format == "binary", CAPD_OUTPUT_LIST)
+        self.decoder = ft.RecordDecoder()
+        self._scale = METRES_PER_UNIT[options.units]
+
+    def configure(self, io: DeviceIO, status: DeviceStatus) -> None:
+        self._stop_and_flush(io)
         self.decoder.set_format(ft.RecordFormat())
         start_garbage = self.decoder.garbage_bytes
         self._send(io, ft.Command("S"))
@@ -99,13 +168,11 @@ class FastrakDriver(Driver):
         options = self.options
         self._send(io, ft.Command("f" if self.format.binary else "F"))
         self._send(io, ft.Command("u" if options.units == "cm" else "U"))
-        hemisphere = tuple(f"{v:g}" for v in options.hemisphere)
         for station in options.stations:
             self._send(io, ft.station_on_command(station, True))
             self._send(io, ft.output_list_command(station, CAPD_OUTPUT_LIST))
-            self._send(io, ft.Command("H", (ft.station_char(station), *hemisphere)))
-        for text in options.init:
-            io.write(text.encode("ascii") + (b"" if text in ft.SINGLE_CHAR_COMMANDS else b"\r"))
+            self._send(io, self._hemisphere_command(station))
+        self._send_init(io)
         first = options.stations[0]
         self._send(io, ft.Command("O", (ft.station_char(first),)))
         readback = io.expect(self.decoder, lambda r: isinstance(r, ft.OutputListRecord | ft.ErrorRecord),
@@ -114,15 +181,7 @@ class FastrakDriver(Driver):
             self._failed_attempts += 1
             raise DeviceError(f"FASTRAK on {io.link.description} did not take the output list: {readback}")
         self.decoder.set_format(self.format)
-        self._failed_attempts = 0
-        self._duplicates.clear()
-        if options.mode == "continuous":
-            self._send(io, ft.Command("C"))
-        self._pacer.restart(self.clock.now_ns())
-
-    def poll(self, io: DeviceIO, now_ns: int) -> None:
-        if self.options.mode == "polled" and self._pacer.due(now_ns):
-            self._send(io, ft.Command("P"))
+        self._start_stream(io)
 
     def decode(self, data: bytes, t_host_ns: int, status: DeviceStatus) -> Sequence[Reading]:
         samples: list[Sample] = []

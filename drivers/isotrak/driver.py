@@ -14,8 +14,9 @@ from typing import Literal
 from capd.clock import Clock
 from capd.drivers.axes import position_z_up, rotation_z_up
 from capd.drivers.fastrak import protocol as ft
+from capd.drivers.fastrak.driver import ThreeSpaceDriver
 from capd.drivers.isotrak import protocol as ip
-from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, DuplicateCounter, Family, PollPacer, feed_counted
+from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Family, feed_counted
 from capd.drivers.links import SerialSettings
 from capd.errors import DeviceError, Problem
 from capd.frame import Reading, Sample
@@ -47,28 +48,14 @@ class IsotrakOptions:
         return problems
 
 
-class IsotrakDriver(Driver):
+class IsotrakDriver(ThreeSpaceDriver[IsotrakOptions]):
     family = "isotrak"
     display_name = "Polhemus Isotrak II"
+    decoder: ip.RecordDecoder
 
     def __init__(self, name: str, options: IsotrakOptions, clock: Clock) -> None:
-        super().__init__(name, clock)
-        self.options = options
+        super().__init__(name, options, clock)
         self.decoder = ip.RecordDecoder()
-        self._duplicates = DuplicateCounter()
-        self._failed_attempts = 0
-        self._pacer = PollPacer(options.poll_hz)
-
-    @property
-    def channels(self) -> list[int]:
-        return list(self.options.stations)
-
-    @property
-    def watchdog_s(self) -> float:
-        return self.options.watchdog_s
-
-    def _send(self, io: DeviceIO, command: ft.Command) -> None:
-        io.write(ft.encode_command(command))
 
     def _status(self, io: DeviceIO) -> ip.StatusRecord | None:
         self._send(io, ft.Command("S"))
@@ -77,13 +64,7 @@ class IsotrakDriver(Driver):
 
     def configure(self, io: DeviceIO, status: DeviceStatus) -> None:
         options = self.options
-        if self._failed_attempts >= 2:
-            io.write(ip.REINITIALIZE.encode())  # VRPN's escalation for a unit that ignores us
-            io.wait(options.reset_wait_s)
-        io.write(b"\rc")  # end any half-sent command, then stop continuous output
-        heard = io.drain(0.1)
-        io.link.discard_input()
-        self.decoder.reset()
+        heard = self._stop_and_flush(io)
         start_garbage = self.decoder.garbage_bytes
         first = self._status(io)
         status.garbage_bytes += self.decoder.garbage_bytes - start_garbage
@@ -96,24 +77,14 @@ class IsotrakDriver(Driver):
         self._send(io, ft.Command("f"))
         self._send(io, ft.Command("u"))
         self._send(io, ft.Command("O", ip.BINARY_OUTPUT_LIST))
-        hemisphere = tuple(f"{v:g}" for v in options.hemisphere)
         for station in options.stations:
-            self._send(io, ft.Command("H", (str(station), *hemisphere)))
-        for text in options.init:
-            io.write(text.encode("ascii") + (b"" if text in ft.SINGLE_CHAR_COMMANDS else b"\r"))
+            self._send(io, self._hemisphere_command(station))
+        self._send_init(io)
         readback = self._status(io)
         if readback is None or not readback.binary:
             self._failed_attempts += 1
             raise DeviceError(f"{self.display_name} on {io.link.description} did not switch to binary output")
-        self._failed_attempts = 0
-        self._duplicates.clear()
-        if options.mode == "continuous":
-            self._send(io, ft.Command("C"))
-        self._pacer.restart(self.clock.now_ns())
-
-    def poll(self, io: DeviceIO, now_ns: int) -> None:
-        if self.options.mode == "polled" and self._pacer.due(now_ns):
-            self._send(io, ft.Command("P"))
+        self._start_stream(io)
 
     def decode(self, data: bytes, t_host_ns: int, status: DeviceStatus) -> Sequence[Reading]:
         samples: list[Sample] = []
