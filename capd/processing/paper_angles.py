@@ -16,32 +16,49 @@ from __future__ import annotations
 import numpy as np
 
 from capd.frame import BoolArray, FloatArray
+from capd.processing.gaps import IndexArray
 
 PLANES: tuple[tuple[str, int, int], ...] = (("xy", 0, 1), ("yz", 1, 2), ("zx", 2, 0))
 
 
-_FIRST = [first for _, first, _ in PLANES]
-_SECOND = [second for _, _, second in PLANES]
+_FIRST = np.array([first for _, first, _ in PLANES], dtype=np.intp)
+_SECOND = np.array([second for _, _, second in PLANES], dtype=np.intp)
 
 
 def absolute_angles(links: FloatArray, min_projection: float) -> FloatArray:
     """Degrees (..., 3) for planes XY, YZ, ZX of link vectors (..., 3); NaN where degenerate."""
     u, v = links[..., _FIRST], links[..., _SECOND]
-    angle = np.degrees(np.arctan2(v, u))
-    angle = np.where(angle < 0.0, angle + 360.0, angle)
-    result: FloatArray = np.where(u * u + v * v >= min_projection**2, angle, np.nan)
-    return result
+    return _absolute(u, v, u * u + v * v >= min_projection**2)
 
 
 def relative_angles(entering: FloatArray, leaving: FloatArray, min_projection: float) -> FloatArray:
     """Degrees (..., 3) in [0, 360) from ``entering`` to ``leaving`` in each plane; NaN where degenerate."""
     a1, a2 = entering[..., _FIRST], entering[..., _SECOND]
     b1, b2 = leaving[..., _FIRST], leaving[..., _SECOND]
+    limit = min_projection**2
+    return _relative(a1, a2, b1, b2, (a1 * a1 + a2 * a2 >= limit) & (b1 * b1 + b2 * b2 >= limit))
+
+
+def link_angles(links: FloatArray, entering: IndexArray, min_projection: float) -> tuple[FloatArray, FloatArray]:
+    """``absolute_angles`` of links (T, L, 3) and their ``relative_angles`` from link ``entering[l]``
+    to link l (NaN where ``entering[l]`` is -1), from one projection of the links."""
+    u, v = links[..., _FIRST], links[..., _SECOND]
+    long_enough = u * u + v * v >= min_projection**2
+    both_long = long_enough[:, entering] & long_enough & (entering >= 0)[:, None]
+    return _absolute(u, v, long_enough), _relative(u[:, entering], v[:, entering], u, v, both_long)
+
+
+def _absolute(u: FloatArray, v: FloatArray, long_enough: BoolArray) -> FloatArray:
+    angle = np.degrees(np.arctan2(v, u))
+    angle = np.where(angle < 0.0, angle + 360.0, angle)
+    result: FloatArray = np.where(long_enough, angle, np.nan)
+    return result
+
+
+def _relative(a1: FloatArray, a2: FloatArray, b1: FloatArray, b2: FloatArray, long_enough: BoolArray) -> FloatArray:
     leftness = a1 * b2 - a2 * b1
     alpha = np.degrees(np.arctan2(np.abs(leftness), a1 * b1 + a2 * b2))
     angle = np.where(leftness >= 0.0, alpha, 360.0 - alpha)  # leftness < 0 means alpha > 0: below 360
-    limit = min_projection**2
-    long_enough = (a1 * a1 + a2 * a2 >= limit) & (b1 * b1 + b2 * b2 >= limit)
     result: FloatArray = np.where(long_enough, angle, np.nan)
     return result
 

@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 
 from capd.errors import Problem, SkeletonError
 from capd.frame import BoolArray, FloatArray, Frame, JointFrame, RigLayout
-from capd.processing.paper_angles import absolute_angles, relative_angles, robust_lengths
+from capd.processing.paper_angles import link_angles, robust_lengths
 from capd.processing.rotations import (
     RotationSolver,
     apply_conventions,
@@ -199,10 +199,7 @@ class JointModel:
         vectors = joint_positions[:, self.link_ends[:, 1]] - joint_positions[:, self.link_ends[:, 0]]
         link_valid = joint_valid[:, self.link_ends[:, 1]] & joint_valid[:, self.link_ends[:, 0]]
         vectors[~link_valid] = np.nan
-        absolute = absolute_angles(vectors, min_projection_m)
-        entering_vectors = vectors[:, self.entering]
-        entering_vectors[:, self.entering < 0] = np.nan
-        relative = relative_angles(entering_vectors, vectors, min_projection_m)
+        absolute, relative = link_angles(vectors, self.entering, min_projection_m)
         return JointAngles(
             positions=joint_positions,
             positions_valid=joint_valid,
