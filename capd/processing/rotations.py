@@ -10,6 +10,7 @@ continuous (q and −q are the same rotation; filters and slerp need neighbours 
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 from collections.abc import Sequence
 from typing import Any, cast
@@ -125,6 +126,7 @@ class RotationSolver:
             self.multi_children[row, : len(children[joint])] = children[joint]
             self.multi_mask[row, : len(children[joint])] = True
         self.multi_list = multi
+        self.multi_padded = not self.multi_mask.all()  # joints with fewer children than the widest
         self.multi_rest_t = np.swapaxes(np.where(self.multi_mask[..., None], rest[self.multi_children], 0.0), -1, -2)
         self.rest = rest
         depth = np.zeros(joints, dtype=np.intp)
@@ -170,7 +172,9 @@ class RotationSolver:
     def _multi_rotations(self, positions: FloatArray, valid: BoolArray) -> tuple[FloatArray, BoolArray]:
         """Kabsch rotations (T, M, 3, 3) of the joints with several children, and their validity."""
         current = positions[:, self.multi_children] - positions[:, self.multi, None, :]
-        covariance = self.multi_rest_t @ np.where(self.multi_mask[..., None], current, 0.0)
+        if self.multi_padded:
+            current = np.where(self.multi_mask[..., None], current, 0.0)
+        covariance = self.multi_rest_t @ current
         u, _, vt = np.linalg.svd(covariance)
         rotation = u @ vt
         reflected = np.linalg.det(rotation) < 0.0
@@ -209,7 +213,8 @@ class RotationSolver:
                     if known_rows[1][joint]:
                         rotation[joint] = known_rows[0][joint].ravel().tolist()
                         ok[joint] = True
-        matrices: FloatArray = np.array(rotation[:joints]).reshape(1, joints, 3, 3)
+        flat = np.fromiter(itertools.chain.from_iterable(rotation[:joints]), dtype=np.float64, count=9 * joints)
+        matrices: FloatArray = flat.reshape(1, joints, 3, 3)
         return matrices, np.array([ok[:joints]], dtype=bool)
 
     def solve(
