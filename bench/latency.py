@@ -9,7 +9,8 @@ runs as a separate process, reading the pty through the real driver and pyserial
 capd-schema OSC to a loopback socket here; the arrival time of the datagram that completes each
 frame is taken on receipt. Both times are CLOCK_MONOTONIC, shared by the two processes. The
 frame's own host time (stamped by capd when the bytes arrived) says which write it came from.
-Prints median, p99 and max per case.
+Prints median, p99 and max per case. The pty, receiver and ``capd run`` harness and the
+latency arithmetic here serve bench/latency_families.py too.
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ import tempfile
 import time
 import tty
 from bisect import bisect_right
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -41,24 +44,31 @@ CASES = {"4x120": (4, 120.0), "16x240": (16, 240.0)}
 SETTLE_FRAMES = 100
 
 
-def run_case(stations: int, rate_hz: float, frames: int, extra_config: str) -> np.ndarray:
+def fastrak_config(tty: str, port: int, stations: int, extra_config: str) -> str:
+    return (
+        f'[rig]\nname = "bench"\n\n[[device]]\nname = "fastrak"\ndriver = "fastrak"\n'
+        f'link = "serial://{tty}"\nstations = {list(range(1, stations + 1))}\n'
+        f'watchdog_s = 2.0\n\n[[output]]\nkind = "osc"\ndestinations = ["127.0.0.1:{port}"]\n'
+        f"{extra_config}\n")
+
+
+@contextmanager
+def capd_on_a_pty(config: Callable[[str, int], str]) -> Iterator[tuple[int, socket.socket, subprocess.Popen[str]]]:
+    """A pseudo-terminal, a loopback OSC receiver, and ``capd run`` in another process reading the
+    pty and sending to the receiver, with the rig ``config(pty path, receiver port)`` gives: the
+    pty's unit side, the receiver and the process; all closed afterwards."""
     master, slave = os.openpty()
     tty.setraw(slave)
     receiver = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     receiver.bind(("127.0.0.1", 0))
     receiver.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
-    port = receiver.getsockname()[1]
     with tempfile.TemporaryDirectory() as folder:
-        config = Path(folder) / "bench.toml"
-        config.write_text(
-            f'[rig]\nname = "bench"\n\n[[device]]\nname = "fastrak"\ndriver = "fastrak"\n'
-            f'link = "serial://{os.ttyname(slave)}"\nstations = {list(range(1, stations + 1))}\n'
-            f'watchdog_s = 2.0\n\n[[output]]\nkind = "osc"\ndestinations = ["127.0.0.1:{port}"]\n'
-            f"{extra_config}\n")
-        capd = subprocess.Popen([sys.executable, "-m", "capd", "run", "-c", str(config)],
+        path = Path(folder) / "bench.toml"
+        path.write_text(config(os.ttyname(slave), receiver.getsockname()[1]))
+        capd = subprocess.Popen([sys.executable, "-m", "capd", "run", "-c", str(path)],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         try:
-            return _drive(master, receiver, (stations, rate_hz, frames), capd)
+            yield master, receiver, capd
         finally:
             capd.terminate()
             _, err = capd.communicate(timeout=10)
@@ -67,6 +77,50 @@ def run_case(stations: int, rate_hz: float, frames: int, extra_config: str) -> n
             os.close(master)
             os.close(slave)
             receiver.close()
+
+
+class FrameArrivals:
+    """capd's OSC datagrams as they arrive: when each frame's last sensor came, with the host
+    time capd stamped on the frame (which says which write it came from)."""
+
+    def __init__(self, last_address: str) -> None:
+        self.last_address = last_address
+        self.frames: list[tuple[int, int]] = []  # (arrival time, the frame's host time in capd)
+        self.datagrams = 0
+        self._host_time = 0
+
+    def receive(self, receiver: socket.socket) -> None:
+        data = receiver.recv(65535)
+        arrived = time.monotonic_ns()
+        self.datagrams += 1
+        messages = [m.message for m in OscPacket(data).messages]
+        host_times = [m.params[1] for m in messages if m.address == "/capd/bench/frame"]
+        if host_times:
+            self._host_time = host_times[0]
+        if any(m.address == self.last_address for m in messages):
+            self.frames.append((arrived, self._host_time))
+
+
+def latencies_ms(writes: list[int], arrivals: list[tuple[int, int]], first_counted: int) -> np.ndarray:
+    """Latency of each frame: its arrival minus the write that its capd host time follows, for
+    frames from write ``first_counted`` on."""
+    results = []
+    for arrived, host_time in arrivals:
+        index = bisect_right(writes, host_time) - 1
+        if index >= max(first_counted, 0):
+            results.append(arrived - writes[index])
+    return np.array(results, dtype=np.float64) / 1e6
+
+
+def summary(latencies: np.ndarray) -> str:
+    return (f"{len(latencies)} frames, latency median {np.median(latencies):.3f} ms, "
+            f"p99 {np.percentile(latencies, 99):.3f} ms, max {latencies.max():.3f} ms "
+            "(budget: median <= 0.3 ms, p99 <= 1 ms)")
+
+
+def run_case(stations: int, rate_hz: float, frames: int, extra_config: str) -> np.ndarray:
+    with capd_on_a_pty(lambda tty, port: fastrak_config(tty, port, stations, extra_config)) as (master, receiver, capd):
+        return _drive(master, receiver, (stations, rate_hz, frames), capd)
 
 
 def _drive(master: int, receiver: socket.socket, case: tuple[int, float, int],
@@ -87,11 +141,8 @@ def _drive(master: int, receiver: socket.socket, case: tuple[int, float, int],
             os.write(master, out)
     model.continuous = False  # from here this script writes the records, at the case's rate
     fmt = model.format_for(1)
-    last_address = f"/capd/bench/sensor/fastrak-{stations}"
+    arrivals = FrameArrivals(f"/capd/bench/sensor/fastrak-{stations}")
     writes: list[int] = []
-    arrivals: list[tuple[int, int]] = []  # (arrival time, the frame's host time in capd)
-    datagrams = 0
-    host_time = 0
     period_ns = round(1e9 / rate_hz)
     next_write = time.monotonic_ns() + period_ns
     total = frames + SETTLE_FRAMES
@@ -110,28 +161,10 @@ def _drive(master: int, receiver: socket.socket, case: tuple[int, float, int],
         if master in readable:
             os.read(master, 4096)  # nothing to answer while streaming
         if receiver.fileno() in readable:
-            data = receiver.recv(65535)
-            arrived = time.monotonic_ns()
-            datagrams += 1
-            messages = [m.message for m in OscPacket(data).messages]
-            host_times = [m.params[1] for m in messages if m.address == "/capd/bench/frame"]
-            if host_times:
-                host_time = host_times[0]
-            if any(m.address == last_address for m in messages):
-                arrivals.append((arrived, host_time))
-    if not arrivals:
-        raise SystemExit(f"no complete frame arrived ({datagrams} datagrams, {len(writes)} cycles written)")
-    return _match(writes, arrivals)
-
-
-def _match(writes: list[int], arrivals: list[tuple[int, int]]) -> np.ndarray:
-    """Latency of each frame: its arrival minus the write that its capd host time follows."""
-    results = []
-    for arrived, host_time in arrivals:
-        index = bisect_right(writes, host_time) - 1
-        if index >= SETTLE_FRAMES:
-            results.append(arrived - writes[index])
-    return np.array(results, dtype=np.float64) / 1e6
+            arrivals.receive(receiver)
+    if not arrivals.frames:
+        raise SystemExit(f"no complete frame arrived ({arrivals.datagrams} datagrams, {len(writes)} cycles written)")
+    return latencies_ms(writes, arrivals.frames, SETTLE_FRAMES)
 
 
 def encoder_ratio(stations: int, repeats: int = 2000) -> tuple[float, float]:
@@ -182,9 +215,7 @@ def main() -> int:
         if args.case not in ("all", name):
             continue
         latencies = run_case(stations, rate, args.frames, args.stages)
-        print(f"{name:>7}: {len(latencies)} frames, latency median {np.median(latencies):.3f} ms, "
-              f"p99 {np.percentile(latencies, 99):.3f} ms, max {latencies.max():.3f} ms "
-              f"(budget: median <= 0.3 ms, p99 <= 1 ms)")
+        print(f"{name:>7}: {summary(latencies)}")
     for stations in (4, 16):
         ours, theirs = encoder_ratio(stations)
         print(f"OSC encoding, {stations} sensors: capd {ours:.1f} us/frame, python-osc {theirs:.1f} us/frame "

@@ -8,7 +8,8 @@ pseudo-terminal at its own pace (Liberty 16 sensors at 240 Hz, as a Liberty HS d
 set-up; ``capd run`` reads the pty in another process and sends capd-schema OSC to a loopback
 socket here. Each write's time is taken just after ``os.write`` returns; a frame's latency is its
 datagram's arrival minus the last write before the host time capd stamped on the frame. Both are
-CLOCK_MONOTONIC, shared by the two processes. bench/latency.py does the same for the FASTRAK.
+CLOCK_MONOTONIC, shared by the two processes. bench/latency.py does the same for the FASTRAK,
+and lends this script its harness.
 """
 
 from __future__ import annotations
@@ -18,22 +19,18 @@ import os
 import select
 import socket
 import subprocess
-import sys
-import tempfile
 import time
-import tty
-from bisect import bisect_right
+from bisect import bisect_left
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
-from pythonosc.osc_packet import OscPacket
+from latency import FrameArrivals, capd_on_a_pty, latencies_ms, summary
 
+from capd.simulators.faults import FaultableModel
 from capd.simulators.flock import FlockModel
 from capd.simulators.isotrak import IsotrakModel
 from capd.simulators.liberty import USB_BAUD_EQUIVALENT, LibertyModel
-from capd.simulators.pty import SerialModel
 
 SETTLE_S = 1.0
 
@@ -42,7 +39,7 @@ SETTLE_S = 1.0
 class Case:
     family: str
     sensors: int
-    model: Callable[[], SerialModel]
+    model: Callable[[], FaultableModel]
     device_keys: str  # the family's keys in the [[device]] table
     baud: int
 
@@ -56,50 +53,29 @@ CASES = {
 }  # fmt: skip
 
 
+def family_config(case: Case, tty: str, port: int) -> str:
+    return (
+        "[http]\nenabled = false\n\n[control]\nenabled = false\n\n[discovery]\nenabled = false\n\n"
+        f'[rig]\nname = "bench"\n\n[[device]]\nname = "unit"\ndriver = "{case.family}"\n'
+        f'link = "serial://{tty}?baud={case.baud}"\n{case.device_keys}\nwatchdog_s = 2.0\n\n'
+        f'[[output]]\nkind = "osc"\ndestinations = ["127.0.0.1:{port}"]\n'
+    )
+
+
 def run_case(case: Case, seconds: float) -> np.ndarray:
-    master, slave = os.openpty()
-    tty.setraw(slave)
-    receiver = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    receiver.bind(("127.0.0.1", 0))
-    receiver.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
-    port = receiver.getsockname()[1]
-    with tempfile.TemporaryDirectory() as folder:
-        config = Path(folder) / "bench.toml"
-        config.write_text(
-            "[http]\nenabled = false\n\n[control]\nenabled = false\n\n[discovery]\nenabled = false\n\n"
-            f'[rig]\nname = "bench"\n\n[[device]]\nname = "unit"\ndriver = "{case.family}"\n'
-            f'link = "serial://{os.ttyname(slave)}?baud={case.baud}"\n{case.device_keys}\nwatchdog_s = 2.0\n\n'
-            f'[[output]]\nkind = "osc"\ndestinations = ["127.0.0.1:{port}"]\n'
-        )
-        capd = subprocess.Popen(
-            [sys.executable, "-m", "capd", "run", "-c", str(config)],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        try:
-            return _serve(case, master, receiver, seconds, capd)
-        finally:
-            capd.terminate()
-            _, err = capd.communicate(timeout=10)
-            if capd.returncode != 0:
-                print(err, file=sys.stderr)
-            os.close(master)
-            os.close(slave)
-            receiver.close()
+    with capd_on_a_pty(lambda tty, port: family_config(case, tty, port)) as (master, receiver, capd):
+        return _serve(case, master, receiver, seconds, capd)
 
 
 def _serve(case: Case, master: int, receiver: socket.socket, seconds: float, capd: subprocess.Popen[str]) -> np.ndarray:
     model = case.model()
-    model.set_origin(time.monotonic_ns())  # type: ignore[attr-defined]
-    last_address = f"/capd/bench/sensor/unit-{case.sensors}"
+    model.set_origin(time.monotonic_ns())
+    arrivals = FrameArrivals(f"/capd/bench/sensor/unit-{case.sensors}")
     writes: list[int] = []
-    arrivals: list[tuple[int, int]] = []  # (arrival time, the frame's host time in capd)
-    host_time = 0
     started: float | None = None
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline:
-        if started is None and arrivals:
+        if started is None and arrivals.frames:
             started = time.monotonic()
             deadline = started + SETTLE_S + seconds
         due = model.next_event_ns()
@@ -112,25 +88,12 @@ def _serve(case: Case, master: int, receiver: socket.socket, seconds: float, cap
             os.write(master, out)
             writes.append(time.monotonic_ns())
         if receiver.fileno() in readable:
-            data = receiver.recv(65535)
-            arrived = time.monotonic_ns()
-            messages = [m.message for m in OscPacket(data).messages]
-            host_times = [m.params[1] for m in messages if m.address == "/capd/bench/frame"]
-            if host_times:
-                host_time = host_times[0]
-            if any(m.address == last_address for m in messages):
-                arrivals.append((arrived, host_time))
+            arrivals.receive(receiver)
         if capd.poll() is not None:
             raise SystemExit(f"capd stopped while benchmarking {case.family}")
     if started is None:
         raise SystemExit(f"no complete {case.family} frame arrived in 30 s")
-    settle_ns = round((started + SETTLE_S) * 1e9)
-    latencies = []
-    for arrived, stamped in arrivals:
-        index = bisect_right(writes, stamped) - 1
-        if index >= 0 and writes[index] >= settle_ns:
-            latencies.append(arrived - writes[index])
-    return np.array(latencies, dtype=np.float64) / 1e6
+    return latencies_ms(writes, arrivals.frames, bisect_left(writes, round((started + SETTLE_S) * 1e9)))
 
 
 def main() -> int:
@@ -142,11 +105,7 @@ def main() -> int:
         if args.family not in ("all", name):
             continue
         latencies = run_case(case, args.seconds)
-        print(
-            f"{name:>8} ({case.sensors} sensors): {len(latencies)} frames, latency median "
-            f"{np.median(latencies):.3f} ms, p99 {np.percentile(latencies, 99):.3f} ms, "
-            f"max {latencies.max():.3f} ms (budget: median <= 0.3 ms, p99 <= 1 ms)"
-        )
+        print(f"{name:>8} ({case.sensors} sensors): {summary(latencies)}")
     return 0
 
 
