@@ -121,7 +121,7 @@ class MarkerTracker:
             markers = np.array([m for m, _ in taken])
             rotation, translation = kabsch(self.start_pose[markers], found.positions[[p for _, p in taken]])
             moved = apply(rotation, translation, self.start_pose)
-            taken = _assign(moved, everyone, found.positions, self.settings.reacquire_gate_m * 2)
+            taken = _assign(moved, everyone, found.positions, self.settings.reacquire_gate_m)
             taken = self._keeping_shape(taken, found.positions)
         if len(taken) >= self.settings.min_acquired * self.count:
             self.acquired = True
