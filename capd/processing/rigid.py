@@ -44,7 +44,7 @@ def _best_rotations(covariance: FloatArray) -> FloatArray:
         u1 /= np.sqrt(np.sum(u1 * u1, axis=-1, keepdims=True))
         u2 -= np.sum(u1 * u2, axis=-1, keepdims=True) * u1
         u2 /= np.sqrt(np.sum(u2 * u2, axis=-1, keepdims=True))
-    v3, u3 = np.cross(v1, v2), np.cross(u1, u2)
+    v3, u3 = cross(v1, v2), cross(u1, u2)
     rotation: FloatArray = (
         v1[..., :, None] * u1[..., None, :] + v2[..., :, None] * u2[..., None, :] + v3[..., :, None] * u3[..., None, :]
     )
@@ -77,6 +77,19 @@ class FixedSource:
         rotation = rotation.T
         translation: FloatArray = self.share @ target - rotation @ self.centre
         return rotation, translation
+
+
+def cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Cross products of vectors (..., 3), about twice as fast as ``np.cross`` on small batches."""
+    result: FloatArray = np.stack(
+        [
+            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
+        ],
+        axis=-1,
+    )
+    return result
 
 
 def apply(rotation: FloatArray, translation: FloatArray, points: FloatArray) -> FloatArray:

@@ -20,24 +20,13 @@ import numpy.typing as npt
 from scipy.spatial.transform import Rotation
 
 from capd.frame import BoolArray, FloatArray
+from capd.processing.rigid import cross
 
 IndexArray = npt.NDArray[np.intp]
 
 _MIN_LENGTH_M = 1e-9
 _MIN_SPREAD = 0.05  # children closer than this to one line (share of the largest spread) count as one
 _IDENTITY = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
-
-
-def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
-    result: FloatArray = np.stack(
-        [
-            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
-            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
-        ],
-        axis=-1,
-    )
-    return result
 
 
 def _unit(v: FloatArray) -> FloatArray:
@@ -68,12 +57,12 @@ def align(a: FloatArray, b: FloatArray) -> FloatArray:
 def _swing(a: FloatArray, b: FloatArray) -> FloatArray:
     """``align`` for unit vectors: Rodrigues with k = a×b and c = a·b, R = I + [k]× + [k]×²/(1 + c),
     where [k]×² = k·kᵀ − |k|²·I; opposite directions turn 180° about an axis perpendicular to ``a``."""
-    k = _cross(a, b)
+    k = cross(a, b)
     c = np.sum(a * b, axis=-1)[..., None, None]
     opposite = c < -1.0 + 1e-9
     if np.any(opposite):
         helper = np.where(np.abs(a[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
-        perpendicular = _unit(_cross(a, helper))
+        perpendicular = _unit(cross(a, helper))
         half_turn = 2.0 * perpendicular[..., :, None] * perpendicular[..., None, :] - np.eye(3)
         safe = np.where(opposite, 0.0, c)
         return np.where(opposite, half_turn, _rodrigues(k, safe))
