@@ -25,6 +25,7 @@ from capd.drivers.lifecycle import (
     feed_counted,
 )
 from capd.drivers.links import SerialSettings
+from capd.drivers.option_checks import channel_list_problems
 from capd.errors import DeviceError, Problem
 from capd.frame import Reading, Sample
 
@@ -50,11 +51,7 @@ class FastrakOptions:
     reset_wait_s: float = 10.0  # after ^Y, when a unit stops answering twice in a row
 
     def check(self) -> list[Problem]:
-        problems = []
-        if not self.stations or any(not 1 <= s <= ft.MAX_STATIONS for s in self.stations):
-            problems.append(Problem("stations", f"stations must be 1-{ft.MAX_STATIONS}, got {self.stations}"))
-        if len(set(self.stations)) != len(self.stations):
-            problems.append(Problem("stations", "a station is listed twice"))
+        problems = channel_list_problems("stations", self.stations, ft.MAX_STATIONS)
         if len(self.hemisphere) != 3:
             problems.append(Problem("hemisphere", "expected three numbers (a vector)"))
         if self.poll_hz <= 0 or self.watchdog_s <= 0:

@@ -20,6 +20,7 @@ from capd.drivers.axes import position_z_up, rotation_z_up
 from capd.drivers.flock import protocol as fp
 from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, DuplicateCounter, Family, PollPacer, feed_counted
 from capd.drivers.links import SerialSettings
+from capd.drivers.option_checks import timing_problems
 from capd.errors import DeviceError, Problem
 from capd.frame import Reading, Sample
 
@@ -51,8 +52,7 @@ class FlockOptions:
         problems = []
         if not 1 <= self.birds <= 14:
             problems.append(Problem("birds", f"birds must be 1-14 (normal addressing), got {self.birds}"))
-        if self.poll_hz <= 0 or self.watchdog_s <= 0 or self.answer_timeout_s <= 0:
-            problems.append(Problem("poll_hz", "poll_hz, watchdog_s and answer_timeout_s must be positive"))
+        problems += timing_problems(self.poll_hz, self.watchdog_s, self.answer_timeout_s)
         if self.autoconfig_wait_s < fp.AUTOCONFIG_WAIT_S:
             problems.append(Problem("autoconfig_wait_s", f"the unit needs at least {fp.AUTOCONFIG_WAIT_S} s"))
         for i, text in enumerate(self.init):

@@ -18,6 +18,7 @@ from capd.drivers.fastrak.driver import ThreeSpaceDriver
 from capd.drivers.isotrak import protocol as ip
 from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Family, feed_counted
 from capd.drivers.links import SerialSettings
+from capd.drivers.option_checks import channel_list_problems, hemisphere_problems, timing_problems
 from capd.errors import DeviceError, Problem
 from capd.frame import Reading, Sample
 
@@ -36,16 +37,11 @@ class IsotrakOptions:
     reset_wait_s: float = 5.0  # after ^Y, when a unit stops answering twice in a row
 
     def check(self) -> list[Problem]:
-        problems = []
-        if not self.stations or any(not 1 <= s <= ip.MAX_STATIONS for s in self.stations):
-            problems.append(Problem("stations", f"stations must be 1-{ip.MAX_STATIONS}, got {self.stations}"))
-        if len(set(self.stations)) != len(self.stations):
-            problems.append(Problem("stations", "a station is listed twice"))
-        if len(self.hemisphere) != 3:
-            problems.append(Problem("hemisphere", "expected three numbers (a vector toward the hemisphere)"))
-        if self.poll_hz <= 0 or self.watchdog_s <= 0 or self.answer_timeout_s <= 0:
-            problems.append(Problem("poll_hz", "poll_hz, watchdog_s and answer_timeout_s must be positive"))
-        return problems
+        return [
+            *channel_list_problems("stations", self.stations, ip.MAX_STATIONS),
+            *hemisphere_problems(self.hemisphere),
+            *timing_problems(self.poll_hz, self.watchdog_s, self.answer_timeout_s),
+        ]
 
 
 class IsotrakDriver(ThreeSpaceDriver[IsotrakOptions]):

@@ -19,6 +19,7 @@ from capd.drivers.axes import position_z_up, rotation_z_up
 from capd.drivers.liberty import protocol as lp
 from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, Family, PollPacer, feed_counted
 from capd.drivers.links import SerialSettings
+from capd.drivers.option_checks import channel_list_problems, hemisphere_problems, timing_problems
 from capd.errors import DeviceError, Problem
 from capd.frame import Reading, Sample
 
@@ -49,16 +50,11 @@ class LibertyOptions:
     max_sensors: ClassVar[int] = lp.MAX_STATIONS
 
     def check(self) -> list[Problem]:
-        problems = []
-        if not self.sensors or any(not 1 <= s <= self.max_sensors for s in self.sensors):
-            problems.append(Problem("sensors", f"sensors must be 1-{self.max_sensors}, got {self.sensors}"))
-        if len(set(self.sensors)) != len(self.sensors):
-            problems.append(Problem("sensors", "a sensor is listed twice"))
-        if len(self.hemisphere) != 3:
-            problems.append(Problem("hemisphere", "expected three numbers (a vector toward the hemisphere)"))
-        if self.poll_hz <= 0 or self.watchdog_s <= 0 or self.answer_timeout_s <= 0:
-            problems.append(Problem("poll_hz", "poll_hz, watchdog_s and answer_timeout_s must be positive"))
-        return problems
+        return [
+            *channel_list_problems("sensors", self.sensors, self.max_sensors),
+            *hemisphere_problems(self.hemisphere),
+            *timing_problems(self.poll_hz, self.watchdog_s, self.answer_timeout_s),
+        ]
 
 
 @dataclass(frozen=True)
