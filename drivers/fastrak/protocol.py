@@ -121,16 +121,11 @@ class PoseRecord:
     stylus: bool | None = None
 
 
-@dataclass(frozen=True, slots=True)
-class StatusRecord:
-    """The 55-byte reply to ``S``."""
+class ModeFlags:
+    """The output modes a FASTRAK-style status reply's ``flags`` state (the Isotrak's too)."""
 
-    station: int
+    __slots__ = ()
     flags: int
-    bit_error: str = "   "
-    sensor_map: int = 0xF
-    version: str = "3.0   "
-    system_id: str = "capd FASTRAK simulator"
 
     @property
     def binary(self) -> bool:
@@ -143,6 +138,18 @@ class StatusRecord:
     @property
     def continuous(self) -> bool:
         return bool(self.flags & FLAG_CONTINUOUS)
+
+
+@dataclass(frozen=True, slots=True)
+class StatusRecord(ModeFlags):
+    """The 55-byte reply to ``S``."""
+
+    station: int
+    flags: int
+    bit_error: str = "   "
+    sensor_map: int = 0xF
+    version: str = "3.0   "
+    system_id: str = "capd FASTRAK simulator"
 
 
 @dataclass(frozen=True, slots=True)

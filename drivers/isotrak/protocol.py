@@ -20,7 +20,7 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 
-from capd.drivers.fastrak.protocol import FLAG_BINARY, FLAG_CONTINUOUS
+from capd.drivers.fastrak.protocol import ModeFlags
 from capd.drivers.lifecycle import DecoderBase
 from capd.errors import ProtocolError
 
@@ -54,21 +54,13 @@ class PoseRecord:
 
 
 @dataclass(frozen=True, slots=True)
-class StatusRecord:
+class StatusRecord(ModeFlags):
     """The 21-byte reply to ``S`` (capd's [inferred] layout)."""
 
     station: int
     flags: int
     bit_error: str = "   "
     version: str = "2.0"
-
-    @property
-    def binary(self) -> bool:
-        return bool(self.flags & FLAG_BINARY)
-
-    @property
-    def continuous(self) -> bool:
-        return bool(self.flags & FLAG_CONTINUOUS)
 
 
 Record = PoseRecord | StatusRecord
