@@ -1,7 +1,8 @@
 """Stage cost benchmark (live ms per frame for 41 markers, offline × real time); prints figures, not a test.
 
 Not a test: prints figures. The live stages run frame by frame over ``cmu_85_02.c3d`` with two
-markers occluded at any moment (so the fill works every frame); the offline path fills a copy of
+markers occluded at any moment (so the fill works every frame), with the paper's link angles
+left to be worked out when read, as frames do not carry them; the offline path fills a copy of
 the take with 0, 10 and 40 cut gaps and extracts every angle over the whole take, on one core:
 the bench re-runs itself with one BLAS thread and times CPU time (``time.process_time``), so
 other work on a shared machine does not count and BLAS threads do not spin on the other core.
@@ -97,7 +98,8 @@ def offline(take: MarkerData, repeat: int, gaps: int) -> None:
         positions, filled, _ = fill_offline(take.positions, valid, candidates, take.rate_hz)
         middle = time.process_time()
         model = JointModel(skeleton, source_for(skeleton, None), take.labels)
-        model.angles(positions, valid | filled)
+        angles = model.angles(positions, valid | filled)
+        _ = angles.absolute_deg, angles.relative_deg  # worked out when first read
         ended = time.process_time()
         best_fill = min(best_fill, middle - began)
         best_angles = min(best_angles, ended - middle)

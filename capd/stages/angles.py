@@ -10,6 +10,7 @@ between frames) and the offline command (a whole take) share one code path.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -20,6 +21,7 @@ from capd.errors import Problem, SkeletonError
 from capd.frame import BoolArray, FloatArray, Frame, JointFrame, RigLayout
 from capd.processing.paper_angles import link_angles, robust_lengths
 from capd.processing.rotations import (
+    IndexArray,
     RotationSolver,
     apply_conventions,
     continuous_signs,
@@ -69,9 +71,24 @@ class JointAngles:
     local_rotations: FloatArray  # (T, J, 4)
     euler_deg: FloatArray  # (T, J, 3) in each joint's SDF convention
     rotations_valid: BoolArray  # (T, J)
-    link_vectors: FloatArray  # (T, L, 3)
-    absolute_deg: FloatArray  # (T, L, 3) planes XY, YZ, ZX
-    relative_deg: FloatArray  # (T, L, 3) from the link entering the proximal joint; NaN if none
+    link_vectors: FloatArray  # (T, L, 3), NaN where a link's joints are not seen
+    entering: IndexArray  # (L,) the link entering each link's proximal joint, -1 if none
+    min_projection_m: float
+
+    @functools.cached_property
+    def _paper_angles(self) -> tuple[FloatArray, FloatArray]:
+        # Worked out when first read: the live stage's frames carry joint rotations, not these.
+        return link_angles(self.link_vectors, self.entering, self.min_projection_m)
+
+    @property
+    def absolute_deg(self) -> FloatArray:
+        """(T, L, 3) the paper's absolute angles in planes XY, YZ, ZX."""
+        return self._paper_angles[0]
+
+    @property
+    def relative_deg(self) -> FloatArray:
+        """(T, L, 3) the paper's relative angles from the link entering the proximal joint; NaN if none."""
+        return self._paper_angles[1]
 
 
 class JointModel:
@@ -199,7 +216,6 @@ class JointModel:
         vectors = joint_positions[:, self.link_ends[:, 1]] - joint_positions[:, self.link_ends[:, 0]]
         link_valid = joint_valid[:, self.link_ends[:, 1]] & joint_valid[:, self.link_ends[:, 0]]
         vectors[~link_valid] = np.nan
-        absolute, relative = link_angles(vectors, self.entering, min_projection_m)
         return JointAngles(
             positions=joint_positions,
             positions_valid=joint_valid,
@@ -208,8 +224,8 @@ class JointModel:
             euler_deg=np.where(local_valid[..., None], reported, np.nan),
             rotations_valid=local_valid,
             link_vectors=vectors,
-            absolute_deg=absolute,
-            relative_deg=relative,
+            entering=self.entering,
+            min_projection_m=min_projection_m,
         )
 
     def link_lengths(self, angles: JointAngles) -> FloatArray:
@@ -234,7 +250,7 @@ class AnglesStage:
         self.options = options
         self.model = JointModel(skeleton, source_for(skeleton, options.source), layout.names)
         self.state = AngleState()
-        self.latest: JointAngles | None = None
+        self.latest: JointAngles | None = None  # the last frame's angles, the paper's included
         self._lengths = np.full((options.length_window, len(self.model.link_names)), np.nan)
         self._length_slot = 0
 
@@ -256,7 +272,8 @@ class AnglesStage:
             self.state,
         )
         self.latest = angles
-        self._lengths[self._length_slot % len(self._lengths)] = np.linalg.norm(angles.link_vectors[0], axis=-1)
+        vectors = angles.link_vectors[0]
+        self._lengths[self._length_slot % len(self._lengths)] = np.sqrt(np.einsum("ij,ij->i", vectors, vectors))
         self._length_slot += 1
         frame.joints = JointFrame(
             names=self.model.names,
