@@ -99,6 +99,8 @@ def test_six_cameras_through_capd_run(shared_data: Path, tmp_path: Path, receive
         measured = np.array([markers[key][:3] for key in keys])
         valid = np.array([markers[key][3] == 1 and markers[key][4] == 0 for key in keys])
         filled += sum(markers[key][4] for key in keys)
+        if not valid.any():
+            continue
         candidates = [paths.positions[(k - lag) % len(paths.positions)] for lag in range(30)]
         # The instant whose pose fits best (misses capped at 5 cm, so one wrong label cannot steer it).
         truth = min(
