@@ -6,7 +6,8 @@ polled, in ASCII, in inches with the default output list; it emits one record pe
 continuous mode, round-robin over the active stations (so each of N stations gets 120/N Hz),
 and a record is put on the line only when the baud rate has had time to carry it: a cycle the
 line cannot carry is dropped, as the manual says. ``simultaneous`` mode (a load test, not a
-FASTRAK) emits every station each cycle at ``rate_hz``.
+FASTRAK) emits every station each cycle at ``rate_hz``. ``ThreeSpaceUnit`` holds what the
+Isotrak II simulator shares with this one (the one-letter modes, status flags, station turns).
 """
 
 from __future__ import annotations

@@ -2,7 +2,8 @@
 
 It is handed a link and a clock by ``DeviceRunner``, which runs the shared lifecycle. Records
 arrive in the unit's units (inches or cm) and axes (X forward, Z down); samples leave in capd's
-(metres, Z up, scalar-last quaternions).
+(metres, Z up, scalar-last quaternions). ``ThreeSpaceDriver`` holds what the Isotrak II driver
+shares with this one: the FASTRAK-style commands of set-up and streaming.
 """
 
 from __future__ import annotations
