@@ -13,7 +13,6 @@ import math
 import threading
 from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Protocol
 
 from capd import quat
 from capd.clock import FakeClock, MonotonicClock
@@ -21,6 +20,7 @@ from capd.drivers.lifecycle import Backoff, DeviceRunner, DeviceState, Driver
 from capd.drivers.links import SerialSettings
 from capd.drivers.links.serial import SerialLink
 from capd.frame import Sample
+from capd.simulators.faults import FaultableModel
 from capd.simulators.memory import ModelLink
 from capd.simulators.motion import Pose
 from capd.simulators.pty import PtyServer, SerialModel
@@ -28,14 +28,8 @@ from capd.simulators.pty import PtyServer, SerialModel
 WAIT_S = 10.0
 
 
-class TimedModel(SerialModel, Protocol):
-    """A simulator model whose motion starts at an origin the test sets."""
-
-    def set_origin(self, t_ns: int) -> None: ...
-
-
 def paired_in_memory(
-    model: TimedModel, build: Callable[[FakeClock], Driver], max_backoff_s: float = 1.0
+    model: FaultableModel, build: Callable[[FakeClock], Driver], max_backoff_s: float = 1.0
 ) -> tuple[DeviceRunner, ModelLink]:
     """A runner for the driver ``build`` makes, linked in memory to ``model`` (its motion starting
     now) on a new fake clock."""
