@@ -115,6 +115,7 @@ class RotationSolver:
             self.multi_children[row, : len(children[joint])] = children[joint]
             self.multi_mask[row, : len(children[joint])] = True
         self.multi_list = multi
+        self.multi_child_lists = [children[joint] for joint in multi]
         self.multi_padded = not self.multi_mask.all()  # joints with fewer children than the widest
         self.multi_rest_t = np.swapaxes(np.where(self.multi_mask[..., None], rest[self.multi_children], 0.0), -1, -2)
         self.rest = rest
@@ -158,8 +159,8 @@ class RotationSolver:
             for at, swing, share, parent, rest_units, leaf, leaf_parent in self.levels
         ]
 
-    def _multi_rotations(self, positions: FloatArray, valid: BoolArray) -> tuple[FloatArray, BoolArray]:
-        """Kabsch rotations (T, M, 3, 3) of the joints with several children, and their validity."""
+    def _multi_rotations(self, positions: FloatArray) -> FloatArray:
+        """Kabsch rotations (T, M, 3, 3) of the joints with several children."""
         current = positions[:, self.multi_children] - positions[:, self.multi, None, :]
         if self.multi_padded:
             current = np.where(self.multi_mask[..., None], current, 0.0)
@@ -170,8 +171,8 @@ class RotationSolver:
         if reflected.any():
             vt[reflected, 2, :] *= -1.0
             rotation = u @ vt
-        kids_valid = (valid[:, self.multi_children] | ~self.multi_mask).all(axis=-1)
-        return np.swapaxes(rotation, -1, -2), valid[:, self.multi] & kids_valid
+        result: FloatArray = np.swapaxes(rotation, -1, -2)
+        return result
 
     def _solve_frame(
         self, positions: FloatArray, valid: BoolArray, known: FloatArray | None, known_valid: BoolArray | None
@@ -181,14 +182,13 @@ class RotationSolver:
         joints = len(valid)
         rotation: list[Sequence[float]] = [_IDENTITY] * (joints + 1)
         ok = [False] * joints + [True]
-        if self.multi.size:
-            multi, multi_valid = self._multi_rotations(positions[None], valid[None])
-            rows = zip(self.multi_list, multi[0].reshape(-1, 9).tolist(), multi_valid[0].tolist(), strict=True)
-            for joint, matrix, good in rows:
-                rotation[joint] = matrix
-                ok[joint] = good
         points = positions.tolist()
         seen = valid.tolist()
+        if self.multi.size:
+            multi = self._multi_rotations(positions[None])[0].reshape(-1, 9).tolist()
+            for joint, matrix, children in zip(self.multi_list, multi, self.multi_child_lists, strict=True):
+                rotation[joint] = matrix
+                ok[joint] = seen[joint] and all(seen[child] for child in children)
         known_rows = None if known is None or known_valid is None else (known[0], known_valid[0].tolist())
         for at, swings, leaves in self.frame_levels:
             for joint, child, parent, rest in swings:
@@ -224,7 +224,9 @@ class RotationSolver:
         result_valid = np.zeros((frames, joints + 1), dtype=bool)
         result_valid[:, joints] = True
         if self.multi.size:
-            result[:, self.multi], result_valid[:, self.multi] = self._multi_rotations(positions, valid)
+            result[:, self.multi] = self._multi_rotations(positions)
+            kids_valid = (valid[:, self.multi_children] | ~self.multi_mask).all(axis=-1)
+            result_valid[:, self.multi] = valid[:, self.multi] & kids_valid
         toward = _unit(positions[:, self.swing_children_all] - positions[:, self.swing_all])
         result_valid[:, self.swing_all] = valid[:, self.swing_all] & valid[:, self.swing_children_all]
         for at, swing, share, swing_parent, swing_rest, leaf, leaf_parent in self.levels:
@@ -285,13 +287,19 @@ def local_rotations(
 
     A joint whose reference is -1 (the root) keeps its global rotation.
     """
-    reference = np.asarray(references, dtype=np.intp)
-    has = reference >= 0
-    frame = global_matrices[:, np.maximum(reference, 0)]
-    frame[:, ~has] = np.eye(3)
+    slot, root = _reference_slots(tuple(references))
+    frame = global_matrices[:, slot]
+    frame[:, root] = np.eye(3)
     local: FloatArray = np.swapaxes(frame, -1, -2) @ global_matrices
-    local_valid = valid & (valid[:, np.maximum(reference, 0)] | ~has)
+    local_valid = valid & (valid[:, slot] | root)
     return local, local_valid
+
+
+@functools.lru_cache(maxsize=64)
+def _reference_slots(references: tuple[int, ...]) -> tuple[IndexArray, BoolArray]:
+    """Each joint's reference joint (0 for a root, a placeholder) and which joints are roots."""
+    reference = np.asarray(references, dtype=np.intp)
+    return np.maximum(reference, 0), reference < 0
 
 
 def to_quaternions(matrices: FloatArray) -> FloatArray:
@@ -303,6 +311,10 @@ def to_quaternions(matrices: FloatArray) -> FloatArray:
 
 def continuous_signs(quaternions: FloatArray, previous: FloatArray | None = None) -> FloatArray:
     """``quaternions`` (T, J, 4) with signs flipped so each is within 90° of the one before it."""
+    if previous is not None and len(quaternions) == 1:  # a live frame: turn back what faces away
+        away = np.sum(quaternions[0] * previous, axis=-1) < 0.0
+        flipped: FloatArray = np.where(away[None, :, None], -quaternions, quaternions)
+        return flipped
     steps = np.sign(np.sum(quaternions[1:] * quaternions[:-1], axis=-1))
     if previous is None:
         first = np.ones((1, *quaternions.shape[1:-1]))

@@ -207,7 +207,10 @@ class JointModel:
         quaternions = to_quaternions(np.concatenate([global_matrices, local_matrices], axis=1))
         joints = len(self.names)
         global_q = quaternions[:, :joints]
-        local_q = continuous_signs(quaternions[:, joints:], state.quaternions if state else None)
+        local_q = quaternions[:, joints:]
+        if state is None or state.quaternions is None:  # a series starts: it takes the product's sign
+            local_q = local_q * self._product_signs(global_q[0], local_q[0])[None, :, None]
+        local_q = continuous_signs(local_q, state.quaternions if state else None)
         raw = euler_from_matrices(local_matrices, local_valid, self.orders, state.euler if state else None)
         if state is not None:
             state.quaternions = local_q[-1]
@@ -227,6 +230,15 @@ class JointModel:
             entering=self.entering,
             min_projection_m=min_projection_m,
         )
+
+    def _product_signs(self, global_q: FloatArray, local_q: FloatArray) -> FloatArray:
+        """Per joint, ±1 turning ``local_q`` (J, 4) onto the hemisphere of q_ref⁻¹·q_joint, the
+        quaternion product of the global rotations, which a series of local rotations starts on."""
+        reference = np.asarray(self.reference, dtype=np.intp)
+        frame = np.where((reference >= 0)[:, None], global_q[np.maximum(reference, 0)], [0.0, 0.0, 0.0, 1.0])
+        product = (Rotation.from_quat(frame).inv() * Rotation.from_quat(global_q)).as_quat()
+        signs: FloatArray = np.where(np.sum(product * local_q, axis=-1) < 0.0, -1.0, 1.0)
+        return signs
 
     def link_lengths(self, angles: JointAngles) -> FloatArray:
         """Robust (median) length of each link over the frames given."""
