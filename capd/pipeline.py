@@ -13,6 +13,7 @@ the added latency down.
 
 from __future__ import annotations
 
+import gc
 import logging
 import sys
 import threading
@@ -210,6 +211,10 @@ class Pipeline:
         # A reader woken by its device's bytes waits for the GIL up to the switch interval when
         # another thread runs Python code; CPython's default 5 ms would be the p99 latency.
         sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
+        # Everything built so far lives as long as the rig: keep the collector from walking it
+        # again and again, which would pause the frame path for milliseconds at a time.
+        gc.collect()
+        gc.freeze()
         opened: list[Output] = []
         try:
             for output in self.outputs:
