@@ -375,7 +375,7 @@ def _tait_bryan(matrices: FloatArray, orders: tuple[str, ...]) -> FloatArray:
     """
     entries, parity, negated = _axes_of(orders)
     ik, jk, kk, ij, ii = matrices.reshape(len(matrices), -1)[:, entries].transpose(1, 0, 2)
-    sine = np.clip(parity * ik, -1.0, 1.0)
+    sine = np.minimum(np.maximum(parity * ik, -1.0), 1.0)
     first = np.arctan2(negated * jk, kk)
     third = np.arctan2(negated * ij, ii)
     result: FloatArray = np.degrees(np.stack([first, np.arcsin(sine), third], axis=-1))
