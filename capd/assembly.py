@@ -16,7 +16,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from capd.frame import Frame, Reading, RigLayout, Sample
+from capd.frame import IDENTITY_QUATERNION, Frame, Reading, RigLayout, Sample
 
 
 class Assembler(Protocol):
@@ -49,6 +49,9 @@ def assembler_spec(kind: str) -> AssemblerSpec | None:
     return spec
 
 
+_NO_SAMPLE = Sample("", 0, 0, (0.0, 0.0, 0.0), None, valid=False)
+
+
 class SensorAssembler:
     """Frames from samples; the leader device's cycle sets the rig's frame rate."""
 
@@ -56,9 +59,8 @@ class SensorAssembler:
         self.layout = layout
         self.leader = leader
         self.stale_ns = round(stale_s * 1e9)
-        count = len(layout)
-        self._current = Frame.empty(count)
-        self._sample_ns = np.zeros(count, dtype=np.int64)
+        # The newest sample of each channel; arrays are built once per frame, not per sample.
+        self._latest: list[Sample | None] = [None] * len(layout)
         self._leader_indices = {
             i for i, channel in enumerate(layout.channels) if channel.device == leader
         }
@@ -66,23 +68,21 @@ class SensorAssembler:
         self._seq = 0
         self.unknown_channels = 0  # samples for channels the rig does not list
 
-    def _store(self, index: int, sample: Sample) -> None:
-        frame = self._current
-        frame.positions[index] = sample.position
-        if sample.orientation is not None:
-            frame.rotations[index] = sample.orientation
-        frame.valid[index] = sample.valid
-        frame.residual[index] = sample.residual
-        self._sample_ns[index] = sample.t_host_ns
-
     def _emit(self, last: Sample) -> Frame:
-        frame = self._current.copy()
-        frame.seq = self._seq
-        frame.t_host_ns = last.t_host_ns
-        frame.t_last_byte_ns = last.t_host_ns
-        frame.t_device_ns = last.t_device_ns
-        stale = (last.t_host_ns - self._sample_ns) > self.stale_ns
-        frame.valid &= ~stale
+        now = last.t_host_ns
+        oldest = now - self.stale_ns
+        samples = [s if s is not None else _NO_SAMPLE for s in self._latest]
+        frame = Frame(
+            seq=self._seq,
+            t_host_ns=now,
+            positions=np.array([s.position for s in samples], dtype=np.float64),
+            rotations=np.array([s.orientation or IDENTITY_QUATERNION for s in samples], dtype=np.float64),
+            valid=np.array([s.valid and s.t_host_ns >= oldest for s in samples], dtype=bool),
+            filled=np.zeros(len(samples), dtype=bool),
+            residual=np.array([s.residual for s in samples], dtype=np.float64),
+            t_device_ns=last.t_device_ns,
+            t_last_byte_ns=now,
+        )
         self._seq += 1
         self._pending = set(self._leader_indices)
         return frame
@@ -101,7 +101,7 @@ class SensorAssembler:
                 # A leader channel reported twice before the cycle completed (a station dropped
                 # out): close the cycle with what we have rather than stall the rig.
                 frames.append(self._emit(reading))
-            self._store(index, reading)
+            self._latest[index] = reading
             self._pending.discard(index)
             if not self._pending and device == self.leader:
                 frames.append(self._emit(reading))
