@@ -44,6 +44,7 @@ from capd.optical.tracking import MarkerTracker, TrackerSettings
 log = logging.getLogger("capd.optical")
 
 LAG_INSTANTS = 4  # an instant this many behind the newest is emitted with the cameras it has
+_NO_PIXELS = np.zeros((0, 2))
 
 
 @dataclass(frozen=True)
@@ -107,6 +108,7 @@ class OpticalAssembler:
         self._emitted: int | None = None  # the frame counter of the newest instant emitted
         self._last_seen_ns: dict[int, int] = {}
         self._expected: set[int] = set(range(len(rig)))
+        self._camera_numbers = np.arange(len(rig))
         self._seq = 0
         self.frames = 0
         self.frames_partial = 0
@@ -191,13 +193,14 @@ class OpticalAssembler:
                             self.options.camera_timeout_s)  # fmt: skip
 
     def _directions(self, group: dict[int, CameraExposure]) -> list[FloatArray]:
-        directions: list[FloatArray] = []
+        """Each camera's blob rays, empty for a camera missing from the frame or left out of it."""
+        kept: list[FloatArray] = []
         for index, camera in enumerate(self.rig.cameras):
             exposure = group.get(index)
             counters = self.counters[camera.name]
             if exposure is None:
                 counters.missing += 1
-                directions.append(np.zeros((0, 3)))
+                kept.append(_NO_PIXELS)
                 continue
             blobs = np.asarray(exposure.blobs, dtype=float).reshape(-1, 3)
             if len(blobs) > self.options.max_blobs:
@@ -206,21 +209,30 @@ class OpticalAssembler:
                                 "Its exposures are left out while it does", camera.name, len(blobs),
                                 self.options.max_blobs)  # fmt: skip
                 counters.flooded += 1
-                directions.append(np.zeros((0, 3)))
+                kept.append(_NO_PIXELS)
                 continue
-            pixels = blobs[:, :2]
-            inside = camera.intrinsics.inside(pixels)
-            if not inside.all():
-                if counters.outside == 0:
-                    lens = camera.intrinsics
-                    log.warning(
-                        "camera %s reports blobs outside its calibrated %dx%d image: does the calibration "
-                        "file match this camera?", camera.name, lens.width, lens.height,
-                    )  # fmt: skip
-                counters.outside += int((~inside).sum())
-                pixels = pixels[inside]
-            directions.append(self.rig.blob_directions(index, pixels))
-        return directions
+            kept.append(blobs[:, :2])
+        sizes = [len(pixels) for pixels in kept]
+        pixels = np.concatenate(kept)
+        camera_of = np.repeat(self._camera_numbers, sizes)
+        inside = self.rig.inside(camera_of, pixels)
+        if not inside.all():
+            self._count_outside(np.bincount(camera_of[~inside], minlength=len(self.rig)))
+            pixels, camera_of = pixels[inside], camera_of[inside]
+            sizes = np.bincount(camera_of, minlength=len(self.rig)).tolist()
+        rays = self.rig.blob_directions(camera_of, pixels)
+        return np.split(rays, np.cumsum(sizes)[:-1])
+
+    def _count_outside(self, outside: np.ndarray) -> None:
+        for camera, count in zip(self.rig.cameras, outside.tolist(), strict=True):
+            counters = self.counters[camera.name]
+            if count and counters.outside == 0:
+                lens = camera.intrinsics
+                log.warning(
+                    "camera %s reports blobs outside its calibrated %dx%d image: does the calibration "
+                    "file match this camera?", camera.name, lens.width, lens.height,
+                )  # fmt: skip
+            counters.outside += count
 
     def _emit(self, group: dict[int, CameraExposure]) -> Frame:
         exposures = list(group.values())

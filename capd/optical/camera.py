@@ -12,7 +12,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from capd.frame import FloatArray
+from capd.frame import BoolArray, FloatArray
 
 UNDISTORT_ITERATIONS = 12
 
@@ -185,20 +185,40 @@ class CameraRig:
 
     def __init__(self, cameras: list[Camera]) -> None:
         self.cameras = cameras
-        self.undistorters = [UndistortTable(c.intrinsics) for c in cameras]
         self.names = [c.name for c in cameras]
         self.index = {c.name: i for i, c in enumerate(cameras)}
         self.rotations = np.stack([c.rotation for c in cameras])  # (C, 3, 3)
         self.translations = np.stack([np.asarray(c.translation) for c in cameras])  # (C, 3)
         self.centres = np.stack([c.centre for c in cameras])  # (C, 3)
         self.focal = np.array([(c.intrinsics.fx + c.intrinsics.fy) / 2.0 for c in cameras])  # (C,)
+        self.widths = np.array([c.intrinsics.width for c in cameras])
+        self.heights = np.array([c.intrinsics.height for c in cameras])
+        self._rays = _RayTable([UndistortTable(c.intrinsics) for c in cameras], self.rotations)
 
     def __len__(self) -> int:
         return len(self.cameras)
 
-    def blob_directions(self, camera: int, pixels: FloatArray) -> FloatArray:
-        """World unit directions (N, 3) of the rays through pixels (N, 2) of one camera."""
-        return self.directions(camera, self.undistorters[camera].undistort(pixels))
+    def inside(self, camera_of: np.ndarray, pixels: FloatArray) -> BoolArray:
+        """Which pixels (N, 2) fall on the sensor of their camera ``camera_of`` (N,)
+        (``Intrinsics.inside`` for the blobs of every camera at once)."""
+        u = pixels[:, 0]
+        v = pixels[:, 1]
+        inside: BoolArray = (u >= -0.5) & (u <= self.widths[camera_of] - 0.5)
+        inside &= (v >= -0.5) & (v <= self.heights[camera_of] - 0.5)
+        return inside
+
+    def blob_directions(self, camera_of: np.ndarray, pixels: FloatArray) -> FloatArray:
+        """World unit directions (N, 3) of the rays through pixels (N, 2), pixel i seen by camera
+        ``camera_of[i]``: every camera's blobs in one pass."""
+        world = self._rays.lookup(camera_of, pixels)
+        if world is None:  # a pixel beyond a table (off the sensor): the exact inversion, per camera
+            world = np.empty((len(pixels), 3))
+            for camera in np.unique(camera_of).tolist():
+                mine = camera_of == camera
+                local = self.cameras[camera].intrinsics.undistort(pixels[mine])
+                world[mine] = np.concatenate([local, np.ones((len(local), 1))], axis=1) @ self.rotations[camera]
+        unit: FloatArray = world / np.sqrt(np.einsum("ij,ij->i", world, world))[:, None]
+        return unit
 
     def directions(self, camera: int, normalised: FloatArray) -> FloatArray:
         """World unit directions (N, 3) of normalised image points (N, 2) of one camera."""
@@ -214,3 +234,45 @@ class CameraRig:
         for i, camera in enumerate(self.cameras):
             pixels[i], in_front[i] = camera.project(points)
         return pixels, in_front
+
+
+class _RayTable:
+    """Every camera's ``UndistortTable`` turned into world rays (not unit) and stacked into one
+    flat table, so the blobs of all cameras are read back in one bilinear pass. The ray of a
+    normalised point is linear in it, so reading the rays back bilinearly is rotating the
+    bilinear reading of the normalised points."""
+
+    def __init__(self, tables: list[UndistortTable], rotations: FloatArray) -> None:
+        flat = []
+        for table, rotation in zip(tables, rotations, strict=True):
+            rows, cols = table.table.shape[:2]
+            local = np.concatenate([table.table.reshape(-1, 2), np.ones((rows * cols, 1))], axis=1)
+            flat.append(local @ rotation)
+        self.flat = np.concatenate(flat)  # (sum of rows * cols, 3)
+        sizes = [t.table.shape[0] * t.table.shape[1] for t in tables]
+        self.base = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.intp)
+        self.rows = np.array([t.table.shape[0] for t in tables], dtype=np.intp)
+        self.cols = np.array([t.table.shape[1] for t in tables], dtype=np.intp)
+        self.u0 = np.array([t.u0 for t in tables])
+        self.v0 = np.array([t.v0 for t in tables])
+        self.step = np.array([t.step for t in tables])
+
+    def lookup(self, camera_of: np.ndarray, pixels: FloatArray) -> FloatArray | None:
+        """World rays (N, 3) of pixels (N, 2) of cameras ``camera_of`` (N,); None if a pixel lies
+        beyond its camera's table."""
+        step = self.step[camera_of]
+        cols = self.cols[camera_of]
+        gu = (pixels[:, 0] - self.u0[camera_of]) / step
+        gv = (pixels[:, 1] - self.v0[camera_of]) / step
+        if not ((gu >= 0) & (gv >= 0) & (gu < cols - 1) & (gv < self.rows[camera_of] - 1)).all():
+            return None
+        iu = gu.astype(np.intp)
+        iv = gv.astype(np.intp)
+        fu = (gu - iu)[:, None]
+        fv = (gv - iv)[:, None]
+        corner = self.base[camera_of] + iv * cols + iu
+        flat = self.flat
+        top = flat[corner] * (1.0 - fu) + flat[corner + 1] * fu
+        bottom = flat[corner + cols] * (1.0 - fu) + flat[corner + cols + 1] * fu
+        rays: FloatArray = top * (1.0 - fv) + bottom * fv
+        return rays
