@@ -17,7 +17,7 @@ import functools
 import math
 import struct
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -106,9 +106,10 @@ def _record_length(fmt: RecordFormat) -> int:
     return size
 
 
-@dataclass(frozen=True, slots=True)
-class PoseRecord:
-    """One station's data record, in the unit's units (inches or cm, degrees) and axes."""
+class PoseRecord(NamedTuple):
+    """One station's data record, in the unit's units (inches or cm, degrees) and axes.
+
+    A named tuple, like ``capd.frame.Sample``: bursts of these are built on the frame path."""
 
     station: int
     error: str = " "  # the system error code; a space when there is none
@@ -475,7 +476,7 @@ class _BurstLayout:
                 good &= np.isfinite(values).all(axis=1) & (np.abs(values) < 1e5).all(axis=1)
                 if name == "quaternion":
                     good &= np.abs((values * values).sum(axis=1) - 1.0) <= 0.05
-                columns[name] = [tuple(v) for v in values.tolist()]
+                columns[name] = list(map(tuple, values.tolist()))
             elif fixed:
                 good &= (view[f"{name}{index}"] == np.frombuffer(fixed, dtype=np.uint8)).all(axis=1)
             else:
@@ -486,11 +487,10 @@ class _BurstLayout:
         if clean == 0:
             return None
         station_list = stations.tolist()
-        errors = [chr(b) for b in head[:clean, 2].tolist()]
-        records: list[Record] = [
-            PoseRecord(station_list[i], errors[i], **{name: column[i] for name, column in columns.items()})
-            for i in range(clean)
-        ]
+        errors = list(map(chr, head[:clean, 2].tolist()))
+        absent = [None] * clean
+        fields = [columns.get(name, absent) for name in PoseRecord._fields[2:]]
+        records: list[Record] = list(map(PoseRecord, station_list[:clean], errors, *fields))
         return records, start + clean * self.length
 
 
