@@ -81,24 +81,35 @@ def capd_on_a_pty(config: Callable[[str, int], str]) -> Iterator[tuple[int, sock
 
 class FrameArrivals:
     """capd's OSC datagrams as they arrive: when each frame's last sensor came, with the host
-    time capd stamped on the frame (which says which write it came from)."""
+    time capd stamped on the frame (which says which write it came from).
+
+    Datagrams are only stamped and kept while the run goes on, and decoded afterwards: decoding
+    one with python-osc takes longer than capd takes to send the next, which would then be
+    stamped late."""
 
     def __init__(self, last_address: str) -> None:
         self.last_address = last_address
-        self.frames: list[tuple[int, int]] = []  # (arrival time, the frame's host time in capd)
-        self.datagrams = 0
-        self._host_time = 0
+        self._received: list[tuple[int, bytes]] = []
+
+    @property
+    def datagrams(self) -> int:
+        return len(self._received)
 
     def receive(self, receiver: socket.socket) -> None:
         data = receiver.recv(65535)
-        arrived = time.monotonic_ns()
-        self.datagrams += 1
-        messages = [m.message for m in OscPacket(data).messages]
-        host_times = [m.params[1] for m in messages if m.address == "/capd/bench/frame"]
-        if host_times:
-            self._host_time = host_times[0]
-        if any(m.address == self.last_address for m in messages):
-            self.frames.append((arrived, self._host_time))
+        self._received.append((time.monotonic_ns(), data))
+
+    @property
+    def frames(self) -> list[tuple[int, int]]:
+        """(arrival time, the frame's host time in capd) of every complete frame."""
+        frames = []
+        host_time = 0
+        for arrived, data in self._received:
+            messages = [m.message for m in OscPacket(data).messages]
+            host_time = next((m.params[1] for m in messages if m.address == "/capd/bench/frame"), host_time)
+            if any(m.address == self.last_address for m in messages):
+                frames.append((arrived, host_time))
+        return frames
 
 
 def latencies_ms(writes: list[int], arrivals: list[tuple[int, int]], first_counted: int) -> np.ndarray:

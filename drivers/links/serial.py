@@ -84,7 +84,8 @@ class SerialLink:
     def read(self, timeout_s: float) -> bytes:
         port = self._require()
         try:
-            port.timeout = timeout_s
+            if port.timeout != timeout_s:
+                port.timeout = timeout_s  # pyserial re-applies every termios setting on each change
             first: bytes = port.read(1)
             if not first:
                 return b""
