@@ -10,11 +10,12 @@ point may still support another (two markers merged into one blob), but never se
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from capd.frame import FloatArray
+from capd.frame import BoolArray, FloatArray
 from capd.optical.camera import CameraRig
 from capd.optical.triangulate import triangulate
 
@@ -52,21 +53,62 @@ def closest_approach(centres: FloatArray, dirs: FloatArray) -> tuple[FloatArray,
     return gap, s, t, (on_first + on_second) / 2.0
 
 
+class BlobRays:
+    """One frame's blob rays of every camera stacked (K, 3), each with its camera and its index
+    among that camera's blobs, for work on all cameras at once."""
+
+    def __init__(self, directions: Sequence[FloatArray]) -> None:
+        self.sizes = [len(d) for d in directions]
+        self.count = sum(self.sizes)
+        self.directions = np.concatenate([np.reshape(d, (-1, 3)) for d in directions])
+        self.camera_of = np.repeat(np.arange(len(directions)), self.sizes)
+        self.first = np.concatenate([[0], np.cumsum(self.sizes)[:-1]]).astype(np.int64)  # (C,)
+        self.local = np.arange(self.count) - self.first[self.camera_of]
+
+    def index(self, views: np.ndarray) -> np.ndarray:
+        """The stacked index of each blob of ``views`` (N, C) (meaningless where ``NO_BLOB``)."""
+        stacked: np.ndarray = views + self.first
+        return stacked
+
+    def rays(self, views: np.ndarray) -> FloatArray:
+        """The ray (N, C, 3) of each blob of ``views``, zero where ``NO_BLOB``."""
+        with_zero = np.concatenate([self.directions, np.zeros((1, 3))])
+        rays: FloatArray = with_zero[np.where(views == NO_BLOB, self.count, self.index(views))]
+        return rays
+
+    def centre_along(self, centres: FloatArray) -> FloatArray:
+        """Each blob's camera centre (``centres`` (C, 3)) along the blob's ray (K,)."""
+        along: FloatArray = np.einsum("kj,kj->k", centres[self.camera_of], self.directions)
+        return along
+
+    def padded(self, values: FloatArray, fill: float) -> FloatArray:
+        """Values per blob (M, K) laid out per camera (M, C, widest camera), ``fill`` beyond a
+        camera's blobs."""
+        widest = max(self.sizes)
+        padded = np.full((len(values), len(self.sizes) * widest), fill)
+        padded[:, self.camera_of * widest + self.local] = values
+        return padded.reshape(len(values), len(self.sizes), widest)
+
+    def split(self, keep: BoolArray) -> list[FloatArray]:
+        """Each camera's rays (K_c, 3) among the blobs kept."""
+        sizes = np.bincount(self.camera_of[keep], minlength=len(self.sizes))
+        return np.split(self.directions[keep], np.cumsum(sizes)[:-1])
+
+
 def match(
     rig: CameraRig,
-    directions: list[FloatArray],
+    directions: Sequence[FloatArray],
     tolerance_px: float = 2.0,
     min_views: int = 2,
     min_separation_m: float = 0.005,
 ) -> Matches:
     """Unlabelled points from the blob rays of every camera (``directions[c]`` is (K_c, 3))."""
     cameras = len(rig)
-    sizes = [len(d) for d in directions]
-    if sum(1 for size in sizes if size) < 2:
+    blobs = BlobRays(directions)
+    if sum(1 for size in blobs.sizes if size) < 2:
         return Matches.none(cameras)
-    camera_of = np.repeat(np.arange(cameras), sizes)
-    local = np.concatenate([np.arange(size) for size in sizes])
-    dirs = np.concatenate([d for d in directions if len(d)])
+    camera_of = blobs.camera_of
+    dirs = blobs.directions
     centres = rig.centres[camera_of]
     focal = rig.focal[camera_of]
     gap, s, t, mid = closest_approach(centres, dirs)
@@ -83,49 +125,36 @@ def match(
     seed_a = camera_of[first]
     seed_b = camera_of[second]
     rows = np.arange(count)
-    views[rows, seed_a] = local[first]
-    views[rows, seed_b] = local[second]
-    offset = candidates[:, None, :] - centres[None, :, :]
-    unit = offset / np.maximum(np.linalg.norm(offset, axis=2, keepdims=True), 1e-9)
-    cosines = np.einsum("pkj,kj->pk", unit, dirs)
-    start = 0
-    for c, size in enumerate(sizes):
-        if size:
-            block = cosines[:, start : start + size]
-            nearest = np.argmax(block, axis=1)
-            best = np.clip(block[rows, nearest], -1.0, 1.0)
-            angle = np.sqrt(np.maximum(2.0 * (1.0 - best), 0.0))
-            support = (views[:, c] == NO_BLOB) & (angle * rig.focal[c] < tolerance_px)
-            views[support, c] = nearest[support]
-        start += size
-    positions, residual = _triangulate_views(rig, directions, views)
+    views[rows, seed_a] = blobs.local[first]
+    views[rows, seed_b] = blobs.local[second]
+    # Each candidate's nearest blob in every camera (smallest angle off the candidate's direction).
+    offset = candidates[:, None, :] - rig.centres[None, :, :]  # (P, C, 3)
+    distance = np.maximum(np.sqrt(np.einsum("pcj,pcj->pc", offset, offset)), 1e-9)
+    cosines = (candidates @ dirs.T - blobs.centre_along(rig.centres)) / distance[:, camera_of]
+    padded = blobs.padded(cosines, -np.inf)  # (P, C, widest)
+    nearest = padded.argmax(axis=2)
+    best = np.clip(np.take_along_axis(padded, nearest[..., None], axis=2)[..., 0], -1.0, 1.0)
+    angle = np.sqrt(np.maximum(2.0 * (1.0 - best), 0.0))
+    support = (views == NO_BLOB) & (angle * rig.focal < tolerance_px)
+    views[support] = nearest[support]
+    positions, residual = triangulate(rig.centres, blobs.rays(views), views != NO_BLOB)
     view_count = (views != NO_BLOB).sum(axis=1)
     order = np.lexsort((residual, -view_count))
-    seeded = [np.zeros(size, dtype=bool) for size in sizes]
-    accepted: list[int] = []
     usable = (view_count >= min_views) & np.isfinite(residual)
+    stacked = blobs.index(views)
+    seen = (views != NO_BLOB).tolist()
+    blob_of = stacked.tolist()
+    seeds = list(zip(stacked[rows, seed_a].tolist(), stacked[rows, seed_b].tolist(), strict=True))
+    seeded = [False] * blobs.count
+    accepted: list[int] = []
     for index in order[usable[order]].tolist():
-        a, b = seed_a[index], seed_b[index]
-        if seeded[a][views[index, a]] or seeded[b][views[index, b]]:
+        a, b = seeds[index]
+        if seeded[a] or seeded[b]:
             continue
         if accepted and np.min(np.linalg.norm(positions[accepted] - positions[index], axis=1)) < min_separation_m:
             continue
         accepted.append(index)
-        for c in np.flatnonzero(views[index] != NO_BLOB).tolist():
-            seeded[c][views[index, c]] = True
-    chosen = views[accepted]
-    final_positions, final_residual = _triangulate_views(rig, directions, chosen)
-    return Matches(final_positions, final_residual, chosen)
-
-
-def _triangulate_views(
-    rig: CameraRig, directions: list[FloatArray], views: np.ndarray
-) -> tuple[FloatArray, FloatArray]:
-    count, cameras = views.shape
-    rays = np.zeros((count, cameras, 3))
-    mask = views != NO_BLOB
-    for c in range(cameras):
-        seen = mask[:, c]
-        if seen.any():
-            rays[seen, c] = directions[c][views[seen, c]]
-    return triangulate(rig.centres, rays, mask)
+        for blob, used in zip(blob_of[index], seen[index], strict=True):
+            if used:
+                seeded[blob] = True
+    return Matches(positions[accepted], residual[accepted], views[accepted])

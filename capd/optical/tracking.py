@@ -27,7 +27,7 @@ from scipy.optimize import linear_sum_assignment
 
 from capd.frame import BoolArray, FloatArray
 from capd.optical.camera import CameraRig
-from capd.optical.epipolar import NO_BLOB, match
+from capd.optical.epipolar import NO_BLOB, BlobRays, match
 from capd.optical.triangulate import ray_distances, triangulate
 from capd.processing.fill import LiveFiller
 from capd.processing.rigid import apply, kabsch
@@ -153,42 +153,20 @@ class MarkerTracker:
     def _track(self, directions: Sequence[FloatArray]) -> TrackResult:
         settings = self.settings
         rig = self.rig
-        cameras = len(rig)
         predicted = self._prediction
         has = self._has_prediction
-        views = np.full((self.count, cameras), NO_BLOB, dtype=np.int64)
-        rays = np.zeros((self.count, cameras, 3))
-        sizes = [len(d) for d in directions]
+        blobs = BlobRays(directions)
         # Only the markers seen in the last few frames look for their blobs around their
         # predictions; a longer-lost one's prediction is too loose for that, and it is found again
         # among the points instead (where it must keep its shape).
         recent = self.predictor.frames_missing <= settings.guided_frames
-        markers = np.flatnonzero(has & recent)
-        if len(markers) and sum(sizes):
-            # How far each blob's ray passes from each prediction, at the prediction's depth, for
-            # all cameras at once; then one assignment per camera.
-            camera_of = np.repeat(np.arange(cameras), sizes)
-            blobs = np.concatenate([d for d in directions if len(d)])
-            offset = predicted[markers][:, None, :] - rig.centres[None, :, :]  # (M, C, 3)
-            depth = np.linalg.norm(offset, axis=2)
-            unit = offset / np.maximum(depth, 1e-9)[..., None]
-            cosines = np.clip(np.einsum("mkj,kj->mk", unit[:, camera_of], blobs), -1.0, 1.0)
-            miss = np.sqrt(np.maximum(2.0 * (1.0 - cosines), 0.0)) * depth[:, camera_of]
-            gated = np.where(miss < settings.gate_m, miss, _FAR)
-            start = 0
-            for c, size in enumerate(sizes):
-                if size:
-                    block = gated[:, start : start + size]
-                    near = block.min(axis=1) < settings.gate_m
-                    if near.any():
-                        rows, cols = linear_sum_assignment(block[near])
-                        close = block[near][rows, cols] < settings.gate_m
-                        chosen = markers[near][rows[close]]
-                        views[chosen, c] = cols[close]
-                        rays[chosen, c] = directions[c][cols[close]]
-                start += size
+        views = self._guided(np.flatnonzero(has & recent), blobs)
+        rays = blobs.rays(views)
         mask = views != NO_BLOB
-        positions, residual = triangulate(rig.centres, rays, mask)
+        positions = np.zeros((self.count, 3))
+        residual = np.full(self.count, np.inf)
+        solvable = np.flatnonzero(mask.sum(axis=1) >= 2)  # the others stay missing, as triangulate leaves them
+        positions[solvable], residual[solvable] = triangulate(rig.centres, rays[solvable], mask[solvable])
         for _ in range(2):
             worse = (residual > settings.outlier_m) & (mask.sum(axis=1) >= 3)
             if not worse.any():
@@ -204,22 +182,7 @@ class MarkerTracker:
         off = np.linalg.norm(np.where(valid[:, None], positions, 0.0) - predicted, axis=1)
         valid &= off < np.where(mask.sum(axis=1) >= 3, settings.gate_m, settings.two_view_gate_m)
         views[~valid] = NO_BLOB
-        # The blobs left over, less those a labelled marker explains (its blob in a camera whose
-        # view it was not triangulated from): they would come back as copies of it.
-        remaining = []
-        seen_points = positions[valid]
-        for c in range(cameras):
-            used = np.zeros(len(directions[c]), dtype=bool)
-            used[views[:, c][views[:, c] != NO_BLOB]] = True
-            left = directions[c][~used]
-            if len(left) and len(seen_points):
-                towards = seen_points - rig.centres[c]
-                towards /= np.linalg.norm(towards, axis=1, keepdims=True)
-                closest = np.clip((left @ towards.T).max(axis=1), -1.0, 1.0)
-                explained = np.sqrt(np.maximum(2.0 * (1.0 - closest), 0.0)) * rig.focal[c] < settings.match_tolerance_px
-                left = left[~explained]
-            remaining.append(left)
-        found = match(rig, remaining, settings.match_tolerance_px)
+        found = match(rig, self._unexplained(blobs, views, positions[valid]), settings.match_tolerance_px)
         lost = ~valid & has
         sound = np.where((found.residual < settings.max_residual_m)[:, None], found.positions, np.inf)
         consistency = self._consistency(positions, valid, sound)
@@ -241,6 +204,59 @@ class MarkerTracker:
         residual[~valid] = 0.0
         return TrackResult(positions, valid, residual, found.positions[rest])
 
+    def _guided(self, markers: np.ndarray, blobs: BlobRays) -> np.ndarray:
+        """Per marker and camera (N, C), the blob the marker takes around its prediction: in each
+        camera, the assignment of ``markers`` to blobs with the smallest total miss, each pair
+        within the gate."""
+        rig = self.rig
+        gate = self.settings.gate_m
+        views = np.full((self.count, len(rig)), NO_BLOB, dtype=np.int64)
+        if len(markers) == 0 or blobs.count == 0:
+            return views
+        # How far each blob's ray passes from each prediction, at the prediction's depth, for all
+        # cameras at once (from the chord between the ray and the direction of the prediction).
+        predicted = self._prediction[markers]
+        offset = predicted[:, None, :] - rig.centres[None, :, :]  # (M, C, 3)
+        depth = np.sqrt(np.einsum("mcj,mcj->mc", offset, offset))[:, blobs.camera_of]  # (M, K)
+        along = predicted @ blobs.directions.T - blobs.centre_along(rig.centres)
+        miss = np.sqrt(np.maximum(2.0 * depth * (depth - along), 0.0))
+        padded = blobs.padded(np.where(miss < gate, miss, _FAR), _FAR)  # (M, C, widest)
+        nearest = padded.argmin(axis=2)
+        near = np.take_along_axis(padded, nearest[..., None], axis=2)[..., 0] < gate
+        # Where every marker near a blob has a different nearest blob, taking it is the assignment
+        # (no other pairing comes as close); a camera where two want the same one is assigned.
+        wanted = (nearest * len(rig) + np.arange(len(rig)))[near]
+        ordered = np.sort(wanted)
+        contested = np.unique(ordered[1:][ordered[1:] == ordered[:-1]] % len(rig))
+        near[:, contested] = False
+        rows, columns = np.nonzero(near)
+        views[markers[rows], columns] = nearest[rows, columns]
+        for camera in contested.tolist():
+            block = padded[:, camera, : blobs.sizes[camera]]
+            near = block.min(axis=1) < gate
+            rows, cols = linear_sum_assignment(block[near])
+            close = block[near][rows, cols] < gate
+            views[markers[near][rows[close]], camera] = cols[close]
+        return views
+
+    def _unexplained(self, blobs: BlobRays, views: np.ndarray, seen_points: FloatArray) -> list[FloatArray]:
+        """Each camera's blobs no marker took, less those a labelled marker explains (its blob in
+        a camera whose view it was not triangulated from): they would come back as copies of it."""
+        rig = self.rig
+        left = np.ones(blobs.count, dtype=bool)
+        left[blobs.index(views)[views != NO_BLOB]] = False
+        if left.any() and len(seen_points):
+            camera_of = blobs.camera_of[left]
+            directions = blobs.directions[left]
+            offset = seen_points[None, :, :] - rig.centres[:, None, :]  # (C, P, 3)
+            distance = np.sqrt(np.einsum("cpj,cpj->cp", offset, offset))[camera_of]  # (L, P)
+            centre_along = np.einsum("lj,lj->l", rig.centres[camera_of], directions)
+            cosines = (directions @ seen_points.T - centre_along[:, None]) / distance
+            closest = np.clip(cosines.max(axis=1), -1.0, 1.0)
+            miss_px = np.sqrt(np.maximum(2.0 * (1.0 - closest), 0.0)) * rig.focal[camera_of]
+            left[left] = miss_px >= self.settings.match_tolerance_px
+        return blobs.split(left)
+
     def _consistency(self, positions: FloatArray, valid: BoolArray, points: FloatArray) -> FloatArray:
         """(N, P): how far each point is from keeping each marker's distances to the markers that
         stay at a steady distance from it and are seen now; infinite for a marker with none to check
@@ -259,8 +275,8 @@ class MarkerTracker:
 
     def _predict(self, positions: FloatArray, valid: BoolArray) -> None:
         filled, predicted = self.predictor.step(positions, valid)
-        self._history = np.roll(self._history, 1, axis=0)
-        self._history_valid = np.roll(self._history_valid, 1, axis=0)
+        self._history[1:] = self._history[:-1]
+        self._history_valid[1:] = self._history_valid[:-1]
         self._history[0] = positions
         self._history_valid[0] = valid
         x1, x2, x3 = self._history
