@@ -1,6 +1,6 @@
 """Added latency of the optical path: the last camera packet of an exposure in → its OSC datagram out.
 
-    python bench/optical_latency.py [--frames N] [--no-fill]
+    python bench/optical_latency.py [--frames N] [--runs N] [--no-fill] [--no-freeze]
 
 Six simulated TrackIR cameras (the studio of ``capd.simulators.trackir``) watch the 41 markers of
 ``cmu_85_02.c3d``; their frame transfers are rendered ahead of time. The bench then replays them
@@ -9,7 +9,9 @@ its packet (stripes joined into blobs), the optical assembler matches, triangula
 the exposure, the live gap filler fills the occluded markers, the ring keeps the frame and the
 OSC output sends it to a loopback socket. The clock starts just before the last camera's packet
 of an exposure is decoded (the other five arrived before it) and stops when the frame's last
-datagram has been received. Prints median, p99 and max, and the same for the assembler alone.
+datagram has been received. Prints median, p99 and max, and the same for the assembler alone,
+in wall-clock time and in this thread's CPU time (which a loaded machine disturbs far less); with
+``--runs N``, also the CPU time per frame best of N replays.
 By default the start-up heap is frozen (``gc.freeze``) first, as a long-running daemon would.
 """
 
@@ -34,6 +36,7 @@ from capd.outputs.osc import SPEC as OSC
 from capd.outputs.osc import OscOptions
 from capd.ring import Ring
 from capd.simulators.trackir import DEFAULT_TAKE, RATE_HZ, TrackIRCamera, volume_for
+from capd.simulators.volume import Volume
 from capd.stages.fill import FillOptions
 from capd.stages.fill import build as build_fill
 
@@ -45,6 +48,7 @@ def main() -> None:
     parser.add_argument(
         "--frames", type=int, default=800, help="exposures (the take has 810; past it the performer jumps back)"
     )
+    parser.add_argument("--runs", type=int, default=1, help="replays, each with a fresh rig; best-of figures over them")
     parser.add_argument("--no-fill", action="store_true", help="leave the gap filler out")
     parser.add_argument("--no-freeze", dest="freeze", action="store_false", help="leave gc.freeze() out")
     args = parser.parse_args()
@@ -55,7 +59,20 @@ def main() -> None:
     for camera in cameras:
         camera.prerender()
     packets = [[c.frame_at(round(k * 1e9 / RATE_HZ)) for c in cameras] for k in range(args.frames)]
+    runs = [replay(volume, packets, fill=not args.no_fill, freeze=args.freeze) for _ in range(args.runs)]
+    for name, column in (("packet in -> OSC out", "total"), ("assembler (match, triangulate, label)", "assembling")):
+        report(name, runs[0][column])
+        report(f"{name}, CPU", runs[0][f"{column}_cpu"])
+        if len(runs) > 1:
+            report(f"{name}, CPU best of {len(runs)} per frame", np.min([r[f"{column}_cpu"] for r in runs], axis=0))
+    print(f"41 markers, {len(cameras)} cameras, {RATE_HZ:g} Hz, {len(runs[0]['total'])} frames timed, "
+          f"fill {'off' if args.no_fill else 'on'}, gc.freeze {'on' if args.freeze else 'off'}, "
+          f"{runs[0]['partial'][0]} partial frames")  # fmt: skip
 
+
+def replay(volume: Volume, packets: list[list[bytes]], *, fill: bool, freeze: bool) -> dict[str, np.ndarray]:
+    """One paced replay through a fresh rig: per timed frame, wall and CPU (this thread's) times
+    of the whole path and of the assembler, in ns."""
     clock = MonotonicClock()
     drivers = [FAMILY.build(c.name, FAMILY.options(), clock) for c in volume.cameras]
     statuses = [DeviceStatus(c.name, "trackir", "bench") for c in volume.cameras]
@@ -68,21 +85,21 @@ def main() -> None:
         devices = [(c.name, [0]) for c in volume.cameras]
         assembler = build(OpticalOptions(calibration=str(calibration), start_pose=str(DEFAULT_TAKE)), devices, "bench")
     layout = assembler.layout
-    stages = [] if args.no_fill else [build_fill(FillOptions(), layout)]
+    stages = [build_fill(FillOptions(), layout)] if fill else []
     ring = Ring(256, len(layout))
     output = OSC.build(OscOptions(destinations=[f"127.0.0.1:{receiver.getsockname()[1]}"]), layout, clock)
     output.open()
     receiver.setblocking(False)
-    if args.freeze:
+    if freeze:
         # What a daemon does once it is set up: move the start-up heap (the take, the rendered
         # packets) out of the collector's way, so a full collection does not stall a frame.
         gc.collect()
         gc.freeze()
-    total: list[int] = []
-    assembling: list[int] = []
+    times: dict[str, list[int]] = {"total": [], "assembling": [], "total_cpu": [], "assembling_cpu": []}
     datagrams_per_frame = 0
     period_s = 1.0 / RATE_HZ
     next_s = time.monotonic()
+    last = len(drivers) - 1
     try:
         for k, exposure in enumerate(packets):
             next_s += period_s
@@ -90,15 +107,17 @@ def main() -> None:
             if next_s > now:
                 time.sleep(next_s - now)  # pace the replay at the cameras' rate
             frames: list[Frame] = []
-            for i in range(len(cameras) - 1):
+            for i in range(last):
                 readings = drivers[i].decode(exposure[i], clock.now_ns(), statuses[i])
                 frames += assembler.add(volume.cameras[i].name, readings)
-            last = len(cameras) - 1
             start = time.perf_counter_ns()
+            start_cpu = time.thread_time_ns()
             readings = drivers[last].decode(exposure[last], clock.now_ns(), statuses[last])
             before = time.perf_counter_ns()
+            before_cpu = time.thread_time_ns()
             frames += assembler.add(volume.cameras[last].name, readings)
             assembled = time.perf_counter_ns()
+            assembled_cpu = time.thread_time_ns()
             for assembled_frame in frames:
                 frame = assembled_frame
                 for stage in stages:
@@ -114,20 +133,22 @@ def main() -> None:
                     if received >= max(datagrams_per_frame, 1):
                         break
             done = time.perf_counter_ns()
+            done_cpu = time.thread_time_ns()
             if k == SETTLE_FRAMES:
                 datagrams_per_frame = received
             if k >= SETTLE_FRAMES and len(frames) == 1:
-                total.append(done - start)
-                assembling.append(assembled - before)
+                times["total"].append(done - start)
+                times["assembling"].append(assembled - before)
+                times["total_cpu"].append(done_cpu - start_cpu)
+                times["assembling_cpu"].append(assembled_cpu - before_cpu)
     finally:
         output.close()
         receiver.close()
-    status = assembler.status()
-    report("packet in -> OSC out", np.asarray(total))
-    report("assembler (match, triangulate, label)", np.asarray(assembling))
-    print(f"41 markers, {len(cameras)} cameras, {RATE_HZ:g} Hz, {len(total)} frames timed, "
-          f"fill {'off' if args.no_fill else 'on'}, gc.freeze {'on' if args.freeze else 'off'}, "
-          f"{status['frames_partial']} partial frames")  # fmt: skip
+        if freeze:
+            gc.unfreeze()
+    result = {name: np.asarray(values) for name, values in times.items()}
+    result["partial"] = np.array([assembler.status()["frames_partial"]])
+    return result
 
 
 def report(name: str, values_ns: np.ndarray) -> None:
