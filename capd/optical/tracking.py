@@ -184,22 +184,24 @@ class MarkerTracker:
         views[~valid] = NO_BLOB
         found = match(rig, self._unexplained(blobs, views, positions[valid]), settings.match_tolerance_px)
         lost = ~valid & has
-        sound = np.where((found.residual < settings.max_residual_m)[:, None], found.positions, np.inf)
-        consistency = self._consistency(positions, valid, sound)
-        taken = _assign(
-            predicted,
-            lost,
-            sound,
-            settings.reacquire_gate_m,
-            inconsistency=consistency,
-            tolerance_m=settings.rigid_tolerance_m,
-        )
+        taken: list[tuple[int, int]] = []
+        if lost.any() and len(found.positions):  # else there is nothing to re-acquire
+            sound = np.where((found.residual < settings.max_residual_m)[:, None], found.positions, np.inf)
+            taken = _assign(
+                predicted,
+                lost,
+                sound,
+                settings.reacquire_gate_m,
+                inconsistency=self._consistency(positions, valid, sound),
+                tolerance_m=settings.rigid_tolerance_m,
+            )
         for marker, point in taken:
             positions[marker] = found.positions[point]
             residual[marker] = found.residual[point]
             valid[marker] = True
         self.reacquired += len(taken)
-        rest = np.setdiff1d(np.arange(len(found.positions)), [p for _, p in taken])
+        rest = np.ones(len(found.positions), dtype=bool)
+        rest[[p for _, p in taken]] = False
         positions[~valid] = 0.0
         residual[~valid] = 0.0
         return TrackResult(positions, valid, residual, found.positions[rest])
