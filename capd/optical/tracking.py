@@ -216,15 +216,17 @@ class MarkerTracker:
         if len(markers) == 0 or blobs.count == 0:
             return views
         # How far each blob's ray passes from each prediction, at the prediction's depth, for all
-        # cameras at once (from the chord between the ray and the direction of the prediction).
+        # cameras at once: half its square is the depth times the chord along the ray, and the
+        # nearest blobs are found by that (it grows with the miss).
         predicted = self._prediction[markers]
         offset = predicted[:, None, :] - rig.centres[None, :, :]  # (M, C, 3)
         depth = np.sqrt(np.einsum("mcj,mcj->mc", offset, offset))[:, blobs.camera_of]  # (M, K)
-        along = predicted @ blobs.directions.T - blobs.centre_along(rig.centres)
-        miss = np.sqrt(np.maximum(2.0 * depth * (depth - along), 0.0))
-        padded = blobs.padded(np.where(miss < gate, miss, _FAR), _FAR)  # (M, C, widest)
+        along = predicted @ blobs.directions.T
+        along -= blobs.centre_along(rig.centres)
+        half_square = depth * (depth - along)
+        padded = blobs.padded(half_square, np.inf)  # (M, C, widest)
         nearest = padded.argmin(axis=2)
-        near = np.take_along_axis(padded, nearest[..., None], axis=2)[..., 0] < gate
+        near = np.take_along_axis(padded, nearest[..., None], axis=2)[..., 0] < 0.5 * gate * gate
         # Where every marker near a blob has a different nearest blob, taking it is the assignment
         # (no other pairing comes as close); a camera where two want the same one is assigned.
         wanted = (nearest * len(rig) + np.arange(len(rig)))[near]
@@ -234,11 +236,13 @@ class MarkerTracker:
         rows, columns = np.nonzero(near)
         views[markers[rows], columns] = nearest[rows, columns]
         for camera in contested.tolist():
-            block = padded[:, camera, : blobs.sizes[camera]]
-            near = block.min(axis=1) < gate
-            rows, cols = linear_sum_assignment(block[near])
-            close = block[near][rows, cols] < gate
-            views[markers[near][rows[close]], camera] = cols[close]
+            start = blobs.first[camera]
+            miss = np.sqrt(np.maximum(2.0 * half_square[:, start : start + blobs.sizes[camera]], 0.0))
+            near = miss.min(axis=1) < gate
+            block = np.where(miss[near] < gate, miss[near], _FAR)
+            pairs, chosen = linear_sum_assignment(block)
+            close = block[pairs, chosen] < gate
+            views[markers[near][pairs[close]], camera] = chosen[close]
         return views
 
     def _unexplained(self, blobs: BlobRays, views: np.ndarray, seen_points: FloatArray) -> list[FloatArray]:
