@@ -10,6 +10,7 @@ point may still support another (two markers merged into one blob), but never se
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -36,20 +37,22 @@ class Matches:
         return cls(np.zeros((0, 3)), np.zeros(0), np.zeros((0, camera_count), dtype=np.int64))
 
 
-def closest_approach(centres: FloatArray, dirs: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """For every pair of rays (K, 3 centres and unit directions): the distance of closest
-    approach, the depths along the first and the second ray there (K, K), and the midpoints
-    (K, K, 3)."""
-    w0 = centres[:, None, :] - centres[None, :, :]
-    b = dirs @ dirs.T
-    d = np.einsum("ij,ikj->ik", dirs, w0)
-    e = np.einsum("kj,ikj->ik", dirs, w0)
+def closest_approach(
+    first_centres: FloatArray, first_dirs: FloatArray, second_centres: FloatArray, second_dirs: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """For pairs of rays (P, 3 centres and unit directions of each): the distance of closest
+    approach, the depths along the first and the second ray there (P,), and the midpoints (P, 3)."""
+    w0 = first_centres - second_centres
+    b = np.einsum("pj,pj->p", first_dirs, second_dirs)
+    d = np.einsum("pj,pj->p", first_dirs, w0)
+    e = np.einsum("pj,pj->p", second_dirs, w0)
     denom = np.maximum(1.0 - b * b, 1e-12)
     s = (b * e - d) / denom
     t = (e - b * d) / denom
-    on_first = centres[:, None, :] + s[..., None] * dirs[:, None, :]
-    on_second = centres[None, :, :] + t[..., None] * dirs[None, :, :]
-    gap = np.linalg.norm(on_first - on_second, axis=2)
+    on_first = first_centres + s[:, None] * first_dirs
+    on_second = second_centres + t[:, None] * second_dirs
+    between = on_first - on_second
+    gap = np.sqrt(np.einsum("pj,pj->p", between, between))
     return gap, s, t, (on_first + on_second) / 2.0
 
 
@@ -111,15 +114,13 @@ def match(
     dirs = blobs.directions
     centres = rig.centres[camera_of]
     focal = rig.focal[camera_of]
-    gap, s, t, mid = closest_approach(centres, dirs)
-    depth = np.maximum(np.minimum(s, t), 0.05)
-    pair_focal = np.minimum(focal[:, None], focal[None, :])
-    ok = (camera_of[:, None] < camera_of[None, :]) & (np.minimum(s, t) > 0.05)
-    ok &= gap * pair_focal < tolerance_px * depth
-    first, second = np.nonzero(ok)
+    first, second = np.nonzero(camera_of[:, None] < camera_of[None, :])  # blobs of two cameras, each pair once
+    gap, s, t, mid = closest_approach(centres[first], dirs[first], centres[second], dirs[second])
+    depth = np.minimum(s, t)
+    ok = (depth > 0.05) & (gap * np.minimum(focal[first], focal[second]) < tolerance_px * depth)
+    first, second, candidates = first[ok], second[ok], mid[ok]
     if not len(first):
         return Matches.none(cameras)
-    candidates = mid[first, second]
     count = len(candidates)
     views = np.full((count, cameras), NO_BLOB, dtype=np.int64)
     seed_a = camera_of[first]
@@ -147,13 +148,17 @@ def match(
     seeds = list(zip(stacked[rows, seed_a].tolist(), stacked[rows, seed_b].tolist(), strict=True))
     seeded = [False] * blobs.count
     accepted: list[int] = []
+    accepted_points: list[list[float]] = []
+    points = positions.tolist()
     for index in order[usable[order]].tolist():
         a, b = seeds[index]
         if seeded[a] or seeded[b]:
             continue
-        if accepted and np.min(np.linalg.norm(positions[accepted] - positions[index], axis=1)) < min_separation_m:
+        point = points[index]
+        if any(math.dist(point, kept) < min_separation_m for kept in accepted_points):
             continue
         accepted.append(index)
+        accepted_points.append(point)
         for blob, used in zip(blob_of[index], seen[index], strict=True):
             if used:
                 seeded[blob] = True
