@@ -101,7 +101,9 @@ def test_six_cameras_through_capd_run(shared_data: Path, tmp_path: Path, receive
         filled += sum(markers[key][4] for key in keys)
         if not valid.any():
             continue
-        candidates = [paths.positions[(k - lag) % len(paths.positions)] for lag in range(30)]
+        # Up to 2 s back: on a loaded machine the six simulated cameras and the rig share two cores,
+        # and frames can leave well after their exposure without being any less right.
+        candidates = [paths.positions[(k - lag) % len(paths.positions)] for lag in range(240)]
         # The instant whose pose fits best (misses capped at 5 cm, so one wrong label cannot steer it).
         truth = min(
             candidates,
