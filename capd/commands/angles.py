@@ -19,7 +19,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from capd.errors import UsageError
-from capd.formats.bvh import METRES_PER_UNIT, bvh_to_take, read_bvh, write_text_atomically
+from capd.files import write_text_atomically
+from capd.formats.bvh import METRES_PER_UNIT, bvh_to_take, read_bvh
 from capd.formats.c3d import read_c3d
 from capd.frame import BoolArray, FloatArray
 from capd.processing.paper_angles import PLANES

@@ -15,9 +15,7 @@ rotation about BVH's Z is one about capd's -Y), so a round trip changes no digit
 
 from __future__ import annotations
 
-import contextlib
 import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +25,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from capd.errors import FormatError
+from capd.files import write_text_atomically
 from capd.frame import FloatArray
 from capd.takes.joints import Skeleton, SkeletonJoint
 from capd.takes.model import JointBlock, ProgressCallback, TakeData
@@ -263,25 +262,6 @@ def read_bvh(path: str | os.PathLike[str]) -> BvhFile:
     except OSError as error:
         raise FormatError(name, f"cannot read: {error.strerror or error}") from error
     return parse_bvh(text, name)
-
-
-def write_text_atomically(path: str | os.PathLike[str], text: str, force: bool) -> None:
-    """Write ``text`` to a temporary file beside ``path``, then rename; refuse to replace an
-    existing file unless ``force``."""
-    target = Path(path)
-    if target.exists() and not force:
-        raise FormatError(str(target), "exists already (use --force to overwrite)")
-    descriptor, temporary = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
-    try:
-        with os.fdopen(descriptor, "w", encoding="utf-8") as handle:
-            handle.write(text)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(temporary, target)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(temporary)
-        raise
 
 
 def write_bvh(

@@ -19,21 +19,19 @@ zero residual on every measured sample, so the convention alone would call them 
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import io
 import os
 import struct
-import tempfile
 import warnings
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import c3d
 import numpy as np
 
 from capd.errors import FormatError
+from capd.files import write_atomically
 from capd.frame import BoolArray, FloatArray
 
 METRES_PER_UNIT = {"mm": 1e-3, "cm": 1e-2, "m": 1.0, "in": 0.0254}
@@ -231,21 +229,13 @@ def write_c3d(path: str | os.PathLike[str], data: MarkerData, force: bool = Fals
 
     Points only (no analog channels). See the module docstring for how filled samples are marked.
     """
-    target = Path(path)
-    if target.exists() and not force:
-        raise FormatError(str(target), "exists already (use --force to overwrite)")
     if data.frame_count == 0:
-        raise FormatError(str(target), "no frames to write")
+        raise FormatError(str(path), "no frames to write")
     writer = _writer(data)
-    descriptor, temporary = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
-    try:
-        with os.fdopen(descriptor, "wb") as handle, warnings.catch_warnings():
+
+    def write(handle: BinaryIO) -> None:
+        with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             writer.write(handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(temporary, target)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(temporary)
-        raise
+
+    write_atomically(path, write, force)

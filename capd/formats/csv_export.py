@@ -13,7 +13,7 @@ import os
 
 import numpy as np
 
-from capd.formats.bvh import write_text_atomically
+from capd.files import write_text_atomically
 from capd.frame import ChannelKind
 from capd.takes.model import ProgressCallback, TakeData
 

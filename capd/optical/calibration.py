@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import os
-import tempfile
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -29,6 +27,7 @@ from scipy.sparse import lil_matrix
 from scipy.spatial.transform import Rotation
 
 from capd.errors import FormatError
+from capd.files import write_text_atomically
 from capd.frame import FloatArray
 from capd.optical.camera import Camera, CameraRig, Intrinsics
 from capd.optical.epipolar import NO_BLOB, match
@@ -345,15 +344,7 @@ def save_calibration(path: str | Path, cameras: Sequence[Camera], rms_px: Mappin
         if rms_px is not None and camera.name in rms_px and math.isfinite(rms_px[camera.name]):
             lines.append(f"rms_px = {rms_px[camera.name]!r}")
         lines.append("")
-    target = Path(path)
-    handle, temporary = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent or ".")
-    try:
-        with os.fdopen(handle, "w", encoding="utf-8") as out:
-            out.write("\n".join(lines))
-        os.replace(temporary, target)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+    write_text_atomically(path, "\n".join(lines), force=True)  # ``capd calibrate`` asks for --force
 
 
 def _toml_string(text: str) -> str:
