@@ -23,7 +23,7 @@ from capd.cli import main
 from capd.takes.reader import TakeReader
 
 CHILD = r"""
-import resource, signal, sys, threading, time
+import resource, signal, sys, threading
 from capd.clock import MonotonicClock
 from capd.frame import Channel, ChannelKind, Frame, RigLayout
 from capd.outputs.take import TakeOptions, TakeOutput
@@ -53,7 +53,7 @@ while sent_after_error < frames_after_error:
     due = start + round(k * 1e9 / rate)
     pause = (due - clock.now_ns()) / 1e9
     if pause > 0:
-        time.sleep(pause)
+        stop.wait(pause)  # pacing frames at the rig's rate; nothing sets stop before the end
     frame = Frame.empty(16, seq=k, t_host_ns=clock.now_ns())
     frame.valid[:] = True
     frame.positions[:] = k
