@@ -233,8 +233,4 @@ class OscOutput(DatagramOutput):
         return self.encoder.datagrams(frame, timetag, latency_ms)
 
 
-def _build(options: OscOptions, layout: RigLayout, clock: Clock) -> OscOutput:
-    return OscOutput(options, layout, clock)
-
-
-SPEC = OutputSpec(kind="osc", options=OscOptions, build=_build)
+SPEC = OutputSpec(kind="osc", options=OscOptions, build=OscOutput)

@@ -225,8 +225,4 @@ class VmcOutput(DatagramOutput):
         return {**super().status(), "sensor_bones": len(self.bone_map.channel_bones)}
 
 
-def _build(options: VmcOptions, layout: RigLayout, clock: Clock) -> VmcOutput:
-    return VmcOutput(options, layout, clock)
-
-
-SPEC = OutputSpec(kind="vmc", options=VmcOptions, build=_build)
+SPEC = OutputSpec(kind="vmc", options=VmcOptions, build=VmcOutput)

@@ -204,14 +204,10 @@ class FastrakDriver(ThreeSpaceDriver[FastrakOptions]):
         )
 
 
-def _build(name: str, options: FastrakOptions, clock: Clock) -> FastrakDriver:
-    return FastrakDriver(name, options, clock)
-
-
 FAMILY = Family(
     name="fastrak",
     options=FastrakOptions,
     serial_defaults=SerialSettings(baud=115200),
-    build=_build,
+    build=FastrakDriver,
     description="Polhemus FASTRAK (and InterSense Fastrak-compatible units), RS-232",
 )

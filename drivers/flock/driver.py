@@ -207,14 +207,10 @@ class FlockDriver(Driver):
         )
 
 
-def _build(name: str, options: FlockOptions, clock: Clock) -> FlockDriver:
-    return FlockDriver(name, options, clock)
-
-
 FAMILY = Family(
     name="flock",
     options=FlockOptions,
     serial_defaults=SerialSettings(baud=115200),
-    build=_build,
+    build=FlockDriver,
     description="Ascension Flock of Birds, standalone or on the Fast Bird Bus, RS-232 (DIP switches ddd)",
 )

@@ -102,14 +102,10 @@ class IsotrakDriver(ThreeSpaceDriver[IsotrakOptions]):
         )
 
 
-def _build(name: str, options: IsotrakOptions, clock: Clock) -> IsotrakDriver:
-    return IsotrakDriver(name, options, clock)
-
-
 FAMILY = Family(
     name="isotrak",
     options=IsotrakOptions,
     serial_defaults=SerialSettings(baud=9600),
-    build=_build,
+    build=IsotrakDriver,
     description="Polhemus Isotrak II (and 3SPACE binary), RS-232; factory rate assumed 9600 baud",
 )

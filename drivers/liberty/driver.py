@@ -226,26 +226,18 @@ class PatriotDriver(LibertyDriver):
     display_name = "Polhemus Patriot"
 
 
-def _build_liberty(name: str, options: LibertyOptions, clock: Clock) -> LibertyDriver:
-    return LibertyDriver(name, options, clock)
-
-
-def _build_patriot(name: str, options: PatriotOptions, clock: Clock) -> PatriotDriver:
-    return PatriotDriver(name, options, clock)
-
-
 LIBERTY = Family(
     name="liberty",
     options=LibertyOptions,
     serial_defaults=SerialSettings(baud=115200),
-    build=_build_liberty,
+    build=LibertyDriver,
     description="Polhemus Liberty (RS-232, or USB through usb://0F44:FF20?ep_in=0x88&ep_out=0x04)",
 )
 PATRIOT = Family(
     name="patriot",
     options=PatriotOptions,
     serial_defaults=SerialSettings(baud=115200),
-    build=_build_patriot,
+    build=PatriotDriver,
     description="Polhemus Patriot (RS-232, or USB through usb://0F44:EF20?ep_in=0x88&ep_out=0x04)",
 )
 FAMILY = LIBERTY

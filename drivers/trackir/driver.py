@@ -124,14 +124,10 @@ class TrackIRDriver(Driver):
         return f"no frames from the TrackIR on {link.description} in {seconds:g} s (video off, or unplugged?)"
 
 
-def _build(name: str, options: TrackIROptions, clock: Clock) -> TrackIRDriver:
-    return TrackIRDriver(name, options, clock)
-
-
 FAMILY = Family(
     name="trackir",
     options=TrackIROptions,
     serial_defaults=SerialSettings(),
-    build=_build,
+    build=TrackIRDriver,
     description="NaturalPoint TrackIR 4/5 and SmartNav IR cameras, USB (firmware loaded beforehand)",
 )

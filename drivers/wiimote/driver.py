@@ -152,14 +152,10 @@ class WiimoteDriver(Driver):
         return f"no IR reports from the Wii Remote on {link.description} in {seconds:g} s (out of range? battery?)"
 
 
-def _build(name: str, options: WiimoteOptions, clock: Clock) -> WiimoteDriver:
-    return WiimoteDriver(name, options, clock)
-
-
 FAMILY = Family(
     name="wiimote",
     options=WiimoteOptions,
     serial_defaults=SerialSettings(),
-    build=_build,
+    build=WiimoteDriver,
     description="Nintendo Wii Remote IR camera (RVL-CNT-01 and -TR), Bluetooth HID through hidapi",
 )
