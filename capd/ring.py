@@ -71,9 +71,3 @@ class Ring:
             valid=self._valid[slots],
             filled=self._filled[slots],
         )
-
-    def latest_seq(self) -> int | None:
-        """The sequence number of the newest frame, or None when empty."""
-        if self._written == 0:
-            return None
-        return int(self._seq[(self._written - 1) % self.capacity])
