@@ -81,7 +81,7 @@ class PtyServer:
                 temporary.unlink()
             temporary.symlink_to(self.device_path)
             temporary.replace(self.link_path)
-        return self.link_path.as_posix() if self.link_path else self.device_path
+        return self.path
 
     @property
     def path(self) -> str:
