@@ -26,7 +26,7 @@ from capd.drivers.lifecycle import (
     feed_counted,
 )
 from capd.drivers.links import SerialSettings
-from capd.drivers.option_checks import channel_list_problems
+from capd.drivers.option_checks import channel_list_problems, hemisphere_problems, timing_problems
 from capd.errors import DeviceError, Problem
 from capd.frame import Reading, Sample
 
@@ -52,12 +52,11 @@ class FastrakOptions:
     reset_wait_s: float = 10.0  # after ^Y, when a unit stops answering twice in a row
 
     def check(self) -> list[Problem]:
-        problems = channel_list_problems("stations", self.stations, ft.MAX_STATIONS)
-        if len(self.hemisphere) != 3:
-            problems.append(Problem("hemisphere", "expected three numbers (a vector)"))
-        if self.poll_hz <= 0 or self.watchdog_s <= 0:
-            problems.append(Problem("poll_hz", "poll_hz and watchdog_s must be positive"))
-        return problems
+        return [
+            *channel_list_problems("stations", self.stations, ft.MAX_STATIONS),
+            *hemisphere_problems(self.hemisphere),
+            *timing_problems(self.poll_hz, self.watchdog_s, self.answer_timeout_s),
+        ]
 
 
 class ThreeSpaceOptions(Protocol):
