@@ -11,15 +11,14 @@ from __future__ import annotations
 
 import contextlib
 import threading
-import time
 from collections.abc import Callable
 from typing import Any, Protocol
 from urllib.parse import urlsplit
 
 from capd.drivers.links import query_params
+from capd.drivers.links.sliced import read_in_slices
 from capd.errors import ConfigError, LinkClosed, LinkError, Problem
 
-_SLICE_S = 0.05  # a blocked read wakes this often to notice ``cancel``
 _QUERY_KEYS = {"backend", "report_size"}
 REPORT_SIZE = 64  # the largest input report read at once (the Wii Remote's are 22 bytes)
 
@@ -107,21 +106,14 @@ class HidLink:
 
     def read(self, timeout_s: float) -> bytes:
         device = self._require()
-        deadline = time.monotonic() + max(timeout_s, 0.0)
-        while True:
-            if self._cancelled.is_set():
-                self._cancelled.clear()
-                return b""
-            remaining = deadline - time.monotonic()
-            slice_ms = max(1, round(min(max(remaining, 0.0), _SLICE_S) * 1000))
+
+        def read_slice(timeout_ms: int) -> bytes:
             try:
-                data = device.read(self.report_size, slice_ms)
+                return bytes(device.read(self.report_size, timeout_ms))
             except (OSError, ValueError) as exc:
                 raise self._gone(exc) from exc
-            if data:
-                return bytes(data)
-            if remaining <= _SLICE_S:
-                return b""
+
+        return read_in_slices(read_slice, timeout_s, self._cancelled)
 
     def write(self, data: bytes) -> None:
         device = self._require()

@@ -13,7 +13,6 @@ from __future__ import annotations
 import contextlib
 import errno
 import threading
-import time
 from dataclasses import dataclass
 from typing import Any
 from urllib.parse import urlsplit
@@ -22,11 +21,11 @@ import usb.core
 import usb.util
 
 from capd.drivers.links import query_params
+from capd.drivers.links.sliced import read_in_slices
 from capd.errors import ConfigError, LinkClosed, LinkError, Problem
 
 LIBUSB_ERROR_NO_DEVICE = -4  # libusb's code when the device was unplugged
 _GONE_ERRNOS = {errno.ENODEV, errno.ENXIO, errno.ESHUTDOWN}
-_SLICE_S = 0.05  # a blocked read wakes this often to notice ``cancel``
 _WRITE_TIMEOUT_MS = 1000
 _QUERY_KEYS = {"ep_in", "ep_out", "interface", "configuration", "packet_size", "backend"}
 
@@ -45,10 +44,6 @@ def unregister_backend(name: str) -> None:
 
 def _is_gone(exc: usb.core.USBError) -> bool:
     return exc.backend_error_code == LIBUSB_ERROR_NO_DEVICE or exc.errno in _GONE_ERRNOS
-
-
-def _timeout_ms(timeout_s: float) -> int:
-    return max(1, round(timeout_s * 1000))  # 0 would mean "wait for ever" to libusb
 
 
 class UsbBulkLink:
@@ -153,24 +148,16 @@ class UsbBulkLink:
 
     def read(self, timeout_s: float) -> bytes:
         device = self._require()
-        deadline = time.monotonic() + max(timeout_s, 0.0)
-        while True:
-            if self._cancelled.is_set():
-                self._cancelled.clear()
-                return b""
-            remaining = deadline - time.monotonic()
+
+        def read_slice(timeout_ms: int) -> bytes:
             try:
-                data = device.read(self.ep_in, self.packet_size, _timeout_ms(min(max(remaining, 0), _SLICE_S)))
+                return bytes(device.read(self.ep_in, self.packet_size, timeout_ms))
             except usb.core.USBTimeoutError:
-                if remaining <= _SLICE_S:
-                    return b""
-                continue
+                return b""
             except usb.core.USBError as exc:
                 raise self._translate(exc) from exc
-            if len(data):
-                return bytes(data)
-            if remaining <= _SLICE_S:
-                return b""
+
+        return read_in_slices(read_slice, timeout_s, self._cancelled)
 
     def write(self, data: bytes) -> None:
         device = self._require()
