@@ -15,7 +15,6 @@ six-camera studio around a C3D take on its own fake USB bus and returns the driv
 
 from __future__ import annotations
 
-import math
 import threading
 from collections.abc import Mapping
 from pathlib import Path
@@ -29,6 +28,7 @@ from capd.errors import ProtocolError
 from capd.frame import FloatArray
 from capd.optical.camera import Camera, Intrinsics
 from capd.simulators import SimulatedDevice
+from capd.simulators.exposures import ExposureGrid
 from capd.simulators.fakeusb import FakeEndpoint, FakeUsbBackend, FakeUsbDevice
 from capd.simulators.volume import CapsuleSet, TakePaths, Volume, ring_of_cameras
 
@@ -103,7 +103,7 @@ class TrackIRCamera(FakeUsbDevice):
         self.config_state = tir.CONFIG_NEEDS_RELOAD  # as after power-up: the host must reload it
         self.frames_sent = 0
         self.rng = np.random.default_rng(volume.seed + 1000 + camera_index)
-        self._next_ns: int | None = None
+        self.exposures = ExposureGrid(clock, RATE_HZ)
         self._rendered: dict[int, tir.StripeTable] = {}
         self._loop = 0
         self._lock = threading.Lock()
@@ -164,14 +164,9 @@ class TrackIRCamera(FakeUsbDevice):
 
     def serve_once(self, stop: threading.Event | None = None) -> None:
         """Wait for the next exposure on the clock's grid and send it if the video is on."""
-        period_ns = 1e9 / RATE_HZ
-        now = self.clock.now_ns()
-        if self._next_ns is None or self._next_ns < now - period_ns:
-            self._next_ns = round(math.ceil(now / period_ns) * period_ns)
-        if self.clock.wait(max(0.0, (self._next_ns - now) / 1e9), stop):
+        exposure = self.exposures.wait_next(stop)
+        if exposure is None:
             return
-        exposure = self._next_ns
-        self._next_ns = round(exposure + period_ns)
         with self._lock:
             streaming = self.video and self.plugged
         if streaming:

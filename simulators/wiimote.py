@@ -15,7 +15,6 @@ around a moving four-marker rigid body on its own fake HID bus and returns the d
 
 from __future__ import annotations
 
-import math
 import threading
 from collections.abc import Mapping
 
@@ -27,6 +26,7 @@ from capd.drivers.wiimote import protocol as wii
 from capd.errors import ProtocolError
 from capd.optical.camera import Camera, Intrinsics
 from capd.simulators import SimulatedDevice
+from capd.simulators.exposures import ExposureGrid
 from capd.simulators.fakehid import FakeHidBus, FakeHidModel
 from capd.simulators.volume import RigidBodyPath, Volume, ring_of_cameras
 
@@ -58,7 +58,7 @@ class WiimoteRemote(FakeHidModel):
         self.logic = False
         self.mode = 0x30
         self.reports_sent = 0
-        self._next_ns: int | None = None
+        self.exposures = ExposureGrid(clock, RATE_HZ)
         self._next_status_ns: int | None = None
         self._lock = threading.Lock()
 
@@ -133,14 +133,9 @@ class WiimoteRemote(FakeHidModel):
 
     def serve_once(self, stop: threading.Event | None = None) -> None:
         """Wait for the next exposure on the clock's grid and send its reports."""
-        period_ns = 1e9 / RATE_HZ
-        now = self.clock.now_ns()
-        if self._next_ns is None or self._next_ns < now - period_ns:
-            self._next_ns = round(math.ceil(now / period_ns) * period_ns)
-        if self.clock.wait(max(0.0, (self._next_ns - now) / 1e9), stop):
+        exposure = self.exposures.wait_next(stop)
+        if exposure is None:
             return
-        exposure = self._next_ns
-        self._next_ns = round(exposure + period_ns)
         with self._lock:
             if self.opened_by is None:
                 return
