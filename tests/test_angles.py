@@ -12,7 +12,8 @@ from scipy.spatial.transform import Rotation
 from capd.formats.c3d import read_c3d
 from capd.frame import Channel, ChannelKind, Frame, RigLayout
 from capd.processing.paper_angles import absolute_angles, relative_angles, robust_lengths
-from capd.processing.rotations import continuous_signs, euler_degrees, to_quaternions
+from capd.processing.rotation_kernels import quaternion_of
+from capd.processing.rotations import continuous_signs, euler_from_matrices
 from capd.ring import Ring
 from capd.skeleton import load_sdf
 from capd.stages.angles import AnglesOptions, JointModel
@@ -91,11 +92,35 @@ def test_euler_angles_unwrap_across_180_degrees() -> None:
     for t, a in enumerate(angles):
         c, s = math.cos(a), math.sin(a)
         matrices[t, 0] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    quaternions = to_quaternions(matrices)
-    euler = euler_degrees(quaternions, np.ones((len(angles), 1), dtype=bool), ["ZXY"])
+    euler = euler_from_matrices(matrices, np.ones((len(angles), 1), dtype=bool), ["ZXY"])
     assert euler[:, 0, 0] == pytest.approx(np.arange(150.0, 220.0, 10.0))
-    later = euler_degrees(quaternions[-1:], np.ones((1, 1), dtype=bool), ["ZXY"], previous=euler[-2, :, :])
+    later = euler_from_matrices(matrices[-1:], np.ones((1, 1), dtype=bool), ["ZXY"], previous=euler[-2, :, :])
     assert later[0, 0, 0] == pytest.approx(210.0)
+
+
+def test_euler_angles_match_scipy_in_every_order_and_at_gimbal_lock() -> None:
+    orders = ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"]
+    rng = np.random.default_rng(4)
+    for order in orders:
+        free = rng.uniform(-170.0, 170.0, (50, 3)) * [1.0, 0.5, 1.0]
+        locked = np.column_stack([rng.uniform(-170.0, 170.0, 20), np.repeat([90.0, -90.0], 10), np.zeros(20)])
+        expected = np.concatenate([free, locked])
+        matrices = Rotation.from_euler(order, expected, degrees=True).as_matrix()[:, None]
+        valid = np.zeros((len(matrices), 1), dtype=bool)
+        for t in range(len(matrices)):  # frame by frame: no unwrapping between unrelated rotations
+            valid[:] = False
+            valid[t] = True
+            got = euler_from_matrices(matrices, valid, [order])[t, 0]
+            assert got == pytest.approx(expected[t], abs=1e-6), order
+
+
+def test_quaternions_of_matrices_match_scipy_signs_included() -> None:
+    rotations = Rotation.random(200, rng=np.random.default_rng(2))
+    matrices = np.concatenate([rotations.as_matrix(), np.diag([1.0, -1.0, -1.0])[None], np.eye(3)[None]])
+    out = np.empty(4)
+    for matrix in matrices:
+        quaternion_of(matrix, out)
+        assert np.allclose(out, Rotation.from_matrix(matrix).as_quat(), atol=1e-12)
 
 
 def test_quaternion_signs_stay_on_one_hemisphere() -> None:

@@ -15,21 +15,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from capd.errors import Problem, SkeletonError
 from capd.frame import BoolArray, FloatArray, Frame, JointFrame, RigLayout
 from capd.processing.paper_angles import link_angles, robust_lengths
-from capd.processing.rotations import (
-    IndexArray,
-    RotationSolver,
-    apply_conventions,
-    continuous_signs,
-    euler_from_matrices,
-    frames_from_points,
-    local_rotations,
-    to_quaternions,
-)
+from capd.processing.rotation_kernels import AnglePlan, PosePlan, joint_pose, local_angles
+from capd.processing.rotations import IndexArray, RotationSolver, euler_axes
 from capd.ring import Ring
 from capd.skeleton import Skeleton, Source, load_sdf, sdf_problems
 from capd.stages import StageSpec
@@ -55,10 +46,11 @@ class AnglesOptions:
 
 @dataclass
 class AngleState:
-    """What the live stage carries from one frame to the next (signs and unwrapping)."""
+    """What the live stage carries from one frame to the next (signs and unwrapping); the
+    kernels update the arrays in place."""
 
-    quaternions: FloatArray | None = None
-    euler: FloatArray | None = None
+    quaternions: FloatArray | None = None  # (J, 4) the last local quaternions; None before the first frame
+    euler: FloatArray | None = None  # (J, 3) the last valid raw Euler angles, NaN where none yet
 
 
 @dataclass(frozen=True)
@@ -138,7 +130,15 @@ class JointModel:
                 self.rotation_channel[index[joint]] = found
         self.missing = sorted(set(missing))
         self.observable: BoolArray = np.any(self.needs, axis=1)
-        self.needed_by = self.needs.T.astype(np.float64)
+        members = [np.flatnonzero(row) for row in self.needs]
+        self.pose_plan: PosePlan = (
+            np.cumsum([0] + [len(m) for m in members], dtype=np.intp),
+            np.concatenate([*members, np.zeros(0, dtype=np.intp)]).astype(np.intp),
+            np.concatenate([self.weights[j, m] for j, m in enumerate(members)] + [np.zeros(0)]),
+            self.frame_points,
+            self.rotation_channel,
+        )
+        self._no_rotations = np.zeros((0, channels, 4))
         self.has_frames = bool(np.any(self.frame_points[:, 0] >= 0))
         self.has_rotation_channels = bool(np.any(self.rotation_channel >= 0))
         if not self.observable.any():
@@ -151,8 +151,15 @@ class JointModel:
                     )
                 ],
             )
-        self.reference = [self._observable_ancestor(j) for j in range(count)]
+        self.reference = np.array([self._observable_ancestor(j) for j in range(count)], dtype=np.intp)
         self.solver = RotationSolver(self.parents, self.rest, self.observable)
+        self.angle_plan: AnglePlan = (
+            self.reference,
+            euler_axes(tuple(self.orders)),
+            self.signs,
+            self.columns,
+            self.offsets,
+        )
         link_names = list(skeleton.links)
         self.link_names = link_names
         self.link_ends = np.array(
@@ -169,28 +176,17 @@ class JointModel:
 
     def pose(
         self, positions: FloatArray, valid: BoolArray, rotations: FloatArray | None = None
-    ) -> tuple[FloatArray, BoolArray, FloatArray | None, BoolArray | None]:
+    ) -> tuple[FloatArray, BoolArray, FloatArray, BoolArray]:
         """Joint positions (T, J, 3) with validity, and known segment rotations (T, J, 3, 3) with
-        validity (None when the source measures none)."""
-        joint_positions: FloatArray = self.weights @ np.where(valid[..., None], positions, 0.0)
-        lacking = (~valid).astype(np.float64) @ self.needed_by
-        joint_valid: BoolArray = self.observable & (lacking == 0.0)
-        frames, joints = joint_valid.shape
-        has_rotations = rotations is not None and self.has_rotation_channels
-        if not (self.has_frames or has_rotations):
-            return joint_positions, joint_valid, None, None
-        known = np.broadcast_to(np.eye(3), (frames, joints, 3, 3)).copy()
-        known_valid = np.zeros((frames, joints), dtype=bool)
-        for joint in np.flatnonzero(self.frame_points[:, 0] >= 0):
-            points = self.frame_points[joint]
-            known[:, joint] = frames_from_points(*(positions[:, p] for p in points))
-            known_valid[:, joint] = valid[:, points].all(axis=1)
-        if rotations is not None:
-            for joint in np.flatnonzero(self.rotation_channel >= 0):
-                channel = self.rotation_channel[joint]
-                known[:, joint] = Rotation.from_quat(rotations[:, channel]).as_matrix()
-                known_valid[:, joint] = valid[:, channel]
-        return joint_positions, joint_valid, known, known_valid
+        validity (no frames, (0, J, ...), when the source measures none)."""
+        measured = rotations is not None and self.has_rotation_channels
+        return joint_pose(
+            np.ascontiguousarray(positions, dtype=np.float64),
+            np.ascontiguousarray(valid, dtype=bool),
+            np.ascontiguousarray(rotations, dtype=np.float64) if measured else self._no_rotations,
+            self.pose_plan,
+            self.has_frames or measured,
+        )
 
     def angles(
         self,
@@ -203,19 +199,15 @@ class JointModel:
         """Every angle of T frames of channel data (``rotations`` for sensor or BVH sources)."""
         joint_positions, joint_valid, known, known_valid = self.pose(positions, valid, rotations)
         global_matrices, global_valid = self.solver.solve(joint_positions, joint_valid, known, known_valid)
-        local_matrices, local_valid = local_rotations(global_matrices, global_valid, self.reference)
-        quaternions = to_quaternions(np.concatenate([global_matrices, local_matrices], axis=1))
-        joints = len(self.names)
-        global_q = quaternions[:, :joints]
-        local_q = quaternions[:, joints:]
-        if state is None or state.quaternions is None:  # a series starts: it takes the product's sign
-            local_q = local_q * self._product_signs(global_q[0], local_q[0])[None, :, None]
-        local_q = continuous_signs(local_q, state.quaternions if state else None)
-        raw = euler_from_matrices(local_matrices, local_valid, self.orders, state.euler if state else None)
-        if state is not None:
-            state.quaternions = local_q[-1]
-            state.euler = np.where(np.isfinite(raw[-1]), raw[-1], state.euler if state.euler is not None else np.nan)
-        reported = apply_conventions(raw, self.signs, self.columns, self.offsets)
+        state = state if state is not None else AngleState()
+        started = state.quaternions is not None
+        if state.quaternions is None:
+            state.quaternions = np.zeros((len(self.names), 4))
+        if state.euler is None:
+            state.euler = np.full((len(self.names), 3), np.nan)
+        global_q, local_q, local_valid, euler = local_angles(
+            global_matrices, global_valid, self.angle_plan, (state.quaternions, state.euler), started
+        )
         vectors = joint_positions[:, self.link_ends[:, 1]] - joint_positions[:, self.link_ends[:, 0]]
         link_valid = joint_valid[:, self.link_ends[:, 1]] & joint_valid[:, self.link_ends[:, 0]]
         vectors[~link_valid] = np.nan
@@ -224,21 +216,12 @@ class JointModel:
             positions_valid=joint_valid,
             global_rotations=global_q,
             local_rotations=local_q,
-            euler_deg=np.where(local_valid[..., None], reported, np.nan),
+            euler_deg=euler,
             rotations_valid=local_valid,
             link_vectors=vectors,
             entering=self.entering,
             min_projection_m=min_projection_m,
         )
-
-    def _product_signs(self, global_q: FloatArray, local_q: FloatArray) -> FloatArray:
-        """Per joint, ±1 turning ``local_q`` (J, 4) onto the hemisphere of q_ref⁻¹·q_joint, the
-        quaternion product of the global rotations, which a series of local rotations starts on."""
-        reference = np.asarray(self.reference, dtype=np.intp)
-        frame = np.where((reference >= 0)[:, None], global_q[np.maximum(reference, 0)], [0.0, 0.0, 0.0, 1.0])
-        product = (Rotation.from_quat(frame).inv() * Rotation.from_quat(global_q)).as_quat()
-        signs: FloatArray = np.where(np.sum(product * local_q, axis=-1) < 0.0, -1.0, 1.0)
-        return signs
 
     def link_lengths(self, angles: JointAngles) -> FloatArray:
         """Robust (median) length of each link over the frames given."""
@@ -265,6 +248,8 @@ class AnglesStage:
         self.latest: JointAngles | None = None  # the last frame's angles, the paper's included
         self._lengths = np.full((options.length_window, len(self.model.link_names)), np.nan)
         self._length_slot = 0
+        warm_up = Frame.empty(len(layout))  # compiles the kernels now, not on the first live frame
+        self.model.angles(warm_up.positions[None], warm_up.valid[None], warm_up.rotations[None], state=AngleState())
 
     @property
     def link_lengths(self) -> FloatArray:
