@@ -38,6 +38,7 @@ from capd.errors import ConfigError, FormatError, Problem, SkeletonError
 from capd.frame import CameraExposure, Channel, ChannelKind, FloatArray, Frame, Reading, RigLayout
 from capd.optical.calibration import load_calibration
 from capd.optical.camera import Camera, CameraRig
+from capd.optical.epipolar import BlobRays, match
 from capd.optical.rigid import RigidBody, refine
 from capd.optical.tracking import MarkerTracker, TrackerSettings
 
@@ -192,8 +193,8 @@ class OpticalAssembler:
                 log.warning("camera %s sent nothing for %.2f s; the rig goes on without it", name,
                             self.options.camera_timeout_s)  # fmt: skip
 
-    def _directions(self, group: dict[int, CameraExposure]) -> list[FloatArray]:
-        """Each camera's blob rays, empty for a camera missing from the frame or left out of it."""
+    def _directions(self, group: dict[int, CameraExposure]) -> BlobRays:
+        """Every camera's blob rays, none for a camera missing from the frame or left out of it."""
         kept: list[FloatArray] = []
         for index, camera in enumerate(self.rig.cameras):
             exposure = group.get(index)
@@ -219,9 +220,7 @@ class OpticalAssembler:
         if not inside.all():
             self._count_outside(np.bincount(camera_of[~inside], minlength=len(self.rig)))
             pixels, camera_of = pixels[inside], camera_of[inside]
-            sizes = np.bincount(camera_of, minlength=len(self.rig)).tolist()
-        rays = self.rig.blob_directions(camera_of, pixels)
-        return np.split(rays, np.cumsum(sizes)[:-1])
+        return BlobRays(self.rig.blob_directions(camera_of, pixels), camera_of, len(self.rig))
 
     def _count_outside(self, outside: np.ndarray) -> None:
         for camera, count in zip(self.rig.cameras, outside.tolist(), strict=True):
@@ -239,7 +238,7 @@ class OpticalAssembler:
         counter = exposures[0].device_seq
         if self.options.group_by == "counter" and counter is not None:
             self._emitted = counter
-        directions = self._directions(group)
+        blobs = self._directions(group)
         if len(exposures) < len(self.rig):
             self.frames_partial += 1
         frame = Frame.empty(len(self.layout), self._seq)
@@ -252,16 +251,14 @@ class OpticalAssembler:
         unlabelled = np.zeros((0, 3))
         views: np.ndarray | None = None  # per unlabelled point, its blob in each camera
         if self.tracker is not None:
-            result = self.tracker.update(directions)
+            result = self.tracker.update(blobs)
             count = self.marker_count
             frame.positions[:count] = result.positions
             frame.valid[:count] = result.valid
             frame.residual[:count] = result.residual
             unlabelled = result.unlabelled
         elif self.bodies:
-            from capd.optical.epipolar import match  # noqa: PLC0415 - only rigs of bodies alone need it
-
-            matches = match(self.rig, directions, self.options.match_tolerance_px)
+            matches = match(self.rig, blobs, self.options.match_tolerance_px)
             unlabelled, views = matches.positions, matches.views
         for offset, body in enumerate(self.bodies):
             pose = body.solve(unlabelled)
@@ -271,7 +268,7 @@ class OpticalAssembler:
                 seen = pose.markers >= 0
                 body_views = np.full((len(body.markers), len(self.rig)), -1, dtype=np.int64)
                 body_views[seen] = views[pose.markers[seen]]
-                pose = refine(body, pose, self.rig.centres, directions, body_views)
+                pose = refine(body, pose, self.rig.centres, blobs.split(), body_views)
             index = self.marker_count + offset
             frame.positions[index] = pose.position
             frame.rotations[index] = pose.quaternion

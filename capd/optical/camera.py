@@ -10,11 +10,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+import numpy.typing as npt
 from scipy.spatial.transform import Rotation
 
 from capd.frame import BoolArray, FloatArray
+from capd.jit import kernel
 
 UNDISTORT_ITERATIONS = 12
+IntArray = npt.NDArray[np.int64]
 
 
 @dataclass(frozen=True)
@@ -210,15 +213,17 @@ class CameraRig:
     def blob_directions(self, camera_of: np.ndarray, pixels: FloatArray) -> FloatArray:
         """World unit directions (N, 3) of the rays through pixels (N, 2), pixel i seen by camera
         ``camera_of[i]``: every camera's blobs in one pass."""
-        world = self._rays.lookup(camera_of, pixels)
-        if world is None:  # a pixel beyond a table (off the sensor): the exact inversion, per camera
-            world = np.empty((len(pixels), 3))
-            for camera in np.unique(camera_of).tolist():
-                mine = camera_of == camera
-                local = self.cameras[camera].intrinsics.undistort(pixels[mine])
-                world[mine] = np.concatenate([local, np.ones((len(local), 1))], axis=1) @ self.rotations[camera]
-        unit: FloatArray = world / np.sqrt(np.einsum("ij,ij->i", world, world))[:, None]
-        return unit
+        unit = self._rays.lookup(camera_of, pixels)
+        if unit is not None:
+            return unit
+        # A pixel beyond a table (off the sensor): the exact inversion, per camera.
+        world = np.empty((len(pixels), 3))
+        for camera in np.unique(camera_of).tolist():
+            mine = camera_of == camera
+            local = self.cameras[camera].intrinsics.undistort(pixels[mine])
+            world[mine] = np.concatenate([local, np.ones((len(local), 1))], axis=1) @ self.rotations[camera]
+        exact: FloatArray = world / np.sqrt(np.einsum("ij,ij->i", world, world))[:, None]
+        return exact
 
     def directions(self, camera: int, normalised: FloatArray) -> FloatArray:
         """World unit directions (N, 3) of normalised image points (N, 2) of one camera."""
@@ -238,7 +243,7 @@ class CameraRig:
 
 class _RayTable:
     """Every camera's ``UndistortTable`` turned into world rays (not unit) and stacked into one
-    flat table, so the blobs of all cameras are read back in one bilinear pass. The ray of a
+    flat table, so the blobs of all cameras are read back (and made unit) in one bilinear pass. The ray of a
     normalised point is linear in it, so reading the rays back bilinearly is rotating the
     bilinear reading of the normalised points."""
 
@@ -250,29 +255,51 @@ class _RayTable:
             flat.append(local @ rotation)
         self.flat = np.concatenate(flat)  # (sum of rows * cols, 3)
         sizes = [t.table.shape[0] * t.table.shape[1] for t in tables]
-        self.base = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.intp)
-        self.rows = np.array([t.table.shape[0] for t in tables], dtype=np.intp)
-        self.cols = np.array([t.table.shape[1] for t in tables], dtype=np.intp)
-        self.u0 = np.array([t.u0 for t in tables])
-        self.v0 = np.array([t.v0 for t in tables])
-        self.step = np.array([t.step for t in tables])
+        self.base = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        self.rows = np.array([t.table.shape[0] for t in tables], dtype=np.int64)
+        self.cols = np.array([t.table.shape[1] for t in tables], dtype=np.int64)
+        self.origin = np.array([[t.u0, t.v0] for t in tables])  # (C, 2) pixel of each table's first node
+        self.step = np.array([t.step for t in tables], dtype=np.float64)
 
     def lookup(self, camera_of: np.ndarray, pixels: FloatArray) -> FloatArray | None:
-        """World rays (N, 3) of pixels (N, 2) of cameras ``camera_of`` (N,); None if a pixel lies
-        beyond its camera's table."""
-        step = self.step[camera_of]
-        cols = self.cols[camera_of]
-        gu = (pixels[:, 0] - self.u0[camera_of]) / step
-        gv = (pixels[:, 1] - self.v0[camera_of]) / step
-        if not ((gu >= 0) & (gv >= 0) & (gu < cols - 1) & (gv < self.rows[camera_of] - 1)).all():
-            return None
-        iu = gu.astype(np.intp)
-        iv = gv.astype(np.intp)
-        fu = (gu - iu)[:, None]
-        fv = (gv - iv)[:, None]
-        corner = self.base[camera_of] + iv * cols + iu
-        flat = self.flat
-        top = flat[corner] * (1.0 - fu) + flat[corner + 1] * fu
-        bottom = flat[corner + cols] * (1.0 - fu) + flat[corner + cols + 1] * fu
-        rays: FloatArray = top * (1.0 - fv) + bottom * fv
-        return rays
+        """World unit rays (N, 3) of pixels (N, 2) of cameras ``camera_of`` (N,); None if a pixel
+        lies beyond its camera's table."""
+        rays = np.empty((len(pixels), 3))
+        table = (self.flat, self.base, self.rows, self.cols, self.origin, self.step)
+        inside = _bilinear_rays(table, camera_of.astype(np.int64), np.ascontiguousarray(pixels, dtype=np.float64), rays)
+        return rays if inside else None
+
+
+@kernel
+def _bilinear_rays(
+    table: tuple[FloatArray, IntArray, IntArray, IntArray, FloatArray, FloatArray],
+    camera_of: IntArray,
+    pixels: FloatArray,
+    rays: FloatArray,
+) -> bool:
+    """``_RayTable.lookup`` into ``rays``; False (``rays`` unfinished) once a pixel lies beyond its
+    camera's table. ``table``: the flat table, each camera's first row of it, rows and columns of
+    its grid, pixel of its first node (C, 2) and grid step."""
+    flat, base, rows, cols, origin, step = table
+    for i in range(len(pixels)):
+        camera = camera_of[i]
+        gu = (pixels[i, 0] - origin[camera, 0]) / step[camera]
+        gv = (pixels[i, 1] - origin[camera, 1]) / step[camera]
+        if not (gu >= 0.0 and gv >= 0.0 and gu < cols[camera] - 1 and gv < rows[camera] - 1):
+            return False
+        iu = int(gu)
+        iv = int(gv)
+        fu = gu - iu
+        fv = gv - iv
+        corner = base[camera] + iv * cols[camera] + iu
+        below = corner + cols[camera]
+        square = 0.0
+        for j in range(3):
+            top = flat[corner, j] * (1.0 - fu) + flat[corner + 1, j] * fu
+            bottom = flat[below, j] * (1.0 - fu) + flat[below + 1, j] * fu
+            rays[i, j] = top * (1.0 - fv) + bottom * fv
+            square += rays[i, j] * rays[i, j]
+        norm = np.sqrt(square)
+        for j in range(3):
+            rays[i, j] /= norm
+    return True

@@ -10,17 +10,19 @@ point may still support another (two markers merged into one blob), but never se
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from capd.frame import BoolArray, FloatArray
+from capd.jit import kernel
 from capd.optical.camera import CameraRig
-from capd.optical.triangulate import triangulate
+from capd.optical.triangulate import triangulate_rays
 
 NO_BLOB = -1
+IntArray = npt.NDArray[np.int64]
 
 
 @dataclass(frozen=True)
@@ -37,129 +39,164 @@ class Matches:
         return cls(np.zeros((0, 3)), np.zeros(0), np.zeros((0, camera_count), dtype=np.int64))
 
 
-def closest_approach(
-    first_centres: FloatArray, first_dirs: FloatArray, second_centres: FloatArray, second_dirs: FloatArray
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """For pairs of rays (P, 3 centres and unit directions of each): the distance of closest
-    approach, the depths along the first and the second ray there (P,), and the midpoints (P, 3)."""
-    w0 = first_centres - second_centres
-    b = np.einsum("pj,pj->p", first_dirs, second_dirs)
-    d = np.einsum("pj,pj->p", first_dirs, w0)
-    e = np.einsum("pj,pj->p", second_dirs, w0)
-    denom = np.maximum(1.0 - b * b, 1e-12)
-    s = (b * e - d) / denom
-    t = (e - b * d) / denom
-    on_first = first_centres + s[:, None] * first_dirs
-    on_second = second_centres + t[:, None] * second_dirs
-    between = on_first - on_second
-    gap = np.sqrt(np.einsum("pj,pj->p", between, between))
-    return gap, s, t, (on_first + on_second) / 2.0
-
-
 class BlobRays:
     """One frame's blob rays of every camera stacked (K, 3), each with its camera and its index
-    among that camera's blobs, for work on all cameras at once."""
+    among that camera's blobs, for work on all cameras at once (blobs ordered by camera)."""
 
-    def __init__(self, directions: Sequence[FloatArray]) -> None:
-        self.sizes = [len(d) for d in directions]
-        self.count = sum(self.sizes)
-        self.directions = np.concatenate([np.reshape(d, (-1, 3)) for d in directions])
-        self.camera_of = np.repeat(np.arange(len(directions)), self.sizes)
-        self.first = np.concatenate([[0], np.cumsum(self.sizes)[:-1]]).astype(np.int64)  # (C,)
-        self.local = np.arange(self.count) - self.first[self.camera_of]
+    def __init__(self, directions: FloatArray, camera_of: IntArray, camera_count: int) -> None:
+        self.directions = directions
+        self.camera_of = camera_of
+        self.count = len(directions)
+        self.sizes: IntArray = np.bincount(camera_of, minlength=camera_count)
+        self.first: IntArray = np.concatenate([[0], np.cumsum(self.sizes)[:-1]]).astype(np.int64)  # (C,)
+        self.local: IntArray = np.arange(self.count) - self.first[camera_of]
 
-    def index(self, views: np.ndarray) -> np.ndarray:
+    @classmethod
+    def per_camera(cls, directions: Sequence[FloatArray]) -> BlobRays:
+        """The rays of ``directions[c]`` (K_c, 3), camera c's."""
+        sizes = [len(d) for d in directions]
+        stacked = np.concatenate([np.reshape(d, (-1, 3)) for d in directions]).astype(np.float64)
+        return cls(stacked, np.repeat(np.arange(len(directions), dtype=np.int64), sizes), len(directions))
+
+    def index(self, views: IntArray) -> IntArray:
         """The stacked index of each blob of ``views`` (N, C) (meaningless where ``NO_BLOB``)."""
-        stacked: np.ndarray = views + self.first
+        stacked: IntArray = views + self.first
         return stacked
 
-    def rays(self, views: np.ndarray) -> FloatArray:
+    def rays(self, views: IntArray) -> FloatArray:
         """The ray (N, C, 3) of each blob of ``views``, zero where ``NO_BLOB``."""
         with_zero = np.concatenate([self.directions, np.zeros((1, 3))])
         rays: FloatArray = with_zero[np.where(views == NO_BLOB, self.count, self.index(views))]
         return rays
 
-    def centre_along(self, centres: FloatArray) -> FloatArray:
-        """Each blob's camera centre (``centres`` (C, 3)) along the blob's ray (K,)."""
-        along: FloatArray = np.einsum("kj,kj->k", centres[self.camera_of], self.directions)
-        return along
+    def subset(self, keep: BoolArray) -> BlobRays:
+        """The blobs kept, renumbered within each camera."""
+        return BlobRays(self.directions[keep], self.camera_of[keep], len(self.sizes))
 
-    def padded(self, values: FloatArray, fill: float) -> FloatArray:
-        """Values per blob (M, K) laid out per camera (M, C, widest camera), ``fill`` beyond a
-        camera's blobs."""
-        widest = max(self.sizes)
-        padded = np.full((len(values), len(self.sizes) * widest), fill)
-        padded[:, self.camera_of * widest + self.local] = values
-        return padded.reshape(len(values), len(self.sizes), widest)
-
-    def split(self, keep: BoolArray) -> list[FloatArray]:
-        """Each camera's rays (K_c, 3) among the blobs kept."""
-        sizes = np.bincount(self.camera_of[keep], minlength=len(self.sizes))
-        return np.split(self.directions[keep], np.cumsum(sizes)[:-1])
+    def split(self) -> list[FloatArray]:
+        """Each camera's rays (K_c, 3)."""
+        return np.split(self.directions, np.cumsum(self.sizes)[:-1])
 
 
 def match(
     rig: CameraRig,
-    directions: Sequence[FloatArray],
+    directions: Sequence[FloatArray] | BlobRays,
     tolerance_px: float = 2.0,
     min_views: int = 2,
     min_separation_m: float = 0.005,
 ) -> Matches:
     """Unlabelled points from the blob rays of every camera (``directions[c]`` is (K_c, 3))."""
-    cameras = len(rig)
-    blobs = BlobRays(directions)
-    if sum(1 for size in blobs.sizes if size) < 2:
-        return Matches.none(cameras)
-    camera_of = blobs.camera_of
-    dirs = blobs.directions
-    centres = rig.centres[camera_of]
-    focal = rig.focal[camera_of]
-    first, second = np.nonzero(camera_of[:, None] < camera_of[None, :])  # blobs of two cameras, each pair once
-    gap, s, t, mid = closest_approach(centres[first], dirs[first], centres[second], dirs[second])
-    depth = np.minimum(s, t)
-    ok = (depth > 0.05) & (gap * np.minimum(focal[first], focal[second]) < tolerance_px * depth)
-    first, second, candidates = first[ok], second[ok], mid[ok]
-    if not len(first):
-        return Matches.none(cameras)
-    count = len(candidates)
-    views = np.full((count, cameras), NO_BLOB, dtype=np.int64)
-    seed_a = camera_of[first]
-    seed_b = camera_of[second]
-    rows = np.arange(count)
-    views[rows, seed_a] = blobs.local[first]
-    views[rows, seed_b] = blobs.local[second]
-    # Each candidate's nearest blob in every camera (smallest angle off the candidate's direction).
-    offset = candidates[:, None, :] - rig.centres[None, :, :]  # (P, C, 3)
-    distance = np.maximum(np.sqrt(np.einsum("pcj,pcj->pc", offset, offset)), 1e-9)
-    cosines = (candidates @ dirs.T - blobs.centre_along(rig.centres)) / distance[:, camera_of]
-    padded = blobs.padded(cosines, -np.inf)  # (P, C, widest)
-    nearest = padded.argmax(axis=2)
-    best = np.clip(np.take_along_axis(padded, nearest[..., None], axis=2)[..., 0], -1.0, 1.0)
-    angle = np.sqrt(np.maximum(2.0 * (1.0 - best), 0.0))
-    support = (views == NO_BLOB) & (angle * rig.focal < tolerance_px)
-    views[support] = nearest[support]
-    positions, residual = triangulate(rig.centres, blobs.rays(views), views != NO_BLOB)
-    view_count = (views != NO_BLOB).sum(axis=1)
-    order = np.lexsort((residual, -view_count))
-    usable = (view_count >= min_views) & np.isfinite(residual)
-    stacked = blobs.index(views)
-    seen = (views != NO_BLOB).tolist()
-    blob_of = stacked.tolist()
-    seeds = list(zip(stacked[rows, seed_a].tolist(), stacked[rows, seed_b].tolist(), strict=True))
-    seeded = [False] * blobs.count
-    accepted: list[int] = []
-    accepted_points: list[list[float]] = []
-    points = positions.tolist()
-    for index in order[usable[order]].tolist():
-        a, b = seeds[index]
-        if seeded[a] or seeded[b]:
-            continue
-        point = points[index]
-        if any(math.dist(point, kept) < min_separation_m for kept in accepted_points):
-            continue
-        accepted.append(index)
-        accepted_points.append(point)
-        for blob, used in zip(blob_of[index], seen[index], strict=True):
-            if used:
-                seeded[blob] = True
-    return Matches(positions[accepted], residual[accepted], views[accepted])
+    blobs = directions if isinstance(directions, BlobRays) else BlobRays.per_camera(directions)
+    if np.count_nonzero(blobs.sizes) < 2:
+        return Matches.none(len(rig))
+    positions, residual, views = _match(
+        (rig.centres, rig.focal),
+        (blobs.directions, blobs.camera_of, blobs.first, blobs.sizes),
+        float(tolerance_px),
+        min_views,
+        min_separation_m,
+    )
+    return Matches(positions, residual, views)
+
+
+@kernel
+def _match(
+    cameras: tuple[FloatArray, FloatArray],
+    blobs: tuple[FloatArray, IntArray, IntArray, IntArray],
+    tolerance_px: float,
+    min_views: int,
+    min_separation_m: float,
+) -> tuple[FloatArray, FloatArray, IntArray]:
+    """``match`` on the cameras' centres and focal lengths and the stacked blobs (rays, camera
+    of each, each camera's first and count): positions, residuals and views of the points."""
+    centres, focal = cameras
+    directions, camera_of, first, sizes = blobs
+    count = len(directions)
+    camera_count = len(centres)
+    # Every pair of blobs of two cameras whose rays pass close seeds a candidate at the middle
+    # of their closest approach.
+    capacity = count * (count - 1) // 2
+    seeds = np.empty((capacity, 2), dtype=np.int64)
+    candidates = np.empty((capacity, 3))
+    found = 0
+    for a in range(count):
+        for b in range(a + 1, count):
+            if camera_of[a] == camera_of[b]:
+                continue
+            ca = centres[camera_of[a]]
+            cb = centres[camera_of[b]]
+            da = directions[a]
+            db = directions[b]
+            cosine = da[0] * db[0] + da[1] * db[1] + da[2] * db[2]
+            w0 = ca - cb
+            d = da[0] * w0[0] + da[1] * w0[1] + da[2] * w0[2]
+            e = db[0] * w0[0] + db[1] * w0[1] + db[2] * w0[2]
+            denominator = max(1.0 - cosine * cosine, 1e-12)
+            s = (cosine * e - d) / denominator
+            t = (e - cosine * d) / denominator
+            on_a = ca + s * da
+            on_b = cb + t * db
+            gap = np.sqrt(np.sum((on_a - on_b) ** 2))
+            depth = min(s, t)
+            if depth > 0.05 and gap * min(focal[camera_of[a]], focal[camera_of[b]]) < tolerance_px * depth:
+                seeds[found, 0] = a
+                seeds[found, 1] = b
+                candidates[found] = (on_a + on_b) / 2.0
+                found += 1
+    # Each candidate gathers the nearest blob of every other camera (smallest angle off the
+    # candidate's direction) that lies within the tolerance.
+    views = np.full((found, camera_count), NO_BLOB, dtype=np.int64)
+    rays = np.zeros((found, camera_count, 3))
+    for p in range(found):
+        for seed in seeds[p]:
+            views[p, camera_of[seed]] = seed - first[camera_of[seed]]
+        for camera in range(camera_count):
+            if views[p, camera] != NO_BLOB or sizes[camera] == 0:
+                continue
+            offset = candidates[p] - centres[camera]
+            distance = max(np.sqrt(np.sum(offset * offset)), 1e-9)
+            best = -np.inf
+            nearest = 0
+            for blob in range(sizes[camera]):
+                ray = directions[first[camera] + blob]
+                closeness = (offset[0] * ray[0] + offset[1] * ray[1] + offset[2] * ray[2]) / distance
+                if closeness > best:
+                    best = closeness
+                    nearest = blob
+            angle = np.sqrt(max(2.0 * (1.0 - min(max(best, -1.0), 1.0)), 0.0))
+            if angle * focal[camera] < tolerance_px:
+                views[p, camera] = nearest
+        for camera in range(camera_count):
+            if views[p, camera] != NO_BLOB:
+                rays[p, camera] = directions[first[camera] + views[p, camera]]
+    mask = views != NO_BLOB
+    positions = np.empty((found, 3))
+    residual = np.empty(found)
+    triangulate_rays((centres, rays), mask, np.inf, 0, (positions, residual))
+    # Accepted greedily, most views first and then smallest residual (ties in candidate order),
+    # each blob seeding at most one point.
+    view_count = mask.sum(axis=1)
+    by_residual = np.argsort(residual, kind="mergesort")
+    seeded = np.zeros(count, dtype=np.bool_)
+    accepted = np.empty(found, dtype=np.int64)
+    taken = 0
+    for views_wanted in range(camera_count, min_views - 1, -1):
+        for index in by_residual:
+            if view_count[index] != views_wanted or not np.isfinite(residual[index]):
+                continue
+            if seeded[seeds[index, 0]] or seeded[seeds[index, 1]]:
+                continue
+            apart = True
+            for kept in accepted[:taken]:
+                if np.sqrt(np.sum((positions[index] - positions[kept]) ** 2)) < min_separation_m:
+                    apart = False
+                    break
+            if not apart:
+                continue
+            accepted[taken] = index
+            taken += 1
+            for camera in range(camera_count):
+                if mask[index, camera]:
+                    seeded[first[camera] + views[index, camera]] = True
+    chosen = accepted[:taken]
+    return positions[chosen], residual[chosen], views[chosen]

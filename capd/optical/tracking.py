@@ -23,12 +23,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
+import numpy.typing as npt
 
 from capd.frame import BoolArray, FloatArray
+from capd.jit import kernel
+from capd.optical.assignment import assign
 from capd.optical.camera import CameraRig
 from capd.optical.epipolar import NO_BLOB, BlobRays, match
-from capd.optical.triangulate import ray_distances, triangulate
+from capd.optical.triangulate import triangulate
 from capd.processing.fill import LiveFiller
 from capd.processing.rigid import apply, kabsch
 
@@ -101,14 +103,14 @@ class MarkerTracker:
         self._history_valid[:] = False
         self._thin_frames = 0
 
-    def update(self, directions: Sequence[FloatArray]) -> TrackResult:
-        """Label one frame from each camera's blob rays (``directions[c]`` is (K_c, 3))."""
-        result = self._track(directions) if self.acquired else self._acquire(directions)
+    def update(self, blobs: BlobRays) -> TrackResult:
+        """Label one frame from the blob rays of every camera."""
+        result = self._track(blobs) if self.acquired else self._acquire(blobs)
         self._predict(result.positions, result.valid)
         return result
 
-    def _acquire(self, directions: Sequence[FloatArray]) -> TrackResult:
-        found = match(self.rig, list(directions), self.settings.match_tolerance_px)
+    def _acquire(self, blobs: BlobRays) -> TrackResult:
+        found = match(self.rig, blobs, self.settings.match_tolerance_px)
         positions = np.zeros((self.count, 3))
         valid = np.zeros(self.count, dtype=bool)
         residual = np.zeros(self.count)
@@ -150,34 +152,19 @@ class MarkerTracker:
                 kept.append((marker, point))
         return kept
 
-    def _track(self, directions: Sequence[FloatArray]) -> TrackResult:
+    def _track(self, blobs: BlobRays) -> TrackResult:
         settings = self.settings
         rig = self.rig
         predicted = self._prediction
         has = self._has_prediction
-        blobs = BlobRays(directions)
         # Only the markers seen in the last few frames look for their blobs around their
         # predictions; a longer-lost one's prediction is too loose for that, and it is found again
         # among the points instead (where it must keep its shape).
         recent = self.predictor.frames_missing <= settings.guided_frames
         views = self._guided(np.flatnonzero(has & recent), blobs)
-        rays = blobs.rays(views)
         mask = views != NO_BLOB
-        positions = np.zeros((self.count, 3))
-        residual = np.full(self.count, np.inf)
-        solvable = np.flatnonzero(mask.sum(axis=1) >= 2)  # the others stay missing, as triangulate leaves them
-        positions[solvable], residual[solvable] = triangulate(rig.centres, rays[solvable], mask[solvable])
-        for _ in range(2):
-            worse = (residual > settings.outlier_m) & (mask.sum(axis=1) >= 3)
-            if not worse.any():
-                break
-            distances = ray_distances(positions[worse], rig.centres, rays[worse])
-            distances[~mask[worse]] = -1.0
-            worst = np.argmax(distances, axis=1)
-            rows = np.flatnonzero(worse)
-            mask[rows, worst] = False
-            views[rows, worst] = NO_BLOB
-            positions[worse], residual[worse] = triangulate(rig.centres, rays[worse], mask[worse])
+        positions, residual = triangulate(rig.centres, blobs.rays(views), mask, outlier_m=settings.outlier_m, drops=2)
+        views[~mask] = NO_BLOB
         valid = np.isfinite(residual) & (residual < settings.max_residual_m)
         off = np.linalg.norm(np.where(valid[:, None], positions, 0.0) - predicted, axis=1)
         valid &= off < np.where(mask.sum(axis=1) >= 3, settings.gate_m, settings.two_view_gate_m)
@@ -210,58 +197,22 @@ class MarkerTracker:
         """Per marker and camera (N, C), the blob the marker takes around its prediction: in each
         camera, the assignment of ``markers`` to blobs with the smallest total miss, each pair
         within the gate."""
-        rig = self.rig
-        gate = self.settings.gate_m
-        views = np.full((self.count, len(rig)), NO_BLOB, dtype=np.int64)
-        if len(markers) == 0 or blobs.count == 0:
-            return views
-        # How far each blob's ray passes from each prediction, at the prediction's depth, for all
-        # cameras at once: half its square is the depth times the chord along the ray, and the
-        # nearest blobs are found by that (it grows with the miss).
-        predicted = self._prediction[markers]
-        offset = predicted[:, None, :] - rig.centres[None, :, :]  # (M, C, 3)
-        depth = np.sqrt(np.einsum("mcj,mcj->mc", offset, offset))[:, blobs.camera_of]  # (M, K)
-        along = predicted @ blobs.directions.T
-        along -= blobs.centre_along(rig.centres)
-        half_square = depth * (depth - along)
-        padded = blobs.padded(half_square, np.inf)  # (M, C, widest)
-        nearest = padded.argmin(axis=2)
-        near = np.take_along_axis(padded, nearest[..., None], axis=2)[..., 0] < 0.5 * gate * gate
-        # Where every marker near a blob has a different nearest blob, taking it is the assignment
-        # (no other pairing comes as close); a camera where two want the same one is assigned.
-        wanted = (nearest * len(rig) + np.arange(len(rig)))[near]
-        ordered = np.sort(wanted)
-        contested = np.unique(ordered[1:][ordered[1:] == ordered[:-1]] % len(rig))
-        near[:, contested] = False
-        rows, columns = np.nonzero(near)
-        views[markers[rows], columns] = nearest[rows, columns]
-        for camera in contested.tolist():
-            start = blobs.first[camera]
-            miss = np.sqrt(np.maximum(2.0 * half_square[:, start : start + blobs.sizes[camera]], 0.0))
-            near = miss.min(axis=1) < gate
-            block = np.where(miss[near] < gate, miss[near], _FAR)
-            pairs, chosen = linear_sum_assignment(block)
-            close = block[pairs, chosen] < gate
-            views[markers[near][pairs[close]], camera] = chosen[close]
+        views = np.full((self.count, len(self.rig)), NO_BLOB, dtype=np.int64)
+        if len(markers) and blobs.count:
+            wanted = (self._prediction[markers], markers.astype(np.int64))
+            rays = (blobs.directions, blobs.first, blobs.sizes)
+            _guide(wanted, self.rig.centres, rays, self.settings.gate_m, views)
         return views
 
-    def _unexplained(self, blobs: BlobRays, views: np.ndarray, seen_points: FloatArray) -> list[FloatArray]:
+    def _unexplained(self, blobs: BlobRays, views: np.ndarray, seen_points: FloatArray) -> BlobRays:
         """Each camera's blobs no marker took, less those a labelled marker explains (its blob in
         a camera whose view it was not triangulated from): they would come back as copies of it."""
-        rig = self.rig
         left = np.ones(blobs.count, dtype=bool)
         left[blobs.index(views)[views != NO_BLOB]] = False
-        if left.any() and len(seen_points):
-            camera_of = blobs.camera_of[left]
-            directions = blobs.directions[left]
-            offset = seen_points[None, :, :] - rig.centres[:, None, :]  # (C, P, 3)
-            distance = np.sqrt(np.einsum("cpj,cpj->cp", offset, offset))[camera_of]  # (L, P)
-            centre_along = np.einsum("lj,lj->l", rig.centres[camera_of], directions)
-            cosines = (directions @ seen_points.T - centre_along[:, None]) / distance
-            closest = np.clip(cosines.max(axis=1), -1.0, 1.0)
-            miss_px = np.sqrt(np.maximum(2.0 * (1.0 - closest), 0.0)) * rig.focal[camera_of]
-            left[left] = miss_px >= self.settings.match_tolerance_px
-        return blobs.split(left)
+        rig = self.rig
+        tolerance = self.settings.match_tolerance_px
+        _leave_explained(seen_points, (rig.centres, rig.focal), (blobs.directions, blobs.camera_of), left, tolerance)
+        return blobs.subset(left)
 
     def _consistency(self, positions: FloatArray, valid: BoolArray, points: FloatArray) -> FloatArray:
         """(N, P): how far each point is from keeping each marker's distances to the markers that
@@ -303,6 +254,7 @@ class MarkerTracker:
             self.reset()
 
 
+IntArray = npt.NDArray[np.int64]
 _FAR = 1e6  # the cost of a pairing outside the gate: the assignment takes it only when it must
 
 
@@ -324,5 +276,122 @@ def _assign(
     cost = np.linalg.norm(predicted[markers][:, None] - points[None], axis=2)
     if inconsistency is not None:
         cost = np.where(inconsistency[markers] < tolerance_m, cost, np.inf)
-    rows, cols = linear_sum_assignment(np.where(cost < gate_m, cost, _FAR))
-    return [(int(markers[r]), int(c)) for r, c in zip(rows, cols, strict=True) if cost[r, c] < gate_m]
+    column_of = np.empty(len(markers), dtype=np.int64)
+    assign(np.where(cost < gate_m, cost, _FAR), column_of)
+    return [(int(markers[r]), int(c)) for r, c in enumerate(column_of.tolist()) if c >= 0 and cost[r, c] < gate_m]
+
+
+@kernel
+def _guide(
+    wanted: tuple[FloatArray, IntArray],
+    centres: FloatArray,
+    blobs: tuple[FloatArray, IntArray, IntArray],
+    gate_m: float,
+    views: IntArray,
+) -> None:
+    """``MarkerTracker._guided`` into ``views``, for the ``wanted`` markers' predictions (M, 3)
+    and numbers (M,); ``blobs`` are the rays of every camera (K, 3), where each camera's start
+    and how many it has."""
+    predicted, markers = wanted
+    directions, first, sizes = blobs
+    count = len(markers)
+    limit = 0.5 * gate_m * gate_m
+    for camera in range(len(sizes)):
+        size = sizes[camera]
+        start = first[camera]
+        # How far each blob's ray passes from each prediction, at the prediction's depth: half
+        # its square is the depth times the chord along the ray (it grows with the miss).
+        half_square = np.empty((count, size))
+        for i in range(count):
+            ox = predicted[i, 0] - centres[camera, 0]
+            oy = predicted[i, 1] - centres[camera, 1]
+            oz = predicted[i, 2] - centres[camera, 2]
+            depth = np.sqrt(ox * ox + oy * oy + oz * oz)
+            for blob in range(size):
+                ray = directions[start + blob]
+                half_square[i, blob] = depth * (depth - (ox * ray[0] + oy * ray[1] + oz * ray[2]))
+        _assign_within(half_square, limit, markers, views[:, camera])
+
+
+@kernel
+def _assign_within(half_square: FloatArray, limit: float, markers: IntArray, view: IntArray) -> None:
+    """Into ``view`` (per marker, its blob in one camera): the assignment of markers to blobs
+    with the smallest total miss among the pairs whose ``half_square`` (M, K) is under ``limit``.
+
+    The pairs within the gate split markers and blobs into groups that share none; in a group
+    where each marker's nearest blob is a different one, taking it is the assignment (no other
+    pairing comes as close), and only the groups where two want the same blob are assigned.
+    """
+    count, size = half_square.shape
+    group = np.arange(count + size)  # union-find over markers, then blobs
+    nearest = np.full(count, -1, dtype=np.int64)
+    for i in range(count):
+        best = limit
+        for blob in range(size):
+            if half_square[i, blob] < limit:
+                _join(group, i, count + blob)
+                if half_square[i, blob] < best:
+                    best = half_square[i, blob]
+                    nearest[i] = blob
+    taker = np.full(size, -1, dtype=np.int64)
+    contested = np.zeros(count + size, dtype=np.bool_)
+    for i in range(count):
+        if nearest[i] >= 0:
+            if taker[nearest[i]] >= 0:
+                contested[_root(group, i)] = True
+            taker[nearest[i]] = i
+    for i in range(count):
+        if nearest[i] >= 0 and not contested[_root(group, i)]:
+            view[markers[i]] = nearest[i]
+    for root in np.flatnonzero(contested):
+        rows = np.array([i for i in range(count) if nearest[i] >= 0 and _root(group, i) == root])
+        columns = np.array([b for b in range(size) if _root(group, count + b) == root])
+        block = np.empty((len(rows), len(columns)))
+        for r in range(len(rows)):
+            for c in range(len(columns)):
+                square = half_square[rows[r], columns[c]]
+                block[r, c] = np.sqrt(max(2.0 * square, 0.0)) if square < limit else _FAR
+        chosen = np.empty(len(rows), dtype=np.int64)
+        assign(block, chosen)
+        for r in range(len(rows)):
+            if chosen[r] >= 0 and block[r, chosen[r]] < _FAR:
+                view[markers[rows[r]]] = columns[chosen[r]]
+
+
+@kernel
+def _root(group: IntArray, node: int) -> int:
+    while group[node] != node:
+        group[node] = group[group[node]]
+        node = group[node]
+    return node
+
+
+@kernel
+def _join(group: IntArray, one: int, other: int) -> None:
+    group[_root(group, one)] = _root(group, other)
+
+
+@kernel
+def _leave_explained(
+    points: FloatArray,
+    cameras: tuple[FloatArray, FloatArray],
+    blobs: tuple[FloatArray, IntArray],
+    left: BoolArray,
+    tolerance_px: float,
+) -> None:
+    """Clear ``left`` for the blobs (rays and cameras) whose ray passes within ``tolerance_px`` of
+    one of ``points``, in cameras of the given centres and focal lengths (pixels)."""
+    centres, focal = cameras
+    directions, camera_of = blobs
+    for blob in range(len(directions)):
+        if not left[blob]:
+            continue
+        camera = camera_of[blob]
+        closest = -1.0
+        for p in range(len(points)):
+            ox = points[p, 0] - centres[camera, 0]
+            oy = points[p, 1] - centres[camera, 1]
+            oz = points[p, 2] - centres[camera, 2]
+            along = ox * directions[blob, 0] + oy * directions[blob, 1] + oz * directions[blob, 2]
+            closest = max(closest, min(along / np.sqrt(ox * ox + oy * oy + oz * oz), 1.0))
+        left[blob] = np.sqrt(max(2.0 * (1.0 - closest), 0.0)) * focal[camera] >= tolerance_px
