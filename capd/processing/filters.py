@@ -15,20 +15,11 @@ from scipy.signal import butter, sosfiltfilt
 from scipy.spatial.transform import Rotation
 
 from capd.frame import BoolArray, FloatArray
+from capd.jit import kernel
+from capd.processing.rotation_kernels import compose, normalise, quaternion_of_vector, rotation_vector
 from capd.processing.rotations import continuous_signs
 
 _TWO_PASS_CORRECTION = 0.8022  # Winter: (2^(1/2) - 1)^(1/4) for a 2nd-order filter run twice
-
-
-def _smoothing(cutoff_hz: FloatArray | float, dt: float) -> FloatArray:
-    tau = 1.0 / (2.0 * math.pi * np.asarray(cutoff_hz))
-    result: FloatArray = 1.0 / (1.0 + tau / dt)
-    return result
-
-
-def _norms(vectors: FloatArray) -> FloatArray:
-    result: FloatArray = np.sqrt(np.einsum("ij,ij->i", vectors, vectors))
-    return result
 
 
 class OneEuro:
@@ -49,52 +40,91 @@ class OneEuro:
         rotating: BoolArray | None = None,
     ) -> None:
         """``rotating`` marks the channels whose rotations are filtered (default all)."""
-        self.dt = 1.0 / rate_hz
-        self.min_cutoff_hz = min_cutoff_hz
-        self.beta = beta
-        self.d_alpha = _smoothing(d_cutoff_hz, self.dt)
+        self.settings = (1.0 / rate_hz, min_cutoff_hz, beta, d_cutoff_hz)
         self.position = np.zeros((channels, 3))
         self.position_speed = np.zeros((channels, 3))
         self.rotation = np.tile([0.0, 0.0, 0.0, 1.0], (channels, 1))
         self.rotation_speed = np.zeros((channels, 3))
         self.started = np.zeros(channels, dtype=bool)
-        self.rotating = np.ones(channels, dtype=bool) if rotating is None else rotating
-        self.any_rotating = bool(self.rotating.any())
+        self.rotating = np.ones(channels, dtype=bool) if rotating is None else np.array(rotating, dtype=bool)
 
     def step(self, positions: FloatArray, rotations: FloatArray, valid: BoolArray) -> tuple[FloatArray, FloatArray]:
         """Filter one frame; channels not ``valid`` pass through and do not disturb the state."""
-        fresh = valid & ~self.started
-        if fresh.any():
-            self.position[fresh] = positions[fresh]
-            self.rotation[fresh] = rotations[fresh]
-            self.position_speed[fresh] = 0.0
-            self.rotation_speed[fresh] = 0.0
-            self.started |= valid
-        running = (valid & ~fresh)[:, None]
-        speed = (positions - self.position) / self.dt
-        self.position_speed = np.where(
-            running, self.position_speed + self.d_alpha * (speed - self.position_speed), self.position_speed
+        return _one_euro_step(
+            np.ascontiguousarray(positions, dtype=np.float64),
+            np.ascontiguousarray(rotations, dtype=np.float64),
+            np.ascontiguousarray(valid, dtype=bool),
+            self.settings,
+            (self.position, self.position_speed, self.rotation, self.rotation_speed, self.started, self.rotating),
         )
-        alpha = _smoothing(self.min_cutoff_hz + self.beta * _norms(self.position_speed), self.dt)
-        self.position = np.where(running, self.position + alpha[:, None] * (positions - self.position), self.position)
-        out_positions = np.where(valid[:, None], self.position, positions)
-        if not self.any_rotating:
-            return out_positions, rotations
-        self._step_rotations(rotations, running[:, 0] & self.rotating)
-        out_rotations = np.where((valid & self.rotating)[:, None], self.rotation, rotations)
-        return out_positions, out_rotations
 
-    def _step_rotations(self, rotations: FloatArray, running: BoolArray) -> None:
-        previous = Rotation.from_quat(self.rotation)
-        step = (previous.inv() * Rotation.from_quat(rotations)).as_rotvec()
-        self.rotation_speed = np.where(
-            running[:, None],
-            self.rotation_speed + self.d_alpha * (step / self.dt - self.rotation_speed),
-            self.rotation_speed,
-        )
-        alpha = _smoothing(self.min_cutoff_hz + self.beta * _norms(self.rotation_speed), self.dt)
-        moved = (previous * Rotation.from_rotvec(step * alpha[:, None])).as_quat()
-        self.rotation = np.where(running[:, None], moved, self.rotation)
+
+@kernel
+def _smoothing(cutoff_hz: float, dt: float) -> float:
+    """The exponential smoothing factor of a first-order low-pass at ``cutoff_hz``, sampled every ``dt``."""
+    tau = 1.0 / (2.0 * math.pi * cutoff_hz)
+    return 1.0 / (1.0 + tau / dt)
+
+
+@kernel
+def _one_euro_step(
+    positions: FloatArray,
+    rotations: FloatArray,
+    valid: BoolArray,
+    settings: tuple[float, float, float, float],
+    state: tuple[FloatArray, FloatArray, FloatArray, FloatArray, BoolArray, BoolArray],
+) -> tuple[FloatArray, FloatArray]:
+    """``OneEuro.step`` on the filter's state arrays, updated in place: a channel's first valid
+    frame starts it; later ones move each position, and each rotation along the geodesic (a
+    share of the rotation vector to the new one), by the share the speed-dependent cutoff gives."""
+    dt, min_cutoff_hz, beta, d_cutoff_hz = settings
+    position, position_speed, rotation, rotation_speed, started, rotating = state
+    d_alpha = _smoothing(d_cutoff_hz, dt)
+    out_positions = positions.copy()
+    out_rotations = rotations.copy()
+    previous = np.empty(4)
+    new = np.empty(4)
+    turn = np.empty(4)
+    step = np.empty(3)
+    for n in range(valid.size):
+        if not valid[n]:
+            continue
+        if not started[n]:
+            position[n] = positions[n]
+            rotation[n] = rotations[n]
+            position_speed[n] = 0.0
+            rotation_speed[n] = 0.0
+            started[n] = True
+            continue
+        speed = 0.0
+        for c in range(3):
+            position_speed[n, c] += d_alpha * ((positions[n, c] - position[n, c]) / dt - position_speed[n, c])
+            speed += position_speed[n, c] ** 2
+        alpha = _smoothing(min_cutoff_hz + beta * math.sqrt(speed), dt)
+        for c in range(3):
+            position[n, c] += alpha * (positions[n, c] - position[n, c])
+        out_positions[n] = position[n]
+        if not rotating[n]:
+            continue
+        previous[:] = rotation[n]
+        normalise(previous)
+        new[:] = rotations[n]
+        normalise(new)
+        previous[:3] = -previous[:3]  # its inverse, for the step from it to the new rotation
+        compose(previous, new, turn)
+        previous[:3] = -previous[:3]
+        rotation_vector(turn, step)
+        speed = 0.0
+        for c in range(3):
+            rotation_speed[n, c] += d_alpha * (step[c] / dt - rotation_speed[n, c])
+            speed += rotation_speed[n, c] ** 2
+        alpha = _smoothing(min_cutoff_hz + beta * math.sqrt(speed), dt)
+        for c in range(3):
+            step[c] *= alpha
+        quaternion_of_vector(step, turn)
+        compose(previous, turn, rotation[n])
+        out_rotations[n] = rotation[n]
+    return out_positions, out_rotations
 
 
 def _runs(valid: BoolArray) -> list[tuple[int, int]]:

@@ -366,3 +366,46 @@ def _product_hemisphere(global_q: FloatArray, ref: int, joint: int, local: Float
     sign = -1.0 if x * local[0] + y * local[1] + z * local[2] + w * local[3] < 0.0 else 1.0
     for c in range(4):
         out[c] = sign * local[c]
+
+
+@kernel
+def normalise(quaternion: FloatArray) -> None:
+    """Scale ``quaternion`` (4,) in place to unit length (zero: the identity)."""
+    norm = math.sqrt(quaternion[0] ** 2 + quaternion[1] ** 2 + quaternion[2] ** 2 + quaternion[3] ** 2)
+    if norm == 0.0:
+        quaternion[:] = 0.0
+        quaternion[3] = 1.0
+        return
+    for c in range(4):
+        quaternion[c] /= norm
+
+
+@kernel
+def compose(p: FloatArray, q: FloatArray, out: FloatArray) -> None:
+    """``out`` (4,) the unit quaternion of the rotation p·q (q first, then p)."""
+    out[0] = p[3] * q[0] + q[3] * p[0] + (p[1] * q[2] - p[2] * q[1])
+    out[1] = p[3] * q[1] + q[3] * p[1] + (p[2] * q[0] - p[0] * q[2])
+    out[2] = p[3] * q[2] + q[3] * p[2] + (p[0] * q[1] - p[1] * q[0])
+    out[3] = p[3] * q[3] - p[0] * q[0] - p[1] * q[1] - p[2] * q[2]
+    normalise(out)
+
+
+@kernel
+def rotation_vector(quaternion: FloatArray, out: FloatArray) -> None:
+    """``out`` (3,) the rotation vector (axis × angle, angle in [0, π]) of a unit quaternion (4,)."""
+    x, y, z, w = quaternion[0], quaternion[1], quaternion[2], quaternion[3]
+    if w < 0.0 or (w == 0.0 and (x < 0.0 or (x == 0.0 and (y < 0.0 or (y == 0.0 and z < 0.0))))):
+        x, y, z, w = -x, -y, -z, -w  # the same rotation with w ≥ 0, as scipy picks it
+    angle = 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), w)
+    # angle / sin(angle / 2), by its series near 0 where the division would lose precision
+    scale = 2.0 + angle * angle / 12.0 + 7.0 * angle**4 / 2880.0 if angle <= 1e-3 else angle / math.sin(angle / 2.0)
+    out[0], out[1], out[2] = scale * x, scale * y, scale * z
+
+
+@kernel
+def quaternion_of_vector(vector: FloatArray, out: FloatArray) -> None:
+    """``out`` (4,) the unit quaternion of a rotation vector (3,)."""
+    angle = math.sqrt(vector[0] ** 2 + vector[1] ** 2 + vector[2] ** 2)
+    # sin(angle / 2) / angle, by its series near 0
+    scale = 0.5 - angle * angle / 48.0 + angle**4 / 3840.0 if angle <= 1e-3 else math.sin(angle / 2.0) / angle
+    out[0], out[1], out[2], out[3] = scale * vector[0], scale * vector[1], scale * vector[2], math.cos(angle / 2.0)

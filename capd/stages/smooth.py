@@ -49,6 +49,8 @@ class SmoothStage:
             d_cutoff_hz=options.d_cutoff_hz,
             rotating=rotating,
         )
+        warm_up = Frame.empty(len(layout))  # compiles the kernel now; channels not valid leave the state alone
+        self.filter.step(warm_up.positions, warm_up.rotations, warm_up.valid)
 
     def process(self, frame: Frame, ring: Ring) -> Frame:
         frame.positions, frame.rotations = self.filter.step(frame.positions, frame.rotations, frame.valid)
