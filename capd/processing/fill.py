@@ -30,8 +30,9 @@ import numpy as np
 from scipy.interpolate import Akima1DInterpolator, CubicSpline, PchipInterpolator
 
 from capd.frame import BoolArray, FloatArray
+from capd.processing.fill_kernels import DonorSet, Model, fit_deformation, learn, local_place, local_places, predict
 from capd.processing.gaps import Gap, IndexArray, context_frames, find_gaps, low_rank_fill, pattern_fill, spline_fill
-from capd.processing.rigid import FixedSource, apply, kabsch
+from capd.processing.rigid import apply, fit_frames, fit_points
 
 FillMethod = Literal["rigid", "spline", "pattern", "pca"]
 
@@ -62,92 +63,34 @@ def choose_donors(ranked: IndexArray, points: FloatArray, count: int) -> IndexAr
 
 History = Callable[[], tuple[FloatArray, BoolArray]]
 
-_RIDGE = 1e-4
 _MODEL_ROWS = 160  # frames an offline deformation model is fitted on, at most
 _LIVE_MODEL_ROWS = 64  # the same when a gap opens live: the fit must stay well under a millisecond
-
-
-@dataclass(frozen=True)
-class _DeformationModel:
-    """How a missing marker sits in its donors' frame, as a linear function of where its
-    neighbours sit in that frame, learnt from frames where all are seen: a rigid-body
-    prediction that also follows the pose-dependent drift of skin markers across joints."""
-
-    donors: IndexArray
-    neighbours: IndexArray
-    reference: FloatArray  # (D, 3) the donors in the frame that defines the donor frame
-    weights: FloatArray
-    linear: FloatArray  # (3 * neighbours, 3): the standardised regression folded onto raw features
-    constant: FloatArray  # (3,)
-
-    @staticmethod
-    def fit(
-        history: FloatArray,
-        marker: int,
-        *,
-        donors: IndexArray,
-        neighbours: IndexArray,
-        reference: FloatArray,
-        weights: FloatArray,
-        recency: FloatArray | None = None,
-    ) -> _DeformationModel:
-        """Fit on ``history`` (T, N, 3) frames; ``recency`` (T,) weighs them (default equally)."""
-        rotation, translation = kabsch(
-            np.broadcast_to(reference, (len(history), donors.size, 3)), history[:, donors], weights
-        )
-        inverse = np.swapaxes(rotation, -1, -2)
-        target = np.einsum("tij,tj->ti", inverse, history[:, marker] - translation)
-        features = np.einsum("tij,tkj->tki", inverse, history[:, neighbours] - translation[:, None]).reshape(
-            len(history), -1
-        )
-        mean = features.mean(axis=0)
-        scale = features.std(axis=0) + 1e-6
-        design = np.hstack([(features - mean) / scale, np.ones((len(history), 1))])
-        weighted = design if recency is None else design * recency[:, None]
-        gram = design.T @ weighted + _RIDGE * len(history) * np.eye(design.shape[1])
-        coefficients = np.linalg.solve(gram, weighted.T @ target)
-        linear = coefficients[:-1] / scale[:, None]
-        return _DeformationModel(donors, neighbours, reference, weights, linear, coefficients[-1] - mean @ linear)
-
-    def donor_frame(self, positions: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """The donor frame's rotation and translation in frames (..., N, 3)."""
-        shape = (*positions.shape[:-2], self.donors.size, 3)
-        return kabsch(np.broadcast_to(self.reference, shape), positions[..., self.donors, :], self.weights)
-
-    def local(self, positions: FloatArray, rotation: FloatArray, translation: FloatArray) -> FloatArray:
-        """The marker's predicted coordinates in the donor frame (..., 3) of frames (..., N, 3)."""
-        features = (positions[..., self.neighbours, :] - translation[..., None, :]) @ rotation
-        flat = features.reshape((*features.shape[:-2], -1))
-        result: FloatArray = flat @ self.linear + self.constant
-        return result
+_NO_MODEL: Model = (np.zeros(0, dtype=np.intp), np.zeros((0, 3)), np.zeros(3))  # a rigid prediction only
 
 
 @dataclass(frozen=True)
 class _DonorSet:
     """A live gap's donors (chosen when it opens), their weights, every usable candidate ranked,
-    and the rigid fit from where the donors were when the marker was last seen."""
+    and where the donors were when the marker was last seen (the rigid fit's source)."""
 
     donors: IndexArray
     weights: FloatArray
     ranked: IndexArray
-    motion: FixedSource
+    source: FloatArray
 
-
-@dataclass(frozen=True)
-class _LiveGap:
-    """A gap being filled live: its deformation model, shifted to meet the last frame seen."""
-
-    model: _DeformationModel
-    offset: FloatArray
-
-    def predict(self, positions: FloatArray, rotation: FloatArray, translation: FloatArray) -> FloatArray:
-        """The marker in world coordinates, given this frame's donor frame."""
-        result: FloatArray = rotation @ (self.model.local(positions, rotation, translation) + self.offset) + translation
-        return result
+    @property
+    def donor_set(self) -> DonorSet:
+        return self.donors, self.source, self.weights
 
 
 class LiveFiller:
-    """Causal gap filling for one rig of N markers; keeps only the state it needs between frames."""
+    """Causal gap filling for one rig of N markers; keeps only the state it needs between frames.
+
+    A gap's deformation model is how its marker sits in its donors' frame, as a linear function
+    of where its neighbours sit in that frame, learnt from recent frames where all are seen (a
+    rigid-body prediction that also follows the pose-dependent drift of skin markers across
+    joints), shifted to meet the last frame the marker was seen in.
+    """
 
     def __init__(
         self,
@@ -165,7 +108,7 @@ class LiveFiller:
         self.neighbours = neighbours
         self.history_frames = round(history_s * rate_hz)
         self.recency_frames = rate_hz  # the deformation model weighs the last second most
-        self.models: dict[int, _LiveGap] = {}
+        self.models: dict[int, Model] = {}
         self.awaiting_fit: list[int] = []
         self.donor_sets: dict[int, _DonorSet] = {}
         self.candidates = [np.asarray(c, dtype=np.intp) for c in candidates]
@@ -175,7 +118,6 @@ class LiveFiller:
         self.max_extrapolate_frames = round(max_extrapolate_s * rate_hz)
         self.alpha = 1.0 - 0.5 ** (self.dt / stats_halflife_s)
         self.pair_seen = np.zeros((count, count), dtype=bool)
-        self.every_pair_seen = False
         self.mean_distance = np.zeros((count, count))
         self.mean_square_distance = np.zeros((count, count))
         self.reference = np.zeros((count, count, 3))  # row m: all markers when m was last seen
@@ -184,6 +126,15 @@ class LiveFiller:
         self.velocity = np.zeros((count, 3))
         self.has_velocity = np.zeros(count, dtype=bool)
         self.frames_missing = np.full(count, np.iinfo(np.int64).max // 2, dtype=np.int64)
+        # The kernel updates these arrays in place: they are never rebound.
+        self._statistics = (
+            self.mean_distance,
+            self.mean_square_distance,
+            self.pair_seen,
+            self.reference,
+            self.reference_valid,
+        )
+        self._motion = (self.last_position, self.velocity, self.has_velocity, self.frames_missing)
 
     def spread(self) -> FloatArray:
         """Per marker pair, the running standard deviation of their distance (inf if never seen)."""
@@ -197,28 +148,6 @@ class LiveFiller:
         result: FloatArray = np.where(self.pair_seen[marker], np.sqrt(variance), np.inf)
         return result
 
-    def _learn(self, positions: FloatArray, valid: BoolArray) -> None:
-        both = valid[:, None] & valid[None, :]
-        x, y, z = positions.T  # per coordinate: (N, N) differences are several times cheaper than (N, N, 3)
-        dx, dy, dz = x[:, None] - x, y[:, None] - y, z[:, None] - z
-        square = dx * dx + dy * dy + dz * dz
-        rate = self.alpha * both
-        if not self.every_pair_seen:
-            rate[both & ~self.pair_seen] = 1.0  # a pair seen for the first time takes its value
-        self.mean_distance += rate * (np.sqrt(square) - self.mean_distance)
-        self.mean_square_distance += rate * (square - self.mean_square_distance)
-        if not self.every_pair_seen:
-            self.pair_seen |= both
-            self.every_pair_seen = bool(self.pair_seen.all())
-        consecutive = valid & (self.frames_missing == 0)
-        step = (positions - self.last_position) / self.dt
-        smoothed = np.where(self.has_velocity[:, None], 0.5 * self.velocity + 0.5 * step, step)
-        self.velocity = np.where(consecutive[:, None], smoothed, self.velocity)
-        self.has_velocity = np.where(valid, consecutive, self.has_velocity)
-        self.reference[valid] = positions
-        self.reference_valid[valid] = valid
-        self.last_position[valid] = positions[valid]
-
     def step(
         self, positions: FloatArray, valid: BoolArray, history: History | None = None
     ) -> tuple[FloatArray, BoolArray]:
@@ -228,8 +157,8 @@ class LiveFiller:
         oldest first). It is called after a gap opens, to fit that gap's deformation model: one
         fit per frame at most, so gaps opening together do not stall one frame.
         """
-        self._learn(positions, valid)
-        self.frames_missing = np.where(valid, 0, self.frames_missing + 1)
+        positions = np.ascontiguousarray(positions, dtype=np.float64)
+        learn(positions, valid, (self.alpha, self.dt), self._statistics, self._motion)
         for marker in [m for m in self.donor_sets if valid[m]]:
             del self.donor_sets[marker]
             self.models.pop(marker, None)
@@ -241,18 +170,9 @@ class LiveFiller:
         for marker in missing.tolist():
             if self.candidates[marker].size == 0:
                 continue  # a channel the skeleton does not place (a model output, an unlabelled point)
-            donor_frame = self._donor_frame(marker, positions, valid)
-            if self.frames_missing[marker] == 1 and donor_frame is not None:
+            prediction = self._rigid_prediction(marker, positions, valid)
+            if prediction is not None and self.frames_missing[marker] == 1:
                 self.awaiting_fit.append(marker)
-            prediction = None
-            if donor_frame is not None:
-                rotation, translation = donor_frame
-                prediction = rotation @ self.reference[marker, marker] + translation
-                gap = self.models.get(marker)
-                if gap is not None and valid[gap.model.neighbours].all():
-                    # The average of the rigid and the deformation-model predictions beats either
-                    # alone (median and tail, bench/gapfill.py): their errors are loosely correlated.
-                    prediction = 0.5 * (prediction + gap.predict(positions, rotation, translation))
             if prediction is None:
                 prediction = self._extrapolate(marker, positions, valid)
             if prediction is not None:
@@ -272,31 +192,36 @@ class LiveFiller:
                 self.models[marker] = model
             return
 
-    def _donor_frame(
-        self, marker: int, positions: FloatArray, valid: BoolArray
-    ) -> tuple[FloatArray, FloatArray] | None:
-        """The rigid motion of the marker's donors since it was last seen, or None (< 3 donors).
+    def _rigid_prediction(self, marker: int, positions: FloatArray, valid: BoolArray) -> FloatArray | None:
+        """The marker carried by its donors' rigid motion since it was last seen (with its
+        deformation model's prediction when it has one), or None with fewer than 3 donors.
 
         The donors are chosen when the gap opens and kept while they stay in view, so the
         prediction does not jump as rankings shift; a lost donor means choosing again.
         """
+        anchor = self.reference[marker, marker]
         chosen = self.donor_sets.get(marker)
-        if chosen is None or not valid[chosen.donors].all():
-            self.models.pop(marker, None)
-            candidates = self.candidates[marker]
-            usable = candidates[valid[candidates] & self.reference_valid[marker, candidates]]
-            if usable.size < 3:
-                self.donor_sets.pop(marker, None)
-                return None
-            spread = self.spread_to(marker)
-            ranked = usable[np.argsort(spread[usable], kind="stable")]
-            donors = choose_donors(ranked, self.reference[marker, ranked], self.donors)
-            weights = _donor_weights(spread[donors])
-            chosen = _DonorSet(donors, weights, ranked, FixedSource(self.reference[marker, donors], weights))
-            self.donor_sets[marker] = chosen
-        return chosen.motion.fit(positions[chosen.donors])
+        if chosen is not None:
+            model = self.models.get(marker, _NO_MODEL)
+            seen, prediction = predict(positions, valid, chosen.donor_set, anchor, model)
+            if seen:
+                return prediction
+        self.models.pop(marker, None)  # fitted for the donors just lost
+        candidates = self.candidates[marker]
+        usable = candidates[valid[candidates] & self.reference_valid[marker, candidates]]
+        if usable.size < 3:
+            self.donor_sets.pop(marker, None)
+            return None
+        spread = self.spread_to(marker)
+        ranked = usable[np.argsort(spread[usable], kind="stable")]
+        donors = choose_donors(ranked, self.reference[marker, ranked], self.donors)
+        chosen = _DonorSet(donors, _donor_weights(spread[donors]), ranked, self.reference[marker, donors])
+        self.donor_sets[marker] = chosen
+        _, prediction = predict(positions, valid, chosen.donor_set, anchor, _NO_MODEL)
+        return prediction
 
-    def _fit(self, marker: int, past: tuple[FloatArray, BoolArray]) -> _LiveGap | None:
+    def _fit(self, marker: int, past: tuple[FloatArray, BoolArray]) -> Model | None:
+        """The gap's deformation model (neighbours, linear, constant), or None without the data."""
         chosen = self.donor_sets[marker]
         donors, weights, ranked = chosen.donors, chosen.weights, chosen.ranked
         others = np.array([c for c in ranked if c not in set(donors.tolist())], dtype=np.intp)[: self.neighbours]
@@ -309,19 +234,13 @@ class LiveFiller:
             return None
         rows = rows[::-1][:: max(1, rows.size // _LIVE_MODEL_ROWS)][::-1]  # the newest frame, then thinned
         age = len(seen) - 1 - rows
-        model = _DeformationModel.fit(
-            positions[rows],
-            marker,
-            donors=donors,
-            neighbours=others,
-            reference=self.reference[marker, donors],
-            weights=weights,
-            recency=np.exp(-age / self.recency_frames),
-        )
+        recency = np.exp(-age / self.recency_frames)
+        linear, constant = fit_deformation(positions[rows], marker, chosen.donor_set, others, recency)
         last = self.reference[marker]  # every marker in the frame this one was last seen
-        rotation, translation = model.donor_frame(last)
-        offset = rotation.T @ (last[marker] - translation) - model.local(last, rotation, translation)
-        return _LiveGap(model, offset)
+        frame = fit_points(chosen.source, last, donors, weights)
+        rotation, translation = frame
+        offset = rotation.T @ (last[marker] - translation) - local_place(last, frame, (others, linear, constant))
+        return others, linear, constant + offset
 
     def _extrapolate(self, marker: int, positions: FloatArray, valid: BoolArray) -> FloatArray | None:
         missing_for = int(self.frames_missing[marker])
@@ -418,7 +337,6 @@ def _rigid_window(
         return None
     lo = int(before[0]) if before.size else gap.start
     hi = int(after[-1]) + 1 if after.size else gap.end
-    window = np.arange(lo, hi)
     usable = candidates[valid[lo:hi, candidates].all(axis=0)] if candidates.size else candidates
     if usable.size < 3:
         return None
@@ -434,11 +352,7 @@ def _rigid_window(
     order = choose_donors(order_all, positions[reference, usable[order_all]], donors)
     chosen = usable[order]
     weights = _donor_weights(spread[order])
-    rotation, translation = kabsch(
-        np.broadcast_to(positions[reference, chosen], (window.size, chosen.size, 3)),
-        positions[lo:hi, chosen],
-        weights,
-    )
+    rotation, translation = fit_frames(positions[reference, chosen], positions[lo:hi], chosen, weights)
     inverse = np.swapaxes(rotation, -1, -2)
     offset = seen - lo
     local = np.einsum("tij,tj->ti", inverse[offset], positions[seen, gap.marker] - translation[offset])
@@ -452,7 +366,7 @@ def _rigid_window(
                 valid,
                 gap,
                 around=around,
-                donor_set=(chosen, others[:neighbours], weights),
+                donor_set_of_gap=(chosen, others[:neighbours], weights),
                 rotation=rotation,
                 translation=translation,
                 lo=lo,
@@ -481,14 +395,14 @@ def _modelled_path(
     gap: Gap,
     *,
     around: slice,
-    donor_set: tuple[IndexArray, IndexArray, FloatArray],
+    donor_set_of_gap: tuple[IndexArray, IndexArray, FloatArray],
     rotation: FloatArray,
     translation: FloatArray,
     lo: int,
     borders: tuple[FloatArray, FloatArray, int, int],
 ) -> FloatArray | None:
     """The deformation model's path of a gap's marker in the donor frame, or None without data."""
-    donors, neighbours, weights = donor_set
+    donors, neighbours, weights = donor_set_of_gap
     first_local, last_local, first, last = borders
     if neighbours.size == 0:
         return None
@@ -498,16 +412,12 @@ def _modelled_path(
     if rows.size < 4 * (3 * neighbours.size + 1):
         return None
     rows = rows[:: max(1, rows.size // _MODEL_ROWS)]  # neighbouring frames add little but cost
-    model = _DeformationModel.fit(
-        positions[rows],
-        gap.marker,
-        donors=donors,
-        neighbours=neighbours,
-        reference=positions[first, donors],
-        weights=weights,
-    )
-    span = np.arange(gap.start - 1, gap.end + 1)
-    predicted = model.local(positions[span], rotation[span - lo], translation[span - lo])
+    donor_set = (donors, positions[first, donors], weights)
+    linear, constant = fit_deformation(positions[rows], gap.marker, donor_set, neighbours, np.ones(rows.size))
+    span = slice(gap.start - 1, gap.end + 1)
+    local_span = slice(span.start - lo, span.stop - lo)
+    donor_frames = (rotation[local_span], translation[local_span])
+    predicted = local_places(positions[span], donor_frames, (neighbours, linear, constant))
     start_error = first_local - predicted[0]
     end_error = last_local - predicted[-1]
     fraction = (np.arange(gap.start, gap.end) - first) / (last - first)
@@ -527,6 +437,7 @@ def fill_offline(
     Channels with no donor candidates are not the skeleton's markers: they are left alone.
     """
     options = options or OfflineFillOptions()
+    positions = np.ascontiguousarray(positions, dtype=np.float64)  # the kernels' one array layout
     out = positions.copy()
     filled = np.zeros_like(valid)
     report = FillReport()

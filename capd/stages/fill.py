@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 from capd.errors import Problem, SkeletonError
 from capd.frame import BoolArray, FloatArray, Frame, RigLayout
+from capd.processing import fill_kernels, rigid
 from capd.processing.fill import LiveFiller
 from capd.ring import Ring
 from capd.skeleton import Skeleton, Source, load_sdf, sdf_problems
@@ -114,6 +115,8 @@ class FillStage:
             neighbours=options.neighbours,
             history_s=options.history_s,
         )
+        rigid.warm_up()  # compiled (or loaded from the cache) now, so the first gap does not stall
+        fill_kernels.warm_up()
 
     def process(self, frame: Frame, ring: Ring) -> Frame:
         measured = frame.valid & ~frame.filled
