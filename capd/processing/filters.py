@@ -83,17 +83,20 @@ def _one_euro_step(
     out_positions = positions.copy()
     out_rotations = rotations.copy()
     previous = np.empty(4)
+    inverse = np.empty(4)
     new = np.empty(4)
     turn = np.empty(4)
     step = np.empty(3)
     for n in range(valid.size):
         if not valid[n]:
             continue
-        if not started[n]:
-            position[n] = positions[n]
-            rotation[n] = rotations[n]
-            position_speed[n] = 0.0
-            rotation_speed[n] = 0.0
+        if not started[n]:  # element by element: numba compiles an array assignment in seconds
+            for c in range(3):
+                position[n, c] = positions[n, c]
+                position_speed[n, c] = 0.0
+                rotation_speed[n, c] = 0.0
+            for c in range(4):
+                rotation[n, c] = rotations[n, c]
             started[n] = True
             continue
         speed = 0.0
@@ -103,16 +106,18 @@ def _one_euro_step(
         alpha = _smoothing(min_cutoff_hz + beta * math.sqrt(speed), dt)
         for c in range(3):
             position[n, c] += alpha * (positions[n, c] - position[n, c])
-        out_positions[n] = position[n]
+            out_positions[n, c] = position[n, c]
         if not rotating[n]:
             continue
-        previous[:] = rotation[n]
+        for c in range(4):
+            previous[c] = rotation[n, c]
+            new[c] = rotations[n, c]
         normalise(previous)
-        new[:] = rotations[n]
         normalise(new)
-        previous[:3] = -previous[:3]  # its inverse, for the step from it to the new rotation
-        compose(previous, new, turn)
-        previous[:3] = -previous[:3]
+        for c in range(3):
+            inverse[c] = -previous[c]
+        inverse[3] = previous[3]
+        compose(inverse, new, turn)
         rotation_vector(turn, step)
         speed = 0.0
         for c in range(3):
@@ -123,7 +128,8 @@ def _one_euro_step(
             step[c] *= alpha
         quaternion_of_vector(step, turn)
         compose(previous, turn, rotation[n])
-        out_rotations[n] = rotation[n]
+        for c in range(4):
+            out_rotations[n, c] = rotation[n, c]
     return out_positions, out_rotations
 
 

@@ -38,6 +38,26 @@ _OPPOSITE = -1.0 + 1e-9  # directions whose cosine is below this are turned half
 _LOCKED = 1.0 - 1e-9  # |sin| of the middle Euler angle above which the outer two share one axis
 
 
+# Kernels copy matrices entry by entry: numba compiles an array-to-array assignment (or np.eye)
+# in seconds, a loop in milliseconds.
+
+
+@kernel
+def copy_matrix(source: FloatArray, out: FloatArray) -> None:
+    """``out`` (3, 3) = ``source`` (3, 3)."""
+    for r in range(3):
+        for s in range(3):
+            out[r, s] = source[r, s]
+
+
+@kernel
+def set_identity(out: FloatArray) -> None:
+    """``out`` (3, 3) = the identity."""
+    for r in range(3):
+        for s in range(3):
+            out[r, s] = 1.0 if r == s else 0.0
+
+
 @kernel
 def quaternion_of(matrix: FloatArray, out: FloatArray) -> None:
     """``out`` (4,) the unit quaternion of a rotation matrix (3, 3), as scipy computes it."""
@@ -69,7 +89,7 @@ def matrix_of(quaternion: FloatArray, out: FloatArray) -> None:
     """``out`` (3, 3) the rotation matrix of a quaternion (4,), normalised first (zero: the identity)."""
     norm = math.sqrt(quaternion[0] ** 2 + quaternion[1] ** 2 + quaternion[2] ** 2 + quaternion[3] ** 2)
     if norm == 0.0:
-        out[:] = np.eye(3)
+        set_identity(out)
         return
     x, y, z, w = quaternion[0] / norm, quaternion[1] / norm, quaternion[2] / norm, quaternion[3] / norm
     out[0, 0] = x * x - y * y - z * z + w * w
@@ -107,7 +127,6 @@ def joint_pose(
     known = np.empty((known_frames, joints, 3, 3))
     known_valid = np.zeros((known_frames, joints), dtype=np.bool_)
     axes = np.empty((3, 3))
-    identity = np.eye(3)
     for t in range(frames):
         for j in range(joints):
             seen = member_start[j + 1] > member_start[j]
@@ -121,7 +140,7 @@ def joint_pose(
             joint_valid[t, j] = seen
             if not with_known:
                 continue
-            known[t, j] = identity
+            set_identity(known[t, j])
             if frame_points[j, 0] >= 0:
                 origin = frame_points[j, 0]
                 for column in range(3):
@@ -133,7 +152,7 @@ def joint_pose(
                     for c in range(3):
                         # transposed: the rotation nearest A maximises tr(Rᵀ·A), Horn's fit of Aᵀ
                         axes[column, c] = (positions[t, point, c] - positions[t, origin, c]) / length
-                known[t, j] = rotation_of(axes)
+                copy_matrix(rotation_of(axes), known[t, j])
                 known_valid[t, j] = (
                     valid[t, origin] and valid[t, frame_points[j, 1]] and valid[t, frame_points[j, 2]]
                 ) and valid[t, frame_points[j, 3]]
@@ -154,7 +173,7 @@ def _swing(parent: FloatArray, rest: FloatArray, start: FloatArray, end: FloatAr
     bx, by, bz = end[0] - start[0], end[1] - start[1], end[2] - start[2]
     length = math.sqrt(bx * bx + by * by + bz * bz)
     if length < MIN_LENGTH_M:
-        out[:] = parent
+        copy_matrix(parent, out)
         return
     bx, by, bz = bx / length, by / length, bz / length
     c = ux * bx + uy * by + uz * bz
@@ -197,7 +216,8 @@ def solve_rotations(
     frames, joints = valid.shape
     out = np.empty((frames, joints, 3, 3))
     ok = np.zeros((frames, joints), dtype=np.bool_)
-    identity = np.eye(3)
+    identity = np.empty((3, 3))
+    set_identity(identity)
     covariance = np.empty((3, 3))
     for t in range(frames):
         for j in range(joints):
@@ -211,7 +231,7 @@ def solve_rotations(
                     for r in range(3):
                         for s in range(3):
                             covariance[r, s] += kabsch_rest[m, r] * (positions[t, child, s] - positions[t, j, s])
-                out[t, j] = rotation_of(covariance)
+                copy_matrix(rotation_of(covariance), out[t, j])
                 ok[t, j] = seen
             elif kind[j] == SWING:
                 child = swing_child[j]
@@ -219,13 +239,13 @@ def solve_rotations(
                 _swing(frame, swing_rest[j], positions[t, j], positions[t, child], out[t, j])
                 ok[t, j] = valid[t, j] and valid[t, child]
             elif parent >= 0:
-                out[t, j] = out[t, parent]
+                copy_matrix(out[t, parent], out[t, j])
                 ok[t, j] = ok[t, parent] and valid[t, j]
             else:
-                out[t, j] = identity
+                set_identity(out[t, j])
                 ok[t, j] = valid[t, j]
             if known_valid.shape[0] > 0 and known_valid[t, j]:
-                out[t, j] = known[t, j]
+                copy_matrix(known[t, j], out[t, j])
                 ok[t, j] = True
     return out, ok
 
@@ -327,7 +347,7 @@ def local_angles(
         for j in range(joints):
             ref = reference[j]
             if ref < 0:
-                local_matrices[t, j] = global_matrices[t, j]
+                copy_matrix(global_matrices[t, j], local_matrices[t, j])
                 local_valid[t, j] = global_valid[t, j]
             else:
                 for r in range(3):
