@@ -59,6 +59,49 @@ def set_identity(out: FloatArray) -> None:
 
 
 @kernel
+def normalise(quaternion: FloatArray) -> None:
+    """Scale ``quaternion`` (4,) in place to unit length (zero: the identity)."""
+    norm = math.sqrt(quaternion[0] ** 2 + quaternion[1] ** 2 + quaternion[2] ** 2 + quaternion[3] ** 2)
+    if norm == 0.0:
+        quaternion[:] = 0.0
+        quaternion[3] = 1.0
+        return
+    for c in range(4):
+        quaternion[c] /= norm
+
+
+@kernel
+def compose(p: FloatArray, q: FloatArray, out: FloatArray) -> None:
+    """``out`` (4,) the unit quaternion of the rotation p·q (q first, then p)."""
+    out[0] = p[3] * q[0] + q[3] * p[0] + (p[1] * q[2] - p[2] * q[1])
+    out[1] = p[3] * q[1] + q[3] * p[1] + (p[2] * q[0] - p[0] * q[2])
+    out[2] = p[3] * q[2] + q[3] * p[2] + (p[0] * q[1] - p[1] * q[0])
+    out[3] = p[3] * q[3] - p[0] * q[0] - p[1] * q[1] - p[2] * q[2]
+    normalise(out)
+
+
+@kernel
+def rotation_vector(quaternion: FloatArray, out: FloatArray) -> None:
+    """``out`` (3,) the rotation vector (axis × angle, angle in [0, π]) of a unit quaternion (4,)."""
+    x, y, z, w = quaternion[0], quaternion[1], quaternion[2], quaternion[3]
+    if w < 0.0 or (w == 0.0 and (x < 0.0 or (x == 0.0 and (y < 0.0 or (y == 0.0 and z < 0.0))))):
+        x, y, z, w = -x, -y, -z, -w  # the same rotation with w ≥ 0, as scipy picks it
+    angle = 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), w)
+    # angle / sin(angle / 2), by its series near 0 where the division would lose precision
+    scale = 2.0 + angle * angle / 12.0 + 7.0 * angle**4 / 2880.0 if angle <= 1e-3 else angle / math.sin(angle / 2.0)
+    out[0], out[1], out[2] = scale * x, scale * y, scale * z
+
+
+@kernel
+def quaternion_of_vector(vector: FloatArray, out: FloatArray) -> None:
+    """``out`` (4,) the unit quaternion of a rotation vector (3,)."""
+    angle = math.sqrt(vector[0] ** 2 + vector[1] ** 2 + vector[2] ** 2)
+    # sin(angle / 2) / angle, by its series near 0
+    scale = 0.5 - angle * angle / 48.0 + angle**4 / 3840.0 if angle <= 1e-3 else math.sin(angle / 2.0) / angle
+    out[0], out[1], out[2], out[3] = scale * vector[0], scale * vector[1], scale * vector[2], math.cos(angle / 2.0)
+
+
+@kernel
 def quaternion_of(matrix: FloatArray, out: FloatArray) -> None:
     """``out`` (4,) the unit quaternion of a rotation matrix (3, 3), as scipy computes it."""
     trace = matrix[0, 0] + matrix[1, 1] + matrix[2, 2]
@@ -79,19 +122,15 @@ def quaternion_of(matrix: FloatArray, out: FloatArray) -> None:
         out[j] = matrix[j, i] + matrix[i, j]
         out[k] = matrix[k, i] + matrix[i, k]
         out[3] = matrix[k, j] - matrix[j, k]
-    norm = math.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2] + out[3] * out[3])
-    for c in range(4):
-        out[c] /= norm
+    normalise(out)
 
 
 @kernel
 def matrix_of(quaternion: FloatArray, out: FloatArray) -> None:
     """``out`` (3, 3) the rotation matrix of a quaternion (4,), normalised first (zero: the identity)."""
-    norm = math.sqrt(quaternion[0] ** 2 + quaternion[1] ** 2 + quaternion[2] ** 2 + quaternion[3] ** 2)
-    if norm == 0.0:
-        set_identity(out)
-        return
-    x, y, z, w = quaternion[0] / norm, quaternion[1] / norm, quaternion[2] / norm, quaternion[3] / norm
+    unit = quaternion.copy()
+    normalise(unit)
+    x, y, z, w = unit[0], unit[1], unit[2], unit[3]
     out[0, 0] = x * x - y * y - z * z + w * w
     out[1, 0] = 2.0 * (x * y + z * w)
     out[2, 0] = 2.0 * (x * z - y * w)
@@ -374,58 +413,15 @@ def local_angles(
 @kernel
 def _product_hemisphere(global_q: FloatArray, ref: int, joint: int, local: FloatArray, out: FloatArray) -> None:
     """``out`` (4,) ±``local`` on the hemisphere of q_ref⁻¹·q_joint (q_ref the identity if -1)."""
-    x, y, z, w = global_q[joint, 0], global_q[joint, 1], global_q[joint, 2], global_q[joint, 3]
+    product = global_q[joint].copy()
     if ref >= 0:
-        px, py, pz, pw = -global_q[ref, 0], -global_q[ref, 1], -global_q[ref, 2], global_q[ref, 3]
-        x, y, z, w = (
-            pw * x + w * px + (py * z - pz * y),
-            pw * y + w * py + (pz * x - px * z),
-            pw * z + w * pz + (px * y - py * x),
-            pw * w - px * x - py * y - pz * z,
-        )
-    sign = -1.0 if x * local[0] + y * local[1] + z * local[2] + w * local[3] < 0.0 else 1.0
+        inverse = global_q[ref].copy()
+        for c in range(3):
+            inverse[c] = -inverse[c]
+        compose(inverse, global_q[joint], product)
+    dot = 0.0
+    for c in range(4):
+        dot += product[c] * local[c]
+    sign = -1.0 if dot < 0.0 else 1.0
     for c in range(4):
         out[c] = sign * local[c]
-
-
-@kernel
-def normalise(quaternion: FloatArray) -> None:
-    """Scale ``quaternion`` (4,) in place to unit length (zero: the identity)."""
-    norm = math.sqrt(quaternion[0] ** 2 + quaternion[1] ** 2 + quaternion[2] ** 2 + quaternion[3] ** 2)
-    if norm == 0.0:
-        quaternion[:] = 0.0
-        quaternion[3] = 1.0
-        return
-    for c in range(4):
-        quaternion[c] /= norm
-
-
-@kernel
-def compose(p: FloatArray, q: FloatArray, out: FloatArray) -> None:
-    """``out`` (4,) the unit quaternion of the rotation p·q (q first, then p)."""
-    out[0] = p[3] * q[0] + q[3] * p[0] + (p[1] * q[2] - p[2] * q[1])
-    out[1] = p[3] * q[1] + q[3] * p[1] + (p[2] * q[0] - p[0] * q[2])
-    out[2] = p[3] * q[2] + q[3] * p[2] + (p[0] * q[1] - p[1] * q[0])
-    out[3] = p[3] * q[3] - p[0] * q[0] - p[1] * q[1] - p[2] * q[2]
-    normalise(out)
-
-
-@kernel
-def rotation_vector(quaternion: FloatArray, out: FloatArray) -> None:
-    """``out`` (3,) the rotation vector (axis × angle, angle in [0, π]) of a unit quaternion (4,)."""
-    x, y, z, w = quaternion[0], quaternion[1], quaternion[2], quaternion[3]
-    if w < 0.0 or (w == 0.0 and (x < 0.0 or (x == 0.0 and (y < 0.0 or (y == 0.0 and z < 0.0))))):
-        x, y, z, w = -x, -y, -z, -w  # the same rotation with w ≥ 0, as scipy picks it
-    angle = 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), w)
-    # angle / sin(angle / 2), by its series near 0 where the division would lose precision
-    scale = 2.0 + angle * angle / 12.0 + 7.0 * angle**4 / 2880.0 if angle <= 1e-3 else angle / math.sin(angle / 2.0)
-    out[0], out[1], out[2] = scale * x, scale * y, scale * z
-
-
-@kernel
-def quaternion_of_vector(vector: FloatArray, out: FloatArray) -> None:
-    """``out`` (4,) the unit quaternion of a rotation vector (3,)."""
-    angle = math.sqrt(vector[0] ** 2 + vector[1] ** 2 + vector[2] ** 2)
-    # sin(angle / 2) / angle, by its series near 0
-    scale = 0.5 - angle * angle / 48.0 + angle**4 / 3840.0 if angle <= 1e-3 else math.sin(angle / 2.0) / angle
-    out[0], out[1], out[2], out[3] = scale * vector[0], scale * vector[1], scale * vector[2], math.cos(angle / 2.0)

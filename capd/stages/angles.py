@@ -3,9 +3,10 @@
 A ``JointModel`` is built once from an SDF source and a rig's channel names: how each joint's
 position comes from markers (weighted means), sensors or a skeleton-shaped source (BVH joints),
 and which joints have a measured segment frame (Plug-in Gait's points, sensors, BVH rotations).
-``JointModel.angles`` runs the numerics of ``capd.processing.rotations`` and
-``capd.processing.paper_angles`` over (T, ...) arrays, so the live stage (T = 1, state carried
-between frames) and the offline command (a whole take) share one code path.
+``JointModel.angles`` runs the compiled loops of ``capd.processing.rotation_kernels`` (planned by
+``capd.processing.rotations``) over (T, ...) arrays, so the live stage (T = 1, state carried
+between frames) and the offline command (a whole take) share one code path; the paper's link
+angles (``capd.processing.paper_angles``) are worked out when first read.
 """
 
 from __future__ import annotations
