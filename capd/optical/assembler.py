@@ -40,7 +40,7 @@ from capd.optical.calibration import load_calibration
 from capd.optical.camera import Camera, CameraRig
 from capd.optical.epipolar import BlobRays, match
 from capd.optical.rigid import RigidBody, refine
-from capd.optical.tracking import MarkerTracker, TrackerSettings
+from capd.optical.tracking import MarkerTracker, TrackerSettings, warm_up
 
 log = logging.getLogger("capd.optical")
 
@@ -377,6 +377,7 @@ def build(options: OpticalOptions, devices: Sequence[tuple[str, list[int]]], rig
     if problems:
         raise ConfigError(where, problems)
     layout = RigLayout(rig_name, channels)
+    warm_up(camera_rig)
     return OpticalAssembler(layout, camera_rig, tracker, bodies, options=options, uncalibrated=uncalibrated)
 
 

@@ -127,55 +127,48 @@ def _match(
             cb = centres[camera_of[b]]
             da = directions[a]
             db = directions[b]
-            cosine = da[0] * db[0] + da[1] * db[1] + da[2] * db[2]
-            w0 = ca - cb
-            d = da[0] * w0[0] + da[1] * w0[1] + da[2] * w0[2]
-            e = db[0] * w0[0] + db[1] * w0[1] + db[2] * w0[2]
+            cosine = d = e = 0.0
+            for j in range(3):
+                cosine += da[j] * db[j]
+                d += da[j] * (ca[j] - cb[j])
+                e += db[j] * (ca[j] - cb[j])
             denominator = max(1.0 - cosine * cosine, 1e-12)
             s = (cosine * e - d) / denominator
             t = (e - cosine * d) / denominator
-            on_a = ca + s * da
-            on_b = cb + t * db
-            gap = np.sqrt(np.sum((on_a - on_b) ** 2))
+            gap = 0.0
+            for j in range(3):
+                gap += (ca[j] + s * da[j] - cb[j] - t * db[j]) ** 2
             depth = min(s, t)
-            if depth > 0.05 and gap * min(focal[camera_of[a]], focal[camera_of[b]]) < tolerance_px * depth:
+            if depth > 0.05 and np.sqrt(gap) * min(focal[camera_of[a]], focal[camera_of[b]]) < tolerance_px * depth:
                 seeds[found, 0] = a
                 seeds[found, 1] = b
-                candidates[found] = (on_a + on_b) / 2.0
+                for j in range(3):
+                    candidates[found, j] = (ca[j] + s * da[j] + cb[j] + t * db[j]) / 2.0
                 found += 1
     # Each candidate gathers the nearest blob of every other camera (smallest angle off the
     # candidate's direction) that lies within the tolerance.
     views = np.full((found, camera_count), NO_BLOB, dtype=np.int64)
+    mask = np.zeros((found, camera_count), dtype=np.bool_)
     rays = np.zeros((found, camera_count, 3))
+    view_count = np.zeros(found, dtype=np.int64)
     for p in range(found):
-        for seed in seeds[p]:
+        for end in range(2):
+            seed = seeds[p, end]
             views[p, camera_of[seed]] = seed - first[camera_of[seed]]
         for camera in range(camera_count):
-            if views[p, camera] != NO_BLOB or sizes[camera] == 0:
-                continue
-            offset = candidates[p] - centres[camera]
-            distance = max(np.sqrt(np.sum(offset * offset)), 1e-9)
-            best = -np.inf
-            nearest = 0
-            for blob in range(sizes[camera]):
-                ray = directions[first[camera] + blob]
-                closeness = (offset[0] * ray[0] + offset[1] * ray[1] + offset[2] * ray[2]) / distance
-                if closeness > best:
-                    best = closeness
-                    nearest = blob
-            angle = np.sqrt(max(2.0 * (1.0 - min(max(best, -1.0), 1.0)), 0.0))
-            if angle * focal[camera] < tolerance_px:
-                views[p, camera] = nearest
-        for camera in range(camera_count):
+            if views[p, camera] == NO_BLOB and sizes[camera] > 0:
+                own = directions[first[camera] : first[camera] + sizes[camera]]
+                views[p, camera] = _nearest_within(candidates[p], centres[camera], own, tolerance_px / focal[camera])
             if views[p, camera] != NO_BLOB:
-                rays[p, camera] = directions[first[camera] + views[p, camera]]
-    mask = views != NO_BLOB
+                mask[p, camera] = True
+                view_count[p] += 1
+                for j in range(3):
+                    rays[p, camera, j] = directions[first[camera] + views[p, camera], j]
     positions = np.empty((found, 3))
     residual = np.empty(found)
     triangulate_rays((centres, rays), mask, np.inf, 0, (positions, residual))
     # Accepted greedily, most views first and then smallest residual (ties in candidate order),
     # each blob seeding at most one point.
-    view_count = mask.sum(axis=1)
     by_residual = np.argsort(residual, kind="mergesort")
     seeded = np.zeros(count, dtype=np.bool_)
     accepted = np.empty(found, dtype=np.int64)
@@ -187,10 +180,11 @@ def _match(
             if seeded[seeds[index, 0]] or seeded[seeds[index, 1]]:
                 continue
             apart = True
-            for kept in accepted[:taken]:
-                if np.sqrt(np.sum((positions[index] - positions[kept]) ** 2)) < min_separation_m:
-                    apart = False
-                    break
+            for k in range(taken):
+                square = 0.0
+                for j in range(3):
+                    square += (positions[index, j] - positions[accepted[k], j]) ** 2
+                apart = apart and square >= min_separation_m * min_separation_m
             if not apart:
                 continue
             accepted[taken] = index
@@ -198,5 +192,34 @@ def _match(
             for camera in range(camera_count):
                 if mask[index, camera]:
                     seeded[first[camera] + views[index, camera]] = True
-    chosen = accepted[:taken]
-    return positions[chosen], residual[chosen], views[chosen]
+    kept_positions = np.empty((taken, 3))
+    kept_residual = np.empty(taken)
+    kept_views = np.empty((taken, camera_count), dtype=np.int64)
+    for k in range(taken):
+        kept_residual[k] = residual[accepted[k]]
+        for j in range(3):
+            kept_positions[k, j] = positions[accepted[k], j]
+        for camera in range(camera_count):
+            kept_views[k, camera] = views[accepted[k], camera]
+    return kept_positions, kept_residual, kept_views
+
+
+@kernel
+def _nearest_within(point: FloatArray, centre: FloatArray, directions: FloatArray, tolerance: float) -> int:
+    """Of the rays ``directions`` from ``centre``, the one passing at the smallest angle from
+    ``point``, if that angle is under ``tolerance`` (radians); else NO_BLOB."""
+    distance = 0.0
+    for j in range(3):
+        distance += (point[j] - centre[j]) ** 2
+    distance = max(np.sqrt(distance), 1e-9)
+    best = -np.inf
+    nearest = 0
+    for blob in range(len(directions)):
+        closeness = 0.0
+        for j in range(3):
+            closeness += (point[j] - centre[j]) * directions[blob, j]
+        if closeness / distance > best:
+            best = closeness / distance
+            nearest = blob
+    angle = np.sqrt(max(2.0 * (1.0 - min(max(best, -1.0), 1.0)), 0.0))
+    return nearest if angle < tolerance else NO_BLOB

@@ -258,6 +258,21 @@ IntArray = npt.NDArray[np.int64]
 _FAR = 1e6  # the cost of a pairing outside the gate: the assignment takes it only when it must
 
 
+def warm_up(rig: CameraRig) -> None:
+    """Run every kernel of the live optical path once on a few made-up blobs, so that they are
+    compiled (or loaded from the cache) before the first frame rather than during it."""
+    corner = np.zeros((len(rig), 2))
+    blobs = BlobRays(rig.blob_directions(np.arange(len(rig)), corner), np.arange(len(rig)), len(rig))
+    found = match(rig, blobs)
+    views = np.full((2, len(rig)), NO_BLOB, dtype=np.int64)
+    wanted = (rig.centres[:2] + blobs.directions[:2], np.arange(2, dtype=np.int64))
+    _guide(wanted, rig.centres, (blobs.directions, blobs.first, blobs.sizes), 0.02, views)
+    triangulate(rig.centres, blobs.rays(views), views != NO_BLOB, outlier_m=0.0, drops=2)
+    left = np.ones(blobs.count, dtype=bool)
+    _leave_explained(found.positions, (rig.centres, rig.focal), (blobs.directions, blobs.camera_of), left, 2.0)
+    _assign(rig.centres, np.ones(len(rig), dtype=bool), rig.centres, 0.01)
+
+
 def _assign(
     predicted: FloatArray,
     wanted: BoolArray,
@@ -343,17 +358,28 @@ def _assign_within(half_square: FloatArray, limit: float, markers: IntArray, vie
     for i in range(count):
         if nearest[i] >= 0 and not contested[_root(group, i)]:
             view[markers[i]] = nearest[i]
-    for root in np.flatnonzero(contested):
-        rows = np.array([i for i in range(count) if nearest[i] >= 0 and _root(group, i) == root])
-        columns = np.array([b for b in range(size) if _root(group, count + b) == root])
-        block = np.empty((len(rows), len(columns)))
-        for r in range(len(rows)):
-            for c in range(len(columns)):
+    rows = np.empty(count, dtype=np.int64)
+    columns = np.empty(size, dtype=np.int64)
+    for root in range(count + size):
+        if not contested[root]:
+            continue
+        row_count = column_count = 0
+        for i in range(count):
+            if nearest[i] >= 0 and _root(group, i) == root:
+                rows[row_count] = i
+                row_count += 1
+        for blob in range(size):
+            if _root(group, count + blob) == root:
+                columns[column_count] = blob
+                column_count += 1
+        block = np.empty((row_count, column_count))
+        for r in range(row_count):
+            for c in range(column_count):
                 square = half_square[rows[r], columns[c]]
                 block[r, c] = np.sqrt(max(2.0 * square, 0.0)) if square < limit else _FAR
-        chosen = np.empty(len(rows), dtype=np.int64)
+        chosen = np.empty(row_count, dtype=np.int64)
         assign(block, chosen)
-        for r in range(len(rows)):
+        for r in range(row_count):
             if chosen[r] >= 0 and block[r, chosen[r]] < _FAR:
                 view[markers[rows[r]]] = columns[chosen[r]]
 
