@@ -16,7 +16,7 @@ from capd.processing.rotation_kernels import quaternion_of
 from capd.processing.rotations import continuous_signs, euler_from_matrices
 from capd.ring import Ring
 from capd.skeleton import load_sdf
-from capd.stages.angles import AnglesOptions, JointModel
+from capd.stages.angles import AnglesOptions, AngleState, JointModel
 from capd.stages.angles import build as build_angles
 
 
@@ -185,3 +185,18 @@ def test_a_live_frame_gets_the_rotations_of_the_whole_take_path(path: Path, sdf:
         assert np.array_equal(one.rotations_valid[0], whole.rotations_valid[t])
         same = np.abs(np.sum(one.global_rotations[0] * whole.global_rotations[t], axis=-1))
         assert np.allclose(same, 1.0, atol=1e-12)
+
+
+@pytest.mark.skipif(not TAKE.is_file(), reason=f"CMU take not found at {TAKE}")
+def test_a_live_series_carries_signs_and_unwrapping_as_the_whole_take_does() -> None:
+    take = read_c3d(TAKE)
+    skeleton = load_sdf("cmu-41")
+    model = JointModel(skeleton, skeleton.source("c3d"), take.labels)
+    valid = take.valid[:80].copy()
+    valid[20:30, :3] = False  # joints drop out and come back mid-series
+    whole = model.angles(take.positions[:80], valid)
+    state = AngleState()
+    for t in range(80):
+        one = model.angles(take.positions[t : t + 1], valid[t : t + 1], state=state)
+        np.testing.assert_array_equal(one.local_rotations[0], whole.local_rotations[t])
+        np.testing.assert_array_equal(one.euler_deg[0], whole.euler_deg[t])

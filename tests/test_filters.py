@@ -95,3 +95,34 @@ def test_smooth_stage_filters_valid_channels_only() -> None:
         out = stage.process(frame, ring)
     assert 0.0 < out.positions[0, 0] < 0.02
     assert np.all(out.positions[1] == 9.0)
+
+
+def test_one_euro_rotation_steps_are_scipy_geodesic_steps() -> None:
+    """Each filtered rotation is the last one moved by the cutoff's share of the rotation vector
+    to the new one (scipy's, w ≥ 0); channels drop out and come back, quaternions flip sign."""
+    rng = np.random.default_rng(7)
+    frames, channels, beta = 60, 3, 0.7
+    rotations = Rotation.from_rotvec(np.cumsum(rng.normal(0.0, 0.2, (frames * channels, 3)), axis=0))
+    quaternions = rotations.as_quat().reshape(frames, channels, 4) * rng.choice([-1.0, 1.0], (frames, channels, 1))
+    valid = rng.random((frames, channels)) > 0.2
+    filt = OneEuro(channels, RATE, min_cutoff_hz=2.0, beta=beta)
+    last: list[Rotation | None] = [None] * channels
+    speed = np.zeros((channels, 3))
+    dt = 1.0 / RATE
+    for t in range(frames):
+        _, out = filt.step(np.zeros((channels, 3)), quaternions[t], valid[t])
+        for n in range(channels):
+            new = Rotation.from_quat(quaternions[t, n])
+            previous = last[n]
+            if not valid[t, n]:
+                assert np.array_equal(out[n], quaternions[t, n])
+                continue
+            current = new
+            if previous is not None:
+                step = (previous.inv() * new).as_rotvec()
+                speed[n] += (1.0 / (1.0 + RATE / (2.0 * np.pi))) * (step / dt - speed[n])
+                cutoff = 2.0 + beta * np.linalg.norm(speed[n])
+                alpha = 1.0 / (1.0 + RATE / (2.0 * np.pi * cutoff))
+                current = previous * Rotation.from_rotvec(alpha * step)
+            last[n] = current
+            assert np.allclose(out[n], current.as_quat(), atol=1e-12)
