@@ -30,14 +30,22 @@ import numpy as np
 from scipy.interpolate import Akima1DInterpolator, CubicSpline, PchipInterpolator
 
 from capd.frame import BoolArray, FloatArray
-from capd.processing.fill_kernels import DonorSet, Model, fit_deformation, learn, local_place, local_places, predict
+from capd.processing.fill_kernels import (
+    DonorSet,
+    Model,
+    distance_spread,
+    donor_count,
+    fit_deformation,
+    learn,
+    local_places,
+    predict,
+)
 from capd.processing.gaps import Gap, IndexArray, context_frames, find_gaps, low_rank_fill, pattern_fill, spline_fill
-from capd.processing.rigid import apply, fit_frames, fit_points
+from capd.processing.rigid import apply, fit_frames, kabsch
 
 FillMethod = Literal["rigid", "spline", "pattern", "pca"]
 
 _DONOR_SPREAD_FLOOR_M = 0.5e-3  # a donor never weighs more than one whose distance varies by 0.5 mm
-_MIN_FLATNESS = 0.2  # donors whose second spread axis is under this share of the first are collinear
 
 
 def _donor_weights(spread: FloatArray) -> FloatArray:
@@ -51,14 +59,7 @@ def choose_donors(ranked: IndexArray, points: FloatArray, count: int) -> IndexAr
     ``points`` (len(ranked), 3) are the candidates' positions; a near-collinear donor set leaves
     the rotation about its line unknown, so the next best candidates join until it is not.
     """
-    chosen = min(count, ranked.size)
-    while chosen < ranked.size:
-        centred = points[:chosen] - points[:chosen].mean(axis=0)
-        singular = np.linalg.svd(centred, compute_uv=False)
-        if singular[1] >= _MIN_FLATNESS * singular[0]:
-            break
-        chosen += 1
-    return ranked[:chosen]
+    return ranked[: donor_count(points, count)]
 
 
 History = Callable[[], tuple[FloatArray, BoolArray]]
@@ -224,12 +225,13 @@ class LiveFiller:
         """The gap's deformation model (neighbours, linear, constant), or None without the data."""
         chosen = self.donor_sets[marker]
         donors, weights, ranked = chosen.donors, chosen.weights, chosen.ranked
-        others = np.array([c for c in ranked if c not in set(donors.tolist())], dtype=np.intp)[: self.neighbours]
+        taken = set(donors.tolist())
+        others = np.array([c for c in ranked.tolist() if c not in taken][: self.neighbours], dtype=np.intp)
         if others.size == 0:
             return None
         positions, seen = past
         positions, seen = positions[-self.history_frames :], seen[-self.history_frames :]
-        rows = np.flatnonzero(seen[:, marker] & seen[:, donors].all(axis=1) & seen[:, others].all(axis=1))
+        rows = np.flatnonzero(seen[:, np.concatenate([[marker], donors, others])].all(axis=1))
         if rows.size < 4 * (others.size * 3 + 1):
             return None
         rows = rows[::-1][:: max(1, rows.size // _LIVE_MODEL_ROWS)][::-1]  # the newest frame, then thinned
@@ -237,9 +239,9 @@ class LiveFiller:
         recency = np.exp(-age / self.recency_frames)
         linear, constant = fit_deformation(positions[rows], marker, chosen.donor_set, others, recency)
         last = self.reference[marker]  # every marker in the frame this one was last seen
-        frame = fit_points(chosen.source, last, donors, weights)
-        rotation, translation = frame
-        offset = rotation.T @ (last[marker] - translation) - local_place(last, frame, (others, linear, constant))
+        rotation, translation = kabsch(chosen.source, last[donors], weights)
+        modelled = local_places(last[None], (rotation[None], translation[None]), (others, linear, constant))[0]
+        offset = rotation.T @ (last[marker] - translation) - modelled
         return others, linear, constant + offset
 
     def _extrapolate(self, marker: int, positions: FloatArray, valid: BoolArray) -> FloatArray | None:
@@ -342,11 +344,7 @@ def _rigid_window(
         return None
     seen = np.concatenate([before, after])
     around = slice(max(0, gap.start - rigidity), min(len(valid), gap.end + rigidity))
-    both = valid[around, usable] & valid[around, gap.marker][:, None]
-    distance = np.linalg.norm(positions[around, usable] - positions[around, gap.marker][:, None, :], axis=2)
-    count = np.maximum(both.sum(axis=0), 1)
-    mean = np.where(both, distance, 0.0).sum(axis=0) / count
-    spread = np.sqrt(np.where(both, (distance - mean) ** 2, 0.0).sum(axis=0) / count)
+    spread = distance_spread(positions, valid, gap.marker, usable, (around.start, around.stop))
     reference = int(before[-1]) if before.size else int(after[0])
     order_all = np.argsort(spread, kind="stable")
     order = choose_donors(order_all, positions[reference, usable[order_all]], donors)
@@ -360,7 +358,8 @@ def _rigid_window(
     if before.size and after.size:
         modelled = None
         if gap.length > akima_max:
-            others = np.array([c for c in usable[order_all] if c not in set(chosen.tolist())], dtype=np.intp)
+            taken = set(chosen.tolist())
+            others = np.array([c for c in usable[order_all].tolist() if c not in taken], dtype=np.intp)
             modelled = _modelled_path(
                 positions,
                 valid,
@@ -438,6 +437,7 @@ def fill_offline(
     """
     options = options or OfflineFillOptions()
     positions = np.ascontiguousarray(positions, dtype=np.float64)  # the kernels' one array layout
+    valid = np.ascontiguousarray(valid, dtype=np.bool_)
     out = positions.copy()
     filled = np.zeros_like(valid)
     report = FillReport()

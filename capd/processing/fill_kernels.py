@@ -12,7 +12,7 @@ import numpy.typing as npt
 
 from capd.frame import BoolArray, FloatArray
 from capd.jit import kernel
-from capd.processing.rigid import fit_into, fit_points, rotate, rotate_back
+from capd.processing.rigid import fit_into, fit_points
 
 IndexArray = npt.NDArray[np.intp]
 IntArray = npt.NDArray[np.int64]
@@ -20,6 +20,7 @@ DonorSet = tuple[IndexArray, FloatArray, FloatArray]  # columns, reference place
 Model = tuple[IndexArray, FloatArray, FloatArray]  # neighbours, linear (3·M, 3), constant (3,)
 
 RIDGE = 1e-4  # of a deformation fit, per frame, on standardised features
+MIN_FLATNESS = 0.2  # donors whose second spread axis is under this share of the first are collinear
 
 
 @kernel
@@ -76,28 +77,43 @@ def learn(
 
 
 @kernel
-def local_place(positions: FloatArray, frame: tuple[FloatArray, FloatArray], model: Model) -> FloatArray:
-    """A deformation model's place (3,) of its marker in the donor ``frame`` (R, t) of ``positions``
-    (N, 3): with ``model`` (neighbours, linear, constant), ``constant`` plus ``linear`` (3·M, 3)
-    times the neighbours' places in that frame, flattened."""
+def _in_frame(frame: tuple[FloatArray, FloatArray], points: FloatArray, index: int, axis: int) -> float:
+    """Coordinate ``axis`` of ``points[index]`` (of (N, 3)) in the frame (R, t): (Rᵀ·(p − t))[axis].
+
+    It takes the point by index: a view per point would cost more than the arithmetic.
+    """
     rotation, translation = frame
+    coordinate: float = (
+        rotation[0, axis] * (points[index, 0] - translation[0])
+        + rotation[1, axis] * (points[index, 1] - translation[1])
+        + rotation[2, axis] * (points[index, 2] - translation[2])
+    )
+    return coordinate
+
+
+@kernel
+def _place_into(positions: FloatArray, frame: tuple[FloatArray, FloatArray], model: Model, place: FloatArray) -> None:
+    """Write into ``place`` (3,) a deformation model's place of its marker in the donor ``frame``
+    (R, t) of ``positions`` (N, 3): with ``model`` (neighbours, linear, constant), ``constant``
+    plus ``linear`` (3·M, 3) times the neighbours' places in that frame, flattened."""
     neighbours, linear, constant = model
-    place = constant.copy()
+    for j in range(3):
+        place[j] = constant[j]
     for k in range(neighbours.size):
-        feature = rotate_back(rotation, positions[neighbours[k]] - translation)
         for i in range(3):
+            feature = _in_frame(frame, positions, neighbours[k], i)
             for j in range(3):
-                place[j] += feature[i] * linear[3 * k + i, j]
-    return place
+                place[j] += feature * linear[3 * k + i, j]
 
 
 @kernel
 def local_places(positions: FloatArray, frames: tuple[FloatArray, FloatArray], model: Model) -> FloatArray:
-    """``local_place`` in every frame of ``positions`` (T, N, 3), with ``frames`` R (T, 3, 3) and t (T, 3)."""
+    """A deformation model's place (T, 3) of its marker in each frame of ``positions`` (T, N, 3),
+    given the donor frames there (R (T, 3, 3), t (T, 3))."""
     rotations, translations = frames
     places = np.empty((positions.shape[0], 3))
     for t in range(positions.shape[0]):
-        places[t] = local_place(positions[t], (rotations[t], translations[t]), model)
+        _place_into(positions[t], (rotations[t], translations[t]), model, places[t])
     return places
 
 
@@ -109,24 +125,29 @@ def predict(
 
     The rigid motion of the donors (``donor_set``: columns, where they were when the marker,
     then at ``anchor``, was last seen, and weights) to this frame carries ``anchor`` along.
-    With a deformation model (``model``: neighbours, linear, constant; no neighbours for none) whose neighbours
-    are all seen, the result is the average of both predictions: their errors are loosely
-    correlated, so the average beats either alone (median and tail, bench/gapfill.py).
+    With a deformation model (``model``: neighbours, linear, constant; no neighbours for none)
+    whose neighbours are all seen, the result is the average of both predictions: their errors
+    are loosely correlated, so the average beats either alone (median and tail, bench/gapfill.py).
     """
     donors, source, weights = donor_set
     for k in range(donors.size):
         if not valid[donors[k]]:
             return False, np.zeros(3)
-    rotation, translation = fit_points(source, positions, donors, weights)
-    rigid = rotate(rotation, anchor) + translation
+    frame = fit_points(source, positions, donors, weights)
+    rotation, translation = frame
+    place = anchor.copy()
     neighbours = model[0]
-    if neighbours.size == 0:
-        return True, rigid
+    modelled = neighbours.size > 0
     for k in range(neighbours.size):
-        if not valid[neighbours[k]]:
-            return True, rigid
-    modelled = rotate(rotation, local_place(positions, (rotation, translation), model)) + translation
-    return True, 0.5 * (rigid + modelled)
+        modelled = modelled and valid[neighbours[k]]
+    if modelled:
+        _place_into(positions, frame, model, place)
+        for i in range(3):
+            place[i] = 0.5 * (place[i] + anchor[i])  # R and t are affine: averaging places averages predictions
+    result = translation.copy()
+    for i in range(3):
+        result[i] += rotation[i, 0] * place[0] + rotation[i, 1] * place[1] + rotation[i, 2] * place[2]
+    return True, result
 
 
 @kernel
@@ -146,36 +167,29 @@ def fit_deformation(
     design = np.empty((count, width + 1))
     target = np.empty((count, 3))
     frame = (np.empty((3, 3)), np.empty(3))
-    rotation, translation = frame
     for t in range(count):
         fit_into(reference, history[t], donors, weights, frame)
-        for k in range(neighbours.size + 1):
-            point = history[t, marker] if k == neighbours.size else history[t, neighbours[k]]
-            for i in range(3):
-                place = 0.0
-                for j in range(3):
-                    place += rotation[j, i] * (point[j] - translation[j])
-                if k == neighbours.size:
-                    target[t, i] = place
-                else:
-                    design[t, 3 * k + i] = place
-    mean = np.empty(width)
-    scale = np.empty(width)
-    for f in range(width):
-        mean[f] = design[:, f].mean()
-        scale[f] = design[:, f].std() + 1e-6
-        design[:, f] = (design[:, f] - mean[f]) / scale[f]
-    design[:, width] = 1.0
-    gram = RIDGE * count * np.eye(width + 1)
-    moments = np.zeros((width + 1, 3))
+        points = history[t]
+        for i in range(3):
+            target[t, i] = _in_frame(frame, points, marker, i)
+            for k in range(neighbours.size):
+                design[t, 3 * k + i] = _in_frame(frame, points, neighbours[k], i)
+    mean = np.zeros(width)
+    scale = np.zeros(width)
+    for t in range(count):  # row by row: the design is laid out by frame
+        for f in range(width):
+            mean[f] += design[t, f] / count
     for t in range(count):
-        for f in range(width + 1):
-            weighted = design[t, f] * recency[t]
-            for g in range(width + 1):
-                gram[f, g] += weighted * design[t, g]
-            for j in range(3):
-                moments[f, j] += weighted * target[t, j]
-    coefficients = np.linalg.solve(gram, moments)
+        for f in range(width):
+            scale[f] += (design[t, f] - mean[f]) ** 2 / count
+    scale = np.sqrt(scale) + 1e-6
+    for t in range(count):
+        for f in range(width):
+            design[t, f] = (design[t, f] - mean[f]) / scale[f]
+        design[t, width] = 1.0
+    weighted = design * recency.reshape((count, 1))
+    gram = np.dot(design.T, weighted) + RIDGE * count * np.eye(width + 1)
+    coefficients = np.linalg.solve(gram, np.dot(weighted.T, target))
     linear = np.empty((width, 3))
     constant = coefficients[width].copy()
     for f in range(width):
@@ -183,6 +197,89 @@ def fit_deformation(
             linear[f, j] = coefficients[f, j] / scale[f]
             constant[j] -= mean[f] * linear[f, j]
     return linear, constant
+
+
+@kernel
+def donor_count(points: FloatArray, count: int) -> int:
+    """How many of the candidates at ``points`` (R, 3), best first, to take as donors: ``count``,
+    and more while they lie close to one line, which would leave the rotation about it unknown.
+
+    Close to a line: the second singular value of the centred points is under ``MIN_FLATNESS``
+    of the first, that is the second eigenvalue of their scatter under its square of the first.
+    """
+    chosen: int = min(count, points.shape[0])
+    while chosen < points.shape[0]:
+        centre = np.zeros(3)
+        for k in range(chosen):
+            for i in range(3):
+                centre[i] += points[k, i] / chosen
+        scatter = np.zeros((3, 3))
+        for k in range(chosen):
+            for i in range(3):
+                for j in range(3):
+                    scatter[i, j] += (points[k, i] - centre[i]) * (points[k, j] - centre[j])
+        largest, second = _two_largest_eigenvalues(scatter)
+        if second >= MIN_FLATNESS * MIN_FLATNESS * largest:
+            break
+        chosen += 1
+    return chosen
+
+
+@kernel
+def _two_largest_eigenvalues(symmetric: FloatArray) -> tuple[float, float]:
+    """The largest two eigenvalues of a symmetric 3×3 matrix, in closed form (Smith's trigonometric solution)."""
+    a = symmetric
+    off = a[0, 1] ** 2 + a[0, 2] ** 2 + a[1, 2] ** 2
+    mean = (a[0, 0] + a[1, 1] + a[2, 2]) / 3.0
+    deviation = (a[0, 0] - mean) ** 2 + (a[1, 1] - mean) ** 2 + (a[2, 2] - mean) ** 2 + 2.0 * off
+    if deviation <= 0.0:
+        return mean, mean
+    p = np.sqrt(deviation / 6.0)
+    b00, b11, b22 = (a[0, 0] - mean) / p, (a[1, 1] - mean) / p, (a[2, 2] - mean) / p
+    b01, b02, b12 = a[0, 1] / p, a[0, 2] / p, a[1, 2] / p
+    half_determinant = 0.5 * (
+        b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b12 * b02) + b02 * (b01 * b12 - b11 * b02)
+    )
+    angle = np.arccos(min(1.0, max(-1.0, half_determinant))) / 3.0
+    largest = mean + 2.0 * p * np.cos(angle)
+    smallest = mean + 2.0 * p * np.cos(angle + 2.0 * np.pi / 3.0)
+    return largest, 3.0 * mean - largest - smallest
+
+
+@kernel
+def distance_spread(
+    positions: FloatArray, valid: BoolArray, marker: int, columns: IndexArray, frames: tuple[int, int]
+) -> FloatArray:
+    """Per column, the standard deviation of its distance to ``marker`` over ``frames`` (start,
+    stop) of a take (positions (T, N, 3), valid (T, N)), in the frames where both are seen (0 if none)."""
+    start, stop = frames
+    spread = np.empty(columns.size)
+    for c in range(columns.size):
+        column = columns[c]
+        seen = 0
+        total = 0.0
+        for t in range(start, stop):
+            if valid[t, column] and valid[t, marker]:
+                seen += 1
+                total += _distance(positions, t, (column, marker))
+        mean = total / max(seen, 1)
+        squares = 0.0
+        for t in range(start, stop):
+            if valid[t, column] and valid[t, marker]:
+                squares += (_distance(positions, t, (column, marker)) - mean) ** 2
+        spread[c] = np.sqrt(squares / max(seen, 1))
+    return spread
+
+
+@kernel
+def _distance(positions: FloatArray, frame: int, pair: tuple[int, int]) -> float:
+    """The distance between two markers ``pair`` in one ``frame`` of positions (T, N, 3)."""
+    first, second = pair
+    square = 0.0
+    for i in range(3):
+        square += (positions[frame, first, i] - positions[frame, second, i]) ** 2
+    distance: float = np.sqrt(square)
+    return distance
 
 
 def warm_up() -> None:
@@ -203,3 +300,4 @@ def warm_up() -> None:
     model = (neighbours, linear, constant)
     predict(positions, valid, donor_set, positions[5], model)
     local_places(history, (np.repeat(np.eye(3)[None], 8, axis=0), np.zeros((8, 3))), model)
+    donor_count(positions, 3)

@@ -16,6 +16,10 @@ from capd.frame import FloatArray
 from capd.jit import kernel
 
 Quaternion = tuple[float, float, float, float]  # (w, x, y, z): scalar first, as in Horn's matrix
+Covariance = tuple[float, float, float, float, float, float, float, float, float]  # 3×3, row by row
+Matrix4 = tuple[
+    float, float, float, float, float, float, float, float, float, float, float, float, float, float, float, float
+]  # 4×4, row by row
 
 _NEWTON_STEPS = 50  # from the Frobenius bound Newton needs 5-10; the cap only bounds bad input
 _NEWTON_TOLERANCE = 1e-14  # relative step at which the largest eigenvalue counts as found
@@ -25,7 +29,7 @@ _JACOBI_TOLERANCE = 1e-30  # off-diagonal energy, relative to the matrix's, that
 
 
 @kernel
-def _quaternion_of(covariance: tuple[float, float, float, float, float, float, float, float, float]) -> Quaternion:
+def _quaternion_of(covariance: Covariance, bound: float) -> Quaternion:
     """The unit quaternion (w, x, y, z) that best maps centred source points a onto centred
     target points b, from their weighted cross-covariance H = Σ w·a·bᵀ (row by row): Horn's method.
 
@@ -34,29 +38,19 @@ def _quaternion_of(covariance: tuple[float, float, float, float, float, float, f
     (c₂ = −2·ΣH², c₁ = −8·det H, c₀ = det N), found by Newton's method from above (Theobald's
     QCP), and the eigenvector is any column of adj(N − λI), which has rank one. When λ is
     (nearly) a double root, as for points on a line, that adjugate vanishes and Jacobi sweeps
-    find an eigenvector instead; any of the best rotations is then returned.
+    find an eigenvector instead; any of the best rotations is then returned. Matrices are
+    tuples (row by row) so that nothing is allocated. ``bound`` is an upper bound of λ (Newton
+    starts from the least of it and N's Frobenius norm): the closer, the fewer steps.
     """
     sxx, sxy, sxz, syx, syy, syz, szx, szy, szz = covariance
-    n = np.empty((4, 4))
-    n[0, 0] = sxx + syy + szz
-    n[1, 1] = sxx - syy - szz
-    n[2, 2] = syy - sxx - szz
-    n[3, 3] = szz - sxx - syy
-    n[0, 1] = n[1, 0] = syz - szy
-    n[0, 2] = n[2, 0] = szx - sxz
-    n[0, 3] = n[3, 0] = sxy - syx
-    n[1, 2] = n[2, 1] = sxy + syx
-    n[1, 3] = n[3, 1] = szx + sxz
-    n[2, 3] = n[3, 2] = syz + szy
     squares = 0.0
     for value in covariance:
         squares += value * value
     c2 = -2.0 * squares
     c1 = -8.0 * (sxx * (syy * szz - syz * szy) - sxy * (syx * szz - syz * szx) + sxz * (syx * szy - syy * szx))
-    adjugate = np.empty((4, 4))
-    c0 = _adjugate_and_determinant(n, adjugate)
-    bound = 2.0 * np.sqrt(squares)  # the Frobenius norm of N, at or above its largest eigenvalue
-    largest = bound
+    c0 = _adjugate_and_determinant(_horn_matrix(covariance, 0.0))[1]
+    frobenius = 2.0 * np.sqrt(squares)  # N's, at or above its largest eigenvalue
+    largest = min(bound, frobenius)
     for _ in range(_NEWTON_STEPS):
         square = largest * largest
         slope = 4.0 * square * largest + 2.0 * c2 * largest + c1
@@ -64,58 +58,64 @@ def _quaternion_of(covariance: tuple[float, float, float, float, float, float, f
             break
         step = ((square + c2) * square + c1 * largest + c0) / slope
         largest -= step
-        if abs(step) <= _NEWTON_TOLERANCE * bound:
+        if abs(step) <= _NEWTON_TOLERANCE * frobenius:
             break
-    for i in range(4):
-        n[i, i] -= largest
-    _adjugate_and_determinant(n, adjugate)
+    adjugate = _adjugate_and_determinant(_horn_matrix(covariance, largest))[0]
     column = 0
     for i in range(1, 4):
-        if abs(adjugate[i, i]) > abs(adjugate[column, column]):
+        if abs(adjugate[5 * i]) > abs(adjugate[5 * column]):
             column = i
-    if abs(adjugate[column, column]) > _DEGENERATE * bound * bound * bound:
-        quaternion = adjugate[:, column]
+    if abs(adjugate[5 * column]) > _DEGENERATE * frobenius * frobenius * frobenius:
+        w, x, y, z = adjugate[column], adjugate[4 + column], adjugate[8 + column], adjugate[12 + column]
     else:
-        for i in range(4):
-            n[i, i] += largest
-        quaternion = _leading_eigenvector(n)
-    norm = np.sqrt(np.sum(quaternion * quaternion))
-    return quaternion[0] / norm, quaternion[1] / norm, quaternion[2] / norm, quaternion[3] / norm
+        vector = _leading_eigenvector(np.array(_horn_matrix(covariance, 0.0)).reshape((4, 4)))
+        w, x, y, z = vector[0], vector[1], vector[2], vector[3]
+    norm = np.sqrt(w * w + x * x + y * y + z * z)
+    return w / norm, x / norm, y / norm, z / norm
 
 
 @kernel
-def _adjugate_and_determinant(m: FloatArray, a: FloatArray) -> float:
-    """det(M) of a 4×4 matrix, writing adj(M) into ``a``, from its 2×2 minors (Laplace expansion by pairs of rows)."""
-    s0 = m[0, 0] * m[1, 1] - m[1, 0] * m[0, 1]
-    s1 = m[0, 0] * m[1, 2] - m[1, 0] * m[0, 2]
-    s2 = m[0, 0] * m[1, 3] - m[1, 0] * m[0, 3]
-    s3 = m[0, 1] * m[1, 2] - m[1, 1] * m[0, 2]
-    s4 = m[0, 1] * m[1, 3] - m[1, 1] * m[0, 3]
-    s5 = m[0, 2] * m[1, 3] - m[1, 2] * m[0, 3]
-    c5 = m[2, 2] * m[3, 3] - m[3, 2] * m[2, 3]
-    c4 = m[2, 1] * m[3, 3] - m[3, 1] * m[2, 3]
-    c3 = m[2, 1] * m[3, 2] - m[3, 1] * m[2, 2]
-    c2 = m[2, 0] * m[3, 3] - m[3, 0] * m[2, 3]
-    c1 = m[2, 0] * m[3, 2] - m[3, 0] * m[2, 2]
-    c0 = m[2, 0] * m[3, 1] - m[3, 0] * m[2, 1]
-    a[0, 0] = m[1, 1] * c5 - m[1, 2] * c4 + m[1, 3] * c3
-    a[0, 1] = -m[0, 1] * c5 + m[0, 2] * c4 - m[0, 3] * c3
-    a[0, 2] = m[3, 1] * s5 - m[3, 2] * s4 + m[3, 3] * s3
-    a[0, 3] = -m[2, 1] * s5 + m[2, 2] * s4 - m[2, 3] * s3
-    a[1, 0] = -m[1, 0] * c5 + m[1, 2] * c2 - m[1, 3] * c1
-    a[1, 1] = m[0, 0] * c5 - m[0, 2] * c2 + m[0, 3] * c1
-    a[1, 2] = -m[3, 0] * s5 + m[3, 2] * s2 - m[3, 3] * s1
-    a[1, 3] = m[2, 0] * s5 - m[2, 2] * s2 + m[2, 3] * s1
-    a[2, 0] = m[1, 0] * c4 - m[1, 1] * c2 + m[1, 3] * c0
-    a[2, 1] = -m[0, 0] * c4 + m[0, 1] * c2 - m[0, 3] * c0
-    a[2, 2] = m[3, 0] * s4 - m[3, 1] * s2 + m[3, 3] * s0
-    a[2, 3] = -m[2, 0] * s4 + m[2, 1] * s2 - m[2, 3] * s0
-    a[3, 0] = -m[1, 0] * c3 + m[1, 1] * c1 - m[1, 2] * c0
-    a[3, 1] = m[0, 0] * c3 - m[0, 1] * c1 + m[0, 2] * c0
-    a[3, 2] = -m[3, 0] * s3 + m[3, 1] * s1 - m[3, 2] * s0
-    a[3, 3] = m[2, 0] * s3 - m[2, 1] * s1 + m[2, 2] * s0
+def _horn_matrix(covariance: Covariance, shift: float) -> Matrix4:
+    """Horn's symmetric 4×4 matrix N of a cross-covariance, minus ``shift`` times the identity."""
+    sxx, sxy, sxz, syx, syy, syz, szx, szy, szz = covariance
+    n01, n02, n03 = syz - szy, szx - sxz, sxy - syx
+    n12, n13, n23 = sxy + syx, szx + sxz, syz + szy
+    return (
+        *(sxx + syy + szz - shift, n01, n02, n03),
+        *(n01, sxx - syy - szz - shift, n12, n13),
+        *(n02, n12, syy - sxx - szz - shift, n23),
+        *(n03, n13, n23, szz - sxx - syy - shift),
+    )
+
+
+@kernel
+def _adjugate_and_determinant(m: Matrix4) -> tuple[Matrix4, float]:
+    """adj(M) and det(M) of a 4×4 matrix, from its 2×2 minors (Laplace expansion by pairs of rows)."""
+    m00, m01, m02, m03, m10, m11, m12, m13, m20, m21, m22, m23, m30, m31, m32, m33 = m
+    s0 = m00 * m11 - m10 * m01
+    s1 = m00 * m12 - m10 * m02
+    s2 = m00 * m13 - m10 * m03
+    s3 = m01 * m12 - m11 * m02
+    s4 = m01 * m13 - m11 * m03
+    s5 = m02 * m13 - m12 * m03
+    c5 = m22 * m33 - m32 * m23
+    c4 = m21 * m33 - m31 * m23
+    c3 = m21 * m32 - m31 * m22
+    c2 = m20 * m33 - m30 * m23
+    c1 = m20 * m32 - m30 * m22
+    c0 = m20 * m31 - m30 * m21
+    adjugate = (
+        *(m11 * c5 - m12 * c4 + m13 * c3, -m01 * c5 + m02 * c4 - m03 * c3),
+        *(m31 * s5 - m32 * s4 + m33 * s3, -m21 * s5 + m22 * s4 - m23 * s3),
+        *(-m10 * c5 + m12 * c2 - m13 * c1, m00 * c5 - m02 * c2 + m03 * c1),
+        *(-m30 * s5 + m32 * s2 - m33 * s1, m20 * s5 - m22 * s2 + m23 * s1),
+        *(m10 * c4 - m11 * c2 + m13 * c0, -m00 * c4 + m01 * c2 - m03 * c0),
+        *(m30 * s4 - m31 * s2 + m33 * s0, -m20 * s4 + m21 * s2 - m23 * s0),
+        *(-m10 * c3 + m11 * c1 - m12 * c0, m00 * c3 - m01 * c1 + m02 * c0),
+        *(-m30 * s3 + m31 * s1 - m32 * s0, m20 * s3 - m21 * s1 + m22 * s0),
+    )
     determinant: float = s0 * c5 - s1 * c4 + s2 * c3 + s3 * c2 - s4 * c1 + s5 * c0
-    return determinant
+    return adjugate, determinant
 
 
 @kernel
@@ -167,7 +167,8 @@ def rotation_of(covariance: FloatArray) -> FloatArray:
     rotation = np.empty((3, 3))
     h = covariance
     _write_rotation(
-        _quaternion_of((h[0, 0], h[0, 1], h[0, 2], h[1, 0], h[1, 1], h[1, 2], h[2, 0], h[2, 1], h[2, 2])), rotation
+        _quaternion_of((h[0, 0], h[0, 1], h[0, 2], h[1, 0], h[1, 1], h[1, 2], h[2, 0], h[2, 1], h[2, 2]), np.inf),
+        rotation,
     )
     return rotation
 
@@ -212,6 +213,7 @@ def fit_into(
         by += share * points[columns[k], 1]
         bz += share * points[columns[k], 2]
     sxx = sxy = sxz = syx = syy = syz = szx = szy = szz = 0.0
+    spread = 0.0  # Σ share·(|a|² + |b|²)/2 bounds Σ share·b·R·a, Horn's eigenvalue, from above
     for k in range(columns.size):
         share = weights[k] / total
         x, y, z = share * (source[k, 0] - ax), share * (source[k, 1] - ay), share * (source[k, 2] - az)
@@ -225,27 +227,11 @@ def fit_into(
         szx += z * u
         szy += z * v
         szz += z * w
-    _write_rotation(_quaternion_of((sxx, sxy, sxz, syx, syy, syz, szx, szy, szz)), rotation)
+        spread += 0.5 * (x * (source[k, 0] - ax) + y * (source[k, 1] - ay) + z * (source[k, 2] - az))
+        spread += 0.5 * share * (u * u + v * v + w * w)
+    _write_rotation(_quaternion_of((sxx, sxy, sxz, syx, syy, syz, szx, szy, szz), spread), rotation)
     for i in range(3):
         translation[i] = (bx, by, bz)[i] - rotation[i, 0] * ax - rotation[i, 1] * ay - rotation[i, 2] * az
-
-
-@kernel
-def rotate(rotation: FloatArray, vector: FloatArray) -> FloatArray:
-    """R·v for one rotation (3, 3) and vector (3,), without a BLAS call's overhead."""
-    result = np.empty(3)
-    for i in range(3):
-        result[i] = rotation[i, 0] * vector[0] + rotation[i, 1] * vector[1] + rotation[i, 2] * vector[2]
-    return result
-
-
-@kernel
-def rotate_back(rotation: FloatArray, vector: FloatArray) -> FloatArray:
-    """Rᵀ·v for one rotation (3, 3) and vector (3,): the vector in the rotated frame."""
-    result = np.empty(3)
-    for i in range(3):
-        result[i] = rotation[0, i] * vector[0] + rotation[1, i] * vector[1] + rotation[2, i] * vector[2]
-    return result
 
 
 @kernel
