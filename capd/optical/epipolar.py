@@ -40,8 +40,8 @@ class Matches:
 
 
 class BlobRays:
-    """One frame's blob rays of every camera stacked (K, 3), each with its camera and its index
-    among that camera's blobs, for work on all cameras at once (blobs ordered by camera)."""
+    """One frame's blob rays of every camera stacked (K, 3), ordered by camera, with the camera
+    of each and where each camera's blobs start, for work on all cameras at once."""
 
     def __init__(self, directions: FloatArray, camera_of: IntArray, camera_count: int) -> None:
         self.directions = directions
@@ -49,7 +49,6 @@ class BlobRays:
         self.count = len(directions)
         self.sizes: IntArray = np.bincount(camera_of, minlength=camera_count)
         self.first: IntArray = np.concatenate([[0], np.cumsum(self.sizes)[:-1]]).astype(np.int64)  # (C,)
-        self.local: IntArray = np.arange(self.count) - self.first[camera_of]
 
     @classmethod
     def per_camera(cls, directions: Sequence[FloatArray]) -> BlobRays:
@@ -57,17 +56,6 @@ class BlobRays:
         sizes = [len(d) for d in directions]
         stacked = np.concatenate([np.reshape(d, (-1, 3)) for d in directions]).astype(np.float64)
         return cls(stacked, np.repeat(np.arange(len(directions), dtype=np.int64), sizes), len(directions))
-
-    def index(self, views: IntArray) -> IntArray:
-        """The stacked index of each blob of ``views`` (N, C) (meaningless where ``NO_BLOB``)."""
-        stacked: IntArray = views + self.first
-        return stacked
-
-    def rays(self, views: IntArray) -> FloatArray:
-        """The ray (N, C, 3) of each blob of ``views``, zero where ``NO_BLOB``."""
-        with_zero = np.concatenate([self.directions, np.zeros((1, 3))])
-        rays: FloatArray = with_zero[np.where(views == NO_BLOB, self.count, self.index(views))]
-        return rays
 
     def subset(self, keep: BoolArray) -> BlobRays:
         """The blobs kept, renumbered within each camera."""

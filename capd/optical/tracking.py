@@ -30,7 +30,7 @@ from capd.jit import kernel
 from capd.optical.assignment import assign
 from capd.optical.camera import CameraRig
 from capd.optical.epipolar import NO_BLOB, BlobRays, match
-from capd.optical.triangulate import triangulate
+from capd.optical.triangulate import triangulate_rays
 from capd.processing.fill import LiveFiller
 from capd.processing.rigid import apply, kabsch
 
@@ -162,14 +162,19 @@ class MarkerTracker:
         # among the points instead (where it must keep its shape).
         recent = self.predictor.frames_missing <= settings.guided_frames
         views = self._guided(np.flatnonzero(has & recent), blobs)
-        mask = views != NO_BLOB
-        positions, residual = triangulate(rig.centres, blobs.rays(views), mask, outlier_m=settings.outlier_m, drops=2)
-        views[~mask] = NO_BLOB
-        valid = np.isfinite(residual) & (residual < settings.max_residual_m)
-        off = np.linalg.norm(np.where(valid[:, None], positions, 0.0) - predicted, axis=1)
-        valid &= off < np.where(mask.sum(axis=1) >= 3, settings.gate_m, settings.two_view_gate_m)
-        views[~valid] = NO_BLOB
-        found = match(rig, self._unexplained(blobs, views, positions[valid]), settings.match_tolerance_px)
+        positions = np.empty((self.count, 3))
+        residual = np.empty(self.count)
+        valid = np.empty(self.count, dtype=bool)
+        left = np.empty(blobs.count, dtype=bool)
+        limits = (settings.outlier_m, settings.max_residual_m, settings.gate_m, settings.two_view_gate_m)
+        _locate(
+            (views, predicted),
+            (blobs.directions, blobs.camera_of, blobs.first),
+            (rig.centres, rig.focal),
+            (limits, settings.match_tolerance_px),
+            (positions, residual, valid, left),
+        )
+        found = match(rig, blobs.subset(left), settings.match_tolerance_px)
         lost = ~valid & has
         taken: list[tuple[int, int]] = []
         if lost.any() and len(found.positions):  # else there is nothing to re-acquire
@@ -179,7 +184,7 @@ class MarkerTracker:
                 lost,
                 sound,
                 settings.reacquire_gate_m,
-                inconsistency=self._consistency(positions, valid, sound),
+                inconsistency=self._consistency(positions, valid, sound, lost),
                 tolerance_m=settings.rigid_tolerance_m,
             )
         for marker, point in taken:
@@ -204,48 +209,20 @@ class MarkerTracker:
             _guide(wanted, self.rig.centres, rays, self.settings.gate_m, views)
         return views
 
-    def _unexplained(self, blobs: BlobRays, views: np.ndarray, seen_points: FloatArray) -> BlobRays:
-        """Each camera's blobs no marker took, less those a labelled marker explains (its blob in
-        a camera whose view it was not triangulated from): they would come back as copies of it."""
-        left = np.ones(blobs.count, dtype=bool)
-        left[blobs.index(views)[views != NO_BLOB]] = False
-        rig = self.rig
-        tolerance = self.settings.match_tolerance_px
-        _leave_explained(seen_points, (rig.centres, rig.focal), (blobs.directions, blobs.camera_of), left, tolerance)
-        return blobs.subset(left)
-
-    def _consistency(self, positions: FloatArray, valid: BoolArray, points: FloatArray) -> FloatArray:
-        """(N, P): how far each point is from keeping each marker's distances to the markers that
-        stay at a steady distance from it and are seen now; infinite for a marker with none to check
-        against (a lost marker's prediction alone is too loose to trust)."""
-        if len(points) == 0:
-            return np.zeros((self.count, 0))
+    def _consistency(self, positions: FloatArray, valid: BoolArray, points: FloatArray, lost: BoolArray) -> FloatArray:
+        """(N, P): how far each point is from keeping each lost marker's distances to the markers
+        that stay at a steady distance from it and are seen now; infinite for a marker with none to
+        check against (a lost marker's prediction alone is too loose to trust) and for the others."""
+        worst = np.full((self.count, len(points)), np.inf)
         filler = self.predictor
-        steady = (filler.spread() < self.settings.rigid_tolerance_m / 3) & valid[None, :]
-        np.fill_diagonal(steady, False)
-        distance = np.linalg.norm(points[None, :, :] - positions[:, None, :], axis=2)  # (peer, point)
-        error = np.abs(distance[None, :, :] - filler.mean_distance[:, :, None])  # (marker, peer, point)
-        error = np.where(steady[:, :, None] & np.isfinite(error), error, 0.0)
-        worst: FloatArray = error.max(axis=1)
-        worst[steady.sum(axis=1) < 1] = np.inf
+        steady = filler.spread() < self.settings.rigid_tolerance_m / 3
+        _inconsistency((steady, filler.mean_distance), (positions, valid), points, lost, worst)
         return worst
 
     def _predict(self, positions: FloatArray, valid: BoolArray) -> None:
         filled, predicted = self.predictor.step(positions, valid)
-        self._history[1:] = self._history[:-1]
-        self._history_valid[1:] = self._history_valid[:-1]
-        self._history[0] = positions
-        self._history_valid[0] = valid
-        x1, x2, x3 = self._history
-        v1, v2, v3 = self._history_valid
-        ahead = filled.copy()
-        # Seen in the last three frames: constant acceleration (limbs swing at up to ~10 m/s);
-        # in the last two: constant velocity; lost: where the gap filler puts it.
-        steady = v1 & v2 & v3
-        ahead[steady] = 3.0 * x1[steady] - 3.0 * x2[steady] + x3[steady]
-        moving = v1 & v2 & ~v3
-        ahead[moving] = 2.0 * x1[moving] - x2[moving]
-        self._prediction = ahead
+        self._prediction = filled.copy()
+        _extrapolate((self._history, self._history_valid), positions, valid, self._prediction)
         self._has_prediction = valid | predicted
         # Too few markers for too long: the performer has gone (or never was where the labels
         # say); start again from the start pose rather than follow stray points.
@@ -264,12 +241,19 @@ def warm_up(rig: CameraRig) -> None:
     corner = np.zeros((len(rig), 2))
     blobs = BlobRays(rig.blob_directions(np.arange(len(rig)), corner), np.arange(len(rig)), len(rig))
     found = match(rig, blobs)
-    views = np.full((2, len(rig)), NO_BLOB, dtype=np.int64)
-    wanted = (rig.centres[:2] + blobs.directions[:2], np.arange(2, dtype=np.int64))
-    _guide(wanted, rig.centres, (blobs.directions, blobs.first, blobs.sizes), 0.02, views)
-    triangulate(rig.centres, blobs.rays(views), views != NO_BLOB, outlier_m=0.0, drops=2)
-    left = np.ones(blobs.count, dtype=bool)
-    _leave_explained(found.positions, (rig.centres, rig.focal), (blobs.directions, blobs.camera_of), left, 2.0)
+    count = len(rig)
+    views = np.full((count, count), NO_BLOB, dtype=np.int64)
+    predicted = rig.centres + blobs.directions
+    _guide((predicted, np.arange(count, dtype=np.int64)), rig.centres, (blobs.directions, blobs.first, blobs.sizes),
+           0.02, views)  # fmt: skip
+    out = (np.empty((count, 3)), np.empty(count), np.empty(count, dtype=bool), np.empty(blobs.count, dtype=bool))
+    limits = (0.0015, 0.0025, 0.02, 0.012)
+    _locate((views, predicted), (blobs.directions, blobs.camera_of, blobs.first), (rig.centres, rig.focal),
+            (limits, 2.0), out)  # fmt: skip
+    seen = np.ones(count, dtype=bool)
+    _inconsistency((np.ones((count, count), dtype=bool), np.ones((count, count))), (predicted, seen), found.positions,
+                   seen, np.empty((count, len(found.positions))))  # fmt: skip
+    _extrapolate((np.zeros((3, count, 3)), np.zeros((3, count), dtype=bool)), predicted, seen, predicted.copy())
     _assign(rig.centres, np.ones(len(rig), dtype=bool), rig.centres, 0.01)
 
 
@@ -395,6 +379,122 @@ def _root(group: IntArray, node: int) -> int:
 @kernel
 def _join(group: IntArray, one: int, other: int) -> None:
     group[_root(group, one)] = _root(group, other)
+
+
+@kernel
+def _locate(
+    guided: tuple[IntArray, FloatArray],
+    blobs: tuple[FloatArray, IntArray, IntArray],
+    cameras: tuple[FloatArray, FloatArray],
+    limits: tuple[tuple[float, float, float, float], float],
+    out: tuple[FloatArray, FloatArray, BoolArray, BoolArray],
+) -> None:
+    """Each marker triangulated from the blobs it took (``guided``: its blob per camera (N, C)
+    and its prediction (N, 3)), dropping the worst of three rays or more while they miss it by
+    more than the outlier limit (at most twice), and taken if they then miss it by less than
+    the residual limit and it lies within the gate of its prediction (the narrower gate for two
+    rays, whose depth error is unseen). Writes ``out``: positions, residuals, which markers are
+    taken, and which blobs are left for matching: those no taken marker used, less those a
+    taken marker explains (its blob in a camera whose view it was not triangulated from), which
+    would come back as copies of it. ``views`` keeps the blobs of the taken markers only.
+    """
+    views, predicted = guided
+    directions, camera_of, first = blobs
+    centres = cameras[0]
+    (outlier_m, max_residual_m, gate_m, two_view_gate_m), tolerance_px = limits
+    positions, residual, valid, left = out
+    count, camera_count = views.shape
+    rays = np.zeros((count, camera_count, 3))
+    mask = np.zeros((count, camera_count), dtype=np.bool_)
+    for m in range(count):
+        for camera in range(camera_count):
+            if views[m, camera] != NO_BLOB:
+                mask[m, camera] = True
+                for j in range(3):
+                    rays[m, camera, j] = directions[first[camera] + views[m, camera], j]
+    triangulate_rays((centres, rays), mask, outlier_m, 2, (positions, residual))
+    left[:] = True
+    taken = 0
+    for m in range(count):
+        rays_kept = 0
+        for camera in range(camera_count):
+            rays_kept += mask[m, camera]
+        off = 0.0
+        for j in range(3):
+            off += (positions[m, j] - predicted[m, j]) ** 2
+        gate = gate_m if rays_kept >= 3 else two_view_gate_m
+        valid[m] = residual[m] < max_residual_m and np.sqrt(off) < gate
+        taken += valid[m]
+        for camera in range(camera_count):
+            if not (valid[m] and mask[m, camera]):
+                views[m, camera] = NO_BLOB
+            elif views[m, camera] != NO_BLOB:
+                left[first[camera] + views[m, camera]] = False
+    seen = np.empty((taken, 3))
+    row = 0
+    for m in range(count):
+        if valid[m]:
+            for j in range(3):
+                seen[row, j] = positions[m, j]
+            row += 1
+    _leave_explained(seen, cameras, (directions, camera_of), left, tolerance_px)
+
+
+@kernel
+def _inconsistency(
+    peers: tuple[BoolArray, FloatArray],
+    frame: tuple[FloatArray, BoolArray],
+    points: FloatArray,
+    lost: BoolArray,
+    worst: FloatArray,
+) -> None:
+    """Into the rows of the ``lost`` markers of ``worst`` (N, P): each point's largest miss of
+    the mean distance (``peers``: which pairs are steady, and their mean distances (N, N)) to
+    the marker's steady peers seen in ``frame`` (positions, valid); left as it is for a marker
+    with no such peer. A point at infinity (unsound) misses nothing here."""
+    steady, mean_distance = peers
+    positions, valid = frame
+    count = len(valid)
+    for m in range(count):
+        if not lost[m]:
+            continue
+        for p in range(len(points)):
+            largest = -1.0
+            for peer in range(count):
+                if peer == m or not (valid[peer] and steady[m, peer]):
+                    continue
+                square = 0.0
+                for j in range(3):
+                    square += (points[p, j] - positions[peer, j]) ** 2
+                error = abs(np.sqrt(square) - mean_distance[m, peer])
+                largest = max(largest, error if np.isfinite(error) else 0.0)
+            if largest >= 0.0:
+                worst[m, p] = largest
+
+
+@kernel
+def _extrapolate(
+    history: tuple[FloatArray, BoolArray], positions: FloatArray, valid: BoolArray, ahead: FloatArray
+) -> None:
+    """Push the frame (``positions``, ``valid``) into ``history`` (its last three frames, newest
+    first) and predict into ``ahead`` the next position of each marker seen in the last three
+    frames at constant acceleration (limbs swing at up to ~10 m/s), of each seen in the last
+    two at constant velocity; the others keep what ``ahead`` holds (the gap filler's)."""
+    past, past_valid = history
+    for m in range(len(valid)):
+        for age in range(2, 0, -1):
+            past_valid[age, m] = past_valid[age - 1, m]
+            for j in range(3):
+                past[age, m, j] = past[age - 1, m, j]
+        past_valid[0, m] = valid[m]
+        for j in range(3):
+            past[0, m, j] = positions[m, j]
+        if past_valid[0, m] and past_valid[1, m]:
+            for j in range(3):
+                if past_valid[2, m]:
+                    ahead[m, j] = 3.0 * past[0, m, j] - 3.0 * past[1, m, j] + past[2, m, j]
+                else:
+                    ahead[m, j] = 2.0 * past[0, m, j] - past[1, m, j]
 
 
 @kernel
