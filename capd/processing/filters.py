@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 from capd.frame import BoolArray, FloatArray
 from capd.jit import kernel
 from capd.processing.rotation_kernels import compose, normalise, quaternion_of_vector, rotation_vector
-from capd.processing.rotations import continuous_signs
+from capd.processing.rotations import continuous_signs, kernel_input
 
 _TWO_PASS_CORRECTION = 0.8022  # Winter: (2^(1/2) - 1)^(1/4) for a 2nd-order filter run twice
 
@@ -51,9 +51,9 @@ class OneEuro:
     def step(self, positions: FloatArray, rotations: FloatArray, valid: BoolArray) -> tuple[FloatArray, FloatArray]:
         """Filter one frame; channels not ``valid`` pass through and do not disturb the state."""
         return _one_euro_step(
-            np.ascontiguousarray(positions, dtype=np.float64),
-            np.ascontiguousarray(rotations, dtype=np.float64),
-            np.ascontiguousarray(valid, dtype=bool),
+            kernel_input(positions, np.float64),
+            kernel_input(rotations, np.float64),
+            kernel_input(valid, np.bool_),
             self.settings,
             (self.position, self.position_speed, self.rotation, self.rotation_speed, self.started, self.rotating),
         )

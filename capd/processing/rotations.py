@@ -12,16 +12,27 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Sequence
+from typing import TypeVar
 
 import numpy as np
+import numpy.typing as npt
 
 from capd.frame import BoolArray, FloatArray
 from capd.processing import rotation_kernels
 from capd.processing.rotation_kernels import FOLLOW, KABSCH, MIN_LENGTH_M, SWING, IndexArray, SolverPlan
 
-__all__ = ["IndexArray", "RotationSolver", "continuous_signs", "euler_axes", "euler_from_matrices"]
+__all__ = ["IndexArray", "RotationSolver", "continuous_signs", "euler_axes", "euler_from_matrices", "kernel_input"]
+
+Scalar = TypeVar("Scalar", bound=np.generic)
 
 _MIN_SPREAD = 0.05  # children closer than this to one line (share of the largest spread) count as one
+
+
+def kernel_input(array: npt.ArrayLike, dtype: type[Scalar]) -> npt.NDArray[Scalar]:
+    """``array`` as the kernels are compiled for it: C-contiguous and writeable (numba would
+    compile every kernel anew, for seconds, on the first read-only or strided array)."""
+    result: npt.NDArray[Scalar] = np.require(array, dtype, ("C", "W"))
+    return result
 
 
 class RotationSolver:
@@ -83,10 +94,10 @@ class RotationSolver:
         if known is None or known_valid is None:
             known, known_valid = self._no_known, self._no_known_valid
         return rotation_kernels.solve_rotations(
-            np.ascontiguousarray(positions, dtype=np.float64),
-            np.ascontiguousarray(valid, dtype=bool),
-            np.ascontiguousarray(known, dtype=np.float64),
-            np.ascontiguousarray(known_valid, dtype=bool),
+            kernel_input(positions, np.float64),
+            kernel_input(valid, np.bool_),
+            kernel_input(known, np.float64),
+            kernel_input(known_valid, np.bool_),
             self.plan,
         )
 
@@ -117,8 +128,8 @@ def euler_from_matrices(
     live caller unwraps across calls. Near gimbal lock the third angle is 0, as scipy sets it."""
     start = np.full((valid.shape[1], 3), np.nan) if previous is None else np.array(previous, dtype=np.float64)
     return rotation_kernels.euler_series(
-        np.ascontiguousarray(matrices, dtype=np.float64),
-        np.ascontiguousarray(valid, dtype=bool),
+        kernel_input(matrices, np.float64),
+        kernel_input(valid, np.bool_),
         euler_axes(tuple(orders)),
         start,
     )

@@ -21,7 +21,7 @@ from capd.errors import Problem, SkeletonError
 from capd.frame import BoolArray, FloatArray, Frame, JointFrame, RigLayout
 from capd.processing.paper_angles import link_angles, robust_lengths
 from capd.processing.rotation_kernels import AnglePlan, PosePlan, joint_pose, local_angles
-from capd.processing.rotations import IndexArray, RotationSolver, euler_axes
+from capd.processing.rotations import IndexArray, RotationSolver, euler_axes, kernel_input
 from capd.ring import Ring
 from capd.skeleton import Skeleton, Source, load_sdf, sdf_problems
 from capd.stages import StageSpec
@@ -182,9 +182,9 @@ class JointModel:
         validity (no frames, (0, J, ...), when the source measures none)."""
         measured = rotations is not None and self.has_rotation_channels
         return joint_pose(
-            np.ascontiguousarray(positions, dtype=np.float64),
-            np.ascontiguousarray(valid, dtype=bool),
-            np.ascontiguousarray(rotations, dtype=np.float64) if measured else self._no_rotations,
+            kernel_input(positions, np.float64),
+            kernel_input(valid, np.bool_),
+            kernel_input(rotations, np.float64) if rotations is not None and measured else self._no_rotations,
             self.pose_plan,
             self.has_frames or measured,
         )
