@@ -28,7 +28,7 @@ from capd.stages.fill import donor_candidates, marker_source
 
 DEFAULT_TAKE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "c3d" / "cmu_85_02.c3d"
 LENGTHS_MS = (50, 100, 250, 500, 1000)
-LIVE_WARMUP_S = 2.0
+LIVE_HISTORY_S = 3.0  # as the fill stage's default; the live fill starts this long before a gap
 
 
 @dataclass(frozen=True)
@@ -79,16 +79,11 @@ class Bench:
         return valid
 
     def live(self, trial: Trial, valid: BoolArray) -> tuple[FloatArray, int]:
-        first = max(0, trial.start - int(LIVE_WARMUP_S * self.take.rate_hz))
-        filler = LiveFiller(self.candidates, self.take.rate_hz, link_peers=self.peers)
+        first = max(0, trial.start - round(LIVE_HISTORY_S * self.take.rate_hz))
+        filler = LiveFiller(self.candidates, self.take.rate_hz, link_peers=self.peers, history_s=LIVE_HISTORY_S)
         out = np.zeros((trial.end - trial.start, len(trial.markers), 3))
         for t in range(first, trial.end):
-            earlier = slice(max(0, t - filler.history_frames), t)
-
-            def history(span: slice = earlier) -> tuple[FloatArray, BoolArray]:
-                return self.take.positions[span], valid[span]  # what the ring would hold: measured frames
-
-            positions, _ = filler.step(self.take.positions[t], valid[t], history)
+            positions, _ = filler.step(self.take.positions[t], valid[t])
             if t >= trial.start:
                 out[t - trial.start] = positions[list(trial.markers)]
         return out, trial.end - first

@@ -6,8 +6,8 @@ most rigid visible donors by the spread of their distance to the marker.
 
 Live (``LiveFiller``): a missing marker is predicted from the rigid motion of its donors since
 the last frame it was seen (weighted Kabsch), averaged with a deformation model fitted on the
-ring's recent history when the gap opens (its place in the donors' frame as a linear function of
-its neighbours' places). With fewer than three donors it is extrapolated at constant velocity
+last seconds of measured frames when the gap opens (its place in the donors' frame as a linear
+function of its neighbours' places). With fewer than three donors it is extrapolated at constant velocity
 for at most ``max_extrapolate_s`` and pulled back onto the distances it keeps to visible markers
 of its own link (limb-length constraint). Past that it stays missing.
 
@@ -22,7 +22,7 @@ missing and is counted.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -36,12 +36,14 @@ from capd.processing.fill_kernels import (
     distance_spread,
     donor_count,
     fit_deformation,
+    fit_live_model,
     learn,
     local_places,
     predict,
+    rank_donors,
 )
 from capd.processing.gaps import Gap, IndexArray, context_frames, find_gaps, low_rank_fill, pattern_fill, spline_fill
-from capd.processing.rigid import apply, fit_frames, kabsch
+from capd.processing.rigid import apply, fit_frames
 
 FillMethod = Literal["rigid", "spline", "pattern", "pca"]
 
@@ -52,17 +54,6 @@ def _donor_weights(spread: FloatArray) -> FloatArray:
     weights: FloatArray = 1.0 / np.maximum(spread, _DONOR_SPREAD_FLOOR_M) ** 2
     return weights
 
-
-def choose_donors(ranked: IndexArray, points: FloatArray, count: int) -> IndexArray:
-    """The first ``count`` of ``ranked`` (best first), and more while they lie close to one line.
-
-    ``points`` (len(ranked), 3) are the candidates' positions; a near-collinear donor set leaves
-    the rotation about its line unknown, so the next best candidates join until it is not.
-    """
-    return ranked[: donor_count(points, count)]
-
-
-History = Callable[[], tuple[FloatArray, BoolArray]]
 
 _MODEL_ROWS = 160  # frames an offline deformation model is fitted on, at most
 _LIVE_MODEL_ROWS = 64  # the same when a gap opens live: the fit must stay well under a millisecond
@@ -90,7 +81,10 @@ class LiveFiller:
     A gap's deformation model is how its marker sits in its donors' frame, as a linear function
     of where its neighbours sit in that frame, learnt from recent frames where all are seen (a
     rigid-body prediction that also follows the pose-dependent drift of skin markers across
-    joints), shifted to meet the last frame the marker was seen in.
+    joints), shifted to meet the last frame the marker was seen in. It learns from the measured
+    frames of the last ``history_s`` seconds, which the filler keeps itself (0: no model, a
+    rigid prediction only): a pipeline's ring holds its output, filled and smoothed, and copying
+    a window out of it would cost more than the fit.
     """
 
     def __init__(
@@ -103,12 +97,15 @@ class LiveFiller:
         stats_halflife_s: float = 4.0,
         link_peers: Sequence[Sequence[int]] | None = None,
         neighbours: int = 4,
-        history_s: float = 3.0,
+        history_s: float = 0.0,
     ) -> None:
         count = len(candidates)
         self.neighbours = neighbours
         self.history_frames = round(history_s * rate_hz)
-        self.recency_frames = rate_hz  # the deformation model weighs the last second most
+        self.history_positions = np.zeros((self.history_frames, count, 3))  # a ring of measured frames
+        self.history_valid = np.zeros((self.history_frames, count), dtype=bool)
+        self.frames_seen = 0
+        self.recency_frames = float(rate_hz)  # the deformation model weighs the last second most
         self.models: dict[int, Model] = {}
         self.awaiting_fit: list[int] = []
         self.donor_sets: dict[int, _DonorSet] = {}
@@ -143,20 +140,11 @@ class LiveFiller:
         result: FloatArray = np.where(self.pair_seen, np.sqrt(variance), np.inf)
         return result
 
-    def spread_to(self, marker: int) -> FloatArray:
-        """One row of ``spread``: each marker's distance spread to ``marker``."""
-        variance = np.maximum(self.mean_square_distance[marker] - self.mean_distance[marker] ** 2, 0.0)
-        result: FloatArray = np.where(self.pair_seen[marker], np.sqrt(variance), np.inf)
-        return result
-
-    def step(
-        self, positions: FloatArray, valid: BoolArray, history: History | None = None
-    ) -> tuple[FloatArray, BoolArray]:
+    def step(self, positions: FloatArray, valid: BoolArray) -> tuple[FloatArray, BoolArray]:
         """Fill one frame: returns positions with predictions and the mask of filled markers.
 
-        ``history`` gives the measured frames before this one (positions (T, N, 3), valid (T, N),
-        oldest first). It is called after a gap opens, to fit that gap's deformation model: one
-        fit per frame at most, so gaps opening together do not stall one frame.
+        After a gap opens, its deformation model is fitted on the frames before this one: one fit
+        per frame at most, so gaps opening together do not stall one frame.
         """
         positions = np.ascontiguousarray(positions, dtype=np.float64)
         learn(positions, valid, (self.alpha, self.dt), self._statistics, self._motion)
@@ -166,6 +154,7 @@ class LiveFiller:
         filled = np.zeros_like(valid)
         missing = np.flatnonzero(~valid)
         if missing.size == 0:
+            self._remember(positions, valid)
             return positions, filled
         out = positions.copy()
         for marker in missing.tolist():
@@ -179,16 +168,24 @@ class LiveFiller:
             if prediction is not None:
                 out[marker] = prediction
                 filled[marker] = True
-        self._fit_one(valid, history)
+        self._fit_one(valid)
+        self._remember(positions, valid)
         return out, filled
 
-    def _fit_one(self, valid: BoolArray, history: History | None) -> None:
+    def _remember(self, positions: FloatArray, valid: BoolArray) -> None:
+        if self.history_frames:
+            slot = self.frames_seen % self.history_frames
+            self.history_positions[slot] = positions
+            self.history_valid[slot] = valid
+        self.frames_seen += 1
+
+    def _fit_one(self, valid: BoolArray) -> None:
         """Fit the deformation model of the oldest gap still waiting for one."""
         while self.awaiting_fit:
             marker = self.awaiting_fit.pop(0)
-            if valid[marker] or marker not in self.donor_sets or history is None or self.neighbours == 0:
+            if valid[marker] or marker not in self.donor_sets or self.neighbours == 0 or not self.history_frames:
                 continue
-            model = self._fit(marker, history())
+            model = self._fit(marker)
             if model is not None:
                 self.models[marker] = model
             return
@@ -208,41 +205,32 @@ class LiveFiller:
             if seen:
                 return prediction
         self.models.pop(marker, None)  # fitted for the donors just lost
-        candidates = self.candidates[marker]
-        usable = candidates[valid[candidates] & self.reference_valid[marker, candidates]]
-        if usable.size < 3:
+        ranked, spread, count = rank_donors(marker, self.candidates[marker], valid, self._statistics, self.donors)
+        if ranked.size < 3:
             self.donor_sets.pop(marker, None)
             return None
-        spread = self.spread_to(marker)
-        ranked = usable[np.argsort(spread[usable], kind="stable")]
-        donors = choose_donors(ranked, self.reference[marker, ranked], self.donors)
-        chosen = _DonorSet(donors, _donor_weights(spread[donors]), ranked, self.reference[marker, donors])
+        donors = ranked[:count]
+        chosen = _DonorSet(donors, _donor_weights(spread[:count]), ranked, self.reference[marker, donors])
         self.donor_sets[marker] = chosen
         _, prediction = predict(positions, valid, chosen.donor_set, anchor, _NO_MODEL)
         return prediction
 
-    def _fit(self, marker: int, past: tuple[FloatArray, BoolArray]) -> Model | None:
+    def _fit(self, marker: int) -> Model | None:
         """The gap's deformation model (neighbours, linear, constant), or None without the data."""
         chosen = self.donor_sets[marker]
-        donors, weights, ranked = chosen.donors, chosen.weights, chosen.ranked
-        taken = set(donors.tolist())
-        others = np.array([c for c in ranked.tolist() if c not in taken][: self.neighbours], dtype=np.intp)
+        taken = set(chosen.donors.tolist())
+        others = np.array([c for c in chosen.ranked.tolist() if c not in taken][: self.neighbours], dtype=np.intp)
         if others.size == 0:
             return None
-        positions, seen = past
-        positions, seen = positions[-self.history_frames :], seen[-self.history_frames :]
-        rows = np.flatnonzero(seen[:, np.concatenate([[marker], donors, others])].all(axis=1))
-        if rows.size < 4 * (others.size * 3 + 1):
-            return None
-        rows = rows[::-1][:: max(1, rows.size // _LIVE_MODEL_ROWS)][::-1]  # the newest frame, then thinned
-        age = len(seen) - 1 - rows
-        recency = np.exp(-age / self.recency_frames)
-        linear, constant = fit_deformation(positions[rows], marker, chosen.donor_set, others, recency)
-        last = self.reference[marker]  # every marker in the frame this one was last seen
-        rotation, translation = kabsch(chosen.source, last[donors], weights)
-        modelled = local_places(last[None], (rotation[None], translation[None]), (others, linear, constant))[0]
-        offset = rotation.T @ (last[marker] - translation) - modelled
-        return others, linear, constant + offset
+        history = (self.history_positions, self.history_valid, self.frames_seen)
+        fitted, linear, constant = fit_live_model(
+            history,
+            marker,
+            chosen.donor_set,
+            (others, self.reference[marker]),
+            (self.recency_frames, _LIVE_MODEL_ROWS),
+        )
+        return (others, linear, constant) if fitted else None
 
     def _extrapolate(self, marker: int, positions: FloatArray, valid: BoolArray) -> FloatArray | None:
         missing_for = int(self.frames_missing[marker])
@@ -347,7 +335,7 @@ def _rigid_window(
     spread = distance_spread(positions, valid, gap.marker, usable, (around.start, around.stop))
     reference = int(before[-1]) if before.size else int(after[0])
     order_all = np.argsort(spread, kind="stable")
-    order = choose_donors(order_all, positions[reference, usable[order_all]], donors)
+    order = order_all[: donor_count(positions[reference, usable[order_all]], donors)]  # more if near a line
     chosen = usable[order]
     weights = _donor_weights(spread[order])
     rotation, translation = fit_frames(positions[reference, chosen], positions[lo:hi], chosen, weights)

@@ -18,6 +18,7 @@ IndexArray = npt.NDArray[np.intp]
 IntArray = npt.NDArray[np.int64]
 DonorSet = tuple[IndexArray, FloatArray, FloatArray]  # columns, reference places (D, 3), weights
 Model = tuple[IndexArray, FloatArray, FloatArray]  # neighbours, linear (3·M, 3), constant (3,)
+Statistics = tuple[FloatArray, FloatArray, BoolArray, FloatArray, BoolArray]  # a live filler's, as in ``learn``
 
 RIDGE = 1e-4  # of a deformation fit, per frame, on standardised features
 MIN_FLATNESS = 0.2  # donors whose second spread axis is under this share of the first are collinear
@@ -28,7 +29,7 @@ def learn(
     positions: FloatArray,
     valid: BoolArray,
     rates: tuple[float, float],
-    state: tuple[FloatArray, FloatArray, BoolArray, FloatArray, BoolArray],
+    state: Statistics,
     motion: tuple[FloatArray, FloatArray, BoolArray, IntArray],
 ) -> None:
     """Fold one frame into a live filler's state, in place; ``rates``: (alpha, frame period).
@@ -200,6 +201,88 @@ def fit_deformation(
 
 
 @kernel
+def fit_live_model(
+    history: tuple[FloatArray, BoolArray, int],
+    marker: int,
+    donor_set: DonorSet,
+    neighbourhood: tuple[IndexArray, FloatArray],
+    settings: tuple[float, int],
+) -> tuple[bool, FloatArray, FloatArray]:
+    """A live gap's deformation model (linear, constant), shifted to meet the last frame its
+    marker was seen in, or False when too few recent frames show it, its donors and neighbours.
+
+    ``history``: a ring of measured frames (positions (H, N, 3), valid (H, N)) and how many
+    were written to it; ``neighbourhood``: the neighbours and every marker (N, 3) in the frame
+    the marker was last seen in; ``settings``: the recency weights' time constant in frames
+    and the number of frames to fit on at most (the newest, then every k-th before it).
+    """
+    positions, seen, written = history
+    neighbours, last = neighbourhood
+    recency_frames, most = settings
+    capacity = positions.shape[0]
+    kept = min(written, capacity)
+    donors = donor_set[0]
+    rows = np.empty(kept, dtype=np.intp)  # by age in frames, oldest first
+    count = 0
+    for age in range(kept - 1, -1, -1):
+        slot = (written - 1 - age) % capacity
+        usable = seen[slot, marker]
+        for k in range(donors.size):
+            usable = usable and seen[slot, donors[k]]
+        for k in range(neighbours.size):
+            usable = usable and seen[slot, neighbours[k]]
+        if usable:
+            rows[count] = age
+            count += 1
+    if count < 4 * (3 * neighbours.size + 1):
+        return False, np.zeros((0, 3)), np.zeros(3)
+    step = max(1, count // most)
+    taken = (count - 1) // step + 1
+    sample = np.empty((taken, positions.shape[1], 3))
+    recency = np.empty(taken)
+    for j in range(taken):
+        age = rows[count - 1 - (taken - 1 - j) * step]
+        sample[j] = positions[(written - 1 - age) % capacity]
+        recency[j] = np.exp(-age / recency_frames)
+    linear, constant = fit_deformation(sample, marker, donor_set, neighbours, recency)
+    frame = fit_points(donor_set[1], last, donors, donor_set[2])
+    modelled = np.empty(3)
+    _place_into(last, frame, (neighbours, linear, constant), modelled)
+    for i in range(3):
+        constant[i] += _in_frame(frame, last, marker, i) - modelled[i]
+    return True, linear, constant
+
+
+@kernel
+def rank_donors(
+    marker: int, candidates: IndexArray, valid: BoolArray, state: Statistics, count: int
+) -> tuple[IndexArray, FloatArray, int]:
+    """A live gap's usable donor candidates, most rigid first, their distance spreads and how
+    many of them to take (``donor_count`` of ``count``).
+
+    Usable: seen now and in the frame the marker was last seen in; ``state`` as in ``learn``.
+    """
+    mean_distance, mean_square_distance, _, reference, reference_valid = state
+    usable = np.empty(candidates.size, dtype=np.intp)
+    found = 0
+    for candidate in candidates:
+        if valid[candidate] and reference_valid[marker, candidate]:
+            usable[found] = candidate
+            found += 1
+    usable = usable[:found]
+    spread = np.empty(found)
+    for k in range(found):
+        mean = mean_distance[marker, usable[k]]
+        spread[k] = np.sqrt(max(mean_square_distance[marker, usable[k]] - mean * mean, 0.0))
+    order = np.argsort(spread, kind="mergesort")  # stable: ties keep the candidates' order
+    ranked = usable[order]
+    places = np.empty((found, 3))
+    for k in range(found):
+        places[k] = reference[marker, ranked[k]]
+    return ranked, spread[order], donor_count(places, count) if found >= 3 else found
+
+
+@kernel
 def donor_count(points: FloatArray, count: int) -> int:
     """How many of the candidates at ``points`` (R, 3), best first, to take as donors: ``count``,
     and more while they lie close to one line, which would leave the rotation about it unknown.
@@ -300,4 +383,5 @@ def warm_up() -> None:
     model = (neighbours, linear, constant)
     predict(positions, valid, donor_set, positions[5], model)
     local_places(history, (np.repeat(np.eye(3)[None], 8, axis=0), np.zeros((8, 3))), model)
-    donor_count(positions, 3)
+    rank_donors(5, np.arange(5), valid, state, 3)
+    fit_live_model((history, np.ones((8, count), dtype=bool), 8), 5, donor_set, (neighbours, positions), (1.0, 8))

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from capd.errors import Problem, SkeletonError
-from capd.frame import BoolArray, FloatArray, Frame, RigLayout
+from capd.frame import Frame, RigLayout
 from capd.processing import fill_kernels, rigid
 from capd.processing.fill import LiveFiller
 from capd.ring import Ring
@@ -33,7 +33,7 @@ class FillOptions:
     max_extrapolate_s: float = 0.1  # constant-velocity fallback, at most this long
     stats_halflife_s: float = 4.0  # memory of the donor rigidity statistics
     neighbours: int = 4  # markers whose place steers a long gap's deformation model (0: rigid only)
-    history_s: float = 3.0  # the ring history a gap's model learns from (rig.ring_frames must hold it)
+    history_s: float = 3.0  # the measured frames a gap's model learns from (the stage keeps them)
 
     def check(self) -> list[Problem]:
         problems = sdf_problems(self.sdf)
@@ -119,13 +119,7 @@ class FillStage:
         fill_kernels.warm_up()
 
     def process(self, frame: Frame, ring: Ring) -> Frame:
-        measured = frame.valid & ~frame.filled
-
-        def history() -> tuple[FloatArray, BoolArray]:
-            window = ring.window(self.filler.history_frames)
-            return window.positions, window.valid & ~window.filled
-
-        positions, filled = self.filler.step(frame.positions, measured, history)
+        positions, filled = self.filler.step(frame.positions, frame.valid & ~frame.filled)
         frame.positions = positions
         frame.filled = frame.filled | filled
         frame.valid = frame.valid | filled
