@@ -70,10 +70,25 @@ def run_capd(config: Path, receiver: OscReceiver, frames: int) -> str:
     return err
 
 
+def exposure_numbers(headers: list[list[Any]], rate_hz: float) -> np.ndarray:
+    """The number of the exposure each frame was made of, on the monotonic clock's grid of the
+    simulated cameras. The frame's device time carries the cameras' 8-bit frame counter,
+    unwrapped: the number but for a whole number of rounds of the counter, the same for every
+    frame; the host times (of each frame's last packet, after its exposure) say how many rounds,
+    by their majority, which no frame held up for longer than a round can sway."""
+    arrived = np.array([int(h[1] * rate_hz // 1_000_000_000) for h in headers])
+    counted = np.array([round(h[2] * rate_hz / 1e9) for h in headers])
+    rounds = int(np.median((arrived - counted) // 256))
+    numbers: np.ndarray = counted + 256 * rounds
+    return numbers
+
+
 def test_six_cameras_through_capd_run(shared_data: Path, tmp_path: Path, receiver: OscReceiver) -> None:
     take = shared_data / "c3d" / "cmu_85_02.c3d"
     cameras = [f"cam{i}" for i in range(1, 7)]
-    paths = TakePaths.from_c3d(take)
+    volume = trackir.volume_for({"take": str(take)})
+    paths = volume.paths
+    assert isinstance(paths, TakePaths)
     # The simulated performer loops through the take on the monotonic clock; the rig finds its
     # labels when the take comes round to its first frame, the start pose (within 6.75 s).
     loop_frames = len(paths.positions)
@@ -85,41 +100,32 @@ def test_six_cameras_through_capd_run(shared_data: Path, tmp_path: Path, receive
     found = next(i for i, (_, markers) in enumerate(everything) if sum(markers[k][3] for k in keys) > 30)
     # Score one pass through the take: where it loops, the performer jumps back across the room,
     # which no performer does (the rig loses everyone and starts again from the start pose).
-    frames = everything[found:]
-    passes = np.array([int(h[1] * paths.rate_hz // 1_000_000_000) // loop_frames for h, _ in frames])
+    numbers = exposure_numbers([header for header, _ in everything[found:]], paths.rate_hz)
+    frames = [(int(k), markers) for k, (_, markers) in zip(numbers, everything[found:], strict=True)]
+    passes = np.array([k // loop_frames for k, _ in frames])
     scored = np.bincount(passes - passes.min()).argmax() + passes.min()
     frames = [f for f, p in zip(frames, passes, strict=True) if p == scored]
     assert len(frames) > 300
     errors: list[float] = []
-    filled = wrong = labelled = 0
-    for header, markers in frames:
-        # The cameras expose at k/120 s of the monotonic clock; the frame leaves later, by as much
-        # as the readers lag behind on a loaded machine (the exposure's own time is not sent).
-        k = int(header[1] * paths.rate_hz // 1_000_000_000)
+    filled = wrong = labelled = covered = seen_twice = 0
+    everyone = np.ones(len(keys), dtype=bool)
+    for k, markers in frames:
+        truth = paths.positions[k % loop_frames]
         measured = np.array([markers[key][:3] for key in keys])
         valid = np.array([markers[key][3] == 1 and markers[key][4] == 0 for key in keys])
         filled += sum(markers[key][4] for key in keys)
-        if not valid.any():
-            continue
-        # Up to 2 s back: on a loaded machine the six simulated cameras and the rig share two cores,
-        # and frames can leave well after their exposure without being any less right.
-        candidates = [paths.positions[(k - lag) % len(paths.positions)] for lag in range(240)]
-        # The instant whose pose fits best (misses capped at 5 cm, so one wrong label cannot steer it).
-        truth = min(
-            candidates,
-            key=lambda t: float(np.mean(np.minimum(np.linalg.norm(measured[valid] - t[valid], axis=1), 0.05) ** 2)),
-        )
-        nearest = np.linalg.norm(measured[valid][:, None] - truth[None], axis=2).argmin(axis=1)
-        right = nearest == np.flatnonzero(valid)
+        twice = np.sum([volume.visible(c, truth, everyone)[2] for c in volume.cameras], axis=0) >= 2
+        nearest = np.linalg.norm(measured[:, None] - truth[None], axis=2).argmin(axis=1)
+        right = nearest == np.arange(len(keys))
         labelled += int(valid.sum())
-        wrong += int((~right).sum())
-        errors += list(np.linalg.norm(measured[valid][right] - truth[valid][right], axis=1))
+        wrong += int((valid & ~right).sum())
+        seen_twice += int(twice.sum())
+        covered += int((valid & twice).sum())
+        good = valid & right & twice
+        errors += list(np.linalg.norm(measured[good] - truth[good], axis=1))
     rms_mm = float(np.sqrt(np.mean(np.square(errors)))) * 1000
     assert np.median(errors) < 0.0005
-    assert rms_mm < 2.0, f"RMS {rms_mm:.2f} mm"  # deterministic, with every camera: under 1 mm
-    # Live, on a shared machine, readers fall behind and some frames go out without a camera or
-    # two; the bounds are looser than the 1 mm RMS and 0.1 % the deterministic run of
-    # tests/test_optical_volume.py holds to (measured live: 0.45-0.8 mm RMS, 0-1 % of labels
-    # wrong when the rig found its labels late, off the start pose).
-    assert wrong / labelled < 0.005, f"{wrong} of {labelled} labels wrong"
+    assert rms_mm < 1.0, f"RMS {rms_mm:.2f} mm"  # measured: 0.43-0.47 mm
+    assert wrong / labelled < 0.001, f"{wrong} of {labelled} labels wrong"
+    assert covered / seen_twice > 0.85, f"labelled {covered} of {seen_twice} marker-frames seen twice"
     assert filled > 0  # the occluded markers come filled, and flagged so

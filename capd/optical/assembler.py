@@ -21,7 +21,8 @@ with what it has once it is 1.5 frames old or a later instant is whole; a camera
 longer than ``camera_timeout_s`` is no longer waited for (it joins again with its next exposure). A camera
 with no entry in the calibration file, blobs outside the image the calibration describes, or
 more than ``max_blobs`` blobs in one exposure (sunlight, a reflection) is left out of that
-frame, the rig goes on with the others, and ``status()`` counts each case.
+frame, the rig goes on with the others, and ``status()`` counts each case. Frames of cameras
+with a shared counter carry it, unwrapped, as their device time (in frame periods).
 """
 
 from __future__ import annotations
@@ -107,6 +108,7 @@ class OpticalAssembler:
         self._groups: dict[int, dict[int, CameraExposure]] = {}
         self._period_ns = round(1e9 / options.rate_hz)
         self._emitted: int | None = None  # the frame counter of the newest instant emitted
+        self._exposure_number = 0  # that instant's number: the counter, unwrapped
         self._last_seen_ns: dict[int, int] = {}
         self._expected: set[int] = set(range(len(rig)))
         self._camera_numbers = np.arange(len(rig))
@@ -236,8 +238,16 @@ class OpticalAssembler:
     def _emit(self, group: dict[int, CameraExposure]) -> Frame:
         exposures = list(group.values())
         counter = exposures[0].device_seq
+        exposure_number = None
         if self.options.group_by == "counter" and counter is not None:
+            # The 8-bit counter unwrapped (steps taken as the shortest way round): the genlocked
+            # cameras' own clock, in frames.
+            if self._emitted is None:
+                self._exposure_number = counter
+            else:
+                self._exposure_number += (counter - self._emitted + 128) % 256 - 128
             self._emitted = counter
+            exposure_number = self._exposure_number
         blobs = self._directions(group)
         if len(exposures) < len(self.rig):
             self.frames_partial += 1
@@ -248,6 +258,8 @@ class OpticalAssembler:
         frame.t_host_ns = last
         frame.t_last_byte_ns = last
         frame.t_device_ns = exposures[0].t_device_ns
+        if frame.t_device_ns is None and exposure_number is not None:
+            frame.t_device_ns = exposure_number * self._period_ns
         unlabelled = np.zeros((0, 3))
         views: np.ndarray | None = None  # per unlabelled point, its blob in each camera
         if self.tracker is not None:
