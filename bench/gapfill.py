@@ -21,14 +21,14 @@ import numpy as np
 
 from capd.formats.c3d import MarkerData, read_c3d
 from capd.frame import BoolArray, FloatArray
-from capd.processing.fill import LiveFiller, fill_offline
+from capd.processing.fill import LiveFiller, MeasuredHistory, fill_offline
 from capd.processing.gaps import Gap, linear_fill, spline_fill
 from capd.skeleton import load_sdf
 from capd.stages.fill import donor_candidates, marker_source
 
 DEFAULT_TAKE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "c3d" / "cmu_85_02.c3d"
 LENGTHS_MS = (50, 100, 250, 500, 1000)
-LIVE_HISTORY_S = 3.0  # as the fill stage's default; the live fill starts this long before a gap
+LIVE_WARMUP_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -79,11 +79,15 @@ class Bench:
         return valid
 
     def live(self, trial: Trial, valid: BoolArray) -> tuple[FloatArray, int]:
-        first = max(0, trial.start - round(LIVE_HISTORY_S * self.take.rate_hz))
-        filler = LiveFiller(self.candidates, self.take.rate_hz, link_peers=self.peers, history_s=LIVE_HISTORY_S)
+        first = max(0, trial.start - int(LIVE_WARMUP_S * self.take.rate_hz))
+        filler = LiveFiller(self.candidates, self.take.rate_hz, link_peers=self.peers)
+        history = MeasuredHistory(filler.history_frames, self.take.marker_count)  # as a stage running before
+        for t in range(max(0, first - filler.history_frames), first):
+            history.push(self.take.positions[t], valid[t])
         out = np.zeros((trial.end - trial.start, len(trial.markers), 3))
         for t in range(first, trial.end):
-            positions, _ = filler.step(self.take.positions[t], valid[t])
+            positions, _ = filler.step(self.take.positions[t], valid[t], history)
+            history.push(self.take.positions[t], valid[t])
             if t >= trial.start:
                 out[t - trial.start] = positions[list(trial.markers)]
         return out, trial.end - first

@@ -6,11 +6,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from capd.cli import main
 from capd.formats.c3d import MarkerData, read_c3d, write_c3d
 from capd.frame import Channel, ChannelKind, Frame, RigLayout
-from capd.processing.fill import LiveFiller, fill_offline
+from capd.processing.fill import LiveFiller, MeasuredHistory, fill_offline
+from capd.processing.fill_kernels import donor_count
+from capd.processing.rigid import kabsch
 from capd.ring import Ring
 from capd.skeleton import load_sdf
 from capd.stages.fill import FillOptions, donor_candidates, marker_source
@@ -100,6 +103,55 @@ def test_offline_fill_falls_back_to_spline_and_pca_without_donors(take: MarkerDa
     assert methods[(knee, 500)] in {"pattern", "pca"}
     assert (no_donors[knee][0], 300) not in methods  # unplaced channels are not the fill's business
     assert _rmse_mm(positions[300:306, knee], take.positions[300:306, knee]) < 5.0
+
+
+def test_kabsch_matches_scipy_on_real_marker_sets(take: MarkerData) -> None:
+    rng = np.random.default_rng(2)
+    for _ in range(40):
+        markers = rng.choice(take.marker_count, int(rng.integers(3, 7)), replace=False)
+        first, second = rng.choice(take.frame_count, 2, replace=False)
+        source, target = take.positions[first, markers], take.positions[second, markers]
+        weights = rng.uniform(0.2, 2.0, markers.size)
+        rotation, translation = kabsch(source, target, weights)
+        share = weights / weights.sum()
+        expected, _ = Rotation.align_vectors(target - share @ target, source - share @ source, weights)
+        assert np.allclose(rotation, expected.as_matrix(), atol=1e-9)
+        assert np.allclose(translation, share @ target - rotation @ (share @ source), atol=1e-12)
+
+
+def test_kabsch_of_points_on_a_line_is_still_a_rotation_that_maps_them() -> None:
+    line = np.outer([0.0, 0.1, 0.25, 0.4], [0.6, 0.0, 0.8])
+    turn = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix()
+    rotation, translation = kabsch(line, line @ turn.T + [1.0, 2.0, 3.0])
+    assert np.allclose(rotation @ rotation.T, np.eye(3)) and np.isclose(np.linalg.det(rotation), 1.0)
+    assert np.allclose(line @ rotation.T + translation, line @ turn.T + [1.0, 2.0, 3.0])
+
+
+def test_donors_on_a_line_take_one_more(take: MarkerData) -> None:
+    frame = take.positions[100]
+    thigh, knee, shin = take.index("Male:LTHI"), take.index("Male:LKNE"), take.index("Male:LSHN")
+    on_a_line = np.stack([frame[knee], frame[knee] + 0.1 * (frame[thigh] - frame[knee]), frame[thigh]])
+    assert donor_count(np.vstack([on_a_line, frame[shin]]), 3) == 4
+    pelvis = [take.index(f"Male:{name}") for name in ("LFWT", "RFWT", "LBWT", "RBWT")]
+    assert donor_count(frame[pelvis], 3) == 3
+
+
+def test_live_deformation_models_need_the_measured_history(
+    take: MarkerData, donors: tuple[list[list[int]], list[list[int]]]
+) -> None:
+    knee = take.index("Male:LKNE")
+    fitted = []
+    for keep in (False, True):
+        filler = LiveFiller(donors[0], take.rate_hz, link_peers=donors[1])
+        history = MeasuredHistory(filler.history_frames, take.marker_count) if keep else None
+        for t in range(200, 400):
+            valid = take.valid[t].copy()
+            valid[knee] = t < 390
+            filler.step(take.positions[t], valid, history)
+            if history is not None:
+                history.push(take.positions[t], valid)
+        fitted.append(knee in filler.models)
+    assert fitted == [False, True]
 
 
 def test_a_marker_missing_from_the_start_stays_missing_live(

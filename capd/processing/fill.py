@@ -41,6 +41,7 @@ from capd.processing.fill_kernels import (
     local_places,
     predict,
     rank_donors,
+    warm_up_live,
 )
 from capd.processing.gaps import Gap, IndexArray, context_frames, find_gaps, low_rank_fill, pattern_fill, spline_fill
 from capd.processing.rigid import apply, fit_frames
@@ -58,6 +59,25 @@ def _donor_weights(spread: FloatArray) -> FloatArray:
 _MODEL_ROWS = 160  # frames an offline deformation model is fitted on, at most
 _LIVE_MODEL_ROWS = 64  # the same when a gap opens live: the fit must stay well under a millisecond
 _NO_MODEL: Model = (np.zeros(0, dtype=np.intp), np.zeros((0, 3)), np.zeros(3))  # a rigid prediction only
+
+
+class MeasuredHistory:
+    """The last ``frames`` measured frames of a rig (positions and validity), kept in place for a
+    ``LiveFiller``'s deformation fits; not a pipeline's ring, which holds output frames (filled
+    and smoothed) and copies windows out, which would cost more than a fit."""
+
+    def __init__(self, frames: int, channels: int) -> None:
+        self.positions = np.zeros((frames, channels, 3))
+        self.valid = np.zeros((frames, channels), dtype=bool)
+        self.written = 0
+
+    def push(self, positions: FloatArray, valid: BoolArray) -> None:
+        """Keep one measured frame, overwriting the oldest when full."""
+        if len(self.valid):
+            slot = self.written % len(self.valid)
+            self.positions[slot] = positions
+            self.valid[slot] = valid
+        self.written += 1
 
 
 @dataclass(frozen=True)
@@ -82,9 +102,7 @@ class LiveFiller:
     of where its neighbours sit in that frame, learnt from recent frames where all are seen (a
     rigid-body prediction that also follows the pose-dependent drift of skin markers across
     joints), shifted to meet the last frame the marker was seen in. It learns from the measured
-    frames of the last ``history_s`` seconds, which the filler keeps itself (0: no model, a
-    rigid prediction only): a pipeline's ring holds its output, filled and smoothed, and copying
-    a window out of it would cost more than the fit.
+    frames of the last ``history_s`` seconds (a ``MeasuredHistory`` that long, given to ``step``).
     """
 
     def __init__(
@@ -97,14 +115,11 @@ class LiveFiller:
         stats_halflife_s: float = 4.0,
         link_peers: Sequence[Sequence[int]] | None = None,
         neighbours: int = 4,
-        history_s: float = 0.0,
+        history_s: float = 3.0,
     ) -> None:
         count = len(candidates)
         self.neighbours = neighbours
         self.history_frames = round(history_s * rate_hz)
-        self.history_positions = np.zeros((self.history_frames, count, 3))  # a ring of measured frames
-        self.history_valid = np.zeros((self.history_frames, count), dtype=bool)
-        self.frames_seen = 0
         self.recency_frames = float(rate_hz)  # the deformation model weighs the last second most
         self.models: dict[int, Model] = {}
         self.awaiting_fit: list[int] = []
@@ -133,6 +148,7 @@ class LiveFiller:
             self.reference_valid,
         )
         self._motion = (self.last_position, self.velocity, self.has_velocity, self.frames_missing)
+        warm_up_live()
 
     def spread(self) -> FloatArray:
         """Per marker pair, the running standard deviation of their distance (inf if never seen)."""
@@ -140,11 +156,14 @@ class LiveFiller:
         result: FloatArray = np.where(self.pair_seen, np.sqrt(variance), np.inf)
         return result
 
-    def step(self, positions: FloatArray, valid: BoolArray) -> tuple[FloatArray, BoolArray]:
+    def step(
+        self, positions: FloatArray, valid: BoolArray, history: MeasuredHistory | None = None
+    ) -> tuple[FloatArray, BoolArray]:
         """Fill one frame: returns positions with predictions and the mask of filled markers.
 
-        After a gap opens, its deformation model is fitted on the frames before this one: one fit
-        per frame at most, so gaps opening together do not stall one frame.
+        ``history`` holds the measured frames before this one. After a gap opens, its deformation
+        model is fitted on them: one fit per frame at most, so gaps opening together do not stall
+        one frame. Without it, predictions are rigid only.
         """
         positions = np.ascontiguousarray(positions, dtype=np.float64)
         learn(positions, valid, (self.alpha, self.dt), self._statistics, self._motion)
@@ -154,7 +173,6 @@ class LiveFiller:
         filled = np.zeros_like(valid)
         missing = np.flatnonzero(~valid)
         if missing.size == 0:
-            self._remember(positions, valid)
             return positions, filled
         out = positions.copy()
         for marker in missing.tolist():
@@ -168,24 +186,16 @@ class LiveFiller:
             if prediction is not None:
                 out[marker] = prediction
                 filled[marker] = True
-        self._fit_one(valid)
-        self._remember(positions, valid)
+        self._fit_one(valid, history)
         return out, filled
 
-    def _remember(self, positions: FloatArray, valid: BoolArray) -> None:
-        if self.history_frames:
-            slot = self.frames_seen % self.history_frames
-            self.history_positions[slot] = positions
-            self.history_valid[slot] = valid
-        self.frames_seen += 1
-
-    def _fit_one(self, valid: BoolArray) -> None:
+    def _fit_one(self, valid: BoolArray, history: MeasuredHistory | None) -> None:
         """Fit the deformation model of the oldest gap still waiting for one."""
         while self.awaiting_fit:
             marker = self.awaiting_fit.pop(0)
-            if valid[marker] or marker not in self.donor_sets or self.neighbours == 0 or not self.history_frames:
+            if valid[marker] or marker not in self.donor_sets or history is None or self.neighbours == 0:
                 continue
-            model = self._fit(marker)
+            model = self._fit(marker, history)
             if model is not None:
                 self.models[marker] = model
             return
@@ -215,16 +225,15 @@ class LiveFiller:
         _, prediction = predict(positions, valid, chosen.donor_set, anchor, _NO_MODEL)
         return prediction
 
-    def _fit(self, marker: int) -> Model | None:
+    def _fit(self, marker: int, history: MeasuredHistory) -> Model | None:
         """The gap's deformation model (neighbours, linear, constant), or None without the data."""
         chosen = self.donor_sets[marker]
         taken = set(chosen.donors.tolist())
         others = np.array([c for c in chosen.ranked.tolist() if c not in taken][: self.neighbours], dtype=np.intp)
         if others.size == 0:
             return None
-        history = (self.history_positions, self.history_valid, self.frames_seen)
         fitted, linear, constant = fit_live_model(
-            history,
+            (history.positions, history.valid, history.written),
             marker,
             chosen.donor_set,
             (others, self.reference[marker]),

@@ -7,6 +7,8 @@ cost more than the arithmetic itself.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import numpy.typing as npt
 
@@ -365,8 +367,10 @@ def _distance(positions: FloatArray, frame: int, pair: tuple[int, int]) -> float
     return distance
 
 
-def warm_up() -> None:
-    """Compile these kernels now (from the on-disk cache when there is one) rather than on first use."""
+@functools.cache
+def warm_up_live() -> None:
+    """Compile the live filler's kernels (or load them from the cache), once per process, so that
+    the first frame with a gap does not stall; the offline kernels compile on first use."""
     count = 6
     positions = np.eye(count, 3) + np.arange(count * 3).reshape(count, 3) * 0.01
     valid = np.ones(count, dtype=bool)
@@ -375,13 +379,10 @@ def warm_up() -> None:
     state = (square, square.copy(), seen, np.zeros((count, count, 3)), seen.copy())
     motion = (np.zeros((count, 3)), np.zeros((count, 3)), np.zeros(count, dtype=bool), np.zeros(count, dtype=np.int64))
     learn(positions, valid, (0.1, 0.01), state, motion)
+    rank_donors(5, np.arange(5), valid, state, 3)
     donors = np.arange(3)
     donor_set = (donors, positions[donors], np.ones(3))
     neighbours = np.arange(3, 5)
-    history = np.repeat(positions[None], 8, axis=0)
-    linear, constant = fit_deformation(history, 5, donor_set, neighbours, np.ones(8))
-    model = (neighbours, linear, constant)
-    predict(positions, valid, donor_set, positions[5], model)
-    local_places(history, (np.repeat(np.eye(3)[None], 8, axis=0), np.zeros((8, 3))), model)
-    rank_donors(5, np.arange(5), valid, state, 3)
-    fit_live_model((history, np.ones((8, count), dtype=bool), 8), 5, donor_set, (neighbours, positions), (1.0, 8))
+    history = (np.repeat(positions[None], 8, axis=0), np.ones((8, count), dtype=bool), 8)
+    fit_live_model(history, 5, donor_set, (neighbours, positions), (1.0, 8))  # too few frames: no model
+    predict(positions, valid, donor_set, positions[5], (neighbours, np.zeros((3 * neighbours.size, 3)), np.zeros(3)))

@@ -273,12 +273,6 @@ def kabsch(source: FloatArray, target: FloatArray, weights: FloatArray | None = 
     return rotations[0], translations[0]
 
 
-def warm_up() -> None:
-    """Compile the fits now (from the on-disk cache when there is one) rather than on first use."""
-    points = np.eye(3)
-    fit_frames(points, points[None], np.arange(3), np.ones(3))
-
-
 def cross(a: FloatArray, b: FloatArray) -> FloatArray:
     """Cross products of vectors (..., 3), about twice as fast as ``np.cross`` on small batches."""
     result: FloatArray = np.stack(

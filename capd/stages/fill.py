@@ -13,8 +13,7 @@ from dataclasses import dataclass
 
 from capd.errors import Problem, SkeletonError
 from capd.frame import Frame, RigLayout
-from capd.processing import fill_kernels, rigid
-from capd.processing.fill import LiveFiller
+from capd.processing.fill import LiveFiller, MeasuredHistory
 from capd.ring import Ring
 from capd.skeleton import Skeleton, Source, load_sdf, sdf_problems
 from capd.stages import StageSpec
@@ -115,11 +114,12 @@ class FillStage:
             neighbours=options.neighbours,
             history_s=options.history_s,
         )
-        rigid.warm_up()  # compiled (or loaded from the cache) now, so the first gap does not stall
-        fill_kernels.warm_up()
+        self.history = MeasuredHistory(self.filler.history_frames, len(layout))
 
     def process(self, frame: Frame, ring: Ring) -> Frame:
-        positions, filled = self.filler.step(frame.positions, frame.valid & ~frame.filled)
+        measured = frame.valid & ~frame.filled
+        positions, filled = self.filler.step(frame.positions, measured, self.history)
+        self.history.push(frame.positions, measured)
         frame.positions = positions
         frame.filled = frame.filled | filled
         frame.valid = frame.valid | filled
