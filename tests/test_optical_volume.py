@@ -52,6 +52,7 @@ def test_six_trackir_cameras_label_a_real_take(shared_data: Path, tmp_path: Path
             frames += assembler.add(volume.cameras[i].name, readings)
         assert len(frames) == 1
         frame = frames[0]
+        assert frame.t_device_ns == k * round(1e9 / trackir.RATE_HZ)  # the cameras' counter, unwrapped
         truth = volume.paths.positions[k]
         sees = np.sum([volume.visible(c, truth, np.ones(count, dtype=bool))[2] for c in volume.cameras], axis=0)
         nearest = np.linalg.norm(frame.positions[:count, None] - truth[None], axis=2).argmin(axis=1)

@@ -46,7 +46,7 @@ from capd.optical.tracking import MarkerTracker, TrackerSettings, warm_up
 log = logging.getLogger("capd.optical")
 
 LAG_INSTANTS = 4  # an instant this many behind the newest is emitted with the cameras it has
-_NO_PIXELS = np.zeros((0, 2))
+_NO_BLOBS = np.zeros((0, 3))
 
 
 @dataclass(frozen=True)
@@ -203,7 +203,7 @@ class OpticalAssembler:
             counters = self.counters[camera.name]
             if exposure is None:
                 counters.missing += 1
-                kept.append(_NO_PIXELS)
+                kept.append(_NO_BLOBS)
                 continue
             blobs = np.asarray(exposure.blobs, dtype=float).reshape(-1, 3)
             if len(blobs) > self.options.max_blobs:
@@ -212,17 +212,16 @@ class OpticalAssembler:
                                 "Its exposures are left out while it does", camera.name, len(blobs),
                                 self.options.max_blobs)  # fmt: skip
                 counters.flooded += 1
-                kept.append(_NO_PIXELS)
+                kept.append(_NO_BLOBS)
                 continue
-            kept.append(blobs[:, :2])
-        sizes = [len(pixels) for pixels in kept]
-        pixels = np.concatenate(kept)
+            kept.append(blobs)
+        sizes = [len(blobs) for blobs in kept]
         camera_of = np.repeat(self._camera_numbers, sizes)
-        inside = self.rig.inside(camera_of, pixels)
+        rays, inside = self.rig.blob_rays(camera_of, np.concatenate(kept))
         if not inside.all():
             self._count_outside(np.bincount(camera_of[~inside], minlength=len(self.rig)))
-            pixels, camera_of = pixels[inside], camera_of[inside]
-        return BlobRays(self.rig.blob_directions(camera_of, pixels), camera_of, len(self.rig))
+            rays, camera_of = rays[inside], camera_of[inside]
+        return BlobRays(rays, camera_of, len(self.rig))
 
     def _count_outside(self, outside: np.ndarray) -> None:
         for camera, count in zip(self.rig.cameras, outside.tolist(), strict=True):

@@ -194,36 +194,20 @@ class CameraRig:
         self.translations = np.stack([np.asarray(c.translation) for c in cameras])  # (C, 3)
         self.centres = np.stack([c.centre for c in cameras])  # (C, 3)
         self.focal = np.array([(c.intrinsics.fx + c.intrinsics.fy) / 2.0 for c in cameras])  # (C,)
-        self.widths = np.array([c.intrinsics.width for c in cameras])
-        self.heights = np.array([c.intrinsics.height for c in cameras])
         self._rays = _RayTable([UndistortTable(c.intrinsics) for c in cameras], self.rotations)
 
     def __len__(self) -> int:
         return len(self.cameras)
 
-    def inside(self, camera_of: np.ndarray, pixels: FloatArray) -> BoolArray:
-        """Which pixels (N, 2) fall on the sensor of their camera ``camera_of`` (N,)
-        (``Intrinsics.inside`` for the blobs of every camera at once)."""
-        u = pixels[:, 0]
-        v = pixels[:, 1]
-        inside: BoolArray = (u >= -0.5) & (u <= self.widths[camera_of] - 0.5)
-        inside &= (v >= -0.5) & (v <= self.heights[camera_of] - 0.5)
-        return inside
-
-    def blob_directions(self, camera_of: np.ndarray, pixels: FloatArray) -> FloatArray:
-        """World unit directions (N, 3) of the rays through pixels (N, 2), pixel i seen by camera
-        ``camera_of[i]``: every camera's blobs in one pass."""
-        unit = self._rays.lookup(camera_of, pixels)
-        if unit is not None:
-            return unit
-        # A pixel beyond a table (off the sensor): the exact inversion, per camera.
-        world = np.empty((len(pixels), 3))
-        for camera in np.unique(camera_of).tolist():
-            mine = camera_of == camera
-            local = self.cameras[camera].intrinsics.undistort(pixels[mine])
-            world[mine] = np.concatenate([local, np.ones((len(local), 1))], axis=1) @ self.rotations[camera]
-        exact: FloatArray = world / np.sqrt(np.einsum("ij,ij->i", world, world))[:, None]
-        return exact
+    def blob_rays(self, camera_of: IntArray, pixels: FloatArray) -> tuple[FloatArray, BoolArray]:
+        """World unit directions (N, 3) of the rays through pixels (N, 2, or more columns of which
+        the first two are read), pixel i seen by camera ``camera_of[i]``, and which pixels fall on
+        their camera's sensor (``Intrinsics.inside``; the others get no ray): every camera's
+        blobs in one pass."""
+        rays = np.zeros((len(pixels), 3))
+        inside = np.empty(len(pixels), dtype=bool)
+        self._rays.lookup(camera_of.astype(np.int64), np.ascontiguousarray(pixels, dtype=np.float64), (rays, inside))
+        return rays, inside
 
     def directions(self, camera: int, normalised: FloatArray) -> FloatArray:
         """World unit directions (N, 3) of normalised image points (N, 2) of one camera."""
@@ -256,37 +240,40 @@ class _RayTable:
         self.flat = np.concatenate(flat)  # (sum of rows * cols, 3)
         sizes = [t.table.shape[0] * t.table.shape[1] for t in tables]
         self.base = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
-        self.rows = np.array([t.table.shape[0] for t in tables], dtype=np.int64)
         self.cols = np.array([t.table.shape[1] for t in tables], dtype=np.int64)
         self.origin = np.array([[t.u0, t.v0] for t in tables])  # (C, 2) pixel of each table's first node
         self.step = np.array([t.step for t in tables], dtype=np.float64)
+        self.sensor = np.array([[t.intrinsics.width, t.intrinsics.height] for t in tables], dtype=np.float64)
 
-    def lookup(self, camera_of: np.ndarray, pixels: FloatArray) -> FloatArray | None:
-        """World unit rays (N, 3) of pixels (N, 2) of cameras ``camera_of`` (N,); None if a pixel
-        lies beyond its camera's table."""
-        rays = np.empty((len(pixels), 3))
-        table = (self.flat, self.base, self.rows, self.cols, self.origin, self.step)
-        inside = _bilinear_rays(table, camera_of.astype(np.int64), np.ascontiguousarray(pixels, dtype=np.float64), rays)
-        return rays if inside else None
+    def lookup(self, camera_of: IntArray, pixels: FloatArray, out: tuple[FloatArray, BoolArray]) -> None:
+        """Into ``out``: the world unit rays (N, 3) of pixels (N, >= 2) of cameras ``camera_of``
+        (N,), and which pixels lie on their sensor (the rest keep their rays)."""
+        table = (self.flat, self.base, self.cols, self.origin, self.step)
+        _bilinear_rays(table, self.sensor, camera_of, pixels, out)
 
 
 @kernel
 def _bilinear_rays(
-    table: tuple[FloatArray, IntArray, IntArray, IntArray, FloatArray, FloatArray],
+    table: tuple[FloatArray, IntArray, IntArray, FloatArray, FloatArray],
+    sensor: FloatArray,
     camera_of: IntArray,
     pixels: FloatArray,
-    rays: FloatArray,
-) -> bool:
-    """``_RayTable.lookup`` into ``rays``; False (``rays`` unfinished) once a pixel lies beyond its
-    camera's table. ``table``: the flat table, each camera's first row of it, rows and columns of
-    its grid, pixel of its first node (C, 2) and grid step."""
-    flat, base, rows, cols, origin, step = table
+    out: tuple[FloatArray, BoolArray],
+) -> None:
+    """``_RayTable.lookup``. ``table``: the flat table, each camera's first row of it, columns of
+    its grid, pixel of its first node (C, 2) and grid step; ``sensor`` (C, 2) the
+    width and height of each camera's image."""
+    flat, base, cols, origin, step = table
+    rays, inside = out
     for i in range(len(pixels)):
         camera = camera_of[i]
-        gu = (pixels[i, 0] - origin[camera, 0]) / step[camera]
-        gv = (pixels[i, 1] - origin[camera, 1]) / step[camera]
-        if not (gu >= 0.0 and gv >= 0.0 and gu < cols[camera] - 1 and gv < rows[camera] - 1):
-            return False
+        u = pixels[i, 0]
+        v = pixels[i, 1]
+        inside[i] = u >= -0.5 and u <= sensor[camera, 0] - 0.5 and v >= -0.5 and v <= sensor[camera, 1] - 0.5
+        if not inside[i]:
+            continue  # the table reaches beyond the sensor, so every pixel on it has its cell
+        gu = (u - origin[camera, 0]) / step[camera]
+        gv = (v - origin[camera, 1]) / step[camera]
         iu = int(gu)
         iv = int(gv)
         fu = gu - iu
@@ -302,4 +289,3 @@ def _bilinear_rays(
         norm = np.sqrt(square)
         for j in range(3):
             rays[i, j] /= norm
-    return True

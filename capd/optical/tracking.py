@@ -239,7 +239,8 @@ def warm_up(rig: CameraRig) -> None:
     """Run every kernel of the live optical path once on a few made-up blobs, so that they are
     compiled (or loaded from the cache) before the first frame rather than during it."""
     corner = np.zeros((len(rig), 2))
-    blobs = BlobRays(rig.blob_directions(np.arange(len(rig)), corner), np.arange(len(rig)), len(rig))
+    rays, _ = rig.blob_rays(np.arange(len(rig)), corner)
+    blobs = BlobRays(rays, np.arange(len(rig)), len(rig))
     found = match(rig, blobs)
     count = len(rig)
     views = np.full((count, count), NO_BLOB, dtype=np.int64)
