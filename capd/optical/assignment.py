@@ -29,7 +29,7 @@ def assign(cost: FloatArray, column_of: IntArray) -> None:
         _augment(cost, column_of)
     else:
         row_of = np.empty(columns, dtype=np.int64)
-        _augment(cost.T, row_of)
+        _augment(np.ascontiguousarray(cost.T), row_of)  # a copy: one compilation, for C order
         for column in range(columns):
             column_of[row_of[column]] = column
 

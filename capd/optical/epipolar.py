@@ -154,10 +154,10 @@ def _match(
                     rays[p, camera, j] = directions[first[camera] + views[p, camera], j]
     positions = np.empty((found, 3))
     residual = np.empty(found)
-    triangulate_rays((centres, rays), mask, np.inf, 0, (positions, residual))
+    triangulate_rays((centres, rays), mask, np.inf, np.int64(0), (positions, residual))  # int64: one compilation
     # Accepted greedily, most views first and then smallest residual (ties in candidate order),
     # each blob seeding at most one point.
-    by_residual = np.argsort(residual, kind="mergesort")
+    by_residual = _stable_order(residual)
     seeded = np.zeros(count, dtype=np.bool_)
     accepted = np.empty(found, dtype=np.int64)
     taken = 0
@@ -211,3 +211,28 @@ def _nearest_within(point: FloatArray, centre: FloatArray, directions: FloatArra
             nearest = blob
     angle = np.sqrt(max(2.0 * (1.0 - min(max(best, -1.0), 1.0)), 0.0))
     return nearest if angle < tolerance else NO_BLOB
+
+
+@kernel
+def _stable_order(values: FloatArray) -> IntArray:
+    """The indices that sort ``values``, equal values in index order (a bottom-up merge sort:
+    numba's own sorts cost a second to compile)."""
+    count = len(values)
+    order = np.arange(count)
+    spare = np.empty(count, dtype=np.int64)
+    width = 1
+    while width < count:
+        for low in range(0, count, 2 * width):
+            middle = min(low + width, count)
+            high = min(low + 2 * width, count)
+            i, j = low, middle
+            for k in range(low, high):
+                if j < high and (i >= middle or values[order[j]] < values[order[i]]):
+                    spare[k] = order[j]
+                    j += 1
+                else:
+                    spare[k] = order[i]
+                    i += 1
+        order, spare = spare, order
+        width *= 2
+    return order

@@ -413,7 +413,7 @@ def _locate(
                 mask[m, camera] = True
                 for j in range(3):
                     rays[m, camera, j] = directions[first[camera] + views[m, camera], j]
-    triangulate_rays((centres, rays), mask, outlier_m, 2, (positions, residual))
+    triangulate_rays((centres, rays), mask, outlier_m, np.int64(2), (positions, residual))  # int64: one compilation
     left[:] = True
     taken = 0
     for m in range(count):
