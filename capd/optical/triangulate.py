@@ -35,7 +35,7 @@ def triangulate(
     points = np.empty((len(directions), 3))
     residual = np.empty(len(directions))
     rays = (np.ascontiguousarray(centres, dtype=np.float64), np.ascontiguousarray(directions, dtype=np.float64))
-    triangulate_rays(rays, mask, float(outlier_m), drops, (points, residual))
+    triangulate_rays(rays, mask, float(outlier_m), np.int64(drops), (points, residual))
     return points, residual
 
 
@@ -44,7 +44,7 @@ def triangulate_rays(
     rays: tuple[FloatArray, FloatArray],
     mask: BoolArray,
     outlier_m: float,
-    drops: int,
+    drops: np.int64,
     out: tuple[FloatArray, FloatArray],
 ) -> None:
     """``triangulate`` as a kernel (for other kernels too): ``rays`` are the camera centres and
