@@ -74,9 +74,12 @@ def learn(
         else:
             has_velocity[i] = False
         frames_missing[i] = 0
-        reference[i] = positions
-        reference_valid[i] = valid
-        last_position[i] = positions[i]
+        for j in range(count):  # loops, not slice assignments: they compile several times faster
+            reference_valid[i, j] = valid[j]
+            for k in range(3):
+                reference[i, j, k] = positions[j, k]
+        for k in range(3):
+            last_position[i, k] = positions[i, k]
 
 
 @kernel
@@ -190,9 +193,18 @@ def fit_deformation(
         for f in range(width):
             design[t, f] = (design[t, f] - mean[f]) / scale[f]
         design[t, width] = 1.0
-    weighted = design * recency.reshape((count, 1))
-    gram = np.dot(design.T, weighted) + RIDGE * count * np.eye(width + 1)
-    coefficients = np.linalg.solve(gram, np.dot(weighted.T, target))
+    gram = np.zeros((width + 1, width + 1))
+    coefficients = np.zeros((width + 1, 3))  # the moments Σ recency·design·target, then solved in place
+    for t in range(count):
+        for f in range(width + 1):
+            weighted = recency[t] * design[t, f]
+            for g in range(f + 1):
+                gram[f, g] += weighted * design[t, g]
+            for j in range(3):
+                coefficients[f, j] += weighted * target[t, j]
+    for f in range(width + 1):
+        gram[f, f] += RIDGE * count
+    _solve_positive_definite(gram, coefficients)
     linear = np.empty((width, 3))
     constant = coefficients[width].copy()
     for f in range(width):
@@ -200,6 +212,30 @@ def fit_deformation(
             linear[f, j] = coefficients[f, j] / scale[f]
             constant[j] -= mean[f] * linear[f, j]
     return linear, constant
+
+
+@kernel
+def _solve_positive_definite(matrix: FloatArray, right: FloatArray) -> None:
+    """Solve A·X = B in place for a symmetric positive definite A (its lower triangle, ``matrix``,
+    is overwritten by its Cholesky factor) and B (``right``, overwritten by X)."""
+    size = matrix.shape[0]
+    for j in range(size):
+        for k in range(j):
+            matrix[j, j] -= matrix[j, k] * matrix[j, k]
+        matrix[j, j] = np.sqrt(matrix[j, j])
+        for i in range(j + 1, size):
+            for k in range(j):
+                matrix[i, j] -= matrix[i, k] * matrix[j, k]
+            matrix[i, j] /= matrix[j, j]
+    for c in range(right.shape[1]):
+        for i in range(size):
+            for k in range(i):
+                right[i, c] -= matrix[i, k] * right[k, c]
+            right[i, c] /= matrix[i, i]
+        for i in range(size - 1, -1, -1):
+            for k in range(i + 1, size):
+                right[i, c] -= matrix[k, i] * right[k, c]
+            right[i, c] /= matrix[i, i]
 
 
 @kernel
@@ -244,7 +280,10 @@ def fit_live_model(
     recency = np.empty(taken)
     for j in range(taken):
         age = rows[count - 1 - (taken - 1 - j) * step]
-        sample[j] = positions[(written - 1 - age) % capacity]
+        slot = (written - 1 - age) % capacity
+        for n in range(positions.shape[1]):
+            for i in range(3):
+                sample[j, n, i] = positions[slot, n, i]
         recency[j] = np.exp(-age / recency_frames)
     linear, constant = fit_deformation(sample, marker, donor_set, neighbours, recency)
     frame = fit_points(donor_set[1], last, donors, donor_set[2])
@@ -276,12 +315,17 @@ def rank_donors(
     for k in range(found):
         mean = mean_distance[marker, usable[k]]
         spread[k] = np.sqrt(max(mean_square_distance[marker, usable[k]] - mean * mean, 0.0))
-    order = np.argsort(spread, kind="mergesort")  # stable: ties keep the candidates' order
-    ranked = usable[order]
+    for k in range(1, found):  # insertion sort, stable (ties keep the candidates' order): a dozen at most
+        j = k
+        while j > 0 and spread[j - 1] > spread[j]:
+            spread[j - 1], spread[j] = spread[j], spread[j - 1]
+            usable[j - 1], usable[j] = usable[j], usable[j - 1]
+            j -= 1
     places = np.empty((found, 3))
     for k in range(found):
-        places[k] = reference[marker, ranked[k]]
-    return ranked, spread[order], donor_count(places, count) if found >= 3 else found
+        for i in range(3):
+            places[k, i] = reference[marker, usable[k], i]
+    return usable, spread, donor_count(places, count) if found >= 3 else found
 
 
 @kernel

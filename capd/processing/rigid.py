@@ -23,9 +23,8 @@ Matrix4 = tuple[
 
 _NEWTON_STEPS = 50  # from the Frobenius bound Newton needs 5-10; the cap only bounds bad input
 _NEWTON_TOLERANCE = 1e-14  # relative step at which the largest eigenvalue counts as found
-_DEGENERATE = 1e-9  # adjugate scale (product of eigenvalue gaps, relative) below which Jacobi takes over
-_JACOBI_SWEEPS = 12  # a 4×4 symmetric matrix converges in 3-5; the cap only bounds bad input
-_JACOBI_TOLERANCE = 1e-30  # off-diagonal energy, relative to the matrix's, that counts as diagonal
+_DEGENERATE = 1e-9  # adjugate scale (product of eigenvalue gaps, relative) under which λ is a double root
+_POWER_STEPS = 64  # of the power iteration at a double root: each shrinks the other eigenvectors' share 3×
 
 
 @kernel
@@ -37,10 +36,12 @@ def _quaternion_of(covariance: Covariance, bound: float) -> Quaternion:
     largest eigenvalue λ: λ is the largest root of det(N − λI) = λ⁴ + c₂λ² + c₁λ + c₀
     (c₂ = −2·ΣH², c₁ = −8·det H, c₀ = det N), found by Newton's method from above (Theobald's
     QCP), and the eigenvector is any column of adj(N − λI), which has rank one. When λ is
-    (nearly) a double root, as for points on a line, that adjugate vanishes and Jacobi sweeps
-    find an eigenvector instead; any of the best rotations is then returned. Matrices are
-    tuples (row by row) so that nothing is allocated. ``bound`` is an upper bound of λ (Newton
-    starts from the least of it and N's Frobenius norm): the closer, the fewer steps.
+    (nearly) a double root, as for points on a line, that adjugate vanishes, as does the slope
+    (where Newton stops: rounding alone would set its steps), and the power iteration on
+    N + ‖N‖·I (positive semidefinite, λ + ‖N‖ its largest eigenvalue) finds a vector of λ's
+    plane instead: one of the best rotations. Matrices are tuples (row by row) so that nothing
+    is allocated. ``bound`` is an upper bound of λ (Newton starts from the least of it and N's
+    Frobenius norm): the closer, the fewer steps.
     """
     sxx, sxy, sxz, syx, syy, syz, szx, szy, szz = covariance
     squares = 0.0
@@ -50,11 +51,14 @@ def _quaternion_of(covariance: Covariance, bound: float) -> Quaternion:
     c1 = -8.0 * (sxx * (syy * szz - syz * szy) - sxy * (syx * szz - syz * szx) + sxz * (syx * szy - syy * szx))
     c0 = _adjugate_and_determinant(_horn_matrix(covariance, 0.0))[1]
     frobenius = 2.0 * np.sqrt(squares)  # N's, at or above its largest eigenvalue
+    if frobenius == 0.0:  # no spread at all: any rotation fits, the identity is simplest
+        return 1.0, 0.0, 0.0, 0.0
     largest = min(bound, frobenius)
+    flat = _DEGENERATE * frobenius * frobenius * frobenius  # the slope (and adjugate) of a double root
     for _ in range(_NEWTON_STEPS):
         square = largest * largest
         slope = 4.0 * square * largest + 2.0 * c2 * largest + c1
-        if slope <= 0.0:
+        if slope <= flat:  # at a (nearly) double root, where rounding alone would set the step
             break
         step = ((square + c2) * square + c1 * largest + c0) / slope
         largest -= step
@@ -65,11 +69,10 @@ def _quaternion_of(covariance: Covariance, bound: float) -> Quaternion:
     for i in range(1, 4):
         if abs(adjugate[5 * i]) > abs(adjugate[5 * column]):
             column = i
-    if abs(adjugate[5 * column]) > _DEGENERATE * frobenius * frobenius * frobenius:
+    if abs(adjugate[5 * column]) > flat:
         w, x, y, z = adjugate[column], adjugate[4 + column], adjugate[8 + column], adjugate[12 + column]
     else:
-        vector = _leading_eigenvector(np.array(_horn_matrix(covariance, 0.0)).reshape((4, 4)))
-        w, x, y, z = vector[0], vector[1], vector[2], vector[3]
+        w, x, y, z = _leading_vector(_horn_matrix(covariance, -frobenius))
     norm = np.sqrt(w * w + x * x + y * y + z * z)
     return w / norm, x / norm, y / norm, z / norm
 
@@ -80,12 +83,36 @@ def _horn_matrix(covariance: Covariance, shift: float) -> Matrix4:
     sxx, sxy, sxz, syx, syy, syz, szx, szy, szz = covariance
     n01, n02, n03 = syz - szy, szx - sxz, sxy - syx
     n12, n13, n23 = sxy + syx, szx + sxz, syz + szy
+    # fmt: off
     return (
-        *(sxx + syy + szz - shift, n01, n02, n03),
-        *(n01, sxx - syy - szz - shift, n12, n13),
-        *(n02, n12, syy - sxx - szz - shift, n23),
-        *(n03, n13, n23, szz - sxx - syy - shift),
+        sxx + syy + szz - shift, n01, n02, n03,
+        n01, sxx - syy - szz - shift, n12, n13,
+        n02, n12, syy - sxx - szz - shift, n23,
+        n03, n13, n23, szz - sxx - syy - shift,
     )
+    # fmt: on
+
+
+@kernel
+def _leading_vector(positive: Matrix4) -> Quaternion:
+    """A vector of the leading eigenvectors' span of a positive semidefinite 4×4 matrix, by power
+    iteration from its longest column (which has a share of that span)."""
+    best, longest = 0, -1.0
+    for j in range(4):
+        length = positive[j] ** 2 + positive[4 + j] ** 2 + positive[8 + j] ** 2 + positive[12 + j] ** 2
+        if length > longest:
+            best, longest = j, length
+    w, x, y, z = positive[best], positive[4 + best], positive[8 + best], positive[12 + best]
+    for _ in range(_POWER_STEPS):
+        norm = np.sqrt(w * w + x * x + y * y + z * z)
+        w, x, y, z = w / norm, x / norm, y / norm, z / norm
+        w, x, y, z = (
+            positive[0] * w + positive[1] * x + positive[2] * y + positive[3] * z,
+            positive[4] * w + positive[5] * x + positive[6] * y + positive[7] * z,
+            positive[8] * w + positive[9] * x + positive[10] * y + positive[11] * z,
+            positive[12] * w + positive[13] * x + positive[14] * y + positive[15] * z,
+        )
+    return w, x, y, z
 
 
 @kernel
@@ -104,60 +131,20 @@ def _adjugate_and_determinant(m: Matrix4) -> tuple[Matrix4, float]:
     c2 = m20 * m33 - m30 * m23
     c1 = m20 * m32 - m30 * m22
     c0 = m20 * m31 - m30 * m21
+    # fmt: off
     adjugate = (
-        *(m11 * c5 - m12 * c4 + m13 * c3, -m01 * c5 + m02 * c4 - m03 * c3),
-        *(m31 * s5 - m32 * s4 + m33 * s3, -m21 * s5 + m22 * s4 - m23 * s3),
-        *(-m10 * c5 + m12 * c2 - m13 * c1, m00 * c5 - m02 * c2 + m03 * c1),
-        *(-m30 * s5 + m32 * s2 - m33 * s1, m20 * s5 - m22 * s2 + m23 * s1),
-        *(m10 * c4 - m11 * c2 + m13 * c0, -m00 * c4 + m01 * c2 - m03 * c0),
-        *(m30 * s4 - m31 * s2 + m33 * s0, -m20 * s4 + m21 * s2 - m23 * s0),
-        *(-m10 * c3 + m11 * c1 - m12 * c0, m00 * c3 - m01 * c1 + m02 * c0),
-        *(-m30 * s3 + m31 * s1 - m32 * s0, m20 * s3 - m21 * s1 + m22 * s0),
+        m11 * c5 - m12 * c4 + m13 * c3, -m01 * c5 + m02 * c4 - m03 * c3,
+        m31 * s5 - m32 * s4 + m33 * s3, -m21 * s5 + m22 * s4 - m23 * s3,
+        -m10 * c5 + m12 * c2 - m13 * c1, m00 * c5 - m02 * c2 + m03 * c1,
+        -m30 * s5 + m32 * s2 - m33 * s1, m20 * s5 - m22 * s2 + m23 * s1,
+        m10 * c4 - m11 * c2 + m13 * c0, -m00 * c4 + m01 * c2 - m03 * c0,
+        m30 * s4 - m31 * s2 + m33 * s0, -m20 * s4 + m21 * s2 - m23 * s0,
+        -m10 * c3 + m11 * c1 - m12 * c0, m00 * c3 - m01 * c1 + m02 * c0,
+        -m30 * s3 + m31 * s1 - m32 * s0, m20 * s3 - m21 * s1 + m22 * s0,
     )
+    # fmt: on
     determinant: float = s0 * c5 - s1 * c4 + s2 * c3 + s3 * c2 - s4 * c1 + s5 * c0
     return adjugate, determinant
-
-
-@kernel
-def _leading_eigenvector(symmetric: FloatArray) -> FloatArray:
-    """The eigenvector (4,) of a symmetric 4×4 matrix for its largest eigenvalue, by cyclic Jacobi sweeps."""
-    a = symmetric.copy()
-    vectors = np.eye(4)
-    scale = np.sum(a * a)
-    for _ in range(_JACOBI_SWEEPS):
-        off = 0.0
-        for p in range(3):
-            for q in range(p + 1, 4):
-                off += a[p, q] * a[p, q]
-        if off <= _JACOBI_TOLERANCE * scale:
-            break
-        for p in range(3):
-            for q in range(p + 1, 4):
-                apq = a[p, q]
-                if apq == 0.0:
-                    continue
-                theta = (a[q, q] - a[p, p]) / (2.0 * apq)
-                tangent = 1.0 / (abs(theta) + np.sqrt(theta * theta + 1.0))
-                if theta < 0.0:
-                    tangent = -tangent
-                cosine = 1.0 / np.sqrt(tangent * tangent + 1.0)
-                sine = tangent * cosine
-                a[p, p] -= tangent * apq
-                a[q, q] += tangent * apq
-                a[p, q] = a[q, p] = 0.0
-                for r in range(4):
-                    if r not in (p, q):
-                        arp, arq = a[r, p], a[r, q]
-                        a[r, p] = a[p, r] = cosine * arp - sine * arq
-                        a[r, q] = a[q, r] = cosine * arq + sine * arp
-                    vrp, vrq = vectors[r, p], vectors[r, q]
-                    vectors[r, p] = cosine * vrp - sine * vrq
-                    vectors[r, q] = sine * vrp + cosine * vrq
-    best = 0
-    for i in range(1, 4):
-        if a[i, i] > a[best, best]:
-            best = i
-    return vectors[:, best].copy()
 
 
 @kernel
