@@ -407,9 +407,9 @@ def _modelled_path(
     rows = frames[seen[:, gap.marker] & seen[:, donors].all(1) & seen[:, neighbours].all(1)]
     if rows.size < 4 * (3 * neighbours.size + 1):
         return None
-    rows = rows[:: max(1, rows.size // _MODEL_ROWS)]  # neighbouring frames add little but cost
+    rows = np.ascontiguousarray(rows[:: max(1, rows.size // _MODEL_ROWS)])  # neighbouring frames add little but cost
     donor_set = (donors, positions[first, donors], weights)
-    linear, constant = fit_deformation(positions[rows], gap.marker, donor_set, neighbours, np.ones(rows.size))
+    linear, constant = fit_deformation((positions, rows), gap.marker, donor_set, neighbours, np.ones(rows.size))
     span = slice(gap.start - 1, gap.end + 1)
     local_span = slice(span.start - lo, span.stop - lo)
     donor_frames = (rotation[local_span], translation[local_span])

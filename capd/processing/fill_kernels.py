@@ -158,24 +158,26 @@ def predict(
 
 @kernel
 def fit_deformation(
-    history: FloatArray, marker: int, donor_set: DonorSet, neighbours: IndexArray, recency: FloatArray
+    frames: tuple[FloatArray, IndexArray], marker: int, donor_set: DonorSet, neighbours: IndexArray, recency: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
-    """The deformation model (linear (3·M, 3), constant (3,)) of ``marker`` learnt on ``history`` (T, N, 3).
+    """The deformation model (linear (3·M, 3), constant (3,)) of ``marker`` learnt on ``frames``:
+    positions (T, N, 3) and the rows (R,) of them to learn from, weighed by ``recency`` (R,).
 
     ``donor_set``: donor columns, their reference places (D, 3) that define the donor frame and
     their weights. In each frame the marker's place in the donor frame is regressed on its
-    ``neighbours``' places there (standardised, ridge ``RIDGE`` per frame, frames weighed by
-    ``recency``), and the standardisation is folded into the returned coefficients.
+    ``neighbours``' places there (standardised, ridge ``RIDGE`` per frame), and the
+    standardisation is folded into the returned coefficients.
     """
+    history, rows = frames
     donors, reference, weights = donor_set
-    count = history.shape[0]
+    count = rows.size
     width = 3 * neighbours.size
     design = np.empty((count, width + 1))
     target = np.empty((count, 3))
     frame = (np.empty((3, 3)), np.empty(3))
     for t in range(count):
-        fit_into(reference, history[t], donors, weights, frame)
-        points = history[t]
+        points = history[rows[t]]
+        fit_into(reference, points, donors, weights, frame)
         for i in range(3):
             target[t, i] = _in_frame(frame, points, marker, i)
             for k in range(neighbours.size):
@@ -276,16 +278,13 @@ def fit_live_model(
         return False, np.zeros((0, 3)), np.zeros(3)
     step = max(1, count // most)
     taken = (count - 1) // step + 1
-    sample = np.empty((taken, positions.shape[1], 3))
+    slots = np.empty(taken, dtype=np.intp)
     recency = np.empty(taken)
     for j in range(taken):
         age = rows[count - 1 - (taken - 1 - j) * step]
-        slot = (written - 1 - age) % capacity
-        for n in range(positions.shape[1]):
-            for i in range(3):
-                sample[j, n, i] = positions[slot, n, i]
+        slots[j] = (written - 1 - age) % capacity
         recency[j] = np.exp(-age / recency_frames)
-    linear, constant = fit_deformation(sample, marker, donor_set, neighbours, recency)
+    linear, constant = fit_deformation((positions, slots), marker, donor_set, neighbours, recency)
     frame = fit_points(donor_set[1], last, donors, donor_set[2])
     modelled = np.empty(3)
     _place_into(last, frame, (neighbours, linear, constant), modelled)
