@@ -92,6 +92,7 @@ class _DonorSet:
 
     @property
     def donor_set(self) -> DonorSet:
+        """As the kernels take it: columns, source places, weights."""
         return self.donors, self.source, self.weights
 
 

@@ -14,16 +14,16 @@ import numpy.typing as npt
 
 from capd.frame import BoolArray, FloatArray
 from capd.jit import kernel
+from capd.processing.gaps import IndexArray
 from capd.processing.rigid import fit_into, fit_points
 
-IndexArray = npt.NDArray[np.intp]
 IntArray = npt.NDArray[np.int64]
 DonorSet = tuple[IndexArray, FloatArray, FloatArray]  # columns, reference places (D, 3), weights
 Model = tuple[IndexArray, FloatArray, FloatArray]  # neighbours, linear (3·M, 3), constant (3,)
 Statistics = tuple[FloatArray, FloatArray, BoolArray, FloatArray, BoolArray]  # a live filler's, as in ``learn``
 
-RIDGE = 1e-4  # of a deformation fit, per frame, on standardised features
-MIN_FLATNESS = 0.2  # donors whose second spread axis is under this share of the first are collinear
+_RIDGE = 1e-4  # of a deformation fit, per frame, on standardised features
+_MIN_FLATNESS = 0.2  # donors whose second spread axis is under this share of the first are collinear
 
 
 @kernel
@@ -165,7 +165,7 @@ def fit_deformation(
 
     ``donor_set``: donor columns, their reference places (D, 3) that define the donor frame and
     their weights. In each frame the marker's place in the donor frame is regressed on its
-    ``neighbours``' places there (standardised, ridge ``RIDGE`` per frame), and the
+    ``neighbours``' places there (standardised, ridge ``_RIDGE`` per frame), and the
     standardisation is folded into the returned coefficients.
     """
     history, rows = frames
@@ -205,7 +205,7 @@ def fit_deformation(
             for j in range(3):
                 coefficients[f, j] += weighted * target[t, j]
     for f in range(width + 1):
-        gram[f, f] += RIDGE * count
+        gram[f, f] += _RIDGE * count
     _solve_positive_definite(gram, coefficients)
     linear = np.empty((width, 3))
     constant = coefficients[width].copy()
@@ -332,7 +332,7 @@ def donor_count(points: FloatArray, count: int) -> int:
     """How many of the candidates at ``points`` (R, 3), best first, to take as donors: ``count``,
     and more while they lie close to one line, which would leave the rotation about it unknown.
 
-    Close to a line: the second singular value of the centred points is under ``MIN_FLATNESS``
+    Close to a line: the second singular value of the centred points is under ``_MIN_FLATNESS``
     of the first, that is the second eigenvalue of their scatter under its square of the first.
     """
     chosen: int = min(count, points.shape[0])
@@ -347,7 +347,7 @@ def donor_count(points: FloatArray, count: int) -> int:
                 for j in range(3):
                     scatter[i, j] += (points[k, i] - centre[i]) * (points[k, j] - centre[j])
         largest, second = _two_largest_eigenvalues(scatter)
-        if second >= MIN_FLATNESS * MIN_FLATNESS * largest:
+        if second >= _MIN_FLATNESS * _MIN_FLATNESS * largest:
             break
         chosen += 1
     return chosen

@@ -247,8 +247,8 @@ def fit_frames(
 def kabsch(source: FloatArray, target: FloatArray, weights: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
     """The rotation R and translation t that best map ``source`` points onto ``target`` points.
 
-    ``source`` and ``target`` are (K, 3) with K >= 3 non-collinear points; ``weights`` (K,).
-    Returns R (3, 3) and t (3,) with ``target ≈ source @ R.T + t``.
+    ``source`` and ``target`` are (K, 3) with K >= 3 points; ``weights`` (K,). Returns R (3, 3)
+    and t (3,) with ``target ≈ source @ R.T + t`` (for points on a line, any of the best R).
     """
     count = len(source)
     rotations, translations = fit_frames(  # one compiled entry point for one frame and many
@@ -258,19 +258,6 @@ def kabsch(source: FloatArray, target: FloatArray, weights: FloatArray | None = 
         np.ones(count) if weights is None else np.ascontiguousarray(weights, dtype=np.float64),
     )
     return rotations[0], translations[0]
-
-
-def cross(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Cross products of vectors (..., 3), about twice as fast as ``np.cross`` on small batches."""
-    result: FloatArray = np.stack(
-        [
-            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
-            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
-        ],
-        axis=-1,
-    )
-    return result
 
 
 def apply(rotation: FloatArray, translation: FloatArray, points: FloatArray) -> FloatArray:
