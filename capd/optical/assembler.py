@@ -262,7 +262,7 @@ class OpticalAssembler:
         unlabelled = np.zeros((0, 3))
         views: np.ndarray | None = None  # per unlabelled point, its blob in each camera
         if self.tracker is not None:
-            result = self.tracker.update(blobs)
+            result = self.tracker.update(blobs, whole=self._expected <= group.keys())
             count = self.marker_count
             frame.positions[:count] = result.positions
             frame.valid[:count] = result.valid

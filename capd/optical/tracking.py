@@ -103,17 +103,22 @@ class MarkerTracker:
         self._history_valid[:] = False
         self._thin_frames = 0
 
-    def update(self, blobs: BlobRays) -> TrackResult:
-        """Label one frame from the blob rays of every camera."""
-        result = self._track(blobs) if self.acquired else self._acquire(blobs)
+    def update(self, blobs: BlobRays, *, whole: bool = True) -> TrackResult:
+        """Label one frame from the blob rays of every camera. The labels are acquired only from a
+        ``whole`` frame (every camera that is sending gave its exposure): a marker the acquisition
+        misses is not labelled until the labels are found again, and a missing camera's markers
+        would be missed."""
+        result = self._track(blobs) if self.acquired else self._acquire(blobs, whole)
         self._predict(result.positions, result.valid)
         return result
 
-    def _acquire(self, blobs: BlobRays) -> TrackResult:
+    def _acquire(self, blobs: BlobRays, whole: bool) -> TrackResult:
         found = match(self.rig, blobs, self.settings.match_tolerance_px)
         positions = np.zeros((self.count, 3))
         valid = np.zeros(self.count, dtype=bool)
         residual = np.zeros(self.count)
+        if not whole:
+            return TrackResult(positions, valid, residual, found.positions)
         everyone = np.ones(self.count, dtype=bool)
         taken = _assign(self.start_pose, everyone, found.positions, self.settings.acquire_gate_m)
         if len(taken) >= 3:
