@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.interpolate import Akima1DInterpolator, CubicSpline, PchipInterpolator
 from scipy.spatial.transform import Rotation
 
 from capd.cli import main
@@ -13,6 +14,7 @@ from capd.formats.c3d import MarkerData, read_c3d, write_c3d
 from capd.frame import Channel, ChannelKind, Frame, RigLayout
 from capd.processing.fill import LiveFiller, MeasuredHistory, fill_offline
 from capd.processing.fill_kernels import donor_count
+from capd.processing.gaps import AKIMA, PCHIP, SPLINE, interpolate_gap
 from capd.processing.rigid import kabsch
 from capd.ring import Ring
 from capd.skeleton import load_sdf
@@ -134,6 +136,18 @@ def test_donors_on_a_line_take_one_more(take: MarkerData) -> None:
     assert donor_count(np.vstack([on_a_line, frame[shin]]), 3) == 4
     pelvis = [take.index(f"Male:{name}") for name in ("LFWT", "RFWT", "LBWT", "RBWT")]
     assert donor_count(frame[pelvis], 3) == 3
+
+
+@pytest.mark.parametrize("method", [SPLINE, AKIMA, PCHIP])
+def test_gap_interpolation_matches_scipy_on_a_real_path(take: MarkerData, method: int) -> None:
+    reference = {SPLINE: CubicSpline, AKIMA: Akima1DInterpolator, PCHIP: PchipInterpolator}[method]
+    knee = take.index("Male:LKNE")
+    for start, length, context in ((200, 30, 12), (420, 90, 5), (600, 7, 2)):
+        frames = np.r_[start - context : start, start + length : start + length + context].astype(np.float64)
+        path = take.positions[frames.astype(int), knee]
+        at = np.arange(start, start + length, dtype=np.float64)
+        expected = reference(frames, path, axis=0)(at)
+        assert np.allclose(interpolate_gap((frames, path), context, at, method), expected, rtol=0, atol=1e-12)
 
 
 def test_live_deformation_models_need_the_measured_history(

@@ -27,7 +27,6 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from scipy.interpolate import Akima1DInterpolator, CubicSpline, PchipInterpolator
 
 from capd.frame import BoolArray, FloatArray
 from capd.processing.fill_kernels import (
@@ -43,7 +42,19 @@ from capd.processing.fill_kernels import (
     rank_donors,
     warm_up_live,
 )
-from capd.processing.gaps import Gap, IndexArray, context_frames, find_gaps, low_rank_fill, pattern_fill, spline_fill
+from capd.processing.gaps import (
+    AKIMA,
+    PCHIP,
+    SPLINE,
+    Gap,
+    IndexArray,
+    context_frames,
+    find_gaps,
+    interpolate_gap,
+    low_rank_fill,
+    pattern_fill,
+    spline_fill,
+)
 from capd.processing.rigid import apply, fit_frames
 
 FillMethod = Literal["rigid", "spline", "pattern", "pca"]
@@ -371,11 +382,10 @@ def _rigid_window(
             )
         if modelled is not None:
             path = modelled
-        elif gap.length > spline_max:
-            shape_preserving = Akima1DInterpolator if gap.length <= akima_max else PchipInterpolator
-            path = shape_preserving(seen, local, axis=0)(np.arange(gap.start, gap.end))
-        elif seen.size >= 4:
-            path = CubicSpline(seen, local, axis=0)(np.arange(gap.start, gap.end))
+        elif gap.length > spline_max or seen.size >= 4:
+            method = SPLINE if gap.length <= spline_max else AKIMA if gap.length <= akima_max else PCHIP
+            at = np.arange(gap.start, gap.end, dtype=np.float64)
+            path = interpolate_gap((seen.astype(np.float64), local), before.size, at, method)
         else:
             edge = before.size - 1
             fraction = (np.arange(gap.start, gap.end) - seen[edge]) / (seen[edge + 1] - seen[edge])

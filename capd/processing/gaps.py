@@ -2,6 +2,8 @@
 
 A gap is a run of missing frames of one marker. Every function here takes arrays and returns new
 ones; none of them decides which fill a gap deserves (that is ``capd.processing.fill``).
+``interpolate_gap`` is the compiled piecewise cubic across one gap that both use: scipy's
+interpolators cost a few hundred microseconds each to build, the kernel a few.
 """
 
 from __future__ import annotations
@@ -10,11 +12,14 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy.interpolate import CubicSpline
 
 from capd.frame import BoolArray, FloatArray
+from capd.jit import kernel
 
 IndexArray = npt.NDArray[np.intp]
+
+SPLINE, AKIMA, PCHIP = 0, 1, 2  # ``interpolate_gap``'s methods, as scipy's CubicSpline (not-a-knot), Akima1D, Pchip
+_AKIMA_BREAK = 1e-9  # relative to the largest, an Akima weight sum under which the slope is the mean (as scipy)
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,9 +77,142 @@ def spline_fill(positions: FloatArray, valid: BoolArray, gap: Gap, context: int 
     if before.size < 2 or after.size < 2:
         return None
     frames = np.concatenate([before, after])
-    spline = CubicSpline(frames, positions[frames, gap.marker], axis=0)
-    result: FloatArray = spline(np.arange(gap.start, gap.end))
-    return result
+    at = np.arange(gap.start, gap.end, dtype=np.float64)
+    return interpolate_gap((frames.astype(np.float64), positions[frames, gap.marker]), before.size, at, SPLINE)
+
+
+@kernel
+def interpolate_gap(nodes: tuple[FloatArray, FloatArray], split: int, at: FloatArray, method: int) -> FloatArray:
+    """A piecewise cubic through ``nodes`` (x (S,) increasing, y (S, 3)) read at ``at`` (G,), which
+    lie between nodes ``split - 1`` and ``split``: the gap between the frames seen either side.
+
+    ``method``: ``SPLINE`` (not-a-knot, four nodes at least), ``AKIMA`` or ``PCHIP``, with the
+    node slopes scipy's interpolators of those names take; two nodes give the straight line.
+    """
+    x, y = nodes
+    slopes = _node_slopes(x, y, method)
+    x0, width = x[split - 1], x[split] - x[split - 1]
+    out = np.empty((at.size, 3))
+    for j in range(3):  # the Hermite cubic of the one interval, in scipy's power form
+        secant = (y[split, j] - y[split - 1, j]) / width
+        excess = (slopes[split - 1, j] + slopes[split, j] - 2.0 * secant) / width
+        c0, c1, c2 = excess / width, (secant - slopes[split - 1, j]) / width - excess, slopes[split - 1, j]
+        for g in range(at.size):
+            s = at[g] - x0
+            out[g, j] = ((c0 * s + c1) * s + c2) * s + y[split - 1, j]
+    return out
+
+
+@kernel
+def _node_slopes(x: FloatArray, y: FloatArray, method: int) -> FloatArray:
+    """The slope (S, 3) at each node of ``interpolate_gap``'s ``method``."""
+    count = x.size
+    width = np.empty(count - 1)
+    secant = np.empty((count - 1, 3))
+    for k in range(count - 1):
+        width[k] = x[k + 1] - x[k]
+        for j in range(3):
+            secant[k, j] = (y[k + 1, j] - y[k, j]) / width[k]
+    slopes = np.empty((count, 3))
+    if count == 2:
+        for j in range(3):
+            slopes[0, j] = slopes[1, j] = secant[0, j]
+    elif method == SPLINE:
+        _spline_slopes(width, secant, slopes)
+    elif method == AKIMA:
+        _akima_slopes(secant, slopes)
+    else:
+        _pchip_slopes(width, secant, slopes)
+    return slopes
+
+
+@kernel
+def _spline_slopes(width: FloatArray, secant: FloatArray, slopes: FloatArray) -> None:
+    """Not-a-knot cubic spline slopes: scipy's tridiagonal system, solved by Thomas's algorithm."""
+    count = slopes.shape[0]
+    lower, diagonal, upper = np.zeros(count), np.zeros(count), np.zeros(count)
+    right = np.zeros((count, 3))
+    span = width[0] + width[1]
+    diagonal[0], upper[0] = width[1], span
+    for j in range(3):
+        right[0, j] = ((width[0] + 2.0 * span) * width[1] * secant[0, j] + width[0] ** 2 * secant[1, j]) / span
+    for i in range(1, count - 1):
+        lower[i], diagonal[i], upper[i] = width[i], 2.0 * (width[i - 1] + width[i]), width[i - 1]
+        for j in range(3):
+            right[i, j] = 3.0 * (width[i] * secant[i - 1, j] + width[i - 1] * secant[i, j])
+    span = width[count - 2] + width[count - 3]
+    lower[count - 1], diagonal[count - 1] = span, width[count - 3]
+    for j in range(3):
+        right[count - 1, j] = (
+            width[count - 2] ** 2 * secant[count - 3, j]
+            + (2.0 * span + width[count - 2]) * width[count - 3] * secant[count - 2, j]
+        ) / span
+    for i in range(1, count):
+        factor = lower[i] / diagonal[i - 1]
+        diagonal[i] -= factor * upper[i - 1]
+        for j in range(3):
+            right[i, j] -= factor * right[i - 1, j]
+    for j in range(3):
+        slopes[count - 1, j] = right[count - 1, j] / diagonal[count - 1]
+        for i in range(count - 2, -1, -1):
+            slopes[i, j] = (right[i, j] - upper[i] * slopes[i + 1, j]) / diagonal[i]
+
+
+@kernel
+def _akima_slopes(secant: FloatArray, slopes: FloatArray) -> None:
+    """Akima's slopes, the secants extended by two on each side; scipy's break test spans all three axes."""
+    count = slopes.shape[0]
+    extended = np.empty((count + 3, 3))
+    after, before = np.empty((count, 3)), np.empty((count, 3))
+    largest = 0.0
+    for j in range(3):  # loops, not array expressions: they compile several times faster
+        for k in range(count - 1):
+            extended[k + 2, j] = secant[k, j]
+        extended[1, j] = 2.0 * extended[2, j] - extended[3, j]
+        extended[0, j] = 2.0 * extended[1, j] - extended[2, j]
+        extended[count + 1, j] = 2.0 * extended[count, j] - extended[count - 1, j]
+        extended[count + 2, j] = 2.0 * extended[count + 1, j] - extended[count, j]
+        for k in range(count):
+            after[k, j] = abs(extended[k + 3, j] - extended[k + 2, j])
+            before[k, j] = abs(extended[k + 1, j] - extended[k, j])
+            largest = max(largest, after[k, j] + before[k, j])
+    for k in range(count):
+        for j in range(3):
+            total = after[k, j] + before[k, j]
+            if total > _AKIMA_BREAK * largest:
+                slopes[k, j] = extended[k + 1, j] + before[k, j] / total * (extended[k + 2, j] - extended[k + 1, j])
+            else:
+                slopes[k, j] = 0.5 * (extended[k + 3, j] + extended[k, j])
+
+
+@kernel
+def _pchip_slopes(width: FloatArray, secant: FloatArray, slopes: FloatArray) -> None:
+    """Fritsch-Butland slopes (weighted harmonic means, 0 at extrema) and Moler's one-sided ends, as scipy."""
+    count = slopes.shape[0]
+    for k in range(1, count - 1):
+        for j in range(3):
+            previous, following = secant[k - 1, j], secant[k, j]
+            if np.sign(previous) != np.sign(following) or previous == 0.0 or following == 0.0:
+                slopes[k, j] = 0.0
+            else:
+                near, far = 2.0 * width[k] + width[k - 1], width[k] + 2.0 * width[k - 1]
+                slopes[k, j] = (near + far) / (near / previous + far / following)
+    for j in range(3):
+        slopes[0, j] = _pchip_end(width[0], width[1], secant[0, j], secant[1, j])
+        slopes[count - 1, j] = _pchip_end(
+            width[count - 2], width[count - 3], secant[count - 2, j], secant[count - 3, j]
+        )
+
+
+@kernel
+def _pchip_end(width: float, next_width: float, secant: float, next_secant: float) -> float:
+    """A one-sided three-point slope at an end, kept from overshooting."""
+    slope: float = ((2.0 * width + next_width) * secant - width * next_secant) / (width + next_width)
+    if np.sign(slope) != np.sign(secant):
+        return 0.0
+    if np.sign(secant) != np.sign(next_secant) and abs(slope) > 3.0 * abs(secant):
+        return 3.0 * secant
+    return slope
 
 
 def pattern_fill(positions: FloatArray, valid: BoolArray, gap: Gap, donor: int) -> FloatArray | None:
