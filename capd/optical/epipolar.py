@@ -108,30 +108,29 @@ def _match(
     candidates = np.empty((capacity, 3))
     found = 0
     for a in range(count):
-        for b in range(a + 1, count):
-            if camera_of[a] == camera_of[b]:
-                continue
-            ca = centres[camera_of[a]]
-            cb = centres[camera_of[b]]
-            da = directions[a]
-            db = directions[b]
-            cosine = d = e = 0.0
-            for j in range(3):
-                cosine += da[j] * db[j]
-                d += da[j] * (ca[j] - cb[j])
-                e += db[j] * (ca[j] - cb[j])
+        camera_a = camera_of[a]
+        ax, ay, az = directions[a, 0], directions[a, 1], directions[a, 2]
+        cx, cy, cz = centres[camera_a, 0], centres[camera_a, 1], centres[camera_a, 2]
+        for b in range(first[camera_a] + sizes[camera_a], count):  # the blobs of the later cameras
+            camera_b = camera_of[b]
+            bx, by, bz = directions[b, 0], directions[b, 1], directions[b, 2]
+            wx, wy, wz = cx - centres[camera_b, 0], cy - centres[camera_b, 1], cz - centres[camera_b, 2]
+            cosine = ax * bx + ay * by + az * bz
+            d = ax * wx + ay * wy + az * wz
+            e = bx * wx + by * wy + bz * wz
             denominator = max(1.0 - cosine * cosine, 1e-12)
             s = (cosine * e - d) / denominator
             t = (e - cosine * d) / denominator
-            gap = 0.0
-            for j in range(3):
-                gap += (ca[j] + s * da[j] - cb[j] - t * db[j]) ** 2
+            gx, gy, gz = wx + s * ax - t * bx, wy + s * ay - t * by, wz + s * az - t * bz
             depth = min(s, t)
-            if depth > 0.05 and np.sqrt(gap) * min(focal[camera_of[a]], focal[camera_of[b]]) < tolerance_px * depth:
+            focal_px = min(focal[camera_a], focal[camera_b])
+            gap = gx * gx + gy * gy + gz * gz
+            if depth > 0.05 and gap * focal_px * focal_px < (tolerance_px * depth) ** 2:  # squared: no root
                 seeds[found, 0] = a
                 seeds[found, 1] = b
-                for j in range(3):
-                    candidates[found, j] = (ca[j] + s * da[j] + cb[j] + t * db[j]) / 2.0
+                candidates[found, 0] = cx + s * ax - 0.5 * gx
+                candidates[found, 1] = cy + s * ay - 0.5 * gy
+                candidates[found, 2] = cz + s * az - 0.5 * gz
                 found += 1
     # Each candidate gathers the nearest blob of every other camera (smallest angle off the
     # candidate's direction) that lies within the tolerance.
@@ -200,16 +199,16 @@ def _nearest_within(point: FloatArray, centre: FloatArray, directions: FloatArra
     for j in range(3):
         distance += (point[j] - centre[j]) ** 2
     distance = max(np.sqrt(distance), 1e-9)
-    best = -np.inf
+    best = -np.inf  # the largest projection of the point onto a ray: its cosine times the distance
     nearest = 0
     for blob in range(len(directions)):
         closeness = 0.0
         for j in range(3):
             closeness += (point[j] - centre[j]) * directions[blob, j]
-        if closeness / distance > best:
-            best = closeness / distance
+        if closeness > best:
+            best = closeness
             nearest = blob
-    angle = np.sqrt(max(2.0 * (1.0 - min(max(best, -1.0), 1.0)), 0.0))
+    angle = np.sqrt(max(2.0 * (1.0 - min(max(best / distance, -1.0), 1.0)), 0.0))
     return nearest if angle < tolerance else NO_BLOB
 
 
