@@ -312,9 +312,9 @@ def _guide(
             oy = predicted[i, 1] - centres[camera, 1]
             oz = predicted[i, 2] - centres[camera, 2]
             depth = np.sqrt(ox * ox + oy * oy + oz * oz)
-            for blob in range(size):
-                ray = directions[start + blob]
-                half_square[i, blob] = depth * (depth - (ox * ray[0] + oy * ray[1] + oz * ray[2]))
+            for blob in range(start, start + size):
+                along = ox * directions[blob, 0] + oy * directions[blob, 1] + oz * directions[blob, 2]
+                half_square[i, blob - start] = depth * (depth - along)
         _assign_within(half_square, limit, markers, views[:, camera])
 
 
