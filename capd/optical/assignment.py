@@ -8,12 +8,10 @@ form of the Hungarian method, O(n^2 m) for n rows and m columns, on a dense fini
 from __future__ import annotations
 
 import numpy as np
-import numpy.typing as npt
 
 from capd.frame import FloatArray
 from capd.jit import kernel
-
-IntArray = npt.NDArray[np.int64]
+from capd.optical.camera import IntArray
 
 
 @kernel

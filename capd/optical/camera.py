@@ -17,7 +17,7 @@ from capd.frame import BoolArray, FloatArray
 from capd.jit import kernel
 
 UNDISTORT_ITERATIONS = 12
-IntArray = npt.NDArray[np.int64]
+IntArray = npt.NDArray[np.int64]  # camera and blob numbers in the optical kernels
 
 
 @dataclass(frozen=True)

@@ -14,15 +14,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 
 from capd.frame import BoolArray, FloatArray
 from capd.jit import kernel
-from capd.optical.camera import CameraRig
+from capd.optical.camera import CameraRig, IntArray
 from capd.optical.triangulate import triangulate_rays
 
 NO_BLOB = -1
-IntArray = npt.NDArray[np.int64]
 
 
 @dataclass(frozen=True)

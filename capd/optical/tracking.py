@@ -1,8 +1,9 @@
 """Frame-to-frame tracking and labelling of a marker set from camera rays; no I/O, no threads.
 
 ``MarkerTracker`` keeps the labelled markers of one rig (an SDF's marker set) from frame to
-frame. It starts from a labelled start pose: the first frame whose reconstructed points match
-most of the pose (Hungarian assignment within ``acquire_gate_m``) gives the labels. From then on
+frame. It starts from a labelled start pose: the first whole frame (an exposure of every camera
+that is sending) whose reconstructed points match most of the pose (Hungarian assignment within
+``acquire_gate_m``) gives the labels. From then on
 each frame is solved around a prediction: every labelled marker's predicted position is
 projected into each camera, where the markers and the blobs are paired by the assignment with
 the smallest total miss (Hungarian), each pair within the gate; each marker is triangulated from
@@ -15,6 +16,9 @@ unlabelled.
 A marker seen in the last frames is predicted at constant acceleration (or velocity); a lost one
 is predicted by the live gap filler's code, following its donors' rigid motion since it was last
 seen (``capd.processing.fill.LiveFiller``, the same prediction that fills it downstream).
+
+The per-frame numerics are compiled kernels (``capd.jit``); ``warm_up`` runs them once when a rig
+is built, so that the first frame does not wait for their compilation.
 """
 
 from __future__ import annotations
@@ -23,12 +27,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 
 from capd.frame import BoolArray, FloatArray
 from capd.jit import kernel
 from capd.optical.assignment import assign
-from capd.optical.camera import CameraRig
+from capd.optical.camera import CameraRig, IntArray
 from capd.optical.epipolar import NO_BLOB, BlobRays, match
 from capd.optical.triangulate import triangulate_rays
 from capd.processing.fill import LiveFiller
@@ -236,7 +239,6 @@ class MarkerTracker:
             self.reset()
 
 
-IntArray = npt.NDArray[np.int64]
 _FAR = 1e6  # the cost of a pairing outside the gate: the assignment takes it only when it must
 
 
