@@ -122,8 +122,7 @@ class MarkerTracker:
         residual = np.zeros(self.count)
         if not whole:
             return TrackResult(positions, valid, residual, found.positions)
-        everyone = np.ones(self.count, dtype=bool)
-        taken = _assign(self.start_pose, everyone, found.positions, self.settings.acquire_gate_m)
+        taken = _assign(self.start_pose, found.positions, self.settings.acquire_gate_m)
         if len(taken) >= 3:
             # The performer stands near, not on, the start pose: move the pose onto the matches as
             # one rigid body, match again tighter, and keep only the markers whose distances to
@@ -131,7 +130,7 @@ class MarkerTracker:
             markers = np.array([m for m, _ in taken])
             rotation, translation = kabsch(self.start_pose[markers], found.positions[[p for _, p in taken]])
             moved = apply(rotation, translation, self.start_pose)
-            taken = _assign(moved, everyone, found.positions, self.settings.reacquire_gate_m)
+            taken = _assign(moved, found.positions, self.settings.reacquire_gate_m)
             taken = self._keeping_shape(taken, found.positions)
         if len(taken) >= self.settings.min_acquired * self.count:
             self.acquired = True
@@ -186,15 +185,16 @@ class MarkerTracker:
         lost = ~valid & has
         taken: list[tuple[int, int]] = []
         if lost.any() and len(found.positions):  # else there is nothing to re-acquire
-            sound = np.where((found.residual < settings.max_residual_m)[:, None], found.positions, np.inf)
-            taken = _assign(
-                predicted,
-                lost,
-                sound,
-                settings.reacquire_gate_m,
-                inconsistency=self._consistency(positions, valid, sound, lost),
-                tolerance_m=settings.rigid_tolerance_m,
+            filler = self.predictor
+            steady = filler.spread() < settings.rigid_tolerance_m / 3
+            point_of = _reacquire(
+                (predicted, lost),
+                (positions, valid),
+                (found.positions, found.residual),
+                (steady, filler.mean_distance),
+                (settings.max_residual_m, settings.reacquire_gate_m, settings.rigid_tolerance_m),
             )
+            taken = [(marker, point) for marker, point in enumerate(point_of.tolist()) if point >= 0]
         for marker, point in taken:
             positions[marker] = found.positions[point]
             residual[marker] = found.residual[point]
@@ -216,16 +216,6 @@ class MarkerTracker:
             rays = (blobs.directions, blobs.first, blobs.sizes)
             _guide(wanted, self.rig.centres, rays, self.settings.gate_m, views)
         return views
-
-    def _consistency(self, positions: FloatArray, valid: BoolArray, points: FloatArray, lost: BoolArray) -> FloatArray:
-        """(N, P): how far each point is from keeping each lost marker's distances to the markers
-        that stay at a steady distance from it and are seen now; infinite for a marker with none to
-        check against (a lost marker's prediction alone is too loose to trust) and for the others."""
-        worst = np.full((self.count, len(points)), np.inf)
-        filler = self.predictor
-        steady = filler.spread() < self.settings.rigid_tolerance_m / 3
-        _inconsistency((steady, filler.mean_distance), (positions, valid), points, lost, worst)
-        return worst
 
     def _predict(self, positions: FloatArray, valid: BoolArray) -> None:
         filled, predicted = self.predictor.step(positions, valid)
@@ -259,33 +249,21 @@ def warm_up(rig: CameraRig) -> None:
     _locate((views, predicted), (blobs.directions, blobs.camera_of, blobs.first), (rig.centres, rig.focal),
             (limits, 2.0), out)  # fmt: skip
     seen = np.ones(count, dtype=bool)
-    _inconsistency((np.ones((count, count), dtype=bool), np.ones((count, count))), (predicted, seen), found.positions,
-                   seen, np.empty((count, len(found.positions))))  # fmt: skip
+    peers = (np.ones((count, count), dtype=bool), np.ones((count, count)))
+    _reacquire((predicted, seen), (predicted, seen), (found.positions, found.residual), peers, (0.0025, 0.03, 0.01))
     _extrapolate((np.zeros((3, count, 3)), np.zeros((3, count), dtype=bool)), predicted, seen, predicted.copy())
-    _assign(rig.centres, np.ones(len(rig), dtype=bool), rig.centres, 0.01)
+    _assign(rig.centres, rig.centres, 0.01)
 
 
-def _assign(
-    predicted: FloatArray,
-    wanted: BoolArray,
-    points: FloatArray,
-    gate_m: float,
-    *,
-    inconsistency: FloatArray | None = None,
-    tolerance_m: float = 0.01,
-) -> list[tuple[int, int]]:
-    """(marker, point) pairs: the assignment of points to the wanted markers' predictions with the
-    smallest total distance, each pair within ``gate_m`` (and, given ``inconsistency`` (N, P),
-    keeping the marker's distances to its steady peers within ``tolerance_m``)."""
-    markers = np.flatnonzero(wanted)
-    if len(markers) == 0 or len(points) == 0:
+def _assign(predicted: FloatArray, points: FloatArray, gate_m: float) -> list[tuple[int, int]]:
+    """(marker, point) pairs: the assignment of points to the markers' predictions with the
+    smallest total distance, each pair within ``gate_m``."""
+    if len(points) == 0:
         return []
-    cost = np.linalg.norm(predicted[markers][:, None] - points[None], axis=2)
-    if inconsistency is not None:
-        cost = np.where(inconsistency[markers] < tolerance_m, cost, np.inf)
-    column_of = np.empty(len(markers), dtype=np.int64)
+    cost = np.linalg.norm(predicted[:, None] - points[None], axis=2)
+    column_of = np.empty(len(predicted), dtype=np.int64)
     assign(np.where(cost < gate_m, cost, _FAR), column_of)
-    return [(int(markers[r]), int(c)) for r, c in enumerate(column_of.tolist()) if c >= 0 and cost[r, c] < gate_m]
+    return [(r, c) for r, c in enumerate(column_of.tolist()) if c >= 0 and cost[r, c] < gate_m]
 
 
 @kernel
@@ -449,35 +427,53 @@ def _locate(
 
 
 @kernel
-def _inconsistency(
-    peers: tuple[BoolArray, FloatArray],
+def _reacquire(
+    lost: tuple[FloatArray, BoolArray],
     frame: tuple[FloatArray, BoolArray],
-    points: FloatArray,
-    lost: BoolArray,
-    worst: FloatArray,
-) -> None:
-    """Into the rows of the ``lost`` markers of ``worst`` (N, P): each point's largest miss of
-    the mean distance (``peers``: which pairs are steady, and their mean distances (N, N)) to
-    the marker's steady peers seen in ``frame`` (positions, valid); left as it is for a marker
-    with no such peer. A point at infinity (unsound) misses nothing here."""
-    steady, mean_distance = peers
+    points: tuple[FloatArray, FloatArray],
+    peers: tuple[BoolArray, FloatArray],
+    limits: tuple[float, float, float],
+) -> IntArray:
+    """The point (or -1) each lost marker (``lost``: predictions (N, 3), which are lost) takes
+    among ``points`` (positions (P, 3), residuals): the assignment with the smallest total
+    distance from the predictions, each pair within the gate, of sound points only (residual
+    under the limit) that keep the marker's mean distances (``peers``: which pairs are steady,
+    mean distances (N, N)) to its steady peers seen in ``frame`` (positions, valid) within the
+    tolerance. ``limits``: residual limit, gate, tolerance (metres). A marker with no steady
+    peer seen takes nothing: its prediction alone is too loose to trust."""
+    predicted, wanted = lost
     positions, valid = frame
-    count = len(valid)
-    for m in range(count):
-        if not lost[m]:
-            continue
-        for p in range(len(points)):
-            largest = -1.0
-            for peer in range(count):
+    found, found_residual = points
+    steady, mean_distance = peers
+    max_residual_m, gate_m, tolerance_m = limits
+    markers = np.flatnonzero(wanted)
+    cost = np.full((len(markers), len(found)), _FAR)
+    for row in range(len(markers)):
+        m = markers[row]
+        for p in range(len(found)):
+            distance = 0.0
+            for j in range(3):
+                distance += (predicted[m, j] - found[p, j]) ** 2
+            distance = np.sqrt(distance)
+            if not (found_residual[p] < max_residual_m and distance < gate_m):
+                continue
+            largest = -1.0  # the largest miss of a steady peer's mean distance
+            for peer in range(len(valid)):
                 if peer == m or not (valid[peer] and steady[m, peer]):
                     continue
                 square = 0.0
                 for j in range(3):
-                    square += (points[p, j] - positions[peer, j]) ** 2
-                error = abs(np.sqrt(square) - mean_distance[m, peer])
-                largest = max(largest, error if np.isfinite(error) else 0.0)
-            if largest >= 0.0:
-                worst[m, p] = largest
+                    square += (found[p, j] - positions[peer, j]) ** 2
+                largest = max(largest, abs(np.sqrt(square) - mean_distance[m, peer]))
+            if 0.0 <= largest < tolerance_m:
+                cost[row, p] = distance
+    chosen = np.empty(len(markers), dtype=np.int64)
+    assign(cost, chosen)
+    point_of = np.full(len(wanted), -1, dtype=np.int64)
+    for row in range(len(markers)):
+        if chosen[row] >= 0 and cost[row, chosen[row]] < _FAR:
+            point_of[markers[row]] = chosen[row]
+    return point_of
 
 
 @kernel
