@@ -61,9 +61,7 @@ class SensorAssembler:
         self.stale_ns = round(stale_s * 1e9)
         # The newest sample of each channel; arrays are built once per frame, not per sample.
         self._latest: list[Sample | None] = [None] * len(layout)
-        self._leader_indices = {
-            i for i, channel in enumerate(layout.channels) if channel.device == leader
-        }
+        self._leader_indices = {i for i, channel in enumerate(layout.channels) if channel.device == leader}
         self._pending: set[int] = set(self._leader_indices)
         self._seq = 0
         self.unknown_channels = 0  # samples for channels the rig does not list
