@@ -235,24 +235,25 @@ _FAR = 1e6  # the cost of a pairing outside the gate: the assignment takes it on
 def warm_up(rig: CameraRig) -> None:
     """Run every kernel of the live optical path once on a few made-up blobs, so that they are
     compiled (or loaded from the cache) before the first frame rather than during it."""
-    corner = np.zeros((len(rig), 2))
-    rays, _ = rig.blob_rays(np.arange(len(rig)), corner)
-    blobs = BlobRays(rays, np.arange(len(rig)), len(rig))
-    found = match(rig, blobs)
+    settings = TrackerSettings()
     count = len(rig)
+    cameras = np.arange(count)
+    rays, _ = rig.blob_rays(cameras, np.zeros((count, 2)))  # one blob per camera, in its corner
+    blobs = BlobRays(rays, cameras, count)
+    found = match(rig, blobs)
     views = np.full((count, count), NO_BLOB, dtype=np.int64)
     predicted = rig.centres + blobs.directions
-    _guide((predicted, np.arange(count, dtype=np.int64)), rig.centres, (blobs.directions, blobs.first, blobs.sizes),
-           0.02, views)  # fmt: skip
+    _guide((predicted, cameras), rig.centres, (blobs.directions, blobs.first, blobs.sizes), settings.gate_m, views)
     out = (np.empty((count, 3)), np.empty(count), np.empty(count, dtype=bool), np.empty(blobs.count, dtype=bool))
-    limits = (0.0015, 0.0025, 0.02, 0.012)
+    limits = (settings.outlier_m, settings.max_residual_m, settings.gate_m, settings.two_view_gate_m)
     _locate((views, predicted), (blobs.directions, blobs.camera_of, blobs.first), (rig.centres, rig.focal),
-            (limits, 2.0), out)  # fmt: skip
+            (limits, settings.match_tolerance_px), out)  # fmt: skip
     seen = np.ones(count, dtype=bool)
     peers = (np.ones((count, count), dtype=bool), np.ones((count, count)))
-    _reacquire((predicted, seen), (predicted, seen), (found.positions, found.residual), peers, (0.0025, 0.03, 0.01))
+    reacquiring = (settings.max_residual_m, settings.reacquire_gate_m, settings.rigid_tolerance_m)
+    _reacquire((predicted, seen), (predicted, seen), (found.positions, found.residual), peers, reacquiring)
     _extrapolate((np.zeros((3, count, 3)), np.zeros((3, count), dtype=bool)), predicted, seen, predicted.copy())
-    _assign(rig.centres, rig.centres, 0.01)
+    _assign(rig.centres, rig.centres, settings.acquire_gate_m)
 
 
 def _assign(predicted: FloatArray, points: FloatArray, gate_m: float) -> list[tuple[int, int]]:
