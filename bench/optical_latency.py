@@ -11,7 +11,8 @@ OSC output sends it to a loopback socket. The clock starts just before the last 
 of an exposure is decoded (the other five arrived before it) and stops when the frame's last
 datagram has been received. Prints median, p99 and max, and the same for the assembler alone,
 in wall-clock time and in this thread's CPU time (which a loaded machine disturbs far less); with
-``--runs N``, also the CPU time per frame best of N replays.
+``--runs N``, also the CPU time per frame best of N replays; and how long the first rig took to
+build (the compiled kernels' warm-up: their compilation in a fresh clone, a cache load after).
 By default the start-up heap is frozen (``gc.freeze``) first, as a long-running daemon would.
 """
 
@@ -68,6 +69,8 @@ def main() -> None:
     print(f"41 markers, {len(cameras)} cameras, {RATE_HZ:g} Hz, {len(runs[0]['total'])} frames timed, "
           f"fill {'off' if args.no_fill else 'on'}, gc.freeze {'on' if args.freeze else 'off'}, "
           f"{runs[0]['partial'][0]} partial frames")  # fmt: skip
+    # The first build compiles the kernels (or loads them from numba's cache); the next reuse them.
+    print(f"rig and stages built in {runs[0]['built'][0] / 1e9:.2f} s (the first time in this process)")
 
 
 def replay(volume: Volume, packets: list[list[bytes]], *, fill: bool, freeze: bool) -> dict[str, np.ndarray]:
@@ -83,9 +86,11 @@ def replay(volume: Volume, packets: list[list[bytes]], *, fill: bool, freeze: bo
         calibration = Path(folder) / "studio.toml"
         save_calibration(calibration, volume.cameras)
         devices = [(c.name, [0]) for c in volume.cameras]
+        built = time.perf_counter_ns()
         assembler = build(OpticalOptions(calibration=str(calibration), start_pose=str(DEFAULT_TAKE)), devices, "bench")
     layout = assembler.layout
     stages = [build_fill(FillOptions(), layout)] if fill else []
+    built = time.perf_counter_ns() - built
     ring = Ring(256, len(layout))
     output = OSC.build(OscOptions(destinations=[f"127.0.0.1:{receiver.getsockname()[1]}"]), layout, clock)
     output.open()
@@ -148,6 +153,7 @@ def replay(volume: Volume, packets: list[list[bytes]], *, fill: bool, freeze: bo
             gc.unfreeze()
     result = {name: np.asarray(values) for name, values in times.items()}
     result["partial"] = np.array([assembler.status()["frames_partial"]])
+    result["built"] = np.array([built])
     return result
 
 
