@@ -79,8 +79,8 @@ def match(
         (rig.centres, rig.focal),
         (blobs.directions, blobs.camera_of, blobs.first, blobs.sizes),
         float(tolerance_px),
-        min_views,
-        min_separation_m,
+        int(min_views),
+        float(min_separation_m),
     )
     return Matches(positions, residual, views)
 
