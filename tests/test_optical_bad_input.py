@@ -22,6 +22,7 @@ from capd.simulators.trackir import TrackIRCamera, volume_for
 from capd.simulators.volume import Volume
 
 TAKE = "c3d/cmu_85_02.c3d"
+LATE_INSTANTS = 6  # more than the assembler waits for a camera behind the others
 
 
 class Studio:
@@ -35,14 +36,19 @@ class Studio:
         self.drivers = [FAMILY.build(c.name, FAMILY.options(), clock) for c in volume.cameras]
         self.status = DeviceStatus("studio", "trackir", "memory")
 
-    def frame(self, k: int, skip: frozenset[int] = frozenset(), flood: int | None = None) -> list[Frame]:
+    def frame(
+        self, k: int, skip: frozenset[int] = frozenset(), flood: int | None = None, late: int | None = None
+    ) -> list[Frame]:
+        """The frames made once every camera has sent its exposure ``k``; camera ``late`` sends
+        the exposure of six instants before instead (its reader lags behind)."""
         t_ns = round(k * 1e9 / 120)
         frames: list[Frame] = []
         for i, camera in enumerate(self.cameras):
-            if i in skip:
+            if i in skip or (i == late and k < LATE_INSTANTS):
                 continue
             camera.flood = 400 if i == flood else 0
-            readings = self.drivers[i].decode(camera.frame_at(t_ns), t_ns, self.status)
+            exposure_ns = round((k - LATE_INSTANTS) * 1e9 / 120) if i == late else t_ns
+            readings = self.drivers[i].decode(camera.frame_at(exposure_ns), t_ns, self.status)
             frames += self.assembler.add(self.volume.cameras[i].name, readings)
         return frames
 
@@ -141,3 +147,15 @@ def test_a_flooded_camera_is_left_out_while_it_floods(
     assert studio.assembler.status()["cameras"]["cam5"]["flooded"] == 60
     assert studio.status.extra["flooded"] == 60  # the driver counts it too
     assert all(studio.error_mm(f) < 1.5 for f in flooded)
+
+
+def test_a_camera_always_late_is_left_out_of_its_frames_and_the_labels_are_found(
+    volume: Volume, tmp_path: Path, shared_data: Path
+) -> None:
+    studio = _studio(volume, tmp_path, shared_data / TAKE)
+    frames = [f for k in range(60) for f in studio.frame(k, late=2)]
+    status = studio.assembler.status()
+    assert status["frames_partial"] == len(frames) >= 50
+    assert status["cameras"]["cam3"]["late"] >= 50
+    assert status["acquisitions"] == 1  # from a frame without it: no frame has every camera
+    assert all(f.valid[:41].sum() >= 35 and studio.error_mm(f) < 1.0 for f in frames[10:])

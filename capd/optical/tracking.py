@@ -92,6 +92,7 @@ class MarkerTracker:
         self._history = np.zeros((3, self.count, 3))  # the last three frames, newest first
         self._history_valid = np.zeros((3, self.count), dtype=bool)
         self._thin_frames = 0
+        self._partial_frames = 0  # frames in a row, while acquiring, that were not whole
         self.acquisitions = 0
         self.reacquired = 0  # lost markers found again among the unmatched points
 
@@ -105,12 +106,14 @@ class MarkerTracker:
         self._has_prediction[:] = False
         self._history_valid[:] = False
         self._thin_frames = 0
+        self._partial_frames = 0
 
     def update(self, blobs: BlobRays, *, whole: bool = True) -> TrackResult:
-        """Label one frame from the blob rays of every camera. The labels are acquired only from a
+        """Label one frame from the blob rays of every camera. The labels are acquired from a
         ``whole`` frame (every camera that is sending gave its exposure): a marker the acquisition
         misses is not labelled until the labels are found again, and a missing camera's markers
-        would be missed."""
+        would be missed. After a few frames in a row none of which is whole (a camera that is
+        always late), from any frame: the performer does not stay on the start pose for long."""
         result = self._track(blobs) if self.acquired else self._acquire(blobs, whole)
         self._predict(result.positions, result.valid)
         return result
@@ -120,7 +123,8 @@ class MarkerTracker:
         positions = np.zeros((self.count, 3))
         valid = np.zeros(self.count, dtype=bool)
         residual = np.zeros(self.count)
-        if not whole:
+        self._partial_frames = 0 if whole else self._partial_frames + 1
+        if 0 < self._partial_frames <= _PARTIAL_FRAMES_WAITED:
             return TrackResult(positions, valid, residual, found.positions)
         taken = _assign(self.start_pose, found.positions, self.settings.acquire_gate_m)
         if len(taken) >= 3:
@@ -229,6 +233,7 @@ class MarkerTracker:
             self.reset()
 
 
+_PARTIAL_FRAMES_WAITED = 3  # frames in a row the acquisition waits for a whole one
 _FAR = 1e6  # the cost of a pairing outside the gate: the assignment takes it only when it must
 
 
