@@ -259,6 +259,7 @@ def warm_up(rig: CameraRig) -> None:
     _reacquire((predicted, seen), (predicted, seen), (found.positions, found.residual), peers, reacquiring)
     _extrapolate((np.zeros((3, count, 3)), np.zeros((3, count), dtype=bool)), predicted, seen, predicted.copy())
     _assign(rig.centres, rig.centres, settings.acquire_gate_m)
+    kabsch(np.eye(3), np.eye(3))  # the acquisition's and the rigid bodies' fit
 
 
 def _assign(predicted: FloatArray, points: FloatArray, gate_m: float) -> list[tuple[int, int]]:
