@@ -2,18 +2,20 @@
 
     python bench/optical_latency.py [--frames N] [--runs N] [--no-fill] [--no-freeze]
 
-Six simulated TrackIR cameras (the studio of ``capd.simulators.trackir``) watch the 41 markers of
-``cmu_85_02.c3d``; their frame transfers are rendered ahead of time. The bench then replays them
-at 120 Hz, in one thread, through what ``capd run`` does with them: each camera's driver decodes
-its packet (stripes joined into blobs), the optical assembler matches, triangulates and labels
-the exposure, the live gap filler fills the occluded markers, the ring keeps the frame and the
-OSC output sends it to a loopback socket. The clock starts just before the last camera's packet
-of an exposure is decoded (the other five arrived before it) and stops when the frame's last
-datagram has been received. Prints median, p99 and max, and the same for the assembler alone,
-in wall-clock time and in this thread's CPU time (which a loaded machine disturbs far less); with
-``--runs N``, also the CPU time per frame best of N replays; and how long the first rig took to
-build (the compiled kernels' warm-up: their compilation in a fresh clone, a cache load after).
-By default the start-up heap is frozen (``gc.freeze``) first, as a long-running daemon would.
+Six simulated TrackIR cameras (the studio of ``capd.simulators.trackir``) watch the 41 markers
+of ``cmu_85_02.c3d``; their frame transfers are rendered ahead of time. The bench then replays
+them at 120 Hz, in one thread, through what ``capd run`` does with them: each camera's driver
+decodes its packet (stripes joined into blobs), the optical assembler matches, triangulates and
+labels the exposure, the live gap filler fills the occluded markers (the tracker shares it, as
+in a rig whose first stage fills gaps; with ``--no-fill`` the tracker steps a filler of its
+own), the ring keeps the frame and the OSC output sends it to a loopback socket. The clock
+starts just before the last camera's packet of an exposure is decoded (the other five arrived
+before it) and stops when the frame's last datagram has been received. Prints median, p99 and
+max, and the same for the assembler alone, in wall-clock time and in this thread's CPU time
+(which a loaded machine disturbs far less); with ``--runs N``, also the CPU time per frame best
+of N replays; and how long the first rig took to build (the compiled kernels' warm-up: their
+compilation in a fresh clone, a cache load after). By default the start-up heap is frozen
+(``gc.freeze``) first, as a long-running daemon would.
 """
 
 from __future__ import annotations
@@ -90,6 +92,8 @@ def replay(volume: Volume, packets: list[list[bytes]], *, fill: bool, freeze: bo
         assembler = build(OpticalOptions(calibration=str(calibration), start_pose=str(DEFAULT_TAKE)), devices, "bench")
     layout = assembler.layout
     stages = [build_fill(FillOptions(), layout)] if fill else []
+    for stage in stages:
+        assembler.share_predictor(stage.filler)  # as the pipeline does: the tracker predicts from it
     built = time.perf_counter_ns() - built
     ring = Ring(256, len(layout))
     output = OSC.build(OscOptions(destinations=[f"127.0.0.1:{receiver.getsockname()[1]}"]), layout, clock)

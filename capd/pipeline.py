@@ -25,7 +25,7 @@ from urllib.parse import urlsplit
 
 import numpy as np
 
-from capd.assembly import Assembler, SensorAssembler, assembler_spec
+from capd.assembly import Assembler, FillsGaps, SensorAssembler, SharesPrediction, assembler_spec
 from capd.clock import Clock
 from capd.config import Config, DeviceConfig
 from capd.control import Service
@@ -142,6 +142,12 @@ class Pipeline:
             self.assembler = SensorAssembler(self.layout, config.leader or "", config.rig.stale_s)
         self.ring = Ring(config.rig.ring_frames, len(self.layout))
         self.stages: list[Stage] = [s.spec.build(s.options, self.layout) for s in config.stages]
+        first = self.stages[0] if self.stages else None
+        if isinstance(first, FillsGaps) and isinstance(self.assembler, SharesPrediction):
+            # One prediction for both: the fill stage steps its filler on each frame (under the
+            # lock, before the assembler makes the next) and the tracker reads it. Only a first
+            # stage sees the very positions the tracker measured.
+            self.assembler.share_predictor(first.filler)
         self.outputs: list[Output] = [o.spec.build(o.options, self.layout, self.clock) for o in config.outputs]
         self.services: list[Service] = build_services(self)
         for output in self.outputs:

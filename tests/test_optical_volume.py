@@ -26,7 +26,11 @@ from capd.stages.fill import build as build_fill
 TAKE = "c3d/cmu_85_02.c3d"
 
 
-def test_six_trackir_cameras_label_a_real_take(shared_data: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("shared", [False, True], ids=["own-filler", "fill-stage-filler"])
+def test_six_trackir_cameras_label_a_real_take(shared_data: Path, tmp_path: Path, shared: bool) -> None:
+    """The tracker predicts lost markers with a filler of its own, or (as in a rig whose first
+    stage fills gaps) with the fill stage's, stepped by the stage only; now and then the stage
+    steps a frame only after the next is made, as when the assembler emits two at once."""
     take = str(shared_data / TAKE)
     volume = trackir.volume_for({"take": take})
     assert isinstance(volume.paths, TakePaths)
@@ -39,11 +43,15 @@ def test_six_trackir_cameras_label_a_real_take(shared_data: Path, tmp_path: Path
     devices = [(c.name, [0]) for c in volume.cameras]
     assembler = build(OpticalOptions(calibration=str(calibration), start_pose=take), devices, "studio")
     fill = build_fill(FillOptions(), assembler.layout)
+    if shared:
+        assembler.share_predictor(fill.filler)
+        assert assembler.tracker is not None and assembler.tracker.predictor is fill.filler
     ring = Ring(16, len(assembler.layout))
     count = len(volume.paths.labels)
     errors: list[float] = []
     wrong = labelled = covered = seen_twice = filled = 0
     fill_errors: list[float] = []
+    unfilled: list[tuple[Frame, np.ndarray]] = []  # frames made, not yet through the fill stage
     for k in range(len(volume.paths.positions)):
         t_ns = round(k * 1e9 / trackir.RATE_HZ)
         frames: list[Frame] = []
@@ -65,11 +73,16 @@ def test_six_trackir_cameras_label_a_real_take(shared_data: Path, tmp_path: Path
         covered += int((valid & twice).sum())
         good = valid & right & twice
         errors += list(np.linalg.norm(frame.positions[:count][good] - truth[good], axis=1))
-        frame = fill.process(frame, ring)
-        ring.push(frame)
-        gap = frame.filled[:count]
-        filled += int(gap.sum())
-        fill_errors += list(np.linalg.norm(frame.positions[:count][gap] - truth[gap], axis=1))
+        unfilled.append((frame, truth))
+        if shared and k % 50 == 1:
+            continue
+        for made, truth_of_made in unfilled:
+            out = fill.process(made, ring)
+            ring.push(out)
+            gap = out.filled[:count]
+            filled += int(gap.sum())
+            fill_errors += list(np.linalg.norm(out.positions[:count][gap] - truth_of_made[gap], axis=1))
+        unfilled.clear()
     rms = float(np.sqrt(np.mean(np.square(errors))))
     assert rms < 0.001, f"RMS {rms * 1000:.2f} mm"
     assert wrong / labelled < 0.001, f"{wrong} of {labelled} labels wrong"

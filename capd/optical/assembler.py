@@ -42,6 +42,7 @@ from capd.optical.camera import Camera, CameraRig
 from capd.optical.epipolar import BlobRays, match
 from capd.optical.rigid import RigidBody, refine
 from capd.optical.tracking import MarkerTracker, TrackerSettings, warm_up
+from capd.processing.fill import LiveFiller
 
 log = logging.getLogger("capd.optical")
 
@@ -126,6 +127,12 @@ class OpticalAssembler:
             "uncalibrated_exposures": dict(self.uncalibrated),
             "acquisitions": 0 if self.tracker is None else self.tracker.acquisitions,
         }
+
+    def share_predictor(self, filler: LiveFiller) -> None:
+        """Let the tracker predict lost markers from the rig's fill stage's filler (over this
+        layout) rather than step one of its own: the same prediction, computed once per frame."""
+        if self.tracker is not None:
+            self.tracker.share_predictor(filler)
 
     def add(self, device: str, readings: Sequence[Reading]) -> list[Frame]:
         frames: list[Frame] = []

@@ -14,8 +14,10 @@ its prediction (keeping its distances to the markers that move rigidly with it) 
 unlabelled.
 
 A marker seen in the last frames is predicted at constant acceleration (or velocity); a lost one
-is predicted by the live gap filler's code, following its donors' rigid motion since it was last
-seen (``capd.processing.fill.LiveFiller``, the same prediction that fills it downstream).
+is predicted by the live gap filler, following its donors' rigid motion since it was last seen
+(``capd.processing.fill.LiveFiller``). In a rig whose fill stage comes first the tracker shares
+that stage's filler (``share_predictor``): the stage steps it once per frame, and the tracker
+reads the prediction that filled the frame before; without one it steps a filler of its own.
 
 The per-frame numerics are compiled kernels (``capd.jit``); ``warm_up`` runs them once when a rig
 is built, so that the first frame does not wait for their compilation.
@@ -87,6 +89,9 @@ class MarkerTracker:
         self.link_peers = link_peers
         self.acquired = False
         self.predictor = self._new_predictor()
+        self._shared = False  # the predictor is a fill stage's, stepped by the stage
+        self._unpredicted: tuple[FloatArray, BoolArray] | None = None  # shared: the last frame made
+        self._extrapolate_frames = round(_MAX_EXTRAPOLATE_S * rate_hz)
         self._prediction = np.zeros((self.count, 3))
         self._has_prediction = np.zeros(self.count, dtype=bool)
         self._history = np.zeros((3, self.count, 3))  # the last three frames, newest first
@@ -97,12 +102,20 @@ class MarkerTracker:
         self.reacquired = 0  # lost markers found again among the unmatched points
 
     def _new_predictor(self) -> LiveFiller:
-        return LiveFiller(self.donors, self.rate_hz, max_extrapolate_s=0.05, link_peers=self.link_peers)
+        return LiveFiller(self.donors, self.rate_hz, max_extrapolate_s=_MAX_EXTRAPOLATE_S, link_peers=self.link_peers)
+
+    def share_predictor(self, filler: LiveFiller) -> None:
+        """Predict lost markers from ``filler`` instead of a filler of its own: the rig's fill
+        stage's, over the rig's channels (these markers first), which the stage steps on each
+        frame this tracker makes (measured positions only) before the next one is made."""
+        self.predictor = filler
+        self._shared = True
 
     def reset(self) -> None:
         """Forget the labels; the next frames acquire them again from the start pose."""
         self.acquired = False
-        self.predictor = self._new_predictor()
+        if not self._shared:  # a shared filler's statistics are the fill stage's
+            self.predictor = self._new_predictor()
         self._has_prediction[:] = False
         self._history_valid[:] = False
         self._thin_frames = 0
@@ -114,8 +127,14 @@ class MarkerTracker:
         misses is not labelled until the labels are found again, and a missing camera's markers
         would be missed. After a few frames in a row none of which is whole (a camera that is
         always late), from any frame: the performer does not stay on the start pose for long."""
+        if self._unpredicted is not None:  # the fill stage has stepped its filler on it since
+            self._predict(*self._unpredicted)
+            self._unpredicted = None
         result = self._track(blobs) if self.acquired else self._acquire(blobs, whole)
-        self._predict(result.positions, result.valid)
+        if self._shared:
+            self._unpredicted = (result.positions, result.valid)
+        else:
+            self._predict(result.positions, result.valid)
         return result
 
     def _acquire(self, blobs: BlobRays, whole: bool) -> TrackResult:
@@ -171,7 +190,8 @@ class MarkerTracker:
         # Only the markers seen in the last few frames look for their blobs around their
         # predictions; a longer-lost one's prediction is too loose for that, and it is found again
         # among the points instead (where it must keep its shape).
-        recent = self.predictor.frames_missing <= settings.guided_frames
+        count = self.count
+        recent = self.predictor.frames_missing[:count] <= settings.guided_frames
         views = self._guided(np.flatnonzero(has & recent), blobs)
         positions = np.empty((self.count, 3))
         residual = np.empty(self.count)
@@ -190,12 +210,13 @@ class MarkerTracker:
         taken: list[tuple[int, int]] = []
         if lost.any() and len(found.positions):  # else there is nothing to re-acquire
             filler = self.predictor
-            steady = filler.spread() < settings.rigid_tolerance_m / 3
+            steady = filler.spread()[:count, :count] < settings.rigid_tolerance_m / 3
+            mean_distance = np.ascontiguousarray(filler.mean_distance[:count, :count])  # the kernel's one layout
             point_of = _reacquire(
                 (predicted, lost),
                 (positions, valid),
                 (found.positions, found.residual),
-                (steady, filler.mean_distance),
+                (steady, mean_distance),
                 (settings.max_residual_m, settings.reacquire_gate_m, settings.rigid_tolerance_m),
             )
             taken = [(marker, point) for marker, point in enumerate(point_of.tolist()) if point >= 0]
@@ -222,7 +243,7 @@ class MarkerTracker:
         return views
 
     def _predict(self, positions: FloatArray, valid: BoolArray) -> None:
-        filled, predicted = self.predictor.step(positions, valid)
+        filled, predicted = self._filled(positions, valid)
         self._prediction = filled.copy()
         _extrapolate((self._history, self._history_valid), positions, valid, self._prediction)
         self._has_prediction = valid | predicted
@@ -232,7 +253,34 @@ class MarkerTracker:
         if self.acquired and (not self._has_prediction.any() or self._thin_frames > self.settings.thin_frames):
             self.reset()
 
+    def _filled(self, positions: FloatArray, valid: BoolArray) -> tuple[FloatArray, BoolArray]:
+        """The frame with the gap filler's predictions of its lost markers, and which it predicts."""
+        filler = self.predictor
+        if not self._shared:
+            return filler.step(positions, valid)
+        count = self.count
+        last = filler.last_step
+        if last is None or not (
+            np.array_equal(last[1][:count], valid) and np.array_equal(last[0][:count][valid], positions[valid])
+        ):
+            # The stage has not stepped this frame: the assembler made the next one before the
+            # stages ran (it emitted two at once), or a replay stepped it. Keep the last predictions.
+            kept = self._has_prediction & ~valid
+            return np.where(kept[:, None], self._prediction, positions), kept
+        filled, predicted = last[2][:count], last[3][:count]
+        # The stage extrapolates a marker with fewer than three donors in view for up to its own
+        # max_extrapolate_s (0.1 s by default, for the fill); a constant-velocity guess that old
+        # is too loose to find the marker again near it, so the tracker stops at its own 0.05 s.
+        # The rigid predictions (the markers that have donors chosen) it keeps however long.
+        lost_long = predicted & (filler.frames_missing[:count] > self._extrapolate_frames)
+        if lost_long.any():
+            rigid = np.zeros(count, dtype=bool)
+            rigid[[m for m in filler.donor_sets if m < count]] = True
+            predicted = predicted & ~(lost_long & ~rigid)
+        return filled, predicted
 
+
+_MAX_EXTRAPOLATE_S = 0.05  # a lost marker with too few donors is predicted this long at most
 _PARTIAL_FRAMES_WAITED = 3  # frames in a row the acquisition waits for a whole one
 _FAR = 1e6  # the cost of a pairing outside the gate: the assignment takes it only when it must
 

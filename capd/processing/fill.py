@@ -160,6 +160,9 @@ class LiveFiller:
             self.reference_valid,
         )
         self._motion = (self.last_position, self.velocity, self.has_velocity, self.frames_missing)
+        # The last step's measured positions and valid, and what it returned: for a tracker that
+        # predicts from this filler while another (the fill stage) steps it.
+        self.last_step: tuple[FloatArray, BoolArray, FloatArray, BoolArray] | None = None
         warm_up_live()
 
     def spread(self) -> FloatArray:
@@ -185,6 +188,7 @@ class LiveFiller:
         filled = np.zeros_like(valid)
         missing = np.flatnonzero(~valid)
         if missing.size == 0:
+            self.last_step = (positions, valid, positions, filled)
             return positions, filled
         out = positions.copy()
         for marker in missing.tolist():
@@ -199,6 +203,7 @@ class LiveFiller:
                 out[marker] = prediction
                 filled[marker] = True
         self._fit_one(valid, history)
+        self.last_step = (positions, valid, out, filled)
         return out, filled
 
     def _fit_one(self, valid: BoolArray, history: MeasuredHistory | None) -> None:
