@@ -110,3 +110,19 @@ def open_link(url: str, defaults: SerialSettings | None = None, where: str = "li
 def query_params(url: str) -> dict[str, str]:
     """The ``?key=value`` parameters of a link URL (last value wins)."""
     return {k: v[-1] for k, v in parse_qs(urlsplit(url).query).items()}
+
+
+def device_ids(url: str, problems: list[Problem]) -> tuple[int, int, str | None]:
+    """Vendor and product id (hexadecimal) and serial number of a ``SCHEME://VID:PID[/serial]`` URL;
+    what is wrong with them goes into ``problems`` (the ids are then 0)."""
+    parts = urlsplit(url)
+    ids = parts.netloc.split(":")
+    if len(ids) != 2:
+        problems.append(Problem("", f"expected {parts.scheme}://VID:PID in {url!r}"))
+        return 0, 0, None
+    try:
+        vendor, product = int(ids[0], 16), int(ids[1], 16)
+    except ValueError:
+        problems.append(Problem("", f"VID and PID must be hexadecimal in {url!r}"))
+        return 0, 0, None
+    return vendor, product, parts.path.strip("/") or None

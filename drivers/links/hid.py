@@ -13,9 +13,8 @@ import contextlib
 import threading
 from collections.abc import Callable
 from typing import Any, Protocol
-from urllib.parse import urlsplit
 
-from capd.drivers.links import query_params
+from capd.drivers.links import device_ids, query_params
 from capd.drivers.links.sliced import read_in_slices
 from capd.errors import ConfigError, LinkClosed, LinkError, Problem
 
@@ -139,18 +138,8 @@ class HidLink:
 
 def open_hid_url(url: str) -> HidLink:
     """An unopened link for ``hid://VID:PID[/serial][?backend=NAME]`` (VID and PID in hex)."""
-    parts = urlsplit(url)
     problems: list[Problem] = []
-    vendor = product = 0
-    ids = parts.netloc.split(":")
-    if len(ids) != 2:
-        problems.append(Problem("", f"expected hid://VID:PID in {url!r}"))
-    else:
-        try:
-            vendor, product = int(ids[0], 16), int(ids[1], 16)
-        except ValueError:
-            problems.append(Problem("", f"VID and PID must be hexadecimal in {url!r}"))
-    serial = parts.path.strip("/") or None
+    vendor, product, serial = device_ids(url, problems)
     params = query_params(url)
     problems += [Problem(k, "unknown hid parameter") for k in params if k not in _QUERY_KEYS]
     factory: HidFactory | None = None

@@ -15,12 +15,11 @@ import errno
 import threading
 from dataclasses import dataclass
 from typing import Any
-from urllib.parse import urlsplit
 
 import usb.core
 import usb.util
 
-from capd.drivers.links import query_params
+from capd.drivers.links import device_ids, query_params
 from capd.drivers.links.sliced import read_in_slices
 from capd.errors import ConfigError, LinkClosed, LinkError, Problem
 
@@ -200,18 +199,8 @@ def open_usb_url(url: str) -> UsbBulkLink:
     VID and PID are hexadecimal; ``backend=NAME`` selects a backend registered with
     ``register_backend`` (otherwise pyusb picks libusb).
     """
-    parts = urlsplit(url)
     problems: list[Problem] = []
-    ids = parts.netloc.split(":")
-    vendor = product = 0
-    if len(ids) != 2:
-        problems.append(Problem("", f"expected usb://VID:PID in {url!r}"))
-    else:
-        try:
-            vendor, product = int(ids[0], 16), int(ids[1], 16)
-        except ValueError:
-            problems.append(Problem("", f"VID and PID must be hexadecimal in {url!r}"))
-    serial = parts.path.strip("/") or None
+    vendor, product, serial = device_ids(url, problems)
     params = query_params(url)
     problems += [Problem(k, "unknown usb parameter") for k in params if k not in _QUERY_KEYS]
     for key in ("ep_in", "ep_out"):
