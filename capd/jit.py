@@ -3,8 +3,9 @@
 The live stages handle tens of markers per frame, where numpy's per-call overhead, not the
 arithmetic, sets the cost. A kernel is a plain Python function over numpy arrays and scalars,
 compiled on first call, run without the GIL (``nogil``: the pipeline's other threads go on while
-a frame is computed) and cached on disk beside its module, or under ``NUMBA_CACHE_DIR`` where the package folder is read-only (the
-systemd unit sets it); where no cache can be written at all it is compiled anew in each process.
+a frame is computed) and cached on disk beside its module, or under ``NUMBA_CACHE_DIR`` where the
+package folder is read-only (the systemd unit sets it); where no cache can be written at all it is
+compiled anew in each process.
 """
 
 from __future__ import annotations
