@@ -29,7 +29,7 @@ from scipy.spatial.transform import Rotation
 from capd.errors import FormatError
 from capd.files import write_text_atomically
 from capd.frame import FloatArray
-from capd.optical.camera import Camera, CameraRig, Intrinsics
+from capd.optical.camera import Camera, CameraRig, Intrinsics, as_triple
 from capd.optical.epipolar import NO_BLOB, match
 
 BlobFrames = Sequence[FloatArray]
@@ -141,7 +141,7 @@ def solve_pnp(intrinsics: Intrinsics, points: FloatArray, pixels: FloatArray, na
             break
     if best is None:
         raise ValueError(f"no pose of camera {name} fits its view of the L-frame")
-    return Camera(name, intrinsics, _triple(best[1][:3]), _triple(best[1][3:]))
+    return Camera(name, intrinsics, as_triple(best[1][:3]), as_triple(best[1][3:]))
 
 
 def label_lframe(pixels: FloatArray) -> FloatArray | None:
@@ -317,10 +317,6 @@ def _project(
         if mine.any():
             pixels[mine] = lens.distort(normalised[mine])
     return pixels
-
-
-def _triple(values: FloatArray) -> tuple[float, float, float]:
-    return (float(values[0]), float(values[1]), float(values[2]))
 
 
 def save_calibration(path: str | Path, cameras: Sequence[Camera], rms_px: Mapping[str, float] | None = None) -> None:

@@ -99,7 +99,7 @@ class Camera:
     @classmethod
     def from_matrix(cls, name: str, intrinsics: Intrinsics, rotation: FloatArray, translation: FloatArray) -> Camera:
         rotvec = Rotation.from_matrix(rotation).as_rotvec()
-        return cls(name, intrinsics, _triple(rotvec), _triple(translation))
+        return cls(name, intrinsics, as_triple(rotvec), as_triple(translation))
 
     @classmethod
     def looking_at(
@@ -121,7 +121,7 @@ class Camera:
         return cls.from_matrix(name, intrinsics, rotation, -rotation @ np.asarray(position, dtype=float))
 
     def with_pose(self, rotvec: FloatArray, translation: FloatArray) -> Camera:
-        return replace(self, rotvec=_triple(rotvec), translation=_triple(translation))
+        return replace(self, rotvec=as_triple(rotvec), translation=as_triple(translation))
 
     def to_camera(self, points: FloatArray) -> FloatArray:
         """World points (N, 3) in this camera's frame."""
@@ -145,7 +145,8 @@ class Camera:
         return world / np.linalg.norm(world, axis=1, keepdims=True)  # type: ignore[no-any-return]
 
 
-def _triple(values: FloatArray) -> tuple[float, float, float]:
+def as_triple(values: FloatArray) -> tuple[float, float, float]:
+    """Three numbers of an array as plain floats, as a Camera keeps its pose."""
     return (float(values[0]), float(values[1]), float(values[2]))
 
 
