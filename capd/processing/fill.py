@@ -297,14 +297,6 @@ class FillReport:
     def filled(self) -> int:
         return sum(1 for g in self.gaps if g.method is not None)
 
-    @property
-    def left_missing(self) -> int:
-        return self.found - self.filled
-
-    @property
-    def longest(self) -> int:
-        return max((g.gap.length for g in self.gaps), default=0)
-
     def by_method(self) -> dict[str, int]:
         counts: dict[str, int] = {}
         for g in self.gaps:
