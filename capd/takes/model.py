@@ -25,6 +25,17 @@ ProgressCallback = Callable[[int, int], None]
 NO_TIME = np.iinfo(np.int64).min  # stands for ``None`` in arrays of optional times
 
 
+@dataclass(frozen=True)
+class TimeMarker:
+    """A named instant of a motion (a heel strike, a punch's contact), in seconds from its first frame.
+
+    Names repeat (every left heel strike is ``LeftFootStrike``); markers are kept in time order.
+    """
+
+    name: str
+    time_s: float
+
+
 @dataclass
 class TakeHeader:
     """Everything a take says about itself before its first frame.
@@ -44,6 +55,7 @@ class TakeHeader:
     skeleton: Skeleton | None = None
     source: dict[str, Any] = field(default_factory=dict)
     meta: dict[str, Any] = field(default_factory=dict)
+    markers: list[TimeMarker] = field(default_factory=list)
     capd_version: str = __version__
 
     @property
@@ -70,6 +82,7 @@ class TakeHeader:
             "skeleton": None if self.skeleton is None else self.skeleton.to_json(),
             "source": self.source,
             "meta": self.meta,
+            "markers": [{"name": m.name, "time_s": m.time_s} for m in self.markers],
         }
 
     @classmethod
@@ -94,6 +107,7 @@ class TakeHeader:
             skeleton=None if skeleton is None else Skeleton.from_json(skeleton),
             source=dict(data.get("source") or {}),
             meta=dict(data.get("meta") or {}),
+            markers=[TimeMarker(str(m["name"]), float(m["time_s"])) for m in data.get("markers") or []],
             capd_version=str(data.get("capd_version", "")),
         )
 
