@@ -19,12 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
+from capd.donors import donor_candidates, marker_source
 from capd.formats.c3d import MarkerData, read_c3d
-from capd.frame import BoolArray, FloatArray
-from capd.processing.fill import LiveFiller, MeasuredHistory, fill_offline
+from capd.frame import BoolArray, FloatArray, Frame
+from capd.processing.fill import LiveFiller, fill_offline
 from capd.processing.gaps import Gap, linear_fill, spline_fill
+from capd.ring import Ring
 from capd.skeleton import load_sdf
-from capd.stages.fill import donor_candidates, marker_source
 
 DEFAULT_TAKE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "c3d" / "cmu_85_02.c3d"
 LENGTHS_MS = (50, 100, 250, 500, 1000)
@@ -81,13 +82,16 @@ class Bench:
     def live(self, trial: Trial, valid: BoolArray) -> tuple[FloatArray, int]:
         first = max(0, trial.start - int(LIVE_WARMUP_S * self.take.rate_hz))
         filler = LiveFiller(self.candidates, self.take.rate_hz, link_peers=self.peers)
-        history = MeasuredHistory(filler.history_frames, self.take.marker_count)  # as a stage running before
+        ring = Ring(filler.history_frames + 1, self.take.marker_count)  # a rig's ring, as a stage reads it
+        frame = Frame.empty(self.take.marker_count)
         for t in range(max(0, first - filler.history_frames), first):
-            history.push(self.take.positions[t], valid[t])
+            frame.positions, frame.valid = self.take.positions[t], valid[t]
+            ring.push(frame)
         out = np.zeros((trial.end - trial.start, len(trial.markers), 3))
         for t in range(first, trial.end):
-            positions, _ = filler.step(self.take.positions[t], valid[t], history)
-            history.push(self.take.positions[t], valid[t])
+            frame.positions, frame.valid = self.take.positions[t], valid[t]
+            ring.push(frame)
+            positions, _ = filler.step(self.take.positions[t], valid[t], ring.history(skip=1))
             if t >= trial.start:
                 out[t - trial.start] = positions[list(trial.markers)]
         return out, trial.end - first

@@ -33,15 +33,15 @@ from capd.clock import FakeClock, MonotonicClock
 from capd.drivers.lifecycle import DeviceStatus
 from capd.drivers.trackir.driver import FAMILY
 from capd.frame import Frame
-from capd.optical.assembler import OpticalOptions, build
+from capd.optical.assembler import OpticalOptions, for_rig
 from capd.optical.calibration import save_calibration
 from capd.outputs.osc import SPEC as OSC
 from capd.outputs.osc import OscOptions
-from capd.ring import Ring
+from capd.rig_context import offline_context
 from capd.simulators.trackir import DEFAULT_TAKE, RATE_HZ, TrackIRCamera, volume_for
 from capd.simulators.volume import Volume
-from capd.stages.fill import FillOptions
-from capd.stages.fill import build as build_fill
+from capd.skeleton import load_sdf
+from capd.stages.fill import FillOptions, FillStage
 
 SETTLE_FRAMES = 30
 
@@ -89,14 +89,15 @@ def replay(volume: Volume, packets: list[list[bytes]], *, fill: bool, freeze: bo
         save_calibration(calibration, volume.cameras)
         devices = [(c.name, [0]) for c in volume.cameras]
         built = time.perf_counter_ns()
-        assembler = build(OpticalOptions(calibration=str(calibration), start_pose=str(DEFAULT_TAKE)), devices, "bench")
+        options = OpticalOptions(calibration=str(calibration), start_pose=str(DEFAULT_TAKE))
+        assembler = for_rig(options, devices, "bench", rate_hz=RATE_HZ)
     layout = assembler.layout
-    stages = [build_fill(FillOptions(), layout)] if fill else []
+    context = offline_context(layout, RATE_HZ, load_sdf("cmu-41"), sdf="cmu-41")
+    stages = [FillStage(FillOptions(), context)] if fill else []
     for stage in stages:
         assembler.share_predictor(stage.filler)  # as the pipeline does: the tracker predicts from it
     built = time.perf_counter_ns() - built
-    ring = Ring(256, len(layout))
-    output = OSC.build(OscOptions(destinations=[f"127.0.0.1:{receiver.getsockname()[1]}"]), layout, clock)
+    output = OSC.build(OscOptions(destinations=[f"127.0.0.1:{receiver.getsockname()[1]}"]), context)
     output.open()
     receiver.setblocking(False)
     if freeze:
@@ -129,9 +130,9 @@ def replay(volume: Volume, packets: list[list[bytes]], *, fill: bool, freeze: bo
             assembled_cpu = time.thread_time_ns()
             for assembled_frame in frames:
                 frame = assembled_frame
+                context.ring.push(frame)
                 for stage in stages:
-                    frame = stage.process(frame, ring)
-                ring.push(frame)
+                    frame = stage.process(frame)
                 output.send(frame)
             received = 0
             while True:

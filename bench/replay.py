@@ -30,6 +30,7 @@ from capd.clock import MonotonicClock
 from capd.frame import Channel, ChannelKind, Frame, RigLayout
 from capd.outputs.osc import SPEC as OSC_SPEC
 from capd.outputs.osc import OscOptions
+from capd.rig_context import offline_context
 from capd.takes.model import FrameBlock, TakeData, TakeHeader, regular_times_ns
 from capd.takes.reader import TakeReader
 from capd.takes.replay import ReplaySource
@@ -57,7 +58,8 @@ def send_lateness(path: Path) -> tuple[np.ndarray, np.ndarray]:
     source = ReplaySource(path, clock)
     receiver = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     receiver.bind(("127.0.0.1", 0))
-    osc = OSC_SPEC.build(OscOptions(destinations=[f"127.0.0.1:{receiver.getsockname()[1]}"]), source.layout, clock)
+    context = offline_context(source.layout, source.rate_hz or 120.0, clock=clock)
+    osc = OSC_SPEC.build(OscOptions(destinations=[f"127.0.0.1:{receiver.getsockname()[1]}"]), context)
     osc.open()
     sent: list[int] = []
     woken: list[int] = []

@@ -21,18 +21,19 @@ from pathlib import Path
 
 import numpy as np
 
+from capd.donors import donor_candidates, marker_source
 from capd.formats.c3d import MarkerData, read_c3d
 from capd.frame import Channel, ChannelKind, Frame, RigLayout
 from capd.processing.fill import fill_offline
-from capd.ring import Ring
+from capd.rig_context import offline_context
 from capd.skeleton import load_sdf
 from capd.stages import Stage
+from capd.stages.angles import SPEC as ANGLES
 from capd.stages.angles import AnglesOptions, JointModel, source_for
-from capd.stages.angles import build as build_angles
-from capd.stages.fill import FillOptions, donor_candidates, marker_source
-from capd.stages.fill import build as build_fill
+from capd.stages.fill import SPEC as FILL
+from capd.stages.fill import FillOptions
+from capd.stages.smooth import SPEC as SMOOTH
 from capd.stages.smooth import SmoothOptions
-from capd.stages.smooth import build as build_smooth
 
 TAKE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "c3d" / "cmu_85_02.c3d"
 
@@ -50,10 +51,11 @@ def occluded(take: MarkerData, seed: int = 0) -> np.ndarray:
 def live(take: MarkerData, repeat: int) -> None:
     layout = RigLayout("cmu", [Channel(n, ChannelKind.MARKER, "c3d", i) for i, n in enumerate(take.labels)])
     valid = occluded(take)
+    context = offline_context(layout, take.rate_hz, load_sdf("cmu-41"), sdf="cmu-41")
     builds: dict[str, Callable[[], Stage]] = {
-        "fill": lambda: build_fill(FillOptions(rate_hz=take.rate_hz), layout),
-        "angles": lambda: build_angles(AnglesOptions(), layout),
-        "smooth": lambda: build_smooth(SmoothOptions(rate_hz=take.rate_hz), layout),
+        "fill": lambda: FILL.build(FillOptions(), context),
+        "angles": lambda: ANGLES.build(AnglesOptions(), context),
+        "smooth": lambda: SMOOTH.build(SmoothOptions(), context),
     }
     frames = []
     for t in range(take.frame_count):
@@ -64,14 +66,13 @@ def live(take: MarkerData, repeat: int) -> None:
     totals: dict[str, list[float]] = {name: [] for name in builds}
     for _ in range(repeat):
         stages: dict[str, Stage] = {name: make() for name, make in builds.items()}
-        ring = Ring(256, take.marker_count)
         for frame in frames:
             current = frame.copy()
+            context.ring.push(current)  # as the pipeline does: the ring holds the frame as measured
             for name, stage in stages.items():
                 began = time.process_time()
-                current = stage.process(current, ring)
+                current = stage.process(current)
                 totals[name].append(time.process_time() - began)
-            ring.push(current)
     print(f"live stages, {take.marker_count} markers, 2 occluded per frame, {repeat} × {take.frame_count} frames:")
     chain = np.zeros(len(totals["fill"]))
     for name, seconds in totals.items():

@@ -17,6 +17,8 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 import numpy as np
 
 from capd.frame import IDENTITY_QUATERNION, Frame, Reading, RigLayout, Sample
+from capd.rig_context import RigContext
+from capd.skeleton import Skeleton
 
 if TYPE_CHECKING:  # the filler's numerics load only with a rig that fills gaps
     from capd.processing.fill import LiveFiller
@@ -49,11 +51,14 @@ class FillsGaps(Protocol):
 
 @dataclass(frozen=True)
 class AssemblerSpec:
-    """A rig kind other than plain sensors: its options and how to build its assembler."""
+    """A rig kind other than plain sensors: its options, the layout of the frames it makes (from
+    its options, the rig's skeleton and name) and how to build its assembler, given the devices'
+    names and channels and the rig's context (whose layout is the one ``layout`` gave)."""
 
     kind: str
     options: type[Any]
-    build: Callable[[Any, Sequence[tuple[str, list[int]]], str], Assembler]
+    layout: Callable[[Any, Skeleton | None, str], RigLayout]
+    build: Callable[[Any, Sequence[tuple[str, list[int]]], RigContext], Assembler]
 
 
 ASSEMBLERS: dict[str, str] = {"optical": "capd.optical.assembler"}

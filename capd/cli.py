@@ -24,12 +24,13 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: {message}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(commands: Sequence[str] = COMMANDS) -> argparse.ArgumentParser:
+    """The parser, with the subcommands ``commands`` (each one's module is imported for it)."""
     parser = _Parser(prog="capd", description="Bridge live motion-capture hardware to OSC, VMC and takes.")
     parser.add_argument("--version", action="version", version=f"capd {__version__}")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    for name in COMMANDS:
+    for name in commands:
         importlib.import_module(f"capd.commands.{name}").register(subparsers)
     return parser
 
@@ -42,9 +43,22 @@ def report_input_error(error: InputError) -> None:
         print(f"capd: {error}", file=sys.stderr)
 
 
+def commands_needed(argv: Sequence[str]) -> Sequence[str]:
+    """The subcommands whose modules a command line needs: the one it names, none for a bare
+    ``--version``, else all (``--help`` lists them, a typo is answered with their names). A
+    command imports only its own module, so ``capd --version`` loads no numerics."""
+    words = [w for w in argv if not w.startswith("-")]
+    if words and words[0] in COMMANDS:
+        return (words[0],)
+    if not words and "--version" in argv and "-h" not in argv and "--help" not in argv:
+        return ()
+    return COMMANDS
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    words = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(commands_needed(words))
+    args = parser.parse_args(words)
     logging.basicConfig(
         level=(logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)],
         format="%(asctime)s %(name)s %(levelname)s %(message)s",

@@ -18,14 +18,13 @@ from pathlib import Path
 from typing import Any
 
 from capd.assembly import assembler_spec
-from capd.control import ControlOptions
-from capd.control.http import HttpOptions
-from capd.discovery import DiscoveryOptions
 from capd.drivers import FAMILIES, family
 from capd.drivers.lifecycle import Family
 from capd.errors import ConfigError, Problem
 from capd.options import parse_options
 from capd.outputs import OUTPUTS, OutputSpec, output_spec
+from capd.sections import ControlOptions, DiscoveryOptions, HttpOptions, StatusOptions
+from capd.skeleton import sdf_problems
 from capd.stages import STAGES, StageSpec, stage_spec
 
 DEFAULT_CONFIG_NAME = "default.toml"
@@ -33,12 +32,15 @@ DEFAULT_CONFIG_NAME = "default.toml"
 
 @dataclass(frozen=True)
 class RigOptions:
-    """``[rig]``: the rig's name and how its frames are assembled."""
+    """``[rig]``: the rig's name, rate and skeleton, stated once for every part of it, and how
+    its frames are assembled."""
 
     name: str = "default"
     leader: str | None = None  # the device whose cycle makes a frame; the first device if unset
     kind: str = "sensors"  # "sensors", or a registered assembler kind such as "optical"
-    ring_frames: int = 1024
+    rate_hz: float | None = None  # frames per second; unset: the leader device's nominal rate
+    sdf: str | None = None  # the rig's skeleton (a shipped SDF's short name or a path), for stages and takes
+    ring_frames: int = 1024  # the measured history kept (more when a stage reads further back)
     stale_s: float = 0.1  # a non-leader sample older than this is marked invalid in a frame
     assembler: dict[str, Any] = field(default_factory=dict)
 
@@ -48,15 +50,11 @@ class RigOptions:
             problems.append(Problem("name", f"{self.name!r} cannot be part of an OSC address"))
         if self.ring_frames < 2:
             problems.append(Problem("ring_frames", "must be at least 2"))
+        if self.rate_hz is not None and not self.rate_hz > 0:
+            problems.append(Problem("rate_hz", "must be more than 0"))
+        if self.sdf is not None:
+            problems.extend(sdf_problems(self.sdf))
         return problems
-
-
-@dataclass(frozen=True)
-class StatusOptions:
-    """``[status]``: the live status line."""
-
-    interval_s: float = 10.0  # how often the status goes to the log when stdout is not a terminal
-    refresh_s: float = 0.5  # how often the line is redrawn on a terminal
 
 
 SECTIONS: dict[str, type[Any]] = {"status": StatusOptions, "control": ControlOptions, "http": HttpOptions,
@@ -179,9 +177,20 @@ def build_config(data: Mapping[str, Any], source: str) -> Config:
         if spec is None:
             problems.append(Problem("rig.kind", f"unknown rig kind {rig.kind!r}"))
         else:
-            problems.extend(parse_options(spec.options, rig.assembler, "rig.assembler")[1])
-    stages = [_kinded(t, f"stage[{i}]", STAGES, problems, stage_spec)
-              for i, t in enumerate(_tables(data, "stage", problems))]
+            moved = [k for k in ("sdf", "rate_hz") if k in rig.assembler]
+            problems.extend(Problem(f"rig.assembler.{k}", f"the rig's {k} is stated once: set [rig] {k} instead")
+                            for k in moved)
+            table = {k: v for k, v in rig.assembler.items() if k not in moved}
+            problems.extend(parse_options(spec.options, table, "rig.assembler")[1])
+    stage_tables = _tables(data, "stage", problems)
+    for i, table in enumerate(stage_tables):
+        if isinstance(table, dict) and "sdf" in table:
+            problems.append(Problem(f"stage[{i}].sdf", "the skeleton is the rig's: set [rig] sdf once instead"))
+    stage_tables = [{k: v for k, v in t.items() if k != "sdf"} if isinstance(t, dict) else t for t in stage_tables]
+    stages = [_kinded(t, f"stage[{i}]", STAGES, problems, stage_spec) for i, t in enumerate(stage_tables)]
+    if rig is not None and rig.sdf is None:
+        problems.extend(Problem(f"stage[{i}]", f"a {s[0].kind} stage needs the rig's skeleton: set [rig] sdf")
+                        for i, s in enumerate(stages) if s is not None and s[0].needs_skeleton)
     outputs = [_kinded(t, f"output[{i}]", OUTPUTS, problems, output_spec)
                for i, t in enumerate(_tables(data, "output", problems))]
     sections: dict[str, Any] = {}
@@ -238,9 +247,10 @@ def default_config() -> Config:
 
 
 def config_with_overrides(base: Mapping[str, Any], source: str, devices: list[str], osc: list[str], *,
-                          vmc: Sequence[str] = (), http: str | None = None, takes: str | None = None) -> Config:
+                          vmc: Sequence[str] = (), http: str | None = None, takes: str | None = None,
+                          control: str | None = None) -> Config:
     """``base`` (a parsed config) with ``--device FAMILY=URL``, ``--osc HOST:PORT``, ``--vmc
-    HOST:PORT`` and ``--http HOST:PORT`` applied.
+    HOST:PORT``, ``--http HOST:PORT`` and ``--control HOST:PORT`` applied.
 
     Devices named on the command line replace the file's; ``--osc`` replaces its OSC outputs and
     ``--vmc`` its VMC outputs; ``--http`` sets where the HTTP API listens; ``--takes`` is the
@@ -266,6 +276,8 @@ def config_with_overrides(base: Mapping[str, Any], source: str, devices: list[st
         data["output"].append({"kind": "vmc", "destinations": list(vmc)})
     if http is not None:
         data["http"] = {**data.get("http", {}), "listen": http}
+    if control is not None:
+        data["control"] = {**data.get("control", {}), "listen": control}
     if takes is not None:
         data["control"] = {**data.get("control", {}), "takes_folder": takes}
         data["output"] = [{**t, "folder": takes} if t.get("kind") == "take" else t for t in data.get("output", [])]

@@ -22,7 +22,7 @@ import logging
 import socket
 import threading
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from zeroconf import Error as ZeroconfError
@@ -34,8 +34,8 @@ from zeroconf import (
 )
 
 import capd
-from capd.errors import Problem
 from capd.outputs.udp import Advertisement
+from capd.sections import DiscoveryOptions
 
 if TYPE_CHECKING:
     from capd.pipeline import Pipeline
@@ -46,27 +46,6 @@ SERVICE_TYPE = "_osc._udp.local."
 TXT_VERSION = "1"
 _RATE_CHANGE = 0.02  # a measured rate must move this much (relative) before the TXT record follows
 _MAX_INSTANCE_BYTES = 63
-
-
-@dataclass(frozen=True)
-class DiscoveryOptions:
-    """``[discovery]``: announcing the outputs over mDNS."""
-
-    enabled: bool = True
-    interfaces: list[str] = field(default_factory=list)  # local addresses; empty: where the destinations are reached
-    name: str = ""  # the instance-name prefix; default "capd <rig> <output> on <host>"
-    interval_s: float = 2.0  # how often the registrations are checked against the outputs
-
-    def check(self) -> list[Problem]:
-        problems = []
-        for i, address in enumerate(self.interfaces):
-            try:
-                socket.inet_pton(socket.AF_INET6 if ":" in address else socket.AF_INET, address)
-            except OSError:
-                problems.append(Problem(f"interfaces[{i}]", f"expected a local IP address, got {address!r}"))
-        if self.interval_s <= 0:
-            problems.append(Problem("interval_s", "must be more than 0"))
-        return problems
 
 
 def txt_properties(advertisement: Advertisement, rate_hz: float) -> dict[str, str]:

@@ -1,14 +1,14 @@
-"""The pipeline: builds a rig from a config and runs it; the only module that starts threads.
+"""The pipeline: runs a built rig (``capd.rig.build_rig``); the only module that starts threads.
 
 Threads, all joined on ``stop``: one per simulated device (its serving loop), one reader per
 device (``DeviceRunner.step`` in a loop), one per output with a ``worker`` (the take writer),
-one per service with a ``worker`` (control ports, discovery: ``capd.control.services``),
-and one for a frame source (a replayed take) when there is one. ``attach_output`` and
-``detach_output`` add and remove an output while running (a take started remotely);
-``attach_source`` plays a frame source in place of the live devices (a replay started remotely).
-A frame is processed on the thread of the reader that completed it: assembly, stages, ring,
-outputs, with no queue between the last byte read and the datagram sent, which is what keeps
-the added latency down.
+one per service with a ``worker`` (control ports, discovery: given to ``start`` by the command
+that wires them), and one for a frame source (a replayed take) when there is one.
+``attach_output`` and ``detach_output`` add and remove an output while running (a take started
+remotely); ``attach_source`` plays a frame source in place of the live devices (a replay started
+remotely). A frame is processed on the thread of the reader that completed it: assembly, ring
+(the frame as measured), stages, outputs, with no queue between the last byte read and the
+datagram sent, which is what keeps the added latency down.
 """
 
 from __future__ import annotations
@@ -18,26 +18,21 @@ import logging
 import sys
 import threading
 from collections import deque
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
 from typing import Any, Protocol
-from urllib.parse import urlsplit
 
 import numpy as np
 
-from capd.assembly import Assembler, FillsGaps, SensorAssembler, SharesPrediction, assembler_spec
+from capd.assembly import Assembler
 from capd.clock import Clock
-from capd.config import Config, DeviceConfig
-from capd.control import Service
-from capd.control.services import build_services
-from capd.drivers.lifecycle import DeviceRunner
-from capd.drivers.links import Link, open_link, query_params
-from capd.drivers.links.tee import TeeLink
-from capd.errors import ConfigError, OutputError, Problem
-from capd.frame import Channel, Frame, RigLayout
+from capd.config import Config
+from capd.drivers.lifecycle import DeviceState
+from capd.errors import OutputError
+from capd.frame import Frame, RigLayout
 from capd.outputs import Output
+from capd.rig import FrameSource, Rig, RunningDevice, describe_rig_to
+from capd.rig_context import RigContext
 from capd.ring import Ring
-from capd.simulators import SimulatedDevice, starter
 from capd.stages import Stage
 
 log = logging.getLogger("capd.pipeline")
@@ -45,19 +40,18 @@ JOIN_TIMEOUT_S = 5.0
 SWITCH_INTERVAL_S = 0.0002
 
 
-class FrameSource(Protocol):
-    """Frames that come ready-made (a replayed take) instead of from devices."""
+class Service(Protocol):
+    """A long-lived part of a running daemon that is not a frame sink (built by the command)."""
 
-    layout: RigLayout
+    name: str
 
-    def run(self, stop: threading.Event, emit: Callable[[Frame], None]) -> None: ...
+    def open(self) -> None: ...
 
+    def worker(self) -> Callable[[threading.Event], None] | None: ...
 
-@dataclass
-class RunningDevice:
-    config: DeviceConfig
-    runner: DeviceRunner
-    simulated: SimulatedDevice | None
+    def status(self) -> dict[str, Any]: ...
+
+    def close(self) -> None: ...
 
 
 class LatencyWindow:
@@ -77,105 +71,43 @@ class LatencyWindow:
                 "max": float(values.max())}
 
 
-def _link_for(device: DeviceConfig, clock: Clock) -> tuple[Link, SimulatedDevice | None]:
-    where = f"device {device.name!r} link"
-    if device.link.startswith("sim://"):
-        parts = urlsplit(device.link)
-        start = starter(parts.netloc)
-        if start is None:
-            raise ConfigError(where, [Problem("", f"no simulator for {parts.netloc!r}")])
-        try:
-            simulated = start(query_params(device.link), clock)
-        except ValueError as exc:
-            raise ConfigError(where, [Problem("", f"{device.link}: {exc}")]) from None
-        return simulated.link, simulated
-    return open_link(device.link, device.family.serial_defaults, where), None
-
-
 class Pipeline:
-    """One rig: devices (or a frame source) → assembly → stages → ring → outputs."""
+    """Runs one rig: devices (or a frame source) → assembly → ring → stages → outputs."""
 
-    def __init__(self, config: Config, clock: Clock, source: FrameSource | None = None) -> None:
-        self.config = config
-        self.clock = clock
-        self.source = source
+    def __init__(self, rig: Rig) -> None:
+        self.rig = rig
+        self.context: RigContext = rig.context
+        self.config: Config = rig.config
+        self.clock: Clock = rig.context.clock
+        self.layout: RigLayout = rig.context.layout
+        self.ring: Ring = rig.context.ring
+        self.devices: list[RunningDevice] = rig.devices
+        self.assembler: Assembler = rig.assembler
+        self.stages: list[Stage] = rig.stages
+        self.outputs: list[Output] = list(rig.outputs)
+        self.source: FrameSource | None = rig.source
+        self.services: list[Service] = []
         self.stop_event = threading.Event()
         self._threads: list[threading.Thread] = []
         self._attached: dict[int, tuple[threading.Event, threading.Thread | None]] = {}
         self.live_muted = False  # a replay is playing: the devices keep reading, their frames go nowhere
         self._lock = threading.Lock()
-        self.devices: list[RunningDevice] = []
         self.frames_in = 0
         self.frames_out = 0
         self.output_errors = 0
         self.latency = LatencyWindow()
         self._rate_marks: deque[tuple[int, int]] = deque(maxlen=64)
-        self.started_ns = clock.now_ns()
-        try:
-            self._build()
-        except BaseException:
-            self._close_devices()
-            raise
-
-    def _build(self) -> None:
-        config = self.config
-        channels: list[Channel] = []
-        if self.source is None:
-            for device in config.devices:
-                link, simulated = _link_for(device, self.clock)
-                driver = device.family.build(device.name, device.options, self.clock)
-                for i, number in enumerate(driver.channels):
-                    name = device.channel_names[i] if i < len(device.channel_names) else f"{device.name}-{number}"
-                    channels.append(Channel(name, driver.channel_kind, device.name, number))
-                self.devices.append(RunningDevice(device, DeviceRunner(driver, link, self.clock), simulated))
-            self.layout = RigLayout(config.rig.name, channels)
-        else:
-            self.layout = self.source.layout
-        self.assembler: Assembler
-        spec = assembler_spec(config.rig.kind) if config.rig.kind != "sensors" else None
-        if spec is not None:
-            options = spec.options(**config.rig.assembler)
-            device_channels = [(d.config.name, d.runner.driver.channels) for d in self.devices]
-            self.assembler = spec.build(options, device_channels, config.rig.name)
-            self.layout = self.assembler.layout
-        else:
-            self.assembler = SensorAssembler(self.layout, config.leader or "", config.rig.stale_s)
-        self.ring = Ring(config.rig.ring_frames, len(self.layout))
-        self.stages: list[Stage] = [s.spec.build(s.options, self.layout) for s in config.stages]
-        first = self.stages[0] if self.stages else None
-        if isinstance(first, FillsGaps) and isinstance(self.assembler, SharesPrediction):
-            # One prediction for both: the fill stage steps its filler on each frame (under the
-            # lock, before the assembler makes the next) and the tracker reads it. Only a first
-            # stage sees the very positions the tracker measured.
-            self.assembler.share_predictor(first.filler)
-        self.outputs: list[Output] = [o.spec.build(o.options, self.layout, self.clock) for o in config.outputs]
-        self.services: list[Service] = build_services(self)
-        for output in self.outputs:
-            self._describe_rig_to(output)
-            if getattr(output, "accepts_raw", False):
-                for running in self.devices:
-                    self._tee(running, output)
-
-    def _describe_rig_to(self, output: Output) -> None:
-        """Tell an output that records the rig (a take) which devices it has, with their settings."""
-        describe = getattr(output, "describe", None)
-        if describe is not None:
-            describe(self.config.describe_devices())
-
-    def _tee(self, running: RunningDevice, output: Output) -> None:
-        name = running.config.name
-        raw: Callable[[str, int, bytes], None] = output.raw  # type: ignore[attr-defined]
-        runner = running.runner
-        runner.link = TeeLink(runner.link, self.clock, lambda t, data: raw(name, t, data))
+        self.last_frame_ns = 0  # when the last frame left the outputs (at start: the start)
+        self._beats: dict[str, int] = {}  # per reader thread, when its loop last came round
 
     # ------------------------------------------------------------------------- the frame path
 
     def process(self, frame: Frame) -> None:
-        """Stages, ring, outputs for one assembled frame (callers hold ``_lock``)."""
+        """Ring, stages, outputs for one assembled frame (callers hold ``_lock``)."""
         self.frames_in += 1
+        self.ring.push(frame)  # as measured: the stages read their history from the ring
         for stage in self.stages:
-            frame = stage.process(frame, self.ring)
-        self.ring.push(frame)
+            frame = stage.process(frame)
         for output in self.outputs:
             try:
                 output.send(frame)
@@ -184,6 +116,7 @@ class Pipeline:
                 log.exception("output %s failed on frame %d", output.name, frame.seq)
         self.frames_out += 1
         now = self.clock.now_ns()
+        self.last_frame_ns = now
         if frame.t_last_byte_ns is not None:
             self.latency.add(now - frame.t_last_byte_ns)
         if self.frames_out % 16 == 0:
@@ -196,7 +129,9 @@ class Pipeline:
     def _read_device(self, running: RunningDevice) -> None:
         runner = running.runner
         name = running.config.name
+        beats = self._beats
         while not self.stop_event.is_set():
+            beats[name] = self.clock.now_ns()
             readings = runner.step()
             if readings and not self.live_muted:
                 with self._lock:
@@ -212,8 +147,9 @@ class Pipeline:
         thread.start()
         return thread
 
-    def start(self) -> None:
-        """Open outputs, then start every thread; raises ``OutputError`` if an output fails."""
+    def start(self, services: Sequence[Service] = ()) -> None:
+        """Open outputs, then start every thread (``services``' too, already open); raises
+        ``OutputError`` if an output fails."""
         # A reader woken by its device's bytes waits for the GIL up to the switch interval when
         # another thread runs Python code; CPython's default 5 ms would be the p99 latency.
         sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
@@ -221,6 +157,7 @@ class Pipeline:
         # again and again, which would pause the frame path for milliseconds at a time.
         gc.collect()
         gc.freeze()
+        self.services = list(services)
         opened: list[Output] = []
         try:
             for output in self.outputs:
@@ -229,15 +166,17 @@ class Pipeline:
         except OutputError:
             for output in opened:
                 output.close()
-            self._close_devices()
+            for service in self.services:
+                service.close()
+            self.rig.close_devices()
             raise
         stop = self.stop_event
+        self.last_frame_ns = self.clock.now_ns()
         for output in self.outputs:
             work = output.worker()
             if work is not None:
                 self._spawn(f"output-{output.name}", lambda work=work: work(stop))  # type: ignore[misc]
         for service in self.services:
-            service.open()
             work = service.worker()
             if work is not None:
                 self._spawn(f"service-{service.name}", lambda work=work: work(stop))  # type: ignore[misc]
@@ -253,7 +192,7 @@ class Pipeline:
 
     def attach_output(self, output: Output) -> None:
         """Open ``output`` and feed it every frame from now on (the pipeline is running)."""
-        self._describe_rig_to(output)
+        describe_rig_to(self.rig, output)
         output.open()
         work = output.worker()
         stop = threading.Event()
@@ -296,7 +235,8 @@ class Pipeline:
             self._threads.remove(thread)
 
     def stop(self) -> None:
-        """Stop every thread, close links, outputs, services and simulators; safe to call twice."""
+        """Stop every thread, close links, outputs, the services given to ``start`` and simulators;
+        safe to call twice."""
         self.stop_event.set()
         for attached_stop, _ in self._attached.values():
             attached_stop.set()
@@ -312,13 +252,7 @@ class Pipeline:
             output.close()
         for service in self.services:
             service.close()
-        self._close_devices()
-
-    def _close_devices(self) -> None:
-        for running in self.devices:
-            running.runner.close()
-            if running.simulated is not None:
-                running.simulated.close()
+        self.rig.close_devices()
 
     def __enter__(self) -> Pipeline:
         self.start()
@@ -344,6 +278,8 @@ class Pipeline:
             "latency_ms": self.latency.summary_ms(),
             "output_errors": self.output_errors,
             "ring_overwritten": self.ring.overwritten,
+            # Samples for channels the rig does not list (a station the config left out).
+            "unknown_channels": getattr(self.assembler, "unknown_channels", 0),
             "devices": [d.runner.status.as_dict() for d in self.devices],
             "outputs": [o.status() for o in self.outputs],
             "services": [s.status() for s in self.services],
@@ -351,50 +287,15 @@ class Pipeline:
             "assembler": self.assembler.status() if hasattr(self.assembler, "status") else {},
         }
 
-
-def _device_text(device: dict[str, Any]) -> str:
-    text = f"{device['name']} {device['state']} {device['records']} rec"
-    counters = [f"{label} {device[key]}" for key, label in
-                (("resyncs", "resyncs"), ("duplicates", "dups"), ("reopens", "reopens"),
-                 ("device_errors", "unit errors")) if device.get(key)]
-    if counters:
-        text += f" ({', '.join(counters)})"
-    if device["state"] != "streaming" and device["last_error"]:
-        text += f": {device['last_error']}"
-    return text
-
-
-def _output_texts(outputs: list[dict[str, Any]]) -> list[str]:
-    """Only what a person must see: a take being recorded, and outputs in trouble."""
-    texts = []
-    for output in outputs:
-        if output.get("kind") == "take":
-            if output.get("recording") or output.get("error"):
-                text = f"take {output['frames']} frames"
-                if output.get("dropped"):
-                    text += f", {output['dropped']} DROPPED"
-                if output.get("error"):
-                    text += f": {output['error']}"
-                texts.append(text)
-            continue
-        troubled = [f"{name} {c['state']}" for name, c in output.get("destinations", {}).items()
-                    if c.get("state", "ok") != "ok"]
-        if troubled:
-            texts.append(f"{output.get('name', output.get('kind'))}: {', '.join(troubled)}")
-    return texts
-
-
-def status_line(status: dict[str, Any]) -> str:
-    """The one-line live status: devices and their counters, frames in and out, rate, latency,
-    errors, and the outputs that need attention."""
-    parts = [_device_text(device) for device in status["devices"]]
-    latency = status["latency_ms"]
-    latency_text = (f"latency {latency['median']:.2f}/{latency['p99']:.2f} ms (median/p99)"
-                    if latency else "latency -")
-    errors = status["output_errors"] + sum(
-        c["errors"] for o in status["outputs"] for c in o.get("destinations", {}).values())
-    parts.append(f"frames in {status['frames_in']} out {status['frames_out']} {status['rate_hz']:.1f} Hz")
-    parts.append(latency_text)
-    parts.append(f"errors {errors}")
-    parts.extend(_output_texts(status["outputs"]))
-    return " | ".join(parts)
+    def frames_flowing(self, limit_s: float) -> bool:
+        """Whether the frame path is alive: every device reader came round its loop within
+        ``limit_s``, and a frame left the outputs within it unless the rig is legitimately idle
+        (no device streaming: unplugged, reconnecting; a replay paused). systemd's watchdog is fed
+        only while this holds, so a wedged reader, a stage that hangs or a deadlock restarts it."""
+        now = self.clock.now_ns()
+        limit_ns = round(limit_s * 1e9)
+        readers_alive = all(now - self._beats.get(d.config.name, now) <= limit_ns for d in self.devices)
+        streaming = any(d.runner.status.state is DeviceState.STREAMING for d in self.devices) and not self.live_muted
+        if not streaming:
+            return readers_alive
+        return readers_alive and now - self.last_frame_ns <= limit_ns

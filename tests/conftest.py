@@ -37,6 +37,13 @@ def no_thread_left_behind() -> Iterator[None]:
     assert not leaked, f"threads left running: {[t.name for t in leaked]}"
 
 
+@pytest.fixture(autouse=True)
+def own_runtime_dir(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Each test its own $XDG_RUNTIME_DIR, so the rig-name locks of the ``capd run`` it starts
+    never meet another test's (or another suite's on the same machine)."""
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path_factory.mktemp("runtime")))
+
+
 @pytest.fixture
 def fake_clock() -> FakeClock:
     return FakeClock()

@@ -14,10 +14,10 @@ from capd.frame import Channel, ChannelKind, Frame, RigLayout
 from capd.processing.paper_angles import absolute_angles, relative_angles, robust_lengths
 from capd.processing.rotation_kernels import quaternion_of
 from capd.processing.rotations import continuous_signs, euler_from_matrices
-from capd.ring import Ring
+from capd.rig_context import offline_context
 from capd.skeleton import load_sdf
+from capd.stages.angles import SPEC as ANGLES
 from capd.stages.angles import AnglesOptions, AngleState, JointModel
-from capd.stages.angles import build as build_angles
 
 
 def _planar(*angles_deg: float, lengths: tuple[float, ...] | None = None) -> np.ndarray:
@@ -132,13 +132,15 @@ def test_quaternion_signs_stay_on_one_hemisphere() -> None:
 def test_angles_stage_fills_joint_frame_from_sensors() -> None:
     names = [f"fastrak-{i}" for i in range(1, 5)]
     layout = RigLayout("rig", [Channel(n, ChannelKind.SENSOR, "fastrak", i + 1) for i, n in enumerate(names)])
-    stage = build_angles(AnglesOptions(sdf="fastrak-4"), layout)
+    context = offline_context(layout, 120.0, load_sdf("fastrak-4"), ring_frames=4)
+    stage = ANGLES.build(AnglesOptions(), context)
     frame = Frame.empty(4)
     frame.valid[:] = True
     frame.positions[:] = [[0.0, 0.0, 1.0], [0.0, 0.0, 1.6], [0.0, 0.6, 1.3], [0.0, -0.6, 1.3]]
     half = math.sqrt(0.5)
     frame.rotations[1] = [0.0, 0.0, half, half]  # head turned 90° left
-    out = stage.process(frame, Ring(4, 4))
+    context.ring.push(frame)
+    out = stage.process(frame)
     joints = out.joints
     assert joints is not None
     head = list(joints.names).index("head")

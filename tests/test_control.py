@@ -3,6 +3,7 @@ a token on a non-local binding, malformed packets counted, a bounded fuzz while 
 
 from __future__ import annotations
 
+import contextlib
 import http.client
 import random
 import socket
@@ -18,6 +19,7 @@ from capd.clock import MonotonicClock
 from capd.config import Config, build_config, default_config_text, parse_toml
 from capd.control.http import HttpApi
 from capd.control.osc import OscControl
+from capd.control.services import serving
 from capd.errors import ConfigError
 from capd.pipeline import Pipeline
 from capd.takes.reader import TakeReader
@@ -79,7 +81,7 @@ class Client:
 
 
 def test_a_take_starts_and_stops_over_osc_and_status_answers_the_sender(tmp_path: Path, stream: OscReceiver) -> None:
-    with Pipeline(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+    with serving(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
         client = Client(pipeline)
         try:
             stream.wait_for("/capd/default/frame", 3)
@@ -114,14 +116,12 @@ def test_a_non_local_binding_needs_an_explicit_setting_and_a_token(tmp_path: Pat
 
 def test_without_the_token_a_request_is_refused_and_counted(tmp_path: Path, stream: OscReceiver) -> None:
     control = {"listen": "127.0.0.2:0", "allow_remote": True, "token": TOKEN}
-    try:
-        config = rig_config(tmp_path, stream.port, control=control)
-        pipeline = Pipeline(config, MonotonicClock())
-    except OSError as exc:  # pragma: no cover - depends on the machine's loopback
-        pytest.skip(f"no 127.0.0.2 loopback alias here: {exc}")
-    with pipeline:
-        if service_of(pipeline, OscControl).address is None:
-            pytest.skip("cannot bind 127.0.0.2 on this machine")
+    config = rig_config(tmp_path, stream.port, control=control)
+    with contextlib.ExitStack() as stack:
+        try:
+            pipeline = stack.enter_context(serving(config, MonotonicClock()))
+        except ConfigError as exc:  # pragma: no cover - depends on the machine's loopback
+            pytest.skip(f"cannot bind 127.0.0.2 on this machine: {exc}")
         client = Client(pipeline)
         try:
             assert client.ask("/capd/record/start", "sneaky") == ["/capd/record/start", 0,
@@ -139,7 +139,7 @@ def test_without_the_token_a_request_is_refused_and_counted(tmp_path: Path, stre
 
 
 def test_malformed_packets_are_counted_and_the_port_keeps_answering(tmp_path: Path, stream: OscReceiver) -> None:
-    with Pipeline(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+    with serving(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
         client = Client(pipeline)
         try:
             client.sock.sendto(b"not osc at all", client.target)
@@ -172,7 +172,7 @@ def fuzz_datagrams(rng: random.Random, count: int) -> Iterator[bytes]:
 
 def test_fuzzing_both_control_interfaces_never_stops_the_stream(tmp_path: Path, stream: OscReceiver) -> None:
     rng = random.Random(6)
-    with Pipeline(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+    with serving(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
         client = Client(pipeline)
         api = service_of(pipeline, HttpApi)
         assert api.address is not None
@@ -210,7 +210,7 @@ def test_fuzzing_both_control_interfaces_never_stops_the_stream(tmp_path: Path, 
 def test_a_destination_is_added_over_osc_while_streaming(tmp_path: Path, stream: OscReceiver) -> None:
     second = OscReceiver()
     try:
-        with Pipeline(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+        with serving(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
             client = Client(pipeline)
             try:
                 destination = f"127.0.0.1:{second.port}"
@@ -228,7 +228,7 @@ def test_a_take_that_cannot_be_created_is_a_refused_answer(tmp_path: Path, strea
     blocker = tmp_path / "a-file"
     blocker.write_text("not a folder")
     config = rig_config(tmp_path, stream.port, control={"takes_folder": str(blocker / "takes")})
-    with Pipeline(config, MonotonicClock()) as pipeline:
+    with serving(config, MonotonicClock()) as pipeline:
         client = Client(pipeline)
         try:
             command, done, text = client.ask("/capd/record/start", "nowhere")

@@ -36,7 +36,8 @@ take = TakeOutput(TakeOptions(folder=folder, name="crash", fsync_interval_s=0.25
 osc = None
 if osc_port:
     from capd.outputs.osc import OscOptions, SPEC
-    osc = SPEC.build(OscOptions(destinations=[f"127.0.0.1:{osc_port}"]), layout, clock)
+    from capd.rig_context import offline_context
+    osc = SPEC.build(OscOptions(destinations=[f"127.0.0.1:{osc_port}"]), offline_context(layout, 120.0, clock=clock))
     osc.open()
 take.open()
 if limit:

@@ -15,11 +15,12 @@ from zeroconf import ServiceBrowser, ServiceStateChange, Zeroconf
 import capd
 from capd.cli import main
 from capd.clock import FakeClock
-from capd.discovery import SERVICE_TYPE, Discovery, DiscoveryOptions
+from capd.discovery import SERVICE_TYPE, Discovery
 from capd.frame import Channel, ChannelKind, RigLayout
 from capd.outputs.osc import OscOptions, OscOutput
 from capd.outputs.vmc import VmcOptions, VmcOutput
 from capd.pipeline import Pipeline
+from capd.sections import DiscoveryOptions
 
 LAYOUT = RigLayout("stage", [Channel(f"fastrak-{i}", ChannelKind.SENSOR, "fastrak", i) for i in range(1, 5)])
 WAIT_S = 10.0

@@ -22,6 +22,8 @@ from capd import osc
 from capd.frame import Channel, ChannelKind, Frame, RigLayout
 from capd.outputs.osc import SCHEMA_VERSION, FrameEncoder
 
+FREE_PORTS = ("--http", "127.0.0.1:0", "--control", "127.0.0.1:0")  # never a fixed port in a test
+
 LAYOUT = RigLayout("default", [Channel(f"fastrak-{i}", ChannelKind.SENSOR, "fastrak", i) for i in range(1, 5)]
                    + [Channel("LKNE", ChannelKind.MARKER, "optical", 1)])
 float32 = st.floats(allow_nan=False, allow_infinity=False, width=32)
@@ -106,7 +108,7 @@ def test_liblo_oscdump_prints_the_default_stream() -> None:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
     dump = subprocess.Popen([oscdump, "-L", str(port)], stdout=subprocess.PIPE, text=True)
-    run = subprocess.Popen([sys.executable, "-m", "capd", "run", "--osc", f"127.0.0.1:{port}"],
+    run = subprocess.Popen([sys.executable, "-m", "capd", "run", *FREE_PORTS, "--osc", f"127.0.0.1:{port}"],
                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     lines: list[str] = []
     try:

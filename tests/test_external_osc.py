@@ -19,6 +19,7 @@ from capd.frame import Frame
 from capd.outputs.osc import OscOptions, OscOutput
 from capd.outputs.vmc import VmcOptions, VmcOutput
 from capd.pipeline import Pipeline
+from capd.rig import build_rig
 from tests.test_osc_schema import LAYOUT, full_frame
 from tests.test_vmc import _default_layout
 
@@ -129,7 +130,7 @@ def test_tshark_finds_no_malformed_packet_in_the_live_streams(tmp_path: Path) ->
     data["control"] = {"enabled": False}
     data["http"] = {"enabled": False}
     data["discovery"] = {"enabled": False}
-    with Pipeline(build_config(data, "(test rig)"), MonotonicClock()) as pipeline:
+    with Pipeline(build_rig(build_config(data, "(test rig)"), MonotonicClock())) as pipeline:
         deadline = time.monotonic() + WAIT_S
         while pipeline.frames_out < 30 and time.monotonic() < deadline:  # the capture is surely running by now
             pipeline.stop_event.wait(0.05)

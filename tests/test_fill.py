@@ -10,16 +10,18 @@ from scipy.interpolate import Akima1DInterpolator, CubicSpline, PchipInterpolato
 from scipy.spatial.transform import Rotation
 
 from capd.cli import main
+from capd.donors import donor_candidates, marker_source
 from capd.formats.c3d import MarkerData, read_c3d, write_c3d
 from capd.frame import Channel, ChannelKind, Frame, RigLayout
-from capd.processing.fill import LiveFiller, MeasuredHistory, fill_offline
+from capd.processing.fill import LiveFiller, fill_offline
 from capd.processing.fill_kernels import donor_count
 from capd.processing.gaps import AKIMA, PCHIP, SPLINE, interpolate_gap
 from capd.processing.rigid import kabsch
+from capd.rig_context import offline_context
 from capd.ring import Ring
 from capd.skeleton import load_sdf
-from capd.stages.fill import FillOptions, donor_candidates, marker_source
-from capd.stages.fill import build as build_fill
+from capd.stages.fill import SPEC as FILL
+from capd.stages.fill import FillOptions
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "c3d"
 TAKE = DATA / "cmu_85_02.c3d"
@@ -157,13 +159,14 @@ def test_live_deformation_models_need_the_measured_history(
     fitted = []
     for keep in (False, True):
         filler = LiveFiller(donors[0], take.rate_hz, link_peers=donors[1])
-        history = MeasuredHistory(filler.history_frames, take.marker_count) if keep else None
+        ring = Ring(filler.history_frames + 1, take.marker_count)
         for t in range(200, 400):
-            valid = take.valid[t].copy()
-            valid[knee] = t < 390
-            filler.step(take.positions[t], valid, history)
-            if history is not None:
-                history.push(take.positions[t], valid)
+            frame = Frame.empty(take.marker_count, seq=t)
+            frame.positions = take.positions[t].copy()
+            frame.valid = take.valid[t].copy()
+            frame.valid[knee] = t < 390
+            ring.push(frame)
+            filler.step(frame.positions, frame.valid, ring.history(skip=1) if keep else None)
         fitted.append(knee in filler.models)
     assert fitted == [False, True]
 
@@ -182,8 +185,8 @@ def test_live_stage_fills_100_ms_gaps_and_marks_them(take: MarkerData) -> None:
     layout = RigLayout("cmu", [Channel(n, ChannelKind.MARKER, "c3d", i) for i, n in enumerate(take.labels)])
     errors = []
     for marker, start in _gaps(take, 12, 6, seed=5):
-        stage = build_fill(FillOptions(sdf="cmu-41", rate_hz=take.rate_hz), layout)
-        ring = Ring(8, take.marker_count)
+        context = offline_context(layout, take.rate_hz, load_sdf("cmu-41"), ring_frames=400)
+        stage = FILL.build(FillOptions(), context)
         estimates = []
         for t in range(start - 240, start + 12):
             frame = Frame.empty(take.marker_count, seq=t)
@@ -192,8 +195,8 @@ def test_live_stage_fills_100_ms_gaps_and_marks_them(take: MarkerData) -> None:
             if t >= start:
                 frame.valid[marker] = False
                 frame.positions[marker] = 0.0
-            out = stage.process(frame, ring)
-            ring.push(out)
+            context.ring.push(frame)
+            out = stage.process(frame)
             if t >= start:
                 assert out.filled[marker] and out.valid[marker]
                 assert out.filled.sum() == 1
@@ -207,16 +210,16 @@ def test_live_deformation_model_improves_rigid_prediction_on_long_gaps(take: Mar
     errors: dict[int, list[float]] = {0: [], 4: []}
     for marker, start in _gaps(take, 120, 8, seed=11):
         for neighbours, found in errors.items():
-            stage = build_fill(FillOptions(rate_hz=take.rate_hz, neighbours=neighbours), layout)
-            ring = Ring(stage.filler.history_frames + 1, take.marker_count)
+            context = offline_context(layout, take.rate_hz, load_sdf("cmu-41"), ring_frames=400)
+            stage = FILL.build(FillOptions(neighbours=neighbours), context)
             estimates = []
             for t in range(max(0, start - 360), start + 120):
                 frame = Frame.empty(take.marker_count, seq=t)
                 frame.positions = take.positions[t].copy()
                 frame.valid = take.valid[t].copy()
                 frame.valid[marker] = t < start
-                out = stage.process(frame, ring)
-                ring.push(out)
+                context.ring.push(frame)
+                out = stage.process(frame)
                 if t >= start:
                     estimates.append(out.positions[marker].copy())
             found.append(_rmse_mm(np.array(estimates), take.positions[start : start + 120, marker]))

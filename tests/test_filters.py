@@ -7,9 +7,9 @@ from scipy.spatial.transform import Rotation
 
 from capd.frame import Channel, ChannelKind, Frame, RigLayout
 from capd.processing.filters import OneEuro, butterworth_positions, butterworth_rotations
-from capd.ring import Ring
+from capd.rig_context import offline_context
+from capd.stages.smooth import SPEC as SMOOTH
 from capd.stages.smooth import SmoothOptions
-from capd.stages.smooth import build as build_smooth
 
 RATE = 120.0
 
@@ -85,14 +85,13 @@ def test_butterworth_rotations_smooth_in_tangent_space_across_the_sign_flip() ->
 
 def test_smooth_stage_filters_valid_channels_only() -> None:
     layout = RigLayout("rig", [Channel(f"m{i}", ChannelKind.MARKER, "cam", i) for i in range(2)])
-    stage = build_smooth(SmoothOptions(rate_hz=RATE), layout)
-    ring = Ring(8, 2)
+    stage = SMOOTH.build(SmoothOptions(), offline_context(layout, RATE))
     for step in range(3):
         frame = Frame.empty(2, seq=step)
         frame.valid[0] = True
         frame.positions[0] = [step * 0.01, 0.0, 0.0]
         frame.positions[1] = [9.0, 9.0, 9.0]
-        out = stage.process(frame, ring)
+        out = stage.process(frame)
     assert 0.0 < out.positions[0, 0] < 0.02
     assert np.all(out.positions[1] == 9.0)
 

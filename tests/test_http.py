@@ -3,6 +3,7 @@ a take started and stopped, the token on a non-local binding, malformed bodies c
 
 from __future__ import annotations
 
+import contextlib
 import http.client
 import json
 from collections.abc import Iterator
@@ -13,6 +14,8 @@ import pytest
 
 from capd.clock import MonotonicClock
 from capd.control.http import HttpApi
+from capd.control.services import serving
+from capd.errors import ConfigError
 from capd.pipeline import Pipeline
 from tests.osc_receiver import OscReceiver
 from tests.test_control import TOKEN, rig_config, service_of
@@ -39,7 +42,7 @@ def request(pipeline: Pipeline, method: str, path: str, body: bytes | None = Non
 
 
 def test_status_devices_and_a_take_over_http(tmp_path: Path, stream: OscReceiver) -> None:
-    with Pipeline(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+    with serving(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
         stream.wait_for("/capd/default/frame", 3)
         code, status = request(pipeline, "GET", "/api/status")
         assert code == 200 and status["ok"]
@@ -71,9 +74,11 @@ def test_status_devices_and_a_take_over_http(tmp_path: Path, stream: OscReceiver
 
 def test_a_non_local_api_refuses_requests_without_its_token(tmp_path: Path, stream: OscReceiver) -> None:
     config = rig_config(tmp_path, stream.port, http={"listen": "127.0.0.2:0", "allow_remote": True, "token": TOKEN})
-    with Pipeline(config, MonotonicClock()) as pipeline:
-        if service_of(pipeline, HttpApi).address is None:
-            pytest.skip("cannot bind 127.0.0.2 on this machine")
+    with contextlib.ExitStack() as stack:
+        try:
+            pipeline = stack.enter_context(serving(config, MonotonicClock()))
+        except ConfigError as exc:  # pragma: no cover - depends on the machine's loopback
+            pytest.skip(f"cannot bind 127.0.0.2 on this machine: {exc}")
         code, answer = request(pipeline, "GET", "/api/status")
         assert code == 401 and not answer["ok"]
         assert request(pipeline, "POST", "/api/record/start", b"{}", {"Authorization": "Bearer nope"})[0] == 401
@@ -90,7 +95,7 @@ def test_a_non_local_api_refuses_requests_without_its_token(tmp_path: Path, stre
 def test_a_destination_is_added_and_removed_over_http_while_streaming(tmp_path: Path, stream: OscReceiver) -> None:
     second = OscReceiver()
     try:
-        with Pipeline(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+        with serving(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
             target = {"output": "osc", "destination": f"127.0.0.1:{second.port}"}
             code, added = request(pipeline, "POST", "/api/destinations/add", json.dumps(target).encode())
             assert code == 200 and f"127.0.0.1:{second.port}" in added["data"]
@@ -106,7 +111,7 @@ def test_a_destination_is_added_and_removed_over_http_while_streaming(tmp_path: 
 
 
 def test_a_recorded_take_replays_in_place_of_the_live_devices(tmp_path: Path, stream: OscReceiver) -> None:
-    with Pipeline(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+    with serving(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
         stream.wait_for("/capd/default/frame", 40)  # live sequence numbers are past the take's length
         assert request(pipeline, "POST", "/api/record/start", b'{"take": "to-replay"}')[0] == 200
         seen = stream.count("/capd/default/frame")

@@ -15,6 +15,7 @@ from capd.config import build_config, parse_toml
 from capd.errors import ConfigError
 from tests.osc_receiver import OscReceiver
 
+FREE_PORTS = ("--http", "127.0.0.1:0", "--control", "127.0.0.1:0")  # never a fixed port in a test
 CAPD = [sys.executable, "-m", "capd"]
 CHANNELS = ["lib-1", "lib2-1", "fob-1", "fob-2", "iso-1"]
 # No HTTP API, OSC control port or mDNS: their fixed ports would collide with other capd runs.
@@ -53,7 +54,7 @@ def test_two_liberties_a_flock_and_an_isotrak_stream_one_frame_per_leader_cycle(
     )
     check = subprocess.run([*CAPD, "check", str(config)], capture_output=True, text=True, timeout=60, check=False)
     assert check.returncode == 0, check.stderr
-    process = subprocess.Popen([*CAPD, "run", "-c", str(config)], stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen([*CAPD, "run", *FREE_PORTS, "-c", str(config)], stderr=subprocess.PIPE, text=True)
     try:
         receiver.wait_for("/capd/studio/sensor/iso-1", 1, 20)
         receiver.wait_for("/capd/studio/frame", 600, 20)
@@ -97,6 +98,7 @@ def test_capd_sim_and_capd_run_agree_with_no_options(
             [
                 *CAPD,
                 "run",
+                *FREE_PORTS,
                 "-c",
                 str(quiet),
                 "--device",
@@ -160,7 +162,7 @@ def test_a_liberty_hs_on_usb_streams_every_sensor_at_240_hz(tmp_path: Path, rece
         + '[rig]\nname = "hs"\n\n[[device]]\nname = "hs"\ndriver = "liberty"\nlink = "sim://liberty?usb=1&sensors=8"\n'
         f'sensors = {list(range(1, 9))}\n\n[[output]]\nkind = "osc"\ndestinations = ["127.0.0.1:{receiver.port}"]\n'
     )
-    process = subprocess.Popen([*CAPD, "run", "-c", str(config)], stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen([*CAPD, "run", *FREE_PORTS, "-c", str(config)], stderr=subprocess.PIPE, text=True)
     try:
         receiver.wait_for("/capd/hs/frame", 720, 20)
     finally:

@@ -16,7 +16,7 @@ from capd.drivers.lifecycle import DeviceStatus
 from capd.drivers.trackir.driver import FAMILY
 from capd.errors import ConfigError
 from capd.frame import Frame
-from capd.optical.assembler import OpticalAssembler, OpticalOptions, build
+from capd.optical.assembler import OpticalAssembler, OpticalOptions, for_rig
 from capd.optical.calibration import save_calibration
 from capd.simulators.trackir import TrackIRCamera, volume_for
 from capd.simulators.volume import Volume
@@ -72,7 +72,7 @@ def _studio(
         cameras = [replace(c, intrinsics=replace(c.intrinsics, width=size[0], height=size[1])) for c in cameras]
     save_calibration(folder / "cal.toml", cameras)
     options = OpticalOptions(calibration=str(folder / "cal.toml"), start_pose=str(take))
-    assembler = build(options, [(c.name, [0]) for c in volume.cameras], "studio")
+    assembler = for_rig(options, [(c.name, [0]) for c in volume.cameras], "studio")
     return Studio(volume, assembler)
 
 
@@ -94,12 +94,12 @@ def test_a_calibration_of_none_of_the_rigs_cameras_is_refused(
     save_calibration(tmp_path / "other.toml", volume.cameras[:1])
     options = OpticalOptions(calibration=str(tmp_path / "other.toml"), start_pose=str(shared_data / TAKE))
     with pytest.raises(ConfigError) as caught:
-        build(options, [(f"door{i}", [0]) for i in range(3)], "studio")
+        for_rig(options, [(f"door{i}", [0]) for i in range(3)], "studio")
     message = "\n".join(caught.value.lines())
     assert "other.toml calibrates 0 of the rig's cameras (door0, door1, door2; the file has cam1)" in message
     (tmp_path / "broken.toml").write_text("[[camera]]\nname = 3\n")
     with pytest.raises(ConfigError, match=r"broken\.toml: camera 1: name must be a non-empty string"):
-        build(replace(options, calibration=str(tmp_path / "broken.toml")), [("cam1", [0])], "studio")
+        for_rig(replace(options, calibration=str(tmp_path / "broken.toml")), [("cam1", [0])], "studio")
 
 
 def test_a_calibration_for_another_sensor_size_is_reported(

@@ -17,6 +17,8 @@ from capd.simulators import trackir
 from capd.simulators.volume import TakePaths
 from tests.osc_receiver import OscReceiver
 
+FREE_PORTS = ("--http", "127.0.0.1:0", "--control", "127.0.0.1:0")  # never a fixed port in a test
+
 CAPD = [sys.executable, "-m", "capd"]
 
 
@@ -33,7 +35,7 @@ def studio_config(folder: Path, take: Path, port: int, cameras: list[str], calib
     studio = [c for c in trackir.studio(paths) if calibrated is None or c.name in calibrated]
     save_calibration(folder / "studio-calibration.toml", studio)
     lines = [
-        '[rig]\nname = "studio"\nkind = "optical"\n',
+        '[rig]\nname = "studio"\nkind = "optical"\nsdf = "cmu-41"\n',
         f'[rig.assembler]\ncalibration = "{folder / "studio-calibration.toml"}"\nstart_pose = "{take}"\n',
     ]
     for name in cameras:
@@ -59,7 +61,7 @@ def frames_of(messages: list[tuple[str, list[Any]]]) -> list[tuple[list[Any], di
 
 
 def run_capd(config: Path, receiver: OscReceiver, frames: int) -> str:
-    process = subprocess.Popen([*CAPD, "run", "-c", str(config)], stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen([*CAPD, "run", *FREE_PORTS, "-c", str(config)], stderr=subprocess.PIPE, text=True)
     try:
         receiver.wait_for("/capd/studio/frame", frames, 40)
     finally:

@@ -15,13 +15,13 @@ from capd.drivers.trackir.driver import FAMILY as TRACKIR
 from capd.drivers.wiimote import protocol as wii
 from capd.drivers.wiimote.driver import FAMILY as WIIMOTE
 from capd.frame import Frame
-from capd.optical.assembler import OpticalOptions, build
+from capd.optical.assembler import OpticalOptions, for_rig
 from capd.optical.calibration import save_calibration
-from capd.ring import Ring
+from capd.rig_context import offline_context
 from capd.simulators import trackir, wiimote
 from capd.simulators.volume import RigidBodyPath, TakePaths
-from capd.stages.fill import FillOptions
-from capd.stages.fill import build as build_fill
+from capd.skeleton import load_sdf
+from capd.stages.fill import FillOptions, FillStage
 
 TAKE = "c3d/cmu_85_02.c3d"
 
@@ -41,12 +41,12 @@ def test_six_trackir_cameras_label_a_real_take(shared_data: Path, tmp_path: Path
     calibration = tmp_path / "studio.toml"
     save_calibration(calibration, volume.cameras)
     devices = [(c.name, [0]) for c in volume.cameras]
-    assembler = build(OpticalOptions(calibration=str(calibration), start_pose=take), devices, "studio")
-    fill = build_fill(FillOptions(), assembler.layout)
+    assembler = for_rig(OpticalOptions(calibration=str(calibration), start_pose=take), devices, "studio")
+    context = offline_context(assembler.layout, trackir.RATE_HZ, load_sdf("cmu-41"))
+    fill = FillStage(FillOptions(), context)
     if shared:
         assembler.share_predictor(fill.filler)
         assert assembler.tracker is not None and assembler.tracker.predictor is fill.filler
-    ring = Ring(16, len(assembler.layout))
     count = len(volume.paths.labels)
     errors: list[float] = []
     wrong = labelled = covered = seen_twice = filled = 0
@@ -77,8 +77,8 @@ def test_six_trackir_cameras_label_a_real_take(shared_data: Path, tmp_path: Path
         if shared and k % 50 == 1:
             continue
         for made, truth_of_made in unfilled:
-            out = fill.process(made, ring)
-            ring.push(out)
+            context.ring.push(made)
+            out = fill.process(made)
             gap = out.filled[:count]
             filled += int(gap.sum())
             fill_errors += list(np.linalg.norm(out.positions[:count][gap] - truth_of_made[gap], axis=1))
@@ -108,10 +108,8 @@ def test_wii_remotes_track_a_four_marker_prop(tmp_path: Path, remotes: int) -> N
     status = DeviceStatus("wii", "wiimote", "memory")
     calibration = tmp_path / "wii.toml"
     save_calibration(calibration, volume.cameras)
-    options = OpticalOptions(
-        calibration=str(calibration), sdf="", bodies=[{"name": "prop", "markers": wiimote.BODY.tolist()}]
-    )
-    assembler = build(options, [(c.name, [0]) for c in volume.cameras], "props")
+    options = OpticalOptions(calibration=str(calibration), bodies=[{"name": "prop", "markers": wiimote.BODY.tolist()}])
+    assembler = for_rig(options, [(c.name, [0]) for c in volume.cameras], "props", sdf=None)
     position_errors: list[float] = []
     angle_errors: list[float] = []
     frames_total = 600

@@ -17,6 +17,7 @@ from capd.errors import OutputError
 from capd.frame import Channel, ChannelKind, Frame, RigLayout
 from capd.outputs import output_spec
 from capd.outputs.take import TakeOptions, TakeOutput
+from capd.rig_context import offline_context
 from capd.takes.reader import TakeReader
 
 LAYOUT = RigLayout("rig", [Channel(f"s{i}", ChannelKind.SENSOR, "fastrak", i + 1) for i in range(4)])
@@ -25,7 +26,8 @@ LAYOUT = RigLayout("rig", [Channel(f"s{i}", ChannelKind.SENSOR, "fastrak", i + 1
 def build(tmp_path: Path, clock: FakeClock, **options: object) -> TakeOutput:
     spec = output_spec("take")
     assert spec is not None
-    output = spec.build(TakeOptions(folder=str(tmp_path), name="t", **options), LAYOUT, clock)  # type: ignore[arg-type]
+    options_ = TakeOptions(folder=str(tmp_path), name="t", **options)  # type: ignore[arg-type]
+    output = spec.build(options_, offline_context(LAYOUT, 120.0, clock=clock))
     assert isinstance(output, TakeOutput)
     return output
 
@@ -47,7 +49,7 @@ def drain(output: TakeOutput) -> None:
 def test_frames_and_raw_bytes_are_recorded_in_order_and_renamed_on_close(tmp_path: Path, fake_clock: FakeClock) -> None:
     output = build(tmp_path, fake_clock)
     assert output.accepts_raw
-    output.describe([{"name": "fastrak", "family": "fastrak"}], rate_hz=120.0)
+    output.describe([{"name": "fastrak", "family": "fastrak"}])
     output.open()
     assert output.path == tmp_path / "t.take.part"
     for k in range(10):

@@ -17,6 +17,7 @@ from capd.drivers.links import open_link
 from capd.errors import LinkError, UsageError
 from capd.frame import Channel, ChannelKind, Frame, RigLayout
 from capd.pipeline import Pipeline
+from capd.rig import build_rig
 from capd.takes import chunks
 from capd.takes.chunks import BadChunk, Chunk
 from capd.takes.model import FrameBlock, RawRecord, TakeData, TakeHeader
@@ -208,7 +209,7 @@ def test_a_replayed_take_runs_through_the_pipeline_to_osc(tmp_path: Path) -> Non
     clock = FakeClock()
     source = ReplaySource(tmp_path / "t.take", clock, speed=4.0)
     try:
-        with Pipeline(config, clock, source) as pipeline:
+        with Pipeline(build_rig(config, clock, source)) as pipeline:
             assert source.finished.wait(10.0)
             datagrams = [receiver.recv(65536) for _ in range(60)]
         assert pipeline.frames_out == 60

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import fcntl
 import os
 import select
 import signal
 import socket
+import struct
 import subprocess
 import sys
+import termios
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -18,6 +21,7 @@ from tests.osc_receiver import OscReceiver
 
 CAPD = [sys.executable, "-m", "capd"]
 STOP_TIMEOUT_S = 10.0
+FREE_PORTS = ("--http", "127.0.0.1:0", "--control", "127.0.0.1:0")  # never a fixed port in a test
 
 
 @pytest.fixture
@@ -28,7 +32,10 @@ def receiver() -> Iterator[OscReceiver]:
 
 
 def start(*args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen([*CAPD, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    """``capd ARGS``; a ``run`` listens on free ports (others may be running capd beside it)."""
+    free = FREE_PORTS if args[:1] == ("run",) else ()
+    return subprocess.Popen([*CAPD, *args[:1], *free, *args[1:]], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
 
 
 def stop(process: subprocess.Popen[str]) -> tuple[int, str, str]:
@@ -118,7 +125,7 @@ def test_run_with_a_bad_config_exits_2_with_one_line_per_problem(tmp_path: Path)
     result = run_capd("run", "-c", str(config))
     assert result.returncode == 2
     assert result.stderr.strip() == f"capd: {config}: rig.rate: unknown key (known keys: assembler, kind, " \
-        "leader, name, ring_frames, stale_s)"
+        "leader, name, rate_hz, ring_frames, sdf, stale_s)"
 
 
 def test_a_config_that_is_not_toml_names_the_file_and_line(tmp_path: Path) -> None:
@@ -169,7 +176,7 @@ def test_systemd_hears_ready_and_stopping(tmp_path: Path, receiver: OscReceiver)
         notify.bind(str(path))
         notify.settimeout(15)
         process = subprocess.Popen(
-            [*CAPD, "run", "--osc", f"127.0.0.1:{receiver.port}"], stdout=subprocess.DEVNULL,
+            [*CAPD, "run", *FREE_PORTS, "--osc", f"127.0.0.1:{receiver.port}"], stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE, text=True,
             env={**os.environ, "NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "400000"})
         try:
@@ -188,10 +195,12 @@ def test_systemd_hears_ready_and_stopping(tmp_path: Path, receiver: OscReceiver)
     assert b"STOPPING=1" in messages
 
 
-def test_on_a_terminal_the_status_is_one_redrawn_line(receiver: OscReceiver) -> None:
+def test_on_a_terminal_the_status_is_one_redrawn_line_that_fits_80_columns(receiver: OscReceiver) -> None:
     master, slave = os.openpty()
-    process = subprocess.Popen([*CAPD, "run", "--osc", f"127.0.0.1:{receiver.port}"],
-                               stdout=slave, stderr=subprocess.PIPE, text=True)
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))
+    environment = {k: v for k, v in os.environ.items() if k not in ("COLUMNS", "LINES")}
+    process = subprocess.Popen([*CAPD, "run", *FREE_PORTS, "--osc", f"127.0.0.1:{receiver.port}"],
+                               stdout=slave, stderr=subprocess.PIPE, text=True, env=environment)
     os.close(slave)
     screen = b""
     try:
@@ -203,9 +212,11 @@ def test_on_a_terminal_the_status_is_one_redrawn_line(receiver: OscReceiver) -> 
         status, _, err = stop(process)
         os.close(master)
     assert status == 0, err
-    last = screen.split(b"\r\x1b[2K")[-1].decode()
+    lines = [line.decode().rstrip("\r\n") for line in screen.split(b"\r\x1b[2K")[1:]]
+    assert lines and all(len(line) < 80 for line in lines), lines
+    last = lines[-1]
     assert "fastrak streaming" in last
-    assert "frames in" in last
+    assert "frames " in last
     assert "Hz" in last
     assert "latency" in last
     assert "errors 0" in last

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from capd.errors import SkeletonError
+from capd.config import build_config
+from capd.errors import ConfigError, SkeletonError
 from capd.formats.c3d import read_c3d
 from capd.options import parse_options
 from capd.skeleton import load_sdf, resolve_sdf, shipped_names
@@ -142,14 +143,20 @@ def test_toml_syntax_error_is_one_problem(tmp_path: Path) -> None:
         load_sdf(bad)
 
 
-def test_stage_options_name_a_missing_sdf_in_config_checks() -> None:
+def test_the_rigs_sdf_is_checked_once_and_stages_that_need_one_say_so() -> None:
+    device = {"name": "f", "driver": "fastrak", "link": "sim://fastrak"}
     for kind in ("fill", "angles"):
-        spec = stage_spec(kind)
-        assert spec is not None
-        options, problems = parse_options(spec.options, {"kind": kind, "sdf": "nope"}, "stage[0]", frozenset({"kind"}))
-        assert options is None
-        assert [p.where for p in problems] == ["stage[0].sdf"]
-        good, none = parse_options(spec.options, {"sdf": "cmu-41"}, "stage[0]")
-        assert good is not None and none == []
+        with pytest.raises(ConfigError) as missing:
+            build_config({"rig": {"sdf": "nope"}, "device": [device], "stage": [{"kind": kind}]}, "rig.toml")
+        assert [p.where for p in missing.value.problems] == ["rig.sdf"]
+        with pytest.raises(ConfigError) as unset:
+            build_config({"device": [device], "stage": [{"kind": kind}]}, "rig.toml")
+        assert [p.where for p in unset.value.problems] == ["stage[0]"] and "[rig] sdf" in unset.value.problems[0].what
+        with pytest.raises(ConfigError) as moved:
+            build_config({"rig": {"sdf": "cmu-41"}, "device": [device], "stage": [{"kind": kind, "sdf": "cmu-41"}]},
+                         "rig.toml")  # fmt: skip
+        assert [p.where for p in moved.value.problems] == ["stage[0].sdf"]
+        good = build_config({"rig": {"sdf": "cmu-41"}, "device": [device], "stage": [{"kind": kind}]}, "rig.toml")
+        assert good.rig.sdf == "cmu-41"
     smooth = stage_spec("smooth")
     assert smooth is not None and parse_options(smooth.options, {"beta": -1}, "s")[0] is None

@@ -244,7 +244,8 @@ def test_the_config_names_skeleton_files_that_do_not_exist() -> None:
 def test_capd_run_with_vmc_streams_the_default_rigs_bones_out_of_the_box() -> None:
     receiver = OscReceiver()
     process = subprocess.Popen([sys.executable, "-m", "capd", "run", "--vmc", f"127.0.0.1:{receiver.port}",
-                                "--http", "127.0.0.1:0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                "--http", "127.0.0.1:0", "--control", "127.0.0.1:0"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         bones = receiver.wait_for("/VMC/Ext/Bone/Pos", 3 * 21)
         receiver.wait_for("/VMC/Ext/OK", 2)

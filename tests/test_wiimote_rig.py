@@ -17,6 +17,8 @@ from capd.simulators import wiimote
 from capd.simulators.volume import RigidBodyPath
 from tests.osc_receiver import OscReceiver
 
+FREE_PORTS = ("--http", "127.0.0.1:0", "--control", "127.0.0.1:0")  # never a fixed port in a test
+
 
 @pytest.fixture
 def receiver() -> Iterator[OscReceiver]:
@@ -28,8 +30,8 @@ def receiver() -> Iterator[OscReceiver]:
 def test_three_remotes_track_a_prop_through_capd_run(tmp_path: Path, receiver: OscReceiver) -> None:
     save_calibration(tmp_path / "remotes.toml", wiimote.remotes(3))
     lines = [
-        '[rig]\nname = "props"\nkind = "optical"\n',
-        f'[rig.assembler]\ncalibration = "{tmp_path / "remotes.toml"}"\nsdf = ""\nrate_hz = 100.0\n'
+        '[rig]\nname = "props"\nkind = "optical"\nrate_hz = 100.0\n',
+        f'[rig.assembler]\ncalibration = "{tmp_path / "remotes.toml"}"\n'
         f'bodies = [{{ name = "prop", markers = {wiimote.BODY.tolist()} }}]\n',
     ]
     for i in range(1, 4):
@@ -39,7 +41,7 @@ def test_three_remotes_track_a_prop_through_capd_run(tmp_path: Path, receiver: O
     config = tmp_path / "props.toml"
     config.write_text("\n".join(lines))
     process = subprocess.Popen(
-        [sys.executable, "-m", "capd", "run", "-c", str(config)], stderr=subprocess.PIPE, text=True
+        [sys.executable, "-m", "capd", "run", *FREE_PORTS, "-c", str(config)], stderr=subprocess.PIPE, text=True
     )
     try:
         receiver.wait_for("/capd/props/frame", 300, 40)

@@ -14,15 +14,16 @@ from typing import Any
 
 import numpy as np
 
+from capd.donors import donor_candidates, marker_source
 from capd.errors import FormatError, UsageError
 from capd.formats.c3d import MarkerData, read_c3d, write_c3d
 from capd.frame import BoolArray, Channel, ChannelKind, Frame, RigLayout
 from capd.processing.fill import fill_offline
 from capd.processing.gaps import find_gaps
-from capd.ring import Ring
+from capd.rig_context import offline_context
 from capd.skeleton import Skeleton, Source, load_sdf
 from capd.stages import run_offline
-from capd.stages.fill import FillOptions, FillStage, donor_candidates, marker_source
+from capd.stages.fill import FillOptions, FillStage, history_frames
 
 
 def register(subparsers: Any) -> None:
@@ -48,7 +49,9 @@ def check_markers(path: str, take: MarkerData, skeleton: Skeleton, source: Sourc
 def fill_live(take: MarkerData, skeleton: Skeleton, source_name: str | None) -> tuple[np.ndarray, BoolArray]:
     """Run the live fill stage over every frame, as the pipeline would."""
     layout = RigLayout("c3d", [Channel(label, ChannelKind.MARKER, "c3d", i) for i, label in enumerate(take.labels)])
-    stage = FillStage(FillOptions(source=source_name, rate_hz=take.rate_hz), layout, skeleton)
+    options = FillOptions(source=source_name)
+    context = offline_context(layout, take.rate_hz, skeleton, ring_frames=history_frames(options, take.rate_hz) + 1)
+    stage = FillStage(options, context)
     period_ns = round(1e9 / take.rate_hz)
 
     def frames() -> Any:
@@ -62,8 +65,7 @@ def fill_live(take: MarkerData, skeleton: Skeleton, source_name: str | None) -> 
 
     positions = np.zeros_like(take.positions)
     filled = np.zeros_like(take.valid)
-    ring = Ring(stage.filler.history_frames + 1, take.marker_count)
-    for frame in run_offline([stage], frames(), ring):
+    for frame in run_offline([stage], frames(), context):
         positions[frame.seq] = frame.positions
         filled[frame.seq] = frame.filled & ~take.filled[frame.seq]
     return positions, filled

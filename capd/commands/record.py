@@ -3,7 +3,8 @@
 The rig comes from ``--config`` (or ``--device``, or the embedded default); the config's own
 ``[[output]]`` tables are set aside except a ``take`` one, whose options (fsync interval, queue
 size, name) are kept. ``--name`` and ``--takes`` override them. The take's path is printed when
-it is closed; exit status 1 when recording stopped on a write error (disk full).
+it is closed; exit status 1 when recording stopped on a write error (disk full). It runs the
+rig alone: no control port, HTTP API or discovery (those are ``capd run``'s).
 """
 
 from __future__ import annotations
@@ -15,12 +16,14 @@ import threading
 from typing import Any
 
 from capd.clock import Clock, MonotonicClock
-from capd.commands.run import install_stop_handlers, rig_config
+from capd.commands.run import install_stop_handlers, rig_config, terminal_width
 from capd.config import Config, OutputConfig
 from capd.errors import UsageError
 from capd.outputs import output_spec
 from capd.outputs.take import TakeOptions, TakeOutput
-from capd.pipeline import Pipeline, status_line
+from capd.pipeline import Pipeline
+from capd.rig import build_rig
+from capd.status_line import status_line
 
 
 def register(subparsers: Any) -> None:
@@ -50,7 +53,7 @@ def recording_config(config: Config, name: str | None, folder: str | None) -> Co
 
 def record(config: Config, clock: Clock, stop: threading.Event, duration_s: float | None) -> TakeOutput:
     """Run the rig into a take until ``stop``, ``duration_s`` or a write error; the output is closed."""
-    pipeline = Pipeline(config, clock)
+    pipeline = Pipeline(build_rig(config, clock))
     output = pipeline.outputs[0]
     assert isinstance(output, TakeOutput)
     pipeline.start()
@@ -63,7 +66,9 @@ def record(config: Config, clock: Clock, stop: threading.Event, duration_s: floa
             if output.error is not None:
                 break
             if on_terminal:
-                sys.stderr.write("\r\x1b[2K" + status_line(pipeline.status()) + f" | take {output.status()['frames']}")
+                take = f" | take {output.status()['frames']}"
+                line = status_line(pipeline.status(), terminal_width() - 1 - len(take))
+                sys.stderr.write("\r\x1b[2K" + line + take)
                 sys.stderr.flush()
     finally:
         pipeline.stop()

@@ -23,6 +23,7 @@ from capd.errors import ConfigError, Problem, UsageError
 from capd.formats.bvh import METRES_PER_UNIT
 from capd.formats.convert import ConvertOptions
 from capd.pipeline import Pipeline
+from capd.rig import build_rig
 from capd.takes.reader import TakeReader
 from capd.takes.replay import ReplaySource
 from capd.takes.writer import default_takes_folder
@@ -94,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     if args.raw:
         with TakeReader(path) as reader:
             duration_s = reader.duration_s / args.speed
-        pipeline = Pipeline(_raw_config(args, path), clock)
+        pipeline = Pipeline(build_rig(_raw_config(args, path), clock))
         with pipeline:
             _wait_for_raw_replay(pipeline, stop, None if args.loop else duration_s + _RAW_SETUP_ALLOWANCE_S)
         print(f"replayed the raw bytes of {path}: {pipeline.frames_out} frames")
@@ -105,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
         path, clock, speed=args.speed, loop=args.loop, start_s=args.start_s, end_s=args.end_s, options=options
     )
     try:
-        pipeline = Pipeline(config, clock, source)
+        pipeline = Pipeline(build_rig(config, clock, source))
         with pipeline:
             while not stop.is_set() and not source.finished.wait(0.2):
                 pass

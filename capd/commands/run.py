@@ -1,15 +1,21 @@
 """``capd run``: the main job: a rig from a config (or the embedded default) until stopped.
 
 With no ``--config`` it runs the embedded default (a simulated 4-station FASTRAK on a pty, read
-by the real driver, OSC to 127.0.0.1:9000). Ctrl-C or SIGTERM stops it cleanly with status 0.
-The live status is one redrawn line on a terminal, and a log line every ``[status]
-interval_s`` otherwise.
+by the real driver, OSC to 127.0.0.1:9000). This command is the daemon's composition root: it
+builds the rig (``capd.rig``), takes the rig's name for this host (``capd.rig_lock``), wires the
+services (``capd.control.services``: a port already taken is exit 2 naming it), runs the
+pipeline and reports. Ctrl-C or SIGTERM stops it cleanly with status 0 (while kernels compile,
+Ctrl-C interrupts that too). The live status is one redrawn line, cut to the terminal's width,
+on a terminal, and a log line every ``[status] interval_s`` otherwise; systemd's watchdog is fed
+only while frames flow (or the rig is idle for want of a device), so a stalled frame path gets
+the service restarted.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import shutil
 import signal
 import sys
 import threading
@@ -19,8 +25,13 @@ from typing import Any
 from capd import systemd
 from capd.clock import MonotonicClock
 from capd.config import Config, config_with_overrides, default_config_text, parse_toml
+from capd.control.services import build_services, open_services
 from capd.errors import ConfigError, Problem
-from capd.pipeline import Pipeline, status_line
+from capd.jit import compile_progress
+from capd.pipeline import Pipeline
+from capd.rig import build_rig
+from capd.rig_lock import RigLock
+from capd.status_line import status_line
 
 log = logging.getLogger("capd.run")
 
@@ -35,7 +46,9 @@ def add_rig_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vmc", action="append", default=[], metavar="HOST:PORT",
                         help="send VMC (Performer) here, e.g. 127.0.0.1:39539 (repeatable; replaces the config's)")
     parser.add_argument("--http", metavar="HOST:PORT",
-                        help="where the HTTP control API listens (default 127.0.0.1:8740)")
+                        help="where the HTTP control API listens (default 127.0.0.1:8740; port 0: any free one)")
+    parser.add_argument("--control", metavar="HOST:PORT",
+                        help="where the OSC control port listens (default 127.0.0.1:8741; port 0: any free one)")
 
 
 def register(subparsers: Any) -> None:
@@ -58,10 +71,11 @@ def rig_config(args: argparse.Namespace) -> Config:
         text, source = default_config_text(), "(embedded default)"
     # Commands that build their own Namespace (record, replay) need not carry --vmc and --http.
     vmc, http, takes = getattr(args, "vmc", []), getattr(args, "http", None), getattr(args, "takes", None)
-    if args.device or args.osc or vmc or http or takes:
+    control = getattr(args, "control", None)
+    if args.device or args.osc or vmc or http or takes or control:
         source = f"{source} with command-line options" if args.config else "(command line)"
     return config_with_overrides(parse_toml(text, source), source, args.device, args.osc, vmc=vmc, http=http,
-                                 takes=takes)
+                                 takes=takes, control=control)
 
 
 def install_stop_handlers(stop: threading.Event) -> None:
@@ -72,9 +86,13 @@ def install_stop_handlers(stop: threading.Event) -> None:
     signal.signal(signal.SIGTERM, request_stop)
 
 
+def terminal_width() -> int:
+    return shutil.get_terminal_size((120, 24)).columns
+
+
 def report_until_stopped(pipeline: Pipeline, stop: threading.Event) -> None:
     """The live status: a redrawn line on a terminal, a log line now and then otherwise; and
-    systemd's watchdog, petted from this loop so a wedged process gets restarted."""
+    systemd's watchdog, fed from this loop only while the pipeline's frames flow."""
     status_options = pipeline.config.section("status")
     on_terminal = sys.stdout.isatty()
     log_interval = status_options.refresh_s if on_terminal else status_options.interval_s
@@ -82,33 +100,47 @@ def report_until_stopped(pipeline: Pipeline, stop: threading.Event) -> None:
     tick = min(log_interval, watchdog) if watchdog else log_interval
     next_line = time.monotonic() + log_interval
     while not stop.wait(tick):
-        if watchdog:
+        if watchdog and pipeline.frames_flowing(watchdog):
             systemd.notify("WATCHDOG=1")
         if time.monotonic() < next_line:
             continue
         next_line += log_interval
-        line = status_line(pipeline.status())
-        systemd.notify(f"STATUS={line}")
+        status = pipeline.status()
+        systemd.notify(f"STATUS={status_line(status)}")
         if on_terminal:
-            sys.stdout.write("\r\x1b[2K" + line)
+            # One column spare: a line that fills the last column wraps on some terminals.
+            sys.stdout.write("\r\x1b[2K" + status_line(status, terminal_width() - 1))
             sys.stdout.flush()
         else:
-            log.warning("%s", line)
+            log.warning("%s", status_line(status))
     if on_terminal:
         sys.stdout.write("\n")
 
 
 def run(args: argparse.Namespace) -> int:
     config = rig_config(args)
-    stop = threading.Event()
-    install_stop_handlers(stop)
-    pipeline = Pipeline(config, MonotonicClock())
-    pipeline.start()
-    systemd.notify("READY=1")
+    lock = RigLock(config.rig.name, config.source)
     try:
-        report_until_stopped(pipeline, stop)
+        with compile_progress(sys.stderr):  # Ctrl-C still interrupts here: the handlers come after
+            rig = build_rig(config, MonotonicClock())
+        pipeline = Pipeline(rig)
+        services = build_services(pipeline)
+        try:
+            for line in open_services(services, config.source):
+                print(f"capd: {line}", file=sys.stderr)
+        except BaseException:
+            rig.close_devices()
+            raise
+        stop = threading.Event()
+        install_stop_handlers(stop)
+        pipeline.start(services)
+        systemd.notify("READY=1")
+        try:
+            report_until_stopped(pipeline, stop)
+        finally:
+            systemd.notify("STOPPING=1")
+            pipeline.stop()
     finally:
-        systemd.notify("STOPPING=1")
-        pipeline.stop()
+        lock.release()
     print(f"capd: stopped after {pipeline.frames_out} frames", file=sys.stderr)
     return 0

@@ -6,22 +6,21 @@ pipeline, detached and closed on stop), start and stop replay, add and remove an
 destinations, status, devices, takes. Every action answers an ``Answer`` (ok, text, data)
 instead of raising, so a bad request is a refused answer and never reaches the frame path.
 
-``Service`` is what the pipeline runs beside its outputs (``capd.control.services`` builds them
-from the config).
+The options of ``[control]`` are ``capd.sections.ControlOptions``; ``capd.control.services``
+builds the services a daemon runs beside its pipeline.
 """
 
 from __future__ import annotations
 
-import ipaddress
 import re
 import threading
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any
 
-from capd.errors import CapdError, Problem
+from capd.errors import CapdError
 from capd.outputs.take import TakeOptions, TakeOutput
+from capd.outputs.take import build as build_take
 from capd.outputs.udp import DatagramOutput
 from capd.takes.replay import ReplaySource
 from capd.takes.writer import default_takes_folder
@@ -29,67 +28,7 @@ from capd.takes.writer import default_takes_folder
 if TYPE_CHECKING:
     from capd.pipeline import Pipeline
 
-LOCAL_HOSTS = frozenset({"127.0.0.1", "::1", "localhost"})
 _TAKE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$")
-
-
-class Service(Protocol):
-    """A long-lived part of a running daemon that is not a frame sink."""
-
-    name: str
-
-    def open(self) -> None: ...
-
-    def worker(self) -> Callable[[threading.Event], None] | None: ...
-
-    def status(self) -> dict[str, Any]: ...
-
-    def close(self) -> None: ...
-
-
-def parse_listen(text: str) -> tuple[str, int]:
-    """``HOST:PORT`` (port 0: any free port) for a listening socket; ``ValueError`` when malformed."""
-    host, sep, port_text = text.rpartition(":")
-    if not sep or not host or not port_text.isdigit() or not 0 <= int(port_text) < 65536:
-        raise ValueError(f"expected HOST:PORT, got {text!r}")
-    host = host.strip("[]")
-    if host != "localhost":
-        try:
-            ipaddress.ip_address(host)
-        except ValueError:
-            raise ValueError(f"expected an IP address or localhost to listen on, got {host!r}") from None
-    return host, int(port_text)
-
-
-def check_listening(listen: str, token: str, allow_remote: bool) -> list[Problem]:
-    """Listening beyond 127.0.0.1/::1 takes ``allow_remote = true`` and a token (other loopback
-    addresses count as beyond: only those two are certain to be this machine's alone)."""
-    try:
-        host, _ = parse_listen(listen)
-    except ValueError as exc:
-        return [Problem("listen", str(exc))]
-    if host in LOCAL_HOSTS:
-        return []
-    problems = []
-    if not allow_remote:
-        problems.append(Problem("listen", f"{host} is beyond localhost: set allow_remote = true (and a token)"))
-    if len(token) < 8:
-        problems.append(Problem("token", f"listening on {host} needs a token of at least 8 characters"))
-    return problems
-
-
-@dataclass(frozen=True)
-class ControlOptions:
-    """``[control]``: the OSC control port and where remotely started takes go."""
-
-    enabled: bool = True
-    listen: str = "127.0.0.1:8741"
-    token: str = ""
-    allow_remote: bool = False
-    takes_folder: str = ""  # default: $XDG_DATA_HOME/capd/takes
-
-    def check(self) -> list[Problem]:
-        return check_listening(self.listen, self.token, self.allow_remote)
 
 
 @dataclass(frozen=True)
@@ -129,7 +68,7 @@ class Controller:
             if self._recording is not None:
                 return Answer(False, f"already recording into {self._recording.path}")
             options = TakeOptions(folder=str(self.takes_folder), name=name or "take-{date}-{time}", raw=False)
-            take = TakeOutput(options, self.pipeline.layout, self.pipeline.clock)
+            take = build_take(options, self.pipeline.context)
             try:
                 self.pipeline.attach_output(take)
             except (CapdError, OSError) as exc:

@@ -24,34 +24,16 @@ import logging
 import socket
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass
 from http.server import BaseHTTPRequestHandler, HTTPServer
 from typing import Any
 
-from capd.control import Answer, ControlCounters, Controller, check_listening, parse_listen
-from capd.errors import Problem
+from capd.control import Answer, ControlCounters, Controller
+from capd.sections import HttpOptions, parse_listen
 
 log = logging.getLogger("capd.http")
 
 _POLL_S = 0.1
 _MAX_BODY = 64 * 1024
-
-
-@dataclass(frozen=True)
-class HttpOptions:
-    """``[http]``: where the HTTP API listens, and its token."""
-
-    enabled: bool = True
-    listen: str = "127.0.0.1:8740"
-    token: str = ""
-    allow_remote: bool = False
-    timeout_s: float = 2.0
-
-    def check(self) -> list[Problem]:
-        problems = check_listening(self.listen, self.token, self.allow_remote)
-        if self.timeout_s <= 0:
-            problems.append(Problem("timeout_s", "must be more than 0"))
-        return problems
 
 
 class _Server(HTTPServer):

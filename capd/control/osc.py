@@ -23,9 +23,10 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
-from capd.control import Answer, ControlCounters, Controller, ControlOptions, parse_listen
+from capd.control import Answer, ControlCounters, Controller
 from capd.errors import ProtocolError
 from capd.osc import OscArgument, message, parse_packet
+from capd.sections import ControlOptions, parse_listen
 
 log = logging.getLogger("capd.control")
 

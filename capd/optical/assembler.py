@@ -1,15 +1,17 @@
 """The optical rig assembler: camera exposures in, frames of labelled 3-D markers out; no device I/O.
 
-Registered as rig kind ``"optical"``. The ``[rig]`` table names the calibration file, the SDF
+Registered as rig kind ``"optical"``. The ``[rig]`` table gives the rig's rate and the SDF
 whose marker source gives the rig's channels (one MARKER channel per marker, in the source's
-order), a labelled start pose (the first frame of a C3D take with the same labels) and, for
-props or a head, rigid bodies solved to 6-DOF SENSOR channels::
+order; no SDF for a rig of rigid bodies only); ``[rig.assembler]`` names the calibration file, a
+labelled start pose (the first frame of a C3D take with the same labels) and, for props or a
+head, rigid bodies solved to 6-DOF SENSOR channels::
 
     [rig]
     kind = "optical"
+    rate_hz = 120.0
+    sdf = "cmu-41"
     [rig.assembler]
     calibration = "studio.toml"
-    sdf = "cmu-41"
     start_pose = "calibration-pose.c3d"
     bodies = [{ name = "wand", markers = [[0, 0, 0], [0.1, 0, 0], [0, 0.15, 0], [0.04, 0.05, 0.08]] }]
 
@@ -35,6 +37,7 @@ from typing import Any, Literal
 import numpy as np
 
 from capd.assembly import AssemblerSpec
+from capd.donors import donor_candidates, marker_source
 from capd.errors import ConfigError, FormatError, Problem, SkeletonError
 from capd.frame import CameraExposure, Channel, ChannelKind, FloatArray, Frame, Reading, RigLayout
 from capd.optical.calibration import load_calibration
@@ -43,6 +46,8 @@ from capd.optical.epipolar import BlobRays, match
 from capd.optical.rigid import RigidBody, refine
 from capd.optical.tracking import MarkerTracker, TrackerSettings, warm_up
 from capd.processing.fill import LiveFiller
+from capd.rig_context import RigContext, offline_context
+from capd.skeleton import Skeleton, Source
 
 log = logging.getLogger("capd.optical")
 
@@ -55,12 +60,10 @@ class OpticalOptions:
     """``[rig.assembler]`` keys of an optical rig."""
 
     calibration: str
-    sdf: str = "cmu-41"  # "" for a rig of rigid bodies only
     source: str | None = None  # the SDF's marker source; its first one if unset
     start_pose: str | None = None  # C3D take whose frame ``start_frame`` is the labelled start pose
     start_frame: int = 0
     bodies: list[dict[str, Any]] = field(default_factory=list)
-    rate_hz: float = 120.0
     group_by: Literal["counter", "host_time"] = "counter"  # how exposures of one instant are found
     camera_timeout_s: float = 0.25
     max_blobs: int = 64
@@ -94,6 +97,7 @@ class OpticalAssembler:
         bodies: list[RigidBody],
         *,
         options: OpticalOptions,
+        rate_hz: float,
         uncalibrated: Sequence[str] = (),
     ) -> None:
         self.layout = layout
@@ -107,7 +111,7 @@ class OpticalAssembler:
         # Exposures gathered per instant, oldest first: keyed by the cameras' shared frame counter,
         # or (``group_by = "host_time"``) by the host time of the first exposure of the instant.
         self._groups: dict[int, dict[int, CameraExposure]] = {}
-        self._period_ns = round(1e9 / options.rate_hz)
+        self._period_ns = round(1e9 / rate_hz)
         self._emitted: int | None = None  # the frame counter of the newest instant emitted
         self._exposure_number = 0  # that instant's number: the counter, unwrapped
         self._last_seen_ns: dict[int, int] = {}
@@ -345,7 +349,35 @@ def _start_pose(options: OpticalOptions, keys: list[str], label_key: Any, proble
     return pose
 
 
-def build(options: OpticalOptions, devices: Sequence[tuple[str, list[int]]], rig_name: str) -> OpticalAssembler:
+def _marker_source(context_skeleton: Skeleton | None, options: OpticalOptions) -> Source | None:
+    if context_skeleton is None:
+        return None
+    try:
+        return marker_source(context_skeleton, options.source)
+    except SkeletonError as exc:
+        raise ConfigError("rig", [Problem("sdf", line) for line in exc.lines()]) from None
+
+
+def layout(options: OpticalOptions, skeleton: Skeleton | None, rig_name: str) -> RigLayout:
+    """The rig's channels: the SDF marker source's markers in its order, then one SENSOR channel per body."""
+    problems: list[Problem] = []
+    source = _marker_source(skeleton, options)
+    keys = [] if source is None else _marker_keys(source)
+    channels = [Channel(k, ChannelKind.MARKER, rig_name, i) for i, k in enumerate(keys)]
+    bodies = _bodies(options, problems)
+    if source is None and not bodies:
+        problems.append(Problem("rig", "an optical rig needs an sdf (markers) or bodies"))
+    if problems:
+        raise ConfigError("rig.assembler", problems)
+    channels += [Channel(b.name, ChannelKind.SENSOR, rig_name, len(channels) + i) for i, b in enumerate(bodies)]
+    return RigLayout(rig_name, channels)
+
+
+def _marker_keys(source: Source) -> list[str]:
+    return [m for markers in source.links.values() for m in markers]
+
+
+def build(options: OpticalOptions, devices: Sequence[tuple[str, list[int]]], context: RigContext) -> OpticalAssembler:
     """The assembler for a rig whose devices are cameras named as in the calibration file."""
     where = "rig.assembler"
     problems: list[Problem] = []
@@ -367,36 +399,41 @@ def build(options: OpticalOptions, devices: Sequence[tuple[str, list[int]]], rig
         raise ConfigError(where, problems)
     camera_rig = CameraRig(cameras)
     bodies = _bodies(options, problems)
-    channels: list[Channel] = []
     tracker: MarkerTracker | None = None
-    if options.sdf:
-        from capd.skeleton import load_sdf  # noqa: PLC0415 - the SDF only for rigs of markers
-        from capd.stages.fill import donor_candidates, marker_source  # noqa: PLC0415
-
-        try:
-            skeleton = load_sdf(options.sdf)
-            source = marker_source(skeleton, options.source)
-        except SkeletonError as exc:
-            raise ConfigError(where, [Problem("sdf", line) for line in exc.lines()]) from None
-        keys = [m for markers in source.links.values() for m in markers]
+    source = _marker_source(context.skeleton, options)
+    if source is not None and context.skeleton is not None:
+        keys = _marker_keys(source)
         start = _start_pose(options, keys, source.label_key, problems)
         if start is not None and not problems:
-            candidates, peers = donor_candidates(skeleton, source, keys)
+            candidates, peers = donor_candidates(context.skeleton, source, keys)
             settings = TrackerSettings(
                 gate_m=options.gate_m,
                 max_residual_m=options.max_residual_m,
                 match_tolerance_px=options.match_tolerance_px,
             )
-            tracker = MarkerTracker(camera_rig, start, candidates, options.rate_hz, settings=settings, link_peers=peers)
-        channels += [Channel(k, ChannelKind.MARKER, rig_name, i) for i, k in enumerate(keys)]
-    elif not bodies:
-        problems.append(Problem(where, "an optical rig needs an sdf (markers) or bodies"))
-    channels += [Channel(b.name, ChannelKind.SENSOR, rig_name, len(channels) + i) for i, b in enumerate(bodies)]
+            tracker = MarkerTracker(camera_rig, start, candidates, context.rate_hz, settings=settings,
+                                    link_peers=peers)  # fmt: skip
     if problems:
         raise ConfigError(where, problems)
-    layout = RigLayout(rig_name, channels)
     warm_up(camera_rig)
-    return OpticalAssembler(layout, camera_rig, tracker, bodies, options=options, uncalibrated=uncalibrated)
+    return OpticalAssembler(context.layout, camera_rig, tracker, bodies, options=options, rate_hz=context.rate_hz,
+                            uncalibrated=uncalibrated)  # fmt: skip
 
 
-SPEC = AssemblerSpec(kind="optical", options=OpticalOptions, build=build)
+SPEC = AssemblerSpec(kind="optical", options=OpticalOptions, layout=layout, build=build)
+
+
+def for_rig(
+    options: OpticalOptions, devices: Sequence[tuple[str, list[int]]], rig_name: str, *, sdf: str | None = "cmu-41",
+    rate_hz: float = 120.0, ring_frames: int = 1024,
+) -> OpticalAssembler:
+    """An optical assembler outside a pipeline (benchmarks, offline tools): its context is made
+    here from ``sdf`` and ``rate_hz``, as ``capd.rig.build_rig`` makes it from ``[rig]``."""
+    skeleton = None
+    if sdf:
+        from capd.skeleton import load_sdf  # noqa: PLC0415 - the SDF only for rigs of markers
+
+        skeleton = load_sdf(sdf)
+    context = offline_context(layout(options, skeleton, rig_name), rate_hz, skeleton, sdf=sdf or None,
+                              ring_frames=ring_frames)  # fmt: skip
+    return build(options, devices, context)

@@ -17,8 +17,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from capd.clock import Clock
-from capd.frame import Frame, RigLayout
+from capd.frame import Frame
+from capd.rig_context import RigContext
 
 
 class Output(Protocol):
@@ -49,11 +49,11 @@ class Output(Protocol):
 
 @dataclass(frozen=True)
 class OutputSpec:
-    """An output kind: its options dataclass and how to build one for a rig."""
+    """An output kind: its options dataclass and how to build one for a rig (from its ``RigContext``)."""
 
     kind: str
     options: type[Any]
-    build: Callable[[Any, RigLayout, Clock], Output]
+    build: Callable[[Any, RigContext], Output]
 
 
 OUTPUTS: dict[str, str] = {"osc": "capd.outputs.osc", "take": "capd.outputs.take", "vmc": "capd.outputs.vmc"}

@@ -35,6 +35,7 @@ from capd.frame import ChannelKind, FloatArray, Frame, JointFrame, RigLayout
 from capd.osc import BUNDLE_HEAD_SIZE, MessageTemplate, message, split_into_bundles
 from capd.outputs import OutputSpec
 from capd.outputs.udp import DatagramOutput, check_datagram_options
+from capd.rig_context import RigContext
 
 SCHEMA_VERSION = 2
 
@@ -233,4 +234,8 @@ class OscOutput(DatagramOutput):
         return self.encoder.datagrams(frame, timetag, latency_ms)
 
 
-SPEC = OutputSpec(kind="osc", options=OscOptions, build=OscOutput)
+def build(options: OscOptions, context: RigContext) -> OscOutput:
+    return OscOutput(options, context.layout, context.clock)
+
+
+SPEC = OutputSpec(kind="osc", options=OscOptions, build=build)

@@ -29,7 +29,8 @@ from typing import Any
 from capd.clock import Clock
 from capd.errors import OutputError, Problem
 from capd.frame import Frame, RigLayout
-from capd.outputs import Output, OutputSpec
+from capd.outputs import OutputSpec
+from capd.rig_context import RigContext
 from capd.takes.model import RawRecord, TakeHeader
 from capd.takes.writer import RecordingTake, default_takes_folder
 
@@ -70,7 +71,10 @@ def _describe_write_error(error: OSError) -> str:
 class TakeOutput:
     """Records one rig's frames into a take in a takes folder."""
 
-    def __init__(self, options: TakeOptions, layout: RigLayout, clock: Clock) -> None:
+    def __init__(
+        self, options: TakeOptions, layout: RigLayout, clock: Clock, *, rate_hz: float | None = None,
+        sdf: str | None = None,
+    ) -> None:
         self.name = "take"
         self.options = options
         self.layout = layout
@@ -83,8 +87,8 @@ class TakeOutput:
         self._devices: list[dict[str, Any]] = sorted(
             ({"name": d} for d in {c.device for c in layout.channels}), key=lambda d: d["name"]
         )
-        self._rate_hz: float | None = None
-        self._sdf: str | None = None
+        self._rate_hz = rate_hz
+        self._sdf = sdf
         self._lock = threading.RLock()
         self.recording = False
         self.path: Path | None = None
@@ -95,12 +99,9 @@ class TakeOutput:
         self.fsyncs = 0
         self._last_fsync_ns = 0
 
-    def describe(self, devices: list[dict[str, Any]], rate_hz: float | None = None, sdf: str | None = None) -> None:
-        """What the header says about the rig (devices and their settings, rate, SDF); call
-        before ``open``."""
+    def describe(self, devices: list[dict[str, Any]]) -> None:
+        """The rig's devices and their settings, for the header; call before ``open``."""
         self._devices = devices
-        self._rate_hz = rate_hz
-        self._sdf = sdf
 
     def _take_name(self) -> str:
         moment = datetime.fromtimestamp(self.clock.wall_ns() / 1e9)
@@ -255,8 +256,9 @@ class TakeOutput:
             log.info("take written: %s (%d frames)", self.path, take.file.frames_written)
 
 
-def build(options: TakeOptions, layout: RigLayout, clock: Clock) -> Output:
-    return TakeOutput(options, layout, clock)
+def build(options: TakeOptions, context: RigContext) -> TakeOutput:
+    """A take of the rig ``context`` describes (its header records the rig's rate and SDF)."""
+    return TakeOutput(options, context.layout, context.clock, rate_hz=context.rate_hz, sdf=context.sdf)
 
 
 SPEC = OutputSpec(kind="take", options=TakeOptions, build=build)

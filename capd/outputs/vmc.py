@@ -36,6 +36,7 @@ from capd.osc import MessageTemplate, split_into_bundles
 from capd.outputs import OutputSpec
 from capd.outputs.udp import DatagramOutput, check_datagram_options
 from capd.quat import Quaternion, multiply
+from capd.rig_context import RigContext
 from capd.skeleton import Skeleton, load_sdf, resolve_sdf, shipped_names
 
 VMC_PORT = 39539
@@ -225,4 +226,8 @@ class VmcOutput(DatagramOutput):
         return {**super().status(), "sensor_bones": len(self.bone_map.channel_bones)}
 
 
-SPEC = OutputSpec(kind="vmc", options=VmcOptions, build=VmcOutput)
+def build(options: VmcOptions, context: RigContext) -> VmcOutput:
+    return VmcOutput(options, context.layout, context.clock)
+
+
+SPEC = OutputSpec(kind="vmc", options=VmcOptions, build=build)

@@ -56,6 +56,7 @@ from capd.processing.gaps import (
     spline_fill,
 )
 from capd.processing.rigid import apply, fit_frames
+from capd.ring import History
 
 FillMethod = Literal["rigid", "spline", "pattern", "pca"]
 
@@ -70,25 +71,6 @@ def _donor_weights(spread: FloatArray) -> FloatArray:
 _MODEL_ROWS = 160  # frames an offline deformation model is fitted on, at most
 _LIVE_MODEL_ROWS = 64  # the same when a gap opens live: the fit must stay well under a millisecond
 _NO_MODEL: Model = (np.zeros(0, dtype=np.intp), np.zeros((0, 3)), np.zeros(3))  # a rigid prediction only
-
-
-class MeasuredHistory:
-    """The last ``frames`` measured frames of a rig (positions and validity), kept in place for a
-    ``LiveFiller``'s deformation fits; not a pipeline's ring, which holds output frames (filled
-    and smoothed) and copies windows out, which would cost more than a fit."""
-
-    def __init__(self, frames: int, channels: int) -> None:
-        self.positions = np.zeros((frames, channels, 3))
-        self.valid = np.zeros((frames, channels), dtype=bool)
-        self.written = 0
-
-    def push(self, positions: FloatArray, valid: BoolArray) -> None:
-        """Keep one measured frame, overwriting the oldest when full."""
-        if len(self.valid):
-            slot = self.written % len(self.valid)
-            self.positions[slot] = positions
-            self.valid[slot] = valid
-        self.written += 1
 
 
 @dataclass(frozen=True)
@@ -114,7 +96,7 @@ class LiveFiller:
     of where its neighbours sit in that frame, learnt from recent frames where all are seen (a
     rigid-body prediction that also follows the pose-dependent drift of skin markers across
     joints), shifted to meet the last frame the marker was seen in. It learns from the measured
-    frames of the last ``history_s`` seconds (a ``MeasuredHistory`` that long, given to ``step``).
+    frames of the last ``history_s`` seconds (read in place from a rig's ring, given to ``step``).
     """
 
     def __init__(
@@ -172,11 +154,11 @@ class LiveFiller:
         return result
 
     def step(
-        self, positions: FloatArray, valid: BoolArray, history: MeasuredHistory | None = None
+        self, positions: FloatArray, valid: BoolArray, history: History | None = None
     ) -> tuple[FloatArray, BoolArray]:
         """Fill one frame: returns positions with predictions and the mask of filled markers.
 
-        ``history`` holds the measured frames before this one. After a gap opens, its deformation
+        ``history`` holds the measured frames before this one (``Ring.history``). After a gap opens, its deformation
         model is fitted on them: one fit per frame at most, so gaps opening together do not stall
         one frame. Without it, predictions are rigid only.
         """
@@ -206,7 +188,7 @@ class LiveFiller:
         self.last_step = (positions, valid, out, filled)
         return out, filled
 
-    def _fit_one(self, valid: BoolArray, history: MeasuredHistory | None) -> None:
+    def _fit_one(self, valid: BoolArray, history: History | None) -> None:
         """Fit the deformation model of the oldest gap still waiting for one."""
         while self.awaiting_fit:
             marker = self.awaiting_fit.pop(0)
@@ -242,7 +224,7 @@ class LiveFiller:
         _, prediction = predict(positions, valid, chosen.donor_set, anchor, _NO_MODEL)
         return prediction
 
-    def _fit(self, marker: int, history: MeasuredHistory) -> Model | None:
+    def _fit(self, marker: int, history: History) -> Model | None:
         """The gap's deformation model (neighbours, linear, constant), or None without the data."""
         chosen = self.donor_sets[marker]
         taken = set(chosen.donors.tolist())
@@ -250,7 +232,7 @@ class LiveFiller:
         if others.size == 0:
             return None
         fitted, linear, constant = fit_live_model(
-            (history.positions, history.valid, history.written),
+            history._replace(kept=min(history.kept, self.history_frames)),
             marker,
             chosen.donor_set,
             (others, self.reference[marker]),

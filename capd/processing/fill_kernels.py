@@ -16,6 +16,7 @@ from capd.frame import BoolArray, FloatArray
 from capd.jit import kernel
 from capd.processing.gaps import IndexArray
 from capd.processing.rigid import fit_into, fit_points
+from capd.ring import History
 
 IntArray = npt.NDArray[np.int64]
 DonorSet = tuple[IndexArray, FloatArray, FloatArray]  # columns, reference places (D, 3), weights
@@ -242,7 +243,7 @@ def _solve_positive_definite(matrix: FloatArray, right: FloatArray) -> None:
 
 @kernel
 def fit_live_model(
-    history: tuple[FloatArray, BoolArray, int],
+    history: History,
     marker: int,
     donor_set: DonorSet,
     neighbourhood: tuple[IndexArray, FloatArray],
@@ -251,16 +252,17 @@ def fit_live_model(
     """A live gap's deformation model (linear, constant), shifted to meet the last frame its
     marker was seen in, or False when too few recent frames show it, its donors and neighbours.
 
-    ``history``: a ring of measured frames (positions (H, N, 3), valid (H, N)) and how many
-    were written to it; ``neighbourhood``: the neighbours and every marker (N, 3) in the frame
-    the marker was last seen in; ``settings``: the recency weights' time constant in frames
-    and the number of frames to fit on at most (the newest, then every k-th before it).
+    ``history``: a ring of measured frames read in place (``capd.ring.History``: positions
+    (H, N, 3), valid (H, N), frames written, how many of the newest to read); ``neighbourhood``:
+    the neighbours and every marker (N, 3) in the frame the marker was last seen in;
+    ``settings``: the recency weights' time constant in frames and the number of frames to fit
+    on at most (the newest, then every k-th before it).
     """
-    positions, seen, written = history
+    positions, seen, written = history.positions, history.valid, history.written
     neighbours, last = neighbourhood
     recency_frames, most = settings
     capacity = positions.shape[0]
-    kept = min(written, capacity)
+    kept = history.kept
     donors = donor_set[0]
     rows = np.empty(kept, dtype=np.intp)  # by age in frames, oldest first
     count = 0
@@ -426,6 +428,6 @@ def warm_up_live() -> None:
     donors = np.arange(3)
     donor_set = (donors, positions[donors], np.ones(3))
     neighbours = np.arange(3, 5)
-    history = (np.repeat(positions[None], 8, axis=0), np.ones((8, count), dtype=bool), 8)
+    history = History(np.repeat(positions[None], 8, axis=0), np.ones((8, count), dtype=bool), 8, 8)
     fit_live_model(history, 5, donor_set, (neighbours, positions), (1.0, 8))  # too few frames: no model
     predict(positions, valid, donor_set, positions[5], (neighbours, np.zeros((3 * neighbours.size, 3)), np.zeros(3)))

@@ -17,27 +17,27 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from capd.errors import Problem, SkeletonError
-from capd.frame import BoolArray, FloatArray, Frame, JointFrame, RigLayout
+from capd.errors import ConfigError, Problem, SkeletonError
+from capd.frame import BoolArray, FloatArray, Frame, JointFrame
 from capd.processing.paper_angles import link_angles, robust_lengths
 from capd.processing.rotation_kernels import AnglePlan, PosePlan, joint_pose, local_angles
 from capd.processing.rotations import IndexArray, RotationSolver, euler_axes, kernel_input
-from capd.ring import Ring
-from capd.skeleton import Skeleton, Source, load_sdf, sdf_problems
+from capd.rig_context import RigContext
+from capd.skeleton import Skeleton, Source
 from capd.stages import StageSpec
 
 
 @dataclass(frozen=True)
 class AnglesOptions:
-    """``[[stage]] kind = "angles"``: joint rotations, Euler angles and the paper's link angles."""
+    """``[[stage]] kind = "angles"``: joint rotations, Euler angles and the paper's link angles of
+    the rig's skeleton (``[rig] sdf``)."""
 
-    sdf: str = "cmu-41"
     source: str | None = None  # the SDF source the rig's channels follow; its first if unset
     min_projection_m: float = 0.01  # a link's projection shorter than this has no angle in that plane
-    length_window: int = 240  # frames over which link lengths are a running median
+    length_window: int = 240  # measured frames (from the rig's ring) over which link lengths are a median
 
     def check(self) -> list[Problem]:
-        problems = sdf_problems(self.sdf)
+        problems = []
         if self.min_projection_m < 0:
             problems.append(Problem("min_projection_m", "must not be negative"))
         if self.length_window < 1:
@@ -238,30 +238,35 @@ def source_for(skeleton: Skeleton, name: str | None) -> Source:
 
 
 class AnglesStage:
-    """Live angle extraction: fills ``frame.joints`` and keeps robust link lengths."""
+    """Live angle extraction: fills ``frame.joints``; link lengths are read from the ring's measured frames."""
 
     name = "angles"
 
-    def __init__(self, options: AnglesOptions, layout: RigLayout, skeleton: Skeleton) -> None:
+    def __init__(self, options: AnglesOptions, context: RigContext) -> None:
+        if context.skeleton is None:
+            raise ConfigError("[rig]", [Problem("sdf", "an angles stage needs the rig's skeleton")])
         self.options = options
-        self.model = JointModel(skeleton, source_for(skeleton, options.source), layout.names)
+        self.model = JointModel(context.skeleton, source_for(context.skeleton, options.source), context.layout.names)
+        self.ring = context.ring
         self.state = AngleState()
-        self.latest: JointAngles | None = None  # the last frame's angles, the paper's included
-        self._lengths = np.full((options.length_window, len(self.model.link_names)), np.nan)
-        self._length_slot = 0
-        warm_up = Frame.empty(len(layout))  # compiles the kernels now, not on the first live frame
+        warm_up = Frame.empty(len(context.layout))  # compiles the kernels now, not on the first live frame
         self.model.angles(warm_up.positions[None], warm_up.valid[None], warm_up.rotations[None], state=AngleState())
 
     @property
     def link_lengths(self) -> FloatArray:
-        """Per link, the median length over the last ``length_window`` frames (NaN if unseen)."""
-        seen = np.isfinite(self._lengths)
-        result: FloatArray = np.full(self._lengths.shape[1], np.nan)
-        for link in np.flatnonzero(seen.any(axis=0)):
-            result[link] = float(np.median(self._lengths[seen[:, link], link]))
+        """Per link, the median length over the last ``length_window`` measured frames (NaN if unseen)."""
+        window = self.ring.window(self.options.length_window)
+        joints, seen, _, _ = self.model.pose(window.positions, window.valid)
+        ends = self.model.link_ends
+        vectors = joints[:, ends[:, 1]] - joints[:, ends[:, 0]]
+        lengths = np.sqrt(np.einsum("tij,tij->ti", vectors, vectors))
+        both = seen[:, ends[:, 1]] & seen[:, ends[:, 0]]
+        result: FloatArray = np.full(len(ends), np.nan)
+        for link in np.flatnonzero(both.any(axis=0)):
+            result[link] = float(np.median(lengths[both[:, link], link]))
         return result
 
-    def process(self, frame: Frame, ring: Ring) -> Frame:
+    def process(self, frame: Frame) -> Frame:
         angles = self.model.angles(
             frame.positions[None],
             frame.valid[None],
@@ -269,10 +274,6 @@ class AnglesStage:
             self.options.min_projection_m,
             self.state,
         )
-        self.latest = angles
-        vectors = angles.link_vectors[0]
-        self._lengths[self._length_slot % len(self._lengths)] = np.sqrt(np.einsum("ij,ij->i", vectors, vectors))
-        self._length_slot += 1
         frame.joints = JointFrame(
             names=self.model.names,
             positions=angles.positions[0],
@@ -285,8 +286,11 @@ class AnglesStage:
         return frame
 
 
-def build(options: AnglesOptions, layout: RigLayout) -> AnglesStage:
-    return AnglesStage(options, layout, load_sdf(options.sdf))
+def history_frames(options: AnglesOptions, rate_hz: float) -> int:
+    """The measured frames the link lengths are read over."""
+    return options.length_window
 
 
-SPEC = StageSpec(kind="angles", options=AnglesOptions, build=build)
+SPEC = StageSpec(
+    kind="angles", options=AnglesOptions, build=AnglesStage, needs_skeleton=True, history_frames=history_frames
+)

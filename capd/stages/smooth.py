@@ -11,17 +11,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from capd.errors import Problem
-from capd.frame import ChannelKind, Frame, RigLayout
+from capd.frame import ChannelKind, Frame
 from capd.processing.filters import OneEuro
-from capd.ring import Ring
+from capd.rig_context import RigContext
 from capd.stages import StageSpec
 
 
 @dataclass(frozen=True)
 class SmoothOptions:
-    """``[[stage]] kind = "smooth"``: One Euro filtering (cutoffs in Hz, beta in 1/(m/s) or 1/(rad/s))."""
+    """``[[stage]] kind = "smooth"``: One Euro filtering at the rig's rate (cutoffs in Hz,
+    beta in 1/(m/s) or 1/(rad/s))."""
 
-    rate_hz: float = 120.0  # the rig's frame rate
     min_cutoff_hz: float = 1.0
     beta: float = 0.5
     d_cutoff_hz: float = 1.0
@@ -29,7 +29,7 @@ class SmoothOptions:
     def check(self) -> list[Problem]:
         return [
             Problem(name, "must be positive")
-            for name in ("rate_hz", "min_cutoff_hz", "d_cutoff_hz")
+            for name in ("min_cutoff_hz", "d_cutoff_hz")
             if getattr(self, name) <= 0
         ] + ([Problem("beta", "must not be negative")] if self.beta < 0 else [])
 
@@ -39,11 +39,12 @@ class SmoothStage:
 
     name = "smooth"
 
-    def __init__(self, options: SmoothOptions, layout: RigLayout) -> None:
+    def __init__(self, options: SmoothOptions, context: RigContext) -> None:
+        layout = context.layout
         rotating = np.array([c.kind is not ChannelKind.MARKER for c in layout.channels], dtype=bool)
         self.filter = OneEuro(
             len(layout),
-            options.rate_hz,
+            context.rate_hz,
             min_cutoff_hz=options.min_cutoff_hz,
             beta=options.beta,
             d_cutoff_hz=options.d_cutoff_hz,
@@ -52,13 +53,9 @@ class SmoothStage:
         warm_up = Frame.empty(len(layout))  # compiles the kernel now; channels not valid leave the state alone
         self.filter.step(warm_up.positions, warm_up.rotations, warm_up.valid)
 
-    def process(self, frame: Frame, ring: Ring) -> Frame:
+    def process(self, frame: Frame) -> Frame:
         frame.positions, frame.rotations = self.filter.step(frame.positions, frame.rotations, frame.valid)
         return frame
 
 
-def build(options: SmoothOptions, layout: RigLayout) -> SmoothStage:
-    return SmoothStage(options, layout)
-
-
-SPEC = StageSpec(kind="smooth", options=SmoothOptions, build=build)
+SPEC = StageSpec(kind="smooth", options=SmoothOptions, build=SmoothStage)
