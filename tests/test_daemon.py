@@ -1,0 +1,207 @@
+"""One daemon per set of ports and rig name, the watchdog fed only while frames flow, and the
+compile progress on a cold cache: ``capd run`` as a real process, the watchdog over a real
+notify socket."""
+
+from __future__ import annotations
+
+import io
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numba
+import pytest
+
+from capd.clock import MonotonicClock
+from capd.commands.run import report_until_stopped
+from capd.config import build_config, default_config_text, parse_toml
+from capd.frame import Frame
+from capd.jit import compile_progress
+from capd.pipeline import Pipeline
+from capd.rig import build_rig
+from tests.osc_receiver import OscReceiver
+
+CAPD = [sys.executable, "-m", "capd"]
+FREE_PORTS = ("--http", "127.0.0.1:0", "--control", "127.0.0.1:0")  # never a fixed port in a test
+
+
+@pytest.fixture
+def receiver() -> Iterator[OscReceiver]:
+    osc = OscReceiver()
+    yield osc
+    osc.close()
+
+
+def start(*args: str, env: dict[str, str] | None = None) -> subprocess.Popen[str]:
+    return subprocess.Popen([*CAPD, "run", *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            env=env)  # fmt: skip
+
+
+def stop(process: subprocess.Popen[str]) -> tuple[int, str]:
+    process.send_signal(signal.SIGTERM)
+    _, err = process.communicate(timeout=15)
+    return process.returncode, err
+
+
+def test_a_taken_port_stops_the_daemon_with_exit_2_naming_it(receiver: OscReceiver) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as taken_tcp, \
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken_udp:  # fmt: skip
+        taken_tcp.bind(("127.0.0.1", 0))
+        taken_tcp.listen()
+        taken_udp.bind(("127.0.0.1", 0))
+        http_port, control_port = taken_tcp.getsockname()[1], taken_udp.getsockname()[1]
+        osc = f"127.0.0.1:{receiver.port}"
+        for args, key, port in ((["--http", f"127.0.0.1:{http_port}", "--control", "127.0.0.1:0"], "http", http_port),
+                                (["--http", "127.0.0.1:0", "--control", f"127.0.0.1:{control_port}"], "control",
+                                 control_port)):  # fmt: skip
+            result = subprocess.run([*CAPD, "run", *args, "--osc", osc], capture_output=True, text=True, timeout=60,
+                                    check=False)  # fmt: skip
+            assert result.returncode == 2, result.stderr
+            (line,) = [line for line in result.stderr.splitlines() if line.startswith("capd: ")]
+            assert f"{key}.listen" in line and f"127.0.0.1:{port}" in line
+            assert "Traceback" not in result.stderr
+
+
+def test_port_0_listens_on_a_free_port_and_says_which(receiver: OscReceiver) -> None:
+    process = start(*FREE_PORTS, "--osc", f"127.0.0.1:{receiver.port}")
+    try:
+        receiver.wait_for("/capd/default/frame", 3)
+    finally:
+        status, err = stop(process)
+    assert status == 0, err
+    said = [line for line in err.splitlines() if "listening on 127.0.0.1:" in line]
+    assert len(said) == 2 and all("(asked 127.0.0.1:0)" in line for line in said), err
+    assert all(not line.rstrip().endswith(":0 (asked 127.0.0.1:0)") for line in said)
+
+
+def test_a_second_daemon_of_the_same_rig_refuses_instead_of_interleaving(receiver: OscReceiver) -> None:
+    first = start(*FREE_PORTS, "--osc", f"127.0.0.1:{receiver.port}")
+    try:
+        receiver.wait_for("/capd/default/frame", 3)
+        second = subprocess.run([*CAPD, "run", *FREE_PORTS, "--osc", f"127.0.0.1:{receiver.port}"],
+                                capture_output=True, text=True, timeout=60, check=False)  # fmt: skip
+        assert second.returncode == 2, second.stderr
+        assert "rig 'default' is already running on this host" in second.stderr
+        assert f"pid {first.pid}" in second.stderr
+    finally:
+        status, err = stop(first)
+    assert status == 0, err
+    sequences = [args[0] for args in receiver.wait_for("/capd/default/frame", 1)]
+    assert sequences == sorted(sequences)  # one stream, not two interleaved
+
+
+class Stall:
+    """A stage that, once told to, holds the frame path until released (a hung stage, a deadlock)."""
+
+    name = "stall"
+
+    def __init__(self) -> None:
+        self.engaged = threading.Event()
+        self.release = threading.Event()
+        self.held = threading.Event()
+
+    def process(self, frame: Frame) -> Frame:
+        if self.engaged.is_set():
+            self.held.set()
+            self.release.wait(30)
+        return frame
+
+
+def _watchdog_messages(notify: socket.socket, quiet_s: float, most: int) -> int:
+    """Read until ``quiet_s`` pass without a message (at most ``most``); how many were WATCHDOG=1."""
+    notify.settimeout(quiet_s)
+    fed = 0
+    for _ in range(most):
+        try:
+            fed += notify.recv(4096) == b"WATCHDOG=1"
+        except TimeoutError:
+            return fed
+    raise AssertionError(f"the watchdog was still fed after {most} messages")
+
+
+def test_the_watchdog_is_fed_only_while_frames_flow(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                    receiver: OscReceiver) -> None:  # fmt: skip
+    data = parse_toml(default_config_text(), "(embedded default)")
+    data["output"] = [{"kind": "osc", "destinations": [f"127.0.0.1:{receiver.port}"]}]
+    path = tmp_path / "notify"
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as notify:
+        notify.bind(str(path))
+        monkeypatch.setenv("NOTIFY_SOCKET", str(path))
+        monkeypatch.setenv("WATCHDOG_USEC", "200000")  # fed every 0.1 s while healthy
+        monkeypatch.delenv("WATCHDOG_PID", raising=False)
+        pipeline = Pipeline(build_rig(build_config(data, "(test rig)"), MonotonicClock()))
+        stall = Stall()
+        pipeline.stages.append(stall)
+        stop = threading.Event()
+        reporter = threading.Thread(target=report_until_stopped, args=(pipeline, stop), name="test-reporter")
+        pipeline.start()
+        reporter.start()
+        try:
+            receiver.wait_for("/capd/default/frame", 3)
+            notify.settimeout(5)
+            assert notify.recv(4096) == b"WATCHDOG=1"
+            stall.engaged.set()
+            assert stall.held.wait(10)
+            # Fed at most for the moment it takes to notice (0.1 s), then not while the path is held.
+            assert _watchdog_messages(notify, quiet_s=1.0, most=20) <= 3
+            assert pipeline.frames_flowing(0.1) is False
+            stall.engaged.clear()
+            stall.release.set()
+            notify.settimeout(5)
+            assert notify.recv(4096) == b"WATCHDOG=1"  # frames flow again, and so does the watchdog
+        finally:
+            stall.release.set()
+            stop.set()
+            reporter.join(10)
+            pipeline.stop()
+
+
+def test_a_compile_says_what_it_compiles() -> None:
+    stream = io.StringIO()
+    plus_one = numba.njit(cache=False)(lambda x: x + 1)
+    with compile_progress(stream):
+        assert plus_one(1) == 2
+    text = stream.getvalue()
+    assert "compiling numeric kernels" in text and "compiled 1 kernels" in text
+
+
+def test_ctrl_c_interrupts_a_cold_cache_compile(tmp_path: Path, shared_data: Path) -> None:
+    """An optical rig on an empty kernel cache: the progress line comes first, and Ctrl-C ends
+    the process at once (status 130, no traceback) rather than after the compile."""
+    take = shared_data / "c3d" / "cmu_85_02.c3d"
+    from capd.optical.calibration import save_calibration  # noqa: PLC0415
+    from capd.simulators import trackir  # noqa: PLC0415
+    from capd.simulators.volume import TakePaths  # noqa: PLC0415
+
+    save_calibration(tmp_path / "cal.toml", trackir.studio(TakePaths.from_c3d(take)))
+    lines = ['[rig]\nname = "cold"\nkind = "optical"\nsdf = "cmu-41"\n',
+             f'[rig.assembler]\ncalibration = "{tmp_path / "cal.toml"}"\nstart_pose = "{take}"\n']  # fmt: skip
+    for number in (1, 2):
+        lines.append(f'[[device]]\nname = "cam{number}"\ndriver = "trackir"\n'
+                     f'link = "sim://trackir?camera={number}&take={take}"\n')  # fmt: skip
+    config = tmp_path / "cold.toml"
+    config.write_text("\n".join(lines))
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "empty-cache")}
+    process = subprocess.Popen([*CAPD, "run", *FREE_PORTS, "-c", str(config)], stdout=subprocess.DEVNULL,
+                               stderr=subprocess.PIPE, text=True, env=env)  # fmt: skip
+    try:
+        assert process.stderr is not None
+        first = process.stderr.readline()  # blocks until the build says something (bounded by the finally)
+        assert "compiling numeric kernels" in first, first
+        interrupted = time.monotonic()
+        process.send_signal(signal.SIGINT)
+        _, err = process.communicate(timeout=20)
+        took = time.monotonic() - interrupted
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait(10)
+    assert process.returncode == 130, err
+    assert "Traceback" not in err
+    assert took < 10
