@@ -60,7 +60,7 @@ def _rig_texts(status: dict[str, Any], *, short: bool = False) -> list[str]:
     texts = [f"{counts} {status['rate_hz']:.1f} Hz",
              latency_text, f"errors {errors}"]
     if status.get("unknown_channels"):
-        texts.append(f"unknown channels {status['unknown_channels']}")
+        texts.append(f"unknown {'ch' if short else 'channels'} {status['unknown_channels']}")
     return texts + _output_texts(status["outputs"])
 
 

@@ -21,10 +21,12 @@ import pytest
 from capd.clock import MonotonicClock
 from capd.commands.run import report_until_stopped
 from capd.config import build_config, default_config_text, parse_toml
-from capd.frame import Frame
+from capd.frame import Frame, Sample
 from capd.jit import compile_progress
 from capd.pipeline import Pipeline
 from capd.rig import build_rig
+from capd.status_line import status_line
+from capd.takes.reader import TakeReader
 from tests.osc_receiver import OscReceiver
 
 CAPD = [sys.executable, "-m", "capd"]
@@ -205,3 +207,35 @@ def test_ctrl_c_interrupts_a_cold_cache_compile(tmp_path: Path, shared_data: Pat
     assert process.returncode == 130, err
     assert "Traceback" not in err
     assert took < 10
+
+
+def test_a_live_takes_header_records_the_rigs_rate_and_sdf(tmp_path: Path, receiver: OscReceiver) -> None:
+    config = tmp_path / "rig.toml"
+    config.write_text('[rig]\nrate_hz = 30.0\nsdf = "fastrak-4"\n\n'
+                      '[[device]]\nname = "fastrak"\ndriver = "fastrak"\nlink = "sim://fastrak?stations=4"\n\n'
+                      f'[[output]]\nkind = "take"\nname = "studio"\nfolder = "{tmp_path}"\n\n'
+                      f'[[output]]\nkind = "osc"\ndestinations = ["127.0.0.1:{receiver.port}"]\n')  # fmt: skip
+    process = start(*FREE_PORTS, "-c", str(config))
+    try:
+        receiver.wait_for("/capd/default/frame", 10)
+    finally:
+        status, err = stop(process)
+    assert status == 0, err
+    with TakeReader(tmp_path / "studio.take") as take:
+        assert take.header.rate_hz == 30.0
+        assert take.header.sdf == "fastrak-4"
+
+
+def test_samples_of_channels_the_rig_does_not_list_are_counted_and_shown(receiver: OscReceiver) -> None:
+    data = parse_toml(default_config_text(), "(embedded default)")
+    data["output"] = [{"kind": "osc", "destinations": [f"127.0.0.1:{receiver.port}"]}]
+    pipeline = Pipeline(build_rig(build_config(data, "(test rig)"), MonotonicClock()))
+    try:
+        stray = Sample("fastrak", 9, 0, (0.0, 0.0, 0.0))  # a station the rig does not list
+        assert pipeline.assembler.add("fastrak", [stray, stray]) == []
+        status = pipeline.status()
+        assert status["unknown_channels"] == 2
+        assert "unknown channels 2" in status_line(status)
+        assert "unknown ch 2" in status_line(status, 79) and len(status_line(status, 79)) <= 79
+    finally:
+        pipeline.rig.close_devices()

@@ -52,11 +52,6 @@ class Skeleton:
     def children(self, index: int) -> list[int]:
         return [i for i, joint in enumerate(self.joints) if joint.parent == index]
 
-    def rest_translations(self, frame_count: int) -> FloatArray:
-        """(T, J, 3): every joint at its rest offset, for joints whose translation is fixed."""
-        offsets = np.array([joint.offset for joint in self.joints], dtype=np.float64).reshape(-1, 3)
-        return np.broadcast_to(offsets, (frame_count, len(self.joints), 3)).copy()
-
     def forward(self, local_rotations: FloatArray, translations: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Global positions (T, J, 3) and rotations (T, J, 4) from local rotations and translations.
 
