@@ -32,6 +32,9 @@ from capd.frame import BoolArray, FloatArray
 from capd.processing.fill_kernels import (
     DonorSet,
     Model,
+    Motion,
+    Rates,
+    Statistics,
     distance_spread,
     donor_count,
     fit_deformation,
@@ -134,14 +137,11 @@ class LiveFiller:
         self.has_velocity = np.zeros(count, dtype=bool)
         self.frames_missing = np.full(count, np.iinfo(np.int64).max // 2, dtype=np.int64)
         # The kernel updates these arrays in place: they are never rebound.
-        self._statistics = (
-            self.mean_distance,
-            self.mean_square_distance,
-            self.pair_seen,
-            self.reference,
-            self.reference_valid,
+        self._statistics = Statistics(
+            self.mean_distance, self.mean_square_distance, self.pair_seen, self.reference, self.reference_valid
         )
-        self._motion = (self.last_position, self.velocity, self.has_velocity, self.frames_missing)
+        self._motion = Motion(self.last_position, self.velocity, self.has_velocity, self.frames_missing)
+        self._rates = Rates(alpha=self.alpha, dt=self.dt)
         # The last step's measured positions and valid, and what it returned: for a tracker that
         # predicts from this filler while another (the fill stage) steps it.
         self.last_step: tuple[FloatArray, BoolArray, FloatArray, BoolArray] | None = None
@@ -163,7 +163,7 @@ class LiveFiller:
         one frame. Without it, predictions are rigid only.
         """
         positions = np.ascontiguousarray(positions, dtype=np.float64)
-        learn(positions, valid, (self.alpha, self.dt), self._statistics, self._motion)
+        learn(positions, valid, self._rates, self._statistics, self._motion)
         for marker in [m for m in self.donor_sets if valid[m]]:
             del self.donor_sets[marker]
             self.models.pop(marker, None)

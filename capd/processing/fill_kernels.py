@@ -8,6 +8,7 @@ cost more than the arithmetic itself.
 from __future__ import annotations
 
 import functools
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -21,7 +22,36 @@ from capd.ring import History
 IntArray = npt.NDArray[np.int64]
 DonorSet = tuple[IndexArray, FloatArray, FloatArray]  # columns, reference places (D, 3), weights
 Model = tuple[IndexArray, FloatArray, FloatArray]  # neighbours, linear (3·M, 3), constant (3,)
-Statistics = tuple[FloatArray, FloatArray, BoolArray, FloatArray, BoolArray]  # a live filler's, as in ``learn``
+
+
+class Statistics(NamedTuple):
+    """A live filler's rigidity statistics, updated in place by ``learn``: per marker pair the
+    running mean distance and mean square distance and whether the pair was seen, and per
+    marker every position (N, 3) and validity of the frame it was last seen in."""
+
+    mean_distance: FloatArray
+    mean_square_distance: FloatArray
+    pair_seen: BoolArray
+    reference: FloatArray
+    reference_valid: BoolArray
+
+
+class Motion(NamedTuple):
+    """Per marker, updated in place by ``learn``: last seen position, smoothed velocity, whether
+    it has one, and frames missing (0 for the markers seen now)."""
+
+    last_position: FloatArray
+    velocity: FloatArray
+    has_velocity: BoolArray
+    frames_missing: IntArray
+
+
+class Rates(NamedTuple):
+    """How fast a live filler's statistics forget (``alpha`` per frame) and the frame period (s)."""
+
+    alpha: float
+    dt: float
+
 
 _RIDGE = 1e-4  # of a deformation fit, per frame, on standardised features
 _MIN_FLATNESS = 0.2  # donors whose second spread axis is under this share of the first are collinear
@@ -31,21 +61,18 @@ _MIN_FLATNESS = 0.2  # donors whose second spread axis is under this share of th
 def learn(
     positions: FloatArray,
     valid: BoolArray,
-    rates: tuple[float, float],
+    rates: Rates,
     state: Statistics,
-    motion: tuple[FloatArray, FloatArray, BoolArray, IntArray],
+    motion: Motion,
 ) -> None:
-    """Fold one frame into a live filler's state, in place; ``rates``: (alpha, frame period).
-
-    ``state``: running mean distance and mean square distance per marker pair (exponential,
-    rate alpha; a pair seen for the first time takes its value), whether each pair was
-    seen, and per marker every position (and validity) of the frame it was last seen in.
-    ``motion``: last seen positions, smoothed velocities and whether each has one, and frames
-    missing (0 for the markers seen now).
-    """
-    alpha, dt = rates
-    mean_distance, mean_square_distance, pair_seen, reference, reference_valid = state
-    last_position, velocity, has_velocity, frames_missing = motion
+    """Fold one frame into a live filler's ``state`` and ``motion``, in place: the distances'
+    means are exponential at ``rates.alpha`` (a pair seen for the first time takes its value),
+    velocities are steps over ``rates.dt``, smoothed."""
+    alpha, dt = rates.alpha, rates.dt
+    mean_distance, mean_square_distance, pair_seen = state.mean_distance, state.mean_square_distance, state.pair_seen
+    reference, reference_valid = state.reference, state.reference_valid
+    last_position, velocity = motion.last_position, motion.velocity
+    has_velocity, frames_missing = motion.has_velocity, motion.frames_missing
     count = valid.size
     for i in range(count):
         if not valid[i]:
@@ -304,7 +331,8 @@ def rank_donors(
 
     Usable: seen now and in the frame the marker was last seen in; ``state`` as in ``learn``.
     """
-    mean_distance, mean_square_distance, _, reference, reference_valid = state
+    mean_distance, mean_square_distance = state.mean_distance, state.mean_square_distance
+    reference, reference_valid = state.reference, state.reference_valid
     usable = np.empty(candidates.size, dtype=np.intp)
     found = 0
     for candidate in candidates:
@@ -421,9 +449,10 @@ def warm_up_live() -> None:
     valid = np.ones(count, dtype=bool)
     square = np.zeros((count, count))
     seen = np.zeros((count, count), dtype=bool)
-    state = (square, square.copy(), seen, np.zeros((count, count, 3)), seen.copy())
-    motion = (np.zeros((count, 3)), np.zeros((count, 3)), np.zeros(count, dtype=bool), np.zeros(count, dtype=np.int64))
-    learn(positions, valid, (0.1, 0.01), state, motion)
+    state = Statistics(square, square.copy(), seen, np.zeros((count, count, 3)), seen.copy())
+    motion = Motion(np.zeros((count, 3)), np.zeros((count, 3)), np.zeros(count, dtype=bool),
+                    np.zeros(count, dtype=np.int64))  # fmt: skip
+    learn(positions, valid, Rates(0.1, 0.01), state, motion)
     rank_donors(5, np.arange(5), valid, state, 3)
     donors = np.arange(3)
     donor_set = (donors, positions[donors], np.ones(3))

@@ -10,6 +10,7 @@ by the largest of the diagonal and the trace; rotation vectors with w ≥ 0).
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -19,15 +20,52 @@ from capd.jit import kernel
 from capd.processing.rigid import rotation_of
 
 IndexArray = npt.NDArray[np.intp]
-PosePlan = tuple[IndexArray, IndexArray, FloatArray, IndexArray, IndexArray]
-"""Joint j's member channels ``channel[start[j]:start[j + 1]]`` with weights, its frame points
-(J, 4: origin, x, y, z channels; -1 if none) and rotation channel (J,; -1 if none)."""
-SolverPlan = tuple[IndexArray, IndexArray, IndexArray, FloatArray, IndexArray, IndexArray, FloatArray]
-"""Per joint its parent, kind, swing child and unit rest direction of that child (J, 3), and the
-children ``child[start[j]:start[j + 1]]`` a KABSCH joint fits with their rest offsets (K, 3)."""
-AnglePlan = tuple[IndexArray, IndexArray, FloatArray, IndexArray, FloatArray]
-"""Per joint its reference joint (-1: the world), Euler axes (J, 3), and the reported angles'
-signs, columns and offsets (J, 3 each): angle k is ``signs[k] · euler[columns[k]] + offsets[k]``."""
+
+
+class PosePlan(NamedTuple):
+    """Joint j's member channels ``member_channel[member_start[j]:member_start[j + 1]]`` with
+    their weights, its frame points (J, 4: origin, x, y, z channels; -1 if none) and its
+    rotation channel (J,; -1 if none)."""
+
+    member_start: IndexArray
+    member_channel: IndexArray
+    member_weight: FloatArray
+    frame_points: IndexArray
+    rotation_channel: IndexArray
+
+
+class SolverPlan(NamedTuple):
+    """Per joint its parent, kind, swing child and unit rest direction of that child (J, 3), and
+    the children ``kabsch_child[kabsch_start[j]:kabsch_start[j + 1]]`` a KABSCH joint fits, with
+    their rest offsets (K, 3)."""
+
+    parents: IndexArray
+    kind: IndexArray
+    swing_child: IndexArray
+    swing_rest: FloatArray
+    kabsch_start: IndexArray
+    kabsch_child: IndexArray
+    kabsch_rest: FloatArray
+
+
+class AnglePlan(NamedTuple):
+    """Per joint its reference joint (-1: the world), Euler axes (J, 3), and the reported angles'
+    signs, columns and offsets (J, 3 each): angle k is ``signs[k] · euler[columns[k]] + offsets[k]``."""
+
+    reference: IndexArray
+    axes: IndexArray
+    signs: FloatArray
+    columns: IndexArray
+    offsets: FloatArray
+
+
+class AngleMemory(NamedTuple):
+    """What the live angles carry between frames, updated in place by ``local_angles``: the last
+    local quaternions (J, 4) and the last raw Euler angles (J, 3; NaN where none yet)."""
+
+    quaternions: FloatArray
+    euler: FloatArray
+
 
 KABSCH = 0  # a joint whose observed children span more than a line: the best fit of their offsets
 SWING = 1  # a joint with one observed child (or children in a line): its parent's, then a swing
@@ -158,7 +196,8 @@ def joint_pose(
     the origin to the three points; one with a rotation channel that channel's rotation (T, C, 4)
     when ``rotations`` has frames.
     """
-    member_start, member_channel, member_weight, frame_points, rotation_channel = plan
+    member_start, member_channel, member_weight = plan.member_start, plan.member_channel, plan.member_weight
+    frame_points, rotation_channel = plan.frame_points, plan.rotation_channel
     frames, joints = valid.shape[0], member_start.size - 1
     joint_positions = np.zeros((frames, joints, 3))
     joint_valid = np.zeros((frames, joints), dtype=np.bool_)
@@ -251,7 +290,8 @@ def solve_rotations(
     SWING turns its parent's rotation so the child's unit rest direction points at the child;
     FOLLOW takes its parent's (the identity for a root).
     """
-    parents, kind, swing_child, swing_rest, kabsch_start, kabsch_child, kabsch_rest = plan
+    parents, kind, swing_child, swing_rest = plan.parents, plan.kind, plan.swing_child, plan.swing_rest
+    kabsch_start, kabsch_child, kabsch_rest = plan.kabsch_start, plan.kabsch_child, plan.kabsch_rest
     frames, joints = valid.shape
     out = np.empty((frames, joints, 3, 3))
     ok = np.zeros((frames, joints), dtype=np.bool_)
@@ -361,7 +401,7 @@ def local_angles(
     global_matrices: FloatArray,
     global_valid: BoolArray,
     plan: AnglePlan,
-    state: tuple[FloatArray, FloatArray],
+    state: AngleMemory,
     started: bool,
 ) -> tuple[FloatArray, FloatArray, BoolArray, FloatArray]:
     """Global quaternions, local quaternions (each joint's rotation in its reference joint's
@@ -373,8 +413,8 @@ def local_angles(
     A series not yet ``started`` begins on the hemisphere of the quaternion product
     q_ref⁻¹·q_joint.
     """
-    reference, axes, signs, columns, offsets = plan
-    previous_quaternions, previous_euler = state
+    reference, axes, signs, columns, offsets = plan.reference, plan.axes, plan.signs, plan.columns, plan.offsets
+    previous_quaternions, previous_euler = state.quaternions, state.euler
     frames, joints = global_valid.shape
     global_q = np.empty((frames, joints, 4))
     local_q = np.empty((frames, joints, 4))

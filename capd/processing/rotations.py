@@ -71,7 +71,7 @@ class RotationSolver:
                 self.swing_child[joint] = child
                 self.swing_rest[joint] = rest[child] / max(float(np.linalg.norm(rest[child])), MIN_LENGTH_M)
         kabsch_child = np.asarray([c for kids in fitted for c in kids], dtype=np.intp)
-        self.plan: SolverPlan = (
+        self.plan = SolverPlan(
             self.parents,
             self.kind,
             self.swing_child,

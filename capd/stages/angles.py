@@ -20,7 +20,7 @@ import numpy as np
 from capd.errors import ConfigError, Problem, SkeletonError
 from capd.frame import BoolArray, FloatArray, Frame, JointFrame
 from capd.processing.paper_angles import link_angles, robust_lengths
-from capd.processing.rotation_kernels import AnglePlan, PosePlan, joint_pose, local_angles
+from capd.processing.rotation_kernels import AngleMemory, AnglePlan, PosePlan, joint_pose, local_angles
 from capd.processing.rotations import IndexArray, RotationSolver, euler_axes, kernel_input
 from capd.rig_context import RigContext
 from capd.skeleton import Skeleton, Source
@@ -132,12 +132,12 @@ class JointModel:
         self.missing = sorted(set(missing))
         self.observable: BoolArray = np.any(self.needs, axis=1)
         members = [np.flatnonzero(row) for row in self.needs]
-        self.pose_plan: PosePlan = (
-            np.cumsum([0] + [len(m) for m in members], dtype=np.intp),
-            np.concatenate([*members, np.zeros(0, dtype=np.intp)]).astype(np.intp),
-            np.concatenate([self.weights[j, m] for j, m in enumerate(members)] + [np.zeros(0)]),
-            self.frame_points,
-            self.rotation_channel,
+        self.pose_plan = PosePlan(
+            member_start=np.cumsum([0] + [len(m) for m in members], dtype=np.intp),
+            member_channel=np.concatenate([*members, np.zeros(0, dtype=np.intp)]).astype(np.intp),
+            member_weight=np.concatenate([self.weights[j, m] for j, m in enumerate(members)] + [np.zeros(0)]),
+            frame_points=self.frame_points,
+            rotation_channel=self.rotation_channel,
         )
         self._no_rotations = np.zeros((0, channels, 4))
         self.has_frames = bool(np.any(self.frame_points[:, 0] >= 0))
@@ -154,12 +154,12 @@ class JointModel:
             )
         self.reference = np.array([self._observable_ancestor(j) for j in range(count)], dtype=np.intp)
         self.solver = RotationSolver(self.parents, self.rest, self.observable)
-        self.angle_plan: AnglePlan = (
-            self.reference,
-            euler_axes(tuple(self.orders)),
-            self.signs,
-            self.columns,
-            self.offsets,
+        self.angle_plan = AnglePlan(
+            reference=self.reference,
+            axes=euler_axes(tuple(self.orders)),
+            signs=self.signs,
+            columns=self.columns,
+            offsets=self.offsets,
         )
         link_names = list(skeleton.links)
         self.link_names = link_names
@@ -207,7 +207,7 @@ class JointModel:
         if state.euler is None:
             state.euler = np.full((len(self.names), 3), np.nan)
         global_q, local_q, local_valid, euler = local_angles(
-            global_matrices, global_valid, self.angle_plan, (state.quaternions, state.euler), started
+            global_matrices, global_valid, self.angle_plan, AngleMemory(state.quaternions, state.euler), started
         )
         vectors = joint_positions[:, self.link_ends[:, 1]] - joint_positions[:, self.link_ends[:, 0]]
         link_valid = joint_valid[:, self.link_ends[:, 1]] & joint_valid[:, self.link_ends[:, 0]]
