@@ -25,6 +25,7 @@ import gc
 import socket
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -33,15 +34,13 @@ from capd.clock import FakeClock, MonotonicClock
 from capd.drivers.lifecycle import DeviceStatus
 from capd.drivers.trackir.driver import FAMILY
 from capd.frame import Frame
-from capd.optical.assembler import OpticalOptions, for_rig
+from capd.optical.assembler import OpticalOptions, build, optical_context
 from capd.optical.calibration import save_calibration
 from capd.outputs.osc import SPEC as OSC
 from capd.outputs.osc import OscOptions
-from capd.rig_context import offline_context
 from capd.simulators.trackir import DEFAULT_TAKE, RATE_HZ, TrackIRCamera, volume_for
 from capd.simulators.volume import Volume
-from capd.skeleton import load_sdf
-from capd.stages.fill import FillOptions, FillStage
+from capd.stages.fill import FillOptions, FillStage, live_filler
 
 SETTLE_FRAMES = 30
 
@@ -90,12 +89,11 @@ def replay(volume: Volume, packets: list[list[bytes]], *, fill: bool, freeze: bo
         devices = [(c.name, [0]) for c in volume.cameras]
         built = time.perf_counter_ns()
         options = OpticalOptions(calibration=str(calibration), start_pose=str(DEFAULT_TAKE))
-        assembler = for_rig(options, devices, "bench", rate_hz=RATE_HZ)
-    layout = assembler.layout
-    context = offline_context(layout, RATE_HZ, load_sdf("cmu-41"), sdf="cmu-41")
+        context = optical_context(options, "bench", rate_hz=RATE_HZ)
+        if fill:  # as capd.rig makes it: the first stage's filler, the tracker predicts from it
+            context = replace(context, gap_filler=live_filler(FillOptions(), context))
+        assembler = build(options, devices, context)
     stages = [FillStage(FillOptions(), context)] if fill else []
-    for stage in stages:
-        assembler.share_predictor(stage.filler)  # as the pipeline does: the tracker predicts from it
     built = time.perf_counter_ns() - built
     output = OSC.build(OscOptions(destinations=[f"127.0.0.1:{receiver.getsockname()[1]}"]), context)
     output.open()

@@ -12,16 +12,13 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+from typing import Any, Protocol
 
 import numpy as np
 
 from capd.frame import IDENTITY_QUATERNION, Frame, Reading, RigLayout, Sample
 from capd.rig_context import RigContext
 from capd.skeleton import Skeleton
-
-if TYPE_CHECKING:  # the filler's numerics load only with a rig that fills gaps
-    from capd.processing.fill import LiveFiller
 
 
 class Assembler(Protocol):
@@ -32,21 +29,6 @@ class Assembler(Protocol):
     def add(self, device: str, readings: Sequence[Reading]) -> list[Frame]:
         """Take ``device``'s new readings; return the frames they complete, oldest first."""
         ...
-
-
-@runtime_checkable
-class SharesPrediction(Protocol):
-    """An assembler that predicts lost markers with a live gap filler (the optical tracker) and can
-    use the fill stage's instead, which the stage steps on each frame after the assembler made it."""
-
-    def share_predictor(self, filler: LiveFiller) -> None: ...
-
-
-@runtime_checkable
-class FillsGaps(Protocol):
-    """A stage that fills the rig's gaps with a live filler (the fill stage)."""
-
-    filler: LiveFiller
 
 
 @dataclass(frozen=True)

@@ -9,13 +9,14 @@ by the command that runs it.
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 from urllib.parse import urlsplit
 
-from capd.assembly import Assembler, FillsGaps, SensorAssembler, SharesPrediction, assembler_spec
+from capd.assembly import Assembler, SensorAssembler, assembler_spec
 from capd.clock import Clock
 from capd.config import Config, DeviceConfig
 from capd.drivers.lifecycle import DeviceRunner
@@ -150,19 +151,20 @@ def _assemble(config: Config, clock: Clock, source: FrameSource | None, devices:
     rate_hz = rig_rate_hz(config, devices, source)
     ring = Ring(ring_capacity(config, rate_hz), len(layout))
     context = RigContext(layout=layout, rate_hz=rate_hz, skeleton=skeleton, sdf=rig.sdf, clock=clock, ring=ring)
+    first = config.stages[0] if config.stages else None
+    if first is not None and first.spec.gap_filler is not None:
+        # One filler for the first stage that fills gaps and for an optical tracker: the stage
+        # steps it on each frame (the very positions the tracker measured), the tracker reads it.
+        context = dataclasses.replace(context, gap_filler=first.spec.gap_filler(first.options, context))
     assembler: Assembler
     if spec is not None:
         device_channels = [(d.config.name, d.runner.driver.channels) for d in devices]
         assembler = spec.build(assembler_options, device_channels, context)
     else:
         assembler = SensorAssembler(layout, config.leader or "", rig.stale_s)
-    stages: list[Stage] = [s.spec.build(s.options, context) for s in config.stages]
-    first = stages[0] if stages else None
-    if isinstance(first, FillsGaps) and isinstance(assembler, SharesPrediction):
-        # One prediction for both: the fill stage steps its filler on each frame (under the
-        # lock, before the assembler makes the next) and the tracker reads it. Only a first
-        # stage sees the very positions the tracker measured.
-        assembler.share_predictor(first.filler)
+    # Only the first stage is given the rig's gap filler: a later one sees frames already changed.
+    later = dataclasses.replace(context, gap_filler=None)
+    stages: list[Stage] = [s.spec.build(s.options, context if i == 0 else later) for i, s in enumerate(config.stages)]
     outputs: list[Output] = [o.spec.build(o.options, context) for o in config.outputs]
     built = Rig(config, context, devices, assembler, stages, outputs, source, config.describe_devices())
     for output in outputs:

@@ -3,6 +3,7 @@ path from the camera's bytes (drivers' decoders) through the optical assembler, 
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -15,13 +16,11 @@ from capd.drivers.trackir.driver import FAMILY as TRACKIR
 from capd.drivers.wiimote import protocol as wii
 from capd.drivers.wiimote.driver import FAMILY as WIIMOTE
 from capd.frame import Frame
-from capd.optical.assembler import OpticalOptions, for_rig
+from capd.optical.assembler import OpticalOptions, build, for_rig, optical_context
 from capd.optical.calibration import save_calibration
-from capd.rig_context import offline_context
 from capd.simulators import trackir, wiimote
 from capd.simulators.volume import RigidBodyPath, TakePaths
-from capd.skeleton import load_sdf
-from capd.stages.fill import FillOptions, FillStage
+from capd.stages.fill import FillOptions, FillStage, live_filler
 
 TAKE = "c3d/cmu_85_02.c3d"
 
@@ -41,11 +40,13 @@ def test_six_trackir_cameras_label_a_real_take(shared_data: Path, tmp_path: Path
     calibration = tmp_path / "studio.toml"
     save_calibration(calibration, volume.cameras)
     devices = [(c.name, [0]) for c in volume.cameras]
-    assembler = for_rig(OpticalOptions(calibration=str(calibration), start_pose=take), devices, "studio")
-    context = offline_context(assembler.layout, trackir.RATE_HZ, load_sdf("cmu-41"))
+    options = OpticalOptions(calibration=str(calibration), start_pose=take)
+    context = optical_context(options, "studio", rate_hz=trackir.RATE_HZ)
+    if shared:  # as capd.rig makes it for a rig whose first stage fills gaps
+        context = replace(context, gap_filler=live_filler(FillOptions(), context))
+    assembler = build(options, devices, context)
     fill = FillStage(FillOptions(), context)
     if shared:
-        assembler.share_predictor(fill.filler)
         assert assembler.tracker is not None and assembler.tracker.predictor is fill.filler
     count = len(volume.paths.labels)
     errors: list[float] = []

@@ -8,6 +8,7 @@ so a warm-up that calls a kernel with other argument types than the frame path d
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +20,7 @@ from capd.drivers.trackir.driver import FAMILY as TRACKIR
 from capd.formats.c3d import read_c3d
 from capd.frame import Channel, ChannelKind, Frame, RigLayout
 from capd.jit import signature_count
-from capd.optical.assembler import OpticalOptions, for_rig
+from capd.optical.assembler import OpticalOptions, build, optical_context
 from capd.optical.calibration import save_calibration
 from capd.rig_context import offline_context
 from capd.simulators import trackir
@@ -28,7 +29,7 @@ from capd.stages import run_offline
 from capd.stages.angles import SPEC as ANGLES
 from capd.stages.angles import AnglesOptions
 from capd.stages.fill import SPEC as FILL
-from capd.stages.fill import FillOptions, FillStage
+from capd.stages.fill import FillOptions, FillStage, live_filler
 from capd.stages.smooth import SPEC as SMOOTH
 from capd.stages.smooth import SmoothOptions
 from tests.conftest import SHARED_DATA
@@ -74,10 +75,10 @@ def test_the_first_live_frames_of_an_optical_rig_compile_nothing(shared_data: Pa
     calibration = tmp_path / "studio.toml"
     save_calibration(calibration, volume.cameras)
     options = OpticalOptions(calibration=str(calibration), start_pose=take)
-    assembler = for_rig(options, [(c.name, [0]) for c in volume.cameras], "studio", rate_hz=trackir.RATE_HZ)
-    context = offline_context(assembler.layout, trackir.RATE_HZ, load_sdf("cmu-41"))
+    context = optical_context(options, "studio", rate_hz=trackir.RATE_HZ)
+    context = replace(context, gap_filler=live_filler(FillOptions(), context))  # the tracker predicts from it
+    assembler = build(options, [(c.name, [0]) for c in volume.cameras], context)
     fill = FillStage(FillOptions(), context)
-    assembler.share_predictor(fill.filler)
     before = signature_count()
     made = 0
     for k in range(40):

@@ -45,7 +45,6 @@ from capd.optical.camera import Camera, CameraRig
 from capd.optical.epipolar import BlobRays, match
 from capd.optical.rigid import RigidBody, refine
 from capd.optical.tracking import MarkerTracker, TrackerSettings, warm_up
-from capd.processing.fill import LiveFiller
 from capd.rig_context import RigContext, offline_context
 from capd.skeleton import Skeleton, Source
 
@@ -131,12 +130,6 @@ class OpticalAssembler:
             "uncalibrated_exposures": dict(self.uncalibrated),
             "acquisitions": 0 if self.tracker is None else self.tracker.acquisitions,
         }
-
-    def share_predictor(self, filler: LiveFiller) -> None:
-        """Let the tracker predict lost markers from the rig's fill stage's filler (over this
-        layout) rather than step one of its own: the same prediction, computed once per frame."""
-        if self.tracker is not None:
-            self.tracker.share_predictor(filler)
 
     def add(self, device: str, readings: Sequence[Reading]) -> list[Frame]:
         frames: list[Frame] = []
@@ -413,6 +406,10 @@ def build(options: OpticalOptions, devices: Sequence[tuple[str, list[int]]], con
             )
             tracker = MarkerTracker(camera_rig, start, candidates, context.rate_hz, settings=settings,
                                     link_peers=peers)  # fmt: skip
+            if context.gap_filler is not None:
+                # The rig's first stage fills gaps: predict from its filler (this layout's
+                # markers come first in it) rather than step a second one.
+                tracker.share_predictor(context.gap_filler)
     if problems:
         raise ConfigError(where, problems)
     warm_up(camera_rig)
@@ -423,17 +420,20 @@ def build(options: OpticalOptions, devices: Sequence[tuple[str, list[int]]], con
 SPEC = AssemblerSpec(kind="optical", options=OpticalOptions, layout=layout, build=build)
 
 
-def for_rig(
-    options: OpticalOptions, devices: Sequence[tuple[str, list[int]]], rig_name: str, *, sdf: str | None = "cmu-41",
-    rate_hz: float = 120.0, ring_frames: int = 1024,
-) -> OpticalAssembler:
-    """An optical assembler outside a pipeline (benchmarks, offline tools): its context is made
-    here from ``sdf`` and ``rate_hz``, as ``capd.rig.build_rig`` makes it from ``[rig]``."""
+def optical_context(options: OpticalOptions, rig_name: str, *, sdf: str | None = "cmu-41", rate_hz: float = 120.0,
+                    ring_frames: int = 1024) -> RigContext:  # fmt: skip
+    """The context of an optical rig outside a pipeline (benchmarks, tests), made from ``sdf`` and
+    ``rate_hz`` as ``capd.rig.build_rig`` makes it from ``[rig]``."""
     skeleton = None
     if sdf:
         from capd.skeleton import load_sdf  # noqa: PLC0415 - the SDF only for rigs of markers
 
         skeleton = load_sdf(sdf)
-    context = offline_context(layout(options, skeleton, rig_name), rate_hz, skeleton, sdf=sdf or None,
-                              ring_frames=ring_frames)  # fmt: skip
-    return build(options, devices, context)
+    return offline_context(layout(options, skeleton, rig_name), rate_hz, skeleton, sdf=sdf or None,
+                           ring_frames=ring_frames)  # fmt: skip
+
+
+def for_rig(options: OpticalOptions, devices: Sequence[tuple[str, list[int]]], rig_name: str, *,
+            sdf: str | None = "cmu-41", rate_hz: float = 120.0) -> OpticalAssembler:  # fmt: skip
+    """An optical assembler outside a pipeline, on an ``optical_context`` of its own."""
+    return build(options, devices, optical_context(options, rig_name, sdf=sdf, rate_hz=rate_hz))

@@ -15,9 +15,10 @@ unlabelled.
 
 A marker seen in the last frames is predicted at constant acceleration (or velocity); a lost one
 is predicted by the live gap filler, following its donors' rigid motion since it was last seen
-(``capd.processing.fill.LiveFiller``). In a rig whose fill stage comes first the tracker shares
-that stage's filler (``share_predictor``): the stage steps it once per frame, and the tracker
-reads the prediction that filled the frame before; without one it steps a filler of its own.
+(``capd.processing.fill.LiveFiller``). In a rig whose fill stage comes first the tracker predicts
+from the rig's one gap filler (``RigContext.gap_filler``, given by the rig's builder to both:
+``share_predictor``): the stage steps it once per frame, and the tracker reads the prediction
+that filled the frame before; without one it steps a filler of its own.
 
 The per-frame numerics are compiled kernels (``capd.jit``); ``warm_up`` runs them once when a rig
 is built, so that the first frame does not wait for their compilation.
@@ -105,9 +106,9 @@ class MarkerTracker:
         return LiveFiller(self.donors, self.rate_hz, max_extrapolate_s=_MAX_EXTRAPOLATE_S, link_peers=self.link_peers)
 
     def share_predictor(self, filler: LiveFiller) -> None:
-        """Predict lost markers from ``filler`` instead of a filler of its own: the rig's fill
-        stage's, over the rig's channels (these markers first), which the stage steps on each
-        frame this tracker makes (measured positions only) before the next one is made."""
+        """Predict lost markers from ``filler`` instead of a filler of its own: the rig's gap
+        filler, over the rig's channels (these markers first), which its first fill stage steps
+        on each frame this tracker makes (measured positions only) before the next one is made."""
         self.predictor = filler
         self._shared = True
 

@@ -17,10 +17,13 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from capd.frame import Frame
 from capd.rig_context import RigContext
+
+if TYPE_CHECKING:
+    from capd.processing.fill import LiveFiller
 
 
 class Stage(Protocol):
@@ -40,13 +43,16 @@ def _no_history(options: Any, rate_hz: float) -> int:
 @dataclass(frozen=True)
 class StageSpec:
     """A stage kind: its options dataclass, how to build one for a rig, whether it needs the rig's
-    skeleton (``[rig] sdf``) and how many measured frames of history it reads from the ring."""
+    skeleton (``[rig] sdf``), how many measured frames of history it reads from the ring, and,
+    for a stage that fills gaps, how to make the rig's one live gap filler when it comes first
+    (``RigContext.gap_filler``)."""
 
     kind: str
     options: type[Any]
     build: Callable[[Any, RigContext], Stage]
     needs_skeleton: bool = False
     history_frames: Callable[[Any, float], int] = _no_history
+    gap_filler: Callable[[Any, RigContext], LiveFiller] | None = None
 
 
 STAGES: dict[str, str] = {

@@ -44,20 +44,8 @@ class FillStage:
     name = "fill"
 
     def __init__(self, options: FillOptions, context: RigContext) -> None:
-        if context.skeleton is None:
-            raise ConfigError("[rig]", [Problem("sdf", "a fill stage needs the rig's skeleton")])
-        source = marker_source(context.skeleton, options.source)
-        candidates, peers = donor_candidates(context.skeleton, source, context.layout.names)
-        self.filler = LiveFiller(
-            candidates,
-            context.rate_hz,
-            donors=options.donors,
-            max_extrapolate_s=options.max_extrapolate_s,
-            stats_halflife_s=options.stats_halflife_s,
-            link_peers=peers,
-            neighbours=options.neighbours,
-            history_s=options.history_s,
-        )
+        # The rig's gap filler when this stage comes first (an optical tracker predicts from it too).
+        self.filler = context.gap_filler or live_filler(options, context)
         self.ring: Ring = context.ring
 
     def process(self, frame: Frame) -> Frame:
@@ -70,9 +58,30 @@ class FillStage:
         return frame
 
 
+def live_filler(options: FillOptions, context: RigContext) -> LiveFiller:
+    """The live gap filler a fill stage with ``options`` steps over the rig ``context`` describes."""
+    if context.skeleton is None:
+        raise ConfigError("[rig]", [Problem("sdf", "a fill stage needs the rig's skeleton")])
+    source = marker_source(context.skeleton, options.source)
+    candidates, peers = donor_candidates(context.skeleton, source, context.layout.names)
+    return LiveFiller(
+        candidates,
+        context.rate_hz,
+        donors=options.donors,
+        max_extrapolate_s=options.max_extrapolate_s,
+        stats_halflife_s=options.stats_halflife_s,
+        link_peers=peers,
+        neighbours=options.neighbours,
+        history_s=options.history_s,
+    )
+
+
 def history_frames(options: FillOptions, rate_hz: float) -> int:
     """The measured frames a fill stage reads from the ring (and the frame being filled)."""
     return round(options.history_s * rate_hz) + 1
 
 
-SPEC = StageSpec(kind="fill", options=FillOptions, build=FillStage, needs_skeleton=True, history_frames=history_frames)
+SPEC = StageSpec(
+    kind="fill", options=FillOptions, build=FillStage, needs_skeleton=True, history_frames=history_frames,
+    gap_filler=live_filler,
+)
