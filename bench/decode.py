@@ -26,7 +26,8 @@ from capd.drivers.isotrak import protocol as ip
 from capd.drivers.isotrak.driver import IsotrakDriver, IsotrakOptions
 from capd.drivers.liberty import protocol as lp
 from capd.drivers.liberty.driver import LibertyDriver, LibertyOptions, PatriotDriver, PatriotOptions, output_list
-from capd.drivers.lifecycle import Decoder, DeviceStatus, Driver
+from capd.drivers.lifecycle import DeviceStatus, Driver
+from capd.drivers.wire import Decoder
 from capd.simulators.fastrak import FastrakModel
 from capd.simulators.flock import FlockModel
 from capd.simulators.isotrak import IsotrakModel

@@ -7,8 +7,10 @@ that exposes its ``FAMILY: capd.drivers.lifecycle.Family``; modules load only wh
 from __future__ import annotations
 
 import importlib
+from typing import TYPE_CHECKING
 
-from capd.drivers.lifecycle import Family
+if TYPE_CHECKING:  # importing a family's pure protocol module must not load the lifecycle
+    from capd.drivers.lifecycle import Family
 
 FAMILIES: dict[str, str] = {
     "fastrak": "capd.drivers.fastrak.driver",

@@ -21,91 +21,17 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any, ClassVar, Generic, Protocol, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 from capd.clock import Clock
-from capd.drivers.links import Link, SerialSettings
+from capd.drivers.links import Link
+from capd.drivers.wire import Decoder, DecoderBase, SerialSettings
 from capd.errors import DeviceError, LinkError, ProtocolError
 from capd.frame import ChannelKind, Reading
 
-R_co = TypeVar("R_co", covariant=True)
 R = TypeVar("R")
 
 log = logging.getLogger("capd.device")
-
-
-class Decoder(Protocol[R_co]):
-    """A family's streaming record decoder: bytes in, records out, resyncing on garbage."""
-
-    garbage_bytes: int  # bytes skipped while looking for a valid record
-    resyncs: int  # times the decoder lost and regained sync
-
-    def feed(self, data: bytes) -> Sequence[R_co]:
-        """Append ``data`` and return every complete record now available; never raises."""
-        ...
-
-
-class DecoderBase(ABC, Generic[R]):
-    """A decoder built on one pure function ``decode_one(buffer, start)``.
-
-    ``decode_one`` returns ``(record, end)`` for a record starting at ``start``, ``None`` when the
-    buffer holds only the beginning of one, and raises ``ProtocolError`` when the bytes at
-    ``start`` cannot begin a record. On an error the decoder drops one byte and rescans, so a
-    record that starts inside garbage is still found (VRPN flushes its whole input instead).
-    """
-
-    max_pending: ClassVar[int] = 4096
-
-    def __init__(self) -> None:
-        self._buffer = bytearray()
-        self.garbage_bytes = 0
-        self.resyncs = 0
-        self._in_garbage = False
-
-    @abstractmethod
-    def decode_one(self, buffer: bytes | bytearray, start: int) -> tuple[R, int] | None: ...
-
-    def decode_run(self, buffer: bytes | bytearray, start: int) -> tuple[list[R], int] | None:
-        """Optionally decode a run of clean records at ``start`` in one go (a family's fast path
-        for bursts); None hands the bytes to ``decode_one``. Must give the records
-        ``decode_one`` would."""
-        return None
-
-    def reset(self) -> None:
-        """Forget any partial record (after the link was flushed or reopened)."""
-        self._buffer.clear()
-        self._in_garbage = False
-
-    def feed(self, data: bytes) -> list[R]:
-        self._buffer += data
-        records: list[R] = []
-        start = 0
-        buffer = self._buffer
-        while start < len(buffer):
-            run = None if self._in_garbage else self.decode_run(buffer, start)
-            if run is not None:
-                records += run[0]
-                start = run[1]
-                continue
-            try:
-                result = self.decode_one(buffer, start)
-            except ProtocolError:
-                self.garbage_bytes += 1
-                if not self._in_garbage:
-                    self._in_garbage = True
-                    self.resyncs += 1
-                start += 1
-                continue
-            if result is None:
-                break
-            record, start = result
-            self._in_garbage = False
-            records.append(record)
-        del buffer[:start]
-        if len(buffer) > self.max_pending:
-            self.garbage_bytes += len(buffer)
-            buffer.clear()
-        return records
 
 
 class DeviceState(Enum):
@@ -308,10 +234,7 @@ class Driver(ABC):
         """What to tell the user when no valid record arrived for ``seconds``."""
         unit = self.display_name or self.family
         if garbage:
-            return (
-                f"no valid {unit} record on {link.description} in {seconds:g} s; "
-                "is the unit set to another rate?"
-            )
+            return f"no valid {unit} record on {link.description} in {seconds:g} s; is the unit set to another rate?"
         return (
             f"no answer from {unit} on {link.description} in {seconds:g} s; "
             "is it connected and powered, and set to this rate?"
@@ -459,6 +382,6 @@ class Family:
 
     name: str
     options: type[Any]  # a frozen dataclass, checked by capd.options.parse_options
-    serial_defaults: SerialSettings
+    serial_defaults: SerialSettings | None  # None: not a serial unit (USB, HID)
     build: Callable[[str, Any, Clock], Driver]
     description: str = ""

@@ -19,7 +19,6 @@ from typing import ClassVar
 from capd import quat
 from capd.clock import Clock
 from capd.drivers.fastrak import protocol as ft
-from capd.drivers.fastrak.driver import FAMILY
 from capd.simulators import SimulatedDevice
 from capd.simulators.line import Cycles, LineUnit
 
@@ -88,7 +87,7 @@ class FastrakModel(ThreeSpaceUnit):
     ``connected`` holds the stations on (``l`` switches them, as does a receiver plugged in or out)."""
 
     stations: int = 4
-    baud: int = FAMILY.serial_defaults.baud
+    baud: int = ft.SERIAL_DEFAULTS.baud
     rate_hz: float = SYSTEM_RATE_HZ
     simultaneous: bool = False
     formats: dict[int, tuple[int, ...]] = field(default_factory=dict)  # output list per station
@@ -129,8 +128,9 @@ class FastrakModel(ThreeSpaceUnit):
 
     # ---------------------------------------------------------------------------- the line
 
-    def _reply(self, record: ft.StatusRecord | ft.StationStateRecord | ft.OutputListRecord | ft.ErrorRecord,
-               now_ns: int) -> None:
+    def _reply(
+        self, record: ft.StatusRecord | ft.StationStateRecord | ft.OutputListRecord | ft.ErrorRecord, now_ns: int
+    ) -> None:
         self._line.send(ft.encode_reply(record), now_ns)
 
     def _emit_pose(self, station: int, t_ns: int, may_drop: bool = True) -> None:
@@ -220,7 +220,7 @@ def model_from_params(params: Mapping[str, str]) -> FastrakModel:
     """A model from ``sim://fastrak?stations=4&baud=115200&rate=120&simultaneous=1`` parameters."""
     return FastrakModel(
         stations=int(params.get("stations", "4")),
-        baud=int(params.get("baud", str(FAMILY.serial_defaults.baud))),
+        baud=int(params.get("baud", str(ft.SERIAL_DEFAULTS.baud))),
         rate_hz=float(params.get("rate", str(SYSTEM_RATE_HZ))),
         simultaneous=params.get("simultaneous", "0") in ("1", "true", "yes"),
     )
@@ -230,4 +230,4 @@ def start(params: Mapping[str, str], clock: Clock) -> SimulatedDevice:
     """Serve a simulated FASTRAK on a new pseudo-terminal (for ``sim://fastrak`` links)."""
     from capd.simulators.pty import serve_started  # noqa: PLC0415 - keeps the model importable alone
 
-    return serve_started(model_from_params(params), params, clock, FAMILY.serial_defaults)
+    return serve_started(model_from_params(params), params, clock, ft.SERIAL_DEFAULTS)

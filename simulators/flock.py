@@ -23,7 +23,6 @@ from dataclasses import dataclass, field
 from capd import quat
 from capd.clock import Clock
 from capd.drivers.flock import protocol as fp
-from capd.drivers.flock.driver import FAMILY
 from capd.simulators import SimulatedDevice
 from capd.simulators.line import Cycles, LineUnit
 
@@ -40,7 +39,7 @@ class FlockModel(LineUnit[fp.Command]):
     """The unit's state machine; the simulator's half of ``drivers.flock.protocol``."""
 
     birds: int = 1
-    baud: int = FAMILY.serial_defaults.baud
+    baud: int = fp.SERIAL_DEFAULTS.baud
     crystal_mhz: int = CRYSTAL_MHZ
     rate_count: int = RATE_COUNT
     streaming: bool = False
@@ -276,7 +275,7 @@ def model_from_params(params: Mapping[str, str]) -> FlockModel:
     """A model from ``sim://flock?sensors=3&baud=115200&rate_count=5862`` parameters."""
     return FlockModel(
         birds=int(params.get("sensors", params.get("stations", "1"))),
-        baud=int(params.get("baud", str(FAMILY.serial_defaults.baud))),
+        baud=int(params.get("baud", str(fp.SERIAL_DEFAULTS.baud))),
         rate_count=int(params.get("rate_count", str(RATE_COUNT))),
     )
 
@@ -285,4 +284,4 @@ def start(params: Mapping[str, str], clock: Clock) -> SimulatedDevice:
     """Serve a simulated Flock of Birds on a new pseudo-terminal (for ``sim://flock`` links)."""
     from capd.simulators.pty import serve_started  # noqa: PLC0415 - keeps the model importable alone
 
-    return serve_started(model_from_params(params), params, clock, FAMILY.serial_defaults)
+    return serve_started(model_from_params(params), params, clock, fp.SERIAL_DEFAULTS)

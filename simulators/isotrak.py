@@ -19,7 +19,6 @@ from capd import quat
 from capd.clock import Clock
 from capd.drivers.fastrak import protocol as ft
 from capd.drivers.isotrak import protocol as ip
-from capd.drivers.isotrak.driver import FAMILY
 from capd.simulators import SimulatedDevice
 from capd.simulators.fastrak import ThreeSpaceUnit
 
@@ -35,7 +34,7 @@ class IsotrakModel(ThreeSpaceUnit):
     """The unit's state machine; the simulator's half of ``drivers.isotrak.protocol``."""
 
     stations: int = 2
-    baud: int = FAMILY.serial_defaults.baud
+    baud: int = ip.SERIAL_DEFAULTS.baud
     rate_hz: float = SYSTEM_RATE_HZ
     binary_list: bool = False  # whether ``O2,11`` was given
     hemispheres: dict[int, tuple[float, float, float]] = field(default_factory=dict)
@@ -136,7 +135,7 @@ def model_from_params(params: Mapping[str, str]) -> IsotrakModel:
     """A model from ``sim://isotrak?stations=2&baud=9600&rate=60`` parameters."""
     return IsotrakModel(
         stations=int(params.get("sensors", params.get("stations", "2"))),
-        baud=int(params.get("baud", str(FAMILY.serial_defaults.baud))),
+        baud=int(params.get("baud", str(ip.SERIAL_DEFAULTS.baud))),
         rate_hz=float(params.get("rate", str(SYSTEM_RATE_HZ))),
     )
 
@@ -145,4 +144,4 @@ def start(params: Mapping[str, str], clock: Clock) -> SimulatedDevice:
     """Serve a simulated Isotrak II on a new pseudo-terminal (for ``sim://isotrak`` links)."""
     from capd.simulators.pty import serve_started  # noqa: PLC0415 - keeps the model importable alone
 
-    return serve_started(model_from_params(params), params, clock, FAMILY.serial_defaults)
+    return serve_started(model_from_params(params), params, clock, ip.SERIAL_DEFAULTS)

@@ -22,7 +22,6 @@ from typing import TYPE_CHECKING
 from capd import quat
 from capd.clock import Clock
 from capd.drivers.liberty import protocol as lp
-from capd.drivers.liberty.driver import LIBERTY, PATRIOT
 from capd.simulators import SimulatedDevice
 from capd.simulators.faults import started
 from capd.simulators.line import LineUnit
@@ -51,7 +50,7 @@ class LibertyModel(LineUnit[lp.Command]):
 
     family: str = "liberty"
     sensors: int = 4
-    baud: int = LIBERTY.serial_defaults.baud
+    baud: int = lp.SERIAL_DEFAULTS.baud
     rate_hz: float = 0.0  # 0: the family's own rate
     continuous: bool = False
     binary: bool = False
@@ -264,7 +263,7 @@ class LibertyModel(LineUnit[lp.Command]):
 
 def model_from_params(family: str, params: Mapping[str, str]) -> LibertyModel:
     """A model from ``sim://liberty?sensors=4&baud=115200&rate=240`` parameters."""
-    defaults = (LIBERTY if family == "liberty" else PATRIOT).serial_defaults
+    defaults = lp.SERIAL_DEFAULTS
     usb = params.get("usb", "0") in ("1", "true", "yes")
     return LibertyModel(
         family=family,
@@ -277,7 +276,7 @@ def model_from_params(family: str, params: Mapping[str, str]) -> LibertyModel:
 def start_family(family: str, params: Mapping[str, str], clock: Clock) -> SimulatedDevice:
     """Serve a simulated ``family`` unit on a pty, or on a fake USB backend with ``usb=1``."""
     served = started(model_from_params(family, params), params, clock)
-    defaults = (LIBERTY if family == "liberty" else PATRIOT).serial_defaults
+    defaults = lp.SERIAL_DEFAULTS
     if params.get("usb", "0") in ("1", "true", "yes"):
         return _serve_on_usb(family, served, clock)
     from capd.simulators.pty import serve_on_pty  # noqa: PLC0415 - keeps the model importable alone

@@ -21,16 +21,18 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
 
 from capd.clock import Clock
-from capd.drivers.links import SerialSettings
 from capd.drivers.links.serial import SerialLink
+from capd.drivers.wire import SerialSettings
 from capd.simulators import SimulatedDevice
 
 if TYPE_CHECKING:
     from capd.simulators.faults import FaultableModel
 
-_SPEEDS = {getattr(termios, f"B{rate}"): rate for rate in
-           (1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600)
-           if hasattr(termios, f"B{rate}")}
+_SPEEDS = {
+    getattr(termios, f"B{rate}"): rate
+    for rate in (1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600)
+    if hasattr(termios, f"B{rate}")
+}
 
 
 class SerialModel(Protocol):
@@ -140,12 +142,12 @@ class PtyServer:
                 continue  # the line was hung up under us; the next turn sees it
 
 
-def serve_on_pty(model: SerialModel, clock: Clock, defaults: SerialSettings,
-                 link_path: str | None = None) -> SimulatedDevice:
+def serve_on_pty(
+    model: SerialModel, clock: Clock, defaults: SerialSettings, link_path: str | None = None
+) -> SimulatedDevice:
     """A running ``PtyServer`` for ``model`` and a serial link to it at the unit's settings."""
     server = PtyServer(model, clock, Path(link_path) if link_path else None)
-    settings = SerialSettings(model.baud, defaults.bytesize, defaults.parity, defaults.stopbits,
-                              defaults.rtscts)
+    settings = SerialSettings(model.baud, defaults.bytesize, defaults.parity, defaults.stopbits, defaults.rtscts)
     link = SerialLink(server.path, settings)
     return SimulatedDevice(link=link, serve=server.serve, close=server.close, path=server.path)
 

@@ -10,7 +10,8 @@ import pytest
 
 from capd import quat
 from capd.clock import MonotonicClock
-from capd.drivers.fastrak.driver import FAMILY, FastrakDriver, FastrakOptions
+from capd.drivers.fastrak import protocol as ft
+from capd.drivers.fastrak.driver import FastrakDriver, FastrakOptions
 from capd.drivers.lifecycle import DeviceRunner, DeviceState
 from capd.simulators.fastrak import FastrakModel
 from tests.units import WAIT_S, ServedUnit, pty_runner, read_and_close, read_samples, state_now, step_until_error
@@ -73,4 +74,4 @@ def test_a_driver_at_the_wrong_baud_rate_says_so(unit: ServedFastrak) -> None:
     assert runner.status.last_error is not None
     assert "at 9600 baud" in runner.status.last_error
     assert runner.status.last_error.endswith("rate?")
-    assert FAMILY.serial_defaults.baud == unit.model.baud
+    assert ft.SERIAL_DEFAULTS.baud == unit.model.baud

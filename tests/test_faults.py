@@ -21,8 +21,8 @@ from capd.drivers.flock.driver import FlockDriver, FlockOptions
 from capd.drivers.isotrak.driver import IsotrakDriver, IsotrakOptions
 from capd.drivers.liberty.driver import LibertyDriver, LibertyOptions, PatriotDriver, PatriotOptions
 from capd.drivers.lifecycle import Backoff, DeviceRunner, DeviceState, Driver
-from capd.drivers.links import SerialSettings
 from capd.drivers.links.serial import SerialLink
+from capd.drivers.wire import SerialSettings
 from capd.frame import Sample
 from capd.simulators.fastrak import FastrakModel
 from capd.simulators.faults import FAULT_KINDS, Fault, FaultableModel, FaultInjector, parse_fault, parse_faults

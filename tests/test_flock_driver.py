@@ -134,4 +134,4 @@ def test_options_and_registry() -> None:
     options, problems = parse_options(FlockOptions, {"birds": 20, "init": ["zz"]}, "device.fob")
     assert {p.where for p in problems} == {"device.fob.birds", "device.fob.init[0]"}
     assert family("flock") is FAMILY
-    assert FAMILY.serial_defaults.baud == FlockModel().baud
+    assert fp.SERIAL_DEFAULTS.baud == FlockModel().baud

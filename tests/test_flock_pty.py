@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 
 from capd.clock import MonotonicClock
-from capd.drivers.flock.driver import FAMILY, FlockDriver, FlockOptions
+from capd.drivers.flock import protocol as fp
+from capd.drivers.flock.driver import FlockDriver, FlockOptions
 from capd.drivers.lifecycle import DeviceRunner, DeviceState
 from capd.simulators.flock import FlockModel
 from tests.units import ServedUnit, error_to_truth, pty_runner, read_and_close, step_until_error
@@ -58,4 +59,4 @@ def test_a_driver_at_the_wrong_baud_rate_says_so_within_seconds(flock: ServedFlo
         f"no valid Flock of Birds record on {flock.server.link_path} at 9600 baud in 1 s; "
         "is the unit set to another rate?"
     )
-    assert FAMILY.serial_defaults.baud == flock.model.baud
+    assert fp.SERIAL_DEFAULTS.baud == flock.model.baud

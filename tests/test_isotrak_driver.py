@@ -82,4 +82,4 @@ def test_options_and_registry() -> None:
     assert options is None
     assert "stations must be 1-2" in problems[0].what
     assert family("isotrak") is FAMILY
-    assert FAMILY.serial_defaults.baud == IsotrakModel().baud
+    assert ip.SERIAL_DEFAULTS.baud == IsotrakModel().baud

@@ -10,7 +10,7 @@ import pytest
 
 from capd.clock import MonotonicClock
 from capd.drivers.isotrak import protocol as ip
-from capd.drivers.isotrak.driver import FAMILY, IsotrakDriver, IsotrakOptions
+from capd.drivers.isotrak.driver import IsotrakDriver, IsotrakOptions
 from capd.drivers.lifecycle import DeviceRunner, DeviceState
 from capd.simulators.isotrak import IsotrakModel
 from tests.units import ServedUnit, error_to_truth, pty_runner, read_and_close, step_until_error
@@ -29,7 +29,7 @@ def unit(tmp_path: Path) -> Iterator[ServedIsotrak]:
     served.close()
 
 
-def runner_for(unit: ServedIsotrak, baud: int = FAMILY.serial_defaults.baud) -> DeviceRunner:
+def runner_for(unit: ServedIsotrak, baud: int = ip.SERIAL_DEFAULTS.baud) -> DeviceRunner:
     return pty_runner(IsotrakDriver("iso", IsotrakOptions(), MonotonicClock()), unit.path, baud)
 
 

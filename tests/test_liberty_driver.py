@@ -9,6 +9,7 @@ import pytest
 from capd import quat
 from capd.clock import FakeClock
 from capd.drivers import family
+from capd.drivers.liberty import protocol as lp
 from capd.drivers.liberty.driver import (
     LIBERTY,
     PATRIOT,
@@ -153,5 +154,5 @@ def test_options_are_checked_through_capd_options() -> None:
 def test_families_are_registered_with_the_units_factory_settings() -> None:
     assert family("liberty") is LIBERTY
     assert family("patriot") is PATRIOT
-    assert LIBERTY.serial_defaults.baud == LibertyModel().baud == 115200
-    assert PATRIOT.serial_defaults.baud == LibertyModel("patriot", sensors=2).baud
+    assert lp.SERIAL_DEFAULTS.baud == LibertyModel().baud == 115200
+    assert lp.SERIAL_DEFAULTS.baud == LibertyModel("patriot", sensors=2).baud

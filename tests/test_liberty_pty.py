@@ -10,7 +10,8 @@ import pytest
 
 from capd import quat
 from capd.clock import MonotonicClock
-from capd.drivers.liberty.driver import LIBERTY, LibertyDriver, LibertyOptions, PatriotDriver, PatriotOptions
+from capd.drivers.liberty import protocol as lp
+from capd.drivers.liberty.driver import LibertyDriver, LibertyOptions, PatriotDriver, PatriotOptions
 from capd.drivers.lifecycle import DeviceRunner, DeviceState, Driver
 from capd.simulators.liberty import LibertyModel
 from tests.units import ServedUnit, pty_runner, read_and_close, step_until_error
@@ -61,4 +62,4 @@ def test_a_driver_at_the_wrong_baud_rate_says_so_within_seconds(unit: ServedLibe
     assert elapsed_s < 4.0
     assert f"no valid {wrong.driver.display_name} record on {unit.server.link_path} at 9600 baud" in message
     assert "is the unit set to another rate?" in message
-    assert LIBERTY.serial_defaults.baud == unit.model.baud
+    assert lp.SERIAL_DEFAULTS.baud == unit.model.baud

@@ -17,8 +17,8 @@ from pathlib import Path
 from capd import quat
 from capd.clock import FakeClock, MonotonicClock
 from capd.drivers.lifecycle import Backoff, DeviceRunner, DeviceState, Driver
-from capd.drivers.links import SerialSettings
 from capd.drivers.links.serial import SerialLink
+from capd.drivers.wire import SerialSettings
 from capd.frame import Sample
 from capd.simulators.faults import FaultableModel
 from capd.simulators.memory import ModelLink

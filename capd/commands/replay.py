@@ -18,13 +18,13 @@ from capd.clock import MonotonicClock
 from capd.commands.run import install_stop_handlers, rig_config
 from capd.commands.takes import resolve_take
 from capd.config import build_config, parse_toml
-from capd.drivers.links.replay import ReplayLink
 from capd.errors import ConfigError, Problem, UsageError
 from capd.formats.bvh import METRES_PER_UNIT
 from capd.formats.convert import ConvertOptions
 from capd.pipeline import Pipeline
 from capd.takes.reader import TakeReader
 from capd.takes.replay import ReplaySource
+from capd.takes.replay_link import ReplayLink
 from capd.takes.writer import default_takes_folder
 
 _POLL_S = 0.1

@@ -16,7 +16,6 @@ from capd.clock import Clock
 from capd.drivers.axes import position_z_up, rotation_z_up
 from capd.drivers.fastrak import protocol as ft
 from capd.drivers.lifecycle import (
-    DecoderBase,
     DeviceIO,
     DeviceStatus,
     Driver,
@@ -25,8 +24,8 @@ from capd.drivers.lifecycle import (
     PollPacer,
     feed_counted,
 )
-from capd.drivers.links import SerialSettings
 from capd.drivers.option_checks import channel_list_problems, hemisphere_problems, timing_problems
+from capd.drivers.wire import DecoderBase
 from capd.errors import DeviceError, Problem
 from capd.frame import Reading, Sample
 
@@ -172,8 +171,9 @@ class FastrakDriver(ThreeSpaceDriver[FastrakOptions]):
         self._send_init(io)
         first = options.stations[0]
         self._send(io, ft.Command("O", (ft.station_char(first),)))
-        readback = io.expect(self.decoder, lambda r: isinstance(r, ft.OutputListRecord | ft.ErrorRecord),
-                             self.options.answer_timeout_s)
+        readback = io.expect(
+            self.decoder, lambda r: isinstance(r, ft.OutputListRecord | ft.ErrorRecord), self.options.answer_timeout_s
+        )
         if not isinstance(readback, ft.OutputListRecord) or readback.items != CAPD_OUTPUT_LIST:
             self._failed_attempts += 1
             raise DeviceError(f"FASTRAK on {io.link.description} did not take the output list: {readback}")
@@ -206,7 +206,7 @@ class FastrakDriver(ThreeSpaceDriver[FastrakOptions]):
 FAMILY = Family(
     name="fastrak",
     options=FastrakOptions,
-    serial_defaults=SerialSettings(baud=115200),
+    serial_defaults=ft.SERIAL_DEFAULTS,
     build=FastrakDriver,
     description="Polhemus FASTRAK (and InterSense Fastrak-compatible units), RS-232",
 )

@@ -21,8 +21,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
-from capd.drivers.lifecycle import DecoderBase
+from capd.drivers.wire import DecoderBase, SerialSettings
 from capd.errors import ProtocolError
+
+SERIAL_DEFAULTS = SerialSettings(baud=115200)  # the rate capd expects the unit set to
 
 STATION_CHARS = "123456789ABCDEFG"
 MAX_STATIONS = len(STATION_CHARS)

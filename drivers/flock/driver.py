@@ -19,7 +19,6 @@ from capd.clock import Clock
 from capd.drivers.axes import position_z_up, rotation_z_up
 from capd.drivers.flock import protocol as fp
 from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, DuplicateCounter, Family, PollPacer, feed_counted
-from capd.drivers.links import SerialSettings
 from capd.drivers.option_checks import timing_problems
 from capd.errors import DeviceError, Problem
 from capd.frame import Reading, Sample
@@ -210,7 +209,7 @@ class FlockDriver(Driver):
 FAMILY = Family(
     name="flock",
     options=FlockOptions,
-    serial_defaults=SerialSettings(baud=115200),
+    serial_defaults=fp.SERIAL_DEFAULTS,
     build=FlockDriver,
     description="Ascension Flock of Birds, standalone or on the Fast Bird Bus, RS-232 (DIP switches ddd)",
 )

@@ -18,8 +18,10 @@ from array import array
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
-from capd.drivers.lifecycle import DecoderBase
+from capd.drivers.wire import DecoderBase, SerialSettings
 from capd.errors import ProtocolError
+
+SERIAL_DEFAULTS = SerialSettings(baud=115200)  # the rate capd expects the Flock's DIP switches at
 
 PHASING_BIT = 0x80
 MAX_ADDRESS = 30  # expanded addressing; normal addressing stops at 14

@@ -17,7 +17,6 @@ from capd.drivers.fastrak import protocol as ft
 from capd.drivers.fastrak.driver import ThreeSpaceDriver
 from capd.drivers.isotrak import protocol as ip
 from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Family, feed_counted
-from capd.drivers.links import SerialSettings
 from capd.drivers.option_checks import channel_list_problems, hemisphere_problems, timing_problems
 from capd.errors import DeviceError, Problem
 from capd.frame import Reading, Sample
@@ -105,7 +104,7 @@ class IsotrakDriver(ThreeSpaceDriver[IsotrakOptions]):
 FAMILY = Family(
     name="isotrak",
     options=IsotrakOptions,
-    serial_defaults=SerialSettings(baud=9600),
+    serial_defaults=ip.SERIAL_DEFAULTS,
     build=IsotrakDriver,
     description="Polhemus Isotrak II (and 3SPACE binary), RS-232; factory rate assumed 9600 baud",
 )

@@ -21,8 +21,10 @@ import struct
 from dataclasses import dataclass
 
 from capd.drivers.fastrak.protocol import ModeFlags
-from capd.drivers.lifecycle import DecoderBase
+from capd.drivers.wire import DecoderBase, SerialSettings
 from capd.errors import ProtocolError
+
+SERIAL_DEFAULTS = SerialSettings(baud=9600)  # the Isotrak II's factory rate
 
 MAX_STATIONS = 2
 WIRE_LENGTH = 20

@@ -18,7 +18,6 @@ from capd.clock import Clock
 from capd.drivers.axes import position_z_up, rotation_z_up
 from capd.drivers.liberty import protocol as lp
 from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, Family, PollPacer, feed_counted
-from capd.drivers.links import SerialSettings
 from capd.drivers.option_checks import channel_list_problems, hemisphere_problems, timing_problems
 from capd.errors import DeviceError, Problem
 from capd.frame import Reading, Sample
@@ -229,14 +228,14 @@ class PatriotDriver(LibertyDriver):
 LIBERTY = Family(
     name="liberty",
     options=LibertyOptions,
-    serial_defaults=SerialSettings(baud=115200),
+    serial_defaults=lp.SERIAL_DEFAULTS,
     build=LibertyDriver,
     description="Polhemus Liberty (RS-232, or USB through usb://0F44:FF20?ep_in=0x88&ep_out=0x04)",
 )
 PATRIOT = Family(
     name="patriot",
     options=PatriotOptions,
-    serial_defaults=SerialSettings(baud=115200),
+    serial_defaults=lp.SERIAL_DEFAULTS,
     build=PatriotDriver,
     description="Polhemus Patriot (RS-232, or USB through usb://0F44:EF20?ep_in=0x88&ep_out=0x04)",
 )

@@ -22,8 +22,10 @@ import struct
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
-from capd.drivers.lifecycle import DecoderBase
+from capd.drivers.wire import DecoderBase, SerialSettings
 from capd.errors import ProtocolError
+
+SERIAL_DEFAULTS = SerialSettings(baud=115200)  # the Liberty's and Patriot's factory RS-232 rate
 
 PREAMBLES: dict[str, bytes] = {"liberty": b"LY", "patriot": b"PA", "latus": b"LU"}
 MODEL_OF_PREAMBLE = {value: key for key, value in PREAMBLES.items()}

@@ -9,11 +9,12 @@ package import pyserial, pyusb or hidapi, and they translate those libraries' ex
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Literal, Protocol
+from typing import Protocol
 from urllib.parse import parse_qs, urlsplit
 
+from capd.drivers.wire import SerialSettings
 from capd.errors import ConfigError, Problem
 
 
@@ -48,63 +49,36 @@ class Link(Protocol):
         ...
 
 
-@dataclass(frozen=True, slots=True)
-class SerialSettings:
-    """Serial line settings; a family's defaults are its unit's factory settings."""
-
-    baud: int = 115200
-    bytesize: Literal[7, 8] = 8
-    parity: Literal["N", "E", "O"] = "N"
-    stopbits: Literal[1, 2] = 1
-    rtscts: bool = False
-
-
 LinkFactory = Callable[[str, SerialSettings], Link]
 
-
-def _open_serial(url: str, defaults: SerialSettings) -> Link:
-    from capd.drivers.links.serial import SerialLink  # noqa: PLC0415 - pyserial only when used
-
-    return SerialLink.from_url(url, defaults)
-
-
-def _open_usb(url: str, defaults: SerialSettings) -> Link:
-    from capd.drivers.links.usb import open_usb_url  # noqa: PLC0415 - pyusb only when used
-
-    return open_usb_url(url)
-
-
-def _open_hid(url: str, defaults: SerialSettings) -> Link:
-    from capd.drivers.links.hid import open_hid_url  # noqa: PLC0415 - hidapi only when used
-
-    return open_hid_url(url)
-
-
-def _open_replay(url: str, defaults: SerialSettings) -> Link:
-    from capd.drivers.links.replay import open_replay  # noqa: PLC0415 - the take reader only when used
-
-    return open_replay(url, defaults)
-
-
-SCHEMES: dict[str, LinkFactory] = {
-    "serial": _open_serial,
-    "loop": _open_serial,
-    "socket": _open_serial,
-    "spy": _open_serial,
-    "usb": _open_usb,
-    "hid": _open_hid,
-    "replay": _open_replay,
+# Scheme -> "module:factory", imported only when a URL names it: a link's library (pyserial,
+# pyusb, hidapi) loads only when used, and the replay link, which reads takes, lives beside the
+# take reader (capd.takes) without the drivers' wing importing it.
+SCHEMES: dict[str, str] = {
+    "serial": "capd.drivers.links.serial:open_serial_url",
+    "loop": "capd.drivers.links.serial:open_serial_url",
+    "socket": "capd.drivers.links.serial:open_serial_url",
+    "spy": "capd.drivers.links.serial:open_serial_url",
+    "usb": "capd.drivers.links.usb:open_usb_url",
+    "hid": "capd.drivers.links.hid:open_hid_url",
+    "replay": "capd.takes.replay_link:open_replay",
 }
+
+
+def _factory(spec: str) -> LinkFactory:
+    module, name = spec.split(":")
+    factory: LinkFactory = getattr(importlib.import_module(module), name)
+    return factory
 
 
 def open_link(url: str, defaults: SerialSettings | None = None, where: str = "link") -> Link:
     """An unopened link for ``url``; a ``ConfigError`` naming ``where`` if the URL is wrong."""
     scheme = urlsplit(url).scheme
-    factory = SCHEMES.get(scheme)
-    if factory is None:
+    spec = SCHEMES.get(scheme)
+    if spec is None:
         known = ", ".join(f"{s}://" for s in SCHEMES)
         raise ConfigError(where, [Problem("", f"unknown link scheme in {url!r} (known: {known}, sim://)")])
-    return factory(url, defaults or SerialSettings())
+    return _factory(spec)(url, defaults or SerialSettings())
 
 
 def query_params(url: str) -> dict[str, str]:

@@ -16,6 +16,7 @@ from typing import Any, Protocol
 
 from capd.drivers.links import device_ids, query_params
 from capd.drivers.links.sliced import read_in_slices
+from capd.drivers.wire import SerialSettings
 from capd.errors import ConfigError, LinkClosed, LinkError, Problem
 
 _QUERY_KEYS = {"backend", "report_size"}
@@ -136,8 +137,9 @@ class HidLink:
         self._cancelled.set()
 
 
-def open_hid_url(url: str) -> HidLink:
-    """An unopened link for ``hid://VID:PID[/serial][?backend=NAME]`` (VID and PID in hex)."""
+def open_hid_url(url: str, defaults: SerialSettings | None = None) -> HidLink:
+    """An unopened link for ``hid://VID:PID[/serial][?backend=NAME]`` (VID and PID in hex;
+    ``defaults``, a serial line's settings, mean nothing on HID)."""
     problems: list[Problem] = []
     vendor, product, serial = device_ids(url, problems)
     params = query_params(url)

@@ -9,7 +9,8 @@ import contextlib
 
 import serial
 
-from capd.drivers.links import SerialSettings, query_params
+from capd.drivers.links import query_params
+from capd.drivers.wire import SerialSettings
 from capd.errors import ConfigError, LinkClosed, LinkError, Problem
 
 _PARITY = {"N": serial.PARITY_NONE, "E": serial.PARITY_EVEN, "O": serial.PARITY_ODD}
@@ -114,3 +115,7 @@ class SerialLink:
         port = self._port
         if port is not None and hasattr(port, "cancel_read"):
             port.cancel_read()
+
+
+def open_serial_url(url: str, defaults: SerialSettings) -> SerialLink:
+    return SerialLink.from_url(url, defaults)

@@ -21,6 +21,7 @@ import usb.util
 
 from capd.drivers.links import device_ids, query_params
 from capd.drivers.links.sliced import read_in_slices
+from capd.drivers.wire import SerialSettings
 from capd.errors import ConfigError, LinkClosed, LinkError, Problem
 
 LIBUSB_ERROR_NO_DEVICE = -4  # libusb's code when the device was unplugged
@@ -193,8 +194,9 @@ def _parse_int(text: str, key: str, problems: list[Problem]) -> int:
         return 0
 
 
-def open_usb_url(url: str) -> UsbBulkLink:
-    """An unopened link for ``usb://VID:PID[/serial]?ep_in=0x88&ep_out=0x04[&interface=0]…``.
+def open_usb_url(url: str, defaults: SerialSettings | None = None) -> UsbBulkLink:
+    """An unopened link for ``usb://VID:PID[/serial]?ep_in=0x88&ep_out=0x04[&interface=0]…``
+    (``defaults``, a serial line's settings, mean nothing on USB).
 
     VID and PID are hexadecimal; ``backend=NAME`` selects a backend registered with
     ``register_backend`` (otherwise pyusb picks libusb).

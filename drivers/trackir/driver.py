@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 from capd.clock import Clock
 from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, Family
-from capd.drivers.links import Link, SerialSettings
+from capd.drivers.links import Link
 from capd.drivers.trackir import protocol as tir
 from capd.errors import DeviceError, Problem
 from capd.frame import CameraExposure, ChannelKind, Reading
@@ -127,7 +127,7 @@ class TrackIRDriver(Driver):
 FAMILY = Family(
     name="trackir",
     options=TrackIROptions,
-    serial_defaults=SerialSettings(),
+    serial_defaults=None,
     build=TrackIRDriver,
     description="NaturalPoint TrackIR 4/5 and SmartNav IR cameras, USB (firmware loaded beforehand)",
 )

@@ -19,7 +19,7 @@ import numpy as np
 
 from capd.clock import Clock
 from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, Family
-from capd.drivers.links import Link, SerialSettings
+from capd.drivers.links import Link
 from capd.drivers.wiimote import protocol as wii
 from capd.errors import DeviceError, Problem
 from capd.frame import CameraExposure, ChannelKind, Reading
@@ -155,7 +155,7 @@ class WiimoteDriver(Driver):
 FAMILY = Family(
     name="wiimote",
     options=WiimoteOptions,
-    serial_defaults=SerialSettings(),
+    serial_defaults=None,
     build=WiimoteDriver,
     description="Nintendo Wii Remote IR camera (RVL-CNT-01 and -TR), Bluetooth HID through hidapi",
 )

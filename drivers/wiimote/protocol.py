@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from capd.drivers.lifecycle import DecoderBase
+from capd.drivers.wire import DecoderBase
 from capd.errors import ProtocolError
 
 VENDOR = 0x057E

@@ -21,7 +21,8 @@ from collections import deque
 from urllib.parse import unquote, urlsplit
 
 from capd.clock import Clock, MonotonicClock
-from capd.drivers.links import SerialSettings, query_params
+from capd.drivers.links import query_params
+from capd.drivers.wire import SerialSettings
 from capd.errors import ConfigError, FormatError, LinkError, Problem
 from capd.takes.model import RawRecord
 from capd.takes.reader import TakeReader
