@@ -37,7 +37,7 @@ def ensure_environment() -> None:
 
 def run_tests(extra: list[str]) -> int:
     steps = [
-        [str(PYTHON), "-m", "ruff", "check", "capd", "tests", "bench", "dev.py"],
+        [str(PYTHON), "-m", "ruff", "check"],  # the whole checkout: drivers/ and simulators/ too
         [str(PYTHON), "-m", "mypy"],
         [str(PYTHON), "-m", "pytest", *extra],
     ]

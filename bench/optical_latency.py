@@ -38,12 +38,13 @@ from capd.optical.calibration import save_calibration
 from capd.outputs.osc import SPEC as OSC
 from capd.outputs.osc import OscOptions
 from capd.ring import Ring
-from capd.simulators.trackir import DEFAULT_TAKE, RATE_HZ, TrackIRCamera, volume_for
+from capd.simulators.trackir import RATE_HZ, TrackIRCamera, volume_for
 from capd.simulators.volume import Volume
 from capd.stages.fill import FillOptions
 from capd.stages.fill import build as build_fill
 
 SETTLE_FRAMES = 30
+DEFAULT_TAKE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "c3d" / "cmu_85_02.c3d"
 
 
 def main() -> None:
@@ -56,7 +57,7 @@ def main() -> None:
     parser.add_argument("--no-freeze", dest="freeze", action="store_false", help="leave gc.freeze() out")
     args = parser.parse_args()
 
-    volume = volume_for({})
+    volume = volume_for({"take": str(DEFAULT_TAKE)})
     render_clock = FakeClock()
     cameras = [TrackIRCamera(volume, i, render_clock, serial=f"B{i}") for i in range(len(volume.cameras))]
     for camera in cameras:

@@ -12,6 +12,11 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:  # importing a family's pure protocol module must not load the lifecycle
     from capd.drivers.lifecycle import Family
 
+# The folder is the package capd.drivers (capd/drivers links to it). Imported by its folder's name from a
+# checkout, it would be a second copy with registries of its own, so that name is refused.
+if __name__ != "capd.drivers":
+    raise ImportError(f"import capd.drivers, not {__name__}: drivers/ is part of the capd package")
+
 FAMILIES: dict[str, str] = {
     "fastrak": "capd.drivers.fastrak.driver",
     "liberty": "capd.drivers.liberty.driver",

@@ -16,6 +16,11 @@ from typing import Protocol
 from capd.clock import Clock
 from capd.drivers.links import Link
 
+# The folder is the package capd.simulators (capd/simulators links to it). Imported by its folder's name from a
+# checkout, it would be a second copy with registries of its own, so that name is refused.
+if __name__ != "capd.simulators":
+    raise ImportError(f"import capd.simulators, not {__name__}: simulators/ is part of the capd package")
+
 
 @dataclass
 class SimulatedDevice:

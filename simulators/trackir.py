@@ -10,14 +10,16 @@ and sizes come out of the same stripes a real camera sends. ``flood`` adds a fie
 spots (sunlight on a floor).
 
 ``start(params, clock)`` (``sim://trackir?camera=N&cameras=6&take=PATH``) puts one camera of a
-six-camera studio around a C3D take on its own fake USB bus and returns the driver's link to it.
+six-camera studio on its own fake USB bus and returns the driver's link to it. The cameras see the
+markers of a C3D take (``take=PATH``, hidden behind the body by the ``sdf``'s capsules), or without
+one the shipped sample: a rigid body of ``SAMPLE_BODY`` markers swaying at mid-studio, made here
+in code, so a simulated studio needs no file at all.
 """
 
 from __future__ import annotations
 
 import threading
 from collections.abc import Mapping
-from pathlib import Path
 
 import numpy as np
 
@@ -30,18 +32,26 @@ from capd.optical.camera import Camera, Intrinsics
 from capd.simulators import SimulatedDevice
 from capd.simulators.exposures import ExposureGrid
 from capd.simulators.fakeusb import FakeEndpoint, FakeUsbBackend, FakeUsbDevice
-from capd.simulators.volume import CapsuleSet, TakePaths, Volume, ring_of_cameras
+from capd.simulators.volume import CapsuleSet, RigidBodyPath, TakePaths, Volume, ring_of_cameras
 
 PRODUCT = 0x0157
 RATE_HZ = 120.0
 LENS = Intrinsics(tir.WIDTH, tir.HEIGHT, 660.0, 660.0, 319.5, 239.5, (-0.06, 0.01, 0.0, 0.0, 0.0))
 THRESHOLD = 30
-DEFAULT_TAKE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "c3d" / "cmu_85_02.c3d"
+# The shipped sample: five markers on a 0.4 m body (no two symmetric, so a labeller can tell
+# them apart) swaying, turning and bobbing about a point 1 m above the studio's middle.
+SAMPLE_BODY = np.array([[0.0, 0.0, 0.0], [0.32, 0.0, 0.0], [0.0, 0.24, 0.0], [0.11, 0.09, 0.18], [0.2, 0.3, 0.05]])
+SAMPLE_CENTRE = (0.0, 0.0, 1.0)
 
 
-def studio(paths: TakePaths, count: int = 6) -> list[Camera]:
-    """The simulated studio: ``count`` TrackIR cameras on a 4.5 m circle round the take's middle."""
-    middle = paths.positions[paths.valid].mean(axis=0)
+def sample_paths() -> RigidBodyPath:
+    """The marker motion a simulated studio shows when no take is given."""
+    return RigidBodyPath(SAMPLE_BODY, SAMPLE_CENTRE, [f"m{i + 1}" for i in range(len(SAMPLE_BODY))])
+
+
+def studio(paths: TakePaths | RigidBodyPath, count: int = 6) -> list[Camera]:
+    """The simulated studio: ``count`` TrackIR cameras on a 4.5 m circle round the markers' middle."""
+    middle = paths.positions[paths.valid].mean(axis=0) if isinstance(paths, TakePaths) else np.array(paths.centre)
     return ring_of_cameras(
         count, LENS, centre=(float(middle[0]), float(middle[1]), 1.0), radius_m=4.5, height_m=2.6, aim_height_m=0.9
     )
@@ -181,9 +191,12 @@ class TrackIRCamera(FakeUsbDevice):
 
 def volume_for(params: Mapping[str, str]) -> Volume:
     """The studio volume a ``sim://trackir`` URL describes (take, cameras, noise, seed)."""
-    take = params.get("take", str(DEFAULT_TAKE))
-    paths = TakePaths.from_c3d(take)
     count = int(params.get("cameras", "6"))
+    take = params.get("take")
+    if take is None:
+        sample = sample_paths()
+        return Volume(sample, studio(sample, count), None, noise_px=0.0, merge=False, seed=int(params.get("seed", "0")))
+    paths = TakePaths.from_c3d(take)
     cameras = studio(paths, count)
     first = int(np.argmax(paths.valid.all(axis=1))) if paths.valid.all(axis=1).any() else 0
     capsules = CapsuleSet.from_sdf(params.get("sdf", "cmu-41"), paths.labels, paths.positions[first])

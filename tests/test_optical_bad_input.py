@@ -60,8 +60,8 @@ class Studio:
 
 
 @pytest.fixture(scope="module")
-def volume() -> Volume:
-    return volume_for({})
+def volume(shared_data: Path) -> Volume:
+    return volume_for({"take": str(shared_data / "c3d" / "cmu_85_02.c3d")})  # one C3D read for the module
 
 
 def _studio(

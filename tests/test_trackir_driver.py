@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -33,8 +35,8 @@ class RecordingCamera(TrackIRCamera):
 
 
 @pytest.fixture(scope="module")
-def volume() -> Volume:
-    return volume_for({})  # one C3D read for the module
+def volume(shared_data: Path) -> Volume:
+    return volume_for({"take": str(shared_data / "c3d" / "cmu_85_02.c3d")})  # one C3D read for the module
 
 
 def _rig(
