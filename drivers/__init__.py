@@ -1,7 +1,10 @@
 """Device families: one folder each with its pure protocol module and its driver; the registry.
 
 ``FAMILIES`` maps a family name (as written in configs and on the command line) to the module
-that exposes its ``FAMILY: capd.drivers.lifecycle.Family``; modules load only when named.
+that exposes its ``FAMILY: capd.drivers.lifecycle.Family``, the family's one record (driver,
+options, serial defaults, simulator, probe, USB/HID identities, conformance set-ups); modules load
+only when named. A new family is its folder plus one line here: ``capd devices``, ``capd sim``,
+the udev rules and ``tests/test_conformance.py`` all read the record.
 """
 
 from __future__ import annotations
@@ -35,3 +38,8 @@ def family(name: str) -> Family | None:
         return None
     found: Family = importlib.import_module(module).FAMILY
     return found
+
+
+def all_families() -> list[Family]:
+    """Every registered family's record (this imports every driver)."""
+    return [importlib.import_module(module).FAMILY for module in FAMILIES.values()]

@@ -3,10 +3,19 @@
 A family supplies a ``Driver`` (how to configure the unit and how to turn bytes into samples);
 ``DeviceRunner`` owns the link and walks the states::
 
-    connecting ──opened──▶ configuring ──configured──▶ streaming ◀──records── resyncing
-        ▲                      │failed                    │silent ──────────▶ │
-        │                      ▼                          │lost               │silent/lost
-        └────elapsed──── backoff ◀────────────────────────┴───────────────────┘
+    connecting ──opened──▶ configuring ──configured──▶ streaming ──silent──▶ resyncing
+        ▲                   │failed   ▲                  │  ▲                 │  │  │
+        │                   │         │                  │  └────records──────┘  │  │
+        │                   │         └──────silent, past patience_s─────────────┘  │
+        │                   ▼                            │lost                      │lost
+        └───elapsed──── backoff ◀────────────────────────┴──────────────────────────┘
+
+Recovery costs no more than the fault: a stream that falls silent is resynced (input and partial
+records dropped) and then waited for, link open, for the driver's ``patience_s``, so a dropout
+or a baud glitch shorter than that ends with the first valid record, with nothing sent to the
+unit. Only a unit silent for longer is configured again, on the same link; only a link that
+fails is closed and reopened after a backoff; and a driver resets its unit (a FASTRAK's ^Y) only
+after configuring it failed twice.
 
 ``step`` does a bounded amount of work (one read, one configure attempt, or a short wait) and
 returns the samples decoded, so the pipeline's reader thread stops within a read timeout of
@@ -18,13 +27,14 @@ from __future__ import annotations
 import logging
 import threading
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, Literal, TypeVar
 
 from capd.clock import Clock
 from capd.drivers.links import Link
+from capd.drivers.probing import Probe
 from capd.drivers.wire import Decoder, DecoderBase, SerialSettings
 from capd.errors import DeviceError, LinkError, ProtocolError
 from capd.frame import ChannelKind, Reading
@@ -51,7 +61,7 @@ TRANSITIONS: dict[tuple[DeviceState, str], DeviceState] = {
     (DeviceState.STREAMING, "silent"): DeviceState.RESYNCING,
     (DeviceState.STREAMING, "lost"): DeviceState.BACKOFF,
     (DeviceState.RESYNCING, "records"): DeviceState.STREAMING,
-    (DeviceState.RESYNCING, "silent"): DeviceState.BACKOFF,
+    (DeviceState.RESYNCING, "silent"): DeviceState.CONFIGURING,
     (DeviceState.RESYNCING, "lost"): DeviceState.BACKOFF,
     (DeviceState.BACKOFF, "elapsed"): DeviceState.CONNECTING,
 }
@@ -211,6 +221,12 @@ class Driver(ABC):
         """How long the stream may stay silent before the runner resyncs."""
         return 0.5
 
+    @property
+    def patience_s(self) -> float:
+        """How long a resynced stream is waited for before the unit is configured again: longer
+        than the dropouts a studio sees (a knocked cable, a glitch of a few seconds)."""
+        return 4.0
+
     @abstractmethod
     def configure(self, io: DeviceIO, status: DeviceStatus) -> None:
         """Bring the unit from any state into streaming; raise ``DeviceError`` if it will not."""
@@ -364,6 +380,8 @@ class DeviceRunner:
             self._last_record_ns = now  # the resync gets its own watchdog period
         else:
             waited = (now - self._silence_start_ns) / 1e9
+            if waited < self.driver.watchdog_s + self.driver.patience_s:
+                return samples
             self._fire("silent", self.driver.silence_message(self.link, round(waited, 1), garbage))
         return samples
 
@@ -376,12 +394,32 @@ class DeviceRunner:
         self.link.close()
 
 
+@dataclass(frozen=True, slots=True)
+class UsbId:
+    """One USB or HID identity a family's units enumerate with."""
+
+    vendor: int
+    product: int
+    model: str
+    vendor_name: str
+    bus: Literal["usb", "hid"] = "usb"
+    needs_firmware: bool = False  # enumerates so until the vendor's firmware is downloaded to it
+
+
 @dataclass(frozen=True)
 class Family:
-    """A device family as the config and the pipeline see it."""
+    """Everything capd knows about a device family, in one record: how the config names and checks
+    it, how its driver is built, its line settings, its simulator, how ``capd devices`` finds it
+    (USB/HID identities, a probe question), and the set-ups the conformance suite runs it in."""
 
     name: str
     options: type[Any]  # a frozen dataclass, checked by capd.options.parse_options
     serial_defaults: SerialSettings | None  # None: not a serial unit (USB, HID)
     build: Callable[[str, Any, Clock], Driver]
     description: str = ""
+    simulator: str | None = None  # module with start(params, clock) for sim:// links
+    usb_ids: tuple[UsbId, ...] = ()
+    probe: Probe | None = None
+    probe_rank: int = 50  # probes run lowest first (a question harmless to the units asked later)
+    # (simulator parameters, driver options) the conformance suite runs the family with
+    test_setups: tuple[tuple[Mapping[str, str], Mapping[str, Any]], ...] = (({}, {}),)

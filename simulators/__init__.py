@@ -1,8 +1,10 @@
 """Simulated devices built on the drivers' protocol modules; the registry of ``sim://`` models.
 
-``SIMULATORS`` maps a family name to the module exposing ``start(params, clock) ->
-SimulatedDevice``: the driver's end of the link (unopened) and the device's serving loop, which
-the pipeline runs on a thread of its own (the simulator itself starts none).
+A family's record (``capd.drivers.FAMILIES``) names its simulator module, which exposes
+``start(params, clock) -> SimulatedDevice``: the driver's end of the link (unopened) and the
+device's serving loop, which the pipeline runs on a thread of its own (the simulator itself starts
+none). A serial unit's module also exposes ``model_from_params(params)``, the unit alone, which the
+conformance suite pairs with the driver in memory.
 """
 
 from __future__ import annotations
@@ -36,21 +38,12 @@ class Starter(Protocol):
     def __call__(self, params: Mapping[str, str], clock: Clock) -> SimulatedDevice: ...
 
 
-SIMULATORS: dict[str, str] = {
-    "fastrak": "capd.simulators.fastrak",
-    "liberty": "capd.simulators.liberty",
-    "patriot": "capd.simulators.patriot",
-    "isotrak": "capd.simulators.isotrak",
-    "flock": "capd.simulators.flock",
-    "trackir": "capd.simulators.trackir",
-    "wiimote": "capd.simulators.wiimote",
-}
-
-
 def starter(family: str) -> Starter | None:
     """The ``start`` function of ``family``'s simulator, or None when capd has none."""
-    module = SIMULATORS.get(family)
-    if module is None:
+    from capd.drivers import family as family_record  # noqa: PLC0415 - loads only the family asked for
+
+    record = family_record(family)
+    if record is None or record.simulator is None:
         return None
-    start: Starter = importlib.import_module(module).start
+    start: Starter = importlib.import_module(record.simulator).start
     return start

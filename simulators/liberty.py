@@ -261,8 +261,8 @@ class LibertyModel(LineUnit[lp.Command]):
         return None if self._next_cycle is None else self.cycle_start_ns(self._next_cycle)
 
 
-def model_from_params(family: str, params: Mapping[str, str]) -> LibertyModel:
-    """A model from ``sim://liberty?sensors=4&baud=115200&rate=240`` parameters."""
+def family_model(family: str, params: Mapping[str, str]) -> LibertyModel:
+    """A ``family`` (liberty or patriot) model from ``sim://liberty?sensors=4&baud=115200&rate=240`` parameters."""
     defaults = lp.SERIAL_DEFAULTS
     usb = params.get("usb", "0") in ("1", "true", "yes")
     return LibertyModel(
@@ -273,9 +273,13 @@ def model_from_params(family: str, params: Mapping[str, str]) -> LibertyModel:
     )
 
 
+def model_from_params(params: Mapping[str, str]) -> LibertyModel:
+    return family_model("liberty", params)
+
+
 def start_family(family: str, params: Mapping[str, str], clock: Clock) -> SimulatedDevice:
     """Serve a simulated ``family`` unit on a pty, or on a fake USB backend with ``usb=1``."""
-    served = started(model_from_params(family, params), params, clock)
+    served = started(family_model(family, params), params, clock)
     defaults = lp.SERIAL_DEFAULTS
     if params.get("usb", "0") in ("1", "true", "yes"):
         return _serve_on_usb(family, served, clock)

@@ -6,7 +6,11 @@ from collections.abc import Mapping
 
 from capd.clock import Clock
 from capd.simulators import SimulatedDevice
-from capd.simulators.liberty import start_family
+from capd.simulators.liberty import LibertyModel, family_model, start_family
+
+
+def model_from_params(params: Mapping[str, str]) -> LibertyModel:
+    return family_model("patriot", params)
 
 
 def start(params: Mapping[str, str], clock: Clock) -> SimulatedDevice:

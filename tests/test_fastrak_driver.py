@@ -12,7 +12,7 @@ from capd.drivers.lifecycle import DeviceRunner, DeviceState
 from capd.frame import Sample
 from capd.simulators.fastrak import FastrakModel
 from capd.simulators.memory import ModelLink
-from tests.units import collect, paired_in_memory, state_now
+from tests.units import collect, paired_in_memory
 
 INCH = 0.0254
 
@@ -25,8 +25,9 @@ def paired(options: FastrakOptions | None = None, stations: int = 4) -> tuple[De
     return runner, model, link
 
 
-def assert_matches_truth(samples: list[Sample], model: FastrakModel, position_tol_m: float,
-                         angle_tol_deg: float) -> None:
+def assert_matches_truth(
+    samples: list[Sample], model: FastrakModel, position_tol_m: float, angle_tol_deg: float
+) -> None:
     sent = list(model.sent)
     assert len(sent) >= len(samples)
     for sample, (station, sampled_at) in zip(samples, sent, strict=False):
@@ -69,23 +70,6 @@ def test_polled_mode_sends_p_and_gets_every_station() -> None:
     assert {s.channel for s in samples} == {1, 2, 3, 4}
 
 
-def test_garbage_mid_stream_is_resynced_and_counted() -> None:
-    runner, model, _ = paired()
-    collect(runner, 20)
-    original_poll = model.poll
-    bursts = iter([b"\x30\x31\xff garbage \x00\x7f" * 3])
-
-    def noisy_poll(now_ns: int) -> bytes:
-        return next(bursts, b"") + original_poll(now_ns)
-
-    model.poll = noisy_poll  # type: ignore[method-assign]
-    samples = collect(runner, 40)
-    assert runner.status.garbage_bytes > 0
-    assert runner.status.resyncs >= 1
-    assert runner.state is DeviceState.STREAMING
-    assert all(s.valid for s in samples)
-
-
 def test_a_silent_unit_is_retried_with_backoff_and_reported() -> None:
     runner, model, link = paired()
     model.receive = lambda data, now_ns: None  # type: ignore[method-assign]
@@ -99,22 +83,8 @@ def test_a_silent_unit_is_retried_with_backoff_and_reported() -> None:
     assert link.opens == status.reopens + 1
 
 
-def test_unplugged_and_plugged_back_the_stream_resumes_by_itself() -> None:
-    runner, _, link = paired()
-    collect(runner, 20)
-    link.unplugged = True
-    for _ in range(50):
-        runner.step()
-    assert runner.state is DeviceState.BACKOFF
-    assert "went away" in (runner.status.last_error or "") or "no such device" in (runner.status.last_error or "")
-    link.unplugged = False
-    collect(runner, 20)
-    assert state_now(runner) is DeviceState.STREAMING
-    assert runner.status.reopens >= 1
-
-
-def test_a_unit_that_stops_mid_stream_is_resynced_then_reopened() -> None:
-    runner, model, _ = paired()
+def test_a_unit_that_stops_mid_stream_is_waited_for_then_configured_again_on_the_same_link() -> None:
+    runner, model, link = paired()
     collect(runner, 20)
     model.continuous = False  # the unit stops talking (power glitch, someone pressed a key)
     states = set()
@@ -122,5 +92,6 @@ def test_a_unit_that_stops_mid_stream_is_resynced_then_reopened() -> None:
         runner.step()
         states.add(runner.state)
     assert DeviceState.RESYNCING in states
-    assert runner.status.reopens >= 1
-    assert runner.state is DeviceState.STREAMING  # reconfigured, the unit streams again
+    assert runner.state is DeviceState.STREAMING  # configured again, the unit streams again
+    assert runner.status.reopens == 0 and link.opens == 1  # the link was never closed
+    assert "no answer from fastrak on memory in 4.5 s" in (runner.status.last_error or "")

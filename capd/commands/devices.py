@@ -1,49 +1,30 @@
 """``capd devices``: list ports and USB/HID trackers, ``--probe PORT`` asks who answers; configures nothing.
 
 The listing only reads what the system says (pyserial's port list with the stable
-``/dev/serial/by-id`` names, pyusb and hidapi filtered by tracker vendor IDs). A probe opens
-the port at each usual baud rate in turn and asks, with short timeouts, only questions that
-change nothing on the unit: the Flock's EXAMINE VALUE (model ID, revision), the FASTRAK's and
-Isotrak's ``S`` status, and the Liberty's WhoAmI (``^V``). The Flock question goes first,
-because the Polhemus letters are commands to a Flock (``S`` would change its report rate) while
-the Flock's bytes only earn an error reply from a Polhemus unit. A streaming Flock cannot be
-asked anything without stopping it, so a probe that hears bytes but no answer says so.
+``/dev/serial/by-id`` names, pyusb and hidapi filtered by the vendor IDs in the families'
+records). A probe opens the port at each usual baud rate in turn and runs every family's probe
+(its record's question that changes nothing on the unit), lowest ``probe_rank`` first: the Flock's
+EXAMINE VALUE, the FASTRAK's and Isotrak's ``S`` status, the Liberty's WhoAmI. A streaming Flock
+cannot be asked anything without stopping it, so a probe that hears bytes but no answer says so.
+``--udev-rules`` prints the udev rules for every family's USB/HID identities (the shipped
+``systemd/60-capd-trackers.rules`` is this output).
 """
 
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass
 from typing import Any
 
-from capd.clock import MonotonicClock
-from capd.drivers.fastrak import protocol as ft
-from capd.drivers.flock import protocol as fp
-from capd.drivers.isotrak import protocol as ip
-from capd.drivers.liberty import protocol as lp
-from capd.drivers.links import Link, open_link
-from capd.drivers.links.ports import TRACKER_VENDORS, inventory
+from capd.drivers import all_families
+from capd.drivers.lifecycle import Family, UsbId
+from capd.drivers.links import open_link
+from capd.drivers.links.ports import inventory
+from capd.drivers.probing import ProbeResult, listen
 from capd.errors import LinkError, UsageError
 
 BAUDS = (115200, 57600, 38400, 19200, 9600)
-FLOCK_MODEL = fp.encode_command(fp.examine(fp.P_MODEL_ID))
-FLOCK_REVISION = fp.encode_command(fp.examine(fp.P_REVISION))
-POLHEMUS_STATUS = b"\rS"  # CR first ends whatever an earlier question left half-typed
-LIBERTY_WHOAMI = b"\r" + lp.encode_command(lp.Command(lp.WHOAMI))
-LIBERTY_WORDS = {"liberty": "liberty", "patriot": "patriot", "latus": "latus"}
-
-
-@dataclass(frozen=True)
-class ProbeResult:
-    """Which family answered on a port, at which rate, and what it says it is."""
-
-    family: str
-    baud: int
-    model: str = ""
-
-    def describe(self) -> str:
-        model = f": {self.model}" if self.model else ""
-        return f"{self.family} at {self.baud} baud{model}"
+# USB-serial adapters serial trackers sit behind (FTDI, Prolific, Silicon Labs, WCH).
+SERIAL_ADAPTER_VENDORS = (0x0403, 0x067B, 0x10C4, 0x1A86)
 
 
 def register(subparsers: Any) -> None:
@@ -51,68 +32,19 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--probe", metavar="PORT", help="ask PORT which tracker answers (e.g. /dev/ttyUSB0)")
     parser.add_argument("--baud", type=int, action="append", help="probe only at this rate (repeatable)")
     parser.add_argument("--timeout", type=float, default=0.3, help="seconds to wait for each answer")
+    parser.add_argument("--udev-rules", action="store_true", help="print udev rules for every tracker capd drives")
     parser.set_defaults(func=run)
 
 
-def _listen(link: Link, seconds: float) -> bytes:
-    clock = MonotonicClock()
-    deadline = clock.now_ns() + round(seconds * 1e9)
-    data = bytearray()
-    while (remaining := (deadline - clock.now_ns()) / 1e9) > 0:
-        data += link.read(min(remaining, 0.05))
-    return bytes(data)
-
-
-def _ask(link: Link, question: bytes, seconds: float) -> bytes:
-    link.discard_input()
-    link.write(question)
-    return _listen(link, seconds)
-
-
-def _flock(link: Link, baud: int, seconds: float, attempts: int) -> ProbeResult | None:
-    # Asked twice after other rates: their line noise may have left the Flock holding half a
-    # command (an FBB address prefix, say), which the first question then completes.
-    for _ in range(attempts):
-        answer = _ask(link, FLOCK_MODEL, seconds)
-        if len(answer) == fp.EXAMINE_LENGTHS[fp.P_MODEL_ID] and all(0x20 <= b < 0x7F for b in answer):
-            break
-    else:
-        return None
-    revision = _ask(link, FLOCK_REVISION, seconds)
-    model = answer.decode("ascii").strip()
-    if len(revision) == 2:
-        model += f", revision {revision[0]}.{revision[1]:02d}"
-    return ProbeResult("flock", baud, model)
-
-
-def _fastrak_or_isotrak(link: Link, baud: int, seconds: float) -> ProbeResult | None:
-    answer = _ask(link, POLHEMUS_STATUS, seconds)
-    for record in ft.RecordDecoder().feed(answer):
-        if isinstance(record, ft.StatusRecord):
-            return ProbeResult("fastrak", baud, f"{record.system_id.strip()}, version {record.version.strip()}")
-    for other in ip.RecordDecoder().feed(answer):
-        if isinstance(other, ip.StatusRecord):
-            return ProbeResult("isotrak", baud, f"Isotrak II, version {other.version}")
-    return None
-
-
-def _liberty(link: Link, baud: int, seconds: float) -> ProbeResult | None:
-    answer = _ask(link, LIBERTY_WHOAMI, seconds)
-    for record in lp.RecordDecoder().feed(answer):
-        if isinstance(record, lp.IdentityRecord):
-            family = lp.MODEL_OF_PREAMBLE.get(record.preamble, "liberty")
-            return ProbeResult(family, baud, f"{record.banner.strip()} ({record.max_sensors} sensors)")
-    text = answer.decode("ascii", "replace")  # in ASCII mode (F0) WhoAmI is plain text
-    for word, family in LIBERTY_WORDS.items():
-        if word in text.lower():
-            line = next(line for line in text.splitlines() if word in line.lower())
-            return ProbeResult(family, baud, line.strip())
-    return None
+def usb_ids(families: list[Family] | None = None) -> dict[tuple[int, int], UsbId]:
+    """Every USB/HID identity the families' records list."""
+    return {(i.vendor, i.product): i for f in families or all_families() for i in f.usb_ids}
 
 
 def probe(port: str, bauds: tuple[int, ...] = BAUDS, seconds: float = 0.3) -> tuple[ProbeResult | None, list[str]]:
     """The first family that answers on ``port``, and a note per rate where bytes came but no answer."""
     notes: list[str] = []
+    probes = [f.probe for f in sorted(all_families(), key=lambda f: f.probe_rank) if f.probe is not None]
     for tried, baud in enumerate(bauds):
         link = open_link(f"serial://{port}?baud={baud}", where=port)
         try:
@@ -120,12 +52,8 @@ def probe(port: str, bauds: tuple[int, ...] = BAUDS, seconds: float = 0.3) -> tu
         except LinkError as exc:
             raise UsageError(f"capd devices --probe: {exc}") from None
         try:
-            heard = _listen(link, seconds)
-            found = (
-                _flock(link, baud, seconds, 2 if tried else 1)
-                or _fastrak_or_isotrak(link, baud, seconds)
-                or _liberty(link, baud, seconds)
-            )
+            heard = listen(link, seconds)
+            found = next((r for p in probes if (r := p(link, baud, seconds, tried > 0)) is not None), None)
             if found is not None:
                 return found, notes
             if heard:
@@ -141,7 +69,9 @@ def probe(port: str, bauds: tuple[int, ...] = BAUDS, seconds: float = 0.3) -> tu
 
 
 def _print_inventory() -> None:
-    found = inventory()
+    known = usb_ids()
+    vendors = {vendor: i.vendor_name for (vendor, _), i in known.items()}
+    found = inventory(set(vendors))
     print("serial ports:")
     for port in found.serial_ports:
         names = ", ".join(port.by_id) or "(no /dev/serial/by-id name)"
@@ -152,24 +82,65 @@ def _print_inventory() -> None:
         print("  none")
     print("USB trackers:")
     for device in found.usb:
-        vendor = TRACKER_VENDORS.get(device.vendor, "")
-        model = lp.USB_PRODUCTS.get(device.product, "") if device.vendor == lp.USB_VENDOR else ""
-        if device.vendor == lp.USB_VENDOR and device.product in lp.USB_NEEDS_FIRMWARE:
-            model = f"{lp.USB_NEEDS_FIRMWARE[device.product]}, waiting for the vendor's firmware download"
-        name = ", ".join(x for x in (vendor, model or device.product_name or "", device.serial or "") if x)
+        identity = known.get((device.vendor, device.product))
+        model = identity.model if identity else ""
+        if identity and identity.needs_firmware:
+            model = f"{model}, waiting for the vendor's firmware download"
+        words = (vendors.get(device.vendor, ""), model or device.product_name or "", device.serial or "")
+        name = ", ".join(x for x in words if x)
         print(f"  usb://{device.vendor:04X}:{device.product:04X} bus {device.bus} address {device.address}: {name}")
     if not found.usb:
         print("  none")
     print("HID trackers:")
     for hid in found.hid:
-        vendor = TRACKER_VENDORS.get(hid.vendor, "")
-        name = ", ".join(x for x in (vendor, hid.product_name or "", hid.serial or "") if x)
+        identity = known.get((hid.vendor, hid.product))
+        words = (
+            vendors.get(hid.vendor, ""),
+            (identity.model if identity else hid.product_name) or "",
+            hid.serial or "",
+        )
+        name = ", ".join(x for x in words if x)
         print(f"  hid://{hid.vendor:04X}:{hid.product:04X} ({hid.path}): {name}")
     if not found.hid:
         print("  none")
 
 
+def udev_rules(families: list[Family] | None = None) -> str:
+    """udev rules giving the capd user's group the families' USB and HID devices, and keeping
+    ModemManager off the USB-serial adapters serial trackers hang on."""
+    families = families or all_families()
+    lines = [
+        "# udev rules for trackers capd drives (capd devices --udev-rules): group access for the capd user,",
+        "# stable names, no ModemManager.",
+    ]
+    for family in families:
+        usb = sorted({i.vendor for i in family.usb_ids if i.bus == "usb"})
+        hid = sorted({i.product for i in family.usb_ids if i.bus == "hid"})
+        if usb or hid:
+            lines.append(f"# {family.name}: {family.description}")
+        for vendor in usb:
+            products = "|".join(f"{i.product:04x}" for i in family.usb_ids if i.vendor == vendor and i.bus == "usb")
+            lines.append(
+                f'SUBSYSTEM=="usb", ATTRS{{idVendor}}=="{vendor:04x}", ATTRS{{idProduct}}=="{products}", '
+                'MODE="0660", GROUP="plugdev", TAG+="systemd"'
+            )
+        if hid:
+            vendor = next(i.vendor for i in family.usb_ids if i.bus == "hid")
+            products = "|".join(f"{p:04x}" for p in hid)
+            lines.append(
+                f'KERNEL=="hidraw*", ATTRS{{idVendor}}=="{vendor:04x}", ATTRS{{idProduct}}=="{products}", '
+                'MODE="0660", GROUP="plugdev"'
+            )
+    adapters = "|".join(f"{v:04x}" for v in SERIAL_ADAPTER_VENDORS)
+    lines.append("# Serial trackers behind USB-serial adapters: keep ModemManager from probing them.")
+    lines.append(f'SUBSYSTEM=="tty", ENV{{ID_VENDOR_ID}}=="{adapters}", ENV{{ID_MM_DEVICE_IGNORE}}="1"')
+    return "\n".join(lines) + "\n"
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.udev_rules:
+        print(udev_rules(), end="")
+        return 0
     if args.probe is None:
         _print_inventory()
         return 0

@@ -24,7 +24,9 @@ from capd.drivers.lifecycle import (
     PollPacer,
     feed_counted,
 )
+from capd.drivers.links import Link
 from capd.drivers.option_checks import channel_list_problems, hemisphere_problems, timing_problems
+from capd.drivers.probing import ProbeResult, ask
 from capd.drivers.wire import DecoderBase
 from capd.errors import DeviceError, Problem
 from capd.frame import Reading, Sample
@@ -203,10 +205,25 @@ class FastrakDriver(ThreeSpaceDriver[FastrakOptions]):
         )
 
 
+POLHEMUS_STATUS = b"\rS"  # CR first ends whatever an earlier question left half-typed
+
+
+def probe(link: Link, baud: int, seconds: float, retry: bool) -> ProbeResult | None:
+    """Ask for the ``S`` status record, which changes nothing on the unit."""
+    for record in ft.RecordDecoder().feed(ask(link, POLHEMUS_STATUS, seconds)):
+        if isinstance(record, ft.StatusRecord):
+            return ProbeResult("fastrak", baud, f"{record.system_id.strip()}, version {record.version.strip()}")
+    return None
+
+
 FAMILY = Family(
     name="fastrak",
     options=FastrakOptions,
     serial_defaults=ft.SERIAL_DEFAULTS,
     build=FastrakDriver,
     description="Polhemus FASTRAK (and InterSense Fastrak-compatible units), RS-232",
+    simulator="capd.simulators.fastrak",
+    probe=probe,
+    probe_rank=20,
+    test_setups=(({}, {}), ({"stations": "2"}, {"stations": [1, 2], "record_format": "ascii", "units": "inches"})),
 )

@@ -19,7 +19,9 @@ from capd.clock import Clock
 from capd.drivers.axes import position_z_up, rotation_z_up
 from capd.drivers.flock import protocol as fp
 from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, DuplicateCounter, Family, PollPacer, feed_counted
+from capd.drivers.links import Link
 from capd.drivers.option_checks import timing_problems
+from capd.drivers.probing import ProbeResult, ask
 from capd.errors import DeviceError, Problem
 from capd.frame import Reading, Sample
 
@@ -206,10 +208,37 @@ class FlockDriver(Driver):
         )
 
 
+FLOCK_MODEL = fp.encode_command(fp.examine(fp.P_MODEL_ID))
+FLOCK_REVISION = fp.encode_command(fp.examine(fp.P_REVISION))
+
+
+def probe(link: Link, baud: int, seconds: float, retry: bool) -> ProbeResult | None:
+    """EXAMINE VALUE of the model ID and revision, which change nothing. Asked first of all the
+    families: the Polhemus letters are commands to a Flock (``S`` would change its report rate),
+    while these bytes only earn an error reply from a Polhemus unit. Asked twice on a retry: other
+    rates' line noise may have left the Flock holding half a command (an FBB address prefix, say),
+    which the first question then completes."""
+    for _ in range(2 if retry else 1):
+        answer = ask(link, FLOCK_MODEL, seconds)
+        if len(answer) == fp.EXAMINE_LENGTHS[fp.P_MODEL_ID] and all(0x20 <= b < 0x7F for b in answer):
+            break
+    else:
+        return None
+    revision = ask(link, FLOCK_REVISION, seconds)
+    model = answer.decode("ascii").strip()
+    if len(revision) == 2:
+        model += f", revision {revision[0]}.{revision[1]:02d}"
+    return ProbeResult("flock", baud, model)
+
+
 FAMILY = Family(
     name="flock",
     options=FlockOptions,
     serial_defaults=fp.SERIAL_DEFAULTS,
     build=FlockDriver,
     description="Ascension Flock of Birds, standalone or on the Fast Bird Bus, RS-232 (DIP switches ddd)",
+    simulator="capd.simulators.flock",
+    probe=probe,
+    probe_rank=10,
+    test_setups=(({}, {}), ({"sensors": "3"}, {"birds": 3})),
 )

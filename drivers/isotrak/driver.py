@@ -14,10 +14,12 @@ from typing import Literal
 from capd.clock import Clock
 from capd.drivers.axes import position_z_up, rotation_z_up
 from capd.drivers.fastrak import protocol as ft
-from capd.drivers.fastrak.driver import ThreeSpaceDriver
+from capd.drivers.fastrak.driver import POLHEMUS_STATUS, ThreeSpaceDriver
 from capd.drivers.isotrak import protocol as ip
 from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Family, feed_counted
+from capd.drivers.links import Link
 from capd.drivers.option_checks import channel_list_problems, hemisphere_problems, timing_problems
+from capd.drivers.probing import ProbeResult, ask
 from capd.errors import DeviceError, Problem
 from capd.frame import Reading, Sample
 
@@ -101,10 +103,21 @@ class IsotrakDriver(ThreeSpaceDriver[IsotrakOptions]):
         )
 
 
+def probe(link: Link, baud: int, seconds: float, retry: bool) -> ProbeResult | None:
+    """Ask for the ``S`` status record, as the FASTRAK's probe does; an Isotrak II answers in its own form."""
+    for record in ip.RecordDecoder().feed(ask(link, POLHEMUS_STATUS, seconds)):
+        if isinstance(record, ip.StatusRecord):
+            return ProbeResult("isotrak", baud, f"Isotrak II, version {record.version}")
+    return None
+
+
 FAMILY = Family(
     name="isotrak",
     options=IsotrakOptions,
     serial_defaults=ip.SERIAL_DEFAULTS,
     build=IsotrakDriver,
     description="Polhemus Isotrak II (and 3SPACE binary), RS-232; factory rate assumed 9600 baud",
+    simulator="capd.simulators.isotrak",
+    probe=probe,
+    probe_rank=30,
 )

@@ -17,8 +17,10 @@ from typing import ClassVar, Literal, TypeGuard
 from capd.clock import Clock
 from capd.drivers.axes import position_z_up, rotation_z_up
 from capd.drivers.liberty import protocol as lp
-from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, Family, PollPacer, feed_counted
+from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, Family, PollPacer, UsbId, feed_counted
+from capd.drivers.links import Link
 from capd.drivers.option_checks import channel_list_problems, hemisphere_problems, timing_problems
+from capd.drivers.probing import ProbeResult, ask
 from capd.errors import DeviceError, Problem
 from capd.frame import Reading, Sample
 
@@ -225,12 +227,46 @@ class PatriotDriver(LibertyDriver):
     display_name = "Polhemus Patriot"
 
 
+LIBERTY_WHOAMI = b"\r" + lp.encode_command(lp.Command(lp.WHOAMI))
+LIBERTY_WORDS = ("liberty", "patriot", "latus")
+
+
+def probe(link: Link, baud: int, seconds: float, retry: bool) -> ProbeResult | None:
+    """WhoAmI (``^V``), which changes nothing; the answer says Liberty, Patriot or Latus."""
+    answer = ask(link, LIBERTY_WHOAMI, seconds)
+    for record in lp.RecordDecoder().feed(answer):
+        if isinstance(record, lp.IdentityRecord):
+            family = lp.MODEL_OF_PREAMBLE.get(record.preamble, "liberty")
+            return ProbeResult(family, baud, f"{record.banner.strip()} ({record.max_sensors} sensors)")
+    text = answer.decode("ascii", "replace")  # in ASCII mode (F0) WhoAmI is plain text
+    for word in LIBERTY_WORDS:
+        if word in text.lower():
+            line = next(line for line in text.splitlines() if word in line.lower())
+            return ProbeResult(word, baud, line.strip())
+    return None
+
+
+def _usb_ids(model: str) -> tuple[UsbId, ...]:
+    ready = [UsbId(lp.USB_VENDOR, p, m, "Polhemus") for p, m in lp.USB_PRODUCTS.items() if m.startswith(model)]
+    waiting = [
+        UsbId(lp.USB_VENDOR, p, m, "Polhemus", needs_firmware=True)
+        for p, m in lp.USB_NEEDS_FIRMWARE.items()
+        if m.startswith(model)
+    ]
+    return (*ready, *waiting)
+
+
 LIBERTY = Family(
     name="liberty",
     options=LibertyOptions,
     serial_defaults=lp.SERIAL_DEFAULTS,
     build=LibertyDriver,
     description="Polhemus Liberty (RS-232, or USB through usb://0F44:FF20?ep_in=0x88&ep_out=0x04)",
+    simulator="capd.simulators.liberty",
+    usb_ids=_usb_ids("Liberty"),
+    probe=probe,  # answers for the Patriot too
+    probe_rank=40,
+    test_setups=(({}, {}), ({"sensors": "2"}, {"sensors": [1, 2], "orientation": "euler"})),
 )
 PATRIOT = Family(
     name="patriot",
@@ -238,5 +274,7 @@ PATRIOT = Family(
     serial_defaults=lp.SERIAL_DEFAULTS,
     build=PatriotDriver,
     description="Polhemus Patriot (RS-232, or USB through usb://0F44:EF20?ep_in=0x88&ep_out=0x04)",
+    simulator="capd.simulators.patriot",
+    usb_ids=_usb_ids("Patriot"),
 )
 FAMILY = LIBERTY

@@ -3,7 +3,7 @@
 ``capd devices`` lists these. Serial ports come from pyserial's ``list_ports`` and are matched
 with the udev symlinks in ``/dev/serial/by-id`` (names that survive re-plugging, unlike
 ``/dev/ttyUSB0``); USB devices come from pyusb and HID devices from hidapi, filtered by the
-vendor IDs of the trackers capd knows. A missing library or backend gives an empty list, never
+vendor IDs the caller gives (the families' records). A missing library or backend gives an empty list, never
 an error: a listing is best-effort.
 """
 
@@ -18,11 +18,6 @@ from typing import Any
 from capd.drivers.links.usb import UsbDeviceInfo, list_usb_devices
 
 BY_ID = Path("/dev/serial/by-id")
-TRACKER_VENDORS: dict[int, str] = {
-    0x0F44: "Polhemus",
-    0x131D: "NaturalPoint (TrackIR, SmartNav, OptiTrack)",
-    0x057E: "Nintendo (Wii Remote)",
-}
 
 
 @dataclass(frozen=True, slots=True)
@@ -112,7 +107,6 @@ def list_hid_devices(
     ]
 
 
-def inventory(usb_backend: Any = None, directory: Path = BY_ID) -> Inventory:
-    """Everything ``capd devices`` lists."""
-    vendors = set(TRACKER_VENDORS)
+def inventory(vendors: set[int], usb_backend: Any = None, directory: Path = BY_ID) -> Inventory:
+    """Everything ``capd devices`` lists: every serial port, and USB and HID devices of ``vendors``."""
     return Inventory(list_serial_ports(directory), list_usb_devices(vendors, usb_backend), list_hid_devices(vendors))

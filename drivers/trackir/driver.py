@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from capd.clock import Clock
-from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, Family
+from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, Family, UsbId
 from capd.drivers.links import Link
 from capd.drivers.trackir import protocol as tir
 from capd.errors import DeviceError, Problem
@@ -129,5 +129,9 @@ FAMILY = Family(
     options=TrackIROptions,
     serial_defaults=None,
     build=TrackIRDriver,
+    simulator="capd.simulators.trackir",
+    usb_ids=tuple(
+        UsbId(tir.VENDOR, p, m, "NaturalPoint (TrackIR, SmartNav, OptiTrack)") for p, m in tir.PRODUCTS.items()
+    ),
     description="NaturalPoint TrackIR 4/5 and SmartNav IR cameras, USB (firmware loaded beforehand)",
 )

@@ -18,7 +18,7 @@ from typing import Literal
 import numpy as np
 
 from capd.clock import Clock
-from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, Family
+from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, Family, UsbId
 from capd.drivers.links import Link
 from capd.drivers.wiimote import protocol as wii
 from capd.errors import DeviceError, Problem
@@ -157,5 +157,7 @@ FAMILY = Family(
     options=WiimoteOptions,
     serial_defaults=None,
     build=WiimoteDriver,
+    simulator="capd.simulators.wiimote",
+    usb_ids=tuple(UsbId(wii.VENDOR, p, m, "Nintendo (Wii Remote)", bus="hid") for p, m in wii.PRODUCTS.items()),
     description="Nintendo Wii Remote IR camera (RVL-CNT-01 and -TR), Bluetooth HID through hidapi",
 )
