@@ -12,7 +12,8 @@ import pytest
 
 from capd.clock import MonotonicClock
 from capd.commands.devices import probe
-from capd.drivers.links.ports import by_id_names, list_hid_devices
+from capd.drivers.links.ports import list_hid_devices
+from capd.drivers.links.serial import by_id_names
 from capd.simulators.fastrak import FastrakModel
 from capd.simulators.flock import FlockModel
 from capd.simulators.isotrak import IsotrakModel

@@ -15,9 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from capd.drivers.links.serial import BY_ID, by_id_names
 from capd.drivers.links.usb import UsbDeviceInfo, list_usb_devices
-
-BY_ID = Path("/dev/serial/by-id")
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,18 +45,6 @@ class Inventory:
     serial_ports: list[SerialPortInfo] = field(default_factory=list)
     usb: list[UsbDeviceInfo] = field(default_factory=list)
     hid: list[HidDeviceInfo] = field(default_factory=list)
-
-
-def by_id_names(directory: Path = BY_ID) -> dict[str, list[str]]:
-    """Each device node's stable names: ``{"/dev/ttyUSB0": ["/dev/serial/by-id/usb-FTDI_…"]}``."""
-    names: dict[str, list[str]] = {}
-    try:
-        entries = sorted(directory.iterdir())
-    except OSError:
-        return names
-    for entry in entries:
-        names.setdefault(os.path.realpath(entry), []).append(str(entry))
-    return names
 
 
 def list_serial_ports(directory: Path = BY_ID) -> list[SerialPortInfo]:

@@ -1,11 +1,24 @@
 """The serial link on pyserial: a real port, a pty, or pyserial's loop/socket/spy URLs; no protocol.
 
 pyserial's exceptions are translated into ``LinkError``/``LinkClosed`` here and nowhere else.
+
+A port is opened exclusively (pyserial's ``exclusive`` lock, and ``TIOCEXCL`` against programs
+that do not lock), so a second capd on the same port is refused with a sentence naming it rather
+than splitting the unit's bytes with the first. A port that vanished (its device node gone: a
+USB adapter pulled, a pseudo-terminal closed) is reopened only as the same device: through the
+stable name it was given (a ``/dev/serial/by-id`` name or another symlink), or through the by-id
+name its node had; a bare node such as ``/dev/pts/5`` is not reopened, because the kernel hands
+that name to the next program that asks for a terminal.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
+import fcntl
+import os
+import termios
+from pathlib import Path
 
 import serial
 
@@ -13,6 +26,7 @@ from capd.drivers.links import query_params
 from capd.drivers.wire import SerialSettings
 from capd.errors import ConfigError, LinkClosed, LinkError, Problem
 
+BY_ID = Path("/dev/serial/by-id")
 _PARITY = {"N": serial.PARITY_NONE, "E": serial.PARITY_EVEN, "O": serial.PARITY_ODD}
 _QUERY_KEYS = {"baud", "bytesize", "parity", "stopbits", "rtscts"}
 
@@ -38,6 +52,18 @@ def _settings_from_query(url: str, defaults: SerialSettings) -> SerialSettings:
     return SerialSettings(baud, bytesize, parity, stopbits, rtscts)  # type: ignore[arg-type]
 
 
+def by_id_names(directory: Path = BY_ID) -> dict[str, list[str]]:
+    """Each device node's stable names: ``{"/dev/ttyUSB0": ["/dev/serial/by-id/usb-FTDI_…"]}``."""
+    names: dict[str, list[str]] = {}
+    try:
+        entries = sorted(directory.iterdir())
+    except OSError:
+        return names
+    for entry in entries:
+        names.setdefault(os.path.realpath(entry), []).append(str(entry))
+    return names
+
+
 class SerialLink:
     """A pyserial port opened from a URL with the family's default line settings."""
 
@@ -46,6 +72,10 @@ class SerialLink:
         self.settings = settings
         self.description = f"{port_url} at {settings.baud} baud"
         self._port: serial.Serial | None = None
+        self._local = "://" not in port_url  # a device node, not one of pyserial's URL handlers
+        self._stable = self._local and os.path.islink(port_url)  # a name that follows the device
+        self._aliases: list[str] = []  # the by-id names of the node, found at the first open
+        self._vanished = False
 
     @classmethod
     def from_url(cls, url: str, defaults: SerialSettings) -> SerialLink:
@@ -54,21 +84,62 @@ class SerialLink:
         port_url = base.removeprefix("serial://") if base.startswith("serial://") else base
         return cls(port_url, settings)
 
+    def _path_to_open(self) -> str:
+        """Where the device is now: the configured name, unless it vanished from under a bare node."""
+        if not self._vanished or self._stable:
+            return self.port_url
+        for alias in self._aliases:
+            if os.path.exists(alias):
+                return alias
+        if self._aliases:
+            raise LinkError(f"{self.port_url} is gone; waiting for {self._aliases[0]} to come back")
+        raise LinkError(
+            f"{self.port_url} vanished and is not reopened: that name may now be another program's "
+            "terminal; name the unit by a stable path (/dev/serial/by-id/..., or a symlink) for capd "
+            "to follow it back, or restart capd"
+        )
+
     def open(self) -> None:
         if self._port is not None:
             return
+        path = self._path_to_open()
         try:
-            port = serial.serial_for_url(self.port_url, do_not_open=True)
+            port = serial.serial_for_url(path, do_not_open=True)
             port.baudrate = self.settings.baud
             port.bytesize = self.settings.bytesize
             port.parity = _PARITY[self.settings.parity]
             port.stopbits = self.settings.stopbits
             port.rtscts = self.settings.rtscts
             port.timeout = 0
+            port.exclusive = self._local
             port.open()
         except (serial.SerialException, OSError, ValueError) as exc:
+            if "exclusively lock" in str(exc):
+                raise LinkError(self._busy_message()) from exc
             raise LinkError(f"cannot open {self.port_url}: {exc}") from exc
+        descriptor = getattr(port, "fd", None) if self._local else None
+        if descriptor is not None:
+            try:
+                fcntl.ioctl(descriptor, termios.TIOCEXCL)
+            except OSError as exc:
+                port.close()
+                if exc.errno == errno.EBUSY:
+                    raise LinkError(self._busy_message()) from exc
+                raise LinkError(f"cannot open {self.port_url}: {exc}") from exc
+        if self._local and not self._aliases:
+            self._aliases = by_id_names().get(os.path.realpath(path), [])
         self._port = port
+
+    def _busy_message(self) -> str:
+        return (
+            f"{self.port_url} is in use by another program (another capd?): stop it, or give this device another port"
+        )
+
+    def _lost(self, exc: BaseException) -> LinkClosed:
+        """The port failed under us; note whether its device node went with it."""
+        if self._local and (not os.path.exists(self.port_url) or self.port_url.startswith("/dev/pts/")):
+            self._vanished = True
+        return LinkClosed(f"{self.port_url}: {exc}")
 
     def close(self) -> None:
         port, self._port = self._port, None
@@ -92,24 +163,22 @@ class SerialLink:
                 return b""
             waiting = port.in_waiting
             return first + port.read(waiting) if waiting else first
-        except serial.SerialException as exc:
-            raise LinkClosed(f"{self.port_url}: {exc}") from exc
-        except OSError as exc:
-            raise LinkClosed(f"{self.port_url}: {exc}") from exc
+        except (serial.SerialException, OSError) as exc:
+            raise self._lost(exc) from exc
 
     def write(self, data: bytes) -> None:
         port = self._require()
         try:
             port.write(data)
         except (serial.SerialException, OSError) as exc:
-            raise LinkClosed(f"{self.port_url}: {exc}") from exc
+            raise self._lost(exc) from exc
 
     def discard_input(self) -> None:
         port = self._require()
         try:
             port.reset_input_buffer()
         except (serial.SerialException, OSError) as exc:
-            raise LinkClosed(f"{self.port_url}: {exc}") from exc
+            raise self._lost(exc) from exc
 
     def cancel(self) -> None:
         port = self._port
