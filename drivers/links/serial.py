@@ -183,7 +183,10 @@ class SerialLink:
     def cancel(self) -> None:
         port = self._port
         if port is not None and hasattr(port, "cancel_read"):
-            port.cancel_read()
+            try:
+                port.cancel_read()
+            except OSError:  # the reader closed the port meanwhile: nothing is left to wake
+                return
 
 
 def open_serial_url(url: str, defaults: SerialSettings) -> SerialLink:
