@@ -13,4 +13,5 @@ COMMANDS: tuple[str, ...] = (
     "devices",
     "discover",
     "calibrate",
+    "motion",
 )

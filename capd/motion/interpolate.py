@@ -1,0 +1,114 @@
+"""Rotations interpolated as rotations (slerp on one hemisphere) and motions sampled at any times; no operations.
+
+Quaternions are scalar-last arrays broadcast over leading axes. q and −q are one rotation, so
+every interpolation first turns the second operand onto the first's hemisphere; angles are never
+interpolated as Euler angles.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from capd.frame import FloatArray
+from capd.motion.clip import TIME_TOLERANCE_S, Motion
+
+_SMALL_ANGLE = 1e-6  # below this sin(θ) is θ to float precision: lerp, then normalise
+
+
+def same_hemisphere(reference: FloatArray, quaternions: FloatArray) -> FloatArray:
+    """``quaternions`` with signs flipped where they lie more than 90° from ``reference``."""
+    dot = np.sum(reference * quaternions, axis=-1, keepdims=True)
+    return np.where(dot < 0.0, -quaternions, quaternions)
+
+
+def slerp(q0: FloatArray, q1: FloatArray, t: FloatArray | float) -> FloatArray:
+    """The rotation a share ``t`` of the way from ``q0`` to ``q1`` (t broadcast over q's leading axes)."""
+    q1 = same_hemisphere(q0, q1)
+    share = np.asarray(t, dtype=np.float64)[..., None]
+    dot = np.clip(np.sum(q0 * q1, axis=-1, keepdims=True), -1.0, 1.0)
+    angle = np.arccos(dot)
+    sine = np.sin(angle)
+    small = sine < _SMALL_ANGLE
+    safe = np.where(small, 1.0, sine)
+    w0 = np.where(small, 1.0 - share, np.sin((1.0 - share) * angle) / safe)
+    w1 = np.where(small, share, np.sin(share * angle) / safe)
+    result = w0 * q0 + w1 * q1
+    normalised: FloatArray = result / np.linalg.norm(result, axis=-1, keepdims=True)
+    return normalised
+
+
+def multiply(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Hamilton products ``a * b`` (apply ``b`` first), broadcast."""
+    ax, ay, az, aw = np.moveaxis(a, -1, 0)
+    bx, by, bz, bw = np.moveaxis(b, -1, 0)
+    return np.stack(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ],
+        axis=-1,
+    )
+
+
+def rotate(q: FloatArray, vectors: FloatArray) -> FloatArray:
+    """Vectors (…, 3) turned by quaternions (…, 4), broadcast."""
+    axis = q[..., :3]
+    w = q[..., 3:4]
+    twice_cross = 2.0 * np.cross(axis, vectors)
+    turned: FloatArray = vectors + w * twice_cross + np.cross(axis, twice_cross)
+    return turned
+
+
+def about_z(angle_rad: FloatArray | float) -> FloatArray:
+    """Quaternions of turns by ``angle_rad`` about capd's vertical (Z) axis."""
+    half = np.asarray(angle_rad, dtype=np.float64) / 2.0
+    zeros = np.zeros_like(half)
+    return np.stack([zeros, zeros, np.sin(half), np.cos(half)], axis=-1)
+
+
+def smoothstep(u: FloatArray) -> FloatArray:
+    """3u² − 2u³ on [0, 1]: a blend weight that starts and ends with zero slope."""
+    clipped = np.clip(u, 0.0, 1.0)
+    eased: FloatArray = clipped * clipped * (3.0 - 2.0 * clipped)
+    return eased
+
+
+def window_weights(frames: int) -> FloatArray:
+    """The share of the second motion over a window of ``frames`` frames: eased from just above 0
+    to just below 1, so the frame before the window is all first and the one after all second."""
+    return smoothstep((np.arange(frames) + 1.0) / (frames + 1.0))
+
+
+def sample(motion: Motion, times_s: FloatArray) -> Motion:
+    """The motion at ``times_s`` (clamped to its span): positions linear, rotations slerped.
+
+    A time on a frame (within a nanosecond) gives that frame exactly; a sample between a valid
+    and a missing one is missing; residuals and fill flags come from the nearest frame. Markers
+    are the caller's to move.
+    """
+    position = np.clip(np.asarray(times_s, dtype=np.float64) * motion.rate_hz, 0.0, motion.frame_count - 1)
+    nearest = np.rint(position)
+    on_frame = np.abs(position - nearest) < TIME_TOLERANCE_S * motion.rate_hz
+    position = np.where(on_frame, nearest, position)
+    before = np.minimum(np.floor(position).astype(np.intp), motion.frame_count - 1)
+    after = np.minimum(before + 1, motion.frame_count - 1)
+    share = position - before
+    share_column = share[:, None]
+    positions = (1.0 - share_column[..., None]) * motion.positions[before]
+    positions += share_column[..., None] * motion.positions[after]
+    rotations = motion.rotations[before]
+    between = share > 0.0
+    if motion.rotates and np.any(between):
+        rotations = rotations.copy()
+        rotations[between] = slerp(rotations[between], motion.rotations[after[between]], share[between, None])
+    valid = motion.valid[before] & (on_frame[:, None] | motion.valid[after])
+    near = nearest.astype(np.intp)
+    return motion.replace(
+        rotations=rotations,
+        positions=positions,
+        valid=valid,
+        residual=motion.residual[near],
+        filled=motion.filled[near],
+    )
