@@ -25,6 +25,7 @@ from capd.takes.model import FrameBlock, JointBlock, TakeData, TimeMarker, regul
 from capd.takes.motion import JointMotion, motion_to_take
 
 _PLACEHOLDER_ORDER = "ZXY"  # Euler order computed for joints without rotation channels (never written)
+_RATE_DIGITS = 2e-6  # the relative precision of a frame time written with six digits
 TIME_TOLERANCE_S = 1e-9  # times this close to a frame's time are that frame
 
 
@@ -161,6 +162,7 @@ def from_take(data: TakeData, name: str) -> Motion:
         rate = float(1e9 / np.median(np.diff(times)))
     if len(frames) == 0:
         raise FormatError(name, "has no frames")
+    rate = stated_rate(rate)
     markers = tuple(sorted(header.markers, key=lambda m: m.time_s))
     joints = frames.joints
     if header.skeleton is not None and joints is not None:
@@ -194,6 +196,13 @@ def from_take(data: TakeData, name: str) -> Motion:
         markers=markers,
         rotates=header.has_rotations,
     )
+
+
+def stated_rate(rate_hz: float) -> float:
+    """``rate_hz`` to the millihertz when its file could not say it more exactly: a BVH frame time
+    of 0.0333333 s is 30 Hz, not 30.00003 Hz (frame times carry six or seven digits)."""
+    rounded = round(rate_hz, 3)
+    return rounded if abs(rate_hz - rounded) <= _RATE_DIGITS * rate_hz else rate_hz
 
 
 def euler_angles(motion: Motion) -> FloatArray:

@@ -25,6 +25,7 @@ from capd.motion.clip import TIME_TOLERANCE_S, Motion, select
 from capd.motion.interpolate import multiply, sample
 from capd.takes.model import TimeMarker
 
+FRAME_TOLERANCE = 0.01  # times within a hundredth of a frame of one are on it
 TimeValue = float | str
 """Seconds (a number, or text such as ``"1.5"``), or whole frames as text with an ``f`` suffix (``"120f"``)."""
 
@@ -57,8 +58,8 @@ def cut(motion: Motion, start: TimeValue = 0.0, end: TimeValue | None = None) ->
         raise FormatError(motion.name, f"--from {begin_s:g} s is outside the motion (0 to {motion.duration_s:g} s)")
     if end_s > span + TIME_TOLERANCE_S:
         raise FormatError(motion.name, f"--to {end_s:g} s is after the motion's end ({span:g} s)")
-    first = math.ceil(begin_s * motion.rate_hz - TIME_TOLERANCE_S * motion.rate_hz)
-    stop = math.ceil(end_s * motion.rate_hz - TIME_TOLERANCE_S * motion.rate_hz)
+    first = math.ceil(begin_s * motion.rate_hz - FRAME_TOLERANCE)
+    stop = math.ceil(end_s * motion.rate_hz - FRAME_TOLERANCE)
     if stop <= first:
         raise FormatError(motion.name, f"--from {begin_s:g} s to {end_s:g} s holds no frame")
     picked = select(motion, slice(first, stop))
@@ -75,7 +76,7 @@ def resample(motion: Motion, rate_hz: float) -> Motion:
     """The motion at ``rate_hz`` over the same span (rotations slerped, positions linear)."""
     if not math.isfinite(rate_hz) or rate_hz <= 0:
         raise UsageError(f"--rate {rate_hz:g}: a rate must be a positive number of frames per second")
-    count = math.floor(motion.duration_s * rate_hz + TIME_TOLERANCE_S * rate_hz) + 1
+    count = math.floor(motion.duration_s * rate_hz + FRAME_TOLERANCE) + 1
     resampled = sample(motion, np.arange(count) / rate_hz)
     return resampled.replace(rate_hz=float(rate_hz))
 
@@ -119,7 +120,7 @@ def warp(motion: Motion, keys: Sequence[tuple[float, float]], displacements: Seq
     """The motion re-timed so the pose at each key's source time appears at its target time,
     then displaced where ``displacements`` say."""
     sources, targets = warp_knots(motion, keys)
-    count = math.floor(targets[-1] * motion.rate_hz + TIME_TOLERANCE_S * motion.rate_hz) + 1
+    count = math.floor(targets[-1] * motion.rate_hz + FRAME_TOLERANCE) + 1
     output_times = np.arange(count) / motion.rate_hz
     warped = sample(motion, np.interp(output_times, targets, sources))
     markers = tuple(TimeMarker(m.name, float(np.interp(m.time_s, sources, targets))) for m in motion.markers)
