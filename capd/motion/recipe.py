@@ -124,8 +124,6 @@ class _Params:
 
 
 def _vector(values: Any, what: _Params, key: str) -> tuple[float, float, float]:
-    if values is None:
-        return (0.0, 0.0, 0.0)
     if not isinstance(values, list) or len(values) != 3 or not all(isinstance(v, int | float) for v in values):
         raise what.fail(key, "expected three numbers")
     return (float(values[0]), float(values[1]), float(values[2]))
@@ -181,8 +179,8 @@ def _warp(inputs: list[Motion], p: _Params, notes: list[str]) -> Motion:
         timing.Displacement(
             item["joint"],
             float(item["time"]),
-            _vector(item.get("rotate"), p, "displace.rotate"),
-            _vector(item.get("move"), p, "displace.move"),
+            None if "rotate" not in item else _vector(item["rotate"], p, "displace.rotate"),
+            None if "move" not in item else _vector(item["move"], p, "displace.move"),
         )
         for item in tables
     ]

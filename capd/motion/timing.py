@@ -84,12 +84,13 @@ def resample(motion: Motion, rate_hz: float) -> Motion:
 @dataclass(frozen=True)
 class Displacement:
     """At output time ``time_s``, ``joint`` turned by ``rotate_deg`` (a rotation vector, degrees,
-    about its parent's axes) and moved by ``move_m`` (metres, in its parent's frame)."""
+    about its parent's axes) and/or moved by ``move_m`` (metres, in its parent's frame). Turns and
+    moves are separate curves: a key of one leaves the other free."""
 
     joint: str
     time_s: float
-    rotate_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    move_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rotate_deg: tuple[float, float, float] | None = None
+    move_m: tuple[float, float, float] | None = None
 
 
 def warp_knots(motion: Motion, keys: Sequence[tuple[float, float]]) -> tuple[FloatArray, FloatArray]:
@@ -145,26 +146,31 @@ def displace(motion: Motion, displacements: Sequence[Displacement]) -> Motion:
     times = motion.times_s()
     for joint, items in by_joint.items():
         index = motion.names.index(joint)
-        curve = _displacement_curve(items, motion.duration_s, times)
-        if motion.rotates:
-            offsets = Rotation.from_rotvec(np.radians(curve[:, :3])).as_quat()
+        turns = [(i.time_s, i.rotate_deg) for i in items if i.rotate_deg is not None]
+        moves = [(i.time_s, i.move_m) for i in items if i.move_m is not None]
+        if turns and motion.rotates:
+            curve = _displacement_curve(joint, turns, motion.duration_s, times)
+            offsets = Rotation.from_rotvec(np.radians(curve)).as_quat()
             rotations[:, index] = multiply(offsets, rotations[:, index])
-        positions[:, index] += curve[:, 3:]
+        if moves:
+            positions[:, index] += _displacement_curve(joint, moves, motion.duration_s, times)
     return motion.replace(rotations=rotations, positions=positions)
 
 
-def _displacement_curve(items: Sequence[Displacement], duration_s: float, times: FloatArray) -> FloatArray:
-    """(T, 6): rotation vector (degrees) and translation through the keys, zero at both ends unless keyed."""
-    keyed = {round(item.time_s, 9): (*item.rotate_deg, *item.move_m) for item in items}
-    if len(keyed) != len(items):
-        raise UsageError(f"two displacement keys of {items[0].joint} at one time")
+def _displacement_curve(
+    joint: str, keys: Sequence[tuple[float, tuple[float, float, float]]], duration_s: float, times: FloatArray
+) -> FloatArray:
+    """(T, 3) through the keys, zero at both ends of the motion unless keyed there."""
+    keyed = {round(time_s, 9): value for time_s, value in keys}
+    if len(keyed) != len(keys):
+        raise UsageError(f"two displacement keys of {joint} at one time")
     if min(keyed) > TIME_TOLERANCE_S:
-        keyed[0.0] = (0.0,) * 6
+        keyed[0.0] = (0.0, 0.0, 0.0)
     if max(keyed) < duration_s - TIME_TOLERANCE_S:
-        keyed[duration_s] = (0.0,) * 6
+        keyed[duration_s] = (0.0, 0.0, 0.0)
     knots = sorted(keyed)
     values = np.array([keyed[k] for k in knots])
     if len(knots) == 1:
-        return np.broadcast_to(values[0], (len(times), 6)).copy()
+        return np.broadcast_to(values[0], (len(times), 3)).copy()
     curve: FloatArray = PchipInterpolator(np.asarray(knots), values, axis=0)(times)
     return curve
