@@ -18,7 +18,6 @@ import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
-from scipy.ndimage import convolve1d
 from scipy.signal import butter, sosfiltfilt
 
 from capd.errors import FormatError, UsageError
@@ -71,9 +70,7 @@ def bands(motion: Motion, gains: Sequence[float], joints: Sequence[str] | None =
         level = curves
         total = np.zeros_like(curves)
         for k in range(levels):
-            kernel = np.zeros(4 * 2**k + 1)
-            kernel[:: 2**k] = _KERNEL
-            coarser = convolve1d(level, kernel, axis=0, mode="reflect")
+            coarser = _smoothed(level, 2**k)
             total += gains[k] * (level - coarser)
             level = coarser
         total += gains[levels] * level
@@ -82,19 +79,41 @@ def bands(motion: Motion, gains: Sequence[float], joints: Sequence[str] | None =
     return _apply(motion, channels(motion, joints), rebuilt)
 
 
+def _smoothed(curves: FloatArray, spacing: int) -> FloatArray:
+    """``curves`` (T, …) convolved along time with the B-spline kernel, its taps ``spacing`` frames
+    apart (the zeros between them skipped), the ends mirrored."""
+    pad = 2 * spacing
+    padded = np.pad(curves, [(pad, pad)] + [(0, 0)] * (curves.ndim - 1), mode="symmetric")
+    count = len(curves)
+
+    def tap(offset: int) -> FloatArray:
+        window: FloatArray = padded[pad + offset * spacing : pad + offset * spacing + count]
+        return window
+
+    near = tap(-1) + tap(1)
+    far = tap(-2) + tap(2)
+    result = curves * (_KERNEL[2] / _KERNEL[0])
+    result += near * (_KERNEL[1] / _KERNEL[0])
+    result += far
+    result *= _KERNEL[0]
+    return result
+
+
 def _apply(motion: Motion, picked: list[int], operation: Callable[[FloatArray], FloatArray]) -> Motion:
     """``operation`` over the picked channels' moving position curves and their rotation curves."""
     positions = motion.positions.copy()
     rotations = motion.rotations.copy()
-    moving = [i for i in picked if np.ptp(motion.positions[:, i], axis=0).max() > 0]
+    spread = np.ptp(motion.positions[:, picked], axis=0).max(axis=-1) if picked else np.zeros(0)
+    moving = [i for i, moves in zip(picked, spread > 0, strict=True) if moves]
     if moving:
         positions[:, moving] = operation(_bridged(positions[:, moving], motion.valid[:, moving]))
     if motion.rotates and picked:
         quaternions = continuous_signs(rotations[:, picked])
         filtered = operation(_bridged(quaternions, motion.valid[:, picked]))
         rotations[:, picked] = filtered / np.linalg.norm(filtered, axis=-1, keepdims=True)
-    positions = np.where(motion.valid[..., None], positions, motion.positions)
-    rotations = np.where(motion.valid[..., None], rotations, motion.rotations)
+    if not motion.valid.all():
+        positions = np.where(motion.valid[..., None], positions, motion.positions)
+        rotations = np.where(motion.valid[..., None], rotations, motion.rotations)
     return motion.replace(positions=positions, rotations=rotations)
 
 
