@@ -92,7 +92,7 @@ def _smoothed(curves: FloatArray, spacing: int) -> FloatArray:
 
     near = tap(-1) + tap(1)
     far = tap(-2) + tap(2)
-    result = curves * (_KERNEL[2] / _KERNEL[0])
+    result: FloatArray = curves * (_KERNEL[2] / _KERNEL[0])
     result += near * (_KERNEL[1] / _KERNEL[0])
     result += far
     result *= _KERNEL[0]
