@@ -14,7 +14,8 @@ from capd.formats.bvh import read_bvh
 from capd.formats.convert import load
 from capd.motion import joining, timing
 from capd.motion.clip import from_take
-from capd.takes.model import TimeMarker
+from capd.takes.model import RawRecord, TimeMarker
+from capd.takes.writer import write_take
 
 WALK = "bvh/bandai_walk_normal_002.bvh"
 RUN = "bvh/bandai_run_normal_001.bvh"
@@ -268,3 +269,18 @@ def test_compose_progress_on_a_terminal(capsys: pytest.CaptureFixture[str]) -> N
     err = capsys.readouterr().err
     assert "compose mix.toml: 3/3 nodes (node)\n" in err
     assert err.count("\r") == 4
+
+
+def test_raw_records_are_kept_while_the_timeline_is_and_a_note_says_when_not(
+    shared_data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    data = load(shared_data / WALK)
+    data.raw = [RawRecord("fastrak", int(t), b"\x01\x02") for t in data.frames.t_host_ns[::10]]
+    take = tmp_path / "walk.take"
+    write_take(take, data)
+    assert run("filter", take, "-o", tmp_path / "soft.take", "--lowpass", "5") == 0
+    assert [r.data for r in load(tmp_path / "soft.take").raw] == [b"\x01\x02"] * 4
+    capsys.readouterr()
+    assert run("cut", take, "-o", tmp_path / "piece.take", "--to", "0.5") == 0
+    assert "4 raw records (fastrak) are not carried" in capsys.readouterr().err
+    assert load(tmp_path / "piece.take").raw == []

@@ -237,6 +237,13 @@ def check_output(output: str, inputs: list[str], force: bool) -> None:
 def write_result(motion: Motion, template: TakeData, output: str, force: bool) -> None:
     """Write ``motion`` as ``output``, with a markers sidecar beside a BVH."""
     data = to_take(motion, template)
+    if template.raw and not data.raw:
+        devices = ", ".join(sorted({record.device for record in template.raw}))
+        print(
+            f"capd: note: {output}: {len(template.raw)} raw records ({devices}) are not carried: "
+            "the operation changed the timeline they were recorded on",
+            file=sys.stderr,
+        )
     try:
         save(data, output, ConvertOptions(force=force))
         kind = file_format(output)

@@ -100,6 +100,7 @@ def blend(
         residual=heaviest.residual,
         filled=heaviest.filled,
         markers=markers,
+        raw_applies=False,
     )
 
 

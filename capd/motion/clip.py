@@ -37,6 +37,8 @@ class Motion:
     is kept only by operations that pick frames unchanged (so a cut BVH keeps every digit);
     others drop it and it is computed again on the way out. ``residual`` and ``filled`` are the
     take's per-sample residuals and fill flags, carried to the nearest output frame.
+    ``raw_applies`` says whether the take's raw records (device bytes, a C3D's analog samples)
+    still line up with the frames: operations that change the timeline clear it.
     """
 
     name: str
@@ -52,6 +54,7 @@ class Motion:
     euler_orders: tuple[str, ...] = ()
     euler_deg: FloatArray | None = None
     rotates: bool = True
+    raw_applies: bool = True
 
     @property
     def frame_count(self) -> int:
@@ -107,9 +110,9 @@ def same_hierarchy(first: Motion, other: Motion) -> Motion:
     only_other = [n for n in other.names if n not in first.names]
     problems = []
     if only_first:
-        problems.append(f"lacks {', '.join(only_first)}")
+        problems.append(f"lacks {_listed(only_first)}")
     if only_other:
-        problems.append(f"has {', '.join(only_other)} that {first.name} lacks")
+        problems.append(f"has {_listed(only_other)} that {first.name} lacks")
     if not problems and first.skeleton is not None and other.skeleton is not None:
         parent_first = {j.name: _parent_name(first.skeleton, j.parent) for j in first.skeleton.joints}
         parent_other = {j.name: _parent_name(other.skeleton, j.parent) for j in other.skeleton.joints}
@@ -125,7 +128,7 @@ def same_hierarchy(first: Motion, other: Motion) -> Motion:
         return other
     order = np.array([other.names.index(n) for n in first.names])
     return dataclasses.replace(
-        select(other, slice(None)),
+        other,
         names=first.names,
         rotations=other.rotations[:, order],
         positions=other.positions[:, order],
@@ -136,6 +139,11 @@ def same_hierarchy(first: Motion, other: Motion) -> Motion:
         euler_orders=tuple(other.euler_orders[i] for i in order) if other.euler_orders else (),
         euler_deg=None if other.euler_deg is None else other.euler_deg[:, order],
     )
+
+
+def _listed(names: list[str], shown: int = 8) -> str:
+    more = f" and {len(names) - shown} more" if len(names) > shown else ""
+    return ", ".join(names[:shown]) + more
 
 
 def _parent_name(skeleton: Skeleton, parent: int) -> str:
@@ -219,7 +227,8 @@ def euler_angles(motion: Motion) -> FloatArray:
 
 
 def to_take(motion: Motion, template: TakeData) -> TakeData:
-    """A take of ``motion`` shaped like ``template`` (the take it came from: rig, source, meta)."""
+    """A take of ``motion`` shaped like ``template`` (the take it came from: rig, source, meta),
+    with ``template``'s raw records when they still line up with the frames."""
     header = template.header
     source = dict(header.source)
     if "frame_time_s" in source:
@@ -267,4 +276,5 @@ def to_take(motion: Motion, template: TakeData) -> TakeData:
         source=source,
         markers=list(motion.markers),
     )
-    return TakeData(made_header, frames)
+    keeps_raw = motion.raw_applies and motion.frame_count == len(template.frames)
+    return TakeData(made_header, frames, list(template.raw) if keeps_raw else [])

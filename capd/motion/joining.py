@@ -212,6 +212,7 @@ def _joined(parts: list[Motion], markers: tuple[TimeMarker, ...], like: Motion) 
         residual=np.concatenate([p.residual for p in parts]),
         filled=np.concatenate([p.filled for p in parts]),
         markers=markers,
+        raw_applies=False,
     )
 
 
@@ -232,7 +233,7 @@ def transition(first: Motion, second: Motion, window_s: float, notes: list[str] 
     span = frames / first.rate_hz
     markers = [TimeMarker(m.name, m.time_s - offset) for m in first.markers if m.time_s >= offset]
     markers += [m for m in second.markers if m.time_s < span]
-    return window.replace(markers=tuple(sorted(markers, key=lambda m: m.time_s)))
+    return window.replace(markers=tuple(sorted(markers, key=lambda m: m.time_s)), raw_applies=False)
 
 
 def default_cycle_window_s(motion: Motion) -> float:

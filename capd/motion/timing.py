@@ -69,7 +69,7 @@ def cut(motion: Motion, start: TimeValue = 0.0, end: TimeValue | None = None) ->
         for m in motion.markers
         if offset - TIME_TOLERANCE_S <= m.time_s < stop / motion.rate_hz - TIME_TOLERANCE_S
     )
-    return picked.replace(markers=markers)
+    return picked.replace(markers=markers, raw_applies=motion.raw_applies and stop - first == motion.frame_count)
 
 
 def resample(motion: Motion, rate_hz: float) -> Motion:
@@ -78,7 +78,7 @@ def resample(motion: Motion, rate_hz: float) -> Motion:
         raise UsageError(f"--rate {rate_hz:g}: a rate must be a positive number of frames per second")
     count = math.floor(motion.duration_s * rate_hz + FRAME_TOLERANCE) + 1
     resampled = sample(motion, np.arange(count) / rate_hz)
-    return resampled.replace(rate_hz=float(rate_hz))
+    return resampled.replace(rate_hz=float(rate_hz), raw_applies=False)
 
 
 @dataclass(frozen=True)
@@ -125,7 +125,7 @@ def warp(motion: Motion, keys: Sequence[tuple[float, float]], displacements: Seq
     output_times = np.arange(count) / motion.rate_hz
     warped = sample(motion, np.interp(output_times, targets, sources))
     markers = tuple(TimeMarker(m.name, float(np.interp(m.time_s, sources, targets))) for m in motion.markers)
-    warped = warped.replace(markers=markers)
+    warped = warped.replace(markers=markers, raw_applies=False)
     return displace(warped, displacements) if displacements else warped
 
 
