@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -381,3 +382,34 @@ def test_marker_operations_on_a_c3d_take(shared_data: Path) -> None:
     joined = joining.concatenate(piece, piece, 0.1)
     assert joined.frame_count == 240 - 12
     np.testing.assert_array_equal(joined.positions[:108], piece.positions[:108])
+
+
+def test_markers_survive_every_operation(shared_data: Path) -> None:
+    walk = add_markers(motion(shared_data, WALK), [TimeMarker("strike", 0.3), TimeMarker("lift", 0.6)])
+    names = ["strike", "lift"]
+    for result in (
+        timing.resample(walk, 120.0),
+        filtering.lowpass(walk, 5.0),
+        filtering.bands(walk, [1.0, 0.5, 1.0]),
+        timing.warp(walk, [(0.3, 0.3)], [timing.Displacement("Hips", 0.5, move_m=(0.0, 0.0, 0.1))]),
+        joining.cyclify(walk, 0.2),
+        blending.blend([walk, walk]),
+    ):
+        assert [m.name for m in result.markers] == names
+        assert [m.time_s for m in result.markers] == [0.3, 0.6]
+
+
+def test_operands_with_other_rest_offsets_take_the_first_skeleton_with_a_note(shared_data: Path) -> None:
+    walk = motion(shared_data, WALK)
+    skeleton = walk.skeleton
+    assert skeleton is not None
+    joints = [
+        dataclasses.replace(j, offset=(1.1 * j.offset[0], 1.1 * j.offset[1], 1.1 * j.offset[2]))
+        for j in skeleton.joints
+    ]
+    longer = dataclasses.replace(skeleton, joints=tuple(joints))
+    tall = walk.replace(name="tall.bvh", skeleton=longer)
+    notes: list[str] = []
+    result = blending.blend([walk, tall], notes=notes)
+    assert result.skeleton is skeleton
+    assert notes == [f"tall.bvh: its rest offsets differ from {walk.name}'s; the result has {walk.name}'s skeleton"]
