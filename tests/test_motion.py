@@ -136,8 +136,8 @@ def test_blend_refuses_operands_whose_hierarchies_differ_naming_the_joints(share
     assert moved is not None
     joints = list(moved.joints)
     hand = walk.names.index("Hand_R")
-    joints[hand] = type(joints[hand])("Hand_R", walk.names.index("UpperArm_L"), joints[hand].offset)
-    other = walk.replace(name="other.bvh", skeleton=type(moved)(tuple(joints)))
+    joints[hand] = dataclasses.replace(joints[hand], parent=walk.names.index("UpperArm_L"))
+    other = walk.replace(name="other.bvh", skeleton=dataclasses.replace(moved, joints=tuple(joints)))
     with pytest.raises(FormatError, match=r"other.bvh: .*Hand_R \(under UpperArm_L, not LowerArm_R\)"):
         blending.blend([walk, other])
 
