@@ -4,10 +4,10 @@ Root motion is done on the ground plane (capd is Z up): the second motion is tur
 vertical axis and slid horizontally, as one rigid move, so that its body (the first joint that
 branches, the pelvis of a human skeleton, else the root) starts where and facing the way the
 first motion's body is at the seam; its height is left as it is. The move is applied to the
-first joint between the root and the body that moves, so a still root stays where it is. The facing is the
-body's local axis that lies most horizontal, projected on the ground. Over a transition window
-rotations are slerped and positions mixed with an eased weight (3u² − 2u³). Channel motions
-without a skeleton (markers, sensors) are joined as they are, without a move.
+first joint between the root and the body that moves, so a still root stays where it is. The
+facing is the body's local axis that lies most horizontal, projected on the ground. Over a
+transition window rotations are slerped and positions mixed with an eased weight (3u² − 2u³).
+Channel motions without a skeleton (markers, sensors) are joined as they are, without a move.
 """
 
 from __future__ import annotations
@@ -123,9 +123,9 @@ def align(motion: Motion, frame: int, position: FloatArray, facing: float, axis:
 def mix(first: Motion, second: Motion, share: FloatArray) -> Motion:
     """Frame by frame, ``share`` (T,) of the way from ``first`` to ``second`` (same shape)."""
     column = share[:, None]
-    rotations = slerp(first.rotations, second.rotations, np.broadcast_to(column, first.valid.shape))
-    if not first.rotates:
-        rotations = first.rotations
+    rotations = first.rotations
+    if first.rotates:
+        rotations = slerp(first.rotations, second.rotations, np.broadcast_to(column, first.valid.shape))
     positions = (1.0 - column[..., None]) * first.positions + column[..., None] * second.positions
     nearer_second = np.broadcast_to(column >= 0.5, first.valid.shape)
     return first.replace(
