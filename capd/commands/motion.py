@@ -14,18 +14,20 @@ import argparse
 import sys
 import tomllib
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from capd.errors import FormatError, UsageError
 from capd.files import write_text_atomically
 from capd.formats.asf_amc import DEFAULT_RATE_HZ
 from capd.formats.bvh import METRES_PER_UNIT
 from capd.formats.convert import ConvertOptions, file_format, load, save
-from capd.motion import recipe as recipes
 from capd.motion.clip import Motion, from_take, to_take
 from capd.motion.markers import add_markers, format_sidecar, parse_sidecar, remove_markers, sidecar_name
 from capd.takes.model import TakeData, TimeMarker
 from capd.takes.writer import write_take
+
+if TYPE_CHECKING:
+    from capd.motion.recipe import Recipe
 
 SIDECAR_FORMATS = ("bvh", "amc")
 
@@ -259,7 +261,7 @@ def write_result(motion: Motion, template: TakeData, output: str, force: bool) -
         raise FormatError(output, f"cannot write: {error.strerror or error}") from error
 
 
-def first_file(recipe: recipes.Recipe, name: str) -> str:
+def first_file(recipe: Recipe, name: str) -> str:
     """The file whose skeleton and source the node's result keeps (its first operand's, down the tree)."""
     item = recipe.nodes[name].inputs[0]
     return first_file(recipe, item) if item in recipe.nodes else item
@@ -279,13 +281,13 @@ class _NodeProgress:
             sys.stderr.flush()
 
 
-def _run(
-    recipe: recipes.Recipe, library: Library, output: str, force: bool, where: str, *, progress: Any = None
-) -> Motion:
-    inputs = [library.path(f) for f in recipes.files(recipe, where)]
+def _run(recipe: Recipe, library: Library, output: str, force: bool, where: str, *, progress: Any = None) -> Motion:
+    from capd.motion.recipe import evaluate, files  # noqa: PLC0415 - see _one_node
+
+    inputs = [library.path(f) for f in files(recipe, where)]
     check_output(output, inputs, force)
     notes: list[str] = []
-    motion = recipes.evaluate(recipe, library.load, where, progress, notes)
+    motion = evaluate(recipe, library.load, where, progress, notes)
     for note in notes:
         print(f"capd: note: {note}", file=sys.stderr)
     write_result(motion, library.takes[first_file(recipe, recipe.result)], output, force)
@@ -297,8 +299,17 @@ def _run(
     return motion
 
 
+def _one_node(op: str, inputs: list[str], params: dict[str, Any]) -> Recipe:
+    """The recipe of one command line. The library is imported when a motion command runs, not
+    when the parser is built: its operations pull in scipy.signal and scipy.interpolate (seconds
+    on a busy machine), and every capd command builds this parser."""
+    from capd.motion.recipe import single  # noqa: PLC0415 - the reason is above
+
+    return single(op, inputs, params)
+
+
 def run_op(args: argparse.Namespace) -> int:
-    recipe = recipes.single(args.op, args.inputs, args.build(args))
+    recipe = _one_node(args.op, args.inputs, args.build(args))
     _run(recipe, Library(args), args.output, args.force, f"capd motion {args.op}")
     return 0
 
@@ -311,7 +322,9 @@ def run_compose(args: argparse.Namespace) -> int:
         raise FormatError(str(path), f"cannot read: {error}") from error
     except tomllib.TOMLDecodeError as error:
         raise FormatError(str(path), f"not a readable recipe: {error}") from None
-    recipe = recipes.parse_recipe(document, str(path))
+    from capd.motion.recipe import parse_recipe  # noqa: PLC0415 - see _one_node
+
+    recipe = parse_recipe(document, str(path))
     output = args.output
     if output is None:
         if recipe.output is None:
@@ -336,7 +349,7 @@ def run_mark(args: argparse.Namespace) -> int:
             "add": [{"name": m.name, "time_s": m.time_s} for m in args.add] or None,
             "remove": args.remove or None,
         }
-        motion = _run(recipes.single("mark", [name], params), library, args.output, args.force, "capd motion mark")
+        motion = _run(_one_node("mark", [name], params), library, args.output, args.force, "capd motion mark")
     else:
         motion = library.load(name)
         for removed in args.remove:
