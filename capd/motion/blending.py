@@ -22,10 +22,12 @@ from collections.abc import Sequence
 import numpy as np
 
 from capd.errors import FormatError, UsageError
+from capd.frame import FloatArray
 from capd.motion.clip import Motion, select
 from capd.motion.interpolate import sample, slerp
 from capd.motion.joining import align, body_joint, body_pose, facing_axis, heading, operand
 from capd.motion.markers import matched_times
+from capd.takes.model import IntArray
 
 
 def part_owners(motion: Motion, parts: Sequence[tuple[int, str]], operands: int) -> list[int | None]:
@@ -74,23 +76,19 @@ def blend(
     if length < first.frame_count:
         notes.append(f"the blend is {length} frames long, as its shortest operand")
     operands = [select(first, slice(0, length))] + [_started_like(first, select(o, slice(0, length))) for o in others]
-    rotations = operands[0].rotations.copy()
-    positions = operands[0].positions * weights[0]
-    so_far = weights[0]
-    for other, weight in zip(operands[1:], weights[1:], strict=True):
-        so_far += weight
-        if weight > 0:
-            if so_far == weight:
-                rotations = other.rotations.copy()
-            elif first.rotates:
-                rotations = slerp(rotations, other.rotations, np.full(first.valid[:length].shape, weight / so_far))
-        positions = positions + other.positions * weight
-    positions /= so_far
-    valid = np.logical_and.reduce([o.valid for o in operands])
+    rotations = np.empty_like(operands[0].rotations)
+    positions = np.empty_like(operands[0].positions)
     for joint, owner in enumerate(owners):
         if owner is not None:
             rotations[:, joint] = operands[owner].rotations[:, joint]
             positions[:, joint] = operands[owner].positions[:, joint]
+    free_joints = [joint for joint, owner in enumerate(owners) if owner is None]
+    if len(free_joints) == len(owners):
+        rotations, positions = _weighted(operands, weights, slice(None), first.rotates)
+    elif free_joints:
+        free = np.array(free_joints, dtype=np.intp)
+        rotations[:, free], positions[:, free] = _weighted(operands, weights, free, first.rotates)
+    valid = np.logical_and.reduce([o.valid for o in operands])
     heaviest = operands[int(np.argmax(weights))]
     markers = tuple(m for m in first.markers if m.time_s <= (length - 1) / first.rate_hz + 1e-9)
     return first.replace(
@@ -102,6 +100,24 @@ def blend(
         markers=markers,
         raw_applies=False,
     )
+
+
+def _weighted(
+    operands: Sequence[Motion], weights: Sequence[float], joints: slice | IntArray, rotates: bool
+) -> tuple[FloatArray, FloatArray]:
+    """The weighted blend of ``joints``' rotations (a running slerp) and positions."""
+    rotations = operands[0].rotations[:, joints]
+    positions = operands[0].positions[:, joints] * weights[0]
+    so_far = weights[0]
+    for other, weight in zip(operands[1:], weights[1:], strict=True):
+        so_far += weight
+        if weight > 0:
+            if so_far == weight:
+                rotations = other.rotations[:, joints]
+            elif rotates:
+                rotations = slerp(rotations, other.rotations[:, joints], np.full(rotations.shape[:2], weight / so_far))
+            positions = positions + other.positions[:, joints] * weight
+    return rotations, positions / so_far
 
 
 def _started_like(first: Motion, other: Motion) -> Motion:

@@ -23,9 +23,9 @@ from scipy.signal import butter, sosfiltfilt
 from capd.errors import FormatError, UsageError
 from capd.frame import BoolArray, FloatArray
 from capd.motion.clip import Motion
-from capd.processing.rotations import continuous_signs
+from capd.motion.kernels import band_sum
+from capd.processing.rotations import continuous_signs, kernel_input
 
-_KERNEL = np.array([1.0, 4.0, 6.0, 4.0, 1.0]) / 16.0
 LOWPASS_ORDER = 2  # Butterworth order; run forwards and backwards, so 4 in effect, no phase lag
 
 
@@ -64,39 +64,13 @@ def bands(motion: Motion, gains: Sequence[float], joints: Sequence[str] | None =
         raise UsageError("--bands: give at least one gain")
     if not all(math.isfinite(g) for g in gains):
         raise UsageError("--bands: gains must be numbers")
-    levels = len(gains) - 1
+    gain_array = np.asarray(gains, dtype=np.float64)
 
     def rebuilt(curves: FloatArray) -> FloatArray:
-        level = curves
-        total = np.zeros_like(curves)
-        for k in range(levels):
-            coarser = _smoothed(level, 2**k)
-            total += gains[k] * (level - coarser)
-            level = coarser
-        total += gains[levels] * level
-        return total
+        flat = kernel_input(curves.reshape(len(curves), -1), np.float64)
+        return band_sum(flat, gain_array).reshape(curves.shape)
 
     return _apply(motion, channels(motion, joints), rebuilt)
-
-
-def _smoothed(curves: FloatArray, spacing: int) -> FloatArray:
-    """``curves`` (T, …) convolved along time with the B-spline kernel, its taps ``spacing`` frames
-    apart (the zeros between them skipped), the ends mirrored."""
-    pad = 2 * spacing
-    padded = np.pad(curves, [(pad, pad)] + [(0, 0)] * (curves.ndim - 1), mode="symmetric")
-    count = len(curves)
-
-    def tap(offset: int) -> FloatArray:
-        window: FloatArray = padded[pad + offset * spacing : pad + offset * spacing + count]
-        return window
-
-    near = tap(-1) + tap(1)
-    far = tap(-2) + tap(2)
-    result: FloatArray = curves * (_KERNEL[2] / _KERNEL[0])
-    result += near * (_KERNEL[1] / _KERNEL[0])
-    result += far
-    result *= _KERNEL[0]
-    return result
 
 
 def _apply(motion: Motion, picked: list[int], operation: Callable[[FloatArray], FloatArray]) -> Motion:

@@ -11,30 +11,24 @@ import numpy as np
 
 from capd.frame import FloatArray
 from capd.motion.clip import TIME_TOLERANCE_S, Motion
+from capd.motion.kernels import slerp_rows
+from capd.processing.rotations import kernel_input
 
 _SMALL_ANGLE = 1e-6  # below this sin(θ) is θ to float precision: lerp, then normalise
 
 
-def same_hemisphere(reference: FloatArray, quaternions: FloatArray) -> FloatArray:
-    """``quaternions`` with signs flipped where they lie more than 90° from ``reference``."""
-    dot = np.sum(reference * quaternions, axis=-1, keepdims=True)
-    return np.where(dot < 0.0, -quaternions, quaternions)
-
-
 def slerp(q0: FloatArray, q1: FloatArray, t: FloatArray | float) -> FloatArray:
     """The rotation a share ``t`` of the way from ``q0`` to ``q1`` (t broadcast over q's leading axes)."""
-    q1 = same_hemisphere(q0, q1)
-    share = np.asarray(t, dtype=np.float64)[..., None]
-    dot = np.clip(np.sum(q0 * q1, axis=-1, keepdims=True), -1.0, 1.0)
-    angle = np.arccos(dot)
-    sine = np.sin(angle)
-    small = sine < _SMALL_ANGLE
-    safe = np.where(small, 1.0, sine)
-    w0 = np.where(small, 1.0 - share, np.sin((1.0 - share) * angle) / safe)
-    w1 = np.where(small, share, np.sin(share * angle) / safe)
-    result = w0 * q0 + w1 * q1
-    normalised: FloatArray = result / np.linalg.norm(result, axis=-1, keepdims=True)
-    return normalised
+    first, second = np.broadcast_arrays(q0, q1)
+    shape = first.shape
+    share = np.broadcast_to(np.asarray(t, dtype=np.float64), shape[:-1])
+    result = slerp_rows(
+        kernel_input(first.reshape(-1, 4), np.float64),
+        kernel_input(second.reshape(-1, 4), np.float64),
+        kernel_input(share.reshape(-1), np.float64),
+        _SMALL_ANGLE,
+    )
+    return result.reshape(shape)
 
 
 def multiply(a: FloatArray, b: FloatArray) -> FloatArray:
