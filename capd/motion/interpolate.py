@@ -31,37 +31,6 @@ def slerp(q0: FloatArray, q1: FloatArray, t: FloatArray | float) -> FloatArray:
     return result.reshape(shape)
 
 
-def multiply(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Hamilton products ``a * b`` (apply ``b`` first), broadcast."""
-    ax, ay, az, aw = np.moveaxis(a, -1, 0)
-    bx, by, bz, bw = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ],
-        axis=-1,
-    )
-
-
-def rotate(q: FloatArray, vectors: FloatArray) -> FloatArray:
-    """Vectors (…, 3) turned by quaternions (…, 4), broadcast."""
-    axis = q[..., :3]
-    w = q[..., 3:4]
-    twice_cross = 2.0 * np.cross(axis, vectors)
-    turned: FloatArray = vectors + w * twice_cross + np.cross(axis, twice_cross)
-    return turned
-
-
-def about_z(angle_rad: FloatArray | float) -> FloatArray:
-    """Quaternions of turns by ``angle_rad`` about capd's vertical (Z) axis."""
-    half = np.asarray(angle_rad, dtype=np.float64) / 2.0
-    zeros = np.zeros_like(half)
-    return np.stack([zeros, zeros, np.sin(half), np.cos(half)], axis=-1)
-
-
 def smoothstep(u: FloatArray) -> FloatArray:
     """3u² − 2u³ on [0, 1]: a blend weight that starts and ends with zero slope."""
     clipped = np.clip(u, 0.0, 1.0)

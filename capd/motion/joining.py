@@ -15,11 +15,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from capd.errors import FormatError
 from capd.frame import FloatArray
 from capd.motion.clip import Motion, rest_offsets_differ, same_hierarchy, select
-from capd.motion.interpolate import about_z, multiply, rotate, slerp, window_weights
+from capd.motion.interpolate import slerp, window_weights
 from capd.motion.timing import resample
 from capd.takes.model import TimeMarker
 
@@ -47,24 +48,25 @@ def body_pose(motion: Motion, joint: int) -> tuple[FloatArray, FloatArray]:
         index = motion.skeleton.joints[index].parent
     path.reverse()
     position = motion.positions[:, path[0]]
-    rotation = motion.rotations[:, path[0]]
+    rotation = Rotation.from_quat(motion.rotations[:, path[0]])
     for index in path[1:]:
-        position = position + rotate(rotation, motion.positions[:, index])
-        rotation = multiply(rotation, motion.rotations[:, index])
-    return position, rotation
+        position = position + rotation.apply(motion.positions[:, index])
+        rotation = rotation * Rotation.from_quat(motion.rotations[:, index])
+    quaternions: FloatArray = rotation.as_quat()
+    return position, quaternions
 
 
 def facing_axis(rotation: FloatArray) -> FloatArray:
     """The body's local axis that lies most horizontal in the pose ``rotation`` (4,)."""
-    directions = rotate(np.broadcast_to(rotation, (3, 4)), _AXES)
+    directions = Rotation.from_quat(rotation).apply(_AXES)
     axis: FloatArray = _AXES[int(np.argmin(np.abs(directions[:, 2])))]
     return axis
 
 
 def heading(rotation: FloatArray, axis: FloatArray) -> FloatArray:
     """The facing angle about Z (radians) of poses ``rotation`` (…, 4) along local ``axis``."""
-    direction = rotate(rotation, np.broadcast_to(axis, (*rotation.shape[:-1], 3)))
-    angle: FloatArray = np.arctan2(direction[..., 1], direction[..., 0])
+    direction = Rotation.from_quat(rotation.reshape(-1, 4)).apply(axis)
+    angle: FloatArray = np.arctan2(direction[:, 1], direction[:, 0]).reshape(rotation.shape[:-1])
     return angle
 
 
@@ -86,7 +88,7 @@ def carrier_joint(motion: Motion) -> int | None:
 
 def ground_move(motion: Motion, turn_rad: float, shift: FloatArray) -> Motion:
     """``motion`` turned by ``turn_rad`` about the vertical through the origin, then slid by ``shift`` (x, y)."""
-    turn = about_z(turn_rad)
+    turn = Rotation.from_rotvec([0.0, 0.0, turn_rad])
     offset = np.array([shift[0], shift[1], 0.0])
     positions = motion.positions.copy()
     rotations = motion.rotations.copy()
@@ -94,18 +96,18 @@ def ground_move(motion: Motion, turn_rad: float, shift: FloatArray) -> Motion:
     parent = -1 if carrier is None or motion.skeleton is None else motion.skeleton.joints[carrier].parent
     for moved in motion.roots() if carrier is None else [carrier]:
         if parent < 0:
-            positions[:, moved] = rotate(turn, positions[:, moved]) + offset
+            positions[:, moved] = turn.apply(positions[:, moved]) + offset
             if motion.rotates:
-                rotations[:, moved] = multiply(np.broadcast_to(turn, rotations[:, moved].shape), rotations[:, moved])
+                rotations[:, moved] = (turn * Rotation.from_quat(rotations[:, moved])).as_quat()
             continue
         # the carrier's parents stay put: its local pose becomes P⁻¹·M·P·L for the parents' pose P
-        parent_position, parent_rotation = body_pose(motion, parent)
-        inverse = parent_rotation * np.array([-1.0, -1.0, -1.0, 1.0])
-        global_position = parent_position + rotate(parent_rotation, positions[:, moved])
-        moved_position = rotate(turn, global_position) + offset
-        positions[:, moved] = rotate(inverse, moved_position - parent_position)
-        turned = multiply(np.broadcast_to(turn, parent_rotation.shape), multiply(parent_rotation, rotations[:, moved]))
-        rotations[:, moved] = multiply(inverse, turned)
+        parent_position, parent_quaternions = body_pose(motion, parent)
+        parent_rotation = Rotation.from_quat(parent_quaternions)
+        global_position = parent_position + parent_rotation.apply(positions[:, moved])
+        moved_position = turn.apply(global_position) + offset
+        positions[:, moved] = parent_rotation.inv().apply(moved_position - parent_position)
+        local = Rotation.from_quat(rotations[:, moved])
+        rotations[:, moved] = (parent_rotation.inv() * turn * parent_rotation * local).as_quat()
     return motion.replace(positions=positions, rotations=rotations, euler_deg=None)
 
 
@@ -116,7 +118,7 @@ def align(motion: Motion, frame: int, position: FloatArray, facing: float, axis:
         return motion
     body_position, body_rotation = body_pose(select(motion, slice(frame, frame + 1)), joint)
     turn = facing - float(heading(body_rotation[0], axis))
-    turned = rotate(about_z(turn), body_position[0])
+    turned = Rotation.from_rotvec([0.0, 0.0, turn]).apply(body_position[0])
     return ground_move(motion, turn, np.asarray(position[:2]) - turned[:2])
 
 

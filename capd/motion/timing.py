@@ -22,7 +22,7 @@ from scipy.spatial.transform import Rotation
 from capd.errors import FormatError, UsageError
 from capd.frame import FloatArray
 from capd.motion.clip import TIME_TOLERANCE_S, Motion, select
-from capd.motion.interpolate import multiply, sample
+from capd.motion.interpolate import sample
 from capd.takes.model import TimeMarker
 
 FRAME_TOLERANCE = 0.01  # times within a hundredth of a frame of one are on it
@@ -150,8 +150,8 @@ def displace(motion: Motion, displacements: Sequence[Displacement]) -> Motion:
         moves = [(i.time_s, i.move_m) for i in items if i.move_m is not None]
         if turns and motion.rotates:
             curve = _displacement_curve(joint, turns, motion.duration_s, times)
-            offsets = Rotation.from_rotvec(np.radians(curve)).as_quat()
-            rotations[:, index] = multiply(offsets, rotations[:, index])
+            offsets = Rotation.from_rotvec(np.radians(curve))
+            rotations[:, index] = (offsets * Rotation.from_quat(rotations[:, index])).as_quat()
         if moves:
             positions[:, index] += _displacement_curve(joint, moves, motion.duration_s, times)
     return motion.replace(rotations=rotations, positions=positions)
