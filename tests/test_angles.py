@@ -44,26 +44,35 @@ def test_absolute_angle_in_the_lower_half_plane_is_above_180() -> None:
 
 
 def test_relative_angle_left_turn_is_alpha_and_right_turn_is_360_minus_alpha() -> None:
+    # The links turn 60° at the joint, so the vectors from the joint to its neighbours are 120° apart.
     left = _planar(0.0, 60.0)
     right = _planar(0.0, -60.0)
-    for chain, expected in ((left, 60.0), (right, 300.0)):
+    for chain, expected in ((left, 120.0), (right, 240.0)):
         entering, leaving = chain[1] - chain[0], chain[2] - chain[1]
         xy = relative_angles(entering, leaving, 1e-3)[0]
         assert xy == pytest.approx(expected)
 
 
-def test_straight_and_folded_links() -> None:
+def test_a_straight_limb_reads_180_and_a_folded_one_0() -> None:
     straight = _planar(45.0, 45.0)
     folded = _planar(45.0, 225.0)
-    assert relative_angles(straight[1] - straight[0], straight[2] - straight[1], 1e-3)[0] == pytest.approx(0.0)
-    assert relative_angles(folded[1] - folded[0], folded[2] - folded[1], 1e-3)[0] == pytest.approx(180.0)
+    assert relative_angles(straight[1] - straight[0], straight[2] - straight[1], 1e-3)[0] == pytest.approx(180.0)
+    assert relative_angles(folded[1] - folded[0], folded[2] - folded[1], 1e-3)[0] == pytest.approx(0.0)
+
+
+def test_nearly_straight_limbs_do_not_wrap() -> None:
+    # Bent 0.5° either way: 179.5° and 180.5°, never a jump across 0°/360° (the turning angle's wrap).
+    for bend, expected in ((0.5, 179.5), (-0.5, 180.5)):
+        chain = _planar(30.0, 30.0 + bend)
+        value = relative_angles(chain[1] - chain[0], chain[2] - chain[1], 1e-3)[0]
+        assert value == pytest.approx(expected, abs=1e-9)
 
 
 def test_three_link_chain_relative_angles_sum_to_the_absolute_turn() -> None:
     chain = _planar(10.0, 100.0, 40.0, lengths=(0.4, 0.3, 0.2))
     links = np.diff(chain, axis=0)
     relative = relative_angles(links[:-1], links[1:], 1e-3)[:, 0]
-    assert relative == pytest.approx([90.0, 300.0])
+    assert relative == pytest.approx([90.0, 240.0])  # a left turn of 90°, then a right turn of 60°
     assert absolute_angles(links, 1e-3)[:, 0] == pytest.approx([10.0, 100.0, 40.0])
 
 

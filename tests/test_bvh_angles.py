@@ -132,9 +132,9 @@ def test_shipped_bandai_sdf_matches_the_files_skeleton() -> None:
 def test_angles_command_on_bvh_uses_the_files_rotations(tmp_path: Path) -> None:
     out = tmp_path / "walk.csv"
     assert main(["angles", str(BVH / FILES[0]), "--sdf", "bandai-bvh", "-o", str(out)]) == 0
-    lines = out.read_text(encoding="utf-8").splitlines()
-    header = lines[1].split(",")
-    assert len(lines) == 2 + 31
+    lines = [line for line in out.read_text(encoding="utf-8").splitlines() if not line.startswith("#")]
+    header = lines[0].split(",")
+    assert len(lines) == 1 + 31
     column = header.index("LowerLeg_L:Y:deg")
     bvh = read_bvh(BVH / FILES[0])
     take = bvh_to_take(bvh, FILES[0])
@@ -143,5 +143,5 @@ def test_angles_command_on_bvh_uses_the_files_rotations(tmp_path: Path) -> None:
     knee = list(block.names).index("LowerLeg_L")
     # The SDF restates the file's Z X Y order about capd's axes with signs that give back its angles.
     first_angle = bvh.values[:, sum(len(j.channels) for j in bvh.joints[:knee]) + 3]
-    values = np.array([float(line.split(",")[column]) for line in lines[2:]])
+    values = np.array([float(line.split(",")[column]) for line in lines[1:]])
     assert np.allclose(values, first_angle, atol=1e-3)

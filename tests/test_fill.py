@@ -292,10 +292,11 @@ def test_fill_command_bad_inputs_exit_2_and_leave_nothing(tmp_path: Path, capsys
 def test_angles_command_writes_named_columns(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "angles.csv"
     assert main(["angles", str(TAKE), "--sdf", "cmu-41", "-o", str(out)]) == 0
-    lines = out.read_text(encoding="utf-8").splitlines()
-    assert lines[0].startswith("# robust link lengths (m): ")
-    header = lines[1].split(",")
+    every_line = out.read_text(encoding="utf-8").splitlines()
+    lines = [line for line in every_line if not line.startswith("#")]
+    assert any(line.startswith("# robust link lengths (m): ") for line in every_line if line.startswith("#"))
+    header = lines[0].split(",")
     assert header[:2] == ["frame", "time_s"]
     assert "left_knee:Z:deg" in header and "left_thigh:rel_yz:deg" in header and "left_thigh:length:m" in header
-    assert len(lines) == 2 + 810
-    assert all(len(line.split(",")) == len(header) for line in lines[2:])
+    assert len(lines) == 1 + 810
+    assert all(len(line.split(",")) == len(header) for line in lines[1:])

@@ -3,9 +3,11 @@
 Columns are ``frame``, ``time_s``, then ``<joint>:<axis>:deg`` (the joint's Euler/Cardan angles
 in its SDF order and conventions), ``<joint>:q<x|y|z|w>:1`` (its local rotation), and per link
 ``<link>:abs_<plane>:deg`` and ``<link>:rel_<plane>:deg`` (the paper's angles) and
-``<link>:length:m``. A header comment line gives each link's robust (median) length. Empty
-cells are missing values. A C3D input follows the SDF's marker source; a BVH input the SDF's
-joint source, with the file's own rotations.
+``<link>:length:m``. A relative angle is the paper's, at the link's proximal joint between the
+link entering it and this one: a straight limb reads 180°, and 360° − α on a negative leftness
+(``capd.processing.paper_angles``). Header comment lines say so and give each link's first-frame
+and robust (median) lengths. Empty cells are missing values. A C3D input follows the SDF's
+marker source; a BVH input the SDF's joint source, with the file's own rotations.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from capd.files import write_text_atomically
 from capd.formats.bvh import METRES_PER_UNIT, bvh_to_take, read_bvh
 from capd.formats.c3d import read_c3d
 from capd.frame import BoolArray, FloatArray
-from capd.processing.paper_angles import PLANES
+from capd.processing.paper_angles import PLANES, first_lengths
 from capd.skeleton import load_sdf
 from capd.stages.angles import JointAngles, JointModel, source_for
 
@@ -90,8 +92,18 @@ def table(model: JointModel, angles: JointAngles, rate_hz: float) -> tuple[list[
     return names, np.stack(columns, axis=1)
 
 
-def csv_text(names: list[str], values: FloatArray, lengths: dict[str, float]) -> str:
+RELATIVE_NOTE = (
+    "# rel_<plane>: the paper's relative angle at the link's proximal joint, between the unit vectors from"
+    " that joint to the previous and next joints (straight limb = 180 deg, folded = 0); 360 - alpha where"
+    " the triple's signed area (leftness) is negative. abs_<plane>: the link's direction in the plane,"
+    " from its first axis towards its second.\n"
+)
+
+
+def csv_text(names: list[str], values: FloatArray, lengths: dict[str, float], first: dict[str, float]) -> str:
     out = io.StringIO()
+    out.write(RELATIVE_NOTE)
+    out.write("# first-frame link lengths (m): " + " ".join(f"{k}={v:.4f}" for k, v in first.items()) + "\n")
     out.write("# robust link lengths (m): " + " ".join(f"{k}={v:.4f}" for k, v in lengths.items()) + "\n")
     out.write(",".join(names) + "\n")
     finite: BoolArray = np.isfinite(values)
@@ -124,7 +136,12 @@ def run(args: argparse.Namespace) -> int:
         for name, length in zip(model.link_names, model.link_lengths(angles), strict=True)
         if np.isfinite(length)
     }
+    first = {
+        name: float(length)
+        for name, length in zip(model.link_names, first_lengths(angles.link_vectors), strict=True)
+        if np.isfinite(length)
+    }
     columns, values = table(model, angles, rate_hz)
-    write_text_atomically(target, csv_text(columns, values, lengths), args.force)
+    write_text_atomically(target, csv_text(columns, values, lengths, first), args.force)
     print(f"{target}: {len(values)} frames, {len(columns) - 2} columns")
     return 0

@@ -4,11 +4,19 @@ This is not a rotation decomposition (twist about a link is lost; see ``capd.pro
 A link is the vector from its proximal joint to its distal one. Its absolute angles are the
 directions of its projections on the XY, YZ and ZX planes of a frame at its proximal joint (capd's
 axes: X forward, Y left, Z up), each measured from the plane's first axis towards its second
-(atan2(v₂, v₁)), in [0°, 360°). The relative angle at a joint, between the link that enters it
-(a) and one that leaves it (b), is measured in each plane from a to b: α = atan2(|a×b|, a·b)
-in [0°, 180°], and 360° − α when the leftness (signed area, the plane's component of a×b) is
-negative. A projection shorter than ``min_projection`` makes that plane's angles NaN:
-a link seen end-on has no direction in that plane.
+(atan2(v₂, v₁)), in [0°, 360°).
+
+The relative angle at joint A_i, between the link that enters it (a = A_i − A_{i−1}) and one that
+leaves it (b = A_{i+1} − A_i), is the paper's: in each plane, α is the angle between the two unit
+vectors *from* A_i, u = A_{i−1} − A_i = −a and v = A_{i+1} − A_i = b, so a straight limb reads
+180° and a limb folded back on itself 0°. When the triple (A_{i−1}, A_i, A_{i+1}) has negative
+area (the leftness test: the plane's component of a × b, twice the triangle's signed area, is
+negative) the angle is 360° − α. α is computed as atan2(|u × v|, u · v), which is well conditioned
+near 0° and 180° where acos is not. This is not the turning angle between the two links (straight
+= 0°), which equals (180° − relative) mod 360°.
+
+A projection shorter than ``min_projection`` makes that plane's angles NaN: a link seen end-on
+has no direction in that plane.
 """
 
 from __future__ import annotations
@@ -32,7 +40,9 @@ def absolute_angles(links: FloatArray, min_projection: float) -> FloatArray:
 
 
 def relative_angles(entering: FloatArray, leaving: FloatArray, min_projection: float) -> FloatArray:
-    """Degrees (..., 3) in [0, 360) from ``entering`` to ``leaving`` in each plane; NaN where degenerate."""
+    """The paper's relative angles, degrees (..., 3) in [0, 360) per plane (straight = 180°), at the
+    joint between link ``entering`` (into the joint) and link ``leaving`` (out of it); NaN where
+    degenerate."""
     a1, a2 = entering[..., _FIRST], entering[..., _SECOND]
     b1, b2 = leaving[..., _FIRST], leaving[..., _SECOND]
     limit = min_projection**2
@@ -56,8 +66,9 @@ def _absolute(u: FloatArray, v: FloatArray, long_enough: BoolArray) -> FloatArra
 
 
 def _relative(a1: FloatArray, a2: FloatArray, b1: FloatArray, b2: FloatArray, long_enough: BoolArray) -> FloatArray:
-    leftness = a1 * b2 - a2 * b1
-    alpha = np.degrees(np.arctan2(np.abs(leftness), a1 * b1 + a2 * b2))
+    # u = -a (towards the previous joint), v = b (towards the next one): u × v = -(a × b), u · v = -(a · b).
+    leftness = a1 * b2 - a2 * b1  # twice the signed area of the triple (A_{i-1}, A_i, A_{i+1})
+    alpha = np.degrees(np.arctan2(np.abs(leftness), -(a1 * b1 + a2 * b2)))
     angle = np.where(leftness >= 0.0, alpha, 360.0 - alpha)  # leftness < 0 means alpha > 0: below 360
     result: FloatArray = np.where(long_enough, angle, np.nan)
     return result
@@ -69,4 +80,14 @@ def robust_lengths(links: FloatArray, valid: BoolArray) -> FloatArray:
     result: FloatArray = np.full(links.shape[1], np.nan)
     seen = np.any(valid, axis=0)
     result[seen] = np.nanmedian(lengths[:, seen], axis=0)
+    return result
+
+
+def first_lengths(links: FloatArray) -> FloatArray:
+    """Per link, its length in the first frame where it is seen, as the paper estimates limb
+    lengths: (T, L, 3) with NaN where unseen → (L,), NaN if never seen."""
+    lengths = np.linalg.norm(links, axis=-1)
+    seen = np.isfinite(lengths)
+    first = np.argmax(seen, axis=0)
+    result: FloatArray = np.where(seen.any(axis=0), lengths[first, np.arange(lengths.shape[1])], np.nan)
     return result
