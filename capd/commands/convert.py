@@ -1,7 +1,8 @@
 """``capd convert IN OUT``: between take, C3D, BVH, ASF/AMC (read) and CSV (write); no format code.
 
 The formats come from the suffixes. An existing OUT is refused unless ``--force``. A progress
-line shows on a terminal for large files.
+line shows on a terminal for large files. With ``--sdf NAME`` the motion is put onto that
+skeleton first (``capd.solve.convert``): markers and sensors are solved, joints retargeted.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from typing import Any
 from capd.formats.asf_amc import DEFAULT_RATE_HZ
 from capd.formats.bvh import METRES_PER_UNIT
 from capd.formats.convert import ConvertOptions, convert
+from capd.solve.convert import convert_onto
 
 
 def register(subparsers: Any) -> None:
@@ -35,6 +37,9 @@ def register(subparsers: Any) -> None:
         default=DEFAULT_RATE_HZ,
         help=f"the frame rate of an AMC input (default {DEFAULT_RATE_HZ:g} Hz)",
     )
+    parser.add_argument("--sdf", help="put the motion onto this skeleton (markers/sensors solved, joints retargeted)")
+    parser.add_argument("--source", help="with --sdf: the SDF source the input's channels follow (default: its first)")
+    parser.add_argument("--from-sdf", help="with --sdf: the SDF of the input's skeleton (default: found by its joints)")
     parser.set_defaults(func=run)
 
 
@@ -47,6 +52,19 @@ def run(args: argparse.Namespace) -> int:
         asf=args.asf,
         amc_rate_hz=args.rate,
     )
+    if args.sdf:
+        done = convert_onto(args.input, args.output, options, args.sdf, source_name=args.source, from_sdf=args.from_sdf)
+        print(f"wrote {args.output}: {len(done.data.frames)} frames, {done.how} onto {args.sdf}", file=sys.stderr)
+        if done.report is not None:
+            errors = done.report.errors_mm()
+            worst = max(errors, key=lambda name: errors[name][1])
+            mean = sum(m for m, _ in errors.values()) / len(errors)
+            print(
+                f"joint centres: mean {mean:.1f} mm over {len(errors)} joints; worst p95 {errors[worst][1]:.1f} mm"
+                f" ({worst})",
+                file=sys.stderr,
+            )
+        return 0
     data = convert(args.input, args.output, options)
     print(f"wrote {args.output}: {data.frame_count} frames, {len(data.header.layout)} channels", file=sys.stderr)
     return 0

@@ -1,0 +1,70 @@
+"""``capd convert IN OUT --sdf NAME``: read, put onto the SDF's skeleton, write; no numerics here.
+
+A take of markers or sensors (a C3D file, a recorded live take) is solved onto the SDF's skeleton
+(``capd.solve.fit``); a take that already has a skeleton (BVH, ASF/AMC, a solved take) is
+retargeted onto it (``capd.solve.retarget``). The formats read and write as ``capd convert``
+does without ``--sdf``.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from capd.errors import FormatError, UsageError
+from capd.formats.convert import ConvertOptions, Progress, file_format, load, save
+from capd.skeleton import load_sdf
+from capd.solve.fit import FitReport, solve_take
+from capd.solve.retarget import retarget_take
+from capd.takes.model import TakeData
+
+
+@dataclass(frozen=True)
+class SkeletonConversion:
+    """What was written, and the fit's report when markers or sensors were solved."""
+
+    data: TakeData
+    report: FitReport | None
+    how: str  # "solved" or "retargeted"
+
+
+def convert_onto(
+    source: str,
+    target: str,
+    options: ConvertOptions,
+    sdf: str,
+    *,
+    source_name: str | None = None,
+    from_sdf: str | None = None,
+    on_terminal: Callable[[], bool] = sys.stderr.isatty,
+) -> SkeletonConversion:
+    """Read ``source``, put it onto skeleton ``sdf``, write ``target``."""
+    if Path(source).resolve() == Path(target).resolve():
+        raise UsageError(f"{target}: the output is the input")
+    file_format(source)
+    if file_format(target) not in ("take", "bvh", "csv", "c3d"):
+        raise UsageError(f"{target}: capd does not write {file_format(target)} files")
+    if Path(target).exists() and not options.force:
+        raise FormatError(target, "exists already (use --force to overwrite)")
+    skeleton = load_sdf(sdf)
+    enabled = on_terminal()
+    reading = Progress(f"reading {Path(source).name}", enabled)
+    data = load(source, options, reading)
+    reading.finish()
+    report: FitReport | None = None
+    if data.header.skeleton is not None and data.frames.joints is not None:
+        result = retarget_take(data, skeleton, load_sdf(from_sdf) if from_sdf else None)
+        how = "retargeted"
+    else:
+        result, report = solve_take(data, skeleton, source_name)
+        how = "solved"
+    writing = Progress(f"writing {Path(target).name}", enabled)
+    try:
+        save(result, target, options, writing)
+    except OSError as error:
+        raise FormatError(target, f"cannot write: {error.strerror or error}") from error
+    finally:
+        writing.finish()
+    return SkeletonConversion(result, report, how)
