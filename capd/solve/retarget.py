@@ -232,11 +232,17 @@ def retarget_take(data: TakeData, target: Skeleton, source: Skeleton | None = No
     target_rest = _rest_positions(parents, offsets)
     frames = points.positions.shape[0]
     global_rotations: list[Rotation] = []
+    placed = np.zeros((frames, len(names), 3))  # the target's joints by forward kinematics, root at 0
     for joint in range(len(names)):
         point = plan.source_point[joint]
+        parent = parents[joint]
+        if parent >= 0:
+            placed[:, joint] = placed[:, parent] + global_rotations[parent].apply(offsets[joint])
         if point < 0:
-            parent = parents[joint]
-            global_rotations.append(global_rotations[parent] if parent >= 0 else Rotation.identity(frames))
+            follow = global_rotations[parent] if parent >= 0 else Rotation.identity(frames)
+            global_rotations.append(
+                _aim_unmapped(plan, parents, joint, follow, points=points, placed=placed, target_rest=target_rest)
+            )
             continue
         rotation = Rotation.from_quat(points.rotations[:, point]) * plan.alignment[joint].inv()
         bones = plan.bones[joint]
@@ -267,6 +273,35 @@ def retarget_take(data: TakeData, target: Skeleton, source: Skeleton | None = No
     result.header.sdf = target.name
     result.header.markers = list(data.header.markers)
     result.header.wall_start_ns = data.header.wall_start_ns
+    return result
+
+
+def _aim_unmapped(
+    plan: RetargetPlan,
+    parents: list[int],
+    joint: int,
+    follow: Rotation,
+    *,
+    points: Points,
+    placed: FloatArray,
+    target_rest: FloatArray,
+) -> Rotation:
+    """An unmapped joint on the way to exactly one mapped bone (CMU's lower back between its pelvis
+    and upper back) swings so that bone's far end lies along the source bone; others follow."""
+    mapped = parents[joint]
+    while mapped >= 0 and plan.source_point[mapped] < 0:
+        mapped = parents[mapped]
+    if mapped < 0:
+        return follow
+    ahead = [(c, s) for c, s in plan.bones[mapped] if _descends(parents, c, joint)]
+    if len(ahead) != 1:
+        return follow
+    child, source = ahead[0]
+    along = points.positions[:, source] - points.positions[:, plan.source_point[mapped]]
+    length = float(np.linalg.norm(target_rest[child] - target_rest[mapped]))
+    goal = placed[:, mapped] + _unit(along) * length - placed[:, joint]
+    now = follow.apply(_unit(target_rest[child] - target_rest[joint]))
+    result: Rotation = swing_rotations(now, _unit(goal)) * follow
     return result
 
 
