@@ -13,4 +13,6 @@ COMMANDS: tuple[str, ...] = (
     "devices",
     "discover",
     "calibrate",
+    "render",
+    "plot",
 )
