@@ -117,6 +117,24 @@ class JointFrame:
 
 
 @dataclass(slots=True)
+class LinkFrame:
+    """The paper's link angles and lengths at one instant, as the angles stage computes them.
+
+    Per link (L): ``absolute_deg`` and ``relative_deg`` (L, 3) in planes XY, YZ, ZX (NaN where
+    undefined; relative: straight limb = 180°), ``length_m`` this frame's length, and the
+    estimates ``first_length_m`` (the first frame it was seen, as the paper takes it) and
+    ``robust_length_m`` (running median).
+    """
+
+    names: Sequence[str]
+    absolute_deg: FloatArray
+    relative_deg: FloatArray
+    length_m: FloatArray
+    first_length_m: FloatArray
+    robust_length_m: FloatArray
+
+
+@dataclass(slots=True)
 class Frame:
     """One instant of the whole actor, structure-of-arrays over the rig's channels.
 
@@ -137,6 +155,7 @@ class Frame:
     timecode: str | None = None
     joints: JointFrame | None = None
     unlabelled: FloatArray | None = None  # (K, 3) markers seen but not labelled, metres
+    links: LinkFrame | None = None  # the paper's link angles and lengths, when the angles stage ran
 
     @classmethod
     def empty(cls, channel_count: int, seq: int = 0, t_host_ns: int = 0) -> Frame:
@@ -167,4 +186,5 @@ class Frame:
             timecode=self.timecode,
             joints=self.joints,
             unlabelled=None if self.unlabelled is None else self.unlabelled.copy(),
+            links=self.links,
         )

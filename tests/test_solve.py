@@ -182,3 +182,19 @@ def test_blender_imports_the_solved_walk_and_its_bones_sit_on_the_marker_centres
             assert np.abs(blender_m - fk).max() < 1e-5, name
             assert valid[frame, names.index(name)]
             assert np.linalg.norm(blender_m - centres[frame, names.index(name)]) < P95_BOUND_MM / 1000.0, name
+
+
+@needs_data
+def test_angles_of_a_solved_take_read_its_joints_with_the_fixed_lengths(tmp_path: Path) -> None:
+    solved, csv = tmp_path / "walk.take", tmp_path / "angles.csv"
+    assert main(["convert", str(WALK), str(solved), "--sdf", "cmu-41"]) == 0
+    assert main(["angles", str(solved), "--sdf", "cmu-41", "-o", str(csv)]) == 0
+    rows = [line.split(",") for line in csv.read_text(encoding="utf-8").splitlines() if not line.startswith("#")]
+    header = rows[0]
+    shank = np.array([float(row[header.index("left_shank:length:m")]) for row in rows[1:]])
+    assert len(shank) == 810
+    assert np.ptp(shank) < 1e-5  # the solved skeleton's lengths do not stretch
+    column = header.index("left_shank:rel_zx:deg")
+    knee = np.array([float(row[column]) for row in rows[1:] if row[column]])
+    assert len(knee) > 400
+    assert 100.0 < np.median(knee) < 260.0

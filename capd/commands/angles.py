@@ -1,4 +1,4 @@
-"""``capd angles IN.(c3d|bvh) --sdf NAME -o OUT.csv``: per-frame angles to CSV; no angle numerics here.
+"""``capd angles IN.(c3d|bvh|amc|take) --sdf NAME -o OUT.csv``: per-frame angles to CSV; no angle numerics here.
 
 Columns are ``frame``, ``time_s``, then ``<joint>:<axis>:deg`` (the joint's Euler/Cardan angles
 in its SDF order and conventions), ``<joint>:q<x|y|z|w>:1`` (its local rotation), and per link
@@ -7,7 +7,9 @@ in its SDF order and conventions), ``<joint>:q<x|y|z|w>:1`` (its local rotation)
 link entering it and this one: a straight limb reads 180°, and 360° − α on a negative leftness
 (``capd.processing.paper_angles``). Header comment lines say so and give each link's first-frame
 and robust (median) lengths. Empty cells are missing values. A C3D input follows the SDF's
-marker source; a BVH input the SDF's joint source, with the file's own rotations.
+marker source; a BVH input the SDF's joint source, with the file's own rotations; a take its
+channels (markers, sensors) or, when it has joints (a recording of the live angles stage, a
+solved take), those joints as the SDF's own.
 """
 
 from __future__ import annotations
@@ -24,10 +26,13 @@ from capd.errors import UsageError
 from capd.files import write_text_atomically
 from capd.formats.bvh import METRES_PER_UNIT, bvh_to_take, read_bvh
 from capd.formats.c3d import read_c3d
+from capd.formats.convert import load
 from capd.frame import BoolArray, FloatArray
 from capd.processing.paper_angles import PLANES, first_lengths
-from capd.skeleton import load_sdf
+from capd.skeleton import Skeleton, Source, load_sdf
+from capd.solve.retarget import take_points
 from capd.stages.angles import JointAngles, JointModel, source_for
+from capd.takes.writer import PART_SUFFIX
 
 
 def register(subparsers: Any) -> None:
@@ -60,6 +65,16 @@ def bvh_channels(path: Path, units: str, up: str) -> tuple[list[str], FloatArray
             rotations.append(rotation[:, None])
     rate_hz = take.header.rate_hz or 1.0 / read_bvh(path).frame_time_s
     return names, np.concatenate(positions, axis=1), np.concatenate(rotations, axis=1), rate_hz
+
+
+def joints_as_named(skeleton: Skeleton, names: list[str]) -> Source:
+    """A joints source for a take whose joints are this skeleton's own (a leaf written as its
+    parent's end site, ``<parent>_end``, is that leaf)."""
+    mapping = {name: name for name in names if name in skeleton.joints}
+    for joint in skeleton.joints.values():
+        if joint.parent is not None and f"{joint.parent}_end" in names and not skeleton.children(joint.name):
+            mapping[f"{joint.parent}_end"] = joint.name
+    return Source("take", "joints", joint_names=mapping)
 
 
 def table(model: JointModel, angles: JointAngles, rate_hz: float) -> tuple[list[str], FloatArray]:
@@ -127,8 +142,20 @@ def run(args: argparse.Namespace) -> int:
     elif suffix == ".bvh":
         names, positions, rotations, rate_hz = bvh_channels(path, args.bvh_units, args.bvh_up)
         valid = np.ones(positions.shape[:2], dtype=bool)
+    elif suffix in (".take", ".amc") or args.input.endswith(PART_SUFFIX):
+        data = load(path)
+        rate_hz = data.header.rate_hz or 1.0
+        if data.frames.joints is not None and data.header.skeleton is not None:
+            points = take_points(data)  # a take with joints: a solved or recorded skeleton, or ASF/AMC
+            names, positions, rotations = points.names, points.positions, points.rotations
+            valid = np.ones(positions.shape[:2], dtype=bool)
+            if args.source is None and source.kind != "joints":
+                source = joints_as_named(skeleton, names)
+        else:
+            names, positions, valid = data.header.layout.names, data.frames.positions, data.frames.valid
+            rotations = data.frames.rotations if data.header.has_rotations else None
     else:
-        raise UsageError(f"{args.input}: expected a .c3d or .bvh file")
+        raise UsageError(f"{args.input}: expected a .c3d, .bvh, .amc or .take file")
     model = JointModel(skeleton, source, names)
     angles = model.angles(positions, valid, rotations, args.min_projection)
     lengths = {

@@ -1,4 +1,4 @@
-"""The OSC output in capd's own schema (version 2): frames to UDP destinations; not the VMC profile.
+"""The OSC output in capd's own schema (version 3): frames to UDP destinations; not the VMC profile.
 
 Every address, with its types, is documented in ``docs/osc-schema.md``. Per frame, in order:
 
@@ -13,6 +13,10 @@ Every address, with its types, is documented in ``docs/osc-schema.md``. Per fram
 * ``/capd/<rig>/joint/<joint> ,sffffffffffffffi`` per joint when the stages computed them:
   Euler order, x y z, local qx qy qz qw, global qx qy qz qw, Euler angles (degrees, in that
   order, as the SDF states them), valid.
+* ``/capd/<rig>/link/<link> ,fffffffff`` per link when the angles stage ran: the paper's absolute
+  angles in planes XY, YZ, ZX, its relative angles (straight limb = 180°) in the same planes
+  (degrees, NaN where undefined; the planes are always capd's), the link's length now, its
+  first-frame length and its robust running length (metres or ``units``, NaN until seen).
 
 Lengths are metres and axes capd's own (right-handed, Z up) unless ``units``/``axes`` convert
 them; the Euler angles are the SDF's and are never converted. One bundle per frame, timetagged
@@ -31,12 +35,12 @@ import numpy.typing as npt
 import capd
 from capd.clock import Clock
 from capd.errors import OutputError, Problem
-from capd.frame import ChannelKind, FloatArray, Frame, JointFrame, RigLayout
+from capd.frame import ChannelKind, FloatArray, Frame, JointFrame, LinkFrame, RigLayout
 from capd.osc import BUNDLE_HEAD_SIZE, MessageTemplate, message, split_into_bundles
 from capd.outputs import OutputSpec
 from capd.outputs.udp import DatagramOutput, check_datagram_options
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 
 UNIT_SCALES = {"m": 1.0, "cm": 100.0, "mm": 1000.0, "in": 1.0 / 0.0254}
 # Each row says where a capd axis (X forward, Y left, Z up) goes in the output's axes.
@@ -152,6 +156,8 @@ class FrameEncoder:
         self.markers = _PackedMessages(marker_templates, 6)  # x y z, valid filled (i), residual
         self._joint_names: Sequence[str] | None = None
         self._joints: _PackedMessages | None = None
+        self._link_names: Sequence[str] | None = None
+        self._links: _PackedMessages | None = None
 
     def _check_fits(self, template: MessageTemplate) -> None:
         if template.size + _ELEMENT_OVERHEAD > self.payload:
@@ -165,6 +171,14 @@ class FrameEncoder:
                 self._check_fits(template)
             self._joint_names, self._joints = joints.names, _PackedMessages(templates, 15)
         return self._joints
+
+    def _link_messages(self, links: LinkFrame) -> _PackedMessages:
+        if links.names is not self._link_names or self._links is None:
+            templates = [MessageTemplate(f"/capd/{self.rig}/link/{name}", "f" * 9) for name in links.names]
+            for template in templates:
+                self._check_fits(template)
+            self._link_names, self._links = links.names, _PackedMessages(templates, 9)
+        return self._links
 
     @staticmethod
     def _fill_channels(packed: _PackedMessages, index: _Selector, frame: Frame, *,
@@ -207,6 +221,16 @@ class FrameEncoder:
             cells[:, 7:11] = convert.rotations(joints.global_rotations)
             cells[:, 11:14] = joints.euler_deg
             packed.int_cells[:, 14] = joints.valid
+            out.extend(packed.messages())
+        links = frame.links
+        if links is not None:  # the planes are capd's (the paper's angles are never re-axed); lengths in units
+            packed = self._link_messages(links)
+            cells = packed.cells
+            cells[:, 0:3] = links.absolute_deg
+            cells[:, 3:6] = links.relative_deg
+            cells[:, 6] = links.length_m * convert.scale
+            cells[:, 7] = links.first_length_m * convert.scale
+            cells[:, 8] = links.robust_length_m * convert.scale
             out.extend(packed.messages())
         return out
 

@@ -91,3 +91,28 @@ def first_lengths(links: FloatArray) -> FloatArray:
     first = np.argmax(seen, axis=0)
     result: FloatArray = np.where(seen.any(axis=0), lengths[first, np.arange(lengths.shape[1])], np.nan)
     return result
+
+
+class LinkLengths:
+    """Per link, live: the paper's first-frame length (from the first frame the link is seen in)
+    and the robust running estimate (the median of its last ``window`` measured lengths)."""
+
+    def __init__(self, links: int, window: int) -> None:
+        self.first: FloatArray = np.full(links, np.nan)
+        self._history: FloatArray = np.full((window, links), np.nan)
+        self._slot = 0
+
+    def update(self, lengths: FloatArray) -> None:
+        """Take one frame's lengths (L,), NaN where a link is not seen."""
+        unseen = np.isnan(self.first)
+        self.first[unseen] = lengths[unseen]
+        self._history[self._slot % len(self._history)] = lengths
+        self._slot += 1
+
+    @property
+    def robust(self) -> FloatArray:
+        """(L,) the running median, NaN for a link not seen in the window."""
+        seen = np.isfinite(self._history).any(axis=0)
+        result: FloatArray = np.full(self._history.shape[1], np.nan)
+        result[seen] = np.nanmedian(self._history[:, seen], axis=0)
+        return result

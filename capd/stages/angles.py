@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from capd.errors import Problem, SkeletonError
-from capd.frame import BoolArray, FloatArray, Frame, JointFrame, RigLayout
-from capd.processing.paper_angles import link_angles, robust_lengths
+from capd.frame import BoolArray, FloatArray, Frame, JointFrame, LinkFrame, RigLayout
+from capd.processing.paper_angles import LinkLengths, link_angles, robust_lengths
 from capd.processing.rotation_kernels import AnglePlan, PosePlan, joint_pose, local_angles
 from capd.processing.rotations import IndexArray, RotationSolver, euler_axes, kernel_input
 from capd.ring import Ring
@@ -238,7 +238,8 @@ def source_for(skeleton: Skeleton, name: str | None) -> Source:
 
 
 class AnglesStage:
-    """Live angle extraction: fills ``frame.joints`` and keeps robust link lengths."""
+    """Live angle extraction: fills ``frame.joints`` and ``frame.links`` (the paper's link angles,
+    each link's length, its first-frame length and its robust running length)."""
 
     name = "angles"
 
@@ -247,19 +248,9 @@ class AnglesStage:
         self.model = JointModel(skeleton, source_for(skeleton, options.source), layout.names)
         self.state = AngleState()
         self.latest: JointAngles | None = None  # the last frame's angles, the paper's included
-        self._lengths = np.full((options.length_window, len(self.model.link_names)), np.nan)
-        self._length_slot = 0
+        self.lengths = LinkLengths(len(self.model.link_names), options.length_window)
         warm_up = Frame.empty(len(layout))  # compiles the kernels now, not on the first live frame
         self.model.angles(warm_up.positions[None], warm_up.valid[None], warm_up.rotations[None], state=AngleState())
-
-    @property
-    def link_lengths(self) -> FloatArray:
-        """Per link, the median length over the last ``length_window`` frames (NaN if unseen)."""
-        seen = np.isfinite(self._lengths)
-        result: FloatArray = np.full(self._lengths.shape[1], np.nan)
-        for link in np.flatnonzero(seen.any(axis=0)):
-            result[link] = float(np.median(self._lengths[seen[:, link], link]))
-        return result
 
     def process(self, frame: Frame, ring: Ring) -> Frame:
         angles = self.model.angles(
@@ -271,8 +262,8 @@ class AnglesStage:
         )
         self.latest = angles
         vectors = angles.link_vectors[0]
-        self._lengths[self._length_slot % len(self._lengths)] = np.sqrt(np.einsum("ij,ij->i", vectors, vectors))
-        self._length_slot += 1
+        lengths = np.sqrt(np.einsum("ij,ij->i", vectors, vectors))
+        self.lengths.update(lengths)
         frame.joints = JointFrame(
             names=self.model.names,
             positions=angles.positions[0],
@@ -281,6 +272,14 @@ class AnglesStage:
             euler_deg=angles.euler_deg[0],
             euler_orders=self.model.orders,
             valid=angles.rotations_valid[0] & angles.positions_valid[0],
+        )
+        frame.links = LinkFrame(
+            names=self.model.link_names,
+            absolute_deg=angles.absolute_deg[0],
+            relative_deg=angles.relative_deg[0],
+            length_m=lengths,
+            first_length_m=self.lengths.first.copy(),
+            robust_length_m=self.lengths.robust,
         )
         return frame
 

@@ -1,0 +1,64 @@
+"""The angles stage live: the paper's angles and link lengths per frame, and their OSC messages."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pythonosc.osc_packet import OscPacket
+
+from capd.formats.c3d import read_c3d
+from capd.frame import Channel, ChannelKind, Frame, RigLayout
+from capd.outputs.osc import SCHEMA_VERSION, FrameEncoder
+from capd.processing.paper_angles import LinkLengths
+from capd.ring import Ring
+from capd.skeleton import load_sdf
+from capd.stages.angles import AnglesOptions, JointModel
+from capd.stages.angles import build as build_angles
+
+TAKE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "c3d" / "cmu_85_02.c3d"
+needs_data = pytest.mark.skipif(not TAKE.is_file(), reason=f"CMU take not found at {TAKE}")
+
+
+def test_link_lengths_keep_the_first_frame_and_a_running_median() -> None:
+    lengths = LinkLengths(2, window=3)
+    lengths.update(np.array([np.nan, 0.40]))
+    lengths.update(np.array([0.30, 0.50]))
+    assert np.allclose(lengths.first, [0.30, 0.40])
+    lengths.update(np.array([0.31, 0.90]))
+    lengths.update(np.array([0.32, 0.41]))  # the window drops 0.40
+    assert np.allclose(lengths.robust, [0.31, 0.50])
+
+
+@needs_data
+def test_the_live_stage_sends_the_paper_angles_and_lengths_the_offline_command_computes() -> None:
+    take = read_c3d(TAKE)
+    layout = RigLayout("studio", [Channel(n, ChannelKind.MARKER, "c3d", i) for i, n in enumerate(take.labels)])
+    stage = build_angles(AnglesOptions(sdf="cmu-41", length_window=50), layout)
+    encoder = FrameEncoder(layout, 65000)
+    skeleton = load_sdf("cmu-41")
+    offline = JointModel(skeleton, skeleton.source("c3d"), take.labels).angles(take.positions[:80], take.valid[:80])
+    lengths = np.linalg.norm(offline.link_vectors, axis=-1)
+    ring = Ring(4, len(layout))
+    for t in range(80):
+        frame = Frame.empty(len(layout), seq=t)
+        frame.positions[:], frame.valid[:] = take.positions[t], take.valid[t]
+        out = stage.process(frame, ring)
+    links = out.links
+    assert links is not None
+    assert np.allclose(links.relative_deg, offline.relative_deg[79], equal_nan=True)
+    assert np.allclose(links.absolute_deg, offline.absolute_deg[79], equal_nan=True)
+    assert np.allclose(links.first_length_m, lengths[0])
+    assert np.allclose(links.robust_length_m, np.median(lengths[30:80], axis=0))
+    knee = list(links.names).index("left_shank")
+    messages = {}
+    for datagram in encoder.datagrams(out, 1, 0.0):
+        for item in OscPacket(datagram).messages:
+            messages[item.message.address] = list(item.message.params)
+    assert messages["/capd/studio/schema"][1] == SCHEMA_VERSION == 3
+    sent = messages["/capd/studio/link/left_shank"]
+    assert len(sent) == 9
+    assert np.allclose(sent[3:6], links.relative_deg[knee], atol=1e-4)
+    assert np.allclose(sent[6:9], [links.length_m[knee], lengths[0, knee], links.robust_length_m[knee]], atol=1e-6)
+    assert len([a for a in messages if "/link/" in a]) == len(skeleton.links)
