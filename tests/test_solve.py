@@ -25,9 +25,9 @@ WALK = DATA / "c3d" / "cmu_85_02.c3d"
 BLENDER = shutil.which("blender")
 needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"real takes not found at {DATA}")
 
-# Measured on cmu_85_02.c3d (loaded machine irrelevant: deterministic): per joint, mean ≤ 33 mm and
-# p95 ≤ 124 mm (the knees: a hip centre from waist markers makes the measured thigh stretch ±10 cm
-# as the hip flexes, and a fixed-length thigh cannot follow it). Bounds a little above.
+# Measured on cmu_85_02.c3d (deterministic): per joint, mean ≤ 33 mm and p95 ≤ 124 mm (the knees:
+# with a hip centre from waist markers the measured thigh runs from 0.39 to 0.54 m over the walk,
+# which a fixed-length thigh cannot follow). The bounds are a little above.
 MEAN_BOUND_MM = 40.0
 P95_BOUND_MM = 135.0
 

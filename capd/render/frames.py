@@ -26,12 +26,12 @@ from capd.errors import FormatError, UsageError
 from capd.files import write_atomically
 from capd.frame import FloatArray
 from capd.render.scene import Camera, Scene, floor_grid
+from capd.takes.model import ProgressCallback
 
 BONE_COLOUR = "#d62728"
 MARKER_COLOUR = "#1f77b4"
 FILLED_COLOUR = "#ff7f0e"
 GRID_COLOUR = "#c8c8c8"
-Progress = Callable[[int, int], None]
 
 
 class FrameDrawer:
@@ -85,7 +85,7 @@ def frame_numbers(count: int, start: int, end: int | None, step: int) -> list[in
     return list(range(start, last, max(step, 1)))
 
 
-def _frames(drawer: FrameDrawer, numbers: list[int], progress: Progress | None) -> Iterator[FloatArray]:
+def _frames(drawer: FrameDrawer, numbers: list[int], progress: ProgressCallback | None) -> Iterator[FloatArray]:
     for done, frame in enumerate(numbers, start=1):
         yield drawer.draw(frame)
         if progress is not None:
@@ -93,7 +93,7 @@ def _frames(drawer: FrameDrawer, numbers: list[int], progress: Progress | None) 
 
 
 def write_png_frames(
-    drawer: FrameDrawer, numbers: list[int], folder: Path, *, force: bool, progress: Progress | None = None
+    drawer: FrameDrawer, numbers: list[int], folder: Path, *, force: bool, progress: ProgressCallback | None = None
 ) -> list[Path]:
     """One PNG per frame, ``frame_00000.png`` (the take's frame number), into ``folder``."""
     folder.mkdir(parents=True, exist_ok=True)
@@ -114,7 +114,13 @@ def _png_writer(pixels: FloatArray) -> Callable[[BinaryIO], None]:
 
 
 def write_gif(
-    drawer: FrameDrawer, numbers: list[int], path: Path, fps: float, *, force: bool, progress: Progress | None = None
+    drawer: FrameDrawer,
+    numbers: list[int],
+    path: Path,
+    fps: float,
+    *,
+    force: bool,
+    progress: ProgressCallback | None = None,
 ) -> None:
     frames = _frames(drawer, numbers, progress)
     images = [Image.fromarray(pixels).convert("P", palette=Image.Palette.ADAPTIVE) for pixels in frames]
@@ -127,7 +133,13 @@ def write_gif(
 
 
 def write_video(
-    drawer: FrameDrawer, numbers: list[int], path: Path, fps: float, *, force: bool, progress: Progress | None = None
+    drawer: FrameDrawer,
+    numbers: list[int],
+    path: Path,
+    fps: float,
+    *,
+    force: bool,
+    progress: ProgressCallback | None = None,
 ) -> None:
     """An H.264 MP4 (or whatever ffmpeg makes of the suffix) from raw frames piped to ffmpeg."""
     ffmpeg = shutil.which("ffmpeg")

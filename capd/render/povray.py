@@ -10,7 +10,6 @@ floor at Z = 0, the skeleton as red spheres and cylinders and the markers as blu
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +18,7 @@ from capd.errors import FormatError
 from capd.files import write_text_atomically
 from capd.frame import FloatArray
 from capd.render.scene import Camera, Scene
+from capd.takes.model import ProgressCallback
 
 JOINT_RADIUS_M = 0.03
 BONE_RADIUS_M = 0.02
@@ -77,7 +77,7 @@ def write_scenes(
     folder: Path,
     *,
     force: bool,
-    progress: Callable[[int, int], None] | None = None,
+    progress: ProgressCallback | None = None,
 ) -> list[Path]:
     """``frame_00000.pov`` per frame into ``folder``; an existing file is refused unless ``force``."""
     folder.mkdir(parents=True, exist_ok=True)
