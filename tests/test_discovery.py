@@ -17,7 +17,7 @@ from capd.cli import main
 from capd.clock import FakeClock
 from capd.discovery import SERVICE_TYPE, Discovery, DiscoveryOptions
 from capd.frame import Channel, ChannelKind, RigLayout
-from capd.outputs.osc import OscOptions, OscOutput
+from capd.outputs.osc import SCHEMA_VERSION, OscOptions, OscOutput
 from capd.outputs.vmc import VmcOptions, VmcOutput
 from capd.pipeline import Pipeline
 
@@ -95,7 +95,8 @@ def test_each_output_is_resolved_with_its_txt_keys_on_loopback_only(browser: Bro
         by_schema = {browser.properties(n)["schema"]: browser.properties(n) for n in found}
         announced = service.status()["announced"]
         assert {a["interfaces"][0] for a in announced.values()} == {"127.0.0.1"}
-        assert by_schema["capd"] == {"txtvers": "1", "schema": "capd", "schemavers": "2", "rig": "stage",
+        capd_version = str(SCHEMA_VERSION)
+        assert by_schema["capd"] == {"txtvers": "1", "schema": "capd", "schemavers": capd_version, "rig": "stage",
                                      "rate": "120", "version": capd.__version__, "output": "osc"}
         assert by_schema["vmc"]["rate"] == "60"
         assert by_schema["vmc"]["schemavers"] == "27"
@@ -139,5 +140,5 @@ def test_capd_discover_lists_the_streams(fake_clock: FakeClock, capsys: pytest.C
         service.close()
     lines = capsys.readouterr().out.splitlines()
     assert status == 0
-    assert f"capd v2  rig stage  90 Hz  at 127.0.0.1:9000  ({PREFIX}-listed osc)" in lines
+    assert f"capd v{SCHEMA_VERSION}  rig stage  90 Hz  at 127.0.0.1:9000  ({PREFIX}-listed osc)" in lines
     assert f"vmc v27  rig stage  60 Hz  at 127.0.0.1:39539  ({PREFIX}-listed vmc)" in lines

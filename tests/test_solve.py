@@ -128,18 +128,21 @@ def test_a_sensor_take_becomes_a_skeleton_whose_sensed_segments_turn_as_the_sens
     assert set(report.errors_mm()) == {"pelvis", "head", "left_wrist", "right_wrist"}
 
 
-def test_convert_a_recorded_sensor_take_to_bvh_with_the_rigs_sdf(tmp_path: Path) -> None:
+def test_convert_a_recorded_sensor_take_to_bvh_with_the_rigs_sdf(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     from capd.takes.writer import write_take  # noqa: PLC0415 - only this test writes a take by hand
 
     data, _, _ = _sensor_take()
     take = tmp_path / "live.take"
     write_take(take, data)
     out = tmp_path / "live.bvh"
-    assert main(["convert", str(take), str(out), "--sdf", "fastrak-4"]) == 0
+    assert main(["convert", str(take), str(out), "--sdf"]) == 0  # the SDF the recording names (its rig's)
     back = load(out)
     assert back.header.skeleton is not None
     assert len(back.frames) == 240
     assert "pelvis" in back.header.skeleton.names
+    assert "solved onto fastrak-4" in capsys.readouterr().err
 
 
 def test_convert_with_an_sdf_whose_channels_are_absent_exits_2(

@@ -37,7 +37,12 @@ def register(subparsers: Any) -> None:
         default=DEFAULT_RATE_HZ,
         help=f"the frame rate of an AMC input (default {DEFAULT_RATE_HZ:g} Hz)",
     )
-    parser.add_argument("--sdf", help="put the motion onto this skeleton (markers/sensors solved, joints retargeted)")
+    parser.add_argument(
+        "--sdf",
+        nargs="?",
+        const="",
+        help="put the motion onto this skeleton (markers/sensors solved, joints retargeted); alone: the take's own",
+    )
     parser.add_argument("--source", help="with --sdf: the SDF source the input's channels follow (default: its first)")
     parser.add_argument("--from-sdf", help="with --sdf: the SDF of the input's skeleton (default: found by its joints)")
     parser.set_defaults(func=run)
@@ -52,9 +57,11 @@ def run(args: argparse.Namespace) -> int:
         asf=args.asf,
         amc_rate_hz=args.rate,
     )
-    if args.sdf:
-        done = convert_onto(args.input, args.output, options, args.sdf, source_name=args.source, from_sdf=args.from_sdf)
-        print(f"wrote {args.output}: {len(done.data.frames)} frames, {done.how} onto {args.sdf}", file=sys.stderr)
+    if args.sdf is not None:
+        done = convert_onto(
+            args.input, args.output, options, args.sdf or None, source_name=args.source, from_sdf=args.from_sdf
+        )
+        print(f"wrote {args.output}: {len(done.data.frames)} frames, {done.how} onto {done.sdf}", file=sys.stderr)
         if done.report is not None:
             errors = done.report.errors_mm()
             worst = max(errors, key=lambda name: errors[name][1])

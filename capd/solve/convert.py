@@ -28,19 +28,21 @@ class SkeletonConversion:
     data: TakeData
     report: FitReport | None
     how: str  # "solved" or "retargeted"
+    sdf: str  # the skeleton it was put onto
 
 
 def convert_onto(
     source: str,
     target: str,
     options: ConvertOptions,
-    sdf: str,
+    sdf: str | None,
     *,
     source_name: str | None = None,
     from_sdf: str | None = None,
-    on_terminal: Callable[[], bool] = sys.stderr.isatty,
+    on_terminal: Callable[[], bool] | None = None,
 ) -> SkeletonConversion:
-    """Read ``source``, put it onto skeleton ``sdf``, write ``target``."""
+    """Read ``source``, put it onto skeleton ``sdf`` (None: the one the take names, as a recorded
+    live take names its rig's), write ``target``."""
     if Path(source).resolve() == Path(target).resolve():
         raise UsageError(f"{target}: the output is the input")
     file_format(source)
@@ -48,11 +50,15 @@ def convert_onto(
         raise UsageError(f"{target}: capd does not write {file_format(target)} files")
     if Path(target).exists() and not options.force:
         raise FormatError(target, "exists already (use --force to overwrite)")
-    skeleton = load_sdf(sdf)
-    enabled = on_terminal()
+    skeleton = load_sdf(sdf) if sdf else None
+    enabled = on_terminal() if on_terminal is not None else sys.stderr.isatty()  # stderr as it is now
     reading = Progress(f"reading {Path(source).name}", enabled)
     data = load(source, options, reading)
     reading.finish()
+    if skeleton is None:
+        if not data.header.sdf:
+            raise UsageError(f"{source}: names no skeleton of its own; give one with --sdf NAME")
+        skeleton = load_sdf(data.header.sdf)
     report: FitReport | None = None
     if data.header.skeleton is not None and data.frames.joints is not None:
         result = retarget_take(data, skeleton, load_sdf(from_sdf) if from_sdf else None)
@@ -67,4 +73,4 @@ def convert_onto(
         raise FormatError(target, f"cannot write: {error.strerror or error}") from error
     finally:
         writing.finish()
-    return SkeletonConversion(result, report, how)
+    return SkeletonConversion(result, report, how, skeleton.name)
