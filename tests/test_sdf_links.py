@@ -31,9 +31,15 @@ def _channels(source: Source) -> list[str]:
 
 
 def _cases() -> list[object]:
+    """Every input source of every shipped SDF. A joints source named after another shipped SDF
+    maps that skeleton onto this one (retargeting, VMC's bones): test_retarget.py and test_vmc.py
+    check those."""
     cases: list[object] = []
-    for name in shipped_names():
-        for source in load_sdf(name).sources:
+    shipped = shipped_names()
+    for name in shipped:
+        for source, table in load_sdf(name).sources.items():
+            if table.kind == "joints" and source in shipped:
+                continue
             marks = [pytest.mark.xfail(strict=True, reason="too few sensors")] if name in TOO_FEW_SENSORS else []
             cases.append(pytest.param(name, source, marks=marks, id=f"{name}:{source}"))
     return cases

@@ -64,6 +64,8 @@ def run(args: argparse.Namespace) -> int:
     scene = scene_of(data, skeleton, args.show, args.source)
     camera = Camera.framing(scene.all_points(), args.azimuth, args.elevation, _size(args.size))
     target = Path(args.pov or args.output)
+    if target.is_file() and not args.force:  # refused before any drawing, not after
+        raise FormatError(str(target), "exists already (use --force to overwrite)")
     animated = args.pov is None and target.suffix.lower() in (".gif", *_VIDEO)
     step = args.every or (max(1, math.ceil(scene.rate_hz / 30.0)) if animated else 1)
     numbers = frames.frame_numbers(scene.frame_count, args.start, args.end, step)

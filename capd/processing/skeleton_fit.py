@@ -11,6 +11,8 @@ about a single bone is not observable from positions). Aiming from the fitted po
 measured one, keeps errors from adding up along a chain. A segment rotation measured directly
 (a sensor, a segment frame) wins where it is valid. A joint with nothing to aim at, or a frame
 where what it aims at is missing, keeps its previous local rotation (the rest pose before any).
+``calibrated_offsets`` turns a Kabsch segment's child offsets to where the subject's centres sit
+in it, for a second fit; ``euler_of`` gives the local rotations' Euler angles for a take.
 """
 
 from __future__ import annotations
@@ -29,12 +31,11 @@ _MIN_LENGTH_M = 1e-9
 
 @dataclass(frozen=True)
 class FittedMotion:
-    """The fit: local rotations (T, J, 4) scalar-last, root positions (T, 3), global rotations
-    (T, J, 4) and the fitted joint positions (T, J, 3), each in capd's axes and metres."""
+    """The fit: local and global rotations (T, J, 4) scalar-last and the root's path (T, 3),
+    in capd's axes and metres."""
 
     local_rotations: FloatArray
     global_rotations: FloatArray
-    positions: FloatArray
     root_positions: FloatArray
 
 
@@ -174,7 +175,7 @@ def fit_skeleton(
         local_q = _hold(local_q, solved, np.array([0.0, 0.0, 0.0, 1.0]))
         local[:, joint] = _continuous(local_q)
         global_rotations.append(parent_rotation * Rotation.from_quat(local[:, joint]))
-    return FittedMotion(local, np.stack([g.as_quat() for g in global_rotations], axis=1), fitted, root_positions)
+    return FittedMotion(local, np.stack([g.as_quat() for g in global_rotations], axis=1), root_positions)
 
 
 def _hold(values: FloatArray, ok: BoolArray, initial: FloatArray) -> FloatArray:

@@ -120,17 +120,27 @@ def _point_of(skeleton: Skeleton, joint: str, index: dict[str, int]) -> int | No
 
 
 def joint_mapping(source: Skeleton, target: Skeleton) -> dict[str, str]:
-    """Target joint → source joint, from whichever SDF maps onto the other."""
-    if source.name in target.sources and target.sources[source.name].kind == "joints":
-        return {t: s for s, t in target.sources[source.name].joint_names.items()}
-    if target.name in source.sources and source.sources[target.name].kind == "joints":
-        return dict(source.sources[target.name].joint_names)
+    """Target joint → source joint, from whichever SDF maps onto the other (or onto a shipped
+    skeleton with the other's joints: plug-in-gait has capd-human's, so Bandai's mapping serves)."""
     if set(source.joints) == set(target.joints):
         return {name: name for name in target.joints}
+    for mapped in target.sources.values():
+        if mapped.kind == "joints" and _same_joints(mapped.name, source):
+            return {t: s for s, t in mapped.joint_names.items()}
+    for mapped in source.sources.values():
+        if mapped.kind == "joints" and _same_joints(mapped.name, target):
+            return dict(mapped.joint_names)
     raise SkeletonError(
         target.path,
-        [Problem("sources", f'no mapping from {source.name!r}: add [sources.{source.name}] kind = "joints"')],
+        [Problem("sources", f"no mapping from {source.name!r}: add [sources.{source.name}] kind = \"joints\"")],
     )
+
+
+def _same_joints(name: str, skeleton: Skeleton) -> bool:
+    """Whether the SDF a source is named after is ``skeleton`` or has exactly its joints."""
+    if name == skeleton.name:
+        return True
+    return name in shipped_names() and set(load_sdf(name).joints) == set(skeleton.joints)
 
 
 def plan_retarget(source: Skeleton, target: Skeleton, points: Points) -> RetargetPlan:
