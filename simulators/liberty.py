@@ -22,7 +22,6 @@ from typing import TYPE_CHECKING
 from capd import quat
 from capd.clock import Clock
 from capd.drivers.liberty import protocol as lp
-from capd.drivers.liberty.driver import LIBERTY, PATRIOT
 from capd.simulators import SimulatedDevice
 from capd.simulators.faults import started
 from capd.simulators.line import LineUnit
@@ -51,7 +50,7 @@ class LibertyModel(LineUnit[lp.Command]):
 
     family: str = "liberty"
     sensors: int = 4
-    baud: int = LIBERTY.serial_defaults.baud
+    baud: int = lp.SERIAL_DEFAULTS.baud
     rate_hz: float = 0.0  # 0: the family's own rate
     continuous: bool = False
     binary: bool = False
@@ -262,9 +261,9 @@ class LibertyModel(LineUnit[lp.Command]):
         return None if self._next_cycle is None else self.cycle_start_ns(self._next_cycle)
 
 
-def model_from_params(family: str, params: Mapping[str, str]) -> LibertyModel:
-    """A model from ``sim://liberty?sensors=4&baud=115200&rate=240`` parameters."""
-    defaults = (LIBERTY if family == "liberty" else PATRIOT).serial_defaults
+def family_model(family: str, params: Mapping[str, str]) -> LibertyModel:
+    """A ``family`` (liberty or patriot) model from ``sim://liberty?sensors=4&baud=115200&rate=240`` parameters."""
+    defaults = lp.SERIAL_DEFAULTS
     usb = params.get("usb", "0") in ("1", "true", "yes")
     return LibertyModel(
         family=family,
@@ -274,10 +273,14 @@ def model_from_params(family: str, params: Mapping[str, str]) -> LibertyModel:
     )
 
 
+def model_from_params(params: Mapping[str, str]) -> LibertyModel:
+    return family_model("liberty", params)
+
+
 def start_family(family: str, params: Mapping[str, str], clock: Clock) -> SimulatedDevice:
     """Serve a simulated ``family`` unit on a pty, or on a fake USB backend with ``usb=1``."""
-    served = started(model_from_params(family, params), params, clock)
-    defaults = (LIBERTY if family == "liberty" else PATRIOT).serial_defaults
+    served = started(family_model(family, params), params, clock)
+    defaults = lp.SERIAL_DEFAULTS
     if params.get("usb", "0") in ("1", "true", "yes"):
         return _serve_on_usb(family, served, clock)
     from capd.simulators.pty import serve_on_pty  # noqa: PLC0415 - keeps the model importable alone

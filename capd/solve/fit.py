@@ -74,7 +74,7 @@ def solve_take(data: TakeData, skeleton: Skeleton, source_name: str | None = Non
     offsets = calibrated_offsets(parents, offsets, centres, centres_valid, counted, fit=fit)
     fit = fit_skeleton(parents, offsets, centres, centres_valid, counted, known=measured, known_valid=measured_valid)
     hierarchy, kept = hierarchy_with_end_sites(model.names, parents, offsets)
-    translations = hierarchy.rest_translations(len(frames))
+    translations = offsets_over(hierarchy, len(frames))
     translations[:, 0] = fit.root_positions
     local = fit.local_rotations[:, kept]
     orders = [model.orders[j] for j in kept]
@@ -119,6 +119,12 @@ def hierarchy_with_end_sites(names: list[str], parents: list[int], offsets: Floa
         for j in kept
     ]
     return Hierarchy(tuple(joints)), kept
+
+
+def offsets_over(hierarchy: Hierarchy, frames: int) -> FloatArray:
+    """(T, J, 3): every joint at its offset from its parent in every frame (a root's to be set)."""
+    offsets = np.array([joint.offset for joint in hierarchy.joints], dtype=np.float64).reshape(-1, 3)
+    return np.broadcast_to(offsets, (frames, len(offsets), 3)).copy()
 
 
 def _vector(values: FloatArray) -> tuple[float, float, float]:

@@ -28,7 +28,7 @@ from capd.errors import Problem, SkeletonError
 from capd.frame import FloatArray
 from capd.processing.skeleton_fit import euler_of, kabsch_rotations, swing_rotations
 from capd.skeleton import Skeleton, load_sdf, shipped_names
-from capd.solve.fit import hierarchy_with_end_sites
+from capd.solve.fit import hierarchy_with_end_sites, offsets_over
 from capd.takes.joints import Skeleton as Hierarchy
 from capd.takes.model import TakeData
 from capd.takes.motion import JointMotion, motion_to_take
@@ -69,7 +69,7 @@ def take_points(data: TakeData) -> Points:
     names = list(hierarchy.names)
     parents = [j.parent for j in hierarchy.joints]
     rest_positions, _ = hierarchy.forward(
-        np.tile(np.array([0.0, 0.0, 0.0, 1.0]), (1, len(names), 1)), hierarchy.rest_translations(1)
+        np.tile(np.array([0.0, 0.0, 0.0, 1.0]), (1, len(names), 1)), offsets_over(hierarchy, 1)
     )
     rest = [rest_positions[0, j] for j in range(len(names))]
     positions = [block.positions[:, j] for j in range(len(names))]
@@ -270,7 +270,7 @@ def retarget_take(data: TakeData, target: Skeleton, source: Skeleton | None = No
         relative = global_rotations[joint] if parent < 0 else global_rotations[parent].inv() * global_rotations[joint]
         local[:, joint] = relative.as_quat()
     hierarchy, kept = hierarchy_with_end_sites(names, parents, offsets)
-    translations = hierarchy.rest_translations(frames)
+    translations = offsets_over(hierarchy, frames)
     anchor_path = points.positions[:, plan.source_point[plan.anchor]] * plan.scale
     translations[:, 0] = anchor_path - (target_rest[plan.anchor] - target_rest[0])
     orders = [target.joints[names[j]].euler_order for j in kept]

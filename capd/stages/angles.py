@@ -17,27 +17,27 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from capd.errors import Problem, SkeletonError
-from capd.frame import BoolArray, FloatArray, Frame, JointFrame, LinkFrame, RigLayout
-from capd.processing.paper_angles import LinkLengths, link_angles, robust_lengths
+from capd.errors import ConfigError, Problem, SkeletonError
+from capd.frame import BoolArray, FloatArray, Frame, JointFrame, LinkFrame
+from capd.processing.paper_angles import link_angles, robust_lengths
 from capd.processing.rotation_kernels import AnglePlan, PosePlan, joint_pose, local_angles
 from capd.processing.rotations import IndexArray, RotationSolver, euler_axes, kernel_input
-from capd.ring import Ring
-from capd.skeleton import Skeleton, Source, load_sdf, sdf_problems
+from capd.rig_context import RigContext
+from capd.skeleton import Skeleton, Source
 from capd.stages import StageSpec
 
 
 @dataclass(frozen=True)
 class AnglesOptions:
-    """``[[stage]] kind = "angles"``: joint rotations, Euler angles and the paper's link angles."""
+    """``[[stage]] kind = "angles"``: joint rotations, Euler angles and the paper's link angles of
+    the rig's skeleton (``[rig] sdf``)."""
 
-    sdf: str = "cmu-41"
     source: str | None = None  # the SDF source the rig's channels follow; its first if unset
     min_projection_m: float = 0.01  # a link's projection shorter than this has no angle in that plane
-    length_window: int = 240  # frames over which link lengths are a running median
+    length_window: int = 240  # measured frames (from the rig's ring) over which link lengths are a median
 
     def check(self) -> list[Problem]:
-        problems = sdf_problems(self.sdf)
+        problems = []
         if self.min_projection_m < 0:
             problems.append(Problem("min_projection_m", "must not be negative"))
         if self.length_window < 1:
@@ -239,20 +239,37 @@ def source_for(skeleton: Skeleton, name: str | None) -> Source:
 
 class AnglesStage:
     """Live angle extraction: fills ``frame.joints`` and ``frame.links`` (the paper's link angles,
-    each link's length, its first-frame length and its robust running length)."""
+    each link's length now, its first-frame length and its robust length, the latter read from
+    the ring's measured frames)."""
 
     name = "angles"
 
-    def __init__(self, options: AnglesOptions, layout: RigLayout, skeleton: Skeleton) -> None:
+    def __init__(self, options: AnglesOptions, context: RigContext) -> None:
+        if context.skeleton is None:
+            raise ConfigError("[rig]", [Problem("sdf", "an angles stage needs the rig's skeleton")])
         self.options = options
-        self.model = JointModel(skeleton, source_for(skeleton, options.source), layout.names)
+        self.model = JointModel(context.skeleton, source_for(context.skeleton, options.source), context.layout.names)
+        self.ring = context.ring
         self.state = AngleState()
-        self.latest: JointAngles | None = None  # the last frame's angles, the paper's included
-        self.lengths = LinkLengths(len(self.model.link_names), options.length_window)
-        warm_up = Frame.empty(len(layout))  # compiles the kernels now, not on the first live frame
+        self.first_lengths: FloatArray = np.full(len(self.model.link_names), np.nan)  # the paper's estimate
+        warm_up = Frame.empty(len(context.layout))  # compiles the kernels now, not on the first live frame
         self.model.angles(warm_up.positions[None], warm_up.valid[None], warm_up.rotations[None], state=AngleState())
 
-    def process(self, frame: Frame, ring: Ring) -> Frame:
+    @property
+    def link_lengths(self) -> FloatArray:
+        """Per link, the median length over the last ``length_window`` measured frames (NaN if unseen)."""
+        window = self.ring.window(self.options.length_window)
+        joints, seen, _, _ = self.model.pose(window.positions, window.valid)
+        ends = self.model.link_ends
+        vectors = joints[:, ends[:, 1]] - joints[:, ends[:, 0]]
+        lengths = np.sqrt(np.einsum("tij,tij->ti", vectors, vectors))
+        both = seen[:, ends[:, 1]] & seen[:, ends[:, 0]]
+        result: FloatArray = np.full(len(ends), np.nan)
+        for link in np.flatnonzero(both.any(axis=0)):
+            result[link] = float(np.median(lengths[both[:, link], link]))
+        return result
+
+    def process(self, frame: Frame) -> Frame:
         angles = self.model.angles(
             frame.positions[None],
             frame.valid[None],
@@ -260,10 +277,6 @@ class AnglesStage:
             self.options.min_projection_m,
             self.state,
         )
-        self.latest = angles
-        vectors = angles.link_vectors[0]
-        lengths = np.sqrt(np.einsum("ij,ij->i", vectors, vectors))
-        self.lengths.update(lengths)
         frame.joints = JointFrame(
             names=self.model.names,
             positions=angles.positions[0],
@@ -273,19 +286,26 @@ class AnglesStage:
             euler_orders=self.model.orders,
             valid=angles.rotations_valid[0] & angles.positions_valid[0],
         )
+        vectors = angles.link_vectors[0]
+        lengths = np.sqrt(np.einsum("ij,ij->i", vectors, vectors))
+        unseen = np.isnan(self.first_lengths)
+        self.first_lengths[unseen] = lengths[unseen]
         frame.links = LinkFrame(
             names=self.model.link_names,
             absolute_deg=angles.absolute_deg[0],
             relative_deg=angles.relative_deg[0],
             length_m=lengths,
-            first_length_m=self.lengths.first.copy(),
-            robust_length_m=self.lengths.robust,
+            first_length_m=self.first_lengths.copy(),
+            robust_length_m=self.link_lengths,
         )
         return frame
 
 
-def build(options: AnglesOptions, layout: RigLayout) -> AnglesStage:
-    return AnglesStage(options, layout, load_sdf(options.sdf))
+def history_frames(options: AnglesOptions, rate_hz: float) -> int:
+    """The measured frames the link lengths are read over."""
+    return options.length_window
 
 
-SPEC = StageSpec(kind="angles", options=AnglesOptions, build=build)
+SPEC = StageSpec(
+    kind="angles", options=AnglesOptions, build=AnglesStage, needs_skeleton=True, history_frames=history_frames
+)

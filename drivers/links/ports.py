@@ -3,7 +3,7 @@
 ``capd devices`` lists these. Serial ports come from pyserial's ``list_ports`` and are matched
 with the udev symlinks in ``/dev/serial/by-id`` (names that survive re-plugging, unlike
 ``/dev/ttyUSB0``); USB devices come from pyusb and HID devices from hidapi, filtered by the
-vendor IDs of the trackers capd knows. A missing library or backend gives an empty list, never
+vendor IDs the caller gives (the families' records). A missing library or backend gives an empty list, never
 an error: a listing is best-effort.
 """
 
@@ -15,14 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from capd.drivers.links.serial import BY_ID, by_id_names
 from capd.drivers.links.usb import UsbDeviceInfo, list_usb_devices
-
-BY_ID = Path("/dev/serial/by-id")
-TRACKER_VENDORS: dict[int, str] = {
-    0x0F44: "Polhemus",
-    0x131D: "NaturalPoint (TrackIR, SmartNav, OptiTrack)",
-    0x057E: "Nintendo (Wii Remote)",
-}
 
 
 @dataclass(frozen=True, slots=True)
@@ -51,18 +45,6 @@ class Inventory:
     serial_ports: list[SerialPortInfo] = field(default_factory=list)
     usb: list[UsbDeviceInfo] = field(default_factory=list)
     hid: list[HidDeviceInfo] = field(default_factory=list)
-
-
-def by_id_names(directory: Path = BY_ID) -> dict[str, list[str]]:
-    """Each device node's stable names: ``{"/dev/ttyUSB0": ["/dev/serial/by-id/usb-FTDI_…"]}``."""
-    names: dict[str, list[str]] = {}
-    try:
-        entries = sorted(directory.iterdir())
-    except OSError:
-        return names
-    for entry in entries:
-        names.setdefault(os.path.realpath(entry), []).append(str(entry))
-    return names
 
 
 def list_serial_ports(directory: Path = BY_ID) -> list[SerialPortInfo]:
@@ -112,7 +94,6 @@ def list_hid_devices(
     ]
 
 
-def inventory(usb_backend: Any = None, directory: Path = BY_ID) -> Inventory:
-    """Everything ``capd devices`` lists."""
-    vendors = set(TRACKER_VENDORS)
+def inventory(vendors: set[int], usb_backend: Any = None, directory: Path = BY_ID) -> Inventory:
+    """Everything ``capd devices`` lists: every serial port, and USB and HID devices of ``vendors``."""
     return Inventory(list_serial_ports(directory), list_usb_devices(vendors, usb_backend), list_hid_devices(vendors))
