@@ -14,4 +14,6 @@ COMMANDS: tuple[str, ...] = (
     "discover",
     "calibrate",
     "motion",
+    "render",
+    "plot",
 )
