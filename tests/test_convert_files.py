@@ -47,7 +47,9 @@ def test_c3d_to_take_to_c3d_keeps_values_gaps_labels_and_rate(tmp_path: Path, so
     # capd writes float32 millimetres: half a unit in the last place of the largest coordinate
     resolution_m = float(np.spacing(np.float32(np.abs(original.positions).max() * 1e3))) * 1e-3
     np.testing.assert_allclose(back.positions, original.positions, rtol=0, atol=resolution_m)
-    residual_step_m = max(1e-5, float(original.residual.max()) / 255) * 1.001  # one byte of steps
+    # one residual step: the file's own POINT:SCALE (kept when the residuals fit it), or one byte of steps
+    own_step_m = abs(original.parameters.get("POINT:SCALE").number()) * original.metres_per_unit  # type: ignore[union-attr]
+    residual_step_m = max(1e-5, float(original.residual.max()) / 255, own_step_m) * 1.001
     np.testing.assert_allclose(back.residual, original.residual, rtol=0, atol=residual_step_m)
 
 

@@ -47,6 +47,9 @@ def run(args: argparse.Namespace) -> int:
         asf=args.asf,
         amc_rate_hz=args.rate,
     )
-    data = convert(args.input, args.output, options)
+    warnings: list[str] = []
+    data = convert(args.input, args.output, options, warnings=warnings)
+    for warning in warnings:
+        print(f"warning: {args.input}: {warning}", file=sys.stderr)
     print(f"wrote {args.output}: {data.frame_count} frames, {len(data.header.layout)} channels", file=sys.stderr)
     return 0

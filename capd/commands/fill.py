@@ -9,6 +9,7 @@ found, filled, partly filled, left missing, and the longest.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -76,6 +77,8 @@ def run(args: argparse.Namespace) -> int:
     if target.exists() and not args.force:
         raise FormatError(str(target), "exists already (use --force to overwrite)")
     take = read_c3d(source_path)
+    for warning in take.warnings:
+        print(f"warning: {source_path}: {warning}", file=sys.stderr)
     skeleton = load_sdf(args.sdf)
     source = marker_source(skeleton, args.source)
     check_markers(str(source_path), take, skeleton, source)

@@ -24,11 +24,18 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--stations", "--sensors", type=int, dest="stations", help="stations/sensors/birds")
     parser.add_argument("--baud", type=int, help="the unit's baud rate (default: its factory setting)")
     parser.add_argument("--rate", type=float, help="records (or cycles) per second, for load tests")
-    parser.add_argument("--simultaneous", action="store_true",
-                        help="every station in every cycle (a load test, faster than the real unit)")
-    parser.add_argument("--fault", action="append", default=[],
-                        help="misbehave: KIND[@SECONDS][:ARG[:DURATION]], KIND one of garbage, torn, reset, "
-                             "unplug, silent, baud (repeatable; see capd/simulators/faults.py)")
+    parser.add_argument(
+        "--simultaneous",
+        action="store_true",
+        help="every station in every cycle (a load test, faster than the real unit)",
+    )
+    parser.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        help="misbehave: KIND[@SECONDS][:ARG[:DURATION]], KIND one of garbage, torn, reset, "
+        "unplug, silent, baud (repeatable; see capd/simulators/faults.py)",
+    )
     parser.add_argument("--link", type=Path, help="also keep a symlink to the pty at this path")
     parser.set_defaults(func=run)
 
@@ -37,9 +44,15 @@ def run(args: argparse.Namespace) -> int:
     start = starter(args.family)
     if start is None:
         raise UsageError(f"no simulator for {args.family!r} (known: {', '.join(sorted(SIMULATORS))})")
-    params = {"stations": args.stations, "sensors": args.stations, "baud": args.baud, "rate": args.rate,
-              "simultaneous": "1" if args.simultaneous else None,
-              "fault": ",".join(args.fault) or None, "link": str(args.link) if args.link else None}
+    params = {
+        "stations": args.stations,
+        "sensors": args.stations,
+        "baud": args.baud,
+        "rate": args.rate,
+        "simultaneous": "1" if args.simultaneous else None,
+        "fault": ",".join(args.fault) or None,
+        "link": str(args.link) if args.link else None,
+    }
     try:
         device = start({k: str(v) for k, v in params.items() if v is not None}, MonotonicClock())
     except ValueError as exc:

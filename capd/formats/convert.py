@@ -17,9 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from capd.errors import FormatError, UsageError
-from capd.formats import asf_amc, bvh, c3d, csv_export
-from capd.frame import Channel, ChannelKind, RigLayout
-from capd.takes.model import FrameBlock, TakeData, TakeHeader, regular_times_ns
+from capd.formats import asf_amc, bvh, c3d, c3d_take, csv_export
+from capd.takes.model import FrameBlock, TakeData
 from capd.takes.reader import TakeReader
 from capd.takes.writer import PART_SUFFIX, write_take
 
@@ -74,27 +73,6 @@ class Progress:
             sys.stderr.flush()
 
 
-def markers_to_take(data: c3d.MarkerData, name: str) -> TakeData:
-    """A take of a C3D file's points: one marker channel per label, times from frame 0."""
-    channels = [Channel(label, ChannelKind.MARKER, "c3d", i) for i, label in enumerate(data.labels)]
-    block = FrameBlock.of_size(data.frame_count, data.marker_count)
-    block.seq = np.arange(data.frame_count, dtype=np.int64) + data.first_frame
-    block.t_host_ns = regular_times_ns(0, data.frame_count, data.rate_hz)
-    block.positions = data.positions
-    block.valid = data.valid
-    block.filled = data.filled
-    block.residual = data.residual
-    source = {
-        "format": "c3d",
-        "file": name,
-        "first_frame": data.first_frame,
-        "units": data.units_source,
-        "metres_per_unit": data.metres_per_unit,
-    }
-    header = TakeHeader(RigLayout("c3d", channels), data.rate_hz, 0, 0, source=source)
-    return TakeData(header, block)
-
-
 def _rate_hz(data: TakeData) -> float:
     if data.header.rate_hz:
         return data.header.rate_hz
@@ -102,21 +80,6 @@ def _rate_hz(data: TakeData) -> float:
     if len(times) < 2:
         raise FormatError(data.header.source.get("file", "take"), "has no rate and too few frames to measure one")
     return float(1e9 / np.median(np.diff(times)))
-
-
-def take_to_markers(data: TakeData) -> c3d.MarkerData:
-    """Every channel's positions as C3D points (markers, sensors and joints alike)."""
-    frames = data.frames
-    first_frame = int(data.header.source.get("first_frame", 1)) if data.header.source.get("format") == "c3d" else 1
-    return c3d.MarkerData(
-        labels=data.header.layout.names,
-        rate_hz=_rate_hz(data),
-        positions=frames.positions,
-        valid=frames.valid,
-        residual=frames.residual,
-        filled=frames.filled,
-        first_frame=first_frame,
-    )
 
 
 def _load_take(path: str, progress: Progress) -> TakeData:
@@ -140,9 +103,12 @@ def _load_take(path: str, progress: Progress) -> TakeData:
 
 
 def load(
-    path: str | os.PathLike[str], options: ConvertOptions | None = None, progress: Progress | None = None
+    path: str | os.PathLike[str],
+    options: ConvertOptions | None = None,
+    progress: Progress | None = None,
+    warnings: list[str] | None = None,
 ) -> TakeData:
-    """Read any file capd reads into a take."""
+    """Read any file capd reads into a take; what was read past goes to ``warnings``."""
     options = options or ConvertOptions()
     progress = progress or Progress(f"reading {path}", enabled=False)
     name = str(path)
@@ -150,7 +116,10 @@ def load(
     if kind == "take":
         return _load_take(name, progress)
     if kind == "c3d":
-        return markers_to_take(c3d.read_c3d(path), Path(path).name)
+        markers = c3d.read_c3d(path)
+        if warnings is not None:
+            warnings.extend(markers.warnings)
+        return c3d_take.markers_to_take(markers, Path(path).name)
     if kind == "bvh":
         return bvh.bvh_to_take(bvh.read_bvh(path), Path(path).name, options.bvh_units, options.bvh_up)
     if kind == "amc":
@@ -170,8 +139,11 @@ def save(
     path: str | os.PathLike[str],
     options: ConvertOptions | None = None,
     progress: Progress | None = None,
+    warnings: list[str] | None = None,
 ) -> None:
-    """Write a take as any file capd writes; an existing file is refused unless ``force``."""
+    """Write a take as any file capd writes; an existing file is refused unless ``force``.
+
+    What could not be written (analog that no longer fits a trimmed take) goes to ``warnings``."""
     options = options or ConvertOptions()
     kind = file_format(path)
     name = str(path)
@@ -182,7 +154,9 @@ def save(
     if kind == "take":
         write_take(path, data, options.force, progress)
     elif kind == "c3d":
-        c3d.write_c3d(path, take_to_markers(data), options.force)
+        c3d.write_c3d(
+            path, c3d_take.take_to_markers(data, _rate_hz(data), [] if warnings is None else warnings), options.force
+        )
     elif kind == "bvh":
         check_order(options.order)
         order = None if options.order is None else options.order.upper()
@@ -192,9 +166,15 @@ def save(
 
 
 def convert(
-    source: str, target: str, options: ConvertOptions, on_terminal: Callable[[], bool] = sys.stderr.isatty
+    source: str,
+    target: str,
+    options: ConvertOptions,
+    on_terminal: Callable[[], bool] = sys.stderr.isatty,
+    warnings: list[str] | None = None,
 ) -> TakeData:
-    """Read ``source`` and write it as ``target``; return what was converted."""
+    """Read ``source`` and write it as ``target``; return what was converted.
+
+    Inconsistencies read past and data that could not be written are told in ``warnings``."""
     if Path(source).resolve() == Path(target).resolve():
         raise UsageError(f"{target}: the output is the input")
     file_format(source)
@@ -206,11 +186,11 @@ def convert(
         raise UsageError(f"{target}: capd does not write {kind} files (it writes {', '.join(WRITE_FORMATS)})")
     enabled = on_terminal()
     reading = Progress(f"reading {Path(source).name}", enabled)
-    data = load(source, options, reading)
+    data = load(source, options, reading, warnings)
     reading.finish()
     writing = Progress(f"writing {Path(target).name}", enabled)
     try:
-        save(data, target, options, writing)
+        save(data, target, options, writing, warnings)
     except OSError as error:
         raise FormatError(target, f"cannot write: {error.strerror or error}") from error
     finally:
