@@ -1,12 +1,17 @@
-"""Gap-fill benchmark on a gap-free real take: prints median RMSE per gap length and cost; not a test.
+"""Gap-fill benchmark on gap-free real takes: prints median RMSE per gap length and cost; not a test.
 
-Cuts random gaps into ``cmu_85_02.c3d`` (single-marker gaps, and whole-link gaps where every
+Cuts random gaps into a gap-free take (single-marker gaps, and whole-link gaps where every
 marker of one link goes missing at once), fills them with capd's live and offline fills and with
 linear and spline baselines, and scores each gap as the RMSE of the 3-D error over its samples.
 Prints the median per length, and microseconds per frame. Protocol as in
 ``../shared/reference/processing.md`` §1.2 (seed 0, margins of max(L, 12) + 5 frames).
 
-    .venv/bin/python bench/gapfill.py [--gaps 100] [--take PATH]
+Donors come from an SDF's links (``--sdf cmu-41``) or, by default, from the take itself
+(``capd.processing.donors``; "links" for whole-link gaps are then a marker and its two most rigid
+partners). ``--all`` runs every C3D in ``../shared/data/c3d``: on each, the markers seen in every
+frame (model outputs left out) form the gap-free take; gap lengths that do not fit are skipped.
+
+    .venv/bin/python bench/gapfill.py [--gaps 100] [--take PATH | --all] [--sdf NAME]
 """
 
 from __future__ import annotations
@@ -19,14 +24,16 @@ from pathlib import Path
 
 import numpy as np
 
-from capd.formats.c3d import MarkerData, read_c3d
+from capd.formats.c3d import MarkerData, model_outputs, read_c3d
 from capd.frame import BoolArray, FloatArray
+from capd.processing.donors import every_other, rank_by_rigidity
 from capd.processing.fill import LiveFiller, MeasuredHistory, fill_offline
 from capd.processing.gaps import Gap, linear_fill, spline_fill
 from capd.skeleton import load_sdf
 from capd.stages.fill import donor_candidates, marker_source
 
-DEFAULT_TAKE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "c3d" / "cmu_85_02.c3d"
+SHARED_C3D = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "c3d"
+DEFAULT_TAKE = SHARED_C3D / "cmu_85_02.c3d"
 LENGTHS_MS = (50, 100, 250, 500, 1000)
 LIVE_WARMUP_S = 2.0
 
@@ -48,11 +55,17 @@ class Scores:
 class Bench:
     """The take, its donors, and the fills to compare on it."""
 
-    def __init__(self, take: MarkerData, sdf: str) -> None:
+    def __init__(self, take: MarkerData, sdf: str | None) -> None:
         self.take = take
+        if sdf is None:
+            self.candidates, peers = rank_by_rigidity(take.positions, take.valid)
+            self.live_candidates, self.peers = every_other(take.marker_count)
+            self.links = sorted({tuple(sorted({m, *peers[m][:2]})) for m in range(take.marker_count)})
+            return
         skeleton = load_sdf(sdf)
         source = marker_source(skeleton, None)
         self.candidates, self.peers = donor_candidates(skeleton, source, take.labels)
+        self.live_candidates = self.candidates
         column = {source.label_key(label): i for i, label in enumerate(take.labels)}
         self.links = [
             tuple(column[m] for m in markers if m in column)
@@ -80,7 +93,7 @@ class Bench:
 
     def live(self, trial: Trial, valid: BoolArray) -> tuple[FloatArray, int]:
         first = max(0, trial.start - int(LIVE_WARMUP_S * self.take.rate_hz))
-        filler = LiveFiller(self.candidates, self.take.rate_hz, link_peers=self.peers)
+        filler = LiveFiller(self.live_candidates, self.take.rate_hz, link_peers=self.peers)
         history = MeasuredHistory(filler.history_frames, self.take.marker_count)  # as a stage running before
         for t in range(max(0, first - filler.history_frames), first):
             history.push(self.take.positions[t], valid[t])
@@ -127,16 +140,26 @@ class Bench:
         return scores
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--gaps", type=int, default=100, help="gaps per length and kind")
-    parser.add_argument("--take", type=Path, default=DEFAULT_TAKE)
-    parser.add_argument("--sdf", default="cmu-41")
-    args = parser.parse_args()
-    take = read_c3d(args.take)
-    bench = Bench(take, args.sdf)
-    print(f"{args.take.name}: {take.marker_count} markers, {take.rate_hz:g} Hz, {take.frame_count} frames;")
-    print(f"{args.gaps} gaps per length; median RMSE over the gap in mm; cost in µs per frame processed")
+def gap_free(take: MarkerData) -> MarkerData:
+    """The markers of ``take`` seen in every frame (model outputs left out), as a take of their own."""
+    outputs = model_outputs(take)
+    keep = [i for i in range(take.marker_count) if take.valid[:, i].all() and i not in outputs]
+    return take.replace(
+        labels=[take.labels[i] for i in keep],
+        positions=take.positions[:, keep],
+        valid=take.valid[:, keep],
+        residual=take.residual[:, keep],
+        filled=take.filled[:, keep],
+        analog=None,
+        rotations=None,
+    )
+
+
+def report(take: MarkerData, name: str, sdf: str | None, gaps: int) -> None:
+    bench = Bench(take, sdf)
+    donors = f"SDF {sdf}" if sdf else "donors from the take"
+    print(f"\n{name}: {take.marker_count} markers, {take.rate_hz:g} Hz, {take.frame_count} frames; {donors};")
+    print(f"{gaps} gaps per length; median RMSE over the gap in mm; cost in µs per frame processed")
     for whole_link in (False, True):
         kind = "whole-link gaps" if whole_link else "single-marker gaps"
         rng = np.random.default_rng(0)
@@ -144,13 +167,37 @@ def main() -> None:
         cost: dict[str, float] = {}
         for length_ms in LENGTHS_MS:
             frames = max(1, round(length_ms * take.rate_hz / 1000))
-            scores = bench.score(bench.trials(frames, args.gaps, whole_link, rng))
-            for name, errors in scores.errors.items():
-                rows.setdefault(name, []).append(f"{np.nanmedian(errors):8.2f}")
-                cost[name] = cost.get(name, 0.0) + scores.seconds[name] / max(scores.frames[name], 1) / len(LENGTHS_MS)
+            if take.frame_count <= frames + 2 * (max(frames, 12) + 5):
+                for method in ("live", "offline", "linear", "spline"):
+                    rows.setdefault(method, []).append(f"{'-':>8}")
+                continue
+            scores = bench.score(bench.trials(frames, gaps, whole_link, rng))
+            for method, errors in scores.errors.items():
+                rows.setdefault(method, []).append(f"{np.nanmedian(errors):8.2f}")
+                cost[method] = cost.get(method, 0.0) + scores.seconds[method] / max(scores.frames[method], 1) / len(
+                    LENGTHS_MS
+                )
         print(f"\n{kind:<20}" + "".join(f"{ms:>6} ms" for ms in LENGTHS_MS) + "    µs/frame")
-        for name, cells in rows.items():
-            print(f"{name:<20}" + "".join(cells) + f"  {cost[name] * 1e6:10.1f}")
+        for method, cells in rows.items():
+            print(f"{method:<20}" + "".join(cells) + f"  {cost.get(method, 0.0) * 1e6:10.1f}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--gaps", type=int, default=100, help="gaps per length and kind")
+    parser.add_argument("--take", type=Path, default=DEFAULT_TAKE)
+    parser.add_argument("--all", action="store_true", help="every shared C3D's gap-free markers")
+    parser.add_argument("--sdf", help="donors from this SDF's links (default: from the take)")
+    args = parser.parse_args()
+    paths = sorted(SHARED_C3D.glob("*.c3d")) if args.all else [args.take]
+    for path in paths:
+        take = read_c3d(path)
+        if args.all:
+            take = gap_free(take)
+            if take.marker_count < 4:
+                print(f"\n{path.name}: fewer than 4 markers seen in every frame; skipped")
+                continue
+        report(take, path.name, args.sdf, args.gaps)
 
 
 if __name__ == "__main__":

@@ -59,8 +59,12 @@ class StatusOptions:
     refresh_s: float = 0.5  # how often the line is redrawn on a terminal
 
 
-SECTIONS: dict[str, type[Any]] = {"status": StatusOptions, "control": ControlOptions, "http": HttpOptions,
-                                   "discovery": DiscoveryOptions}
+SECTIONS: dict[str, type[Any]] = {
+    "status": StatusOptions,
+    "control": ControlOptions,
+    "http": HttpOptions,
+    "discovery": DiscoveryOptions,
+}
 
 
 @dataclass(frozen=True)
@@ -103,8 +107,10 @@ class Config:
 
     def describe_devices(self) -> list[dict[str, Any]]:
         """The devices and their settings, as a take's header records them."""
-        return [{"name": d.name, "family": d.family.name, "link": d.link, "options": dataclasses.asdict(d.options)}
-                for d in self.devices]
+        return [
+            {"name": d.name, "family": d.family.name, "link": d.link, "options": dataclasses.asdict(d.options)}
+            for d in self.devices
+        ]
 
 
 _DEVICE_KEYS = frozenset({"name", "driver", "link", "channel_names"})
@@ -137,8 +143,9 @@ def _device(table: Any, where: str, problems: list[Problem]) -> DeviceConfig | N
     return DeviceConfig(str(name), found, str(link), options, tuple(names))
 
 
-def _kinded(table: Any, where: str, registry: Mapping[str, str], problems: list[Problem],
-            lookup: Any) -> tuple[Any, Any] | None:
+def _kinded(
+    table: Any, where: str, registry: Mapping[str, str], problems: list[Problem], lookup: Any
+) -> tuple[Any, Any] | None:
     if not isinstance(table, dict):
         problems.append(Problem(where, "expected a table"))
         return None
@@ -156,8 +163,7 @@ def build_config(data: Mapping[str, Any], source: str) -> Config:
     """Check a parsed TOML document; a ``ConfigError`` lists every problem in it."""
     problems: list[Problem] = []
     known = {"rig", "device", "stage", "output", *SECTIONS}
-    problems.extend(Problem(k, f"unknown section (known: {', '.join(sorted(known))})")
-                    for k in data if k not in known)
+    problems.extend(Problem(k, f"unknown section (known: {', '.join(sorted(known))})") for k in data if k not in known)
     rig, rig_problems = parse_options(RigOptions, data.get("rig", {}), "rig")
     problems.extend(rig_problems)
     devices: list[DeviceConfig] = []
@@ -170,8 +176,9 @@ def build_config(data: Mapping[str, Any], source: str) -> Config:
         if device is not None:
             devices.append(device)
     names = [d.name for d in devices]
-    problems.extend(Problem("device", f"two devices are called {n!r}") for n in sorted(set(names))
-                    if names.count(n) > 1)
+    problems.extend(
+        Problem("device", f"two devices are called {n!r}") for n in sorted(set(names)) if names.count(n) > 1
+    )
     if rig is not None and rig.leader is not None and rig.leader not in names:
         problems.append(Problem("rig.leader", f"no device is called {rig.leader!r}"))
     if rig is not None and rig.kind != "sensors":
@@ -180,10 +187,13 @@ def build_config(data: Mapping[str, Any], source: str) -> Config:
             problems.append(Problem("rig.kind", f"unknown rig kind {rig.kind!r}"))
         else:
             problems.extend(parse_options(spec.options, rig.assembler, "rig.assembler")[1])
-    stages = [_kinded(t, f"stage[{i}]", STAGES, problems, stage_spec)
-              for i, t in enumerate(_tables(data, "stage", problems))]
-    outputs = [_kinded(t, f"output[{i}]", OUTPUTS, problems, output_spec)
-               for i, t in enumerate(_tables(data, "output", problems))]
+    stages = [
+        _kinded(t, f"stage[{i}]", STAGES, problems, stage_spec) for i, t in enumerate(_tables(data, "stage", problems))
+    ]
+    outputs = [
+        _kinded(t, f"output[{i}]", OUTPUTS, problems, output_spec)
+        for i, t in enumerate(_tables(data, "output", problems))
+    ]
     sections: dict[str, Any] = {}
     for name, cls in SECTIONS.items():
         if name in data:
@@ -237,8 +247,16 @@ def default_config() -> Config:
     return build_config(parse_toml(default_config_text(), "(embedded default)"), "(embedded default)")
 
 
-def config_with_overrides(base: Mapping[str, Any], source: str, devices: list[str], osc: list[str], *,
-                          vmc: Sequence[str] = (), http: str | None = None, takes: str | None = None) -> Config:
+def config_with_overrides(
+    base: Mapping[str, Any],
+    source: str,
+    devices: list[str],
+    osc: list[str],
+    *,
+    vmc: Sequence[str] = (),
+    http: str | None = None,
+    takes: str | None = None,
+) -> Config:
     """``base`` (a parsed config) with ``--device FAMILY=URL``, ``--osc HOST:PORT``, ``--vmc
     HOST:PORT`` and ``--http HOST:PORT`` applied.
 

@@ -73,8 +73,7 @@ class LatencyWindow:
         if not self._values:
             return {}
         values = np.fromiter(self._values, dtype=np.float64) / 1e6
-        return {"median": float(np.median(values)), "p99": float(np.percentile(values, 99)),
-                "max": float(values.max())}
+        return {"median": float(np.median(values)), "p99": float(np.percentile(values, 99)), "max": float(values.max())}
 
 
 def _link_for(device: DeviceConfig, clock: Clock) -> tuple[Link, SimulatedDevice | None]:
@@ -354,9 +353,16 @@ class Pipeline:
 
 def _device_text(device: dict[str, Any]) -> str:
     text = f"{device['name']} {device['state']} {device['records']} rec"
-    counters = [f"{label} {device[key]}" for key, label in
-                (("resyncs", "resyncs"), ("duplicates", "dups"), ("reopens", "reopens"),
-                 ("device_errors", "unit errors")) if device.get(key)]
+    counters = [
+        f"{label} {device[key]}"
+        for key, label in (
+            ("resyncs", "resyncs"),
+            ("duplicates", "dups"),
+            ("reopens", "reopens"),
+            ("device_errors", "unit errors"),
+        )
+        if device.get(key)
+    ]
     if counters:
         text += f" ({', '.join(counters)})"
     if device["state"] != "streaming" and device["last_error"]:
@@ -377,8 +383,9 @@ def _output_texts(outputs: list[dict[str, Any]]) -> list[str]:
                     text += f": {output['error']}"
                 texts.append(text)
             continue
-        troubled = [f"{name} {c['state']}" for name, c in output.get("destinations", {}).items()
-                    if c.get("state", "ok") != "ok"]
+        troubled = [
+            f"{name} {c['state']}" for name, c in output.get("destinations", {}).items() if c.get("state", "ok") != "ok"
+        ]
         if troubled:
             texts.append(f"{output.get('name', output.get('kind'))}: {', '.join(troubled)}")
     return texts
@@ -389,10 +396,10 @@ def status_line(status: dict[str, Any]) -> str:
     errors, and the outputs that need attention."""
     parts = [_device_text(device) for device in status["devices"]]
     latency = status["latency_ms"]
-    latency_text = (f"latency {latency['median']:.2f}/{latency['p99']:.2f} ms (median/p99)"
-                    if latency else "latency -")
+    latency_text = f"latency {latency['median']:.2f}/{latency['p99']:.2f} ms (median/p99)" if latency else "latency -"
     errors = status["output_errors"] + sum(
-        c["errors"] for o in status["outputs"] for c in o.get("destinations", {}).values())
+        c["errors"] for o in status["outputs"] for c in o.get("destinations", {}).values()
+    )
     parts.append(f"frames in {status['frames_in']} out {status['frames_out']} {status['rate_hz']:.1f} Hz")
     parts.append(latency_text)
     parts.append(f"errors {errors}")

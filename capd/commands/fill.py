@@ -1,9 +1,14 @@
 """``capd fill IN.c3d -o OUT.c3d``: fill the gaps of a C3D file into a new file; no fill numerics here.
 
-``--mode offline`` (default) runs the whole-take fills; ``--mode live`` runs exactly the causal
-fill stage the pipeline runs, frame by frame. IN is never written; OUT is refused if it exists
-(unless ``--force``). Filled samples are marked in OUT (see ``capd.formats.c3d``). Prints: gaps
-found, filled, partly filled, left missing, and the longest.
+Any marker set: without ``--sdf`` every marker's donors come from the take itself (the markers
+that move most rigidly with it, ``capd.processing.donors``); with ``--sdf`` the skeleton's links
+choose them, as a labelling skeleton does. Points a model computed (Plug-in Gait's angles,
+forces, moments, powers, as the file's POINT group lists them) are neither filled nor donors.
+``--mode offline`` (default) runs the whole-take fills; ``--mode live`` runs the causal filler
+the live fill stage runs, frame by frame. IN is never written; OUT is refused if it exists
+(unless ``--force``) and keeps everything IN holds (analog channels, events, every group).
+Filled samples are marked in OUT (see ``capd.formats.c3d``). Prints: gaps found, filled, partly
+filled, left missing, and the longest.
 """
 
 from __future__ import annotations
@@ -16,14 +21,15 @@ from typing import Any
 import numpy as np
 
 from capd.errors import FormatError, UsageError
-from capd.formats.c3d import MarkerData, read_c3d, write_c3d
-from capd.frame import BoolArray, Channel, ChannelKind, Frame, RigLayout
-from capd.processing.fill import fill_offline
+from capd.formats.c3d import MarkerData, model_outputs, read_c3d, write_c3d
+from capd.frame import BoolArray, FloatArray
+from capd.processing.donors import every_other, rank_by_rigidity
+from capd.processing.fill import LiveFiller, MeasuredHistory, fill_offline
 from capd.processing.gaps import find_gaps
-from capd.ring import Ring
 from capd.skeleton import Skeleton, Source, load_sdf
-from capd.stages import run_offline
-from capd.stages.fill import FillOptions, FillStage, donor_candidates, marker_source
+from capd.stages.fill import FillOptions, donor_candidates, marker_source
+
+Donors = tuple[list[list[int]], list[list[int]]]
 
 
 def register(subparsers: Any) -> None:
@@ -31,7 +37,9 @@ def register(subparsers: Any) -> None:
     parser.add_argument("input", help="the C3D file to fill (never changed)")
     parser.add_argument("-o", "--output", required=True, help="the C3D file to write")
     parser.add_argument("--mode", choices=("live", "offline"), default="offline", help="causal stage or whole take")
-    parser.add_argument("--sdf", default="cmu-41", help="skeleton definition: a shipped name or a path")
+    parser.add_argument(
+        "--sdf", help="skeleton definition whose links choose the donors (a shipped name or a path); default: none"
+    )
     parser.add_argument("--source", help="the SDF's marker source (default: its first)")
     parser.add_argument("--force", action="store_true", help="replace OUTPUT if it exists")
     parser.set_defaults(func=run)
@@ -46,27 +54,38 @@ def check_markers(path: str, take: MarkerData, skeleton: Skeleton, source: Sourc
         raise FormatError(path, f"lacks {len(absent)} markers that SDF {skeleton.name!r} needs: {shown}")
 
 
-def fill_live(take: MarkerData, skeleton: Skeleton, source_name: str | None) -> tuple[np.ndarray, BoolArray]:
-    """Run the live fill stage over every frame, as the pipeline would."""
-    layout = RigLayout("c3d", [Channel(label, ChannelKind.MARKER, "c3d", i) for i, label in enumerate(take.labels)])
-    stage = FillStage(FillOptions(source=source_name, rate_hz=take.rate_hz), layout, skeleton)
-    period_ns = round(1e9 / take.rate_hz)
+def sdf_donors(path: str, take: MarkerData, sdf: str, source_name: str | None) -> Donors:
+    """Donor candidates and link peers from an SDF's links (markers it does not place get none)."""
+    skeleton = load_sdf(sdf)
+    source = marker_source(skeleton, source_name)
+    check_markers(path, take, skeleton, source)
+    return donor_candidates(skeleton, source, take.labels)
 
-    def frames() -> Any:
-        for t in range(take.frame_count):
-            frame = Frame.empty(take.marker_count, seq=t, t_host_ns=t * period_ns)
-            frame.positions = take.positions[t].copy()
-            frame.valid = take.valid[t].copy()
-            frame.filled = take.filled[t].copy()
-            frame.residual = take.residual[t].copy()
-            yield frame
 
-    positions = np.zeros_like(take.positions)
+def fill_live(take: MarkerData, donors: Donors) -> tuple[FloatArray, BoolArray]:
+    """Run the live filler over every frame, causally, as the live fill stage does."""
+    candidates, peers = donors
+    defaults = FillOptions()
+    filler = LiveFiller(
+        candidates,
+        take.rate_hz,
+        donors=defaults.donors,
+        max_extrapolate_s=defaults.max_extrapolate_s,
+        stats_halflife_s=defaults.stats_halflife_s,
+        link_peers=peers,
+        neighbours=defaults.neighbours,
+        history_s=defaults.history_s,
+    )
+    history = MeasuredHistory(filler.history_frames, take.marker_count)
+    positions = take.positions.copy()
     filled = np.zeros_like(take.valid)
-    ring = Ring(stage.filler.history_frames + 1, take.marker_count)
-    for frame in run_offline([stage], frames(), ring):
-        positions[frame.seq] = frame.positions
-        filled[frame.seq] = frame.filled & ~take.filled[frame.seq]
+    measured_all = take.valid & ~take.filled
+    for t in range(take.frame_count):
+        measured = measured_all[t]
+        out, new = filler.step(take.positions[t], measured, history)
+        history.push(take.positions[t], measured)
+        positions[t] = out
+        filled[t] = new & ~take.valid[t]
     return positions, filled
 
 
@@ -76,21 +95,25 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"{args.output}: is the input; fill writes a new file")
     if target.exists() and not args.force:
         raise FormatError(str(target), "exists already (use --force to overwrite)")
+    if args.source and not args.sdf:
+        raise UsageError("--source names a marker source of an SDF: give --sdf too")
     take = read_c3d(source_path)
     for warning in take.warnings:
         print(f"warning: {source_path}: {warning}", file=sys.stderr)
-    skeleton = load_sdf(args.sdf)
-    source = marker_source(skeleton, args.source)
-    check_markers(str(source_path), take, skeleton, source)
-    on_links = source.link_of_marker()
-    placed = {i for i, label in enumerate(take.labels) if source.label_key(label) in on_links}
-    gaps = [gap for gap in find_gaps(take.valid) if gap.marker in placed]
+    outputs = model_outputs(take)
+    if args.sdf:
+        donors = sdf_donors(str(source_path), take, args.sdf, args.source)
+    elif args.mode == "live":
+        donors = every_other(take.marker_count, outputs)
+    else:
+        donors = rank_by_rigidity(take.positions, take.valid, excluded=outputs)
+    fillable = {i for i, c in enumerate(donors[0]) if c}
+    gaps = [gap for gap in find_gaps(take.valid) if gap.marker in fillable]
     if args.mode == "live":
-        positions, filled = fill_live(take, skeleton, args.source)
+        positions, filled = fill_live(take, donors)
         methods = None
     else:
-        candidates, _ = donor_candidates(skeleton, source, take.labels)
-        positions, filled, report = fill_offline(take.positions, take.valid, candidates, take.rate_hz)
+        positions, filled, report = fill_offline(take.positions, take.valid, donors[0], take.rate_hz)
         methods = report.by_method()
     write_c3d(
         target,
@@ -106,5 +129,7 @@ def run(args: argparse.Namespace) -> int:
     )
     if methods:
         summary += "; by method: " + ", ".join(f"{k} {v}" for k, v in sorted(methods.items()))
+    if outputs:
+        summary += f"; {len(outputs)} model outputs left as they were"
     print(summary)
     return 0

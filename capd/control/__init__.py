@@ -177,8 +177,11 @@ class Controller:
                 return Answer(False, "no replay is running")
             frames = source.frames_emitted
             self._end_replay()
-            return Answer(True, f"replay of {source.path} stopped after {frames} frames; live again",
-                          {"path": str(source.path), "frames": frames})
+            return Answer(
+                True,
+                f"replay of {source.path} stopped after {frames} frames; live again",
+                {"path": str(source.path), "frames": frames},
+            )
 
     def _end_replay(self) -> None:
         source, self._replay = self._replay, None
@@ -224,6 +227,9 @@ class Controller:
     def takes(self) -> Answer:
         folder = self.takes_folder
         found = sorted(folder.glob("*.take")) + sorted(folder.glob("*.take.part")) if folder.is_dir() else []
-        listing = [{"name": p.name, "path": str(p), "bytes": p.stat().st_size, "complete": p.suffix == ".take"}
-                   for p in found if p.is_file()]
+        listing = [
+            {"name": p.name, "path": str(p), "bytes": p.stat().st_size, "complete": p.suffix == ".take"}
+            for p in found
+            if p.is_file()
+        ]
         return Answer(True, f"{len(listing)} takes in {folder}", listing)

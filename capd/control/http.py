@@ -229,8 +229,12 @@ class HttpApi:
             server.handle_request()
 
     def status(self) -> dict[str, Any]:
-        return {"name": self.name, "listen": None if self.address is None else f"{self.address[0]}:{self.address[1]}",
-                "error": self.error, **vars(self.counters)}
+        return {
+            "name": self.name,
+            "listen": None if self.address is None else f"{self.address[0]}:{self.address[1]}",
+            "error": self.error,
+            **vars(self.counters),
+        }
 
     def close(self) -> None:
         if self.server is not None:

@@ -26,7 +26,8 @@ which are rewritten from the data.
 Writing stores float points in millimetres, Intel order, atomically (a temporary file beside the
 target, then ``os.replace``), and refuses an existing target unless forced. Orientations go to a
 ``ROTATION`` group with its own data section (as Vicon Nexus and ezc3d write them): per frame and
-label a 4 × 4 homogeneous matrix, column-major, millimetres, then a residual (-1 when missing).
+label a 4 × 4 homogeneous matrix, column-major, millimetres, then a residual (NaNs and -1 when
+missing); docs/c3d.md describes the group.
 
 How filled samples survive a round trip: C3D's own convention is that a residual of exactly 0
 (with no camera bits) marks a modelled, interpolated sample. capd writes every filled sample that
@@ -514,6 +515,22 @@ def file_events(
     return sorted((TimeMarker(e.label, e.time_s - start_s) for e in header_events), key=lambda m: m.time_s)
 
 
+MODEL_OUTPUT_LISTS = ("ANGLES", "FORCES", "MOMENTS", "POWERS", "SCALARS", "REACTIONS")
+"""POINT parameters in which Vicon and other modelling software list the points that are not markers."""
+
+
+def model_outputs(data: MarkerData) -> set[int]:
+    """Columns of points a model computed that are not positions (angles, forces, moments, ...)."""
+    if data.parameters is None:
+        return set()
+    names: set[str] = set()
+    for key in MODEL_OUTPUT_LISTS:
+        param = data.parameters.get(f"POINT:{key}")
+        if param is not None and param.type_code == CHAR:
+            names.update(param.strings())
+    return {i for i, label in enumerate(data.labels) if label in names}
+
+
 def analog_values(data: MarkerData) -> npt.NDArray[np.float64]:
     """The analog samples in their units: (stored − ANALOG:OFFSET) × ANALOG:SCALE × ANALOG:GEN_SCALE."""
     if data.analog is None:
@@ -743,7 +760,7 @@ def _rotation_words(rotations: Rotations, rows: slice) -> npt.NDArray[np.float32
     words = np.zeros((count, labels, _ROTATION_WORDS), dtype="<f4")
     words[:, :, :16] = matrices.transpose(0, 1, 3, 2).reshape(count, labels, 16)
     words[:, :, 16] = np.where(valid, 0.0, -1.0)
-    words[:, :, :16] = np.where(valid[:, :, None], words[:, :, :16], 0.0)
+    words[:, :, :16] = np.where(valid[:, :, None], words[:, :, :16], np.nan)  # missing, as Vicon writes it
     return words
 
 

@@ -46,6 +46,25 @@ def floats_to_ieee(raw: bytes | npt.NDArray[np.uint8], processor: int) -> npt.ND
     return array.view(">f4" if processor == MIPS else "<f4").astype(np.float32)
 
 
+def ieee_to_processor(values: npt.ArrayLike, processor: int) -> bytes:
+    """IEEE floats as a file of ``processor`` type stores them (the inverse of ``floats_to_ieee``)."""
+    array = np.asarray(values, dtype=np.float32).reshape(-1)
+    if processor == MIPS:
+        return array.astype(">f4").tobytes()
+    if processor == DEC:
+        raw = (array * np.float32(4.0)).astype("<f4").view(np.uint8).reshape(-1, 4)
+        return np.ascontiguousarray(raw[:, [2, 3, 0, 1]]).tobytes()
+    return array.astype("<f4").tobytes()
+
+
+def _from_intel(type_code: int, data: bytes, processor: int) -> bytes:
+    if processor == INTEL or type_code in (CHAR, BYTE):
+        return data
+    if type_code == INT16:
+        return data if processor == DEC else np.frombuffer(data, dtype="<i2").astype(">i2").tobytes()
+    return ieee_to_processor(np.frombuffer(data, dtype="<f4"), processor)
+
+
 def _to_intel(type_code: int, data: bytes, processor: int) -> bytes:
     if processor == INTEL or type_code in (CHAR, BYTE):
         return data
@@ -230,17 +249,20 @@ class Parameters:
             parameters.groups[group.name.upper()] = group
         return parameters
 
-    def encode(self) -> bytes:
-        """The section as Intel bytes, its 4-byte header first, padded to whole 512-byte blocks."""
+    def encode(self, processor: int = INTEL) -> bytes:
+        """The section as a file of ``processor`` type holds it (capd writes Intel), its 4-byte
+        header first, padded to whole 512-byte blocks."""
+        order = ">" if processor == MIPS else "<"
         body = bytearray()
         entries: list[bytes] = []
         for group in self.groups.values():
-            entries.append(_entry(group.name, -group.number, group.locked, _desc(group.description)))
+            entries.append(_entry(group.name, -group.number, group.locked, _desc(group.description), order))
             for parameter in group.parameters.values():
                 dims = parameter.dimensions
-                value = struct.pack("<bB", parameter.type_code, len(dims)) + bytes(dims) + parameter.data
+                data = _from_intel(parameter.type_code, parameter.data, processor)
+                value = struct.pack("<bB", parameter.type_code, len(dims)) + bytes(dims) + data
                 entries.append(
-                    _entry(parameter.name, group.number, parameter.locked, value + _desc(parameter.description))
+                    _entry(parameter.name, group.number, parameter.locked, value + _desc(parameter.description), order)
                 )
         for k, entry in enumerate(entries):
             body += entry
@@ -250,7 +272,7 @@ class Parameters:
                 offset_at = len(body) - len(entry) + 2 + name_length
                 body[offset_at : offset_at + 2] = b"\x00\x00"
         blocks = max(1, -(-(4 + len(body)) // 512))
-        section = struct.pack("<BBBB", 1, 0x50, blocks, INTEL) + bytes(body)
+        section = struct.pack("<BBBB", 1, 0x50, blocks, processor) + bytes(body)
         return section.ljust(blocks * 512, b"\x00")
 
 
@@ -259,10 +281,10 @@ def _desc(text: str) -> bytes:
     return bytes([len(data)]) + data
 
 
-def _entry(name: str, group_id: int, locked: bool, rest: bytes) -> bytes:
+def _entry(name: str, group_id: int, locked: bool, rest: bytes, order: str) -> bytes:
     encoded = name.encode("latin-1", "replace")[:127]
     length = -len(encoded) if locked else len(encoded)
-    return struct.pack("<bb", length, group_id) + encoded + struct.pack("<h", 2 + len(rest)) + rest
+    return struct.pack("<bb", length, group_id) + encoded + struct.pack(f"{order}h", 2 + len(rest)) + rest
 
 
 def processor_of(section: bytes) -> int:
