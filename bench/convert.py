@@ -1,0 +1,117 @@
+"""Conversion benchmark: seconds and peak memory of ``capd convert`` on a long synthetic take; not a test.
+
+Builds a synthetic take of ``--minutes`` (default 60) at 120 Hz: ``--markers`` markers (default
+41) moving smoothly, with a few gaps, written as a C3D file; and a BVH file of the same length
+(a 20-joint chain, 6 channels at the root and 3 at each joint). Then runs each conversion as its
+own ``capd convert`` process and prints its wall time and the process's peak resident memory:
+C3D → take → C3D, take → CSV, C3D → CSV, BVH → take → BVH, BVH → CSV.
+
+    .venv/bin/python bench/convert.py [--minutes 60] [--markers 41] [--only c3d,bvh]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from capd.formats.c3d import MarkerData, write_c3d
+
+RATE_HZ = 120.0
+_CAPD = [sys.executable, "-m", "capd"]
+
+
+def synthetic_markers(frames: int, markers: int) -> MarkerData:
+    """Markers on slow circles, 1 % of samples missing in short gaps."""
+    t = np.arange(frames) / RATE_HZ
+    phase = np.linspace(0, 2 * np.pi, markers, endpoint=False)
+    positions = np.empty((frames, markers, 3))
+    positions[:, :, 0] = np.cos(t[:, None] * 0.7 + phase) * 0.5
+    positions[:, :, 1] = np.sin(t[:, None] * 0.7 + phase) * 0.5
+    positions[:, :, 2] = 1.0 + 0.1 * np.sin(t[:, None] * 2.1 + phase)
+    valid = np.ones((frames, markers), dtype=bool)
+    rng = np.random.default_rng(0)
+    for start in rng.integers(0, frames - 30, size=frames * markers // 3000):
+        valid[start : start + 30, int(rng.integers(markers))] = False
+    residual = np.full((frames, markers), 0.5e-3)
+    return MarkerData([f"M{i:02d}" for i in range(markers)], RATE_HZ, positions, valid, residual, np.zeros_like(valid))
+
+
+def synthetic_bvh(path: Path, frames: int, joints: int = 20) -> None:
+    """A chain of ``joints`` joints: root with 6 channels, the rest with 3, written in chunks."""
+    with path.open("w", encoding="ascii") as handle:
+        handle.write("HIERARCHY\nROOT j0\n{\n  OFFSET 0 0 0\n")
+        handle.write("  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n")
+        for k in range(1, joints):
+            handle.write(f"{'  ' * k}JOINT j{k}\n{'  ' * k}{{\n{'  ' * k}  OFFSET 0 10 0\n")
+            handle.write(f"{'  ' * k}  CHANNELS 3 Zrotation Xrotation Yrotation\n")
+        handle.write(f"{'  ' * joints}End Site\n{'  ' * joints}{{\n{'  ' * joints}  OFFSET 0 5 0\n{'  ' * joints}}}\n")
+        for k in range(joints - 1, -1, -1):
+            handle.write(f"{'  ' * k}}}\n")
+        handle.write(f"MOTION\nFrames: {frames}\nFrame Time: {1 / RATE_HZ:.8f}\n")
+        channels = 6 + 3 * (joints - 1)
+        for begin in range(0, frames, 10_000):
+            count = min(10_000, frames - begin)
+            t = (begin + np.arange(count))[:, None] / RATE_HZ
+            values = 20 * np.sin(t * (1 + np.arange(channels)) * 0.3)
+            handle.write("\n".join(" ".join(f"{v:.4f}" for v in row) for row in values) + "\n")
+
+
+def run(source: Path, target: Path) -> tuple[float, float]:
+    """Seconds and peak resident MB of one ``capd convert`` process."""
+    began = time.perf_counter()
+    with tempfile.TemporaryFile() as errors:
+        child = subprocess.Popen([*_CAPD, "convert", str(source), str(target), "--force"], stderr=errors)
+        _, status, usage = os.wait4(child.pid, 0)  # this child's own peak memory
+        child.returncode = os.waitstatus_to_exitcode(status)
+        seconds = time.perf_counter() - began
+        if child.returncode != 0:
+            errors.seek(0)
+            raise SystemExit(f"capd convert {source.name} {target.name} failed: {errors.read().decode().strip()}")
+    return seconds, usage.ru_maxrss / 1024
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--minutes", type=float, default=60.0)
+    parser.add_argument("--markers", type=int, default=41)
+    parser.add_argument("--only", default="c3d,bvh", help="which families to run: c3d, bvh or both")
+    args = parser.parse_args()
+    frames = round(args.minutes * 60 * RATE_HZ)
+    families = set(args.only.split(","))
+    print(f"{args.minutes:g} min at {RATE_HZ:g} Hz = {frames} frames; {args.markers} markers; machine loaded")
+    print("(peak memory: the conversion process's maximum resident set, as wait4 reports it)")
+    with tempfile.TemporaryDirectory() as folder:
+        root = Path(folder)
+        steps: list[tuple[Path, Path]] = []
+        if "c3d" in families:
+            write_c3d(root / "long.c3d", synthetic_markers(frames, args.markers))
+            steps += [
+                (root / "long.c3d", root / "from_c3d.take"),
+                (root / "from_c3d.take", root / "back.c3d"),
+                (root / "from_c3d.take", root / "from_take.csv"),
+                (root / "long.c3d", root / "from_c3d.csv"),
+            ]
+        if "bvh" in families:
+            synthetic_bvh(root / "long.bvh", frames)
+            steps += [
+                (root / "long.bvh", root / "from_bvh.take"),
+                (root / "from_bvh.take", root / "back.bvh"),
+                (root / "long.bvh", root / "from_bvh.csv"),
+            ]
+        for source, target in steps:
+            seconds, peak_mb = run(source, target)
+            size_mb = os.path.getsize(target) / 1e6
+            print(
+                f"{source.suffix[1:]:>5} → {target.suffix[1:]:<5} {seconds:8.1f} s   peak {peak_mb:7.0f} MB   ({size_mb:.0f} MB)"
+            )
+
+
+if __name__ == "__main__":
+    main()
