@@ -109,7 +109,8 @@ def main() -> None:
             seconds, peak_mb = run(source, target)
             size_mb = os.path.getsize(target) / 1e6
             print(
-                f"{source.suffix[1:]:>5} → {target.suffix[1:]:<5} {seconds:8.1f} s   peak {peak_mb:7.0f} MB   ({size_mb:.0f} MB)"
+                f"{source.suffix[1:]:>5} → {target.suffix[1:]:<5} {seconds:8.1f} s   "
+                f"peak {peak_mb:7.0f} MB   ({size_mb:.0f} MB)"
             )
 
 

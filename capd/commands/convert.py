@@ -48,8 +48,8 @@ def run(args: argparse.Namespace) -> int:
         amc_rate_hz=args.rate,
     )
     warnings: list[str] = []
-    data = convert(args.input, args.output, options, warnings=warnings)
+    header, frames = convert(args.input, args.output, options, warnings=warnings)
     for warning in warnings:
         print(f"warning: {args.input}: {warning}", file=sys.stderr)
-    print(f"wrote {args.output}: {data.frame_count} frames, {len(data.header.layout)} channels", file=sys.stderr)
+    print(f"wrote {args.output}: {frames} frames, {len(header.layout)} channels", file=sys.stderr)
     return 0

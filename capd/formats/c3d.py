@@ -43,7 +43,7 @@ import dataclasses
 import math
 import os
 import struct
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any, BinaryIO
 
@@ -568,72 +568,153 @@ def _header_events(header: dict[str, Any]) -> list[HeaderEvent]:
     ]
 
 
-def _read(handle: BinaryIO, size: int) -> MarkerData:
-    reader = C3DReader(handle, size)
-    layout = reader.layout
-    frames, markers = layout.frames, layout.points
-    positions = np.zeros((frames, markers, 3))
-    valid = np.zeros((frames, markers), dtype=bool)
-    residual = np.zeros((frames, markers))
-    filled = np.zeros((frames, markers), dtype=bool)
-    samples = np.zeros((frames * layout.analog_per_frame, layout.analog_channels), dtype=np.float32)
-    for begin, words in reader.chunks():
-        rows = slice(begin, begin + len(words))
-        positions[rows], valid[rows], residual[rows], filled[rows] = reader.points(words)
+_UNREADABLE = (ValueError, struct.error, IndexError, OverflowError, MemoryError)
+
+
+class C3DStream:
+    """A C3D file opened for reading chunk by chunk: ``head`` holds everything but the frames
+    (no frames), ``chunks()`` the frames in order. FormatError naming the file for anything
+    unreadable, when opened or while reading."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.name = str(path)
+        if not os.path.isfile(path) and os.path.exists(path):
+            raise FormatError(self.name, "is not a regular file")
+        try:
+            self.handle: BinaryIO = open(path, "rb")  # noqa: SIM115 - closed by close()
+        except OSError as error:
+            raise FormatError(self.name, f"cannot read: {error.strerror or error}") from error
+        try:
+            size = os.fstat(self.handle.fileno()).st_size
+            if size < 1024:
+                raise FormatError(self.name, f"not a C3D file (only {size} bytes)")
+            self.reader = C3DReader(self.handle, size)
+            self.rotations = self.reader.rotations()
+            self.head = self._head()
+        except FormatError:
+            self.close()
+            raise
+        except OSError as error:
+            self.close()
+            raise FormatError(self.name, f"cannot read: {error.strerror or error}") from error
+        except _UNREADABLE as error:
+            self.close()
+            raise FormatError(self.name, f"not a readable C3D file: {error}") from error
+
+    @property
+    def frame_count(self) -> int:
+        return self.reader.layout.frames
+
+    def _head(self) -> MarkerData:
+        reader, layout = self.reader, self.reader.layout
+        analog = None
         if layout.analog_channels:
-            per = layout.analog_per_frame
-            samples[begin * per : (begin + len(words)) * per] = reader.analog(words)
-    analog = None
-    if layout.analog_channels:
-        analog_rate = _number(reader.parameters, "ANALOG:RATE") or layout.rate_hz * layout.analog_per_frame
-        labels = _labels(reader.parameters, "ANALOG", layout.analog_channels, "analog")
-        analog = Analog(samples, layout.analog_per_frame, labels, analog_rate)
-    rotations = reader.rotations()
-    header_events = _header_events(reader.header)
-    return MarkerData(
-        labels=reader.labels,
-        rate_hz=layout.rate_hz,
-        positions=positions,
-        valid=valid,
-        residual=residual,
-        filled=filled,
-        first_frame=layout.first_frame,
-        units_source=reader.units_source,
-        metres_per_unit=reader.metres_per_unit,
+            rate = _number(reader.parameters, "ANALOG:RATE") or layout.rate_hz * layout.analog_per_frame
+            labels = _labels(reader.parameters, "ANALOG", layout.analog_channels, "analog")
+            analog = Analog(
+                np.zeros((0, layout.analog_channels), dtype=np.float32), layout.analog_per_frame, labels, rate
+            )
+        header_events = _header_events(reader.header)
+        empty = np.zeros((0, layout.points))
+        return MarkerData(
+            labels=reader.labels,
+            rate_hz=layout.rate_hz,
+            positions=np.zeros((0, layout.points, 3)),
+            valid=empty.astype(bool),
+            residual=empty,
+            filled=empty.astype(bool),
+            first_frame=layout.first_frame,
+            units_source=reader.units_source,
+            metres_per_unit=reader.metres_per_unit,
+            analog=analog,
+            rotations=None if self.rotations is None else rows_of_rotations(self.rotations, slice(0, 0)),
+            parameters=reader.parameters,
+            events=file_events(reader.parameters, header_events, layout.first_frame, layout.rate_hz),
+            header_events=header_events,
+            warnings=reader.warnings,
+        )
+
+    def chunks(self, chunk_frames: int = _CHUNK_FRAMES) -> Iterator[MarkerData]:
+        """The frames as ``MarkerData`` of at most ``chunk_frames`` frames each, in order."""
+        reader, head = self.reader, self.head
+        try:
+            for begin, words in reader.chunks(chunk_frames):
+                rows = slice(begin, begin + len(words))
+                positions, valid, residual, filled = reader.points(words)
+                analog = None
+                if head.analog is not None:
+                    analog = dataclasses.replace(head.analog, samples=reader.analog(words))
+                rotations = None if self.rotations is None else rows_of_rotations(self.rotations, rows)
+                yield head.replace(
+                    positions=positions,
+                    valid=valid,
+                    residual=residual,
+                    filled=filled,
+                    analog=analog,
+                    rotations=rotations,
+                )
+        except OSError as error:
+            raise FormatError(self.name, f"cannot read: {error.strerror or error}") from error
+        except _UNREADABLE as error:
+            raise FormatError(self.name, f"not a readable C3D file: {error}") from error
+
+    def close(self) -> None:
+        self.handle.close()
+
+    def __enter__(self) -> C3DStream:
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self.close()
+
+
+def rows_of_rotations(rotations: Rotations, rows: slice) -> Rotations:
+    return Rotations(rotations.labels, rotations.positions[rows], rotations.quaternions[rows], rotations.valid[rows])
+
+
+def concatenate(head: MarkerData, chunks: Iterable[MarkerData]) -> MarkerData:
+    """Chunks of one take (``head`` when there are none) as one ``MarkerData``."""
+    parts = list(chunks)
+    if not parts:
+        return head
+    analog = head.analog
+    if analog is not None:
+        samples = np.concatenate([p.analog.samples for p in parts if p.analog is not None])
+        analog = dataclasses.replace(analog, samples=samples)
+    rotations = head.rotations
+    if rotations is not None:
+        pieces = [p.rotations for p in parts if p.rotations is not None]
+        rotations = Rotations(
+            rotations.labels,
+            np.concatenate([r.positions for r in pieces]),
+            np.concatenate([r.quaternions for r in pieces]),
+            np.concatenate([r.valid for r in pieces]),
+        )
+    return head.replace(
+        positions=np.concatenate([p.positions for p in parts]),
+        valid=np.concatenate([p.valid for p in parts]),
+        residual=np.concatenate([p.residual for p in parts]),
+        filled=np.concatenate([p.filled for p in parts]),
         analog=analog,
         rotations=rotations,
-        parameters=reader.parameters,
-        events=file_events(reader.parameters, header_events, layout.first_frame, layout.rate_hz),
-        header_events=header_events,
-        warnings=reader.warnings,
     )
 
 
 def read_c3d(path: str | os.PathLike[str]) -> MarkerData:
     """Read a C3D file; FormatError naming the file for anything unreadable."""
-    name = str(path)
-    try:
-        if not os.path.isfile(path) and os.path.exists(path):
-            raise FormatError(name, "is not a regular file")
-        with open(path, "rb") as handle:
-            size = os.fstat(handle.fileno()).st_size
-            if size < 1024:
-                raise FormatError(name, f"not a C3D file (only {size} bytes)")
-            return _read(handle, size)
-    except FormatError:
-        raise
-    except OSError as error:
-        raise FormatError(name, f"cannot read: {error.strerror or error}") from error
-    except (ValueError, struct.error, IndexError, OverflowError, MemoryError) as error:
-        raise FormatError(name, f"not a readable C3D file: {error}") from error
+    with C3DStream(path) as stream:
+        return concatenate(stream.head, stream.chunks())
 
 
 # ---------------------------------------------------------------- writing
 
 
-def _residual_step_mm(data: MarkerData) -> float:
+def largest_residual_mm(data: MarkerData) -> float:
+    return float(np.max(data.residual[data.valid], initial=0.0)) * 1e3
+
+
+def _residual_step_mm(data: MarkerData, largest_mm: float) -> float:
     """The file's own scale when its residuals still fit it (so they come back as they were read)."""
-    largest_mm = float(np.max(data.residual[data.valid], initial=0.0)) * 1e3
     own = None if data.parameters is None else _number(data.parameters, "POINT:SCALE")
     if own is not None and data.metres_per_unit > 0:
         own_mm = abs(own) * data.metres_per_unit * 1e3
@@ -684,11 +765,10 @@ def _events_group(data: MarkerData, parameters: Parameters) -> None:
     group.set(Parameter("TIMES", FLOAT, (2, len(events)), times.tobytes(), "minutes, seconds"))
 
 
-def _output_parameters(data: MarkerData, step_mm: float, keep_analog: bool) -> Parameters:
+def _output_parameters(data: MarkerData, frames: int, step_mm: float) -> Parameters:
     parameters = data.parameters.copy() if data.parameters is not None else Parameters()
     point = parameters.ensure("POINT", "3-D point parameters")
     source_labels = _labels(parameters, "POINT", data.marker_count, "point") if data.parameters else []
-    frames = data.frame_count
     last = data.first_frame + frames - 1
     point.set(Parameter.of_number("USED", INT16, data.marker_count, "number of points"))
     point.set(Parameter.of_number("SCALE", FLOAT, -step_mm, "negative: float storage; residual step"))
@@ -709,7 +789,7 @@ def _output_parameters(data: MarkerData, step_mm: float, keep_analog: bool) -> P
         trial.set(_field_param("ACTUAL_START_FIELD", data.first_frame))
         trial.set(_field_param("ACTUAL_END_FIELD", last))
     analog = parameters.group("ANALOG")
-    if not keep_analog and analog is not None:
+    if data.analog is None and analog is not None:
         analog.set(Parameter.of_number("USED", INT16, 0, "number of analog channels"))
     _events_group(data, parameters)
     parameters.groups.pop("ROTATION", None)
@@ -731,31 +811,30 @@ def _rotation_group(parameters: Parameters, rotations: Rotations, rate_hz: float
     _set_strings(group, "LABELS", rotations.labels, "rotation labels")
 
 
-def _frame_words(data: MarkerData, rows: slice, step_mm: float) -> npt.NDArray[np.float32]:
-    valid, filled = data.valid[rows], data.filled[rows]
+def _frame_words(data: MarkerData, step_mm: float) -> npt.NDArray[np.float32]:
+    valid, filled = data.valid, data.filled
     count = valid.shape[0]
-    measured = np.clip(np.round(data.residual[rows] * 1e3 / step_mm), 1, _RESIDUAL_STEPS) * step_mm
-    residual = np.where(valid, np.where(filled, 0.0, measured / step_mm), -1.0)
+    steps = np.clip(np.round(data.residual * 1e3 / step_mm), 1, _RESIDUAL_STEPS)
+    residual = np.where(valid, np.where(filled, 0.0, steps), -1.0)
     points = np.zeros((count, data.marker_count, 4), dtype=np.float32)
-    points[:, :, :3] = np.where(valid[:, :, None], data.positions[rows] * 1e3, 0.0)
+    points[:, :, :3] = np.where(valid[:, :, None], data.positions * 1e3, 0.0)
     points[:, :, 3] = residual
     parts = [points.reshape(count, -1)]
     if data.analog is not None:
-        per = data.analog.per_frame
-        parts.append(data.analog.samples[rows.start * per : rows.stop * per].reshape(count, -1))
+        parts.append(data.analog.samples.reshape(count, -1))
     return np.concatenate(parts, axis=1).astype("<f4")
 
 
-def _rotation_words(rotations: Rotations, rows: slice) -> npt.NDArray[np.float32]:
-    valid = rotations.valid[rows]
+def _rotation_words(rotations: Rotations) -> npt.NDArray[np.float32]:
+    valid = rotations.valid
     count, labels = valid.shape
     matrices = np.zeros((count, labels, 4, 4))
     matrices[:, :, 3, 3] = 1.0
-    quaternions = rotations.quaternions[rows][valid]
+    quaternions = rotations.quaternions[valid]
     if len(quaternions):
         part = matrices[valid]
         part[:, :3, :3] = Rotation.from_quat(quaternions).as_matrix()
-        part[:, :3, 3] = rotations.positions[rows][valid] * 1e3
+        part[:, :3, 3] = rotations.positions[valid] * 1e3
         matrices[valid] = part
     words = np.zeros((count, labels, _ROTATION_WORDS), dtype="<f4")
     words[:, :, :16] = matrices.transpose(0, 1, 3, 2).reshape(count, labels, 16)
@@ -764,11 +843,11 @@ def _rotation_words(rotations: Rotations, rows: slice) -> npt.NDArray[np.float32
     return words
 
 
-def _header(data: MarkerData, step_mm: float, parameter_blocks: int) -> bytes:
+def _header(data: MarkerData, frames: int, step_mm: float, parameter_blocks: int) -> bytes:
     header = bytearray(512)
     analog_words = 0 if data.analog is None else data.analog.channel_count * data.analog.per_frame
     per_frame = 0 if data.analog is None else data.analog.per_frame
-    last = min(data.first_frame + data.frame_count - 1, 0xFFFF)
+    last = min(data.first_frame + frames - 1, 0xFFFF)
     struct.pack_into("<BB", header, 0, 2, 0x50)
     struct.pack_into("<5H", header, 2, data.marker_count, analog_words, min(data.first_frame, 0xFFFF), last, 10)
     struct.pack_into("<fHHf", header, 12, -step_mm, 2 + parameter_blocks, per_frame, data.rate_hz)
@@ -782,28 +861,66 @@ def _header(data: MarkerData, step_mm: float, parameter_blocks: int) -> bytes:
     return bytes(header)
 
 
+def rows_of(data: MarkerData, rows: slice) -> MarkerData:
+    """Frames ``rows`` of ``data`` (a step slice), with their analog samples and rotations."""
+    analog, rotations = data.analog, data.rotations
+    if analog is not None:
+        per = analog.per_frame
+        samples = analog.samples[rows.start * per : rows.stop * per]
+        analog = Analog(samples, per, analog.labels, analog.rate_hz)
+    if rotations is not None:
+        rotations = rows_of_rotations(rotations, rows)
+    return data.replace(
+        positions=data.positions[rows],
+        valid=data.valid[rows],
+        residual=data.residual[rows],
+        filled=data.filled[rows],
+        analog=analog,
+        rotations=rotations,
+    )
+
+
 def write_c3d(path: str | os.PathLike[str], data: MarkerData, force: bool = False) -> None:
     """Write ``data`` to ``path`` atomically; FormatError if ``path`` exists and not ``force``.
 
     Every group of ``data.parameters`` is written with its values, but for ``OWNED``; analog
     samples and rotations follow the points. See the module docstring for filled samples."""
-    if data.frame_count == 0:
+
+    def chunks() -> Iterator[MarkerData]:
+        for begin in range(0, data.frame_count, _CHUNK_FRAMES):
+            yield rows_of(data, slice(begin, min(begin + _CHUNK_FRAMES, data.frame_count)))
+
+    write_c3d_chunks(path, data, data.frame_count, largest_residual_mm(data), chunks, force=force)
+
+
+def write_c3d_chunks(
+    path: str | os.PathLike[str],
+    head: MarkerData,
+    frames: int,
+    largest_residual: float,
+    chunks: Callable[[], Iterable[MarkerData]],
+    *,
+    force: bool = False,
+) -> None:
+    """Write a C3D file chunk by chunk: ``head`` says what every chunk holds (labels, rate,
+    parameters, events, analog layout, rotation labels), ``chunks()`` gives ``frames`` frames in
+    order (called twice when there are rotations), ``largest_residual`` (mm) sets the residual step."""
+    if frames == 0:
         raise FormatError(str(path), "no frames to write")
-    step_mm = _residual_step_mm(data)
-    parameters = _output_parameters(data, step_mm, data.analog is not None)
-    frame_bytes = 4 * (
-        4 * data.marker_count + (0 if data.analog is None else data.analog.samples.shape[1] * data.analog.per_frame)
-    )
+    step_mm = _residual_step_mm(head, largest_residual)
+    parameters = _output_parameters(head, frames, step_mm)
+    analog_words = 0 if head.analog is None else head.analog.channel_count * head.analog.per_frame
+    frame_bytes = 4 * (4 * head.marker_count + analog_words)
+    with_rotations = head.rotations is not None and bool(head.rotations.labels)
+    if head.rotations is not None and with_rotations:
+        _rotation_group(parameters, head.rotations, head.rate_hz, 0)
     section = parameters.encode()
     blocks = len(section) // 512
-    if data.rotations is not None and data.rotations.labels:
-        _rotation_group(parameters, data.rotations, data.rate_hz, 0)
-        section = parameters.encode()
-        blocks = len(section) // 512
-        rotation_block = 2 + blocks + -(-data.frame_count * frame_bytes // 512)
+    if head.rotations is not None and with_rotations:
+        rotation_block = 2 + blocks + -(-frames * frame_bytes // 512)
         if rotation_block > 0xFFFF:
             raise FormatError(str(path), "too long to hold orientations (ROTATION:DATA_START beyond 65,535 blocks)")
-        _rotation_group(parameters, data.rotations, data.rate_hz, rotation_block)
+        _rotation_group(parameters, head.rotations, head.rate_hz, rotation_block)
     point = parameters.group("POINT")
     assert point is not None
     point.set(Parameter("DATA_START", INT16, (), np.asarray([2 + blocks], dtype="<u2").tobytes(), "first data block"))
@@ -812,16 +929,19 @@ def write_c3d(path: str | os.PathLike[str], data: MarkerData, force: bool = Fals
         raise FormatError(str(path), "the parameter section changed size while it was written")
 
     def write(handle: BinaryIO) -> None:
-        handle.write(_header(data, step_mm, blocks))
+        handle.write(_header(head, frames, step_mm, blocks))
         handle.write(section)
-        for begin in range(0, data.frame_count, _CHUNK_FRAMES):
-            rows = slice(begin, min(begin + _CHUNK_FRAMES, data.frame_count))
-            handle.write(_frame_words(data, rows, step_mm).tobytes())
+        written = 0
+        for chunk in chunks():
+            handle.write(_frame_words(chunk, step_mm).tobytes())
+            written += chunk.frame_count
+        if written != frames:
+            raise FormatError(str(path), f"{written} frames were given where {frames} were announced")
         _pad(handle)
-        if data.rotations is not None and data.rotations.labels:
-            for begin in range(0, data.frame_count, _CHUNK_FRAMES):
-                rows = slice(begin, min(begin + _CHUNK_FRAMES, data.frame_count))
-                handle.write(_rotation_words(data.rotations, rows).tobytes())
+        if with_rotations:
+            for chunk in chunks():
+                assert chunk.rotations is not None
+                handle.write(_rotation_words(chunk.rotations).tobytes())
             _pad(handle)
 
     write_atomically(path, write, force)

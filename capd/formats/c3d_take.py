@@ -23,14 +23,16 @@ import numpy as np
 from capd.formats import c3d
 from capd.formats.c3d_params import Parameters
 from capd.frame import Channel, ChannelKind, RigLayout
-from capd.takes.model import FrameBlock, RawRecord, TakeData, TakeHeader, regular_times_ns
+from capd.takes.model import FrameBlock, RawRecord, TakeData, TakeHeader
 
 ANALOG_DEVICE = "c3d:analog"
 _ANALOG_FRAMES_PER_RECORD = 1024
 
 
-def markers_to_take(data: c3d.MarkerData, name: str) -> TakeData:
-    """A take of a C3D file: one channel per label, times from frame 0, everything else carried."""
+def markers_to_take(data: c3d.MarkerData, name: str, offset: int = 0) -> TakeData:
+    """A take of a C3D file: one channel per label, times from frame 0, everything else carried.
+
+    ``offset``: the index of ``data``'s first frame in the file, when ``data`` is one chunk of it."""
     labels = list(data.labels)
     kinds = [ChannelKind.MARKER] * len(labels)
     rotations = data.rotations
@@ -46,8 +48,8 @@ def markers_to_take(data: c3d.MarkerData, name: str) -> TakeData:
     channels = [Channel(label, kind, "c3d", i) for i, (label, kind) in enumerate(zip(labels, kinds, strict=True))]
     frames, points = data.frame_count, data.marker_count
     block = FrameBlock.of_size(frames, len(channels))
-    block.seq = np.arange(frames, dtype=np.int64) + data.first_frame
-    block.t_host_ns = regular_times_ns(0, frames, data.rate_hz)
+    block.seq = np.arange(frames, dtype=np.int64) + data.first_frame + offset
+    block.t_host_ns = np.round((offset + np.arange(frames)) * (1e9 / data.rate_hz)).astype(np.int64)
     block.positions[:, :points] = data.positions
     block.valid[:, :points] = data.valid
     block.filled[:, :points] = data.filled

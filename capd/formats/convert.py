@@ -1,16 +1,20 @@
 """Conversion between takes and the file formats capd knows, chosen by file suffix; no format code.
 
-Every conversion goes through a take in memory (``TakeData``): ``load`` reads a take, C3D, BVH
-or ASF/AMC file into one, ``save`` writes one as a take, C3D, BVH or CSV. Units and axes change
+``load`` reads a take, C3D, BVH or ASF/AMC file into a take in memory (``TakeData``), ``save``
+writes one as a take, C3D, BVH or CSV. ``convert`` streams what it can: take and C3D files go to
+take, C3D or CSV chunk by chunk, so memory stays flat with the take's length; other pairs go
+through memory. Units and axes change
 only inside the format modules, at their boundaries. Conversion of a large file shows a progress
 line on a terminal (stderr) and stays quiet when stderr is not one.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
-from collections.abc import Callable
+import tempfile
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,9 +22,9 @@ import numpy as np
 
 from capd.errors import FormatError, UsageError
 from capd.formats import asf_amc, bvh, c3d, c3d_take, csv_export
-from capd.takes.model import FrameBlock, TakeData
+from capd.takes.model import FrameBlock, ProgressCallback, RawRecord, TakeData, TakeHeader
 from capd.takes.reader import TakeReader
-from capd.takes.writer import PART_SUFFIX, write_take
+from capd.takes.writer import PART_SUFFIX, TakeFile, publish, write_take
 
 READ_FORMATS = ("take", "c3d", "bvh", "amc")
 WRITE_FORMATS = ("take", "c3d", "bvh", "csv")
@@ -165,14 +169,142 @@ def save(
         csv_export.write_csv(path, data, options.force, progress)
 
 
+_STREAMED_FROM = ("take", "c3d")
+_STREAMED_TO = ("take", "c3d", "csv")
+
+
+class _Source:
+    """A take or C3D file read chunk by chunk: its header, frame count and records in order
+    (raw records before the frames they came with); ``records()`` may be called more than once."""
+
+    def __init__(self, path: str, kind: str, warnings: list[str]) -> None:
+        self.path, self.kind = path, kind
+        if kind == "c3d":
+            with c3d.C3DStream(path) as stream:
+                warnings.extend(stream.head.warnings)
+                self.frame_count = stream.frame_count
+                self.header = c3d_take.markers_to_take(stream.head, Path(path).name).header
+        else:
+            with TakeReader(path) as reader:
+                self.frame_count = reader.frame_count
+                self.header = reader.header
+
+    def records(self) -> Iterator[FrameBlock | RawRecord]:
+        if self.kind == "take":
+            with TakeReader(self.path) as reader:
+                yield from reader.records()
+            return
+        name, offset = Path(self.path).name, 0
+        with c3d.C3DStream(self.path) as stream:
+            for chunk in stream.chunks():
+                piece = c3d_take.markers_to_take(chunk, name, offset)
+                yield from piece.raw
+                yield piece.frames
+                offset += chunk.frame_count
+
+    def blocks(self, progress: ProgressCallback | None = None) -> Iterator[FrameBlock]:
+        done = 0
+        for item in self.records():
+            if isinstance(item, FrameBlock):
+                yield item
+                done += len(item)
+                if progress is not None:
+                    progress(done, self.frame_count)
+
+
+def _stream_to_take(source: _Source, target: str, force: bool, progress: ProgressCallback) -> None:
+    """The take file written chunk by chunk, published as ``write_take`` does."""
+    path = Path(target)
+    descriptor, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    take = TakeFile(descriptor, source.header, frames_per_chunk=256)
+    try:
+        done = 0
+        for item in source.records():
+            if isinstance(item, FrameBlock):
+                take.write_block(item)
+                done += len(item)
+                progress(done, source.frame_count)
+            else:
+                take.write_raw(item)
+        take.finish()
+        take.close()
+        if force:
+            os.replace(temporary, path)
+        else:
+            publish(Path(temporary), path)
+    except BaseException:
+        take.close()
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(temporary)
+        raise
+
+
+def _stream_to_c3d(source: _Source, target: str, force: bool, progress: ProgressCallback, warnings: list[str]) -> None:
+    """Two passes over the source: the largest residual and the analog values, then the file."""
+    largest, analog_values, frames = 0.0, 0, 0
+    for item in source.records():
+        if isinstance(item, FrameBlock):
+            largest = max(largest, float(np.max(item.residual[item.valid], initial=0.0)) * 1e3)
+            frames += len(item)
+        elif item.device == c3d_take.ANALOG_DEVICE:
+            analog_values += len(item.data) // 4
+    empty = TakeData(source.header, FrameBlock.empty(len(source.header.layout)))
+    head = c3d_take.take_to_markers(empty, _rate_hz_of(source.header), warnings)
+    if head.analog is not None and analog_values != frames * head.analog.per_frame * head.analog.channel_count:
+        warnings.append(
+            f"the take holds {analog_values} analog values where its {frames} frames need "
+            f"{frames * head.analog.per_frame * head.analog.channel_count}: the analog channels were not written"
+        )
+        head = head.replace(analog=None)
+
+    def chunks() -> Iterator[c3d.MarkerData]:
+        pending = np.zeros(0, dtype="<f4")
+        done = 0
+        for item in source.records():
+            if isinstance(item, RawRecord):
+                if item.device == c3d_take.ANALOG_DEVICE and head.analog is not None:
+                    pending = np.concatenate([pending, np.frombuffer(item.data, dtype="<f4")])
+                continue
+            raw = []
+            if head.analog is not None:
+                needed = len(item) * head.analog.per_frame * head.analog.channel_count
+                raw = [RawRecord(c3d_take.ANALOG_DEVICE, 0, pending[:needed].tobytes())]
+                pending = pending[needed:]
+            yield c3d_take.take_to_markers(TakeData(source.header, item, raw), head.rate_hz, warnings)
+            done += len(item)
+            progress(done, frames)
+
+    c3d.write_c3d_chunks(target, head, frames, largest, chunks, force=force)
+
+
+def _rate_hz_of(header: TakeHeader) -> float:
+    if not header.rate_hz:
+        raise FormatError(header.source.get("file", "take"), "has no rate: convert it through memory")
+    return header.rate_hz
+
+
+def _stream(source: _Source, target: str, kind: str, *, force: bool, progress: Progress, warnings: list[str]) -> None:
+    if kind == "take":
+        _stream_to_take(source, target, force, progress)
+    elif kind == "csv":
+        blocks = source.blocks()
+        total = source.frame_count
+        csv_export.write_csv_blocks(target, source.header.layout, blocks, force=force, progress=progress, total=total)
+    else:
+        _stream_to_c3d(source, target, force, progress, warnings)
+
+
 def convert(
     source: str,
     target: str,
     options: ConvertOptions,
     on_terminal: Callable[[], bool] = sys.stderr.isatty,
     warnings: list[str] | None = None,
-) -> TakeData:
-    """Read ``source`` and write it as ``target``; return what was converted.
+) -> tuple[TakeHeader, int]:
+    """Read ``source`` and write it as ``target``; return the header and frame count converted.
+
+    Take and C3D files go to take, C3D and CSV chunk by chunk (memory does not grow with the
+    take's length); other pairs go through a take in memory.
 
     Inconsistencies read past and data that could not be written are told in ``warnings``."""
     if Path(source).resolve() == Path(target).resolve():
@@ -185,6 +317,19 @@ def convert(
     if kind not in WRITE_FORMATS:
         raise UsageError(f"{target}: capd does not write {kind} files (it writes {', '.join(WRITE_FORMATS)})")
     enabled = on_terminal()
+    told: list[str] = [] if warnings is None else warnings
+    source_kind = file_format(source)
+    if source_kind in _STREAMED_FROM and kind in _STREAMED_TO:
+        streamed = _Source(source, source_kind, told)
+        if kind != "c3d" or streamed.header.rate_hz:
+            converting = Progress(f"converting {Path(source).name}", enabled)
+            try:
+                _stream(streamed, target, kind, force=options.force, progress=converting, warnings=told)
+            except OSError as error:
+                raise FormatError(target, f"cannot write: {error.strerror or error}") from error
+            finally:
+                converting.finish()
+            return streamed.header, streamed.frame_count
     reading = Progress(f"reading {Path(source).name}", enabled)
     data = load(source, options, reading, warnings)
     reading.finish()
@@ -195,4 +340,4 @@ def convert(
         raise FormatError(target, f"cannot write: {error.strerror or error}") from error
     finally:
         writing.finish()
-    return data
+    return data.header, data.frame_count

@@ -4,18 +4,21 @@ Columns: ``frame [number]`` (the take's seq), ``time [s]`` (from the first frame
 channel ``NAME x [m]``, ``NAME y [m]``, ``NAME z [m]`` (capd's Z-up axes), for channels with an
 orientation ``NAME qx [quaternion]``…``NAME qw [quaternion]`` (scalar last), ``NAME residual
 [m]`` and ``NAME filled [0/1]``. A missing sample leaves its position, orientation and residual cells empty. Values are
-written with six decimals (a micrometre).
+written with six decimals (a micrometre). Rows are written block by block, so memory does not
+grow with the take.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable
+from typing import BinaryIO
 
 import numpy as np
 
-from capd.files import write_text_atomically
-from capd.frame import ChannelKind
-from capd.takes.model import ProgressCallback, TakeData
+from capd.files import write_atomically
+from capd.frame import ChannelKind, RigLayout
+from capd.takes.model import FrameBlock, ProgressCallback, TakeData
 
 _ROWS_PER_STEP = 2048
 
@@ -26,9 +29,9 @@ def _quote(name: str) -> str:
     return name
 
 
-def header_row(data: TakeData) -> list[str]:
+def header_row(layout: RigLayout) -> list[str]:
     columns = ["frame [number]", "time [s]"]
-    for channel in data.header.layout.channels:
+    for channel in layout.channels:
         name = channel.name
         columns += [f"{name} x [m]", f"{name} y [m]", f"{name} z [m]"]
         if channel.kind is not ChannelKind.MARKER:
@@ -42,35 +45,64 @@ def header_row(data: TakeData) -> list[str]:
     return columns
 
 
-def csv_text(data: TakeData, progress: ProgressCallback | None = None) -> str:
-    frames = data.frames
-    count = len(frames)
-    kinds = [c.kind for c in data.header.layout.channels]
-    times = data.times_s()
-    lines = [",".join(_quote(c) for c in header_row(data))]
-    for begin in range(0, count, _ROWS_PER_STEP):
-        rows = slice(begin, min(begin + _ROWS_PER_STEP, count))
-        parts: list[np.ndarray] = [
-            np.char.mod("%d", frames.seq[rows])[:, None],
-            np.char.mod("%.6f", times[rows])[:, None],
-        ]
-        for index, kind in enumerate(kinds):
-            valid = frames.valid[rows, index][:, None]
-            cells = [np.char.mod("%.6f", frames.positions[rows, index])]
-            if kind is not ChannelKind.MARKER:
-                cells.append(np.char.mod("%.6f", frames.rotations[rows, index]))
-            cells.append(np.char.mod("%.6f", frames.residual[rows, index])[:, None])
-            parts.append(np.where(valid, np.concatenate(cells, axis=1), ""))
-            parts.append(np.char.mod("%d", frames.filled[rows, index].astype(int))[:, None])
-        table = np.concatenate(parts, axis=1)
-        lines.extend(",".join(row) for row in table.tolist())
-        if progress is not None:
-            progress(rows.stop, count)
-    return "\n".join(lines) + "\n"
+def _row_format(layout: RigLayout) -> str:
+    """One row's %-format: missing values are NaN, printed ``nan`` and then blanked."""
+    cells = ["%d", "%.6f"]
+    for channel in layout.channels:
+        cells += ["%.6f"] * (3 if channel.kind is ChannelKind.MARKER else 7) + ["%.6f", "%d"]
+    return ",".join(cells)
+
+
+def csv_rows(layout: RigLayout, block: FrameBlock, t0_ns: int) -> str:
+    """The rows of ``block`` (times from ``t0_ns``), each ending with a newline."""
+    count = len(block)
+    if count == 0:
+        return ""
+    valid = block.valid[:, :, None]
+    columns: list[np.ndarray] = [block.seq[:, None].astype(np.float64), ((block.t_host_ns - t0_ns) / 1e9)[:, None]]
+    for index, channel in enumerate(layout.channels):
+        cells = [block.positions[:, index]]
+        if channel.kind is not ChannelKind.MARKER:
+            cells.append(block.rotations[:, index])
+        cells.append(block.residual[:, index, None])
+        columns.append(np.where(valid[:, index], np.concatenate(cells, axis=1), np.nan))
+        columns.append(block.filled[:, index, None].astype(np.float64))
+    table = np.concatenate(columns, axis=1)
+    row = _row_format(layout)
+    text = "\n".join(row % tuple(values) for values in table.tolist()) + "\n"
+    return text.replace(",nan", ",")
+
+
+def write_csv_blocks(
+    path: str | os.PathLike[str],
+    layout: RigLayout,
+    blocks: Iterable[FrameBlock],
+    *,
+    force: bool = False,
+    progress: ProgressCallback | None = None,
+    total: int = 0,
+) -> None:
+    """Write frame blocks as CSV atomically, block by block; refuse an existing file unless ``force``."""
+
+    def write(handle: BinaryIO) -> None:
+        handle.write((",".join(_quote(c) for c in header_row(layout)) + "\n").encode("utf-8"))
+        t0_ns: int | None = None
+        done = 0
+        for block in blocks:
+            for begin in range(0, len(block), _ROWS_PER_STEP):
+                part = block.select(slice(begin, min(begin + _ROWS_PER_STEP, len(block))))
+                if t0_ns is None:
+                    t0_ns = int(part.t_host_ns[0])
+                handle.write(csv_rows(layout, part, t0_ns).encode("utf-8"))
+                done += len(part)
+                if progress is not None:
+                    progress(done, total)
+
+    write_atomically(path, write, force)
 
 
 def write_csv(
     path: str | os.PathLike[str], data: TakeData, force: bool = False, progress: ProgressCallback | None = None
 ) -> None:
     """Write ``data`` as CSV atomically; refuse an existing file unless ``force``."""
-    write_text_atomically(path, csv_text(data, progress), force)
+    write_csv_blocks(path, data.header.layout, [data.frames], force=force, progress=progress, total=len(data.frames))
