@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from capd.clock_filter import ClockFilter
 from capd.frame import IDENTITY_QUATERNION, Frame, Reading, RigLayout, Sample
 
 if TYPE_CHECKING:  # the filler's numerics load only with a rig that fills gaps
@@ -83,6 +84,7 @@ class SensorAssembler:
         self._pending: set[int] = set(self._leader_indices)
         self._seq = 0
         self.unknown_channels = 0  # samples for channels the rig does not list
+        self.clock = ClockFilter()  # frame times de-jittered from the leader's arrivals
 
     def _emit(self, last: Sample) -> Frame:
         now = last.t_host_ns
@@ -90,7 +92,7 @@ class SensorAssembler:
         samples = [s if s is not None else _NO_SAMPLE for s in self._latest]
         frame = Frame(
             seq=self._seq,
-            t_host_ns=now,
+            t_host_ns=self.clock(now),
             positions=np.array([s.position for s in samples], dtype=np.float64),
             rotations=np.array([s.orientation or IDENTITY_QUATERNION for s in samples], dtype=np.float64),
             valid=np.array([s.valid and s.t_host_ns >= oldest for s in samples], dtype=bool),

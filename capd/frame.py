@@ -126,7 +126,7 @@ class Frame:
     """
 
     seq: int
-    t_host_ns: int
+    t_host_ns: int  # when the frame was measured, on the host clock (de-jittered: capd.clock_filter)
     positions: FloatArray
     rotations: FloatArray
     valid: BoolArray
