@@ -17,30 +17,42 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
-from capd.formats.c3d import MarkerData, write_c3d
+from capd.formats.c3d import MarkerData, write_c3d_chunks
 
 RATE_HZ = 120.0
+_CHUNK = 12_000
 _CAPD = [sys.executable, "-m", "capd"]
 
 
-def synthetic_markers(frames: int, markers: int) -> MarkerData:
-    """Markers on slow circles, 1 % of samples missing in short gaps."""
-    t = np.arange(frames) / RATE_HZ
+def write_synthetic_c3d(path: Path, frames: int, markers: int) -> None:
+    """Markers on slow circles, about 1 % of samples missing in short gaps, written chunk by chunk
+    (so this process stays small: a child's peak memory counts the parent it was forked from)."""
+    labels = [f"M{i:02d}" for i in range(markers)]
     phase = np.linspace(0, 2 * np.pi, markers, endpoint=False)
-    positions = np.empty((frames, markers, 3))
-    positions[:, :, 0] = np.cos(t[:, None] * 0.7 + phase) * 0.5
-    positions[:, :, 1] = np.sin(t[:, None] * 0.7 + phase) * 0.5
-    positions[:, :, 2] = 1.0 + 0.1 * np.sin(t[:, None] * 2.1 + phase)
-    valid = np.ones((frames, markers), dtype=bool)
-    rng = np.random.default_rng(0)
-    for start in rng.integers(0, frames - 30, size=frames * markers // 3000):
-        valid[start : start + 30, int(rng.integers(markers))] = False
-    residual = np.full((frames, markers), 0.5e-3)
-    return MarkerData([f"M{i:02d}" for i in range(markers)], RATE_HZ, positions, valid, residual, np.zeros_like(valid))
+    empty = np.zeros((0, markers))
+    head = MarkerData(labels, RATE_HZ, np.zeros((0, markers, 3)), empty.astype(bool), empty, empty.astype(bool))
+
+    def chunks() -> Iterator[MarkerData]:
+        rng = np.random.default_rng(0)
+        for begin in range(0, frames, _CHUNK):
+            count = min(_CHUNK, frames - begin)
+            t = (begin + np.arange(count))[:, None] / RATE_HZ
+            positions = np.stack(
+                [np.cos(t * 0.7 + phase) * 0.5, np.sin(t * 0.7 + phase) * 0.5, 1.0 + 0.1 * np.sin(t * 2.1 + phase)],
+                axis=2,
+            )
+            valid = np.ones((count, markers), dtype=bool)
+            for start in rng.integers(0, max(count - 30, 1), size=count * markers // 3000):
+                valid[start : start + 30, int(rng.integers(markers))] = False
+            residual = np.full((count, markers), 0.5e-3)
+            yield head.replace(positions=positions, valid=valid, residual=residual, filled=np.zeros_like(valid))
+
+    write_c3d_chunks(path, head, frames, 0.5, chunks)
 
 
 def synthetic_bvh(path: Path, frames: int, joints: int = 20) -> None:
@@ -91,7 +103,7 @@ def main() -> None:
         root = Path(folder)
         steps: list[tuple[Path, Path]] = []
         if "c3d" in families:
-            write_c3d(root / "long.c3d", synthetic_markers(frames, args.markers))
+            write_synthetic_c3d(root / "long.c3d", frames, args.markers)
             steps += [
                 (root / "long.c3d", root / "from_c3d.take"),
                 (root / "from_c3d.take", root / "back.c3d"),
