@@ -32,6 +32,7 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--simulate", choices=sorted(SIMULATED_NOISE_PX), help="record from the simulated studio")
     parser.add_argument("--count", type=int, default=0, help="simulated cameras (default: 6 TrackIR, 3 Wii)")
     parser.add_argument("--frames", type=int, default=400, help="simulated wand frames")
+    parser.add_argument("--take", help="the C3D take the simulated TrackIR studio is set round (default: its own)")
     parser.add_argument("--force", action="store_true", help="replace an existing output file")
     parser.set_defaults(func=run)
 
@@ -45,12 +46,12 @@ def _offsets(text: str) -> tuple[float, ...]:
     return offsets
 
 
-def _simulated(kind: str, count: int) -> list[Camera]:
+def _simulated(kind: str, count: int, take: str | None) -> list[Camera]:
     if kind == "trackir":
         from capd.simulators import trackir  # noqa: PLC0415 - the simulators only when asked for
         from capd.simulators.volume import TakePaths  # noqa: PLC0415
 
-        return trackir.studio(TakePaths.from_c3d(trackir.DEFAULT_TAKE), count or 6)
+        return trackir.studio(TakePaths.from_c3d(take or trackir.DEFAULT_TAKE), count or 6)
     from capd.simulators import wiimote  # noqa: PLC0415
 
     return wiimote.remotes(count or 3)
@@ -64,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
     if args.simulate:
         from capd.simulators.volume import still_markers, wand_wave  # noqa: PLC0415
 
-        truth = _simulated(args.simulate, args.count)
+        truth = _simulated(args.simulate, args.count, args.take)
         noise = SIMULATED_NOISE_PX[args.simulate]
         middle = np.mean([c.centre for c in truth], axis=0)
         # Mid-studio: on the floor for TrackIRs, on a table for the remotes, which look level.
