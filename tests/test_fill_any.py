@@ -8,11 +8,13 @@ import numpy as np
 import pytest
 
 from capd.cli import main
+from capd.donors import donor_candidates, marker_source
 from capd.formats.c3d import read_c3d, write_c3d
+from capd.frame import Frame
 from capd.processing.donors import every_other, rank_by_rigidity
-from capd.processing.fill import LiveFiller, MeasuredHistory, fill_offline
+from capd.processing.fill import LiveFiller, fill_offline
+from capd.ring import Ring
 from capd.skeleton import load_sdf
-from capd.stages.fill import donor_candidates, marker_source
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "c3d"
 needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"real takes not found at {DATA}")
@@ -69,11 +71,13 @@ def test_live_filler_without_an_sdf_ranks_every_marker_itself_within_the_live_bo
         valid = take.valid.copy()
         valid[start : start + 12, marker] = False  # 100 ms
         filler = LiveFiller(candidates, take.rate_hz, link_peers=peers)
-        history = MeasuredHistory(filler.history_frames, take.marker_count)
+        ring = Ring(filler.history_frames + 1, take.marker_count)  # a rig's ring, as the stage reads it
+        frame = Frame.empty(take.marker_count)
         squares = []
         for t in range(start - 240, start + 12):  # two seconds of warm-up, as a running stage has
-            positions, filled = filler.step(take.positions[t], valid[t], history)
-            history.push(take.positions[t], valid[t])
+            frame.positions, frame.valid = take.positions[t], valid[t]
+            ring.push(frame)
+            positions, filled = filler.step(take.positions[t], valid[t], ring.history(skip=1))
             if t >= start:
                 assert filled[marker]
                 squares.append(np.sum((positions[marker] - take.positions[t, marker]) ** 2))

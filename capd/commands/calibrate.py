@@ -30,9 +30,11 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--wand", help="blob CSV of the wand wave")
     parser.add_argument("--wand-offsets", default="0,0.15,0.40", help="wand marker offsets along it, metres")
     parser.add_argument("--simulate", choices=sorted(SIMULATED_NOISE_PX), help="record from the simulated studio")
+    parser.add_argument(
+        "--take", help="C3D take the simulated TrackIR studio stands round, as sim://trackir?take= (default: a sample)"
+    )
     parser.add_argument("--count", type=int, default=0, help="simulated cameras (default: 6 TrackIR, 3 Wii)")
     parser.add_argument("--frames", type=int, default=400, help="simulated wand frames")
-    parser.add_argument("--take", help="the C3D take the simulated TrackIR studio is set round (default: its own)")
     parser.add_argument("--force", action="store_true", help="replace an existing output file")
     parser.set_defaults(func=run)
 
@@ -51,7 +53,7 @@ def _simulated(kind: str, count: int, take: str | None) -> list[Camera]:
         from capd.simulators import trackir  # noqa: PLC0415 - the simulators only when asked for
         from capd.simulators.volume import TakePaths  # noqa: PLC0415
 
-        return trackir.studio(TakePaths.from_c3d(take or trackir.DEFAULT_TAKE), count or 6)
+        return trackir.studio(TakePaths.from_c3d(take) if take else trackir.sample_paths(), count or 6)
     from capd.simulators import wiimote  # noqa: PLC0415
 
     return wiimote.remotes(count or 3)

@@ -15,19 +15,23 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from capd.donors import donor_candidates, marker_source
 from capd.errors import FormatError, UsageError
 from capd.formats.c3d import MarkerData, model_outputs, read_c3d, write_c3d
-from capd.frame import BoolArray, FloatArray
+from capd.frame import BoolArray, Channel, ChannelKind, FloatArray, Frame, RigLayout
 from capd.processing.donors import every_other, rank_by_rigidity
-from capd.processing.fill import LiveFiller, MeasuredHistory, fill_offline
+from capd.processing.fill import fill_offline
 from capd.processing.gaps import find_gaps
+from capd.rig_context import offline_context
 from capd.skeleton import Skeleton, Source, load_sdf
-from capd.stages.fill import FillOptions, donor_candidates, marker_source
+from capd.stages import run_offline
+from capd.stages.fill import FillOptions, FillStage, history_frames
 
 Donors = tuple[list[list[int]], list[list[int]]]
 
@@ -54,38 +58,36 @@ def check_markers(path: str, take: MarkerData, skeleton: Skeleton, source: Sourc
         raise FormatError(path, f"lacks {len(absent)} markers that SDF {skeleton.name!r} needs: {shown}")
 
 
-def sdf_donors(path: str, take: MarkerData, sdf: str, source_name: str | None) -> Donors:
+def sdf_donors(path: str, take: MarkerData, skeleton: Skeleton, source_name: str | None) -> Donors:
     """Donor candidates and link peers from an SDF's links (markers it does not place get none)."""
-    skeleton = load_sdf(sdf)
     source = marker_source(skeleton, source_name)
     check_markers(path, take, skeleton, source)
     return donor_candidates(skeleton, source, take.labels)
 
 
-def fill_live(take: MarkerData, donors: Donors) -> tuple[FloatArray, BoolArray]:
-    """Run the live filler over every frame, causally, as the live fill stage does."""
-    candidates, peers = donors
-    defaults = FillOptions()
-    filler = LiveFiller(
-        candidates,
-        take.rate_hz,
-        donors=defaults.donors,
-        max_extrapolate_s=defaults.max_extrapolate_s,
-        stats_halflife_s=defaults.stats_halflife_s,
-        link_peers=peers,
-        neighbours=defaults.neighbours,
-        history_s=defaults.history_s,
-    )
-    history = MeasuredHistory(filler.history_frames, take.marker_count)
-    positions = take.positions.copy()
+def fill_live(take: MarkerData, skeleton: Skeleton | None, source_name: str | None) -> tuple[FloatArray, BoolArray]:
+    """Run the live fill stage over every frame, as the pipeline would (without a skeleton, the
+    stage ranks every other marker as a donor by its own statistics)."""
+    layout = RigLayout("c3d", [Channel(label, ChannelKind.MARKER, "c3d", i) for i, label in enumerate(take.labels)])
+    options = FillOptions(source=source_name)
+    context = offline_context(layout, take.rate_hz, skeleton, ring_frames=history_frames(options, take.rate_hz) + 1)
+    stage = FillStage(options, context)
+    period_ns = round(1e9 / take.rate_hz)
+
+    def frames() -> Iterator[Frame]:
+        for t in range(take.frame_count):
+            frame = Frame.empty(take.marker_count, seq=t, t_host_ns=t * period_ns)
+            frame.positions = take.positions[t].copy()
+            frame.valid = take.valid[t].copy()
+            frame.filled = take.filled[t].copy()
+            frame.residual = take.residual[t].copy()
+            yield frame
+
+    positions = np.zeros_like(take.positions)
     filled = np.zeros_like(take.valid)
-    measured_all = take.valid & ~take.filled
-    for t in range(take.frame_count):
-        measured = measured_all[t]
-        out, new = filler.step(take.positions[t], measured, history)
-        history.push(take.positions[t], measured)
-        positions[t] = out
-        filled[t] = new & ~take.valid[t]
+    for frame in run_offline([stage], frames(), context):
+        positions[frame.seq] = frame.positions
+        filled[frame.seq] = frame.filled & ~take.filled[frame.seq]
     return positions, filled
 
 
@@ -101,8 +103,9 @@ def run(args: argparse.Namespace) -> int:
     for warning in take.warnings:
         print(f"warning: {source_path}: {warning}", file=sys.stderr)
     outputs = model_outputs(take)
-    if args.sdf:
-        donors = sdf_donors(str(source_path), take, args.sdf, args.source)
+    skeleton = load_sdf(args.sdf) if args.sdf else None
+    if skeleton is not None:
+        donors = sdf_donors(str(source_path), take, skeleton, args.source)
     elif args.mode == "live":
         donors = every_other(take.marker_count, outputs)
     else:
@@ -110,7 +113,9 @@ def run(args: argparse.Namespace) -> int:
     fillable = {i for i, c in enumerate(donors[0]) if c}
     gaps = [gap for gap in find_gaps(take.valid) if gap.marker in fillable]
     if args.mode == "live":
-        positions, filled = fill_live(take, donors)
+        positions, filled = fill_live(take, skeleton, args.source)
+        filled[:, sorted(outputs)] = False
+        positions[:, sorted(outputs)] = take.positions[:, sorted(outputs)]
         methods = None
     else:
         positions, filled, report = fill_offline(take.positions, take.valid, donors[0], take.rate_hz)

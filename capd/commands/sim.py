@@ -14,13 +14,14 @@ from pathlib import Path
 from typing import Any
 
 from capd.clock import MonotonicClock
+from capd.drivers import FAMILIES
 from capd.errors import UsageError
-from capd.simulators import SIMULATORS, starter
+from capd.simulators import starter
 
 
 def register(subparsers: Any) -> None:
     parser = subparsers.add_parser("sim", help="serve a simulated tracker on a pseudo-terminal")
-    parser.add_argument("family", help=f"the unit to simulate: {', '.join(sorted(SIMULATORS))}")
+    parser.add_argument("family", help=f"the unit to simulate: {', '.join(sorted(FAMILIES))}")
     parser.add_argument("--stations", "--sensors", type=int, dest="stations", help="stations/sensors/birds")
     parser.add_argument("--baud", type=int, help="the unit's baud rate (default: its factory setting)")
     parser.add_argument("--rate", type=float, help="records (or cycles) per second, for load tests")
@@ -43,7 +44,7 @@ def register(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     start = starter(args.family)
     if start is None:
-        raise UsageError(f"no simulator for {args.family!r} (known: {', '.join(sorted(SIMULATORS))})")
+        raise UsageError(f"no simulator for {args.family!r} (device families: {', '.join(sorted(FAMILIES))})")
     params = {
         "stations": args.stations,
         "sensors": args.stations,

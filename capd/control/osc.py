@@ -23,9 +23,10 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
-from capd.control import Answer, ControlCounters, Controller, ControlOptions, parse_listen
+from capd.control import Answer, ControlCounters, Controller
 from capd.errors import ProtocolError
 from capd.osc import OscArgument, message, parse_packet
+from capd.sections import ControlOptions, parse_listen
 
 log = logging.getLogger("capd.control")
 
@@ -162,12 +163,8 @@ class OscControl:
         return self.controller.start_replay(args[0])
 
     def status(self) -> dict[str, Any]:
-        return {
-            "name": self.name,
-            "listen": None if self.address is None else f"{self.address[0]}:{self.address[1]}",
-            "error": self.error,
-            **vars(self.counters),
-        }
+        return {"name": self.name, "listen": None if self.address is None else f"{self.address[0]}:{self.address[1]}",
+                "error": self.error, **vars(self.counters)}
 
     def close(self) -> None:
         if self.sock is not None:

@@ -12,8 +12,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from capd.clock import Clock
-from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, Family
-from capd.drivers.links import Link, SerialSettings
+from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, Family, UsbId
+from capd.drivers.links import Link
 from capd.drivers.trackir import protocol as tir
 from capd.errors import DeviceError, Problem
 from capd.frame import CameraExposure, ChannelKind, Reading
@@ -127,7 +127,11 @@ class TrackIRDriver(Driver):
 FAMILY = Family(
     name="trackir",
     options=TrackIROptions,
-    serial_defaults=SerialSettings(),
+    serial_defaults=None,
     build=TrackIRDriver,
+    simulator="capd.simulators.trackir",
+    usb_ids=tuple(
+        UsbId(tir.VENDOR, p, m, "NaturalPoint (TrackIR, SmartNav, OptiTrack)") for p, m in tir.PRODUCTS.items()
+    ),
     description="NaturalPoint TrackIR 4/5 and SmartNav IR cameras, USB (firmware loaded beforehand)",
 )
