@@ -72,6 +72,9 @@ def run(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
         return 0
-    data = convert(args.input, args.output, options)
-    print(f"wrote {args.output}: {data.frame_count} frames, {len(data.header.layout)} channels", file=sys.stderr)
+    warnings: list[str] = []
+    header, frames = convert(args.input, args.output, options, warnings=warnings)
+    for warning in warnings:
+        print(f"warning: {args.input}: {warning}", file=sys.stderr)
+    print(f"wrote {args.output}: {frames} frames, {len(header.layout)} channels", file=sys.stderr)
     return 0
