@@ -9,7 +9,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 
 from capd import __version__
@@ -27,6 +29,7 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="capd", description="Bridge live motion-capture hardware to OSC, VMC and takes.")
     parser.add_argument("--version", action="version", version=f"capd {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an unexpected error")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name in COMMANDS:
@@ -42,6 +45,48 @@ def report_input_error(error: InputError) -> None:
         print(f"capd: {error}", file=sys.stderr)
 
 
+_FILE_ARGUMENTS = ("input", "take", "config", "amc", "asf", "sdf", "output", "path")
+
+
+def _files(args: argparse.Namespace) -> str:
+    """The files a command was given, for the one-line report of a failure capd did not expect."""
+    named = [str(getattr(args, key)) for key in _FILE_ARGUMENTS if isinstance(getattr(args, key, None), str)]
+    return f" on {', '.join(named)}" if named else ""
+
+
+class ThreadCrashes:
+    """Worker threads that ended on an exception: each is reported on one line and asks the command
+    to stop (its SIGTERM handler), and the command then exits 1 rather than 0."""
+
+    def __init__(self, debug: bool) -> None:
+        self.crashed: list[str] = []
+        self.debug = debug
+        self._previous = threading.excepthook
+
+    def __enter__(self) -> ThreadCrashes:
+        threading.excepthook = self._hook
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        threading.excepthook = self._previous
+
+    def _hook(self, crash: threading.ExceptHookArgs) -> None:
+        name = crash.thread.name if crash.thread is not None else "a thread"
+        self.crashed.append(name)
+        if self.debug:
+            self._previous(crash)
+        print(f"capd: {name} stopped on an unexpected {_describe(crash.exc_value)}", file=sys.stderr)
+        if callable(signal.getsignal(signal.SIGTERM)):
+            signal.raise_signal(signal.SIGTERM)
+
+
+def _describe(error: BaseException | None) -> str:
+    if error is None:
+        return "error"
+    text = str(error).splitlines()[0] if str(error) else ""
+    return f"{type(error).__name__}{': ' + text if text else ''}"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -52,14 +97,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return 2
-    try:
-        status: int = args.func(args)
-    except InputError as error:
-        report_input_error(error)
-        return error.exit_status
-    except CapdError as error:
-        print(f"capd: {error}", file=sys.stderr)
+    with ThreadCrashes(args.debug) as threads:
+        try:
+            status: int = args.func(args)
+        except InputError as error:
+            report_input_error(error)
+            return error.exit_status
+        except CapdError as error:
+            print(f"capd: {error}", file=sys.stderr)
+            return 1
+        except KeyboardInterrupt:
+            return 130
+        except Exception as error:  # the safety net: a case no reader foresaw still gets one line
+            if args.debug:
+                raise
+            print(
+                f"capd {args.command}{_files(args)}: unexpected {_describe(error)} "
+                "(a bug in capd: --debug shows where)",
+                file=sys.stderr,
+            )
+            return 1
+    if threads.crashed and status == 0:
         return 1
-    except KeyboardInterrupt:
-        return 130
     return status

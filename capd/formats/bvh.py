@@ -16,16 +16,17 @@ rotation about BVH's Z is one about capd's -Y), so a round trip changes no digit
 from __future__ import annotations
 
 import os
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from capd.errors import FormatError
-from capd.files import write_text_atomically
+from capd.files import read_text, write_text_atomically
+from capd.formats.numbers import first_bad_number, strict_count, strict_float, whitespace_floats
 from capd.frame import FloatArray
 from capd.takes.joints import Skeleton, SkeletonJoint
 from capd.takes.model import JointBlock, ProgressCallback, TakeData
@@ -71,87 +72,124 @@ class BvhFile:
 # ------------------------------------------------------------------------------ text
 
 
+MAX_DEPTH = 256
+"""Joints nested deeper than this are refused: a body has a few dozen levels; a file nesting
+thousands is broken or hostile, and every tool that walks the hierarchy would pay for it."""
+TAKE_BYTES_PER_JOINT_FRAME = 256  # what one joint of one frame costs once read into a take
+MEMORY_FLOOR_BYTES = 256 * 2**20  # any file may use this much in memory ...
+MEMORY_PER_FILE_BYTE = 64  # ... and more only in proportion to its size
+_FRAME_TIME_S = (1e-7, 1e4)  # 10 MHz to one frame in almost three hours
+_WORD = re.compile(r"\S+")
+
+
 class _Tokens:
+    """The words of a BVH file's hierarchy, one at a time; the motion is read in one go after them."""
+
     def __init__(self, text: str, path: str) -> None:
-        self.words = text.split()
-        self.position = 0
+        self.text = text
         self.path = path
+        self.count = 0
+        self.end = 0
+        self._words = _WORD.finditer(text)
+        self._ahead: re.Match[str] | None = next(self._words, None)
 
     def fail(self, what: str) -> FormatError:
         return FormatError(self.path, f"not a readable BVH file: {what}")
 
     def next(self, what: str) -> str:
-        if self.position >= len(self.words):
+        found = self._ahead
+        if found is None:
             raise self.fail(f"the file ends where {what} should be")
-        word = self.words[self.position]
-        self.position += 1
-        return word
+        self._ahead = next(self._words, None)
+        self.count += 1
+        self.end = found.end()
+        return found.group()
 
     def expect(self, word: str) -> None:
         found = self.next(repr(word))
         if found != word:
-            raise self.fail(f"expected {word!r}, found {found!r} (word {self.position})")
+            raise self.fail(f"expected {word!r}, found {found!r} (word {self.count})")
 
     def number(self, what: str) -> float:
         word = self.next(what)
-        try:
-            value = float(word)
-        except ValueError:
-            raise self.fail(f"expected a number for {what}, found {word!r}") from None
-        if not np.isfinite(value):
-            raise self.fail(f"{what} is {word}")
+        value = strict_float(word)
+        if value is None:
+            raise self.fail(f"expected a number for {what} (finite, in ASCII decimal), found {word!r}")
+        return value
+
+    def count_of(self, what: str) -> int:
+        word = self.next(what)
+        value = strict_count(word)
+        if value is None:
+            raise self.fail(f"{what} is {word!r}, not a count in digits 0-9")
         return value
 
     def vector(self, what: str) -> tuple[float, float, float]:
         return (self.number(what), self.number(what), self.number(what))
 
     def peek(self) -> str | None:
-        return self.words[self.position] if self.position < len(self.words) else None
+        return None if self._ahead is None else self._ahead.group()
 
 
-def _parse_joint(tokens: _Tokens, name: str, parent: int, joints: list[BvhJoint]) -> None:
+def _open_joint(tokens: _Tokens, name: str, parent: int, joints: list[BvhJoint]) -> int:
     tokens.expect("{")
     tokens.expect("OFFSET")
     offset = tokens.vector(f"the OFFSET of {name}")
     channels: tuple[str, ...] = ()
     if tokens.peek() == "CHANNELS":
         tokens.next("CHANNELS")
-        count_word = tokens.next(f"the channel count of {name}")
-        if not count_word.isdigit():
-            raise tokens.fail(f"channel count of {name} is {count_word!r}")
-        channels = tuple(tokens.next(f"a channel of {name}") for _ in range(int(count_word)))
+        count = tokens.count_of(f"the channel count of {name}")
+        if count > len(POSITION_CHANNELS) + len(ROTATION_CHANNELS):
+            raise tokens.fail(f"joint {name} declares {count} channels (at most 6)")
+        channels = tuple(tokens.next(f"a channel of {name}") for _ in range(count))
         unknown = [c for c in channels if c not in POSITION_CHANNELS and c not in ROTATION_CHANNELS]
         if unknown or len(set(channels)) != len(channels):
             raise tokens.fail(f"joint {name} has channels {' '.join(channels)}")
-    index = len(joints)
     joints.append(BvhJoint(name, parent, offset, channels))
+    return len(joints) - 1
+
+
+def _parse_hierarchy(tokens: _Tokens) -> list[BvhJoint]:
+    """Every joint in file order, read without recursion (the open joints are a list)."""
+    joints: list[BvhJoint] = []
+    open_joints: list[int] = []
     while True:
-        word = tokens.next(f"the end of joint {name}")
+        if not open_joints:
+            if tokens.peek() != "ROOT":
+                return joints
+            tokens.next("ROOT")
+            open_joints.append(_open_joint(tokens, tokens.next("the root's name"), -1, joints))
+            continue
+        index = open_joints[-1]
+        joint = joints[index]
+        word = tokens.next(f"the end of joint {joint.name}")
         if word == "}":
-            return
-        if word == "JOINT":
-            _parse_joint(tokens, tokens.next("a joint name"), index, joints)
+            open_joints.pop()
+        elif word == "JOINT":
+            if len(open_joints) >= MAX_DEPTH:
+                raise tokens.fail(f"joints nested more than {MAX_DEPTH} deep (at {joint.name})")
+            open_joints.append(_open_joint(tokens, tokens.next("a joint name"), index, joints))
         elif word == "End":
             tokens.expect("Site")
             tokens.expect("{")
             tokens.expect("OFFSET")
-            site = tokens.vector(f"the End Site of {name}")
+            site = tokens.vector(f"the End Site of {joint.name}")
             tokens.expect("}")
-            joints[index] = BvhJoint(name, parent, offset, channels, site)
+            joints[index] = BvhJoint(joint.name, joint.parent, joint.offset, joint.channels, site)
         else:
-            raise tokens.fail(f"unexpected {word!r} inside joint {name}")
+            raise tokens.fail(f"unexpected {word!r} inside joint {joint.name}")
 
 
 def parse_bvh(text: str, path: str = "<bvh>") -> BvhFile:
-    """Parse BVH text; ``FormatError`` naming ``path`` and the problem for anything else."""
+    """Parse BVH text; ``FormatError`` naming ``path`` and the problem for anything else.
+
+    The frame count is checked against what the file holds before the motion is read, and the
+    memory its take would need against the file's size, so no declared size is trusted."""
     tokens = _Tokens(text, path)
     if tokens.peek() != "HIERARCHY":
         raise FormatError(path, "not a BVH file (it does not start with HIERARCHY)")
     tokens.next("HIERARCHY")
-    joints: list[BvhJoint] = []
-    while tokens.peek() == "ROOT":
-        tokens.next("ROOT")
-        _parse_joint(tokens, tokens.next("the root's name"), -1, joints)
+    joints = _parse_hierarchy(tokens)
     if not joints:
         raise tokens.fail("no ROOT joint")
     names = [j.name for j in joints]
@@ -159,29 +197,31 @@ def parse_bvh(text: str, path: str = "<bvh>") -> BvhFile:
         raise tokens.fail("two joints have the same name")
     tokens.expect("MOTION")
     tokens.expect("Frames:")
-    frames_word = tokens.next("the frame count")
-    if not frames_word.isdigit():
-        raise tokens.fail(f"frame count is {frames_word!r}")
-    frames = int(frames_word)
+    frames = tokens.count_of("the frame count")
     tokens.expect("Frame")
     tokens.expect("Time:")
     frame_time = tokens.number("the frame time")
-    if frame_time <= 0:
-        raise tokens.fail(f"frame time is {frame_time}")
+    if not _FRAME_TIME_S[0] <= frame_time <= _FRAME_TIME_S[1]:
+        raise tokens.fail(f"frame time is {frame_time:g} s (expected {_FRAME_TIME_S[0]:g} to {_FRAME_TIME_S[1]:g})")
     width = sum(len(j.channels) for j in joints)
-    rest = tokens.words[tokens.position :]
-    if len(rest) != frames * width:
-        held = len(rest) / width if width else 0
+    motion = text[tokens.end :]
+    if frames > len(motion):
+        raise tokens.fail(f"the header says {frames} frames; {len(motion)} bytes of motion cannot hold them")
+    need = frames * len(joints) * TAKE_BYTES_PER_JOINT_FRAME
+    if need > max(MEMORY_FLOOR_BYTES, MEMORY_PER_FILE_BYTE * len(text)):
+        raise tokens.fail(
+            f"{frames} frames of {len(joints)} joints would take {need / 2**20:.0f} MB from a {len(text)}-byte file"
+        )
+    values = whitespace_floats(motion)
+    if values is None:
+        bad = first_bad_number(motion.split())
+        raise tokens.fail(f"a motion value is {bad!r}, not a finite number")
+    if len(values) != frames * width:
+        held = len(values) / width if width else 0
         raise tokens.fail(
             f"truncated or padded: the header says {frames} frames of {width} values, the file holds {held:g}"
         )
-    try:
-        values = np.array(rest, dtype=np.float64).reshape(frames, width)
-    except ValueError as error:
-        raise tokens.fail(f"motion values: {error}") from None
-    if not np.all(np.isfinite(values)):
-        raise tokens.fail("motion values include nan or inf")
-    return BvhFile(tuple(joints), frame_time, values)
+    return BvhFile(tuple(joints), frame_time, values.reshape(frames, width))
 
 
 def _number(value: float) -> str:
@@ -191,17 +231,16 @@ def _number(value: float) -> str:
 
 def depth_first_order(parents: Sequence[int]) -> list[int]:
     """Joint indices in the order a BVH hierarchy lists them (each subtree in full, in turn)."""
-    order: list[int] = []
-
-    def visit(index: int) -> None:
-        order.append(index)
-        for child, parent in enumerate(parents):
-            if parent == index:
-                visit(child)
-
+    children: list[list[int]] = [[] for _ in parents]
+    roots: list[int] = []
     for index, parent in enumerate(parents):
-        if parent < 0:
-            visit(index)
+        (roots if parent < 0 else children[parent]).append(index)
+    order: list[int] = []
+    pending = roots[::-1]
+    while pending:
+        index = pending.pop()
+        order.append(index)
+        pending.extend(reversed(children[index]))
     return order
 
 
@@ -254,14 +293,7 @@ def format_bvh(bvh: BvhFile, progress: ProgressCallback | None = None) -> str:
 
 
 def read_bvh(path: str | os.PathLike[str]) -> BvhFile:
-    name = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8", errors="strict")
-    except UnicodeDecodeError:
-        raise FormatError(name, "not a BVH file (not text)") from None
-    except OSError as error:
-        raise FormatError(name, f"cannot read: {error.strerror or error}") from error
-    return parse_bvh(text, name)
+    return parse_bvh(read_text(path, "a BVH"), str(path))
 
 
 def write_bvh(

@@ -17,6 +17,7 @@ kind says; ``walk`` reports damage as ``BadChunk`` instead of raising.
 from __future__ import annotations
 
 import json
+import math
 import mmap
 import struct
 import zlib
@@ -43,6 +44,7 @@ CHUNK_OVERHEAD = CHUNK_HEAD.size + CRC.size
 _FRAMES_HEAD = struct.Struct("<IIII")
 _SYNC = struct.Struct("<16sQqQ")
 _RAW_HEAD = struct.Struct("<Hq")
+_INDEX_COUNT = struct.Struct("<I")
 _INDEX_ENTRY = np.dtype([("frame", "<u8"), ("t_host_ns", "<i8"), ("offset", "<u8")])
 
 
@@ -200,7 +202,18 @@ def encode_json(value: Any) -> bytes:
 
 
 def decode_json(payload: memoryview) -> Any:
-    return json.loads(bytes(payload).decode())
+    """The JSON value of a payload; ``ValueError`` for bad text, bad JSON or nesting too deep to read."""
+    try:
+        return json.loads(bytes(payload).decode())
+    except RecursionError:
+        raise ValueError("JSON nested too deeply") from None
+
+
+def _unpack(layout: struct.Struct, payload: memoryview, what: str, offset: int = 0) -> tuple[Any, ...]:
+    """``layout`` unpacked at ``offset``; ``ValueError`` naming ``what`` when the payload is too short."""
+    if offset + layout.size > len(payload):
+        raise ValueError(f"{what} chunk is {len(payload)} bytes, shorter than its {layout.size}-byte head")
+    return layout.unpack_from(payload, offset)
 
 
 def encode_sync(point: SyncPoint) -> bytes:
@@ -208,7 +221,7 @@ def encode_sync(point: SyncPoint) -> bytes:
 
 
 def decode_sync(payload: memoryview) -> SyncPoint:
-    mark, frames, t_host_ns, raw = _SYNC.unpack_from(payload)
+    mark, frames, t_host_ns, raw = _unpack(_SYNC, payload, "sync")
     if mark != SYNC_MARK:
         raise ValueError("sync chunk without the sync mark")
     return SyncPoint(frames, t_host_ns, raw)
@@ -220,11 +233,15 @@ def encode_raw(record: RawRecord) -> bytes:
 
 
 def decode_raw(payload: memoryview) -> RawRecord:
-    name_length, t_host_ns = _RAW_HEAD.unpack_from(payload)
+    name_length, t_host_ns = _unpack(_RAW_HEAD, payload, "raw")
     name_end = _RAW_HEAD.size + name_length
     if name_end > len(payload):
         raise ValueError("raw chunk shorter than its device name")
-    return RawRecord(bytes(payload[_RAW_HEAD.size : name_end]).decode(), t_host_ns, bytes(payload[name_end:]))
+    try:
+        device = bytes(payload[_RAW_HEAD.size : name_end]).decode()
+    except UnicodeDecodeError:
+        raise ValueError("raw chunk's device name is not UTF-8") from None
+    return RawRecord(device, t_host_ns, bytes(payload[name_end:]))
 
 
 def encode_joint_layout(names: list[str], euler_orders: list[str]) -> bytes:
@@ -233,11 +250,19 @@ def encode_joint_layout(names: list[str], euler_orders: list[str]) -> bytes:
 
 def decode_joint_layout(payload: memoryview) -> tuple[list[str], list[str]]:
     data = decode_json(payload)
-    names = [str(n) for n in data["names"]]
-    orders = [str(o) for o in data["euler_orders"]]
+    if not isinstance(data, dict):
+        raise ValueError("joint layout is not an object")
+    names, orders = _texts(data, "names"), _texts(data, "euler_orders")
     if len(names) != len(orders):
         raise ValueError("joint layout has a different number of names and euler orders")
     return names, orders
+
+
+def _texts(data: dict[str, Any], key: str) -> list[str]:
+    values = data.get(key)
+    if not isinstance(values, list) or not all(isinstance(v, str) for v in values):
+        raise ValueError(f"joint layout field {key!r} is not a list of text")
+    return values
 
 
 def encode_frames(block: FrameBlock, with_rotations: bool) -> bytes:
@@ -288,7 +313,7 @@ class _Cursor:
         self.position = start
 
     def array(self, dtype: str, shape: tuple[int, ...]) -> Any:
-        count = int(np.prod(shape))
+        count = math.prod(shape)  # Python integers: a hostile shape cannot overflow past the size check
         size = np.dtype(dtype).itemsize * count
         if self.position + size > len(self.payload):
             raise ValueError("frames chunk shorter than its arrays")
@@ -306,7 +331,7 @@ class _Cursor:
 
 def decode_frames(payload: memoryview, joint_layout: tuple[list[str], list[str]] | None) -> FrameBlock:
     """The inverse of ``encode_frames``; ``joint_layout`` is the latest JOINTS chunk's names."""
-    count, channels, flags, unlabelled_total = _FRAMES_HEAD.unpack_from(payload)
+    count, channels, flags, unlabelled_total = _unpack(_FRAMES_HEAD, payload, "frames")
     cursor = _Cursor(payload, _FRAMES_HEAD.size)
     seq = cursor.array("<i8", (count,))
     t_host_ns = cursor.array("<i8", (count,))
@@ -381,12 +406,14 @@ def encode_index(index: Index) -> bytes:
 
 
 def decode_index(payload: memoryview) -> Index:
-    (count,) = struct.unpack_from("<I", payload)
+    (count,) = _unpack(_INDEX_COUNT, payload, "index")
     size = count * _INDEX_ENTRY.itemsize
     if 4 + size > len(payload):
         raise ValueError("index chunk shorter than its entries")
     entries = np.frombuffer(payload, dtype=_INDEX_ENTRY, count=count, offset=4)
-    summary = json.loads(bytes(payload[4 + size :]).decode())
+    summary = decode_json(payload[4 + size :])
+    if not isinstance(summary, dict):
+        raise ValueError("index summary is not an object")
     return Index(
         frames=entries["frame"].astype(np.int64),
         t_host_ns=entries["t_host_ns"].astype(np.int64),

@@ -7,6 +7,7 @@ every converter reads and writes.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -16,7 +17,7 @@ import numpy.typing as npt
 
 from capd import __version__
 from capd.frame import BoolArray, Channel, ChannelKind, FloatArray, Frame, JointFrame, RigLayout
-from capd.takes.joints import Skeleton
+from capd.takes.joints import Skeleton, SkeletonJoint
 
 IntArray = npt.NDArray[np.int64]
 ProgressCallback = Callable[[int, int], None]
@@ -86,30 +87,162 @@ class TakeHeader:
         }
 
     @classmethod
-    def from_json(cls, data: dict[str, Any]) -> TakeHeader:
-        """The inverse of ``to_json``; KeyError/ValueError/TypeError when something is missing."""
-        if data.get("format") != "capd-take":
+    def from_json(cls, data: Any) -> TakeHeader:
+        """The inverse of ``to_json``; ``ValueError`` naming the field when one is missing or of the wrong type."""
+        fields = JsonFields(data, "header")
+        if fields.text("format") != "capd-take":
             raise ValueError("header does not say format = capd-take")
-        channels = [
-            Channel(str(c["name"]), ChannelKind(c["kind"]), str(c["device"]), int(c["device_channel"]))
-            for c in data["channels"]
-        ]
-        skeleton = data.get("skeleton")
-        rate = data.get("rate_hz")
+        channels = []
+        for number, item in enumerate(fields.array("channels")):
+            channel = JsonFields(item, f"header channels[{number}]")
+            kind = channel.text("kind")
+            try:
+                channel_kind = ChannelKind(kind)
+            except ValueError:
+                raise channel.wrong("kind", f"one of {', '.join(k.value for k in ChannelKind)}", kind) from None
+            channels.append(
+                Channel(channel.text("name"), channel_kind, channel.text("device"), channel.integer("device_channel"))
+            )
+        clock = JsonFields(fields.table("clock"), "header clock")
         return cls(
-            layout=RigLayout(str(data["rig"]), channels),
-            rate_hz=None if rate is None else float(rate),
-            host_start_ns=int(data["clock"]["host_start_ns"]),
-            wall_start_ns=int(data["clock"]["wall_start_ns"]),
-            timecode=data.get("timecode"),
-            devices=list(data.get("devices") or []),
-            sdf=data.get("sdf"),
-            skeleton=None if skeleton is None else Skeleton.from_json(skeleton),
-            source=dict(data.get("source") or {}),
-            meta=dict(data.get("meta") or {}),
-            markers=[TimeMarker(str(m["name"]), float(m["time_s"])) for m in data.get("markers") or []],
-            capd_version=str(data.get("capd_version", "")),
+            layout=RigLayout(fields.text("rig"), channels),
+            rate_hz=fields.optional_number("rate_hz", positive=True),
+            host_start_ns=clock.integer("host_start_ns"),
+            wall_start_ns=clock.integer("wall_start_ns", low=WALL_NS_RANGE[0], high=WALL_NS_RANGE[1]),
+            timecode=fields.optional_text("timecode"),
+            devices=[JsonFields(d, f"header devices[{i}]").data for i, d in enumerate(fields.array("devices", []))],
+            sdf=fields.optional_text("sdf"),
+            skeleton=_skeleton_from_json(fields),
+            source=fields.table("source", {}),
+            meta=fields.table("meta", {}),
+            markers=[_marker_from_json(m, i) for i, m in enumerate(fields.array("markers", []))],
+            capd_version=fields.optional_text("capd_version") or "",
         )
+
+
+WALL_NS_RANGE = (0, 253_402_300_799 * 10**9)
+"""Wall-clock times a take may state: the Unix epoch to the end of year 9999 (what dates can show)."""
+_INT64 = (-(2**63), 2**63 - 1)
+_MISSING = object()
+
+
+class JsonFields:
+    """Typed fields of one JSON object read from a file: every error names the field and what it holds."""
+
+    def __init__(self, data: Any, where: str) -> None:
+        if not isinstance(data, dict):
+            raise ValueError(f"{where} is not an object but {_shown(data)}")
+        self.data: dict[str, Any] = data
+        self.where = where
+
+    def wrong(self, key: str, expected: str, found: Any) -> ValueError:
+        return ValueError(f"{self.where} field {key!r}: expected {expected}, found {_shown(found)}")
+
+    def _get(self, key: str, default: Any) -> Any:
+        value = self.data.get(key, _MISSING)
+        if value is _MISSING:
+            if default is _MISSING:
+                raise ValueError(f"{self.where} has no field {key!r}")
+            return default
+        return value
+
+    def text(self, key: str) -> str:
+        value = self._get(key, _MISSING)
+        if not isinstance(value, str):
+            raise self.wrong(key, "text", value)
+        return value
+
+    def optional_text(self, key: str) -> str | None:
+        value = self._get(key, None)
+        if value is not None and not isinstance(value, str):
+            raise self.wrong(key, "text or null", value)
+        return value
+
+    def integer(self, key: str, low: int = _INT64[0], high: int = _INT64[1], default: Any = _MISSING) -> int:
+        value = self._get(key, default)
+        if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+            raise self.wrong(key, f"an integer from {low} to {high}", value)
+        return value
+
+    def optional_integer(self, key: str) -> int | None:
+        return None if self._get(key, None) is None else self.integer(key)
+
+    def optional_number(self, key: str, positive: bool = False) -> float | None:
+        return None if self._get(key, None) is None else self.number(key, positive)
+
+    def number(self, key: str, positive: bool = False) -> float:
+        value = self._get(key, _MISSING)
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            raise self.wrong(key, "a finite number", value)
+        if positive and value <= 0:
+            raise self.wrong(key, "a number above 0", value)
+        return float(value)
+
+    def flag(self, key: str, default: Any = _MISSING) -> bool:
+        value = self._get(key, default)
+        if not isinstance(value, bool):
+            raise self.wrong(key, "true or false", value)
+        return value
+
+    def array(self, key: str, default: Any = _MISSING) -> list[Any]:
+        value = self._get(key, default)
+        if value is None and default is not _MISSING:
+            return []
+        if not isinstance(value, list):
+            raise self.wrong(key, "a list", value)
+        return value
+
+    def table(self, key: str, default: Any = _MISSING) -> dict[str, Any]:
+        value = self._get(key, default)
+        if value is None and default is not _MISSING:
+            return {}
+        if not isinstance(value, dict):
+            raise self.wrong(key, "an object", value)
+        return value
+
+    def vector(self, key: str) -> tuple[float, float, float] | None:
+        value = self._get(key, None)
+        if value is None:
+            return None
+        if (
+            not isinstance(value, list)
+            or len(value) != 3
+            or not all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in value)
+        ):
+            raise self.wrong(key, "three finite numbers", value)
+        return (float(value[0]), float(value[1]), float(value[2]))
+
+
+def _shown(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _skeleton_from_json(fields: JsonFields) -> Skeleton | None:
+    items = fields.data.get("skeleton")
+    if items is None:
+        return None
+    joints = []
+    for number, item in enumerate(fields.array("skeleton")):
+        joint = JsonFields(item, f"header skeleton[{number}]")
+        offset = joint.vector("offset")
+        if offset is None:
+            raise joint.wrong("offset", "three finite numbers", None)
+        joints.append(
+            SkeletonJoint(
+                name=joint.text("name"),
+                parent=joint.integer("parent", low=-1, high=number - 1),
+                offset=offset,
+                end_site=joint.vector("end_site"),
+                translates=joint.flag("translates", False),
+            )
+        )
+    return Skeleton(tuple(joints))
+
+
+def _marker_from_json(item: Any, number: int) -> TimeMarker:
+    marker = JsonFields(item, f"header markers[{number}]")
+    return TimeMarker(marker.text("name"), marker.number("time_s"))
 
 
 @dataclass

@@ -12,7 +12,6 @@ from __future__ import annotations
 import contextlib
 import mmap
 import os
-import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,9 +20,10 @@ from typing import Any
 import numpy as np
 
 from capd.errors import FormatError
+from capd.files import open_regular, temporary_beside
 from capd.takes import chunks
 from capd.takes.chunks import BadChunk, Chunk, Index, Kind
-from capd.takes.model import FrameBlock, RawRecord, TakeData, TakeHeader, seq_gaps
+from capd.takes.model import FrameBlock, JsonFields, RawRecord, TakeData, TakeHeader, seq_gaps
 from capd.takes.writer import GAPS_KEPT, PART_SUFFIX, TAKE_SUFFIX, publish
 
 
@@ -91,18 +91,18 @@ class TakeReader:
     def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = Path(path)
         name = str(path)
-        try:
-            with open(self.path, "rb") as handle:
-                size = os.fstat(handle.fileno()).st_size
-                if size < chunks.PREAMBLE.size:
-                    raise FormatError(name, f"not a capd take (only {size} bytes)")
+        with open_regular(self.path) as handle:
+            size = os.fstat(handle.fileno()).st_size
+            if size < chunks.PREAMBLE.size:
+                raise FormatError(name, f"not a capd take (only {size} bytes)")
+            try:
                 self._map = mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ)
-        except OSError as error:
-            raise FormatError(name, f"cannot read: {error.strerror or error}") from error
+            except OSError as error:
+                raise FormatError(name, f"cannot read: {error.strerror or error}") from None
         try:
             self._open()
         except BaseException:
-            self._map.close()
+            self.close()
             raise
 
     def _fail(self, what: str) -> FormatError:
@@ -115,11 +115,13 @@ class TakeReader:
         first = chunks.read_chunk(self._map, chunks.PREAMBLE.size)
         if not isinstance(first, Chunk) or first.kind != Kind.HEADER:
             raise self._fail("the header chunk is missing or damaged")
-        try:
-            self.header = TakeHeader.from_json(chunks.decode_json(first.payload))
-        except (ValueError, KeyError, TypeError) as error:
-            raise self._fail(f"the header is not a take header: {error}") from error
         self.data_start = first.end
+        header_bytes = memoryview(bytes(first.payload))  # no view into the map outlives a failed open
+        del first
+        try:
+            self.header = TakeHeader.from_json(chunks.decode_json(header_bytes))
+        except ValueError as error:
+            raise self._fail(f"the header is not a take header: {error}") from None
         self.closed = False
         self.report: ScanReport | None = None
         index = self._read_index()
@@ -138,10 +140,12 @@ class TakeReader:
         found = chunks.read_chunk(self._map, index_offset)
         if not isinstance(found, Chunk) or found.kind != Kind.INDEX:
             return None
+        payload = memoryview(bytes(found.payload))
+        del found
         try:
-            return chunks.decode_index(found.payload)
-        except (ValueError, KeyError) as error:
-            raise self._fail(f"the index is damaged: {error}") from error
+            return _checked_index(chunks.decode_index(payload), self.data_start, index_offset)
+        except ValueError as error:
+            raise self._fail(f"the index is damaged: {error}") from None
 
     def close(self) -> None:
         # A chunk still pointing into the map (a generator not yet finished) makes close fail:
@@ -203,7 +207,7 @@ class TakeReader:
             report.good_end = item.end
             try:
                 if item.kind == Kind.FRAMES:
-                    block = chunks.decode_frames(item.payload, layout)
+                    block = self._decode_frames(item.payload, layout)
                     seqs, times = block.seq, block.t_host_ns
                     if len(block) == 0:
                         continue
@@ -232,7 +236,7 @@ class TakeReader:
                 elif item.kind == Kind.JOINTS:
                     layout = chunks.decode_joint_layout(item.payload)
                     report.joint_layout_offsets.append(item.start)
-            except (ValueError, KeyError, TypeError) as error:
+            except ValueError as error:
                 report.damage.append(
                     Damage(item.start, item.end, f"unreadable {Kind(item.kind).name}: {error}", report.frames)
                 )
@@ -244,9 +248,18 @@ class TakeReader:
         if not earlier:
             return None
         found = chunks.read_chunk(self._map, earlier[-1])
-        if not isinstance(found, Chunk):
+        if not isinstance(found, Chunk) or found.kind != Kind.JOINTS:
             return None
-        return chunks.decode_joint_layout(found.payload)
+        try:
+            return chunks.decode_joint_layout(found.payload)
+        except ValueError:
+            return None
+
+    def _decode_frames(self, payload: memoryview, layout: tuple[list[str], list[str]] | None) -> FrameBlock:
+        block = chunks.decode_frames(payload, layout)
+        if len(block) and block.channel_count != len(self.header.layout):
+            raise ValueError(f"frames of {block.channel_count} channels in a take of {len(self.header.layout)}")
+        return block
 
     def seek_offset(self, t_host_ns: int) -> int:
         """The file offset of the last sync point at or before ``t_host_ns`` (by the index)."""
@@ -265,14 +278,14 @@ class TakeReader:
                 continue
             try:
                 if item.kind == Kind.FRAMES:
-                    yield chunks.decode_frames(item.payload, layout)
+                    yield self._decode_frames(item.payload, layout)
                 elif item.kind == Kind.RAW:
                     yield chunks.decode_raw(item.payload)
                 elif item.kind == Kind.JOINTS:
                     layout = chunks.decode_joint_layout(item.payload)
                 elif item.kind == Kind.INDEX:
                     return
-            except (ValueError, KeyError, TypeError):
+            except ValueError:
                 self.damage_skipped += 1
 
     def blocks(self, start_ns: int | None = None, end_ns: int | None = None) -> Iterator[FrameBlock]:
@@ -310,6 +323,37 @@ class TakeReader:
         return TakeData(self.header, frames, raw)
 
 
+def _checked_index(index: Index, data_start: int, index_offset: int) -> Index:
+    """``index`` when every field a reader uses has its type and lies inside the file, else ``ValueError``."""
+    offsets = index.offsets
+    if len(offsets) and (offsets.min() < data_start or offsets.max() >= index_offset):
+        raise ValueError("a sync point lies outside the file's chunks")
+    if np.any(np.diff(index.t_host_ns) < 0) or np.any(np.diff(index.frames) < 0):
+        raise ValueError("sync points are not in time order")
+    fields = JsonFields(index.summary, "index summary")
+    fields.integer("frames", low=0)
+    fields.integer("raw_records", low=0, default=0)
+    fields.integer("missing_frames", low=0, default=0)
+    fields.optional_integer("t_first_ns")
+    fields.optional_integer("t_last_ns")
+    fields.flag("recovered", False)
+    for offset in fields.array("joint_layout_offsets", []):
+        if isinstance(offset, bool) or not isinstance(offset, int) or not data_start <= offset < index_offset:
+            raise fields.wrong("joint_layout_offsets", "offsets inside the file", offset)
+    for gap in fields.array("gaps", []):
+        if not (isinstance(gap, list) and len(gap) == 2 and all(type(v) is int for v in gap)):
+            raise fields.wrong("gaps", "pairs of integers", gap)
+    for number, item in enumerate(fields.array("damage", [])):
+        damage = JsonFields(item, f"index summary damage[{number}]")
+        damage.integer("start")
+        damage.integer("end")
+        damage.integer("frames_before")
+        damage.text("reason")
+        if set(damage.data) != {"start", "end", "frames_before", "reason"}:
+            raise fields.wrong("damage", "start, end, frames_before and reason", item)
+    return index
+
+
 def read_take(path: str | os.PathLike[str]) -> TakeData:
     with TakeReader(path) as reader:
         return reader.read()
@@ -323,7 +367,7 @@ def recovered_path(part: Path) -> Path:
 
 
 def _write_recovered(reader: TakeReader, report: ScanReport, target: Path) -> None:
-    descriptor, temporary = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
+    descriptor, temporary = temporary_beside(target)
     try:
         with os.fdopen(descriptor, "wb") as out:
             out.write(reader.prefix(report.good_end))

@@ -16,13 +16,13 @@ from __future__ import annotations
 import contextlib
 import os
 import re
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from capd.errors import FormatError, OutputError
+from capd.files import temporary_beside
 from capd.frame import Frame
 from capd.takes import chunks
 from capd.takes.chunks import Index, Kind, SyncPoint
@@ -232,7 +232,7 @@ class RecordingTake:
             if (folder / f"{stem}{TAKE_SUFFIX}").exists():
                 continue
             try:
-                descriptor = os.open(part, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+                descriptor = os.open(part, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # less the umask
             except FileExistsError:
                 continue
             except OSError as error:
@@ -245,8 +245,10 @@ class RecordingTake:
         try:
             self.file = TakeFile(descriptor, header, sync_interval_s)
             self.file.sync_to_disk()
-        except OSError as error:
+        except OSError as error:  # a full disk: no take was started, so no empty .part is left
             os.close(descriptor)
+            with contextlib.suppress(OSError):
+                part.unlink()
             raise OutputError(f"cannot write {part}: {error.strerror or error}") from error
         _sync_folder(folder)
 
@@ -265,10 +267,14 @@ class RecordingTake:
         raise OutputError(f"no free take name for {self.name!r} in {self.folder}")
 
     def abandon(self) -> None:
-        """Close without index: the ``.part`` file stays, valid up to its last whole chunk."""
+        """Close without index: the ``.part`` file stays, valid up to its last whole chunk (unless
+        it holds no frame and no raw record, which a recovery could not make into anything)."""
         with contextlib.suppress(OSError):
             self.file.sync_to_disk()
         self.file.close()
+        if self.file.frames_written == 0 and self.file.raw_written == 0:
+            with contextlib.suppress(OSError):
+                self.part_path.unlink()
 
 
 def write_take(
@@ -282,8 +288,15 @@ def write_take(
     target = Path(path)
     if target.exists() and not force:
         raise FormatError(str(target), "exists already (use --force to overwrite)")
-    descriptor, temporary = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
-    take = TakeFile(descriptor, data.header, frames_per_chunk=256)
+    if not target.parent.is_dir():
+        raise FormatError(str(target), f"cannot write: no folder {target.parent}")
+    descriptor, temporary = temporary_beside(target)
+    try:
+        take = TakeFile(descriptor, data.header, frames_per_chunk=256)
+    except BaseException:
+        os.close(descriptor)
+        os.unlink(temporary)
+        raise
     try:
         raw = sorted(data.raw, key=lambda record: record.t_host_ns)
         times = data.frames.t_host_ns
