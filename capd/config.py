@@ -23,7 +23,8 @@ from capd.control.http import HttpOptions
 from capd.discovery import DiscoveryOptions
 from capd.drivers import FAMILIES, family
 from capd.drivers.lifecycle import Family
-from capd.errors import ConfigError, Problem
+from capd.errors import ConfigError, FormatError, Problem
+from capd.files import read_text
 from capd.options import parse_options
 from capd.outputs import OUTPUTS, OutputSpec, output_spec
 from capd.stages import STAGES, StageSpec, stage_spec
@@ -210,21 +211,48 @@ def _tables(data: Mapping[str, Any], key: str, problems: list[Problem]) -> list[
     return tables
 
 
+MAX_TOML_DEPTH = 16  # tables and lists within each other; a rig's config needs four or five
+
+
 def parse_toml(text: str, source: str) -> dict[str, Any]:
     try:
-        return tomllib.loads(text)
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(source, [Problem("", f"not valid TOML: {exc}")]) from None
+    except RecursionError:
+        raise ConfigError(source, [Problem("", f"nested more than {MAX_TOML_DEPTH} deep")]) from None
+    deep = _too_deep(data)
+    if deep is not None:
+        raise ConfigError(source, [Problem(deep, f"nested more than {MAX_TOML_DEPTH} deep")])
+    return data
+
+
+def _too_deep(data: dict[str, Any]) -> str | None:
+    """The key path of the first value nested deeper than ``MAX_TOML_DEPTH``, walked without recursion."""
+    pending: list[tuple[str, Any, int]] = [("", data, 0)]
+    while pending:
+        where, value, depth = pending.pop()
+        if depth > MAX_TOML_DEPTH:
+            return where
+        items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+        for key, item in items:
+            path = f"{where}[{key}]" if isinstance(key, int) else f"{where}.{key}" if where else str(key)
+            pending.append((path[:80], item, depth + 1))
+    return None
 
 
 def load_config(path: str | Path) -> Config:
     """Read and check a config file; ``ConfigError`` names the file and every problem."""
     source = str(path)
+    return build_config(parse_toml(read_config_text(path), source), source)
+
+
+def read_config_text(path: str | Path) -> str:
+    """A config file's text; ``ConfigError`` when it is not a readable regular file of UTF-8 text."""
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(source, [Problem("", f"cannot read: {exc}")]) from None
-    return build_config(parse_toml(text, source), source)
+        return read_text(path, "a TOML")
+    except FormatError as error:
+        raise ConfigError(str(path), [Problem("", error.what)]) from None
 
 
 def default_config_text() -> str:
@@ -258,17 +286,29 @@ def config_with_overrides(base: Mapping[str, Any], source: str, devices: list[st
             name = driver if driver not in taken else f"{driver}{i + 1}"
             tables.append({"name": name, "driver": driver, "link": link})
         data["device"] = tables
-    if osc:
-        data["output"] = [t for t in data.get("output", []) if t.get("kind") != "osc"]
-        data["output"].append({"kind": "osc", "destinations": list(osc)})
-    if vmc:
-        data["output"] = [t for t in data.get("output", []) if t.get("kind") != "vmc"]
-        data["output"].append({"kind": "vmc", "destinations": list(vmc)})
+    outputs = data.get("output", [])
+    if isinstance(outputs, list):  # anything else is left for build_config to report
+        if osc:
+            outputs = [t for t in outputs if not _is_kind(t, "osc")] + [{"kind": "osc", "destinations": list(osc)}]
+        if vmc:
+            outputs = [t for t in outputs if not _is_kind(t, "vmc")] + [{"kind": "vmc", "destinations": list(vmc)}]
+        if takes is not None:
+            outputs = [{**t, "folder": takes} if _is_kind(t, "take") else t for t in outputs]
+        data["output"] = outputs
     if http is not None:
-        data["http"] = {**data.get("http", {}), "listen": http}
+        data["http"] = {**_table(data.get("http")), "listen": http}
     if takes is not None:
-        data["control"] = {**data.get("control", {}), "takes_folder": takes}
-        data["output"] = [{**t, "folder": takes} if t.get("kind") == "take" else t for t in data.get("output", [])]
+        data["control"] = {**_table(data.get("control")), "takes_folder": takes}
     if problems:
         raise ConfigError(source, problems)
     return build_config(data, source)
+
+
+def _is_kind(table: Any, kind: str) -> bool:
+    return isinstance(table, dict) and table.get("kind") == kind
+
+
+def _table(value: Any) -> dict[str, Any]:
+    """A section to add a command-line key to; a section that is not a table is replaced (and the
+    option given on the command line wins)."""
+    return value if isinstance(value, dict) else {}

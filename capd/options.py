@@ -85,6 +85,8 @@ def parse_options(
     Keys in ``ignore`` belong to the caller (for example a device's ``name`` and ``driver``).
     A dataclass may define ``check(self) -> list[Problem]`` for rules across fields.
     """
+    if not isinstance(table, Mapping):
+        return None, [Problem(where, f"expected a table, got {table!r}")]
     problems: list[Problem] = []
     hints = get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]

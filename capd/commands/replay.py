@@ -17,9 +17,9 @@ from urllib.parse import quote
 from capd.clock import MonotonicClock
 from capd.commands.run import install_stop_handlers, rig_config
 from capd.commands.takes import resolve_take
-from capd.config import build_config, parse_toml
+from capd.config import build_config, parse_toml, read_config_text
 from capd.drivers.links.replay import ReplayLink
-from capd.errors import ConfigError, Problem, UsageError
+from capd.errors import UsageError
 from capd.formats.bvh import METRES_PER_UNIT
 from capd.formats.convert import ConvertOptions
 from capd.pipeline import Pipeline
@@ -58,11 +58,7 @@ def _raw_config(args: argparse.Namespace, path: Path) -> Any:
         raise UsageError("--raw needs --config: the devices whose drivers read the recorded bytes")
     if args.start_s is not None or args.end_s is not None:
         raise UsageError("--raw replays the bytes whole; --from and --to apply to frame replay")
-    try:
-        text = Path(args.config).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(args.config, [Problem("", f"cannot read: {exc}")]) from None
-    data = parse_toml(text, args.config)
+    data = parse_toml(read_config_text(args.config), args.config)
     target = quote(os.path.abspath(path))
     loop = "&loop=1" if args.loop else ""
     for device in data.get("device", []):

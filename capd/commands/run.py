@@ -18,8 +18,7 @@ from typing import Any
 
 from capd import systemd
 from capd.clock import MonotonicClock
-from capd.config import Config, config_with_overrides, default_config_text, parse_toml
-from capd.errors import ConfigError, Problem
+from capd.config import Config, config_with_overrides, default_config_text, parse_toml, read_config_text
 from capd.pipeline import Pipeline, status_line
 
 log = logging.getLogger("capd.run")
@@ -49,11 +48,7 @@ def register(subparsers: Any) -> None:
 def rig_config(args: argparse.Namespace) -> Config:
     """The config that ``--config``, ``--device`` and ``--osc`` describe together."""
     if args.config:
-        try:
-            with open(args.config, encoding="utf-8") as file:
-                text, source = file.read(), args.config
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ConfigError(args.config, [Problem("", f"cannot read: {exc}")]) from None
+        text, source = read_config_text(args.config), args.config
     else:
         text, source = default_config_text(), "(embedded default)"
     # Commands that build their own Namespace (record, replay) need not carry --vmc and --http.

@@ -16,6 +16,7 @@ a unit is 1/0.45 inch) and axes from the files' Y up to capd's Z up, at this bou
 from __future__ import annotations
 
 import os
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,7 +25,16 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from capd.errors import FormatError
-from capd.formats.bvh import axis_matrix, euler_to_internal, rotations_to_internal
+from capd.files import read_text
+from capd.formats.bvh import (
+    MEMORY_FLOOR_BYTES,
+    MEMORY_PER_FILE_BYTE,
+    TAKE_BYTES_PER_JOINT_FRAME,
+    axis_matrix,
+    euler_to_internal,
+    rotations_to_internal,
+)
+from capd.formats.numbers import first_bad_number, strict_count, strict_float
 from capd.frame import FloatArray
 from capd.takes.joints import Skeleton, SkeletonJoint
 from capd.takes.model import TakeData
@@ -33,6 +43,7 @@ from capd.takes.motion import JointMotion, motion_to_take
 INCH_M = 0.0254
 DEFAULT_RATE_HZ = 120.0  # AMC files do not state their rate; the CMU database's is 120 Hz
 _ROTATION_DOFS = {"rx": "x", "ry": "y", "rz": "z"}
+_ROOT_DOFS = {"tx", "ty", "tz", *_ROTATION_DOFS}
 _EULER_ORDER_IN_TAKE = "ZXY"  # the BVH default order, so an export takes the stored angles as they are
 
 
@@ -58,12 +69,6 @@ class AsfSkeleton:
     metres_per_unit: float
     degrees: bool
 
-    def bone(self, name: str) -> AsfBone:
-        for bone in self.bones:
-            if bone.name == name:
-                return bone
-        raise KeyError(name)
-
 
 def _sections(text: str) -> dict[str, list[list[str]]]:
     sections: dict[str, list[list[str]]] = {}
@@ -74,6 +79,8 @@ def _sections(text: str) -> dict[str, list[list[str]]]:
             continue
         if line.startswith(":"):
             words = line[1:].split()
+            if not words:
+                continue
             current = sections.setdefault(words[0].lower(), [])
             if len(words) > 1:
                 current.append(words[1:])
@@ -84,13 +91,32 @@ def _sections(text: str) -> dict[str, list[list[str]]]:
 
 
 def _floats(words: list[str], count: int, what: str, path: str) -> FloatArray:
-    try:
-        values = np.array([float(w) for w in words[:count]])
-    except ValueError:
-        raise FormatError(path, f"not a readable ASF file: {what} is {' '.join(words)!r}") from None
-    if len(values) != count or not np.all(np.isfinite(values)):
-        raise FormatError(path, f"not a readable ASF file: {what} needs {count} numbers")
-    return values
+    values = [strict_float(w) for w in words[:count]]
+    if len(values) != count or None in values:
+        raise FormatError(
+            path, f"not a readable ASF file: {what} needs {count} finite numbers, has {' '.join(words)!r}"
+        )
+    return np.array(values, dtype=np.float64)
+
+
+def _axis_order(word: str, what: str, path: str) -> str:
+    """An ``axis`` order: each of X, Y and Z once (what the rotation about fixed axes needs)."""
+    order = word.upper()
+    if sorted(order) != ["X", "Y", "Z"]:
+        raise FormatError(path, f"not a readable ASF file: {what} is {word!r}, not an order of X, Y and Z")
+    return order
+
+
+def _dofs(words: list[str], allowed: set[str], what: str, path: str) -> list[str]:
+    dofs = [w.lower() for w in words]
+    unknown = [d for d in dofs if d not in allowed]
+    if unknown:
+        raise FormatError(
+            path, f"not a readable ASF file: {what} has {' '.join(unknown)} (known: {' '.join(sorted(allowed))})"
+        )
+    if len(set(dofs)) != len(dofs):
+        raise FormatError(path, f"not a readable ASF file: {what} lists a degree of freedom twice: {' '.join(words)}")
+    return dofs
 
 
 def parse_asf(text: str, path: str = "<asf>") -> AsfSkeleton:
@@ -99,16 +125,16 @@ def parse_asf(text: str, path: str = "<asf>") -> AsfSkeleton:
         if needed not in sections:
             raise FormatError(path, f"not an ASF file (no :{needed} section)")
     units = {words[0].lower(): words[1] for words in sections.get("units", []) if len(words) >= 2}
-    try:
-        length_factor = float(units.get("length", "1"))
-    except ValueError:
-        raise FormatError(path, f"not a readable ASF file: units length is {units['length']!r}") from None
-    if length_factor <= 0:
-        raise FormatError(path, "not a readable ASF file: units length must be positive")
-    degrees = units.get("angle", "deg").lower().startswith("deg")
+    length_factor = strict_float(units.get("length", "1"))
+    if length_factor is None or length_factor <= 0:
+        raise FormatError(path, f"not a readable ASF file: units length is {units['length']!r}, not a positive number")
+    angle = units.get("angle", "deg").lower()
+    if angle not in ("deg", "degree", "degrees", "rad", "radian", "radians"):
+        raise FormatError(path, f"not a readable ASF file: units angle is {units['angle']!r} (deg or rad)")
+    degrees = angle.startswith("deg")
     root = {words[0].lower(): words[1:] for words in sections["root"] if words}
-    root_order = [w.lower() for w in root.get("order", ["TX", "TY", "TZ", "RX", "RY", "RZ"])]
-    root_axis = "".join(root.get("axis", ["XYZ"])).upper()
+    root_order = _dofs(root.get("order", ["TX", "TY", "TZ", "RX", "RY", "RZ"]), _ROOT_DOFS, "root order", path)
+    root_axis = _axis_order("".join(root.get("axis", ["XYZ"])), "root axis", path)
     orientation = _floats(root.get("orientation", ["0", "0", "0"]), 3, "root orientation", path)
     bones = [AsfBone("root", np.zeros(3), 0.0, orientation, root_axis, [])]
     block: dict[str, list[str]] | None = None
@@ -133,27 +159,31 @@ def parse_asf(text: str, path: str = "<asf>") -> AsfSkeleton:
     names = [b.name for b in bones]
     if len(set(names)) != len(names):
         raise FormatError(path, "not a readable ASF file: two bones have the same name")
-    parent_of: dict[str, str] = {}
+    known = set(names)
+    children: dict[str, list[str]] = {}
     for words in sections["hierarchy"]:
         if words[0].lower() in ("begin", "end"):
             continue
         for child in words[1:]:
-            if child not in names or words[0] not in names:
+            if child not in known or words[0] not in known:
                 raise FormatError(path, f"not a readable ASF file: hierarchy names unknown bone in {' '.join(words)!r}")
-            parent_of[child] = words[0]
-    ordered: list[AsfBone] = [bones[0]]
-    placed = {"root"}
-    remaining = [b for b in bones[1:]]
-    while remaining:
-        ready = [b for b in remaining if parent_of.get(b.name) in placed]
-        if not ready:
-            missing = ", ".join(b.name for b in remaining)
-            raise FormatError(path, f"not a readable ASF file: bones outside the hierarchy: {missing}")
-        for bone in ready:
-            bone.parent = parent_of[bone.name]
-            ordered.append(bone)
-            placed.add(bone.name)
-            remaining.remove(bone)
+            children.setdefault(words[0], []).append(child)
+    by_name = {bone.name: bone for bone in bones}
+    ordered: list[AsfBone] = []
+    pending = deque(["root"])
+    placed: set[str] = set()
+    while pending:  # breadth first: parents before children, and no recursion however deep
+        name = pending.popleft()
+        if name in placed:
+            raise FormatError(path, f"not a readable ASF file: bone {name} has two parents or is its own ancestor")
+        placed.add(name)
+        ordered.append(by_name[name])
+        for child in children.get(name, []):
+            by_name[child].parent = name
+            pending.append(child)
+    if len(ordered) != len(bones):
+        missing = ", ".join(b.name for b in bones if b.name not in placed)
+        raise FormatError(path, f"not a readable ASF file: bones outside the hierarchy: {missing}")
     return AsfSkeleton(ordered, root_order, root_axis, orientation, INCH_M / length_factor, degrees)
 
 
@@ -166,13 +196,14 @@ def _bone(block: dict[str, list[str]], path: str) -> AsfBone:
     translation = [d for d in dofs if d not in _ROTATION_DOFS]
     if translation:
         raise FormatError(path, f"bone {name} has dof {' '.join(translation)}; capd reads rotation dofs only")
+    dofs = _dofs(dofs, set(_ROTATION_DOFS), f"the dof of {name}", path)
     length = _floats(block.get("length", []), 1, f"the length of {name}", path)[0]
     return AsfBone(
         name=name,
         direction=_floats(block.get("direction", []), 3, f"the direction of {name}", path),
         length=float(length),
         axis_angles=_floats(axis, 3, f"the axis of {name}", path),
-        axis_order=(axis[3] if len(axis) > 3 else "XYZ").upper(),
+        axis_order=_axis_order(axis[3] if len(axis) > 3 else "XYZ", f"the axis order of {name}", path),
         dofs=dofs,
     )
 
@@ -187,7 +218,7 @@ def parse_amc(text: str, skeleton: AsfSkeleton, path: str = "<amc>") -> dict[str
         if not line or line.startswith(("#", ":")):
             continue
         words = line.split()
-        if len(words) == 1 and words[0].isdigit():
+        if len(words) == 1 and strict_count(words[0]) is not None:
             frames.append({})
             continue
         if not frames:
@@ -197,10 +228,10 @@ def parse_amc(text: str, skeleton: AsfSkeleton, path: str = "<amc>") -> dict[str
             raise FormatError(
                 path, f"not a readable AMC file: line {number} names {name!r}, not a moving bone of the ASF"
             )
-        try:
-            values = [float(w) for w in words[1:]]
-        except ValueError:
-            raise FormatError(path, f"not a readable AMC file: line {number} has {line!r}") from None
+        bad = first_bad_number(words[1:])
+        if bad is not None:
+            raise FormatError(path, f"not a readable AMC file: line {number} has {bad!r}, not a finite number")
+        values = [float(w) for w in words[1:]]
         if len(values) != moving[name]:
             raise FormatError(path, f"not a readable AMC file: line {number}: {name} needs {moving[name]} values")
         frames[-1][name] = values
@@ -226,6 +257,7 @@ def amc_motion(skeleton: AsfSkeleton, values: dict[str, FloatArray], rate_hz: fl
     root_values = values["root"]
     frame_count = len(root_values)
     joint_index = {bone.name: i for i, bone in enumerate(skeleton.bones)}
+    parents = {bone.parent for bone in skeleton.bones[1:]}
     local = np.zeros((frame_count, len(skeleton.bones), 4))
     translations = np.zeros((frame_count, len(skeleton.bones), 3))
     joints: list[SkeletonJoint] = []
@@ -247,7 +279,7 @@ def amc_motion(skeleton: AsfSkeleton, values: dict[str, FloatArray], rate_hz: fl
             translations[:, index] = scale * position @ axes.T
             joints.append(SkeletonJoint("root", -1, (0.0, 0.0, 0.0), translates=True))
         else:
-            parent = skeleton.bone(bone.parent)
+            parent = skeleton.bones[joint_index[bone.parent]]
             axis = _fixed_axes(bone.axis_order, bone.axis_angles[None, :], skeleton.degrees)
             if bone.dofs:
                 letters = "".join(_ROTATION_DOFS[d] for d in bone.dofs)
@@ -257,8 +289,7 @@ def amc_motion(skeleton: AsfSkeleton, values: dict[str, FloatArray], rate_hz: fl
             rotation = axis * moved * axis.inv()
             offset = scale * axes @ (parent.length * parent.direction)
             translations[:, index] = offset
-            children = [b for b in skeleton.bones if b.parent == bone.name and b.name != "root"]
-            end_site = None if children else tuple(scale * axes @ (bone.length * bone.direction))
+            end_site = None if bone.name in parents else tuple(scale * axes @ (bone.length * bone.direction))
             joints.append(
                 SkeletonJoint(
                     bone.name,
@@ -272,15 +303,6 @@ def amc_motion(skeleton: AsfSkeleton, values: dict[str, FloatArray], rate_hz: fl
     rotations: list[Any] = [Rotation.from_quat(local[:, j]) for j in range(len(joints))]  # stubs want a literal
     euler = np.stack([r.as_euler(internal_order, degrees=True, suppress_warnings=True) for r in rotations], axis=1)
     return JointMotion(Skeleton(tuple(joints)), rate_hz, local, translations, euler, [internal_order] * len(joints))
-
-
-def _read_text(path: str | os.PathLike[str], kind: str) -> str:
-    try:
-        return Path(path).read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise FormatError(str(path), f"not an {kind} file (not text)") from None
-    except OSError as error:
-        raise FormatError(str(path), f"cannot read: {error.strerror or error}") from error
 
 
 def find_asf(amc: str | os.PathLike[str]) -> Path:
@@ -305,8 +327,18 @@ def read_asf_amc(
 ) -> TakeData:
     """A take of an AMC motion on its ASF skeleton (found beside the AMC when not given)."""
     asf_path = Path(asf) if asf is not None else find_asf(amc)
-    skeleton = parse_asf(_read_text(asf_path, "ASF"), str(asf_path))
-    values = parse_amc(_read_text(amc, "AMC"), skeleton, str(amc))
+    asf_text = read_text(asf_path, "an ASF")
+    skeleton = parse_asf(asf_text, str(asf_path))
+    amc_text = read_text(amc, "an AMC")
+    values = parse_amc(amc_text, skeleton, str(amc))
+    frames = len(values["root"])
+    need = frames * len(skeleton.bones) * TAKE_BYTES_PER_JOINT_FRAME
+    if need > max(MEMORY_FLOOR_BYTES, MEMORY_PER_FILE_BYTE * (len(asf_text) + len(amc_text))):
+        raise FormatError(
+            str(amc), f"{frames} frames of {len(skeleton.bones)} bones would take {need / 2**20:.0f} MB in memory"
+        )
+    if not np.isfinite(rate_hz) or rate_hz <= 0:
+        raise FormatError(str(amc), f"a rate of {rate_hz:g} Hz cannot be played (give --rate above 0)")
     motion = amc_motion(skeleton, values, rate_hz)
     source = {
         "format": "asf/amc",

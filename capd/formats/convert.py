@@ -192,7 +192,7 @@ def save(
 
 
 def convert(
-    source: str, target: str, options: ConvertOptions, on_terminal: Callable[[], bool] = sys.stderr.isatty
+    source: str, target: str, options: ConvertOptions, on_terminal: Callable[[], bool] | None = None
 ) -> TakeData:
     """Read ``source`` and write it as ``target``; return what was converted."""
     if Path(source).resolve() == Path(target).resolve():
@@ -204,7 +204,7 @@ def convert(
         raise FormatError(target, "exists already (use --force to overwrite)")
     if kind not in WRITE_FORMATS:
         raise UsageError(f"{target}: capd does not write {kind} files (it writes {', '.join(WRITE_FORMATS)})")
-    enabled = on_terminal()
+    enabled = on_terminal() if on_terminal is not None else sys.stderr.isatty()  # the stream of the moment
     reading = Progress(f"reading {Path(source).name}", enabled)
     data = load(source, options, reading)
     reading.finish()
