@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 from capd.assembly import assembler_spec
 from capd.control import ControlOptions
@@ -23,10 +24,12 @@ from capd.control.http import HttpOptions
 from capd.discovery import DiscoveryOptions
 from capd.drivers import FAMILIES, family
 from capd.drivers.lifecycle import Family
+from capd.drivers.links import SerialSettings, link_problems
 from capd.errors import ConfigError, FormatError, Problem
 from capd.files import read_text
 from capd.options import parse_options
 from capd.outputs import OUTPUTS, OutputSpec, output_spec
+from capd.simulators import SIMULATORS
 from capd.stages import STAGES, StageSpec, stage_spec
 
 DEFAULT_CONFIG_NAME = "default.toml"
@@ -49,6 +52,8 @@ class RigOptions:
             problems.append(Problem("name", f"{self.name!r} cannot be part of an OSC address"))
         if self.ring_frames < 2:
             problems.append(Problem("ring_frames", "must be at least 2"))
+        if self.stale_s <= 0:
+            problems.append(Problem("stale_s", "must be more than 0 (seconds)"))
         return problems
 
 
@@ -58,6 +63,11 @@ class StatusOptions:
 
     interval_s: float = 10.0  # how often the status goes to the log when stdout is not a terminal
     refresh_s: float = 0.5  # how often the line is redrawn on a terminal
+
+    def check(self) -> list[Problem]:
+        # Zero would redraw or log in a loop as fast as the core allows.
+        return [Problem(key, "must be more than 0 (seconds)") for key in ("interval_s", "refresh_s")
+                if getattr(self, key) <= 0]
 
 
 SECTIONS: dict[str, type[Any]] = {"status": StatusOptions, "control": ControlOptions, "http": HttpOptions,
@@ -126,6 +136,14 @@ def _device(table: Any, where: str, problems: list[Problem]) -> DeviceConfig | N
         problems.append(Problem(f"{where}.driver", f"expected one of {', '.join(sorted(FAMILIES))}, got {driver!r}"))
     if not isinstance(link, str) or "://" not in link:
         problems.append(Problem(f"{where}.link", f"missing or not a URL (serial://PATH, sim://FAMILY, ...): {link!r}"))
+    elif link.startswith("sim://"):
+        simulated = urlsplit(link).netloc
+        if simulated not in SIMULATORS:
+            problems.append(Problem(f"{where}.link", f"no simulator {simulated!r} (known: {', '.join(SIMULATORS)})"))
+    else:
+        defaults = found.serial_defaults if found is not None else SerialSettings()
+        problems.extend(Problem(f"{where}.link{'.' + p.where if p.where else ''}", p.what)
+                        for p in link_problems(link, defaults))
     names = table.get("channel_names", [])
     if not isinstance(names, list) or not all(isinstance(n, str) and n for n in names):
         problems.append(Problem(f"{where}.channel_names", "expected a list of names"))
@@ -183,6 +201,11 @@ def build_config(data: Mapping[str, Any], source: str) -> Config:
             problems.extend(parse_options(spec.options, rig.assembler, "rig.assembler")[1])
     stages = [_kinded(t, f"stage[{i}]", STAGES, problems, stage_spec)
               for i, t in enumerate(_tables(data, "stage", problems))]
+    rig_table = data.get("rig", {})
+    if not isinstance(rig_table, dict) or rig_table.get("kind", "sensors") == "sensors":
+        problems.extend(Problem(f"stage[{i}].kind", "fill fills optical markers, and this rig (kind = \"sensors\") "
+                                "has 6-DOF sensors only: remove the stage or make the rig optical")
+                        for i, t in enumerate(_tables(data, "stage", [])) if _is_kind(t, "fill"))
     outputs = [_kinded(t, f"output[{i}]", OUTPUTS, problems, output_spec)
                for i, t in enumerate(_tables(data, "output", problems))]
     sections: dict[str, Any] = {}

@@ -9,6 +9,7 @@ returns every problem at once, each naming the key path, so ``capd check`` can l
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from collections.abc import Mapping
@@ -62,8 +63,8 @@ def _convert(value: Any, tp: Any, where: str, problems: list[Problem]) -> Any:
         items = [_convert(v, item_type, f"{where}[{i}]", problems) for i, v in enumerate(value)]
         return tuple(items) if origin is tuple else items
     if tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            problems.append(Problem(where, f"expected a number, got {value!r}"))
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            problems.append(Problem(where, f"expected a finite number, got {value!r}"))
             return value
         return float(value)
     if tp is int:
@@ -103,10 +104,20 @@ def parse_options(
         missing = field.default is dataclasses.MISSING and field.default_factory is dataclasses.MISSING
         if missing and name not in values:
             problems.append(Problem(f"{where}.{name}", "missing (required)"))
-    if problems:
-        return None, problems
-    instance = cls(**values)
+    instance = cls(**values) if not problems else _with_good_values(cls, values, problems, where)
     check = getattr(instance, "check", None)
     if check is not None:
-        problems.extend(Problem(f"{where}.{p.where}" if p.where else where, p.what) for p in check())
+        flagged = {p.where for p in problems}
+        found = (Problem(f"{where}.{p.where}" if p.where else where, p.what) for p in check())
+        problems.extend(p for p in found if p.where not in flagged)  # one line per key
     return (None if problems else instance), problems
+
+
+def _with_good_values(cls: type[T], values: dict[str, Any], problems: list[Problem], where: str) -> T | None:
+    """``cls`` from the values that had no problem (defaults for the others), so its own ``check``
+    still runs and a file's problems are all found in one pass; None when that cannot be built."""
+    bad = {p.where.removeprefix(f"{where}.").split("[", 1)[0].split(".", 1)[0] for p in problems}
+    try:
+        return cls(**{key: value for key, value in values.items() if key not in bad})
+    except (TypeError, ValueError):  # a required key is among the bad ones
+        return None

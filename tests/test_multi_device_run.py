@@ -132,6 +132,7 @@ def test_check_lists_every_problem_of_every_family_at_once() -> None:
         build_config(parse_toml(text, "studio.toml"), "studio.toml")
     where = sorted(p.where for p in caught.value.problems)
     assert where == [
+        "device[0].sensors",
         "device[0].units",
         "device[1].sensors",
         "device[2].hemisphere",

@@ -31,6 +31,7 @@ from capd.errors import DeviceError, Problem
 from capd.frame import Reading, Sample
 
 METRES_PER_UNIT = {"inches": 0.0254, "cm": 0.01}
+RECEIVERS = 4  # a FASTRAK's receiver ports (the protocol module reads more, as IS-900-style units send)
 # Station 1's list gives position, quaternion and CR LF: the CR LF is a two-byte end-of-record
 # check that resync relies on (VRPN ends its list with a space instead, one byte).
 CAPD_OUTPUT_LIST = (ft.ITEM_POSITION, ft.ITEM_QUATERNION, ft.ITEM_CRLF)
@@ -53,7 +54,7 @@ class FastrakOptions:
 
     def check(self) -> list[Problem]:
         return [
-            *channel_list_problems("stations", self.stations, ft.MAX_STATIONS),
+            *channel_list_problems("stations", self.stations, RECEIVERS),
             *hemisphere_problems(self.hemisphere),
             *timing_problems(self.poll_hz, self.watchdog_s, self.answer_timeout_s),
         ]

@@ -107,6 +107,24 @@ def open_link(url: str, defaults: SerialSettings | None = None, where: str = "li
     return factory(url, defaults or SerialSettings())
 
 
+def link_problems(url: str, defaults: SerialSettings) -> list[Problem]:
+    """What is wrong with a link URL (scheme, path, query keys and numbers), found without opening
+    anything, for ``capd check``; ``sim://`` URLs are the simulators' to check."""
+    parts = urlsplit(url)
+    if parts.scheme not in SCHEMES:
+        known = ", ".join(f"{s}://" for s in (*SCHEMES, "sim"))
+        return [Problem("", f"unknown link scheme {parts.scheme!r} in {url!r} (known: {known})")]
+    if parts.scheme == "serial" and not (parts.netloc + parts.path).strip("/"):
+        return [Problem("", f"no port path in {url!r} (serial:///dev/ttyUSB0, serial:///dev/serial/by-id/...)")]
+    if parts.scheme == "replay":
+        return []  # names a take, read when the replay starts
+    try:
+        open_link(url, defaults)
+    except ConfigError as error:
+        return list(error.problems)
+    return []
+
+
 def query_params(url: str) -> dict[str, str]:
     """The ``?key=value`` parameters of a link URL (last value wins)."""
     return {k: v[-1] for k, v in parse_qs(urlsplit(url).query).items()}
