@@ -48,6 +48,7 @@ def main() -> None:
     parser.add_argument("--formats", default=",".join(fuzz_cases.FORMATS), help="comma-separated formats")
     parser.add_argument("--limit-s", type=float, default=30.0, help="a case running longer is a hang (default 30)")
     args = parser.parse_args()
+    fuzz_cases.warm_up()
     tally = fuzz_cases.Tally()
     started = time.perf_counter()
     for name in args.formats.split(","):

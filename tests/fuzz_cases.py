@@ -12,6 +12,7 @@ and ``bench/fuzz.py`` (a long one with figures); nothing here asserts.
 from __future__ import annotations
 
 import contextlib
+import importlib
 import io
 import json
 import math
@@ -30,10 +31,14 @@ from typing import Any
 import numpy as np
 from hypothesis import strategies as st
 
+from capd.assembly import ASSEMBLERS
 from capd.cli import main
 from capd.formats.bvh import BvhFile, BvhJoint, format_bvh
 from capd.formats.c3d import MarkerData, write_c3d
 from capd.frame import Channel, ChannelKind, RigLayout
+from capd.outputs import OUTPUTS
+from capd.simulators import SIMULATORS
+from capd.stages import STAGES
 from capd.takes import chunks
 from capd.takes.chunks import Kind
 from capd.takes.model import FrameBlock, TakeData, TakeHeader
@@ -115,6 +120,16 @@ class Outcome:
     @property
     def clean(self) -> bool:
         return self.kind in ("ok", "refused", "damaged")
+
+
+def warm_up() -> None:
+    """Import every module a case can reach (stages, outputs, rig kinds, their scipy parts) once,
+    before any case is timed: an import cut short by the alarm would leave a half-made module that
+    every later case then trips on, and a cold import of scipy.signal takes seconds on a busy machine."""
+    for registry in (STAGES, OUTPUTS, ASSEMBLERS, SIMULATORS):
+        for module in registry.values():
+            importlib.import_module(module)
+    importlib.import_module("capd.formats.csv_export")
 
 
 class _Hang(BaseException):

@@ -10,7 +10,7 @@ from __future__ import annotations
 import pytest
 from hypothesis import HealthCheck, given, settings
 
-from tests.fuzz_cases import FORMATS, Case, run_case
+from tests.fuzz_cases import FORMATS, Case, run_case, warm_up
 
 CASE_LIMIT_S = 20.0  # a hang, not a slow case: the machine is shared and may be loaded
 MEMORY_LIMIT_BYTES = 500 * 2**20
@@ -38,4 +38,5 @@ def test_hostile_files_end_in_success_or_a_clean_refusal(name: str) -> None:
     def one(case: Case) -> None:
         _check(case)
 
+    warm_up()
     one()

@@ -8,11 +8,14 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import Any
 
+from capd.commands.takes import resolve_take
 from capd.formats.asf_amc import DEFAULT_RATE_HZ
 from capd.formats.bvh import METRES_PER_UNIT
-from capd.formats.convert import ConvertOptions, convert
+from capd.formats.convert import ConvertOptions, convert, file_format
+from capd.takes.writer import default_takes_folder
 
 
 def register(subparsers: Any) -> None:
@@ -35,6 +38,7 @@ def register(subparsers: Any) -> None:
         default=DEFAULT_RATE_HZ,
         help=f"the frame rate of an AMC input (default {DEFAULT_RATE_HZ:g} Hz)",
     )
+    parser.add_argument("--takes", metavar="DIR", help="the takes folder, where a take input is found by name")
     parser.set_defaults(func=run)
 
 
@@ -47,6 +51,10 @@ def run(args: argparse.Namespace) -> int:
         asf=args.asf,
         amc_rate_hz=args.rate,
     )
-    data = convert(args.input, args.output, options)
+    source = args.input
+    if "." not in Path(source).name or file_format(source) == "take":
+        folder = Path(args.takes).expanduser() if args.takes else default_takes_folder()
+        source = str(resolve_take(source, folder))
+    data = convert(source, args.output, options)
     print(f"wrote {args.output}: {data.frame_count} frames, {len(data.header.layout)} channels", file=sys.stderr)
     return 0

@@ -40,15 +40,15 @@ def _folder(args: argparse.Namespace) -> Path:
 
 
 def resolve_take(name: str, folder: Path) -> Path:
-    """``name`` as a path if it exists, else ``NAME.take`` or ``NAME.take.part`` in ``folder``."""
+    """``name`` as a path if it exists, else the take of that name in ``folder``: ``NAME``,
+    ``NAME.take`` or ``NAME.take.part`` (so ``scene12``, ``scene12.take`` and the path all work)."""
     path = Path(name)
-    if path.exists():
+    if path.exists() or path.name != name:  # a path with folders names that file, nothing else
         return path
-    for suffix in (TAKE_SUFFIX, PART_SUFFIX):
-        candidate = folder / f"{name}{suffix}"
-        if candidate.exists():
-            return candidate
-    raise FormatError(name, f"no such take (looked in {folder} too)")
+    for candidate in (name, f"{name}{TAKE_SUFFIX}", f"{name}{PART_SUFFIX}"):
+        if (folder / candidate).exists():
+            return folder / candidate
+    raise FormatError(name, f"no such take here or in the takes folder {folder}")
 
 
 def _state(reader: TakeReader) -> str:

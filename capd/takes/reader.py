@@ -331,19 +331,23 @@ def _checked_index(index: Index, data_start: int, index_offset: int) -> Index:
     if np.any(np.diff(index.t_host_ns) < 0) or np.any(np.diff(index.frames) < 0):
         raise ValueError("sync points are not in time order")
     fields = JsonFields(index.summary, "index summary")
-    fields.integer("frames", low=0)
-    fields.integer("raw_records", low=0, default=0)
-    fields.integer("missing_frames", low=0, default=0)
-    fields.optional_integer("t_first_ns")
-    fields.optional_integer("t_last_ns")
-    fields.flag("recovered", False)
-    for offset in fields.array("joint_layout_offsets", []):
+    summary = dict(index.summary)  # what readers use, each field checked and in its one form
+    summary["frames"] = fields.integer("frames", low=0)
+    summary["raw_records"] = fields.integer("raw_records", low=0, default=0)
+    summary["missing_frames"] = fields.integer("missing_frames", low=0, default=0)
+    summary["t_first_ns"] = fields.optional_integer("t_first_ns")
+    summary["t_last_ns"] = fields.optional_integer("t_last_ns")
+    summary["recovered"] = fields.flag("recovered", False)
+    summary["joint_layout_offsets"] = fields.array("joint_layout_offsets", [])
+    for offset in summary["joint_layout_offsets"]:
         if isinstance(offset, bool) or not isinstance(offset, int) or not data_start <= offset < index_offset:
             raise fields.wrong("joint_layout_offsets", "offsets inside the file", offset)
-    for gap in fields.array("gaps", []):
+    summary["gaps"] = fields.array("gaps", [])
+    for gap in summary["gaps"]:
         if not (isinstance(gap, list) and len(gap) == 2 and all(type(v) is int for v in gap)):
             raise fields.wrong("gaps", "pairs of integers", gap)
-    for number, item in enumerate(fields.array("damage", [])):
+    summary["damage"] = fields.array("damage", [])
+    for number, item in enumerate(summary["damage"]):
         damage = JsonFields(item, f"index summary damage[{number}]")
         damage.integer("start")
         damage.integer("end")
@@ -351,7 +355,7 @@ def _checked_index(index: Index, data_start: int, index_offset: int) -> Index:
         damage.text("reason")
         if set(damage.data) != {"start", "end", "frames_before", "reason"}:
             raise fields.wrong("damage", "start, end, frames_before and reason", item)
-    return index
+    return Index(index.frames, index.t_host_ns, index.offsets, summary)
 
 
 def read_take(path: str | os.PathLike[str]) -> TakeData:
