@@ -45,6 +45,22 @@ def report_input_error(error: InputError) -> None:
         print(f"capd: {error}", file=sys.stderr)
 
 
+class OneLineFormatter(logging.Formatter):
+    """Log records on one line each: a logged exception (ours or a library's, such as zeroconf's
+    when a multicast send fails) shows as its type and message, its traceback only with --debug."""
+
+    def __init__(self, fmt: str, debug: bool) -> None:
+        super().__init__(fmt)
+        self.debug = debug
+
+    def format(self, record: logging.LogRecord) -> str:
+        if self.debug or not record.exc_info:
+            return super().format(record)
+        error = record.exc_info[1]
+        quiet = logging.makeLogRecord({**record.__dict__, "exc_info": None, "exc_text": None, "stack_info": None})
+        return f"{super().format(quiet)} ({_describe(error)})"
+
+
 _FILE_ARGUMENTS = ("input", "take", "config", "amc", "asf", "sdf", "output", "path")
 
 
@@ -88,12 +104,19 @@ def _describe(error: BaseException | None) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command; Ctrl-C at any moment (while modules still load, too) ends it with 130, quietly."""
+    try:
+        return _run(argv)
+    except KeyboardInterrupt:
+        return 130
+
+
+def _run(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(
-        level=(logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)],
-        format="%(asctime)s %(name)s %(levelname)s %(message)s",
-    )
+    handler = logging.StreamHandler()
+    handler.setFormatter(OneLineFormatter("%(asctime)s %(name)s %(levelname)s %(message)s", debug=args.debug))
+    logging.basicConfig(level=(logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)], handlers=[handler])
     if args.command is None:
         parser.print_help(sys.stderr)
         return 2

@@ -8,7 +8,9 @@ Prints one line per stream: its schema and version, rig, rate, the announced add
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import json
+import socket
 import sys
 import threading
 from typing import Any
@@ -29,7 +31,14 @@ def register(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.timeout <= 0:
         raise UsageError(f"--timeout must be more than 0, got {args.timeout}")
-    streams = browse(threading.Event(), args.timeout, args.interface)
+    problems = [problem for address in args.interface if (problem := _not_local(address)) is not None]
+    if problems:
+        raise UsageError("; ".join(problems))
+    try:
+        streams = browse(threading.Event(), args.timeout, args.interface)
+    except OSError as error:  # no multicast route, an interface gone while browsing
+        print(f"capd: cannot browse mDNS: {error.strerror or error}", file=sys.stderr)
+        return 1
     if args.json:
         print(json.dumps([{"name": s.name, "addresses": list(s.addresses), "port": s.port, **s.properties}
                           for s in streams], indent=2))
@@ -43,3 +52,20 @@ def run(args: argparse.Namespace) -> int:
         print(f"{p.get('schema')} v{p.get('schemavers')}  rig {p.get('rig')}  {p.get('rate')} Hz  at {where}  "
               f"({stream.name.removesuffix('._osc._udp.local.')})")
     return 0
+
+
+def _not_local(address: str) -> str | None:
+    """What is wrong with ``--interface address``: not an IP address, or not one of this machine's.
+
+    Found by binding a socket to it, which sends nothing: no packet leaves for an address that is
+    not ours."""
+    try:
+        version = ipaddress.ip_address(address).version
+    except ValueError:
+        return f"--interface {address!r}: not an IP address"
+    with socket.socket(socket.AF_INET6 if version == 6 else socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        try:
+            probe.bind((address, 0))
+        except OSError:
+            return f"--interface {address}: not an address of this machine (ip address lists them)"
+    return None
