@@ -19,17 +19,15 @@ from typing import Any
 from urllib.parse import urlsplit
 
 from capd.assembly import assembler_spec
-from capd.control import ControlOptions
-from capd.control.http import HttpOptions
-from capd.discovery import DiscoveryOptions
 from capd.drivers import FAMILIES, family
 from capd.drivers.lifecycle import Family
-from capd.drivers.links import SerialSettings, link_problems
+from capd.drivers.links import link_problems
 from capd.errors import ConfigError, FormatError, Problem
 from capd.files import read_text
 from capd.options import parse_options
 from capd.outputs import OUTPUTS, OutputSpec, output_spec
-from capd.simulators import SIMULATORS
+from capd.sections import ControlOptions, DiscoveryOptions, HttpOptions, StatusOptions
+from capd.skeleton import sdf_problems
 from capd.stages import STAGES, StageSpec, stage_spec
 
 DEFAULT_CONFIG_NAME = "default.toml"
@@ -37,12 +35,15 @@ DEFAULT_CONFIG_NAME = "default.toml"
 
 @dataclass(frozen=True)
 class RigOptions:
-    """``[rig]``: the rig's name and how its frames are assembled."""
+    """``[rig]``: the rig's name, rate and skeleton, stated once for every part of it, and how
+    its frames are assembled."""
 
     name: str = "default"
     leader: str | None = None  # the device whose cycle makes a frame; the first device if unset
     kind: str = "sensors"  # "sensors", or a registered assembler kind such as "optical"
-    ring_frames: int = 1024
+    rate_hz: float | None = None  # frames per second; unset: the leader device's nominal rate
+    sdf: str | None = None  # the rig's skeleton (a shipped SDF's short name or a path), for stages and takes
+    ring_frames: int = 1024  # the measured history kept (more when a stage reads further back)
     stale_s: float = 0.1  # a non-leader sample older than this is marked invalid in a frame
     assembler: dict[str, Any] = field(default_factory=dict)
 
@@ -54,20 +55,11 @@ class RigOptions:
             problems.append(Problem("ring_frames", "must be at least 2"))
         if self.stale_s <= 0:
             problems.append(Problem("stale_s", "must be more than 0 (seconds)"))
+        if self.rate_hz is not None and not self.rate_hz > 0:
+            problems.append(Problem("rate_hz", "must be more than 0"))
+        if self.sdf is not None:
+            problems.extend(sdf_problems(self.sdf))
         return problems
-
-
-@dataclass(frozen=True)
-class StatusOptions:
-    """``[status]``: the live status line."""
-
-    interval_s: float = 10.0  # how often the status goes to the log when stdout is not a terminal
-    refresh_s: float = 0.5  # how often the line is redrawn on a terminal
-
-    def check(self) -> list[Problem]:
-        # Zero would redraw or log in a loop as fast as the core allows.
-        return [Problem(key, "must be more than 0 (seconds)") for key in ("interval_s", "refresh_s")
-                if getattr(self, key) <= 0]
 
 
 SECTIONS: dict[str, type[Any]] = {"status": StatusOptions, "control": ControlOptions, "http": HttpOptions,
@@ -137,11 +129,12 @@ def _device(table: Any, where: str, problems: list[Problem]) -> DeviceConfig | N
     if not isinstance(link, str) or "://" not in link:
         problems.append(Problem(f"{where}.link", f"missing or not a URL (serial://PATH, sim://FAMILY, ...): {link!r}"))
     elif link.startswith("sim://"):
-        simulated = urlsplit(link).netloc
-        if simulated not in SIMULATORS:
-            problems.append(Problem(f"{where}.link", f"no simulator {simulated!r} (known: {', '.join(SIMULATORS)})"))
+        simulated = family(urlsplit(link).netloc)
+        if simulated is None or simulated.simulator is None:
+            known = ", ".join(sorted(n for n in FAMILIES if (f := family(n)) is not None and f.simulator))
+            problems.append(Problem(f"{where}.link", f"no simulator {urlsplit(link).netloc!r} (known: {known})"))
     else:
-        defaults = found.serial_defaults if found is not None else SerialSettings()
+        defaults = found.serial_defaults if found is not None else None
         problems.extend(Problem(f"{where}.link{'.' + p.where if p.where else ''}", p.what)
                         for p in link_problems(link, defaults))
     names = table.get("channel_names", [])
@@ -198,14 +191,25 @@ def build_config(data: Mapping[str, Any], source: str) -> Config:
         if spec is None:
             problems.append(Problem("rig.kind", f"unknown rig kind {rig.kind!r}"))
         else:
-            problems.extend(parse_options(spec.options, rig.assembler, "rig.assembler")[1])
-    stages = [_kinded(t, f"stage[{i}]", STAGES, problems, stage_spec)
-              for i, t in enumerate(_tables(data, "stage", problems))]
+            moved = [k for k in ("sdf", "rate_hz") if k in rig.assembler]
+            problems.extend(Problem(f"rig.assembler.{k}", f"the rig's {k} is stated once: set [rig] {k} instead")
+                            for k in moved)
+            table = {k: v for k, v in rig.assembler.items() if k not in moved}
+            problems.extend(parse_options(spec.options, table, "rig.assembler")[1])
+    stage_tables = _tables(data, "stage", problems)
+    for i, table in enumerate(stage_tables):
+        if isinstance(table, dict) and "sdf" in table:
+            problems.append(Problem(f"stage[{i}].sdf", "the skeleton is the rig's: set [rig] sdf once instead"))
+    stage_tables = [{k: v for k, v in t.items() if k != "sdf"} if isinstance(t, dict) else t for t in stage_tables]
+    stages = [_kinded(t, f"stage[{i}]", STAGES, problems, stage_spec) for i, t in enumerate(stage_tables)]
+    if rig is not None and rig.sdf is None:
+        problems.extend(Problem(f"stage[{i}]", f"a {s[0].kind} stage needs the rig's skeleton: set [rig] sdf")
+                        for i, s in enumerate(stages) if s is not None and s[0].needs_skeleton)
     rig_table = data.get("rig", {})
     if not isinstance(rig_table, dict) or rig_table.get("kind", "sensors") == "sensors":
         problems.extend(Problem(f"stage[{i}].kind", "fill fills optical markers, and this rig (kind = \"sensors\") "
                                 "has 6-DOF sensors only: remove the stage or make the rig optical")
-                        for i, t in enumerate(_tables(data, "stage", [])) if _is_kind(t, "fill"))
+                        for i, t in enumerate(stage_tables) if _is_kind(t, "fill"))
     outputs = [_kinded(t, f"output[{i}]", OUTPUTS, problems, output_spec)
                for i, t in enumerate(_tables(data, "output", problems))]
     sections: dict[str, Any] = {}
@@ -289,9 +293,10 @@ def default_config() -> Config:
 
 
 def config_with_overrides(base: Mapping[str, Any], source: str, devices: list[str], osc: list[str], *,
-                          vmc: Sequence[str] = (), http: str | None = None, takes: str | None = None) -> Config:
+                          vmc: Sequence[str] = (), http: str | None = None, takes: str | None = None,
+                          control: str | None = None) -> Config:
     """``base`` (a parsed config) with ``--device FAMILY=URL``, ``--osc HOST:PORT``, ``--vmc
-    HOST:PORT`` and ``--http HOST:PORT`` applied.
+    HOST:PORT``, ``--http HOST:PORT`` and ``--control HOST:PORT`` applied.
 
     Devices named on the command line replace the file's; ``--osc`` replaces its OSC outputs and
     ``--vmc`` its VMC outputs; ``--http`` sets where the HTTP API listens; ``--takes`` is the
@@ -320,6 +325,8 @@ def config_with_overrides(base: Mapping[str, Any], source: str, devices: list[st
         data["output"] = outputs
     if http is not None:
         data["http"] = {**_table(data.get("http")), "listen": http}
+    if control is not None:
+        data["control"] = {**_table(data.get("control")), "listen": control}
     if takes is not None:
         data["control"] = {**_table(data.get("control")), "takes_folder": takes}
     if problems:

@@ -37,7 +37,6 @@ from capd.formats.bvh import BvhFile, BvhJoint, format_bvh
 from capd.formats.c3d import MarkerData, write_c3d
 from capd.frame import Channel, ChannelKind, RigLayout
 from capd.outputs import OUTPUTS
-from capd.simulators import SIMULATORS
 from capd.stages import STAGES
 from capd.takes import chunks
 from capd.takes.chunks import Kind
@@ -126,7 +125,7 @@ def warm_up() -> None:
     """Import every module a case can reach (stages, outputs, rig kinds, their scipy parts) once,
     before any case is timed: an import cut short by the alarm would leave a half-made module that
     every later case then trips on, and a cold import of scipy.signal takes seconds on a busy machine."""
-    for registry in (STAGES, OUTPUTS, ASSEMBLERS, SIMULATORS):
+    for registry in (STAGES, OUTPUTS, ASSEMBLERS):
         for module in registry.values():
             importlib.import_module(module)
     importlib.import_module("capd.formats.csv_export")

@@ -13,6 +13,7 @@ MISTAKES = """
 [rig]
 name = "studio"
 stale_s = 0                                        # rig.stale_s: a range
+sdf = "no-such-skeleton"                           # rig.sdf: an SDF by a name that is not shipped
 
 [[device]]
 name = "torso"
@@ -32,11 +33,6 @@ link = "serial:///dev/ttyUSB2?parityy=N"           # device[2].link.parityy: a q
 
 [[stage]]
 kind = "fill"                                      # stage[0].kind: marker filling on a magnetic rig
-sdf = "cmu-41"
-
-[[stage]]
-kind = "angles"
-sdf = "no-such-skeleton"                           # stage[1].sdf: an SDF by a name that is not shipped
 
 [[output]]
 kind = "osc"
@@ -54,7 +50,6 @@ FIXES = {
     "baud=11520O": "baud=115200",
     "parityy=N": "parity=N",
     'kind = "fill"                                      # stage[0].kind': 'kind = "smooth"  # stage[0].kind',
-    'sdf = "cmu-41"': "",
     "no-such-skeleton": "cmu-41",
     "127.0.0.1:70000": "127.0.0.1:9000",
     "payload = 10 ": "payload = 1472 ",

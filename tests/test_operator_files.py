@@ -120,7 +120,7 @@ def test_a_logged_library_exception_is_one_line_unless_debug() -> None:
 
 
 def test_ctrl_c_while_a_command_is_still_starting_is_quiet(monkeypatch: pytest.MonkeyPatch) -> None:
-    def interrupted() -> None:
+    def interrupted(*args: object) -> None:
         raise KeyboardInterrupt
 
     monkeypatch.setattr("capd.cli.build_parser", interrupted)
