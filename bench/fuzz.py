@@ -28,6 +28,8 @@ fuzz_cases: Any = importlib.import_module("tests.fuzz_cases")
 
 
 def run_format(name: str, cases: int, limit_s: float, tally: Any) -> None:
+    strategy = fuzz_cases.bvh_cases(large=True) if name == "bvh" else fuzz_cases.FORMATS[name]()
+
     @settings(
         max_examples=cases,
         deadline=None,
@@ -35,7 +37,7 @@ def run_format(name: str, cases: int, limit_s: float, tally: Any) -> None:
         phases=[Phase.generate],
         suppress_health_check=list(HealthCheck),
     )
-    @given(fuzz_cases.FORMATS[name]())
+    @given(strategy)
     def one(case: Any) -> None:
         tally.add(fuzz_cases.run_case(case, limit_s))
 

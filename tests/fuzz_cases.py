@@ -251,8 +251,10 @@ def _deep_bvh(depth: int, frames: int, channels: bool) -> str:
 
 
 @st.composite
-def bvh_cases(draw: Any) -> Case:
-    kind = draw(st.sampled_from(["valid", "words", "words", "words", "deep", "zero-width", "frames", "wide"]))
+def bvh_cases(draw: Any, large: bool = False) -> Case:
+    """BVH cases; ``large`` adds inputs near the memory budget and near 1 MB (seconds each: the bench's)."""
+    kinds = ["valid", "words", "words", "words", "deep", "zero-width", "frames", "wide"]
+    kind = draw(st.sampled_from(kinds + (["budget", "megabyte"] if large else [])))
     if kind == "deep":
         text, mutation = _deep_bvh(draw(st.sampled_from([10, 255, 256, 300, 5000])), 1, draw(st.booleans())), "deep"
     elif kind == "zero-width":
@@ -269,6 +271,20 @@ def bvh_cases(draw: Any) -> Case:
             f"Frame Time: 0.01\n" + "0\n" * frames
         )
         mutation = "many-still-joints"
+    elif kind == "budget":  # still joints cost memory but no bytes: at and just past the budget
+        joints, frames = 100, draw(st.sampled_from([5000, 5242, 5300]))
+        body = "".join(f"JOINT z{i} {{ OFFSET 0 0 0 }}\n" for i in range(joints - 1))
+        text = (
+            f"HIERARCHY\nROOT r {{ OFFSET 0 0 0 CHANNELS 1 Zrotation\n{body}}}\nMOTION\nFrames: {frames}\n"
+            f"Frame Time: 0.01\n" + "0\n" * frames
+        )
+        mutation = f"budget {frames} frames of {joints} joints"
+    elif kind == "megabyte":  # a valid file just under 1 MB
+        bvh = draw(bvh_files())
+        width = bvh.values.shape[1]
+        frames = 2**20 // (8 * width + 1) if width else 1
+        values = np.resize(np.round(bvh.values, 2), (frames, width)) if len(bvh.values) else np.zeros((frames, width))
+        text, mutation = format_bvh(BvhFile(bvh.joints, bvh.frame_time_s, values)), f"~1 MB, {frames} frames"
     else:
         text = format_bvh(draw(bvh_files()))
         mutation = "valid"
@@ -750,7 +766,7 @@ def toml_cases(draw: Any) -> Case:
 
 FORMATS: dict[str, Any] = {
     "take": take_cases,
-    "bvh": bvh_cases,
+    "bvh": bvh_cases,  # bench/fuzz.py adds bvh_cases(large=True)
     "asf/amc": asf_amc_cases,
     "c3d": c3d_cases,
     "toml": toml_cases,

@@ -76,7 +76,7 @@ MAX_DEPTH = 256
 """Joints nested deeper than this are refused: a body has a few dozen levels; a file nesting
 thousands is broken or hostile, and every tool that walks the hierarchy would pay for it."""
 TAKE_BYTES_PER_JOINT_FRAME = 256  # what one joint of one frame costs once read into a take
-MEMORY_FLOOR_BYTES = 256 * 2**20  # any file may use this much in memory ...
+MEMORY_FLOOR_BYTES = 128 * 2**20  # any file may use this much in memory ...
 MEMORY_PER_FILE_BYTE = 64  # ... and more only in proportion to its size
 _FRAME_TIME_S = (1e-7, 1e4)  # 10 MHz to one frame in almost three hours
 _WORD = re.compile(r"\S+")
