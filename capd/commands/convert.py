@@ -9,12 +9,15 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import Any
 
+from capd.commands.takes import resolve_take
 from capd.formats.asf_amc import DEFAULT_RATE_HZ
 from capd.formats.bvh import METRES_PER_UNIT
-from capd.formats.convert import ConvertOptions, convert
+from capd.formats.convert import ConvertOptions, convert, file_format
 from capd.solve.convert import convert_onto
+from capd.takes.writer import default_takes_folder
 
 
 def register(subparsers: Any) -> None:
@@ -45,6 +48,7 @@ def register(subparsers: Any) -> None:
     )
     parser.add_argument("--source", help="with --sdf: the SDF source the input's channels follow (default: its first)")
     parser.add_argument("--from-sdf", help="with --sdf: the SDF of the input's skeleton (default: found by its joints)")
+    parser.add_argument("--takes", metavar="DIR", help="the takes folder, where a take input is found by name")
     parser.set_defaults(func=run)
 
 
@@ -57,9 +61,13 @@ def run(args: argparse.Namespace) -> int:
         asf=args.asf,
         amc_rate_hz=args.rate,
     )
+    source = args.input
+    if "." not in Path(source).name or file_format(source) == "take":
+        folder = Path(args.takes).expanduser() if args.takes else default_takes_folder()
+        source = str(resolve_take(source, folder))
     if args.sdf is not None:
         done = convert_onto(
-            args.input, args.output, options, args.sdf or None, source_name=args.source, from_sdf=args.from_sdf
+            source, args.output, options, args.sdf or None, source_name=args.source, from_sdf=args.from_sdf
         )
         print(f"wrote {args.output}: {len(done.data.frames)} frames, {done.how} onto {done.sdf}", file=sys.stderr)
         if done.report is not None:
@@ -73,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
             )
         return 0
     warnings: list[str] = []
-    header, frames = convert(args.input, args.output, options, warnings=warnings)
+    header, frames = convert(source, args.output, options, warnings=warnings)
     for warning in warnings:
         print(f"warning: {args.input}: {warning}", file=sys.stderr)
     print(f"wrote {args.output}: {frames} frames, {len(header.layout)} channels", file=sys.stderr)

@@ -298,7 +298,7 @@ def convert(
     source: str,
     target: str,
     options: ConvertOptions,
-    on_terminal: Callable[[], bool] = sys.stderr.isatty,
+    on_terminal: Callable[[], bool] | None = None,
     warnings: list[str] | None = None,
 ) -> tuple[TakeHeader, int]:
     """Read ``source`` and write it as ``target``; return the header and frame count converted.
@@ -316,7 +316,7 @@ def convert(
         raise FormatError(target, "exists already (use --force to overwrite)")
     if kind not in WRITE_FORMATS:
         raise UsageError(f"{target}: capd does not write {kind} files (it writes {', '.join(WRITE_FORMATS)})")
-    enabled = on_terminal()
+    enabled = on_terminal() if on_terminal is not None else sys.stderr.isatty()  # the stream of the moment
     told: list[str] = [] if warnings is None else warnings
     source_kind = file_format(source)
     if source_kind in _STREAMED_FROM and kind in _STREAMED_TO:
