@@ -18,6 +18,7 @@ FAMILIES: dict[str, str] = {
     "flock": "capd.drivers.flock.driver",
     "trackir": "capd.drivers.trackir.driver",
     "wiimote": "capd.drivers.wiimote.driver",
+    "lsl": "capd.drivers.lsl.driver",
 }
 
 

@@ -35,6 +35,7 @@ def register(subparsers: Any) -> None:
         default=DEFAULT_RATE_HZ,
         help=f"the frame rate of an AMC input (default {DEFAULT_RATE_HZ:g} Hz)",
     )
+    parser.add_argument("--stream", metavar="NAME", help="the XDF input's stream to read (default: its MoCap streams)")
     parser.set_defaults(func=run)
 
 
@@ -46,6 +47,7 @@ def run(args: argparse.Namespace) -> int:
         bvh_up=args.bvh_up,
         asf=args.asf,
         amc_rate_hz=args.rate,
+        stream=args.stream,
     )
     data = convert(args.input, args.output, options)
     print(f"wrote {args.output}: {data.frame_count} frames, {len(data.header.layout)} channels", file=sys.stderr)

@@ -17,15 +17,15 @@ from pathlib import Path
 import numpy as np
 
 from capd.errors import FormatError, UsageError
-from capd.formats import asf_amc, bvh, c3d, csv_export
+from capd.formats import asf_amc, bvh, c3d, csv_export, xdf
 from capd.frame import Channel, ChannelKind, RigLayout
 from capd.takes.model import FrameBlock, TakeData, TakeHeader, regular_times_ns
 from capd.takes.reader import TakeReader
 from capd.takes.writer import PART_SUFFIX, write_take
 
-READ_FORMATS = ("take", "c3d", "bvh", "amc")
-WRITE_FORMATS = ("take", "c3d", "bvh", "csv")
-_SUFFIXES = {".take": "take", ".c3d": "c3d", ".bvh": "bvh", ".amc": "amc", ".csv": "csv", ".asf": "asf"}
+READ_FORMATS = ("take", "c3d", "bvh", "amc", "xdf")
+WRITE_FORMATS = ("take", "c3d", "bvh", "csv", "xdf")
+_SUFFIXES = {".take": "take", ".c3d": "c3d", ".bvh": "bvh", ".amc": "amc", ".csv": "csv", ".asf": "asf", ".xdf": "xdf"}
 _PROGRESS_MIN_FRAMES = 20_000
 
 
@@ -37,6 +37,7 @@ class ConvertOptions:
     bvh_up: str = "y"
     asf: str | None = None  # the ASF skeleton of an AMC motion (found beside it when None)
     amc_rate_hz: float = asf_amc.DEFAULT_RATE_HZ
+    stream: str | None = None  # the XDF stream to read (default: its MoCap streams)
 
 
 def file_format(path: str | os.PathLike[str]) -> str:
@@ -155,6 +156,8 @@ def load(
         return bvh.bvh_to_take(bvh.read_bvh(path), Path(path).name, options.bvh_units, options.bvh_up)
     if kind == "amc":
         return asf_amc.read_asf_amc(path, options.asf, options.amc_rate_hz)
+    if kind == "xdf":
+        return xdf.read_xdf(path, options.stream)
     if kind == "asf":
         raise UsageError(f"{path}: an ASF file is a skeleton only; convert its AMC motion (with --asf {path})")
     raise UsageError(f"{path}: capd does not read {kind} files (it reads {', '.join(READ_FORMATS)})")
@@ -187,6 +190,8 @@ def save(
         check_order(options.order)
         order = None if options.order is None else options.order.upper()
         bvh.write_bvh(path, bvh.take_to_bvh(data, name, order), options.force, progress)
+    elif kind == "xdf":
+        xdf.write_xdf(path, data, options.force)
     else:
         csv_export.write_csv(path, data, options.force, progress)
 

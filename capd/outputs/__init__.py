@@ -56,7 +56,8 @@ class OutputSpec:
     build: Callable[[Any, RigLayout, Clock], Output]
 
 
-OUTPUTS: dict[str, str] = {"osc": "capd.outputs.osc", "take": "capd.outputs.take", "vmc": "capd.outputs.vmc"}
+OUTPUTS: dict[str, str] = {"osc": "capd.outputs.osc", "take": "capd.outputs.take", "vmc": "capd.outputs.vmc",
+                           "lsl": "capd.outputs.lsl"}
 
 
 def output_spec(kind: str) -> OutputSpec | None:

@@ -86,6 +86,12 @@ def _open_replay(url: str, defaults: SerialSettings) -> Link:
     return open_replay(url, defaults)
 
 
+def _open_lsl(url: str, defaults: SerialSettings) -> Link:
+    from capd.drivers.lsl.link import open_lsl  # noqa: PLC0415 - pylsl only when used
+
+    return open_lsl(url, defaults)
+
+
 SCHEMES: dict[str, LinkFactory] = {
     "serial": _open_serial,
     "loop": _open_serial,
@@ -94,6 +100,7 @@ SCHEMES: dict[str, LinkFactory] = {
     "usb": _open_usb,
     "hid": _open_hid,
     "replay": _open_replay,
+    "lsl": _open_lsl,
 }
 
 

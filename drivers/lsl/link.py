@@ -1,0 +1,143 @@
+"""The ``lsl://`` link: one LSL stream resolved and pulled with pylsl; the only module of the family
+that imports it. No decoding: samples leave as the protocol's packets.
+
+URL: ``lsl://type=MoCap&name=NAME`` (or ``&source_id=ID``, ``&hostname=HOST``); the keys may also
+follow a ``?``. ``open`` resolves the stream (a short, bounded wait; when nothing answers the
+runner retries with backoff), opens an inlet and queues the stream's header. ``read`` pulls what
+arrived within the timeout, and stamps every sample with its age: this host's LSL clock now less
+the sender's timestamp plus LSL's clock offset (``time_correction``), so no sample is released
+before the first offset is known. A stream that goes away (the sender killed) raises
+``LinkClosed``; the inlet does not recover on its own, the runner reopens the link instead.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections import deque
+from typing import Any
+from urllib.parse import parse_qsl, urlsplit
+
+import numpy as np
+
+from capd.drivers.links import SerialSettings
+from capd.drivers.lsl import protocol as lp
+from capd.errors import ConfigError, LinkClosed, LinkError, Problem
+
+log = logging.getLogger("capd.device")
+
+KEYS = ("type", "name", "source_id", "hostname")
+RESOLVE_WAIT_S = 0.25  # one resolution round; the runner's backoff paces the retries
+OPEN_TIMEOUT_S = 1.0
+OFFSET_REFRESH_S = 1.0
+MAX_CHUNK = 512
+_HELD_CHUNKS = 64  # chunks kept while the first clock offset is measured
+
+
+def _pylsl() -> Any:
+    import pylsl  # noqa: PLC0415 - liblsl loads only when a rig reads or writes LSL
+
+    return pylsl
+
+
+def predicate(url: str) -> str:
+    """The XPath predicate that ``url`` asks LSL for; ``ConfigError`` when it asks for nothing."""
+    parts = urlsplit(url)
+    pairs = parse_qsl(parts.netloc, keep_blank_values=True) + parse_qsl(parts.query, keep_blank_values=True)
+    problems = [Problem(key, f"unknown lsl:// key (known: {', '.join(KEYS)})") for key, _ in pairs if key not in KEYS]
+    problems += [Problem(key, "may not contain a quote") for key, value in pairs if "'" in value]
+    wanted = {key: value for key, value in pairs if key in KEYS and value}
+    if not ({"name", "source_id"} & wanted.keys()):
+        problems.append(Problem("", f"{url!r} must name the stream (name=… or source_id=…)"))
+    if problems:
+        raise ConfigError(url, problems)
+    wanted.setdefault("type", lp.STREAM_TYPE)
+    return " and ".join(f"{key}='{value}'" for key, value in wanted.items())
+
+
+class LslLink:
+    """One LSL stream's samples as packets."""
+
+    def __init__(self, url: str) -> None:
+        self.url = url
+        self.predicate = predicate(url)
+        self.description = f"LSL stream where {self.predicate}"
+        self._inlet: Any = None
+        self._pending: deque[bytes] = deque()
+        self._held: deque[tuple[Any, Any]] = deque(maxlen=_HELD_CHUNKS)
+        self._offset_s: float | None = None
+        self._offset_due = 0.0
+        self._cancel = threading.Event()
+        self.offset_s: float | None = None  # the last clock offset, for the status
+
+    def open(self) -> None:
+        pylsl = _pylsl()
+        self._cancel.clear()
+        found = pylsl.resolve_bypred(self.predicate, 1, RESOLVE_WAIT_S)
+        if not found:
+            raise LinkError(f"no {self.description} answers on the network")
+        inlet = pylsl.StreamInlet(found[0], max_chunklen=1, recover=False)
+        try:
+            inlet.open_stream(OPEN_TIMEOUT_S)
+            info = inlet.info(OPEN_TIMEOUT_S)
+        except (pylsl.util.TimeoutError, pylsl.util.LostError) as error:
+            inlet.close_stream()
+            raise LinkError(f"{self.description}: {error or 'no answer'}") from None
+        self._inlet = inlet
+        self._offset_s = None
+        self._held.clear()
+        self._pending.clear()
+        self._pending.append(lp.encode_description(info.as_xml()))
+        log.info("connected to LSL stream %s (%s) on %s", info.name(), info.source_id(), info.hostname())
+
+    def close(self) -> None:
+        inlet, self._inlet = self._inlet, None
+        if inlet is not None:
+            inlet.close_stream()
+
+    def _offset(self, now_s: float) -> float | None:
+        if self._offset_s is None or now_s >= self._offset_due:
+            try:
+                self._offset_s = float(self._inlet.time_correction(0.0))  # never waits
+                self._offset_due = now_s + OFFSET_REFRESH_S
+                self.offset_s = self._offset_s
+            except _pylsl().util.TimeoutError:  # the first estimate is still being measured
+                pass
+        return self._offset_s
+
+    def read(self, timeout_s: float) -> bytes:
+        if self._pending:
+            return self._pending.popleft()
+        inlet = self._inlet
+        if inlet is None or self._cancel.is_set():
+            return b""
+        pylsl = _pylsl()
+        try:
+            values, stamps = inlet.pull_chunk(timeout=timeout_s, max_samples=MAX_CHUNK, min_samples=1, as_numpy=True)
+        except pylsl.util.LostError:
+            raise LinkClosed(f"{self.description} went away") from None
+        now_s = pylsl.local_clock()
+        if len(stamps):
+            self._held.append((values, stamps))
+        offset = self._offset(now_s)
+        if offset is None or not self._held:
+            return b""
+        packets = []
+        while self._held:
+            values, stamps = self._held.popleft()
+            ages = np.round((now_s - (np.asarray(stamps) + offset)) * 1e9).astype(np.int64)
+            packets.append(lp.encode_samples(ages, np.asarray(values, dtype=np.float32)))
+        return b"".join(packets)
+
+    def write(self, data: bytes) -> None:
+        """An inlet sends nothing; writes are dropped."""
+
+    def discard_input(self) -> None:
+        self._held.clear()
+
+    def cancel(self) -> None:
+        self._cancel.set()
+
+
+def open_lsl(url: str, defaults: SerialSettings | None = None) -> LslLink:
+    return LslLink(url)
