@@ -56,7 +56,8 @@ def _varlen(value: int) -> bytes:
     return struct.pack("<BQ", 8, value)
 
 
-def _chunk(tag: int, content: bytes) -> bytes:
+def chunk(tag: int, content: bytes) -> bytes:
+    """One XDF chunk: its length, its tag, its content."""
     return _varlen(len(content) + 2) + struct.pack("<H", tag) + content
 
 
@@ -97,40 +98,43 @@ def stream_header(data: TakeData, first_s: float) -> ET.Element:
     return info
 
 
-def _chunks_of(data: TakeData) -> Iterator[bytes]:
+def file_header(data: TakeData) -> bytes:
+    """The magic and the file header chunk."""
+    wall_ns = data.header.wall_start_ns
+    when = datetime.fromtimestamp(wall_ns / 1e9, UTC) if wall_ns else datetime.now(UTC)
+    return MAGIC + chunk(FILE_HEADER, _xml(_element("info", {"version": "1.0", "datetime": when.isoformat()})))
+
+
+def stream_chunks(data: TakeData, stream_id: int = STREAM_ID, clock_offset_s: float = 0.0) -> Iterator[bytes]:
+    """One take's stream: its header, samples, clock offsets, boundaries and footer."""
     frames = data.frames
-    layout = data.header.layout
     stamps = frames.t_host_ns / 1e9
     count = len(frames)
     first = float(stamps[0]) if count else 0.0
-    stream_id = struct.pack("<I", STREAM_ID)
-    yield MAGIC
-    now = (
-        datetime.fromtimestamp(data.header.wall_start_ns / 1e9, UTC) if data.header.wall_start_ns else datetime.now(UTC)
-    )
-    yield _chunk(FILE_HEADER, _xml(_element("info", {"version": "1.0", "datetime": now.isoformat()})))
-    yield _chunk(STREAM_HEADER, stream_id + _xml(stream_header(data, first)))
-    packer = lp.RowPacker(layout)
+    sid = struct.pack("<I", stream_id)
+    yield chunk(STREAM_HEADER, sid + _xml(stream_header(data, first)))
+    packer = lp.RowPacker(data.header.layout)
     rows = np.empty(count, dtype=[("stamp_bytes", "u1"), ("stamp", "<f8"), ("values", "<f4", (packer.width,))])
     rows["stamp_bytes"] = 8
     rows["stamp"] = stamps
     values = rows["values"]
     for k in range(count):
-        values[k] = packer.pack_arrays(
-            frames.positions[k], frames.rotations[k], frames.valid[k], frames.filled[k], values[k]
-        )
+        packer.pack_arrays(frames.positions[k], frames.rotations[k], frames.valid[k], frames.filled[k], values[k])
     offsets: list[float] = []
     next_offset = next_boundary = first
     for start in range(0, count, SAMPLES_PER_CHUNK):
         block = rows[start : start + SAMPLES_PER_CHUNK]
         if block["stamp"][0] >= next_offset:
             offsets.append(float(block["stamp"][0]))
-            yield _chunk(CLOCK_OFFSET, stream_id + struct.pack("<dd", offsets[-1], 0.0))
+            yield chunk(CLOCK_OFFSET, sid + struct.pack("<dd", offsets[-1], clock_offset_s))
             next_offset = offsets[-1] + OFFSET_INTERVAL_S
-        yield _chunk(SAMPLES, stream_id + _varlen(len(block)) + block.tobytes())
+        yield chunk(SAMPLES, sid + _varlen(len(block)) + block.tobytes())
         if block["stamp"][-1] >= next_boundary + BOUNDARY_INTERVAL_S:
-            yield _chunk(BOUNDARY, BOUNDARY_UUID)
+            yield chunk(BOUNDARY, BOUNDARY_UUID)
             next_boundary = float(block["stamp"][-1])
+    if count and (not offsets or offsets[-1] < stamps[-1]):
+        offsets.append(float(stamps[-1]))  # LabRecorder measures once more as it stops
+        yield chunk(CLOCK_OFFSET, sid + struct.pack("<dd", offsets[-1], clock_offset_s))
     footer = _element(
         "info",
         {
@@ -143,16 +147,17 @@ def _chunks_of(data: TakeData) -> Iterator[bytes]:
     for time_s in offsets:
         offset = ET.SubElement(clock_offsets, "offset")
         ET.SubElement(offset, "time").text = repr(time_s)
-        ET.SubElement(offset, "value").text = "0.0"
-    yield _chunk(STREAM_FOOTER, stream_id + _xml(footer))
+        ET.SubElement(offset, "value").text = repr(clock_offset_s)
+    yield chunk(STREAM_FOOTER, sid + _xml(footer))
 
 
 def write_xdf(path: str | os.PathLike[str], data: TakeData, force: bool = False) -> None:
     """Write a take as an XDF file; an existing file is refused unless ``force``."""
 
     def write(handle: BinaryIO) -> None:
-        for chunk in _chunks_of(data):
-            handle.write(chunk)
+        handle.write(file_header(data))
+        for part in stream_chunks(data):
+            handle.write(part)
 
     write_atomically(path, write, force)
 
