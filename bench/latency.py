@@ -135,7 +135,8 @@ def run_case(stations: int, rate_hz: float, frames: int, extra_config: str) -> n
 
 
 def _drive(master: int, receiver: socket.socket, case: tuple[int, float, int],
-           capd: subprocess.Popen[str]) -> np.ndarray:
+           capd: subprocess.Popen[str], writes: list[int] | None = None) -> np.ndarray:
+    """Drive one case; ``writes`` (when given) gets each cycle's write time."""
     stations, rate_hz, frames = case
     model = FastrakModel(stations=stations, baud=115200)
     model.set_origin(time.monotonic_ns())
@@ -153,7 +154,7 @@ def _drive(master: int, receiver: socket.socket, case: tuple[int, float, int],
     model.continuous = False  # from here this script writes the records, at the case's rate
     fmt = model.format_for(1)
     arrivals = FrameArrivals(f"/capd/bench/sensor/fastrak-{stations}")
-    writes: list[int] = []
+    writes = [] if writes is None else writes
     period_ns = round(1e9 / rate_hz)
     next_write = time.monotonic_ns() + period_ns
     total = frames + SETTLE_FRAMES

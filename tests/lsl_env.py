@@ -1,43 +1,29 @@
 """liblsl kept on loopback for the LSL tests: one lsl_api.cfg per test process, named by LSLAPICFG.
 
-Import this before anything touches liblsl (it loads its configuration once per process). Streams
-resolve only on this machine (``ResolveScope = machine``: queries go to 127.0.0.1 alone, TTL 0),
-over IPv4 on the loopback interface, and in a session of this process's own (``SessionID``), so
-other test runs on the same machine neither see these streams nor show theirs.
+Import this before anything uses liblsl (it reads its configuration once per process, at its
+first call). The file is ``capd.drivers.lsl.link.loopback_api_config``: streams resolve only on
+this machine, over loopback, and in a session of this process's own, so other test runs on the
+same machine neither see these streams nor show theirs. Daemons a test starts inherit it.
 """
 
 from __future__ import annotations
 
+import atexit
 import os
 import tempfile
 import uuid
 from pathlib import Path
 
-SESSION_ID = f"capd-test-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-CONFIG = f"""\
-[ports]
-IPv6 = disable
+from capd.drivers.lsl.link import loopback_api_config
 
-[multicast]
-ResolveScope = machine
-ListenAddress = 127.0.0.1
-Interfaces = {{127.0.0.1}}
-
-[lab]
-SessionID = {SESSION_ID}
-KnownPeers = {{}}
-
-[log]
-level = -3
-"""
+SESSION_PREFIX = "capd-test-"
 
 
 def _install() -> Path:
-    existing = os.environ.get("LSLAPICFG")
-    if existing and Path(existing).is_file() and "capd-test-" in Path(existing).read_text(encoding="utf-8"):
-        return Path(existing)  # a daemon started by a test: keep its parent's session
-    path = Path(tempfile.gettempdir()) / f"capd-lsl-{SESSION_ID}.cfg"
-    path.write_text(CONFIG, encoding="utf-8")
+    session = f"{SESSION_PREFIX}{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    path = Path(tempfile.gettempdir()) / f"capd-lsl-{session}.cfg"
+    path.write_text(loopback_api_config(session), encoding="utf-8")
+    atexit.register(path.unlink, missing_ok=True)
     os.environ["LSLAPICFG"] = str(path)
     return path
 

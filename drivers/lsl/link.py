@@ -34,6 +34,19 @@ MAX_CHUNK = 512
 _HELD_CHUNKS = 64  # chunks kept while the first clock offset is measured
 
 
+def loopback_api_config(session_id: str) -> str:
+    """An ``lsl_api.cfg`` that keeps liblsl on this machine: resolution queries go to 127.0.0.1
+    alone with a TTL of 0 (``ResolveScope = machine``), over IPv4 on the loopback interface, in
+    the session ``session_id`` (streams of other sessions stay invisible). For a studio on one
+    machine, the tests and the benchmarks."""
+    return (
+        "[ports]\nIPv6 = disable\n\n"
+        "[multicast]\nResolveScope = machine\nListenAddress = 127.0.0.1\nInterfaces = {127.0.0.1}\n\n"
+        f"[lab]\nSessionID = {session_id}\nKnownPeers = {{}}\n\n"
+        "[log]\nlevel = -3\n"
+    )
+
+
 def _pylsl() -> Any:
     import pylsl  # noqa: PLC0415 - liblsl loads only when a rig reads or writes LSL
 

@@ -82,27 +82,26 @@ def rig_channels(layout: RigLayout) -> list[ChannelInfo]:
 
 
 class RowPacker:
-    """Frames into float32 rows of ``rig_channels``' layout, with a few array assignments."""
+    """Frames into float32 rows of ``rig_channels``' layout: one gather from the frame's arrays."""
 
     def __init__(self, layout: RigLayout) -> None:
-        self.width = len(rig_channels(layout))
-        positions, rotating, rotations, valid, filled = [], [], [], [], []
-        column = 0
+        count = len(layout)
+        # A row gathers from [positions (3N), rotations (4N), valid (N), filled (N)], flattened.
+        rotations, valid, filled = 3 * count, 7 * count, 8 * count
+        gather: list[int] = []
+        owner: list[int] = []
+        is_value: list[bool] = []
         for i, channel in enumerate(layout.channels):
-            positions.append([column, column + 1, column + 2])
-            column += 3
+            columns = [3 * i, 3 * i + 1, 3 * i + 2]
             if channel.kind is not ChannelKind.MARKER:
-                rotating.append(i)
-                rotations.append([column, column + 1, column + 2, column + 3])
-                column += 4
-            valid.append(column)
-            filled.append(column + 1)
-            column += 2
-        self._positions = np.array(positions, dtype=np.int64).reshape(-1, 3)
-        self._rotating = np.array(rotating, dtype=np.int64)
-        self._rotations = np.array(rotations, dtype=np.int64).reshape(-1, 4)
-        self._valid = np.array(valid, dtype=np.int64)
-        self._filled = np.array(filled, dtype=np.int64)
+                columns += [rotations + 4 * i + k for k in (3, 0, 1, 2)]  # x y z w -> A(w) B C D
+            gather += [*columns, valid + i, filled + i]
+            owner += [i] * (len(columns) + 2)
+            is_value += [True] * len(columns) + [False, False]
+        self.width = len(gather)
+        self._gather = np.array(gather, dtype=np.int64)
+        self._owner = np.array(owner, dtype=np.int64)
+        self._is_value = np.array(is_value, dtype=bool)
 
     def pack(self, frame: Frame, out: Float32Array) -> Float32Array:
         """Write ``frame`` into ``out`` (``width`` floats); invalid channels' values are NaN."""
@@ -112,12 +111,10 @@ class RowPacker:
         self, positions: FloatArray, rotations: FloatArray, valid: BoolArray, filled: BoolArray, out: Float32Array
     ) -> Float32Array:
         """``pack`` from the arrays of a frame (or of its joints)."""
-        out[self._positions] = np.where(valid[:, None], positions, np.nan)
-        if len(self._rotating):
-            quaternions = rotations[self._rotating][:, [3, 0, 1, 2]]  # x y z w -> A(w) B C D
-            out[self._rotations] = np.where(valid[self._rotating, None], quaternions, np.nan)
-        out[self._valid] = valid
-        out[self._filled] = filled
+        source = np.concatenate((positions.ravel(), rotations.ravel(), valid, filled))
+        out[:] = source[self._gather]
+        if not valid.all():
+            out[self._is_value & ~valid[self._owner]] = np.nan
         return out
 
 
