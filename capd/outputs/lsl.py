@@ -128,7 +128,8 @@ class LslOutlet:
         """The rig's devices (their families name the acquisition system)."""
         self._families = sorted({str(d.get("family", "")) for d in devices if d.get("family")})
 
-    def _acquisition(self) -> tuple[str, str]:
+    def acquisition(self) -> tuple[str, str]:
+        """The acquisition system's manufacturer and model, as the meta-data names them."""
         manufacturer = (
             self.options.manufacturer or ", ".join(sorted({MANUFACTURERS.get(f, f) for f in self._families})) or "capd"
         )
@@ -141,7 +142,7 @@ class LslOutlet:
         info = pylsl.StreamInfo(
             name, lp.STREAM_TYPE, len(lp.rig_channels(layout)), self.options.rate_hz, pylsl.cf_float32, source_id
         )
-        manufacturer, model = self._acquisition()
+        manufacturer, model = self.acquisition()
         _mirror(lp.description(layout, manufacturer, model, self.options.compensated_lag_s), info.desc())
         return info
 

@@ -19,7 +19,7 @@ from typing import ClassVar, Literal
 
 from capd.clock import Clock
 from capd.drivers.lifecycle import DecoderBase, DeviceIO, DeviceStatus, Driver, Family, feed_counted
-from capd.drivers.links import SerialSettings
+from capd.drivers.links import Link, SerialSettings
 from capd.drivers.lsl import protocol as lp
 from capd.errors import DeviceError, Problem, ProtocolError
 from capd.frame import ChannelKind, Reading, Sample
@@ -33,7 +33,7 @@ class LslOptions:
 
     objects: list[str] = field(default_factory=list)  # the stream's markers/objects, in channel order
     kind: Literal["sensor", "marker"] = "sensor"  # what the channels are in this rig
-    watchdog_s: float = 1.0
+    watchdog_s: float = 2.0  # silence before the stream is resolved afresh (a sender gone without a word)
     answer_timeout_s: float = 2.0  # how long to wait for the stream's header after connecting
 
     def check(self) -> list[Problem]:
@@ -124,6 +124,9 @@ class LslDriver(Driver):
                     pose = lp.read_pose(obj, record.values)
                     samples.append(Sample(self.name, channel, t_ns, pose.position, pose.orientation, valid=pose.valid))
         return samples
+
+    def silence_message(self, link: Link, seconds: float, garbage: bool) -> str:
+        return f"no sample from {link.description} in {seconds:g} s; is its sender running?"
 
     def resync(self, io: DeviceIO) -> None:
         """A silent stream keeps its header: only a partial packet is dropped."""

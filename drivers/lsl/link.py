@@ -31,7 +31,7 @@ RESOLVE_WAIT_S = 0.25  # one resolution round; the runner's backoff paces the re
 OPEN_TIMEOUT_S = 1.0
 OFFSET_REFRESH_S = 1.0
 MAX_CHUNK = 512
-_HELD_CHUNKS = 64  # chunks kept while the first clock offset is measured
+MAX_HELD_SAMPLES = 8192  # kept while the first clock offset is measured (about 0.6 s on loopback)
 
 
 def loopback_api_config(session_id: str) -> str:
@@ -77,7 +77,9 @@ class LslLink:
         self.description = f"LSL stream where {self.predicate}"
         self._inlet: Any = None
         self._pending: deque[bytes] = deque()
-        self._held: deque[tuple[Any, Any]] = deque(maxlen=_HELD_CHUNKS)
+        self._held: deque[tuple[Any, Any]] = deque()
+        self._held_samples = 0
+        self.dropped_samples = 0  # held too long without a clock offset
         self._offset_s: float | None = None
         self._offset_due = 0.0
         self._cancel = threading.Event()
@@ -98,7 +100,8 @@ class LslLink:
             raise LinkError(f"{self.description}: {error or 'no answer'}") from None
         self._inlet = inlet
         self._offset_s = None
-        self._held.clear()
+        self._offset(pylsl.local_clock())  # starts measuring the offset now
+        self.discard_input()
         self._pending.clear()
         self._pending.append(lp.encode_description(info.as_xml()))
         log.info("connected to LSL stream %s (%s) on %s", info.name(), info.source_id(), info.hostname())
@@ -129,24 +132,37 @@ class LslLink:
             values, stamps = inlet.pull_chunk(timeout=timeout_s, max_samples=MAX_CHUNK, min_samples=1, as_numpy=True)
         except pylsl.util.LostError:
             raise LinkClosed(f"{self.description} went away") from None
-        now_s = pylsl.local_clock()
         if len(stamps):
-            self._held.append((values, stamps))
-        offset = self._offset(now_s)
+            self._hold(values, stamps)
+        offset = self._offset(pylsl.local_clock())
         if offset is None or not self._held:
             return b""
-        packets = []
-        while self._held:
-            values, stamps = self._held.popleft()
-            ages = np.round((now_s - (np.asarray(stamps) + offset)) * 1e9).astype(np.int64)
-            packets.append(lp.encode_samples(ages, np.asarray(values, dtype=np.float32)))
-        return b"".join(packets)
+        held = list(self._held)
+        self._held.clear()
+        self._held_samples = 0
+        values = np.concatenate([v for v, _ in held]).astype(np.float32)
+        stamps = np.concatenate([t for _, t in held])
+        # The age is taken last, so the runner's arrival time (read right after this returns)
+        # less the age is the acquisition time on this host's clock, to a few microseconds.
+        ages = np.round((pylsl.local_clock() - (stamps + offset)) * 1e9).astype(np.int64)
+        return lp.encode_samples(ages, values)
+
+    def _hold(self, values: Any, stamps: Any) -> None:
+        self._held.append((values, stamps))
+        self._held_samples += len(stamps)
+        while self._held_samples > MAX_HELD_SAMPLES:
+            _, oldest = self._held.popleft()
+            self._held_samples -= len(oldest)
+            if not self.dropped_samples:
+                log.warning("%s: no clock offset yet; dropping the oldest samples", self.description)
+            self.dropped_samples += len(oldest)
 
     def write(self, data: bytes) -> None:
         """An inlet sends nothing; writes are dropped."""
 
     def discard_input(self) -> None:
         self._held.clear()
+        self._held_samples = 0
 
     def cancel(self) -> None:
         self._cancel.set()
