@@ -4,7 +4,9 @@ Each output that can describe itself (``advertisement()``: capd's OSC and VMC ou
 registered as ``<name>._osc._udp.local.`` with TXT keys, capd's own convention:
 
 ``txtvers=1``, ``schema`` (``capd`` or ``vmc``), ``schemavers``, ``rig``, ``rate`` (Hz, the
-output's own or the rig's measured rate), ``version`` (capd's), ``output`` (the output's name).
+output's own or the rig's measured rate), ``version`` (capd's), ``output`` (the output's name),
+and ``lsl`` when the rig also streams to the Lab Streaming Layer: its streams as
+``name/source_id``, comma-separated (LSL resolves them itself; this says they are the same rig).
 
 The service's port is the output's first destination port and its addresses those of the local
 interfaces through which the destinations are reached; it is announced on those interfaces only
@@ -46,6 +48,7 @@ SERVICE_TYPE = "_osc._udp.local."
 TXT_VERSION = "1"
 _RATE_CHANGE = 0.02  # a measured rate must move this much (relative) before the TXT record follows
 _MAX_INSTANCE_BYTES = 63
+_MAX_TXT_VALUE = 250  # a TXT string holds 255 bytes, "lsl=" included
 
 
 @dataclass(frozen=True)
@@ -69,8 +72,8 @@ class DiscoveryOptions:
         return problems
 
 
-def txt_properties(advertisement: Advertisement, rate_hz: float) -> dict[str, str]:
-    """The TXT keys announced for one output."""
+def txt_properties(advertisement: Advertisement, rate_hz: float, lsl: str = "") -> dict[str, str]:
+    """The TXT keys announced for one output (``lsl``: the rig's LSL streams, if any)."""
     return {
         "txtvers": TXT_VERSION,
         "schema": advertisement.schema,
@@ -79,6 +82,7 @@ def txt_properties(advertisement: Advertisement, rate_hz: float) -> dict[str, st
         "rate": f"{rate_hz:g}",
         "version": capd.__version__,
         "output": advertisement.name,
+        **({"lsl": lsl.encode("utf-8")[:_MAX_TXT_VALUE].decode("utf-8", "ignore")} if lsl else {}),
     }
 
 
@@ -137,6 +141,9 @@ class Discovery:
                 found.append(describe())
         return found
 
+    def _lsl_streams(self) -> str:
+        return ",".join(o.lsl_stream() for o in self.pipeline.outputs if hasattr(o, "lsl_stream"))
+
     def _zeroconf(self, interfaces: frozenset[str]) -> Zeroconf:
         zc = self._zeroconfs.get(interfaces)
         if zc is None:
@@ -155,6 +162,7 @@ class Discovery:
 
     def _sync(self) -> None:
         measured = self.pipeline.rate_hz()
+        lsl = self._lsl_streams()
         current = self._advertisements()
         names = {a.name for a in current}
         for gone in [n for n in self._registered if n not in names]:
@@ -169,7 +177,7 @@ class Discovery:
                 self._withdraw(advertisement.name)
                 registration = None
             if registration is None:
-                self._register(advertisement, interfaces, rate)
+                self._register(advertisement, interfaces, rate, lsl)
                 continue
             if not registration.probing.done():
                 continue
@@ -178,7 +186,7 @@ class Discovery:
                 continue
             if abs(rate - registration.rate_hz) <= _RATE_CHANGE * max(registration.rate_hz, 1.0):
                 rate = registration.rate_hz
-            properties = txt_properties(advertisement, rate)
+            properties = txt_properties(advertisement, rate, lsl)
             if properties != registration.info.decoded_properties or advertisement.port != registration.info.port:
                 info = self._info(registration.info.name, advertisement, interfaces, properties)
                 registration.zeroconf.update_service(info)
@@ -191,10 +199,10 @@ class Discovery:
         return ServiceInfo(SERVICE_TYPE, name, port=advertisement.port, properties=properties,
                            parsed_addresses=sorted(interfaces), server=f"{host}.local.")
 
-    def _register(self, advertisement: Advertisement, interfaces: frozenset[str], rate: float) -> None:
+    def _register(self, advertisement: Advertisement, interfaces: frozenset[str], rate: float, lsl: str) -> None:
         zc = self._zeroconf(interfaces)
         name = f"{instance_name(self.options.name, advertisement)}.{SERVICE_TYPE}"
-        info = self._info(name, advertisement, interfaces, txt_properties(advertisement, rate))
+        info = self._info(name, advertisement, interfaces, txt_properties(advertisement, rate, lsl))
         # Submitted, not awaited: probing for the name takes a second, which would hold up the
         # daemon's stop; a clash renames the service (allow_name_change) while it probes.
         loop = zc.loop
