@@ -65,13 +65,16 @@ def inlet_main(name: str, out: str) -> int:
     arrivals: list[int] = []
     stamps: list[float] = []
     deadline = time.monotonic() + INLET_SECONDS
+    closing = False
     while time.monotonic() < deadline:
-        _, times = inlet.pull_chunk(timeout=0.05, max_samples=64, min_samples=1, as_numpy=True)
+        _, times = inlet.pull_chunk(timeout=0.2 if closing else 0.05, max_samples=64, min_samples=1, as_numpy=True)
         now = time.monotonic_ns()
         arrivals += [now] * len(times)
         stamps += list(times)
-        if select.select([sys.stdin], [], [], 0)[0] and not sys.stdin.read(1):
-            break
+        if closing and not len(times):
+            break  # stdin closed and nothing more in flight
+        if not closing and select.select([sys.stdin], [], [], 0)[0] and not sys.stdin.read(1):
+            closing = True
     np.save(out, np.column_stack([np.array(arrivals, dtype=np.float64), (np.array(stamps) - lsl_minus_mono) * 1e9]))
     return 0
 
@@ -120,8 +123,9 @@ def latency_case(stations: int, rate_hz: float, frames: int, folder: str) -> tup
     return osc, np.array(lsl) / 1e6
 
 
-def cpu_case(sensors: int, frames: int, folder: str) -> tuple[float, float]:
-    """µs of CPU per frame: the frame thread in ``send``, and the whole process."""
+def cpu_case(sensors: int, frames: int, folder: str) -> tuple[float, float, float]:
+    """µs of CPU per frame at 240 Hz: the frame thread in ``send`` and the whole process; and the
+    frame thread's when frames come back to back."""
     from capd.clock import MonotonicClock  # noqa: PLC0415
     from capd.frame import Channel, ChannelKind, Frame, RigLayout  # noqa: PLC0415
     from capd.outputs.lsl import LslOutlet, LslOutputOptions  # noqa: PLC0415
@@ -146,11 +150,16 @@ def cpu_case(sensors: int, frames: int, folder: str) -> tuple[float, float]:
         outlet.send(frame)
         thread_ns += time.thread_time_ns() - before
     process_ns = time.process_time_ns() - process_start
+    before = time.thread_time_ns()
+    for k in range(frames):  # back to back: the cost with warm caches, as bench/latency.py's encoder figure
+        frame.seq = k
+        outlet.send(frame)
+    warm_ns = time.thread_time_ns() - before
     received = inlet.finish()
     outlet.close()
-    if len(received) < frames:
-        print(f"  (the inlet got {len(received)} of {frames} samples)")
-    return thread_ns / frames / 1e3, process_ns / frames / 1e3
+    if len(received) < 2 * frames:
+        print(f"  (the inlet got {len(received)} of {2 * frames} samples)")
+    return thread_ns / frames / 1e3, process_ns / frames / 1e3, warm_ns / frames / 1e3
 
 
 def summary(latencies: np.ndarray) -> str:
@@ -180,10 +189,11 @@ def main() -> int:
             print(f"{label:>7}: OSC datagram: {summary(osc)}")
             print(f"{'':>7}  LSL inlet:    {summary(lsl)}")
         for sensors in (4, 16):
-            thread_us, process_us = cpu_case(sensors, args.cpu_frames, folder)
+            thread_us, process_us, warm_us = cpu_case(sensors, args.cpu_frames, folder)
             print(
                 f"LSL outlet, {sensors} sensors at 240 Hz: send {thread_us:.1f} us CPU/frame on the frame thread, "
-                f"{process_us:.1f} us CPU/frame for the whole process (liblsl's threads included)"
+                f"{process_us:.1f} us CPU/frame for the whole process (liblsl's threads included); "
+                f"back to back {warm_us:.1f} us/frame"
             )
     Path(os.environ["LSLAPICFG"]).unlink(missing_ok=True)
     return 0

@@ -2,9 +2,9 @@
 
 ``open_link(url, defaults)`` returns an unopened ``Link``. Schemes: ``serial://PATH?baud=…``
 (pyserial, whose own ``loop://``, ``socket://`` and ``spy://`` URLs pass straight through),
-``usb://VID:PID`` (pyusb bulk endpoints) and ``hid://VID:PID`` (hidapi). Only the modules of this
-package import pyserial, pyusb or hidapi, and they translate those libraries' exceptions into
-``capd.errors.LinkError`` once.
+``usb://VID:PID`` (pyusb bulk endpoints), ``hid://VID:PID`` (hidapi) and ``lsl://…`` (an LSL
+stream, ``drivers/lsl/link.py``). Only the modules of this package import pyserial, pyusb or
+hidapi, and they translate those libraries' exceptions into ``capd.errors.LinkError`` once.
 """
 
 from __future__ import annotations

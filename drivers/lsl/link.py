@@ -91,6 +91,8 @@ class LslLink:
         found = pylsl.resolve_bypred(self.predicate, 1, RESOLVE_WAIT_S)
         if not found:
             raise LinkError(f"no {self.description} answers on the network")
+        if found[0].channel_format() == pylsl.cf_string:
+            raise LinkError(f"{self.description} is a stream of strings, not of positions")
         inlet = pylsl.StreamInlet(found[0], max_chunklen=1, recover=False)
         try:
             inlet.open_stream(OPEN_TIMEOUT_S)
