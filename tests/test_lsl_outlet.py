@@ -15,8 +15,8 @@ import pytest
 from capd.clock import MonotonicClock
 from capd.config import build_config
 from capd.drivers.lsl import protocol as lp
-from capd.frame import Frame
-from capd.outputs.lsl import LslOutlet
+from capd.frame import Channel, ChannelKind, Frame, JointFrame, RigLayout
+from capd.outputs.lsl import LslOutlet, LslOutputOptions
 from capd.pipeline import Pipeline
 from tests import lsl_env
 
@@ -185,3 +185,52 @@ def test_every_frame_arrives_in_order_stamped_with_its_acquisition_time() -> Non
     for k, (_, _, positions) in enumerate(capture.frames):
         row = values[start + k]
         np.testing.assert_allclose(row[0::9][:SENSORS], positions[:, 0].astype(np.float32), atol=1e-6)
+
+
+def test_joints_go_out_as_a_second_stream() -> None:
+    layout = RigLayout("body", [Channel("head", ChannelKind.SENSOR, "fastrak", 1)])
+    name = lsl_env.unique("joints")
+    outlet = LslOutlet(LslOutputOptions(name=name, joints=True), layout, MonotonicClock())
+    outlet.open()
+    names = ["pelvis", "spine"]
+
+    def frame(k: int) -> Frame:
+        result = Frame.empty(1, k, time.monotonic_ns())
+        result.valid[:] = True
+        rotations = np.tile([0.0, 0.0, 0.0, 1.0], (2, 1))
+        result.joints = JointFrame(
+            names,
+            np.full((2, 3), float(k)),
+            rotations,
+            rotations,
+            np.zeros((2, 3)),
+            ["ZXY", "ZXY"],
+            np.array([True, False]),
+        )
+        return result
+
+    try:
+        outlet.send(frame(0))  # the joints stream starts with the first frame that has joints
+        info = resolve(f"{name}-joints")
+        inlet = pylsl.StreamInlet(info)
+        xml = inlet.info(WAIT_S).as_xml()
+        inlet.open_stream(WAIT_S)
+        values: list[np.ndarray] = []
+        deadline = time.monotonic() + WAIT_S
+        k = 1
+        while len(values) < 10 and time.monotonic() < deadline:
+            outlet.send(frame(k))
+            k += 1
+            chunk, _ = inlet.pull_chunk(timeout=0.05, max_samples=64, as_numpy=True)
+            values += list(chunk)
+        inlet.close_stream()
+    finally:
+        outlet.close()
+    stream = lp.parse_info(xml)
+    assert [(o.name, o.kind) for o in stream.objects] == [("pelvis", ChannelKind.JOINT), ("spine", ChannelKind.JOINT)]
+    assert stream.source_id == f"{outlet.source_id}:joints"
+    assert len(values) >= 10
+    pose = lp.read_pose(stream.objects[0], values[-1].tolist())
+    assert pose.valid and pose.position[0] >= 1.0
+    assert not lp.read_pose(stream.objects[1], values[-1].tolist()).valid
+    assert outlet.status()["joint_samples"] == k
