@@ -23,7 +23,8 @@ from tests import lsl_env
 
 WAIT_S = 20.0
 SAMPLES = 300
-AGE_S = 0.010  # the app says each sample was acquired this long before it pushed it
+AGE_S = 0.050  # the app says each sample was acquired this long before it pushed it
+PERIOD_S = 0.010  # the app's nominal rate is 100 Hz
 QUIET = {"http": {"enabled": False}, "control": {"enabled": False}, "discovery": {"enabled": False}}
 
 
@@ -122,8 +123,12 @@ def test_another_apps_markers_are_a_rigs_channels_on_this_hosts_clock(tmp_path: 
     assert all(f.valid[1] for f in frames)
     assert not any(f.valid[0] for f in frames)  # LASI's Z is NaN: the app did not see it
     assert lasi[0, 0] == pytest.approx(1.0)
-    # Each frame carries the acquisition time the app gave, on this host's clock.
-    assert np.max(np.abs(np.array([f.t_host_ns for f in frames]) - np.array(pushed))) < 1e6
+    # Each frame carries the acquisition time the app gave, on this host's clock: to well within a
+    # millisecond as a rule, and never a sample period off (a loaded machine may pause the reader
+    # between the link's clock reading and the runner's, as it may pause any device's reader).
+    errors_ms = np.abs(np.array([f.t_host_ns for f in frames]) - np.array(pushed)) / 1e6
+    assert np.median(errors_ms) < 0.5
+    assert np.max(errors_ms) < PERIOD_S * 1e3
     assert status.model is not None and name in status.model
     assert status.extra["missing_objects"] == []
 

@@ -36,13 +36,15 @@ MAX_HELD_SAMPLES = 8192  # kept while the first clock offset is measured (about 
 
 def loopback_api_config(session_id: str) -> str:
     """An ``lsl_api.cfg`` that keeps liblsl on this machine: resolution queries go to 127.0.0.1
-    alone with a TTL of 0 (``ResolveScope = machine``), over IPv4 on the loopback interface, in
-    the session ``session_id`` (streams of other sessions stay invisible). For a studio on one
-    machine, the tests and the benchmarks."""
+    alone with a TTL of 0 (``ResolveScope = machine``), over IPv4 on the loopback interface, and
+    to every outlet's own port on 127.0.0.1 (``KnownPeers``: the shared multicast port is bound
+    by every outlet on the machine, and a unicast query reaches only one of them), in the session
+    ``session_id`` (streams of other sessions stay invisible). For a studio on one machine, the
+    tests and the benchmarks."""
     return (
         "[ports]\nIPv6 = disable\n\n"
         "[multicast]\nResolveScope = machine\nListenAddress = 127.0.0.1\nInterfaces = {127.0.0.1}\n\n"
-        f"[lab]\nSessionID = {session_id}\nKnownPeers = {{}}\n\n"
+        f"[lab]\nSessionID = {session_id}\nKnownPeers = {{127.0.0.1}}\n\n"
         "[log]\nlevel = -3\n"
     )
 
