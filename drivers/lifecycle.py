@@ -3,10 +3,19 @@
 A family supplies a ``Driver`` (how to configure the unit and how to turn bytes into samples);
 ``DeviceRunner`` owns the link and walks the states::
 
-    connecting ──opened──▶ configuring ──configured──▶ streaming ◀──records── resyncing
-        ▲                      │failed                    │silent ──────────▶ │
-        │                      ▼                          │lost               │silent/lost
-        └────elapsed──── backoff ◀────────────────────────┴───────────────────┘
+    connecting ──opened──▶ configuring ──configured──▶ streaming ──silent──▶ resyncing
+        ▲                   │failed   ▲                  │  ▲                 │  │  │
+        │                   │         │                  │  └────records──────┘  │  │
+        │                   │         └──────silent, past patience_s─────────────┘  │
+        │                   ▼                            │lost                      │lost
+        └───elapsed──── backoff ◀────────────────────────┴──────────────────────────┘
+
+Recovery costs no more than the fault: a stream that falls silent is resynced (input and partial
+records dropped) and then waited for, link open, for the driver's ``patience_s``, so a dropout
+or a baud glitch shorter than that ends with the first valid record, with nothing sent to the
+unit. Only a unit silent for longer is configured again, on the same link; only a link that
+fails is closed and reopened after a backoff; and a driver resets its unit (a FASTRAK's ^Y) only
+after configuring it failed twice.
 
 ``step`` does a bounded amount of work (one read, one configure attempt, or a short wait) and
 returns the samples decoded, so the pipeline's reader thread stops within a read timeout of
@@ -18,94 +27,21 @@ from __future__ import annotations
 import logging
 import threading
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any, ClassVar, Generic, Protocol, TypeVar
+from typing import Any, ClassVar, Literal, TypeVar
 
 from capd.clock import Clock
-from capd.drivers.links import Link, SerialSettings
+from capd.drivers.links import Link
+from capd.drivers.probing import Probe
+from capd.drivers.wire import Decoder, DecoderBase, SerialSettings
 from capd.errors import DeviceError, LinkError, ProtocolError
 from capd.frame import ChannelKind, Reading
 
-R_co = TypeVar("R_co", covariant=True)
 R = TypeVar("R")
 
 log = logging.getLogger("capd.device")
-
-
-class Decoder(Protocol[R_co]):
-    """A family's streaming record decoder: bytes in, records out, resyncing on garbage."""
-
-    garbage_bytes: int  # bytes skipped while looking for a valid record
-    resyncs: int  # times the decoder lost and regained sync
-
-    def feed(self, data: bytes) -> Sequence[R_co]:
-        """Append ``data`` and return every complete record now available; never raises."""
-        ...
-
-
-class DecoderBase(ABC, Generic[R]):
-    """A decoder built on one pure function ``decode_one(buffer, start)``.
-
-    ``decode_one`` returns ``(record, end)`` for a record starting at ``start``, ``None`` when the
-    buffer holds only the beginning of one, and raises ``ProtocolError`` when the bytes at
-    ``start`` cannot begin a record. On an error the decoder drops one byte and rescans, so a
-    record that starts inside garbage is still found (VRPN flushes its whole input instead).
-    """
-
-    max_pending: ClassVar[int] = 4096
-
-    def __init__(self) -> None:
-        self._buffer = bytearray()
-        self.garbage_bytes = 0
-        self.resyncs = 0
-        self._in_garbage = False
-
-    @abstractmethod
-    def decode_one(self, buffer: bytes | bytearray, start: int) -> tuple[R, int] | None: ...
-
-    def decode_run(self, buffer: bytes | bytearray, start: int) -> tuple[list[R], int] | None:
-        """Optionally decode a run of clean records at ``start`` in one go (a family's fast path
-        for bursts); None hands the bytes to ``decode_one``. Must give the records
-        ``decode_one`` would."""
-        return None
-
-    def reset(self) -> None:
-        """Forget any partial record (after the link was flushed or reopened)."""
-        self._buffer.clear()
-        self._in_garbage = False
-
-    def feed(self, data: bytes) -> list[R]:
-        self._buffer += data
-        records: list[R] = []
-        start = 0
-        buffer = self._buffer
-        while start < len(buffer):
-            run = None if self._in_garbage else self.decode_run(buffer, start)
-            if run is not None:
-                records += run[0]
-                start = run[1]
-                continue
-            try:
-                result = self.decode_one(buffer, start)
-            except ProtocolError:
-                self.garbage_bytes += 1
-                if not self._in_garbage:
-                    self._in_garbage = True
-                    self.resyncs += 1
-                start += 1
-                continue
-            if result is None:
-                break
-            record, start = result
-            self._in_garbage = False
-            records.append(record)
-        del buffer[:start]
-        if len(buffer) > self.max_pending:
-            self.garbage_bytes += len(buffer)
-            buffer.clear()
-        return records
 
 
 class DeviceState(Enum):
@@ -125,7 +61,7 @@ TRANSITIONS: dict[tuple[DeviceState, str], DeviceState] = {
     (DeviceState.STREAMING, "silent"): DeviceState.RESYNCING,
     (DeviceState.STREAMING, "lost"): DeviceState.BACKOFF,
     (DeviceState.RESYNCING, "records"): DeviceState.STREAMING,
-    (DeviceState.RESYNCING, "silent"): DeviceState.BACKOFF,
+    (DeviceState.RESYNCING, "silent"): DeviceState.CONFIGURING,
     (DeviceState.RESYNCING, "lost"): DeviceState.BACKOFF,
     (DeviceState.BACKOFF, "elapsed"): DeviceState.CONNECTING,
 }
@@ -285,6 +221,12 @@ class Driver(ABC):
         """How long the stream may stay silent before the runner resyncs."""
         return 0.5
 
+    @property
+    def patience_s(self) -> float:
+        """How long a resynced stream is waited for before the unit is configured again: longer
+        than the dropouts a studio sees (a knocked cable, a glitch of a few seconds)."""
+        return 4.0
+
     @abstractmethod
     def configure(self, io: DeviceIO, status: DeviceStatus) -> None:
         """Bring the unit from any state into streaming; raise ``DeviceError`` if it will not."""
@@ -308,10 +250,7 @@ class Driver(ABC):
         """What to tell the user when no valid record arrived for ``seconds``."""
         unit = self.display_name or self.family
         if garbage:
-            return (
-                f"no valid {unit} record on {link.description} in {seconds:g} s; "
-                "is the unit set to another rate?"
-            )
+            return f"no valid {unit} record on {link.description} in {seconds:g} s; is the unit set to another rate?"
         return (
             f"no answer from {unit} on {link.description} in {seconds:g} s; "
             "is it connected and powered, and set to this rate?"
@@ -441,6 +380,8 @@ class DeviceRunner:
             self._last_record_ns = now  # the resync gets its own watchdog period
         else:
             waited = (now - self._silence_start_ns) / 1e9
+            if waited < self.driver.watchdog_s + self.driver.patience_s:
+                return samples
             self._fire("silent", self.driver.silence_message(self.link, round(waited, 1), garbage))
         return samples
 
@@ -453,12 +394,32 @@ class DeviceRunner:
         self.link.close()
 
 
+@dataclass(frozen=True, slots=True)
+class UsbId:
+    """One USB or HID identity a family's units enumerate with."""
+
+    vendor: int
+    product: int
+    model: str
+    vendor_name: str
+    bus: Literal["usb", "hid"] = "usb"
+    needs_firmware: bool = False  # enumerates so until the vendor's firmware is downloaded to it
+
+
 @dataclass(frozen=True)
 class Family:
-    """A device family as the config and the pipeline see it."""
+    """Everything capd knows about a device family, in one record: how the config names and checks
+    it, how its driver is built, its line settings, its simulator, how ``capd devices`` finds it
+    (USB/HID identities, a probe question), and the set-ups the conformance suite runs it in."""
 
     name: str
     options: type[Any]  # a frozen dataclass, checked by capd.options.parse_options
-    serial_defaults: SerialSettings
+    serial_defaults: SerialSettings | None  # None: not a serial unit (USB, HID)
     build: Callable[[str, Any, Clock], Driver]
     description: str = ""
+    simulator: str | None = None  # module with start(params, clock) for sim:// links
+    usb_ids: tuple[UsbId, ...] = ()
+    probe: Probe | None = None
+    probe_rank: int = 50  # probes run lowest first (a question harmless to the units asked later)
+    # (simulator parameters, driver options) the conformance suite runs the family with
+    test_setups: tuple[tuple[Mapping[str, str], Mapping[str, Any]], ...] = (({}, {}),)

@@ -7,10 +7,11 @@ from typing import cast
 from zeroconf import ServiceStateChange
 
 from capd.clock import FakeClock
-from capd.discovery import Discovery, DiscoveryOptions
+from capd.discovery import Discovery
 from capd.outputs.lsl import LslOutlet, LslOutputOptions
 from capd.outputs.osc import OscOptions, OscOutput
 from capd.pipeline import Pipeline
+from capd.sections import DiscoveryOptions
 from tests.test_discovery import LAYOUT, PREFIX, Browser, RigStub, browser  # noqa: F401 - the fixture
 
 

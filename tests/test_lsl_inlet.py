@@ -18,6 +18,7 @@ from capd.clock import MonotonicClock
 from capd.config import build_config
 from capd.frame import Frame
 from capd.pipeline import Pipeline
+from capd.rig import build_rig
 from capd.takes.reader import read_take
 from tests import lsl_env
 
@@ -86,7 +87,7 @@ def rig(name: str, folder: Path) -> Pipeline:
         },
         "(test)",
     )
-    return Pipeline(config, MonotonicClock())
+    return Pipeline(build_rig(config, MonotonicClock()))
 
 
 def wait_connected(pipeline: Pipeline) -> None:
@@ -166,7 +167,7 @@ def test_a_take_of_an_lsl_device_replays_from_its_raw_packets(tmp_path: Path) ->
         "(test)",
     )
     capture = Capture(recorded.frame_count)
-    with Pipeline(replayed, MonotonicClock()) as again:
+    with Pipeline(build_rig(replayed, MonotonicClock())) as again:
         again.attach_output(capture)
         assert capture.enough.wait(WAIT_S), f"{len(capture.frames)} of {recorded.frame_count} frames replayed"
         again.detach_output(capture)

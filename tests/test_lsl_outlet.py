@@ -18,6 +18,7 @@ from capd.drivers.lsl import protocol as lp
 from capd.frame import Channel, ChannelKind, Frame, JointFrame, RigLayout
 from capd.outputs.lsl import LslOutlet, LslOutputOptions
 from capd.pipeline import Pipeline
+from capd.rig import build_rig
 from tests import lsl_env
 
 SENSORS = 16
@@ -74,7 +75,7 @@ def liberty_rig(name: str, source_id: str) -> Pipeline:
     config = build_config(
         {
             **QUIET,
-            "rig": {"name": "studio"},
+            "rig": {"name": "studio", "rate_hz": 240.0},  # the rig's rate is the stream's nominal rate
             "device": [
                 {
                     "name": "lib",
@@ -83,13 +84,11 @@ def liberty_rig(name: str, source_id: str) -> Pipeline:
                     "sensors": list(range(1, SENSORS + 1)),
                 }
             ],
-            "output": [
-                {"kind": "lsl", "name": name, "source_id": source_id, "rate_hz": 240.0, "compensated_lag_s": 0.002}
-            ],
+            "output": [{"kind": "lsl", "name": name, "source_id": source_id, "compensated_lag_s": 0.002}],
         },
         "(test)",
     )
-    return Pipeline(config, MonotonicClock())
+    return Pipeline(build_rig(config, MonotonicClock()))
 
 
 def resolve(name: str) -> Any:

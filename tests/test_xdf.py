@@ -21,6 +21,7 @@ from capd.formats.convert import ConvertOptions, convert, load
 from capd.frame import Channel, ChannelKind, Frame, RigLayout
 from capd.outputs.take import TakeOutput
 from capd.pipeline import Pipeline
+from capd.rig import build_rig
 from capd.takes.model import FrameBlock, TakeData, TakeHeader
 from capd.takes.reader import read_take
 
@@ -41,7 +42,7 @@ def record_take(folder: Path) -> Path:
         "(test)",
     )
     enough = threading.Event()
-    with Pipeline(config, MonotonicClock()) as pipeline:
+    with Pipeline(build_rig(config, MonotonicClock())) as pipeline:
         take = pipeline.outputs[0]
         assert isinstance(take, TakeOutput)
         while not enough.wait(0.05):

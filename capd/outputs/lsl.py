@@ -11,7 +11,7 @@ With ``joints = true`` the angles stage's joints go out as a second stream, ``NA
 created at the first frame that has them (the joint names come with it).
 
 Options (an ``[[output]]`` table with ``kind = "lsl"``): ``name`` (default the rig's name),
-``source_id``, ``rate_hz`` (the nominal rate announced; 0: irregular), ``manufacturer``,
+``source_id``, ``rate_hz`` (the nominal rate announced: the rig's by default; 0: irregular), ``manufacturer``,
 ``model`` and ``compensated_lag_s`` (the ``acquisition`` meta-data; by default from the devices'
 families), ``joints``. liblsl reads its own network settings from ``lsl_api.cfg`` (``LSLAPICFG``).
 """
@@ -33,6 +33,7 @@ from capd.drivers.lsl import protocol as lp
 from capd.errors import OutputError, Problem
 from capd.frame import Channel, ChannelKind, Frame, JointFrame, RigLayout
 from capd.outputs import Output, OutputSpec
+from capd.rig_context import RigContext
 
 log = logging.getLogger("capd.lsl")
 
@@ -54,7 +55,7 @@ class LslOutputOptions:
 
     name: str = ""
     source_id: str = ""
-    rate_hz: float = 0.0
+    rate_hz: float | None = None  # the nominal rate announced; None: the rig's; 0: irregular
     manufacturer: str = ""
     model: str = ""
     compensated_lag_s: float = 0.0
@@ -62,7 +63,7 @@ class LslOutputOptions:
 
     def check(self) -> list[Problem]:
         problems = []
-        if self.rate_hz < 0:
+        if self.rate_hz is not None and self.rate_hz < 0:
             problems.append(Problem("rate_hz", "must be 0 (irregular) or more"))
         if self.compensated_lag_s < 0:
             problems.append(Problem("compensated_lag_s", "must be 0 or more"))
@@ -103,10 +104,11 @@ class LslOutlet:
 
     kind = "lsl"
 
-    def __init__(self, options: LslOutputOptions, layout: RigLayout, clock: Clock) -> None:
+    def __init__(self, options: LslOutputOptions, layout: RigLayout, clock: Clock, rate_hz: float = 0.0) -> None:
         self.options = options
         self.layout = layout
         self.clock = clock
+        self.rate_hz = rate_hz if options.rate_hz is None else options.rate_hz
         self.stream_name = options.name or layout.name
         self.name = f"lsl {self.stream_name}"
         self.source_id = options.source_id or f"capd:{socket.gethostname()}:{layout.name}:{self.stream_name}"
@@ -140,7 +142,7 @@ class LslOutlet:
         """A pylsl StreamInfo of ``layout``'s channels with the MoCap meta-data."""
         pylsl = _pylsl()
         info = pylsl.StreamInfo(
-            name, lp.STREAM_TYPE, len(lp.rig_channels(layout)), self.options.rate_hz, pylsl.cf_float32, source_id
+            name, lp.STREAM_TYPE, len(lp.rig_channels(layout)), self.rate_hz, pylsl.cf_float32, source_id
         )
         manufacturer, model = self.acquisition()
         _mirror(lp.description(layout, manufacturer, model, self.options.compensated_lag_s), info.desc())
@@ -221,8 +223,9 @@ class LslOutlet:
         self._joints = None
 
 
-def build(options: LslOutputOptions, layout: RigLayout, clock: Clock) -> Output:
-    return LslOutlet(options, layout, clock)
+def build(options: LslOutputOptions, context: RigContext) -> Output:
+    """The rig's stream, announced at the rig's rate unless ``rate_hz`` says otherwise."""
+    return LslOutlet(options, context.layout, context.clock, context.rate_hz)
 
 
 SPEC = OutputSpec(kind="lsl", options=LslOutputOptions, build=build)

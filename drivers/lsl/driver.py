@@ -18,9 +18,10 @@ from dataclasses import dataclass, field
 from typing import ClassVar, Literal
 
 from capd.clock import Clock
-from capd.drivers.lifecycle import DecoderBase, DeviceIO, DeviceStatus, Driver, Family, feed_counted
-from capd.drivers.links import Link, SerialSettings
+from capd.drivers.lifecycle import DeviceIO, DeviceStatus, Driver, Family, feed_counted
+from capd.drivers.links import Link
 from capd.drivers.lsl import protocol as lp
+from capd.drivers.wire import DecoderBase
 from capd.errors import DeviceError, Problem, ProtocolError
 from capd.frame import ChannelKind, Reading, Sample
 
@@ -144,7 +145,9 @@ def build(name: str, options: LslOptions, clock: Clock) -> Driver:
 FAMILY = Family(
     name="lsl",
     options=LslOptions,
-    serial_defaults=SerialSettings(),
+    serial_defaults=None,
     build=build,
     description="a Lab Streaming Layer motion-capture stream (another capd, or any LSL app)",
+    simulator="capd.simulators.lsl",
+    test_setups=(({"objects": "2"}, {"objects": ["sim-1", "sim-2"]}),),
 )

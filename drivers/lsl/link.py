@@ -20,8 +20,8 @@ from urllib.parse import parse_qsl, urlsplit
 
 import numpy as np
 
-from capd.drivers.links import SerialSettings
 from capd.drivers.lsl import protocol as lp
+from capd.drivers.wire import SerialSettings
 from capd.errors import ConfigError, LinkClosed, LinkError, Problem
 
 log = logging.getLogger("capd.device")
