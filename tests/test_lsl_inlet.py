@@ -174,3 +174,26 @@ def test_a_take_of_an_lsl_device_replays_from_its_raw_packets(tmp_path: Path) ->
     np.testing.assert_allclose(
         [f.positions[0, 0] for f in capture.frames[: recorded.frame_count]], recorded.frames.positions[:, 0, 0]
     )
+
+
+def test_the_simulated_sender_streams_the_performer_through_a_real_lsl_stream() -> None:
+    config = build_config(
+        {
+            **QUIET,
+            "rig": {"name": "sim"},
+            "device": [
+                {"name": "body", "driver": "lsl", "link": "sim://lsl?objects=2&rate=120", "objects": ["sim-1", "sim-2"]}
+            ],
+        },
+        "(test)",
+    )
+    capture = Capture(60)
+    with Pipeline(build_rig(config, MonotonicClock())) as pipeline:
+        pipeline.attach_output(capture)
+        assert capture.enough.wait(WAIT_S), f"{len(capture.frames)} frames in {WAIT_S} s"
+        pipeline.detach_output(capture)
+    frames = capture.frames[-30:]
+    assert all(f.valid.all() for f in frames)
+    hips = np.array([f.positions[0] for f in frames])
+    assert np.all(np.abs(hips[:, 0] - 0.6) < 0.1)  # the simulated performer stands 0.6 m out
+    assert np.all(np.diff([f.seq for f in frames]) == 1)
