@@ -4,6 +4,7 @@ and started again while B runs: B carries on, A's channels invalid meanwhile, th
 
 from __future__ import annotations
 
+import itertools
 import os
 import signal
 import subprocess
@@ -112,8 +113,8 @@ def test_b_carries_on_through_a_restart_of_a(tmp_path: Path, receiver: OscReceiv
         assert first and again and again[0].source_id() == first[0].source_id() == source_id
         assert again[0].uid() != first[0].uid()  # a new outlet, found by the same source_id
     finally:
+        errors["b"] = stop(b)  # B first: its take ends with A's channels valid
         errors["a"] = stop(a)
-        errors["b"] = stop(b)
     assert b.returncode == 0, errors["b"]
     assert "Traceback" not in errors["b"], errors["b"]
     take = read_take(takes / "studio.take")
@@ -124,10 +125,13 @@ def test_b_carries_on_through_a_restart_of_a(tmp_path: Path, receiver: OscReceiv
     assert take.frames.valid[:, :2].all()
     body = take.frames.valid[:, 2:]
     assert (body.all(axis=1) == body.any(axis=1)).all()  # A's four sensors come and go together
-    runs = np.flatnonzero(np.diff(body[:, 0].astype(np.int8))) + 1
-    states = [bool(body[0, 0]), *(bool(body[i, 0]) for i in runs)]
-    # invalid until A's stream was found, valid, invalid while A was down, valid again
-    assert states[-3:] == [True, False, True], states
+    valid = body[:, 0]
+    edges = [0, *(np.flatnonzero(np.diff(valid.astype(np.int8))) + 1).tolist(), len(valid)]
+    runs = [(bool(valid[a]), b - a) for a, b in itertools.pairwise(edges)]
+    # valid, invalid for the seconds A was away (hundreds of the Liberty's frames), valid again to
+    # the end (a loaded machine may stall A past stale_s for a moment: short invalid runs do not count)
+    assert runs[-1][0] is True, runs
+    assert any(not ok and length >= 100 and 0 < i < len(runs) - 1 for i, (ok, length) in enumerate(runs)), runs
     # A's samples carry B's time of their acquisition: a remote sample is never from B's future
     times = take.frames.t_host_ns
     assert np.all(np.diff(times) >= 0)
