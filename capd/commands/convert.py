@@ -49,6 +49,7 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--source", help="with --sdf: the SDF source the input's channels follow (default: its first)")
     parser.add_argument("--from-sdf", help="with --sdf: the SDF of the input's skeleton (default: found by its joints)")
     parser.add_argument("--takes", metavar="DIR", help="the takes folder, where a take input is found by name")
+    parser.add_argument("--stream", metavar="NAME", help="the XDF input's stream to read (default: its MoCap streams)")
     parser.set_defaults(func=run)
 
 
@@ -60,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
         bvh_up=args.bvh_up,
         asf=args.asf,
         amc_rate_hz=args.rate,
+        stream=args.stream,
     )
     source = args.input
     if "." not in Path(source).name or file_format(source) == "take":
