@@ -186,7 +186,7 @@ def test_fuzzing_both_control_interfaces_never_stops_the_stream(tmp_path: Path, 
                                    "/api/replay/start", "/" + rng.randbytes(8).hex()])
                 body = rng.choice([b"", b"{", b"[]", b'{"take": 5}', b'{"take": "../../etc"}', rng.randbytes(40)])
                 connection.request(method, path, body=body)
-                assert connection.getresponse().status in (200, 400, 401, 404, 409, 501)
+                assert connection.getresponse().status in (200, 400, 401, 403, 404, 405, 409, 415)
                 connection.close()
             with socket.create_connection(api.address, timeout=5) as raw:
                 raw.sendall(b"\x16\x03\x01 garbage that is not HTTP\r\n\r\n")

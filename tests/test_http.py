@@ -30,8 +30,9 @@ def request(pipeline: Pipeline, method: str, path: str, body: bytes | None = Non
     api = service_of(pipeline, HttpApi)
     assert api.address is not None
     connection = http.client.HTTPConnection(*api.address, timeout=5)
+    sent = {"Content-Type": "application/json"} if method == "POST" else {}
     try:
-        connection.request(method, path, body=body, headers=headers or {})
+        connection.request(method, path, body=body, headers={**sent, **(headers or {})})
         response = connection.getresponse()
         return response.status, json.loads(response.read())
     finally:

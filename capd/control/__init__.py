@@ -31,6 +31,7 @@ if TYPE_CHECKING:
 
 LOCAL_HOSTS = frozenset({"127.0.0.1", "::1", "localhost"})
 _TAKE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$")
+MAX_DESTINATIONS = 16  # per output, added remotely: each one costs a send on the frame path
 
 
 class Service(Protocol):
@@ -147,8 +148,10 @@ class Controller:
             detail = {"path": str(take.path), "frames": frames}
             return Answer(True, f"take written: {take.path} ({frames} frames)", detail)
 
-    def start_replay(self, take: str) -> Answer:
-        """Play a take of the takes folder (recorded from this rig) in place of the live devices."""
+    def start_replay(self, take: str, *, speed: float = 1.0, loop: bool = False,
+                     start_s: float | None = None, end_s: float | None = None) -> Answer:
+        """Play a take of the takes folder (recorded from this rig) in place of the live devices,
+        at ``speed``, over and over when ``loop``, from ``start_s`` to ``end_s`` (seconds into it)."""
         stem = take.removesuffix(".take")
         if not _TAKE_NAME.match(stem):
             return Answer(False, f"takes are named by letters, digits, '.', '_', '-' (no paths), not {take!r}")
@@ -160,7 +163,7 @@ class Controller:
             if not path.is_file():
                 return Answer(False, f"no take {stem!r} in {self.takes_folder}")
             try:
-                source = ReplaySource(path, self.pipeline.clock)
+                source = ReplaySource(path, self.pipeline.clock, speed=speed, loop=loop, start_s=start_s, end_s=end_s)
             except (CapdError, OSError) as exc:
                 return Answer(False, f"cannot replay {path}: {exc}")
             if [c.name for c in source.layout.channels] != self.pipeline.layout.names:
@@ -203,6 +206,9 @@ class Controller:
             names = [o.name for o in self.pipeline.outputs if isinstance(o, DatagramOutput)]
             return Answer(False, f"no UDP output called {output_name!r} (outputs: {', '.join(names)})")
         if add is not None:
+            if len(output.status()["destinations"]) >= MAX_DESTINATIONS:
+                return Answer(False, f"{output_name} already sends to {MAX_DESTINATIONS} destinations, the most it "
+                                     "may have: remove one first")
             try:
                 output.add_destination(add)
             except (ValueError, CapdError, OSError) as exc:

@@ -1,166 +1,108 @@
-"""The HTTP JSON API of a running daemon: status, devices, takes, record and replay actions; not a web UI.
+"""The HTTP listener of a running daemon: the JSON API, the studio monitor's page and its live push; not the page.
 
-Routes (default 127.0.0.1:8740; answers are JSON objects):
+Routes (default 127.0.0.1:8740) are listed in ``docs/http-api.md``; API answers are JSON objects
+``{"ok", "message", "data"}``. The server is tornado's, on an asyncio loop of the service's own
+thread (``loop``): many clients at once, a WebSocket for the live view (``capd.web.live``), and
+deadlines per request (the headers, then the body, each within ``timeout_s``) so a slow client
+holds only its own connection.
 
-* ``GET /api/status``: the pipeline's status (per-device and per-output counters, services,
-  the recording in progress);
-* ``GET /api/devices``, ``GET /api/takes``;
-* ``POST /api/record/start`` (body ``{"take": NAME}``, optional), ``POST /api/record/stop``,
-  ``POST /api/replay/start`` (body ``{"take": NAME}``), ``POST /api/replay/stop``;
-* ``POST /api/destinations/add`` and ``/api/destinations/remove`` (body ``{"output": NAME,
-  "destination": "HOST:PORT"}``).
+Every request is checked before anything is done for it:
 
-With a token configured, every request must carry ``Authorization: Bearer TOKEN``; one without is
-answered 401 and counted as refused. Bodies that are not a JSON object, unknown routes and
-requests HTTP cannot parse are answered 4xx and counted as malformed. One request at a time, on
-the service's own thread (``loop``); a client that stalls is cut off after ``timeout_s``.
+* ``Host`` must be a name of this listener (an IP address, ``localhost``, or one of ``hosts``)
+  with its port, so a page of another site cannot reach the API by DNS rebinding;
+* with a token configured, API requests carry ``Authorization: Bearer TOKEN`` (the live socket:
+  ``?token=``); the page and its assets hold no data and load without it;
+* a state change (POST) needs ``Content-Type: application/json``, which a cross-site form or
+  ``text/plain`` fetch cannot send without a preflight this server never grants, and an
+  ``Origin``, when the request has one, that is the page's own (a browser always sends it).
+
+A refused request is counted and answered 401/403/415; a malformed one 400/404.
 """
 
 from __future__ import annotations
 
+import asyncio
 import hmac
+import ipaddress
 import json
 import logging
 import socket
 import threading
-from collections.abc import Callable
-from dataclasses import dataclass
-from http.server import BaseHTTPRequestHandler, HTTPServer
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field
 from typing import Any
+from urllib.parse import urlsplit
 
-from capd.control import Answer, ControlCounters, Controller, check_listening, parse_listen
+import tornado.httpserver
+import tornado.netutil
+import tornado.web
+
+from capd.control import LOCAL_HOSTS, Answer, ControlCounters, Controller, check_listening, parse_listen
 from capd.errors import Problem
+from capd.web import ASSETS, assets_missing_page
+from capd.web.library import Library
+from capd.web.live import LiveFeed, LiveSocket
 
 log = logging.getLogger("capd.http")
 
-_POLL_S = 0.1
+_POLL_S = 0.05
 _MAX_BODY = 64 * 1024
+_MAX_HEADERS = 16 * 1024
+_CSP = (
+    "default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data:; connect-src 'self'; "
+    "object-src 'none'; base-uri 'none'; frame-ancestors 'none'; form-action 'none'"
+)
+
+Route = Callable[[dict[str, Any]], Answer | None]
 
 
 @dataclass(frozen=True)
 class HttpOptions:
-    """``[http]``: where the HTTP API listens, and its token."""
+    """``[http]``: where the HTTP API and the monitor listen, their token and deadlines."""
 
     enabled: bool = True
     listen: str = "127.0.0.1:8740"
     token: str = ""
     allow_remote: bool = False
-    timeout_s: float = 2.0
+    timeout_s: float = 2.0  # the deadline for a request's headers, and again for its body
+    hosts: list[str] = field(default_factory=list)  # DNS names the listener answers to besides its addresses
+    live_rate_hz: float = 120.0  # the most frames a second pushed to a page
 
     def check(self) -> list[Problem]:
         problems = check_listening(self.listen, self.token, self.allow_remote)
         if self.timeout_s <= 0:
             problems.append(Problem("timeout_s", "must be more than 0"))
+        if not 1 <= self.live_rate_hz <= 1000:
+            problems.append(Problem("live_rate_hz", "must be between 1 and 1000"))
+        problems.extend(
+            Problem("hosts", f"{h!r} is not a host name")
+            for h in self.hosts
+            if not h or any(c in h for c in "/:@ ") or h != h.strip()
+        )
         return problems
 
 
-class _Server(HTTPServer):
-    api: HttpApi
-
-    def handle_error(self, request: Any, client_address: Any) -> None:
-        # A request whose handling failed (the client hung up, an action's bug) must not stop the API.
-        self.api.counters.failed += 1
-        log.warning("HTTP API: request from %s failed", client_address, exc_info=True)
-
-
-class _IPv6Server(_Server):
-    address_family = socket.AF_INET6
-
-
-class _Handler(BaseHTTPRequestHandler):
-    server: _Server
-    protocol_version = "HTTP/1.0"
-    server_version = "capd"
-
-    def setup(self) -> None:
-        self.request.settimeout(self.server.api.options.timeout_s)
-        super().setup()
-
-    def log_message(self, format: str, *args: Any) -> None:
-        log.debug("HTTP API %s: " + format, self.address_string(), *args)
-
-    def send_error(self, code: int, message: str | None = None, explain: str | None = None) -> None:
-        if code != 401:
-            self.server.api.counters.malformed += 1
-        self._json(code, {"ok": False, "error": message or self.responses.get(code, ("",))[0]})
-
-    def _json(self, code: int, body: dict[str, Any]) -> None:
-        data = json.dumps(body, default=str).encode("utf-8")
-        try:
-            self.send_response(code)
-            self.send_header("Content-Type", "application/json")
-            self.send_header("Content-Length", str(len(data)))
-            self.end_headers()
-            self.wfile.write(data)
-        except OSError:
-            self.close_connection = True
-
-    def _authorised(self) -> bool:
-        api = self.server.api
-        token = api.options.token
-        if not token:
-            return True
-        given = self.headers.get("Authorization", "")
-        if hmac.compare_digest(given.encode("utf-8", "replace"), f"Bearer {token}".encode()):
-            return True
-        api.counters.refused += 1
-        api.counters.last_refused_from = self.client_address[0]
-        self._json(401, {"ok": False, "error": "refused: this API needs its token (Authorization: Bearer ...)"})
+def host_allowed(host_header: str, port: int, names: frozenset[str]) -> bool:
+    """Whether ``Host`` names this listener: an IP address or one of ``names``, with ``port``."""
+    parts = urlsplit(f"//{host_header}")
+    try:
+        given_port = parts.port
+    except ValueError:
         return False
-
-    def do_GET(self) -> None:
-        if not self._authorised():
-            return
-        api = self.server.api
-        route = api.get_routes.get(self.path.split("?", 1)[0])
-        if route is None:
-            self.send_error(404, "no such route")
-            return
-        self._answer(route())
-
-    def do_POST(self) -> None:
-        if not self._authorised():
-            return
-        api = self.server.api
-        route = api.post_routes.get(self.path.split("?", 1)[0])
-        if route is None:
-            self.send_error(404, "no such route")
-            return
-        body = self._body()
-        if body is None:
-            return
-        answer = route(body)
-        if answer is None:
-            self.send_error(400, "unexpected keys or values in the body")
-            return
-        self._answer(answer)
-
-    def _body(self) -> dict[str, Any] | None:
-        length_text = self.headers.get("Content-Length", "0")
-        if not length_text.isdigit() or int(length_text) > _MAX_BODY:
-            self.send_error(400, f"a body needs a Content-Length of at most {_MAX_BODY}")
-            return None
-        raw = self.rfile.read(int(length_text)) if int(length_text) else b"{}"
-        try:
-            body = json.loads(raw.decode("utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError):
-            self.send_error(400, "the body is not JSON")
-            return None
-        if not isinstance(body, dict):
-            self.send_error(400, "the body must be a JSON object")
-            return None
-        return body
-
-    def _answer(self, answer: Answer) -> None:
-        api = self.server.api
-        api.counters.requests += 1
-        if not answer.ok:
-            api.counters.failed += 1
-        self._json(200 if answer.ok else 409, {"ok": answer.ok, "message": answer.text, "data": answer.data})
+    host = parts.hostname
+    if host is None or given_port not in (port, None if port == 80 else port):
+        return False
+    if host in names:
+        return True
+    try:
+        ipaddress.ip_address(host)
+    except ValueError:
+        return False
+    return True
 
 
 class HttpApi:
-    """The HTTP API service: ``loop`` serves one request at a time until stopped."""
+    """The HTTP service: ``open`` binds, ``loop`` serves every client until stopped, ``close`` releases."""
 
     name = "http"
 
@@ -168,28 +110,38 @@ class HttpApi:
         self.options = options
         self.controller = controller
         self.counters = ControlCounters()
-        self.server: _Server | None = None
+        self.sockets: list[socket.socket] = []
         self.address: tuple[str, int] | None = None
         self.error: str | None = None
-        self.get_routes: dict[str, Callable[[], Answer]] = {
-            "/api/status": controller.status,
-            "/api/devices": controller.devices,
-            "/api/takes": controller.takes,
+        self.names = frozenset({*LOCAL_HOSTS, *(h.lower() for h in options.hosts)})
+        self.library = Library(controller.takes_folder)
+        self.live = LiveFeed(controller, options.live_rate_hz)
+        self.get_routes: dict[str, Route] = {
+            "/api/status": lambda query: controller.status(),
+            "/api/devices": lambda query: controller.devices(),
+            "/api/takes": lambda query: controller.takes(),
+            "/api/rig": lambda query: Answer(True, "rig", self.live.layout_message()),
+            "/api/library": lambda query: self.library.listing(),
+            "/api/library/motion": self.library.motion,
         }
-        self.post_routes: dict[str, Callable[[dict[str, Any]], Answer | None]] = {
+        self.post_routes: dict[str, Route] = {
             "/api/record/start": self._record_start,
             "/api/record/stop": lambda body: controller.stop_recording() if not body else None,
             "/api/replay/start": self._replay_start,
             "/api/replay/stop": lambda body: controller.stop_replay() if not body else None,
             "/api/destinations/add": lambda body: self._destination(body, "add"),
             "/api/destinations/remove": lambda body: self._destination(body, "remove"),
+            "/api/scratchpad/preview": self.library.preview,
+            "/api/scratchpad/save": self.library.save,
         }
+
+    # ------------------------------------------------------------------------------ actions
 
     def _record_start(self, body: dict[str, Any]) -> Answer | None:
         take = body.get("take")
         if set(body) - {"take"} or not (take is None or isinstance(take, str)):
             return None
-        return self.controller.start_recording(take)
+        return self.controller.start_recording(take or None)
 
     def _destination(self, body: dict[str, Any], change: str) -> Answer | None:
         output, destination = body.get("output"), body.get("destination")
@@ -200,39 +152,272 @@ class HttpApi:
         return self.controller.change_destination(output, remove=destination)
 
     def _replay_start(self, body: dict[str, Any]) -> Answer | None:
-        take = body.get("take")
-        if set(body) != {"take"} or not isinstance(take, str):
+        take, speed, loop = body.get("take"), body.get("speed", 1.0), body.get("loop", False)
+        start, end = body.get("from_s"), body.get("to_s")
+        numbers = (int, float)
+        if (
+            set(body) - {"take", "speed", "loop", "from_s", "to_s"}
+            or not isinstance(take, str)
+            or not isinstance(speed, numbers)
+            or isinstance(speed, bool)
+            or not isinstance(loop, bool)
+            or not all(v is None or (isinstance(v, numbers) and not isinstance(v, bool)) for v in (start, end))
+        ):
             return None
-        return self.controller.start_replay(take)
+        return self.controller.start_replay(
+            take,
+            speed=float(speed),
+            loop=loop,
+            start_s=None if start is None else float(start),
+            end_s=None if end is None else float(end),
+        )
+
+    # ---------------------------------------------------------------------------- lifecycle
 
     def open(self) -> None:
         host, port = parse_listen(self.options.listen)
-        server_class = _IPv6Server if ":" in host else _Server
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
         try:
-            server = server_class((host, port), _Handler)
+            self.sockets = tornado.netutil.bind_sockets(port, host, family=family, backlog=128)
         except OSError as exc:
             self.error = f"cannot listen on {self.options.listen}: {exc.strerror or exc}"
             log.error("HTTP API: %s", self.error)
             return
-        server.api = self
-        server.timeout = _POLL_S
-        self.server = server
-        self.address = server.server_address[:2]  # type: ignore[assignment]
+        self.address = self.sockets[0].getsockname()[:2]
 
     def worker(self) -> Callable[[threading.Event], None] | None:
-        return self.loop if self.server is not None else None
+        return self.loop if self.sockets else None
 
     def loop(self, stop: threading.Event) -> None:
-        server = self.server
-        assert server is not None
-        while not stop.is_set():
-            server.handle_request()
+        asyncio.run(self._serve(stop))
+
+    async def _serve(self, stop: threading.Event) -> None:
+        application = tornado.web.Application(
+            [
+                (r"/api/.*", ApiHandler, {"api": self}),
+                (r"/live", LiveSocket, {"feed": self.live, "guard": self}),
+                (r"/", PageHandler, {"api": self}),
+                (r"/assets/(.*)", AssetHandler, {"path": str(ASSETS)}),
+            ],
+            default_handler_class=NotFoundHandler,
+            default_handler_args={"api": self},
+            log_function=_log_request,
+            capd_api=self,
+            websocket_ping_interval=5.0,
+            websocket_ping_timeout=5.0,
+        )
+        server = tornado.httpserver.HTTPServer(
+            application,
+            idle_connection_timeout=self.options.timeout_s,
+            body_timeout=self.options.timeout_s,
+            max_body_size=_MAX_BODY,
+            max_header_size=_MAX_HEADERS,
+            xheaders=False,
+        )
+        server.add_sockets(self.sockets)
+        self.live.start(asyncio.get_running_loop())
+        try:
+            while not stop.is_set():
+                await asyncio.sleep(_POLL_S)
+        finally:
+            server.stop()
+            self.live.stop()
+            await asyncio.wait_for(server.close_all_connections(), self.options.timeout_s)
 
     def status(self) -> dict[str, Any]:
-        return {"name": self.name, "listen": None if self.address is None else f"{self.address[0]}:{self.address[1]}",
-                "error": self.error, **vars(self.counters)}
+        return {
+            "name": self.name,
+            "listen": None if self.address is None else f"{self.address[0]}:{self.address[1]}",
+            "error": self.error,
+            "clients": self.live.client_count,
+            **vars(self.counters),
+        }
 
     def close(self) -> None:
-        if self.server is not None:
-            self.server.server_close()
-            self.server = None
+        for sock in self.sockets:
+            sock.close()
+        self.sockets = []
+
+    # ------------------------------------------------------------------------------ checks
+
+    def refuse(self, handler: tornado.web.RequestHandler, code: int, text: str) -> None:
+        self.counters.refused += 1
+        self.counters.last_refused_from = handler.request.remote_ip
+        log.info(
+            "HTTP: refused %s %s from %s: %s",
+            handler.request.method,
+            handler.request.path,
+            handler.request.remote_ip,
+            text,
+        )
+        send_json(handler, code, {"ok": False, "error": f"refused: {text}"})
+
+    def host_refusal(self, handler: tornado.web.RequestHandler) -> str | None:
+        assert self.address is not None
+        if not host_allowed(handler.request.host, self.address[1], self.names):
+            return f"Host {handler.request.host!r} is not a name of this listener"
+        return None
+
+    def token_given(self, handler: tornado.web.RequestHandler, *, query: bool = False) -> bool:
+        token = self.options.token
+        if not token:
+            return True
+        given = handler.request.headers.get("Authorization", "")
+        if hmac.compare_digest(given.encode("utf-8", "replace"), f"Bearer {token}".encode()):
+            return True
+        if query:
+            value = handler.get_query_argument("token", "")
+            return hmac.compare_digest(value.encode("utf-8", "replace"), token.encode())
+        return False
+
+    def origin_refusal(self, handler: tornado.web.RequestHandler) -> str | None:
+        """An ``Origin`` that is not the page's own (scheme http, this Host), or None when it is."""
+        origin = handler.request.headers.get("Origin")
+        if origin is None:
+            return None
+        if origin != f"http://{handler.request.host}":
+            return f"Origin {origin!r} is not this page's own"
+        return None
+
+
+def _log_request(handler: tornado.web.RequestHandler) -> None:
+    request = handler.request
+    log.debug("HTTP %d %s %s from %s", handler.get_status(), request.method, request.uri, request.remote_ip)
+
+
+def send_json(handler: tornado.web.RequestHandler, code: int, body: dict[str, Any]) -> None:
+    handler.set_status(code)
+    handler.set_header("Content-Type", "application/json")
+    handler.set_header("Cache-Control", "no-store")
+    handler.finish(json.dumps(body, default=str))
+
+
+class _Guarded(tornado.web.RequestHandler):
+    """A handler whose ``prepare`` checks ``Host`` first; its errors are JSON and counted."""
+
+    api: HttpApi
+
+    def initialize(self, api: HttpApi) -> None:
+        self.api = api
+
+    def prepare(self) -> Awaitable[None] | None:
+        api: HttpApi = self.settings["capd_api"]
+        refusal = api.host_refusal(self)
+        if refusal is not None:
+            api.refuse(self, 403, refusal)
+        return None
+
+    def set_default_headers(self) -> None:
+        self.set_header("X-Content-Type-Options", "nosniff")
+        self.set_header("Content-Security-Policy", _CSP)
+        self.set_header("Referrer-Policy", "no-referrer")
+        self.clear_header("Server")
+
+    def write_error(self, status_code: int, **kwargs: Any) -> None:
+        if status_code >= 500:
+            self.api.counters.failed += 1
+        else:
+            self.api.counters.malformed += 1
+        self.set_header("Content-Type", "application/json")
+        self.finish(json.dumps({"ok": False, "error": self._reason}))
+
+    def options(self, *args: str) -> None:
+        # No cross-origin request is ever granted: a preflight gets no CORS headers.
+        self.api.refuse(self, 403, "cross-origin requests are not allowed")
+
+
+class ApiHandler(_Guarded):
+    """``/api/...``: the JSON routes of ``HttpApi.get_routes`` and ``post_routes``."""
+
+    def prepare(self) -> Awaitable[None] | None:
+        super().prepare()
+        if self._finished:
+            return None
+        if not self.api.token_given(self):
+            self.api.refuse(self, 401, "this API needs its token (Authorization: Bearer ...)")
+        return None
+
+    def get(self) -> None:
+        route = self.api.get_routes.get(self.request.path)
+        if route is None:
+            self._malformed(404, "no such route")
+            return
+        query = {key: self.get_query_argument(key) for key in self.request.query_arguments}
+        self._answer(route(query))
+
+    def post(self) -> None:
+        route = self.api.post_routes.get(self.request.path)
+        if route is None:
+            self._malformed(404, "no such route")
+            return
+        refusal = self.api.origin_refusal(self)
+        if refusal is not None and not (self.api.options.token and self.api.token_given(self)):
+            self.api.refuse(self, 403, refusal)
+            return
+        content_type = self.request.headers.get("Content-Type", "").split(";", 1)[0].strip().lower()
+        if content_type != "application/json":
+            self.api.refuse(self, 415, "a state change needs Content-Type: application/json")
+            return
+        raw = self.request.body or b"{}"
+        try:
+            body = json.loads(raw.decode("utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            self._malformed(400, "the body is not JSON")
+            return
+        if not isinstance(body, dict):
+            self._malformed(400, "the body must be a JSON object")
+            return
+        self._answer(route(body))
+
+    def _malformed(self, code: int, text: str) -> None:
+        self.api.counters.malformed += 1
+        send_json(self, code, {"ok": False, "error": text})
+
+    def _answer(self, answer: Answer | None) -> None:
+        if answer is None:
+            self._malformed(400, "unexpected keys or values in the request")
+            return
+        self.api.counters.requests += 1
+        if not answer.ok:
+            self.api.counters.failed += 1
+        send_json(self, 200 if answer.ok else 409, {"ok": answer.ok, "message": answer.text, "data": answer.data})
+
+
+class NotFoundHandler(_Guarded):
+    """Any path that is not a route: 404, counted as malformed."""
+
+    def prepare(self) -> Awaitable[None] | None:
+        super().prepare()
+        if not self._finished:
+            self.api.counters.malformed += 1
+            send_json(self, 404, {"ok": False, "error": "no such route"})
+        return None
+
+
+class PageHandler(_Guarded):
+    """``/``: the monitor's page (or a page saying how to build it when the assets are missing)."""
+
+    def get(self) -> None:
+        index = ASSETS / "index.html"
+        self.set_header("Cache-Control", "no-cache")
+        if not index.is_file():
+            self.set_status(503)
+            self.finish(assets_missing_page())
+            return
+        self.set_header("Content-Type", "text/html; charset=utf-8")
+        self.finish(index.read_bytes())
+
+
+class AssetHandler(tornado.web.StaticFileHandler):
+    """``/assets/...``: the built bundle, its styles and licences, from the package only."""
+
+    def prepare(self) -> Awaitable[None] | None:
+        api: HttpApi = self.settings["capd_api"]
+        refusal = api.host_refusal(self)
+        if refusal is not None:
+            api.refuse(self, 403, refusal)
+        return None
+
+    def set_default_headers(self) -> None:
+        self.set_header("X-Content-Type-Options", "nosniff")
+        self.set_header("Content-Security-Policy", _CSP)

@@ -1,0 +1,285 @@
+"""The studio monitor in a real browser (Debian's Chromium, headless, driven by Playwright) against a
+running rig: nothing loaded from anywhere but capd, the live view advancing, a device fault in the
+panel, a take recorded from the page, a scratchpad concatenation saved, the playback controls, and a
+hostile take name shown as text. Screenshots of each view go to ``artifacts/monitor/``."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from capd.cli import main as capd_main
+from capd.clock import MonotonicClock
+from capd.config import build_config, default_config_text, parse_toml
+from capd.control.http import HttpApi
+from capd.formats.convert import load
+from capd.pipeline import Pipeline
+from capd.takes.reader import TakeReader
+from capd.takes.writer import write_take
+from capd.web import ASSETS
+from tests.conftest import ROOT
+from tests.osc_receiver import OscReceiver
+from tests.test_control import service_of
+
+CHROMIUM = Path("/usr/bin/chromium")
+ARTIFACTS = Path(os.environ.get("CAPD_ARTIFACTS", ROOT / "artifacts")) / "monitor"
+FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+WAIT_MS = 15_000
+
+sync_api = pytest.importorskip("playwright.sync_api")
+pytestmark = [
+    pytest.mark.external,
+    pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian's chromium is not installed (.ci/run installs it)"),
+]
+
+
+@dataclass
+class Browser:
+    """One Chromium with a fresh profile; every request it makes is counted by host, and any not
+    to capd's listener is aborted."""
+
+    context: Any
+    allowed: str = ""
+    foreign: list[str] = field(default_factory=list)
+    local: list[str] = field(default_factory=list)
+
+    def socket(self, socket: Any) -> None:
+        url: str = socket.url
+        (self.local if url.startswith(self.allowed.replace("http://", "ws://")) else self.foreign).append(url)
+
+    def route(self, route: Any) -> None:
+        url: str = route.request.url
+        if url.startswith(self.allowed):
+            self.local.append(url)
+            route.continue_()
+        else:
+            self.foreign.append(url)
+            route.abort()
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Browser]:
+    if not (ASSETS / "index.html").is_file():
+        pytest.fail(f"the monitor page is not built in {ASSETS}: run `npm ci && npm run build`")
+    profile = tempfile.mkdtemp(prefix="capd-chromium-")
+    with sync_api.sync_playwright() as playwright:
+        context = playwright.chromium.launch_persistent_context(
+            profile, executable_path=str(CHROMIUM), args=FLAGS, headless=True, viewport={"width": 1400, "height": 1000}
+        )
+        found = Browser(context)
+        context.route("**/*", found.route)
+        context.on("websocket", found.socket)
+        try:
+            yield found
+        finally:
+            context.close()
+            shutil.rmtree(profile, ignore_errors=True)
+
+
+def rig(tmp_path: Path, stream_port: int, link: str = "sim://fastrak?stations=4") -> Pipeline:
+    data = parse_toml(default_config_text(), "(embedded default)")
+    data["device"][0]["link"] = link
+    data["output"] = [{"kind": "osc", "destinations": [f"127.0.0.1:{stream_port}"]}]
+    data["control"] = {"listen": "127.0.0.1:0", "takes_folder": str(tmp_path)}
+    data["http"] = {"listen": "127.0.0.1:0"}
+    data["discovery"] = {"enabled": False}
+    return Pipeline(build_config(data, "(monitor test rig)"), MonotonicClock())
+
+
+@pytest.fixture
+def stream() -> Iterator[OscReceiver]:
+    receiver = OscReceiver()
+    yield receiver
+    receiver.close()
+
+
+def open_page(browser: Browser, pipeline: Pipeline) -> Any:
+    api = service_of(pipeline, HttpApi)
+    assert api.address is not None
+    browser.allowed = f"http://127.0.0.1:{api.address[1]}/"
+    page = browser.context.new_page()
+    dialogs: list[str] = []
+
+    def on_dialog(dialog: Any) -> None:
+        dialogs.append(dialog.message)
+        dialog.dismiss()
+
+    page.on("dialog", on_dialog)
+    page.dialogs = dialogs
+    page.goto(browser.allowed)
+    return page
+
+
+def screenshot(page: Any, name: str, selector: str | None = None) -> bytes:
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    target = page.locator(selector) if selector else page
+    data: bytes = target.screenshot()  # written here: Playwright's own writing leaves executor threads behind
+    (ARTIFACTS / name).write_bytes(data)
+    return data
+
+
+def until(page: Any, condition: str) -> None:
+    """Wait until a JavaScript ``condition`` holds in the page (a function, as the page's CSP allows)."""
+    page.wait_for_function(f"() => {condition}", timeout=WAIT_MS)
+
+
+def frame_seq(page: Any) -> int:
+    text: str = page.locator("#frame-seq").inner_text()
+    return int(text) if text.isdigit() else -1
+
+
+def test_the_live_view_loads_only_from_capd_and_advances(tmp_path: Path, stream: OscReceiver, browser: Browser) -> None:
+    with rig(tmp_path, stream.port) as pipeline:
+        page = open_page(browser, pipeline)
+        until(page, "/^[0-9]+$/.test(document.getElementById('frame-seq').textContent)")
+        until(page, "document.querySelectorAll('#devices tbody tr').length === 1")
+        first_seq = frame_seq(page)
+        first = screenshot(page, "live-canvas-1.png", "#live-canvas")
+        until(page, f"Number(document.getElementById('frame-seq').textContent) > {first_seq + 30}")
+        second = screenshot(page, "live-canvas-2.png", "#live-canvas")
+        screenshot(page, "live.png")
+        assert frame_seq(page) > first_seq
+        assert first != second  # the sensors moved: the canvas's pixels changed
+        assert page.locator("#devices [data-field=state]").inner_text() == "streaming"
+        page.close()
+    assert browser.local and not browser.foreign, browser.foreign
+
+
+def test_a_device_fault_shows_in_the_device_panel_within_a_second(
+    tmp_path: Path, stream: OscReceiver, browser: Browser
+) -> None:
+    with rig(tmp_path, stream.port, "sim://fastrak?stations=4&fault=garbage@3:200") as pipeline:
+        page = open_page(browser, pipeline)
+        until(page, "document.querySelectorAll('#devices tbody tr').length === 1")
+        assert page.locator("#devices [data-field=garbage]").inner_text() == "0"
+        deadline = time.monotonic() + 20
+        while pipeline.status()["devices"][0]["garbage_bytes"] == 0 and time.monotonic() < deadline:
+            page.wait_for_timeout(5)  # polls the daemon's own counter: when it changed is the start
+        seen_by_daemon = time.monotonic()
+        assert pipeline.status()["devices"][0]["garbage_bytes"] > 0
+        until(page, "document.querySelector('#devices [data-field=garbage]').textContent !== '0'")
+        shown = time.monotonic() - seen_by_daemon
+        screenshot(page, "device-fault.png", "aside")
+        assert page.locator("#devices [data-field=garbage]").get_attribute("class") == "bad"
+        page.close()
+    assert shown < 1.0, f"the fault reached the page {shown:.2f} s after the daemon counted it"
+
+
+def test_a_take_recorded_from_the_page_verifies(
+    tmp_path: Path, stream: OscReceiver, browser: Browser, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with rig(tmp_path, stream.port) as pipeline:
+        page = open_page(browser, pipeline)
+        until(page, "/^[0-9]+$/.test(document.getElementById('frame-seq').textContent)")
+        page.fill("#take-name", "from-the-page")
+        page.click("#record-start")
+        until(page, "/recording .* ([1-9][0-9]{2,}) frames/.test(document.getElementById('record-state').textContent)")
+        screenshot(page, "recording.png")
+        page.click("#record-stop")
+        until(page, "document.getElementById('record-state').textContent.startsWith('take written')")
+        page.close()
+    take = tmp_path / "from-the-page.take"
+    assert capd_main(["takes", "verify", str(take)]) == 0
+    assert "verify: ok" in capsys.readouterr().out
+    with TakeReader(take) as reader:
+        assert reader.frame_count >= 100
+
+
+def test_the_scratchpad_saves_a_concatenation_with_a_transition(
+    tmp_path: Path, stream: OscReceiver, browser: Browser, shared_data: Path
+) -> None:
+    names = ["bandai_walk_normal_002.bvh", "bandai_run_normal_001.bvh"]
+    for name in names:  # the takes folder of this test, not the project
+        shutil.copy(shared_data / "bvh" / name, tmp_path / name)
+    lengths = [load(tmp_path / name).frame_count for name in names]
+    transition = 8
+    with rig(tmp_path, stream.port) as pipeline:
+        page = open_page(browser, pipeline)
+        page.click("#tab-library")
+        for name in names:
+            page.locator(f".motion[data-motion='{name}'] [data-action=add]").click()
+        page.fill(".transition input", str(transition))
+        page.locator(".transition input").dispatch_event("change")
+        page.click("#scratch-preview")
+        until(page, "document.getElementById('scratch-message').textContent.startsWith('preview')")
+        assert page.locator("#preview-count").inner_text() == str(sum(lengths) - transition)
+        page.fill("#scratch-name", "walk-then-run")
+        page.click("#scratch-save")
+        until(page, "document.getElementById('scratch-message').textContent.startsWith('saved')")
+        page.wait_for_selector(".motion[data-motion='walk-then-run.take']")
+        screenshot(page, "library-scratchpad.png")
+        page.close()
+    with TakeReader(tmp_path / "walk-then-run.take") as reader:
+        assert reader.frame_count == sum(lengths) - transition
+        assert reader.header.skeleton is not None and len(reader.header.skeleton) == 22
+    recipe = (tmp_path / "walk-then-run.recipe.toml").read_text()
+    assert names[0] in recipe and f"frames = {transition}" in recipe
+
+
+def test_pause_step_and_seek_move_the_preview_to_the_frame_asked(
+    tmp_path: Path, stream: OscReceiver, browser: Browser, shared_data: Path
+) -> None:
+    shutil.copy(shared_data / "bvh" / "fairmotion_sinusoidal.bvh", tmp_path / "sine.bvh")
+    with rig(tmp_path, stream.port) as pipeline:
+        page = open_page(browser, pipeline)
+        page.click("#tab-library")
+        page.locator(".motion[data-motion='sine.bvh'] [data-action=open]").click()
+        until(page, "document.getElementById('preview-count').textContent === '120'")
+        page.click("#play-toggle")
+        until(page, "Number(document.getElementById('preview-frame').textContent) > 5")
+        page.click("#play-toggle")  # pause
+        paused = int(page.locator("#preview-frame").inner_text())
+        page.wait_for_timeout(200)
+        assert int(page.locator("#preview-frame").inner_text()) == paused  # paused means it stays
+        page.click("#play-forward")
+        assert page.locator("#preview-frame").inner_text() == str(min(119, paused + 1))
+        page.click("#play-back")
+        page.click("#play-back")
+        assert page.locator("#preview-frame").inner_text() == str(max(0, paused - 1))
+        page.fill("#seek-frame", "77")
+        page.locator("#seek-frame").dispatch_event("change")
+        assert page.locator("#preview-frame").inner_text() == "77"
+        box = page.locator("#ruler-canvas").bounding_box()
+        assert box is not None
+        # The ruler spans frames 0..119 between 8-pixel margins: its middle is frame 60 (rounded).
+        page.mouse.click(box["x"] + 8 + (box["width"] - 16) * 60 / 119, box["y"] + box["height"] / 2)
+        assert abs(int(page.locator("#preview-frame").inner_text()) - 60) <= 1
+        screenshot(page, "playback.png", "#view-library")
+        page.close()
+
+
+def test_a_hostile_take_name_is_shown_as_text(
+    tmp_path: Path, stream: OscReceiver, browser: Browser, shared_data: Path
+) -> None:
+    hostile = "<img src=x onerror=alert(1)>"
+    write_take(tmp_path / f"{hostile}.take", load(shared_data / "bvh" / "bandai_run_normal_001.bvh"))
+    with rig(tmp_path, stream.port) as pipeline:
+        page = open_page(browser, pipeline)
+        page.click("#tab-library")
+        page.wait_for_selector(".motion .name")
+        assert page.locator(".motion .name").all_inner_texts() == [f"{hostile}.take"]
+        assert page.locator("#motion-list img").count() == 0
+        page.locator(".motion [data-action=open]").click()
+        until(page, "document.getElementById('preview-count').textContent === '24'")
+        assert page.locator("#playback-title").inner_text() == f"{hostile}.take"
+        assert page.locator("img").count() == 0
+        screenshot(page, "hostile-name.png", "#view-library")
+        assert page.dialogs == []
+        page.close()
