@@ -3,17 +3,23 @@ a take started and stopped, the token on a non-local binding, malformed bodies c
 
 from __future__ import annotations
 
+import base64
 import http.client
 import json
+import shutil
+import tomllib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from capd.clock import MonotonicClock
 from capd.control.http import HttpApi
+from capd.formats.convert import load
 from capd.pipeline import Pipeline
+from capd.web import ASSETS
 from tests.osc_receiver import OscReceiver
 from tests.test_control import TOKEN, rig_config, service_of
 
@@ -132,3 +138,103 @@ def test_a_recorded_take_replays_in_place_of_the_live_devices(tmp_path: Path, st
         seen = stream.count("/capd/default/frame")
         after = stream.wait_for("/capd/default/frame", seen + 5)[-1][0]
         assert after > recorded  # live again
+
+
+def test_the_monitor_routes_library_motion_and_rig(tmp_path: Path, stream: OscReceiver, shared_data: Path) -> None:
+    shutil.copy(shared_data / "bvh" / "bandai_run_normal_001.bvh", tmp_path / "run.bvh")
+    (tmp_path / "broken.take").write_bytes(b"not a take at all")
+    with Pipeline(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+        code, rig = request(pipeline, "GET", "/api/rig")
+        assert code == 200 and [c["kind"] for c in rig["data"]["channels"]] == ["sensor"] * 4
+        code, listing = request(pipeline, "GET", "/api/library")
+        by_name = {entry["name"]: entry for entry in listing["data"]}
+        assert code == 200 and set(by_name) == {"run.bvh", "broken.take"}
+        assert "error" in by_name["broken.take"]  # reported beside the others, not a failed listing
+        run = by_name["run.bvh"]
+        assert (run["frames"], run["format"], len(run["skeleton"]["names"])) == (24, "bvh", 22)
+        assert run["duration_s"] == pytest.approx(24 / 30, rel=1e-3)
+
+        code, motion = request(pipeline, "GET", "/api/library/motion?name=run.bvh")
+        positions = np.frombuffer(base64.b64decode(motion["data"]["positions"]), "<f4")
+        assert code == 200 and positions.shape == (24 * 22 * 3,)
+        expected = load(tmp_path / "run.bvh").frames.positions
+        assert np.allclose(positions.reshape(24, 22, 3), expected, atol=1e-5)
+        euler = np.frombuffer(base64.b64decode(motion["data"]["euler"]), "<f4")
+        assert euler.shape == (24 * 22 * 3,)
+        for bad in ("../run.bvh", "missing.bvh", "", "run.txt"):
+            assert request(pipeline, "GET", f"/api/library/motion?name={bad}")[0] == 409, bad
+        assert request(pipeline, "GET", "/api/library/motion?name=run.bvh&x=1")[0] == 400
+        assert request(pipeline, "GET", "/api/library/motion")[0] == 400
+
+
+def test_the_scratchpad_routes_preview_and_save(tmp_path: Path, stream: OscReceiver, shared_data: Path) -> None:
+    for name in ("bandai_walk_normal_002.bvh", "bandai_run_normal_001.bvh", "fairmotion_sinusoidal.bvh"):
+        shutil.copy(shared_data / "bvh" / name, tmp_path / name)
+    recipe = {"clips": [{"motion": "bandai_walk_normal_002.bvh", "start": 1, "end": 31},
+                        {"motion": "bandai_run_normal_001.bvh"}], "transitions": [6]}
+    with Pipeline(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+        code, preview = request(pipeline, "POST", "/api/scratchpad/preview", json.dumps({"recipe": recipe}).encode())
+        assert code == 200 and preview["data"]["frames"] == 30 + 24 - 6
+        mixed = {"clips": [{"motion": "bandai_walk_normal_002.bvh"}, {"motion": "fairmotion_sinusoidal.bvh"}],
+                 "transitions": [4]}
+        code, refused = request(pipeline, "POST", "/api/scratchpad/preview", json.dumps({"recipe": mixed}).encode())
+        assert code == 409 and "one skeleton" in refused["message"]
+        bad: dict[str, Any]
+        for bad in ({"clips": []}, {"clips": [{"motion": "x.bvh"}], "transitions": [1]},
+                    {"clips": [{"motion": "bandai_run_normal_001.bvh", "start": -1}], "transitions": []},
+                    {"clips": [{"motion": "../../etc/passwd.bvh"}], "transitions": []}):
+            assert request(pipeline, "POST", "/api/scratchpad/preview", json.dumps({"recipe": bad}).encode())[0] == 409
+        save = {"recipe": recipe, "name": "walk-run"}
+        code, saved = request(pipeline, "POST", "/api/scratchpad/save", json.dumps(save).encode())
+        assert code == 200 and saved["data"] == {"take": "walk-run.take", "recipe": "walk-run.recipe.toml",
+                                                 "frames": 48}
+        assert request(pipeline, "POST", "/api/scratchpad/save", json.dumps(save).encode())[0] == 409  # no overwrite
+        for name in ("../x", "a b", "x.take", ""):
+            answer = request(pipeline, "POST", "/api/scratchpad/save", json.dumps({**save, "name": name}).encode())
+            assert answer[0] == 409, name
+        assert request(pipeline, "POST", "/api/scratchpad/save", json.dumps({"recipe": recipe}).encode())[0] == 400
+    assert load(tmp_path / "walk-run.take").frame_count == 48
+    written = tomllib.loads((tmp_path / "walk-run.recipe.toml").read_text())
+    assert written["clip"][0] == {"motion": "bandai_walk_normal_002.bvh", "start": 1, "end": 31}
+    assert written["transition"] == [{"kind": "blend", "frames": 6}]
+
+
+def test_a_replay_started_over_http_takes_speed_loop_and_in_out_points(tmp_path: Path, stream: OscReceiver) -> None:
+    with Pipeline(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+        assert request(pipeline, "POST", "/api/record/start", b'{"take": "short"}')[0] == 200
+        seen = stream.count("/capd/default/frame")
+        stream.wait_for("/capd/default/frame", seen + 30)
+        assert request(pipeline, "POST", "/api/record/stop")[0] == 200
+        body = {"take": "short", "speed": 2.0, "loop": True, "from_s": 0.05, "to_s": 0.2}
+        code, started = request(pipeline, "POST", "/api/replay/start", json.dumps(body).encode())
+        assert code == 200, started
+        assert request(pipeline, "POST", "/api/replay/stop")[0] == 200
+        for bad in ({"take": "short", "speed": "fast"}, {"take": "short", "loop": 1}, {"take": "short", "from_s": True},
+                    {"take": "short", "rewind": True}):
+            assert request(pipeline, "POST", "/api/replay/start", json.dumps(bad).encode())[0] == 400, bad
+        code, refused = request(pipeline, "POST", "/api/replay/start", json.dumps({**body, "speed": 0}).encode())
+        assert code == 409 and "speed" in refused["message"]
+
+
+def test_the_page_and_its_assets_are_served_with_a_strict_policy(tmp_path: Path, stream: OscReceiver) -> None:
+    if not (ASSETS / "index.html").is_file():
+        pytest.fail(f"the monitor page is not built in {ASSETS}: run `npm ci && npm run build`")
+    with Pipeline(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+        api = service_of(pipeline, HttpApi)
+        assert api.address is not None
+        for path, kind in (("/", "text/html"), ("/assets/monitor.js", "javascript"), ("/assets/licenses.txt", "text")):
+            connection = http.client.HTTPConnection(*api.address, timeout=5)
+            connection.request("GET", path)
+            response = connection.getresponse()
+            body = response.read()
+            assert response.status == 200 and kind in response.getheader("Content-Type", ""), path
+            assert "script-src 'self'" in response.getheader("Content-Security-Policy", "")
+            assert response.getheader("X-Content-Type-Options") == "nosniff"
+            connection.close()
+            assert body
+        assert b"three" in (ASSETS / "licenses.txt").read_bytes()
+        for path in ("/assets/../library.py", "/assets/%2e%2e/library.py", "/assets/nothing.js"):
+            connection = http.client.HTTPConnection(*api.address, timeout=5)
+            connection.request("GET", path)
+            assert connection.getresponse().status in (403, 404), path
+            connection.close()
