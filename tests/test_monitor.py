@@ -96,7 +96,8 @@ def browser() -> Iterator[Browser]:
 def rig(tmp_path: Path, stream_port: int, link: str = "sim://fastrak?stations=4") -> Pipeline:
     data = parse_toml(default_config_text(), "(embedded default)")
     data["device"][0]["link"] = link
-    data["output"] = [{"kind": "osc", "destinations": [f"127.0.0.1:{stream_port}"]}]
+    for output in data["output"]:  # the default's OSC and VMC outputs, both to this test's receiver
+        output["destinations"] = [f"127.0.0.1:{stream_port}"]
     data["control"] = {"listen": "127.0.0.1:0", "takes_folder": str(tmp_path)}
     data["http"] = {"listen": "127.0.0.1:0"}
     data["discovery"] = {"enabled": False}
@@ -158,6 +159,8 @@ def test_the_live_view_loads_only_from_capd_and_advances(tmp_path: Path, stream:
         assert frame_seq(page) > first_seq
         assert first != second  # the sensors moved: the canvas's pixels changed
         assert page.locator("#devices [data-field=state]").inner_text() == "streaming"
+        links = page.evaluate("() => window.capdMonitor.view.links")
+        assert sorted(map(tuple, links)) == [(1, 0), (2, 0), (3, 0)]  # head and hands to the hips (fastrak-4 SDF)
         page.close()
     assert browser.local and not browser.foreign, browser.foreign
 

@@ -1,0 +1,228 @@
+"""The studio monitor's cost: frames a second delivered to 1 and 5 pages, the daemon's CPU per page,
+and the frame path's latency with the pages open.
+
+    python bench/monitor.py [--frames N] [--pages 0,1,5] [--browser]
+
+Each case runs bench/latency.py's harness (``capd run`` in its own process reading a simulated
+16-sensor FASTRAK at 240 Hz on a pty, OSC to a loopback receiver; latency = last byte written →
+datagram received) with the HTTP listener on, while PAGES clients watch ``/live``. A client is
+a WebSocket that takes each frame and acknowledges it as the page does (``--browser``: real pages
+in a headless Chromium instead, which costs the machine far more than the daemon). The clients
+run in another process; the daemon's CPU is read from ``/proc`` over the middle of the run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tornado.httpclient
+import tornado.websocket
+from latency import _drive, capd_on_a_pty, fastrak_config, summary
+from playwright.sync_api import sync_playwright
+
+STATIONS, RATE_HZ = 16, 240.0
+CHROMIUM_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port: int = probe.getsockname()[1]
+        return port
+
+
+async def _watch(port: int, seconds: float) -> dict[str, Any]:
+    url = f"ws://127.0.0.1:{port}/live"
+    request = tornado.httpclient.HTTPRequest(url, headers={"Origin": f"http://127.0.0.1:{port}"})
+    deadline = time.monotonic() + 30
+    while True:
+        try:
+            client = await tornado.websocket.websocket_connect(request)
+            break
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            await asyncio.sleep(0.1)
+    arrivals: list[float] = []
+    sequences: list[int] = []
+    end: float | None = None
+    while end is None or time.monotonic() < end:
+        try:
+            message = await asyncio.wait_for(client.read_message(), 5.0)
+        except TimeoutError:
+            break
+        if message is None:
+            break
+        if isinstance(message, bytes):
+            arrivals.append(time.monotonic())
+            sequences.append(int(np.frombuffer(message[:8], "<f8")[0]))
+            client.write_message("ack")
+            if end is None:
+                end = arrivals[0] + seconds
+    client.close()
+    span = arrivals[-1] - arrivals[0] if len(arrivals) > 1 else 0.0
+    return {
+        "frames": len(arrivals),
+        "fps": (len(arrivals) - 1) / span if span else 0.0,
+        "skipped": int(np.sum(np.maximum(np.diff(sequences) - 1, 0))) if len(sequences) > 1 else 0,
+    }
+
+
+async def _watch_all(port: int, pages: int, seconds: float) -> list[dict[str, Any]]:
+    return list(await asyncio.gather(*(_watch(port, seconds) for _ in range(pages))))
+
+
+def _browser_pages(port: int, pages: int, seconds: float) -> list[dict[str, Any]]:
+    with tempfile.TemporaryDirectory() as profile, sync_playwright() as playwright:
+        context = playwright.chromium.launch_persistent_context(
+            profile, executable_path="/usr/bin/chromium", args=CHROMIUM_FLAGS, headless=True
+        )
+        opened = []
+        deadline = time.monotonic() + 30
+        for _ in range(pages):
+            page = context.new_page()
+            while True:
+                try:
+                    page.goto(f"http://127.0.0.1:{port}/")
+                    break
+                except Exception:
+                    if time.monotonic() > deadline:
+                        raise
+                    time.sleep(0.2)
+            opened.append(page)
+        for page in opened:
+            page.wait_for_function(
+                "() => Number(document.getElementById('frames-received').textContent) > 0", timeout=30_000
+            )
+        start = [int(p.locator("#frames-received").inner_text()) for p in opened]
+        began = time.monotonic()
+        time.sleep(seconds)
+        span = time.monotonic() - began
+        results = []
+        for page, before in zip(opened, start, strict=True):
+            received = int(page.locator("#frames-received").inner_text()) - before
+            results.append(
+                {"frames": received, "fps": received / span, "drawn_hz": float(page.locator("#live-rate").inner_text())}
+            )
+        context.close()
+        return results
+
+
+def clients_main(port: int, pages: int, seconds: float, browser: bool) -> None:
+    results = _browser_pages(port, pages, seconds) if browser else asyncio.run(_watch_all(port, pages, seconds))
+    print(json.dumps(results))
+
+
+class CpuSampler:
+    """The CPU seconds of one process, sampled every 0.25 s on a thread of its own."""
+
+    def __init__(self, pid: int) -> None:
+        self.pid = pid
+        self.samples: list[tuple[float, float]] = []
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        ticks = os.sysconf("SC_CLK_TCK")
+        while not self.stop.wait(0.25):
+            try:
+                fields = Path(f"/proc/{self.pid}/stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                return
+            self.samples.append((time.monotonic(), (int(fields[11]) + int(fields[12])) / ticks))
+
+    def middle_percent(self) -> float:
+        self.stop.set()
+        self.thread.join()
+        samples = self.samples
+        if len(samples) < 8:
+            return float("nan")
+        (t0, c0), (t1, c1) = samples[len(samples) // 3], samples[-3]
+        return 100.0 * (c1 - c0) / (t1 - t0)
+
+
+def run_case(pages: int, frames: int, browser: bool) -> tuple[np.ndarray, list[dict[str, Any]], float]:
+    port = free_port()
+    extra = f'[http]\nlisten = "127.0.0.1:{port}"\n\n[control]\nenabled = false\n\n[discovery]\nenabled = false\n'
+    seconds = frames / RATE_HZ
+    rig = capd_on_a_pty(lambda tty, osc_port: fastrak_config(tty, osc_port, STATIONS, extra))
+    with rig as (master, receiver, capd):
+        watchers = None
+        if pages:
+            watchers = subprocess.Popen(
+                [
+                    sys.executable,
+                    __file__,
+                    "--clients",
+                    str(port),
+                    str(pages),
+                    str(seconds * 0.8),
+                    *(["--browser"] if browser else []),
+                ],
+                stdout=subprocess.PIPE,
+                text=True,
+            )
+        sampler = CpuSampler(capd.pid)
+        latencies = _drive(master, receiver, (STATIONS, RATE_HZ, frames), capd)
+        cpu = sampler.middle_percent()
+        results: list[dict[str, Any]] = []
+        if watchers is not None:
+            out, _ = watchers.communicate(timeout=120)
+            results = json.loads(out)
+    return latencies, results, cpu
+
+
+def main() -> int:
+    if len(sys.argv) > 1 and sys.argv[1] == "--clients":
+        clients_main(int(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4]), "--browser" in sys.argv)
+        return 0
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=4800, help="frames per case (240 a second)")
+    parser.add_argument("--pages", default="0,1,5", help="how many pages watch, per case")
+    parser.add_argument("--browser", action="store_true", help="real Chromium pages instead of WebSocket clients")
+    args = parser.parse_args()
+    idle_cpu = None
+    kind = "Chromium pages" if args.browser else "WebSocket pages"
+    print(f"16 sensors at 240 Hz, {args.frames} frames a case, {kind}:")
+    for pages in (int(p) for p in args.pages.split(",")):
+        latencies, results, cpu = run_case(pages, args.frames, args.browser)
+        line = f"{pages} pages: {summary(latencies)}; daemon CPU {cpu:.1f} %"
+        if pages == 0:
+            idle_cpu = cpu
+        elif idle_cpu is not None:
+            line += f" ({(cpu - idle_cpu) / pages:+.1f} % a page)"
+        if results:
+            fps = [r["fps"] for r in results]
+            line += f"; delivered {min(fps):.1f}..{max(fps):.1f} frames/s a page"
+            if "skipped" in results[0]:
+                line += f" (rig frames between deliveries: {sum(r['skipped'] for r in results)} skipped)"
+            if "drawn_hz" in results[0]:
+                line += f", drawn {min(r['drawn_hz'] for r in results):.0f} Hz"
+        print(line, flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
