@@ -195,8 +195,11 @@ def test_the_scratchpad_routes_preview_and_save(tmp_path: Path, stream: OscRecei
         assert request(pipeline, "POST", "/api/scratchpad/save", json.dumps({"recipe": recipe}).encode())[0] == 400
     assert load(tmp_path / "walk-run.take").frame_count == 48
     written = tomllib.loads((tmp_path / "walk-run.recipe.toml").read_text())
-    assert written["clip"][0] == {"motion": "bandai_walk_normal_002.bvh", "start": 1, "end": 31}
-    assert written["transition"] == [{"kind": "blend", "frames": 6}]
+    assert written["result"] == "join-1"
+    first = {"op": "cut", "inputs": ["bandai_walk_normal_002.bvh"], "from": "1f", "to": "31f"}
+    assert written["nodes"]["clip-1"] == first
+    assert written["nodes"]["join-1"]["inputs"] == ["clip-1", "clip-2"]
+    assert round(written["nodes"]["join-1"]["transition"] * 30) == 6
 
 
 def test_a_replay_started_over_http_takes_speed_loop_and_in_out_points(tmp_path: Path, stream: OscReceiver) -> None:

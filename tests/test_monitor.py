@@ -233,7 +233,7 @@ def test_the_scratchpad_saves_a_concatenation_with_a_transition(
         assert reader.frame_count == sum(lengths) - transition
         assert reader.header.skeleton is not None and len(reader.header.skeleton) == 22
     recipe = (tmp_path / "walk-then-run.recipe.toml").read_text()
-    assert names[0] in recipe and f"frames = {transition}" in recipe
+    assert names[0] in recipe and f"# {transition} frames" in recipe
 
 
 def test_pause_step_and_seek_move_the_preview_to_the_frame_asked(

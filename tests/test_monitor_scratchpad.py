@@ -93,11 +93,17 @@ def test_slerp_goes_the_short_way_and_stays_unit() -> None:
     assert np.allclose(slerp(q0, q0, np.array([[0.3]])), q0)
 
 
-def test_the_recipe_file_reads_back_as_toml() -> None:
-    recipe = Recipe([Clip('a "quoted" name.bvh', 0, 10), Clip("b.bvh")], [4])
-    data = tomllib.loads(recipe_toml(recipe, "mix"))
+def test_the_recipe_file_is_a_motion_recipe() -> None:
+    recipe = Recipe([Clip('a "quoted" name.bvh', 0, 10), Clip("b.bvh"), Clip("c.bvh", 5)], [4, 0])
+    data = tomllib.loads(recipe_toml(recipe, 120.0))
     assert data == {
-        "name": "mix",
-        "clip": [{"motion": 'a "quoted" name.bvh', "start": 0, "end": 10}, {"motion": "b.bvh", "start": 0}],
-        "transition": [{"kind": "blend", "frames": 4}],
+        "result": "join-2",
+        "nodes": {
+            "clip-1": {"op": "cut", "inputs": ['a "quoted" name.bvh'], "from": "0f", "to": "10f"},
+            "clip-2": {"op": "cut", "inputs": ["b.bvh"], "from": "0f"},
+            "clip-3": {"op": "cut", "inputs": ["c.bvh"], "from": "5f"},
+            "join-1": {"op": "concat", "inputs": ["clip-1", "clip-2"], "transition": 4 / 120},
+            "join-2": {"op": "concat", "inputs": ["join-1", "clip-3"], "transition": 0.0},
+        },
     }
+    assert tomllib.loads(recipe_toml(Recipe([Clip("a.bvh")], []), 30.0))["result"] == "clip-1"

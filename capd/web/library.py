@@ -160,8 +160,10 @@ class Library:
         try:
             recipe = Recipe.from_json(body["recipe"])
             data = compose(recipe, self.load, name)
+            rate = data.header.rate_hz
+            assert rate is not None  # every clip of a composed motion has a rate
             write_take(take_path, data)
-            write_text_atomically(recipe_path, recipe_toml(recipe, name), force=False)
+            write_text_atomically(recipe_path, recipe_toml(recipe, rate), force=False)
         except RecipeError as exc:
             return Answer(False, str(exc))
         except (CapdError, OSError) as exc:

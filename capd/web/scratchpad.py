@@ -3,13 +3,13 @@
 A ``Recipe`` is what the page builds: clips (a motion of the library, from frame ``start`` to
 ``end``, exclusive) joined in order, with a transition of ``frames`` frames between each pair.
 A transition overlaps the end of one clip with the start of the next, so the result has the
-clips' frames less the transitions' (``Recipe.frame_count``): joint rotations are slerped and
+clips' frames less the transitions': joint rotations are slerped and
 the root's path blended with a smooth weight, the next clip's root moved on the floor so it
 starts where the transition begins. Every clip needs the same skeleton and frame rate.
 
 This is the monitor's adapter onto motion operations until the motion library
-(``capd motion``) provides them; the recipe it saves (``recipe_toml``) is that of
-``docs/http-api.md``.
+(``capd.motion``) is there to call; the recipe it saves (``recipe_toml``) is in the format of
+``capd motion compose`` (a cut node per clip, a concat node per join).
 """
 
 from __future__ import annotations
@@ -179,18 +179,31 @@ def compose(recipe: Recipe, load: Callable[[str], TakeData], name: str) -> TakeD
     return data
 
 
-def recipe_toml(recipe: Recipe, name: str) -> str:
-    """The recipe as the TOML file saved beside its take (strings quoted as JSON, which TOML reads)."""
-    lines = [
-        "# A motion composed on capd's monitor scratchpad: clips joined by transitions.",
-        f"name = {json.dumps(name)}",
-        "",
-    ]
-    for clip in recipe.clips:
-        lines += ["[[clip]]", f"motion = {json.dumps(clip.motion)}", f"start = {clip.start}"]
+def recipe_toml(recipe: Recipe, rate_hz: float) -> str:
+    """The recipe as ``capd motion compose`` reads one (``docs/recipes.md``): a cut node per clip
+    (frames as ``"Nf"``), a concat node per join with its transition in seconds at ``rate_hz``;
+    strings are quoted as JSON, which TOML reads."""
+    lines = ["# A motion composed on capd's monitor scratchpad: capd motion compose THIS-FILE -o OUT.take", ""]
+    body: list[str] = []
+    for i, clip in enumerate(recipe.clips, 1):
+        body += [
+            f'[nodes."clip-{i}"]',
+            'op = "cut"',
+            f"inputs = [{json.dumps(clip.motion)}]",
+            f'from = "{clip.start}f"',
+        ]
         if clip.end is not None:
-            lines.append(f"end = {clip.end}")
-        lines.append("")
-    for frames in recipe.transitions:
-        lines += ["[[transition]]", 'kind = "blend"', f"frames = {frames}", ""]
-    return "\n".join(lines)
+            body.append(f'to = "{clip.end}f"')
+        body.append("")
+    result = "clip-1"
+    for i, frames in enumerate(recipe.transitions, 1):
+        inputs = [result, f"clip-{i + 1}"]
+        result = f"join-{i}"
+        body += [
+            f'[nodes."{result}"]',
+            'op = "concat"',
+            f"inputs = {json.dumps(inputs)}",
+            f"transition = {frames / rate_hz!r}  # {frames} frames at {rate_hz:g} Hz",
+            "",
+        ]
+    return "\n".join([*lines, f'result = "{result}"', "", *body])
