@@ -197,6 +197,16 @@ def test_a_take_recorded_from_the_page_verifies(
         screenshot(page, "recording.png")
         page.click("#record-stop")
         until(page, "document.getElementById('record-state').textContent.startsWith('take written')")
+        # The take, opened in the library, plays out to the rig's outputs through capd replay.
+        page.click("#tab-library")
+        page.locator(".motion[data-motion='from-the-page.take'] [data-action=open]").click()
+        until(page, "Number(document.getElementById('preview-count').textContent) >= 100")
+        page.click("#replay-out")
+        until(page, "document.getElementById('playback-message').textContent.startsWith('replaying')")
+        replay = service_of(pipeline, HttpApi).controller.replay()
+        assert replay is not None and replay["path"].endswith("from-the-page.take")
+        page.click("#replay-stop")
+        until(page, "document.getElementById('playback-message').textContent.startsWith('replay of')")
         page.close()
     take = tmp_path / "from-the-page.take"
     assert capd_main(["takes", "verify", str(take)]) == 0

@@ -246,8 +246,10 @@ class LiveFeed:
             await asyncio.sleep(STATUS_PERIOD_S)
             if not self.clients:
                 continue
-            answer = self.controller.status()
-            text = json.dumps({"type": "status", "data": answer.data}, default=str)
+            status = self.controller.status().data
+            # Samples of channels the rig does not list are counted by the sensor assembler.
+            status["unknown_channels"] = getattr(self.controller.pipeline.assembler, "unknown_channels", None)
+            text = json.dumps({"type": "status", "data": status}, default=str)
             for client in list(self.clients):
                 client.send_status(text)
 

@@ -10,15 +10,27 @@ function headers(extra) {
   return h;
 }
 
+// A listener beyond localhost wants its token: asked once, kept for this tab.
+function askToken(response) {
+  if (response.status !== 401) return false;
+  const given = prompt('This capd needs its API token:');
+  if (!given) return false;
+  sessionStorage.setItem('capd-token', given);
+  return true;
+}
+
 export async function get(path) {
-  const response = await fetch(path, { headers: headers({}) });
+  let response = await fetch(path, { headers: headers({}) });
+  if (askToken(response)) response = await fetch(path, { headers: headers({}) });
   return response.json();
 }
 
 export async function post(path, body) {
-  const response = await fetch(path, {
+  const send = () => fetch(path, {
     method: 'POST', headers: headers({ 'Content-Type': 'application/json' }), body: JSON.stringify(body || {}),
   });
+  let response = await send();
+  if (askToken(response)) response = await send();
   return response.json();
 }
 

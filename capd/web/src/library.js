@@ -178,6 +178,11 @@ class Player {
     this.drawGraph();
     this.setPlaying(false);
     this.seek(0);
+    const n = data.channels.length;
+    this.view.frameOn(n, (i) => [this.positions[i * 3], this.positions[i * 3 + 1], this.positions[i * 3 + 2]],
+      (i) => this.valid[i] > 0);
+    if (data.joints && data.joints.length > 1) select.value = '1';
+    this.drawCurves();
   }
 
   setPlaying(playing) {
@@ -231,11 +236,12 @@ class Player {
     const width = canvas.width - 2 * RULER_PAD;
     const x = (f) => RULER_PAD + (f / Math.max(1, d.frames - 1)) * width;
     g.fillStyle = '#2f5f8f'; g.fillRect(x(this.inPoint), 14, x(this.outPoint) - x(this.inPoint), 10);
-    const step = Math.max(1, Math.pow(10, Math.floor(Math.log10(Math.max(1, d.frames / 10)))));
+    const magnitude = Math.pow(10, Math.floor(Math.log10(Math.max(1, d.frames / 10))));
+    const step = [1, 2, 5, 10].map((m) => m * magnitude).find((s) => d.frames / s <= 12);
     g.strokeStyle = '#789'; g.fillStyle = '#9ab'; g.font = '10px sans-serif';
     for (let f = 0; f < d.frames; f += step) {
       g.beginPath(); g.moveTo(x(f), 0); g.lineTo(x(f), 8); g.stroke();
-      if ((f / step) % 2 === 0) g.fillText(String(f), x(f) + 2, 10);
+      g.fillText(String(f), x(f) + 2, 10);
     }
     g.fillStyle = '#ffd34d';
     for (const m of d.markers) g.fillRect(x(m.time_s * (d.rate_hz || 30)) - 1, 24, 2, 12);

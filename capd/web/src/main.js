@@ -60,6 +60,7 @@ function drawFrame() {
       (i) => at(i, 7) > 0, (i) => at(i, 8) > 0);
     const start = HEADER + count * PER_CHANNEL;
     view.setUnlabelled(frame.subarray(start, start + unlabelled * 3));
+    if (drawnSeq < 0) view.frameOn(count, (i) => [at(i, 0), at(i, 1), at(i, 2)], (i) => at(i, 7) > 0);
     drawnSeq = frame[0];
     $('frame-seq').textContent = String(drawnSeq);
     $('frames-received').textContent = String(received);
@@ -85,10 +86,9 @@ function showStatus(status) {
     previousDevices.set(device.name, { records: device.records, t: now });
     const row = element('tr');
     row.dataset.device = device.name;
-    const unknown = (device.extra && device.extra.unknown_channels) || 0;
     const cells = [device.name, device.state, `${rate.toFixed(0)} Hz`, device.records, device.garbage_bytes,
-      device.resyncs, device.duplicates, unknown, device.last_error || ''];
-    const names = ['name', 'state', 'rate', 'records', 'garbage', 'resyncs', 'duplicates', 'unknown', 'error'];
+      device.resyncs, device.duplicates, device.reopens, device.last_error || ''];
+    const names = ['name', 'state', 'rate', 'records', 'garbage', 'resyncs', 'duplicates', 'reopens', 'error'];
     cells.forEach((value, i) => {
       const cell = element('td', value);
       cell.dataset.field = names[i];
@@ -98,6 +98,8 @@ function showStatus(status) {
     });
     body.append(row);
   }
+  $('unknown-channels').textContent = status.unknown_channels === null ? 'not counted by this rig kind' :
+    String(status.unknown_channels);
   const recording = status.recording;
   $('record-start').disabled = Boolean(recording);
   $('record-stop').disabled = !recording;

@@ -98,6 +98,20 @@ export class RigView {
     this.dirty = true;
   }
 
+  // Point the camera at points (x y z triples, NaN-free where valid(i)), from far enough to see them all.
+  frameOn(count, position, valid) {
+    const box = new THREE.Box3();
+    for (let i = 0; i < count; i++) if (valid(i)) box.expandByPoint(new THREE.Vector3(...position(i)));
+    if (box.isEmpty()) return;
+    const centre = box.getCenter(new THREE.Vector3());
+    const radius = Math.max(0.5, box.getSize(new THREE.Vector3()).length() / 2);
+    const direction = new THREE.Vector3(0.55, -0.75, 0.35).normalize();
+    this.controls.target.copy(centre);
+    this.camera.position.copy(centre).addScaledVector(direction, radius * 3.2);
+    this.controls.update();
+    this.dirty = true;
+  }
+
   render() {
     if (!this.dirty) return false;
     this.renderer.render(this.scene, this.camera);
