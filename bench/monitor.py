@@ -17,6 +17,7 @@ import argparse
 import asyncio
 import json
 import os
+import resource
 import socket
 import subprocess
 import sys
@@ -163,9 +164,14 @@ class CpuSampler:
         return 100.0 * (c1 - c0) / (t1 - t0)
 
 
-def run_case(pages: int, frames: int, browser: bool) -> tuple[np.ndarray, list[dict[str, Any]], float]:
+def run_case(
+    pages: int, frames: int, browser: bool, live_rate_hz: float
+) -> tuple[np.ndarray, list[dict[str, Any]], float]:
     port = free_port()
-    extra = f'[http]\nlisten = "127.0.0.1:{port}"\n\n[control]\nenabled = false\n\n[discovery]\nenabled = false\n'
+    extra = (
+        f'[http]\nlisten = "127.0.0.1:{port}"\nlive_rate_hz = {live_rate_hz}\n\n'
+        "[control]\nenabled = false\n\n[discovery]\nenabled = false\n"
+    )
     seconds = frames / RATE_HZ
     rig = capd_on_a_pty(lambda tty, osc_port: fastrak_config(tty, osc_port, STATIONS, extra))
     with rig as (master, receiver, capd):
@@ -189,8 +195,12 @@ def run_case(pages: int, frames: int, browser: bool) -> tuple[np.ndarray, list[d
         cpu = sampler.middle_percent()
         results: list[dict[str, Any]] = []
         if watchers is not None:
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
             out, _ = watchers.communicate(timeout=120)
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)  # capd runs on: only the clients were reaped
             results = json.loads(out)
+            spent = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+            results[0]["clients_cpu_s"] = spent
     return latencies, results, cpu
 
 
@@ -202,12 +212,13 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=4800, help="frames per case (240 a second)")
     parser.add_argument("--pages", default="0,1,5", help="how many pages watch, per case")
     parser.add_argument("--browser", action="store_true", help="real Chromium pages instead of WebSocket clients")
+    parser.add_argument("--live-rate", type=float, default=120.0, help="[http] live_rate_hz: most frames a page gets")
     args = parser.parse_args()
     idle_cpu = None
     kind = "Chromium pages" if args.browser else "WebSocket pages"
-    print(f"16 sensors at 240 Hz, {args.frames} frames a case, {kind}:")
+    print(f"16 sensors at 240 Hz, {args.frames} frames a case, {kind}, at most {args.live_rate:g} frames/s a page:")
     for pages in (int(p) for p in args.pages.split(",")):
-        latencies, results, cpu = run_case(pages, args.frames, args.browser)
+        latencies, results, cpu = run_case(pages, args.frames, args.browser, args.live_rate)
         line = f"{pages} pages: {summary(latencies)}; daemon CPU {cpu:.1f} %"
         if pages == 0:
             idle_cpu = cpu
@@ -218,6 +229,7 @@ def main() -> int:
             line += f"; delivered {min(fps):.1f}..{max(fps):.1f} frames/s a page"
             if "skipped" in results[0]:
                 line += f" (rig frames between deliveries: {sum(r['skipped'] for r in results)} skipped)"
+            line += f"; the pages' own process used {results[0]['clients_cpu_s']:.1f} s of CPU"
             if "drawn_hz" in results[0]:
                 line += f", drawn {min(r['drawn_hz'] for r in results):.0f} Hz"
         print(line, flush=True)

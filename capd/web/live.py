@@ -107,7 +107,7 @@ class FrameTap:
         self.clock = clock
         self.wake = wake
         self.latest: tuple[Frame, int] | None = None
-        self.armed = False  # the feed waits for a frame: the next ``send`` wakes it
+        self.armed = True  # the feed waits for a frame: the next ``send`` wakes it
         self.frames = 0
 
     def open(self) -> None:
@@ -143,7 +143,7 @@ class LiveFeed:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._event: asyncio.Event | None = None
         self._tasks: list[asyncio.Task[None]] = []
-        self._encoded: tuple[Frame | None, bytes] = (None, b"")
+        self._status_at = 0.0
 
     @property
     def client_count(self) -> int:
@@ -202,10 +202,6 @@ class LiveFeed:
         if not self.clients:
             self._detach()
 
-    def poke(self) -> None:
-        if self._event is not None:
-            self._event.set()
-
     def _detach(self) -> None:
         tap, self.tap = self.tap, None
         pipeline = self.controller.pipeline
@@ -214,44 +210,56 @@ class LiveFeed:
             pipeline.detach_output(tap)
 
     async def _push_frames(self) -> None:
+        """Send the newest frame to the pages ready for one, right after the frame path made it
+        (the reader thread is then back waiting for bytes, so this work does not hold up a frame),
+        and the status when it is due, in the same gap."""
         event = self._event
-        assert event is not None and self._loop is not None
+        loop = self._loop
+        assert event is not None and loop is not None
+        # The cap with a little slack, so the rig's jitter does not halve the rate it allows.
+        spacing = self.period_s - min(0.001, self.period_s / 4)
         next_send = 0.0
         while True:
+            event.clear()
+            if self.tap is not None:
+                self.tap.armed = True
+            await event.wait()
+            now = loop.time()
+            if now - self._status_at >= STATUS_PERIOD_S:
+                self._send_status()
             tap = self.tap
-            latest = tap.latest if tap is not None else None
-            due = [] if latest is None else [c for c in self.clients if c.ready and c.last_frame is not latest[0]]
+            if tap is None or tap.latest is None or now < next_send:
+                continue
+            frame, latency = tap.latest
+            due = [c for c in self.clients if c.ready and c.last_frame is not frame]
             if not due:
-                event.clear()
-                if tap is not None:
-                    tap.armed = True
-                await event.wait()
                 continue
-            now = self._loop.time()
-            if now < next_send:
-                await asyncio.sleep(next_send - now)
-                continue
-            assert latest is not None
-            frame, latency = latest
-            if self._encoded[0] is not frame:
-                self._encoded = (frame, encode_frame(frame, latency))
-            data = self._encoded[1]
+            data = encode_frame(frame, latency)
             for client in due:
                 client.send_frame(frame, data)
             self.frames_pushed += len(due)
-            next_send = now + self.period_s
+            next_send = now + spacing
 
     async def _push_status(self) -> None:
+        """The status for pages while no frame comes (a device that went silent)."""
+        loop = self._loop
+        assert loop is not None
         while True:
             await asyncio.sleep(STATUS_PERIOD_S)
-            if not self.clients:
-                continue
-            status = self.controller.status().data
-            # Samples of channels the rig does not list are counted by the sensor assembler.
-            status["unknown_channels"] = getattr(self.controller.pipeline.assembler, "unknown_channels", None)
-            text = json.dumps({"type": "status", "data": status}, default=str)
-            for client in list(self.clients):
-                client.send_status(text)
+            if loop.time() - self._status_at >= 2 * STATUS_PERIOD_S:
+                self._send_status()
+
+    def _send_status(self) -> None:
+        assert self._loop is not None
+        self._status_at = self._loop.time()
+        if not self.clients:
+            return
+        status = self.controller.status().data
+        # Samples of channels the rig does not list are counted by the sensor assembler.
+        status["unknown_channels"] = getattr(self.controller.pipeline.assembler, "unknown_channels", None)
+        text = json.dumps({"type": "status", "data": status}, default=str)
+        for client in list(self.clients):
+            client.send_status(text)
 
 
 class LiveSocket(tornado.websocket.WebSocketHandler):
@@ -285,12 +293,10 @@ class LiveSocket(tornado.websocket.WebSocketHandler):
         self.feed.add(self)
         self.write_message(json.dumps(self.feed.layout_message()))
         self.ready = True
-        self.feed.poke()
 
     def on_message(self, message: str | bytes) -> None:
         if message == "ack":
-            self.ready = True
-            self.feed.poke()
+            self.ready = True  # the next frame the rig makes goes to this page
 
     def on_close(self) -> None:
         self.feed.remove(self)
