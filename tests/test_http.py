@@ -4,6 +4,7 @@ a take started and stopped, the token on a non-local binding, malformed bodies c
 from __future__ import annotations
 
 import base64
+import contextlib
 import http.client
 import json
 import shutil
@@ -17,6 +18,8 @@ import pytest
 
 from capd.clock import MonotonicClock
 from capd.control.http import HttpApi
+from capd.control.services import serving
+from capd.errors import ConfigError
 from capd.formats.convert import load
 from capd.pipeline import Pipeline
 from capd.web import ASSETS
@@ -46,7 +49,7 @@ def request(pipeline: Pipeline, method: str, path: str, body: bytes | None = Non
 
 
 def test_status_devices_and_a_take_over_http(tmp_path: Path, stream: OscReceiver) -> None:
-    with Pipeline(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+    with serving(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
         stream.wait_for("/capd/default/frame", 3)
         code, status = request(pipeline, "GET", "/api/status")
         assert code == 200 and status["ok"]
@@ -78,9 +81,11 @@ def test_status_devices_and_a_take_over_http(tmp_path: Path, stream: OscReceiver
 
 def test_a_non_local_api_refuses_requests_without_its_token(tmp_path: Path, stream: OscReceiver) -> None:
     config = rig_config(tmp_path, stream.port, http={"listen": "127.0.0.2:0", "allow_remote": True, "token": TOKEN})
-    with Pipeline(config, MonotonicClock()) as pipeline:
-        if service_of(pipeline, HttpApi).address is None:
-            pytest.skip("cannot bind 127.0.0.2 on this machine")
+    with contextlib.ExitStack() as stack:
+        try:
+            pipeline = stack.enter_context(serving(config, MonotonicClock()))
+        except ConfigError as exc:  # pragma: no cover - depends on the machine's loopback
+            pytest.skip(f"cannot bind 127.0.0.2 on this machine: {exc}")
         code, answer = request(pipeline, "GET", "/api/status")
         assert code == 401 and not answer["ok"]
         assert request(pipeline, "POST", "/api/record/start", b"{}", {"Authorization": "Bearer nope"})[0] == 401
@@ -97,7 +102,7 @@ def test_a_non_local_api_refuses_requests_without_its_token(tmp_path: Path, stre
 def test_a_destination_is_added_and_removed_over_http_while_streaming(tmp_path: Path, stream: OscReceiver) -> None:
     second = OscReceiver()
     try:
-        with Pipeline(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+        with serving(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
             target = {"output": "osc", "destination": f"127.0.0.1:{second.port}"}
             code, added = request(pipeline, "POST", "/api/destinations/add", json.dumps(target).encode())
             assert code == 200 and f"127.0.0.1:{second.port}" in added["data"]
@@ -113,7 +118,7 @@ def test_a_destination_is_added_and_removed_over_http_while_streaming(tmp_path: 
 
 
 def test_a_recorded_take_replays_in_place_of_the_live_devices(tmp_path: Path, stream: OscReceiver) -> None:
-    with Pipeline(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+    with serving(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
         stream.wait_for("/capd/default/frame", 40)  # live sequence numbers are past the take's length
         assert request(pipeline, "POST", "/api/record/start", b'{"take": "to-replay"}')[0] == 200
         seen = stream.count("/capd/default/frame")
@@ -143,7 +148,7 @@ def test_a_recorded_take_replays_in_place_of_the_live_devices(tmp_path: Path, st
 def test_the_monitor_routes_library_motion_and_rig(tmp_path: Path, stream: OscReceiver, shared_data: Path) -> None:
     shutil.copy(shared_data / "bvh" / "bandai_run_normal_001.bvh", tmp_path / "run.bvh")
     (tmp_path / "broken.take").write_bytes(b"not a take at all")
-    with Pipeline(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+    with serving(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
         code, rig = request(pipeline, "GET", "/api/rig")
         assert code == 200 and [c["kind"] for c in rig["data"]["channels"]] == ["sensor"] * 4
         code, listing = request(pipeline, "GET", "/api/library")
@@ -172,7 +177,7 @@ def test_the_scratchpad_routes_preview_and_save(tmp_path: Path, stream: OscRecei
         shutil.copy(shared_data / "bvh" / name, tmp_path / name)
     recipe = {"clips": [{"motion": "bandai_walk_normal_002.bvh", "start": 1, "end": 31},
                         {"motion": "bandai_run_normal_001.bvh"}], "transitions": [6]}
-    with Pipeline(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+    with serving(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
         code, preview = request(pipeline, "POST", "/api/scratchpad/preview", json.dumps({"recipe": recipe}).encode())
         assert code == 200 and preview["data"]["frames"] == 30 + 24 - 6
         mixed = {"clips": [{"motion": "bandai_walk_normal_002.bvh"}, {"motion": "fairmotion_sinusoidal.bvh"}],
@@ -203,7 +208,7 @@ def test_the_scratchpad_routes_preview_and_save(tmp_path: Path, stream: OscRecei
 
 
 def test_a_replay_started_over_http_takes_speed_loop_and_in_out_points(tmp_path: Path, stream: OscReceiver) -> None:
-    with Pipeline(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+    with serving(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
         assert request(pipeline, "POST", "/api/record/start", b'{"take": "short"}')[0] == 200
         seen = stream.count("/capd/default/frame")
         stream.wait_for("/capd/default/frame", seen + 30)
@@ -222,7 +227,7 @@ def test_a_replay_started_over_http_takes_speed_loop_and_in_out_points(tmp_path:
 def test_the_page_and_its_assets_are_served_with_a_strict_policy(tmp_path: Path, stream: OscReceiver) -> None:
     if not (ASSETS / "index.html").is_file():
         pytest.fail(f"the monitor page is not built in {ASSETS}: run `npm ci && npm run build`")
-    with Pipeline(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+    with serving(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
         api = service_of(pipeline, HttpApi)
         assert api.address is not None
         for path, kind in (("/", "text/html"), ("/assets/monitor.js", "javascript"), ("/assets/licenses.txt", "text")):

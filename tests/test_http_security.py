@@ -5,6 +5,7 @@ socket (origin checked, never more than one frame in flight to a page)."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import http.client
 import json
 import socket
@@ -22,6 +23,8 @@ import tornado.websocket
 from capd.clock import MonotonicClock
 from capd.control import MAX_DESTINATIONS
 from capd.control.http import HttpApi, host_allowed
+from capd.control.services import serving
+from capd.errors import ConfigError
 from capd.pipeline import Pipeline
 from tests.osc_receiver import OscReceiver
 from tests.test_control import TOKEN, rig_config, service_of
@@ -55,7 +58,7 @@ def send(
 
 
 def test_a_cross_site_text_plain_post_is_refused_and_changes_nothing(tmp_path: Path, stream: OscReceiver) -> None:
-    with Pipeline(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+    with serving(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
         port = address(pipeline)[1]
         body = json.dumps({"take": "hijacked"}).encode()
         evil = {"Origin": "http://evil.example", "Content-Type": "text/plain"}
@@ -86,7 +89,7 @@ def test_a_cross_site_text_plain_post_is_refused_and_changes_nothing(tmp_path: P
 
 
 def test_a_foreign_host_is_refused(tmp_path: Path, stream: OscReceiver) -> None:
-    with Pipeline(rig_config(tmp_path, stream.port, http={"hosts": ["capture.studio"]}), MonotonicClock()) as pipeline:
+    with serving(rig_config(tmp_path, stream.port, http={"hosts": ["capture.studio"]}), MonotonicClock()) as pipeline:
         port = address(pipeline)[1]
         for host in (f"evil.example:{port}", "evil.example", f"127.0.0.1:{port + 1}", f"capture.studio.evil:{port}"):
             code, answer = send(pipeline, "GET", "/api/status", headers={"Host": host})
@@ -111,7 +114,7 @@ def test_host_names_of_a_listener() -> None:
 
 
 def test_ten_slow_clients_do_not_delay_a_status_request(tmp_path: Path, stream: OscReceiver) -> None:
-    with Pipeline(rig_config(tmp_path, stream.port, http={"timeout_s": 1.0}), MonotonicClock()) as pipeline:
+    with serving(rig_config(tmp_path, stream.port, http={"timeout_s": 1.0}), MonotonicClock()) as pipeline:
         host, port = address(pipeline)
         slow = []
         try:
@@ -138,7 +141,7 @@ def test_ten_slow_clients_do_not_delay_a_status_request(tmp_path: Path, stream: 
 
 
 def test_destinations_per_output_are_limited(tmp_path: Path, stream: OscReceiver) -> None:
-    with Pipeline(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+    with serving(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
         json_headers = {"Content-Type": "application/json"}
         for port in range(1, MAX_DESTINATIONS):  # the output has one already
             body = json.dumps({"output": "osc", "destination": f"127.0.0.1:{40000 + port}"}).encode()
@@ -170,13 +173,15 @@ def upgrade(pipeline: Pipeline, origin: str, query: str = "") -> int:
 
 
 def test_the_live_socket_checks_origin_and_token(tmp_path: Path, stream: OscReceiver) -> None:
-    with Pipeline(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+    with serving(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
         port = address(pipeline)[1]
         assert upgrade(pipeline, "http://evil.example") == 403
         assert upgrade(pipeline, f"http://127.0.0.1:{port}") == 101
     config = rig_config(tmp_path, stream.port, http={"listen": "127.0.0.2:0", "allow_remote": True, "token": TOKEN})
-    with Pipeline(config, MonotonicClock()) as pipeline:
-        if service_of(pipeline, HttpApi).address is None:
+    with contextlib.ExitStack() as stack:
+        try:
+            pipeline = stack.enter_context(serving(config, MonotonicClock()))
+        except ConfigError:  # pragma: no cover - depends on the machine's loopback
             pytest.skip("cannot bind 127.0.0.2 on this machine")
         own = f"http://127.0.0.2:{address(pipeline)[1]}"
         assert upgrade(pipeline, own) == 403
@@ -214,7 +219,7 @@ async def _watch_live(port: int) -> tuple[dict[str, Any], list[bytes], int]:
 
 
 def test_the_live_socket_pushes_the_newest_frame_one_at_a_time(tmp_path: Path, stream: OscReceiver) -> None:
-    with Pipeline(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+    with serving(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
         layout, frames, unasked = asyncio.run(_watch_live(address(pipeline)[1]))
         assert service_of(pipeline, HttpApi).status()["clients"] <= 1
     assert layout["type"] == "layout" and [c["name"] for c in layout["channels"]] == [

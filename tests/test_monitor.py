@@ -10,6 +10,7 @@ import shutil
 import tempfile
 import time
 from collections.abc import Iterator
+from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,6 +21,7 @@ from capd.cli import main as capd_main
 from capd.clock import MonotonicClock
 from capd.config import build_config, default_config_text, parse_toml
 from capd.control.http import HttpApi
+from capd.control.services import serving
 from capd.formats.convert import load
 from capd.pipeline import Pipeline
 from capd.takes.reader import TakeReader
@@ -93,7 +95,7 @@ def browser() -> Iterator[Browser]:
             shutil.rmtree(profile, ignore_errors=True)
 
 
-def rig(tmp_path: Path, stream_port: int, link: str = "sim://fastrak?stations=4") -> Pipeline:
+def rig(tmp_path: Path, stream_port: int, link: str = "sim://fastrak?stations=4") -> AbstractContextManager[Pipeline]:
     data = parse_toml(default_config_text(), "(embedded default)")
     data["device"][0]["link"] = link
     for output in data["output"]:  # the default's OSC and VMC outputs, both to this test's receiver
@@ -101,7 +103,7 @@ def rig(tmp_path: Path, stream_port: int, link: str = "sim://fastrak?stations=4"
     data["control"] = {"listen": "127.0.0.1:0", "takes_folder": str(tmp_path)}
     data["http"] = {"listen": "127.0.0.1:0"}
     data["discovery"] = {"enabled": False}
-    return Pipeline(build_config(data, "(monitor test rig)"), MonotonicClock())
+    return serving(build_config(data, "(monitor test rig)"), MonotonicClock())
 
 
 @pytest.fixture

@@ -29,7 +29,6 @@ import logging
 import socket
 import threading
 from collections.abc import Awaitable, Callable
-from dataclasses import dataclass, field
 from typing import Any
 from urllib.parse import urlsplit
 
@@ -37,8 +36,8 @@ import tornado.httpserver
 import tornado.netutil
 import tornado.web
 
-from capd.control import LOCAL_HOSTS, Answer, ControlCounters, Controller, check_listening, parse_listen
-from capd.errors import Problem
+from capd.control import Answer, ControlCounters, Controller
+from capd.sections import LOCAL_HOSTS, HttpOptions, parse_listen
 from capd.web import ASSETS, assets_missing_page
 from capd.web.library import Library
 from capd.web.live import LiveFeed, LiveSocket
@@ -54,32 +53,6 @@ _CSP = (
 )
 
 Route = Callable[[dict[str, Any]], Answer | None]
-
-
-@dataclass(frozen=True)
-class HttpOptions:
-    """``[http]``: where the HTTP API and the monitor listen, their token and deadlines."""
-
-    enabled: bool = True
-    listen: str = "127.0.0.1:8740"
-    token: str = ""
-    allow_remote: bool = False
-    timeout_s: float = 2.0  # the deadline for a request's headers, and again for its body
-    hosts: list[str] = field(default_factory=list)  # DNS names the listener answers to besides its addresses
-    live_rate_hz: float = 120.0  # the most frames a second pushed to a page
-
-    def check(self) -> list[Problem]:
-        problems = check_listening(self.listen, self.token, self.allow_remote)
-        if self.timeout_s <= 0:
-            problems.append(Problem("timeout_s", "must be more than 0"))
-        if not 1 <= self.live_rate_hz <= 1000:
-            problems.append(Problem("live_rate_hz", "must be between 1 and 1000"))
-        problems.extend(
-            Problem("hosts", f"{h!r} is not a host name")
-            for h in self.hosts
-            if not h or any(c in h for c in "/:@ ") or h != h.strip()
-        )
-        return problems
 
 
 def host_allowed(host_header: str, port: int, names: frozenset[str]) -> bool:

@@ -254,10 +254,7 @@ class LiveFeed:
         self._status_at = self._loop.time()
         if not self.clients:
             return
-        status = self.controller.status().data
-        # Samples of channels the rig does not list are counted by the sensor assembler.
-        status["unknown_channels"] = getattr(self.controller.pipeline.assembler, "unknown_channels", None)
-        text = json.dumps({"type": "status", "data": status}, default=str)
+        text = json.dumps({"type": "status", "data": self.controller.status().data}, default=str)
         for client in list(self.clients):
             client.send_status(text)
 

@@ -98,8 +98,7 @@ function showStatus(status) {
     });
     body.append(row);
   }
-  $('unknown-channels').textContent = status.unknown_channels === null ? 'not counted by this rig kind' :
-    String(status.unknown_channels);
+  $('unknown-channels').textContent = String(status.unknown_channels);
   const recording = status.recording;
   $('record-start').disabled = Boolean(recording);
   $('record-stop').disabled = !recording;
