@@ -246,3 +246,18 @@ def test_the_page_and_its_assets_are_served_with_a_strict_policy(tmp_path: Path,
             connection.request("GET", path)
             assert connection.getresponse().status in (403, 404), path
             connection.close()
+
+
+def test_the_skeleton_graph_of_the_sdf_in_use(tmp_path: Path, stream: OscReceiver) -> None:
+    with serving(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+        code, answer = request(pipeline, "GET", "/api/sdf")
+        assert code == 409 and "no SDF" in answer["message"]  # this rig streams OSC only
+        code, answer = request(pipeline, "GET", "/api/sdf?name=fastrak-4")
+        graph = answer["data"]
+        assert code == 200 and graph["sdf"] == "fastrak-4" and graph["parents"][0] == -1
+        riders = dict(zip(graph["names"], graph["channels"], strict=True))
+        assert riders["pelvis"] == ["fastrak-1"] and riders["head"] == ["fastrak-2"]
+        assert all(p < i for i, p in enumerate(graph["parents"]))
+        for bad in ("../../etc/passwd", "x.toml", "no-such-sdf"):
+            assert request(pipeline, "GET", f"/api/sdf?name={bad}")[0] == 409, bad
+        assert request(pipeline, "GET", "/api/sdf?other=1")[0] == 400

@@ -277,6 +277,10 @@ def test_pause_step_and_seek_move_the_preview_to_the_frame_asked(
         page.mouse.click(box["x"] + 8 + (box["width"] - 16) * 60 / 119, box["y"] + box["height"] / 2)
         assert abs(int(page.locator("#preview-frame").inner_text()) - 60) <= 1
         screenshot(page, "playback.png", "#view-library")
+        page.click("#graph-sdf")  # the rig's VMC output rides the fastrak-4 SDF
+        until(page, "document.getElementById('graph-title').textContent.startsWith('SDF fastrak-4')")
+        assert page.locator("#skeleton-graph circle[data-joint=pelvis] title").text_content() == "pelvis ← fastrak-1"
+        screenshot(page, "skeleton-graph.png", "#skeleton-graph")
         page.close()
 
 

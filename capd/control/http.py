@@ -37,10 +37,11 @@ import tornado.netutil
 import tornado.web
 
 from capd.control import Answer, ControlCounters, Controller
+from capd.errors import CapdError
 from capd.sections import LOCAL_HOSTS, HttpOptions, parse_listen
 from capd.web import ASSETS, assets_missing_page
 from capd.web.library import Library
-from capd.web.live import LiveFeed, LiveSocket
+from capd.web.live import LiveFeed, LiveSocket, sdf_graph, sdf_in_use
 
 log = logging.getLogger("capd.http")
 
@@ -96,6 +97,7 @@ class HttpApi:
             "/api/rig": lambda query: Answer(True, "rig", self.live.layout_message()),
             "/api/library": lambda query: self.library.listing(),
             "/api/library/motion": self.library.motion,
+            "/api/sdf": self._sdf,
         }
         self.post_routes: dict[str, Route] = {
             "/api/record/start": self._record_start,
@@ -109,6 +111,20 @@ class HttpApi:
         }
 
     # ------------------------------------------------------------------------------ actions
+
+    def _sdf(self, query: dict[str, Any]) -> Answer | None:
+        """The skeleton graph of the SDF the rig uses (or of ``?name=``, a shipped SDF)."""
+        if set(query) - {"name"}:
+            return None
+        name = query.get("name") or sdf_in_use(self.controller)
+        if name is None:
+            return Answer(False, "the running rig uses no SDF (no stage or output names one)")
+        if "/" in name or name.endswith(".toml"):
+            return Answer(False, f"only shipped SDFs are served by name, not {name!r}")
+        try:
+            return Answer(True, name, sdf_graph(name))
+        except CapdError as exc:
+            return Answer(False, str(exc))
 
     def _record_start(self, body: dict[str, Any]) -> Answer | None:
         take = body.get("take")

@@ -98,6 +98,22 @@ def sdf_in_use(controller: Controller) -> str | None:
     return None
 
 
+def sdf_graph(name: str) -> dict[str, Any]:
+    """An SDF's joints as a tree for the page's skeleton graph, with which rig channel rides each."""
+    skeleton = load_sdf(name)
+    riders: dict[str, list[str]] = {}
+    for source in skeleton.sources.values():
+        for channel, joint in source.channels.items():
+            riders.setdefault(joint, []).append(channel)
+    return {
+        "sdf": skeleton.name,
+        "path": skeleton.path,
+        "names": skeleton.joint_names,
+        "parents": skeleton.parent_indices(),
+        "channels": [riders.get(j, []) for j in skeleton.joint_names],
+    }
+
+
 class FrameTap:
     """An output that keeps the newest frame for the feed; costs a reference and a clock read."""
 

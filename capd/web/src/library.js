@@ -149,6 +149,15 @@ class Player {
       this.seek(Math.round(x * (this.data.frames - 1)));
     });
     $('curve-joint').addEventListener('change', () => this.drawCurves());
+    $('graph-motion').addEventListener('click', () => this.drawGraph());
+    $('graph-sdf').addEventListener('click', async () => {
+      const answer = await get('/api/sdf');
+      if (!answer.ok) { $('graph-title').textContent = answer.message || answer.error; return; }
+      const sdf = answer.data;
+      const labels = sdf.names.map((n, i) => (sdf.channels[i].length ? `${n} ← ${sdf.channels[i].join(', ')}` : n));
+      drawTree(sdf.names, sdf.parents, labels);
+      $('graph-title').textContent = `SDF ${sdf.sdf} (${sdf.names.length} joints)`;
+    });
     $('replay-out').addEventListener('click', () => this.replayOut());
     $('replay-stop').addEventListener('click', async () => {
       const answer = await post('/api/replay/stop', {});
@@ -282,44 +291,10 @@ class Player {
   }
 
   drawGraph() {
-    const svg = $('skeleton-graph');
-    svg.replaceChildren();
     const d = this.data;
-    if (!d || !d.skeleton) { svg.append(text(10, 20, 'no skeleton in this motion')); return; }
-    const { names, parents } = d.skeleton;
-    const children = names.map(() => []);
-    parents.forEach((p, i) => { if (p >= 0) children[p].push(i); });
-    const depth = []; const order = [];
-    const visit = (i, level) => { depth[i] = level; order.push(i); children[i].forEach((c) => visit(c, level + 1)); };
-    parents.forEach((p, i) => { if (p < 0) visit(i, 0); });
-    const levels = Math.max(...depth) + 1;
-    const column = new Map(); let leaf = 0;
-    const place = (i) => { if (!children[i].length) { column.set(i, leaf++); return; } children[i].forEach(place);
-      column.set(i, children[i].reduce((s, c) => s + column.get(c), 0) / children[i].length); };
-    parents.forEach((p, i) => { if (p < 0) place(i); });
-    const width = svg.width.baseVal.value; const height = svg.height.baseVal.value;
-    const x = (i) => 12 + (column.get(i) / Math.max(1, leaf - 1)) * (width - 24);
-    const y = (i) => 14 + (depth[i] / Math.max(1, levels - 1)) * (height - 28);
-    const ns = 'http://www.w3.org/2000/svg';
-    for (const i of order) {
-      if (parents[i] >= 0) {
-        const line = document.createElementNS(ns, 'line');
-        line.setAttribute('x1', x(parents[i])); line.setAttribute('y1', y(parents[i]));
-        line.setAttribute('x2', x(i)); line.setAttribute('y2', y(i)); line.setAttribute('stroke', '#7fa7d9');
-        svg.append(line);
-      }
-    }
-    for (const i of order) {
-      const dot = document.createElementNS(ns, 'circle');
-      dot.setAttribute('cx', x(i)); dot.setAttribute('cy', y(i)); dot.setAttribute('r', 3); dot.setAttribute('fill', '#5fd35f');
-      const title = document.createElementNS(ns, 'title'); title.textContent = names[i]; dot.append(title);
-      svg.append(dot);
-    }
-    function text(px, py, value) {
-      const node = document.createElementNS(ns, 'text');
-      node.setAttribute('x', px); node.setAttribute('y', py); node.setAttribute('fill', '#9ab'); node.textContent = value;
-      return node;
-    }
+    if (!d || !d.skeleton) { drawTree([], [], []); $('graph-title').textContent = 'no skeleton in this motion'; return; }
+    drawTree(d.skeleton.names, d.skeleton.parents, d.skeleton.names);
+    $('graph-title').textContent = `${this.name || 'scratchpad preview'} (${d.skeleton.names.length} joints)`;
   }
 
   async replayOut() {
@@ -330,5 +305,54 @@ class Player {
       from_s: this.inPoint / rate, to_s: (this.outPoint + 1) / rate,
     });
     $('playback-message').textContent = answer.message || answer.error;
+  }
+}
+
+// A joint tree drawn top-down: leaves spread evenly, a parent centred over its children; a joint's
+// label is its tooltip (text nodes, never markup).
+function drawTree(names, parents, labels) {
+  const svg = $('skeleton-graph');
+  svg.replaceChildren();
+  if (!names.length) return;
+  const ns = 'http://www.w3.org/2000/svg';
+  const children = names.map(() => []);
+  parents.forEach((p, i) => { if (p >= 0) children[p].push(i); });
+  const depth = []; const order = [];
+  const visit = (i, level) => { depth[i] = level; order.push(i); children[i].forEach((c) => visit(c, level + 1)); };
+  parents.forEach((p, i) => { if (p < 0) visit(i, 0); });
+  const levels = Math.max(...depth) + 1;
+  const column = new Map(); let leaf = 0;
+  const place = (i) => {
+    if (!children[i].length) { column.set(i, leaf++); return; }
+    children[i].forEach(place);
+    column.set(i, children[i].reduce((s, c) => s + column.get(c), 0) / children[i].length);
+  };
+  parents.forEach((p, i) => { if (p < 0) place(i); });
+  const width = svg.width.baseVal.value; const height = svg.height.baseVal.value;
+  const x = (i) => 12 + (column.get(i) / Math.max(1, leaf - 1)) * (width - 24);
+  const y = (i) => 14 + (depth[i] / Math.max(1, levels - 1)) * (height - 28);
+  for (const i of order) {
+    if (parents[i] < 0) continue;
+    const line = document.createElementNS(ns, 'line');
+    line.setAttribute('x1', x(parents[i])); line.setAttribute('y1', y(parents[i]));
+    line.setAttribute('x2', x(i)); line.setAttribute('y2', y(i)); line.setAttribute('stroke', '#7fa7d9');
+    svg.append(line);
+  }
+  for (const i of order) {
+    const dot = document.createElementNS(ns, 'circle');
+    dot.setAttribute('cx', x(i)); dot.setAttribute('cy', y(i)); dot.setAttribute('r', labels[i] !== names[i] ? 5 : 3);
+    dot.setAttribute('fill', labels[i] !== names[i] ? '#ffd34d' : '#5fd35f');
+    dot.dataset.joint = names[i];
+    const title = document.createElementNS(ns, 'title');
+    title.textContent = labels[i];
+    dot.append(title);
+    svg.append(dot);
+    if (labels[i] !== names[i]) {
+      const text = document.createElementNS(ns, 'text');
+      text.setAttribute('x', x(i) + 7); text.setAttribute('y', y(i) + 4);
+      text.setAttribute('fill', '#ffd34d'); text.setAttribute('font-size', '10');
+      text.textContent = labels[i];
+      svg.append(text);
+    }
   }
 }
