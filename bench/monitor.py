@@ -33,6 +33,10 @@ import tornado.websocket
 from latency import _drive, capd_on_a_pty, fastrak_config, summary
 from playwright.sync_api import sync_playwright
 
+from capd.clock import MonotonicClock
+from capd.frame import Frame
+from capd.web.live import FrameTap, encode_frame
+
 STATIONS, RATE_HZ = 16, 240.0
 CHROMIUM_FLAGS = [
     "--headless",
@@ -204,6 +208,37 @@ def run_case(
     return latencies, results, cpu
 
 
+def frame_path_cost(repeats: int = 20000) -> tuple[float, float, float]:
+    """What a page adds to the frame path, load-independent: ``FrameTap.send`` per frame, not armed
+    and armed (it wakes an asyncio loop), and ``encode_frame`` (on the loop's thread, off the path),
+    in microseconds, for 16 sensors."""
+    frame = Frame.empty(STATIONS, seq=1, t_host_ns=1)
+    frame.t_last_byte_ns = 1
+    loop = asyncio.new_event_loop()
+    event = asyncio.Event()
+    try:
+
+        def wake() -> None:
+            loop.call_soon_threadsafe(event.set)
+
+        tap = FrameTap(MonotonicClock(), wake)
+        costs = []
+        for armed in (False, True):
+            start = time.perf_counter()
+            for _ in range(repeats):
+                tap.armed = armed
+                tap.send(frame)
+            costs.append((time.perf_counter() - start) / repeats * 1e6)
+            loop.run_until_complete(asyncio.sleep(0))  # the wakes queued so far
+        start = time.perf_counter()
+        for _ in range(repeats):
+            encode_frame(frame, 1000)
+        costs.append((time.perf_counter() - start) / repeats * 1e6)
+    finally:
+        loop.close()
+    return costs[0], costs[1], costs[2]
+
+
 def main() -> int:
     if len(sys.argv) > 1 and sys.argv[1] == "--clients":
         clients_main(int(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4]), "--browser" in sys.argv)
@@ -214,6 +249,11 @@ def main() -> int:
     parser.add_argument("--browser", action="store_true", help="real Chromium pages instead of WebSocket clients")
     parser.add_argument("--live-rate", type=float, default=120.0, help="[http] live_rate_hz: most frames a page gets")
     args = parser.parse_args()
+    quiet, waking, encoding = frame_path_cost()
+    print(
+        f"frame path: FrameTap.send {quiet:.2f} us a frame ({waking:.2f} us when it wakes the feed); "
+        f"encode_frame {encoding:.1f} us a pushed frame, on the feed's thread"
+    )
     idle_cpu = None
     kind = "Chromium pages" if args.browser else "WebSocket pages"
     print(f"16 sensors at 240 Hz, {args.frames} frames a case, {kind}, at most {args.live_rate:g} frames/s a page:")

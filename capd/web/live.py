@@ -123,17 +123,18 @@ class FrameTap:
         self.clock = clock
         self.wake = wake
         self.latest: tuple[Frame, int] | None = None
-        self.armed = True  # the feed waits for a frame: the next ``send`` wakes it
+        self.armed = True  # the feed waits for a frame: the next ``send`` wakes it ...
+        self.not_before_ns = 0  # ... if it comes this late (the feed's rate cap)
         self.frames = 0
 
     def open(self) -> None:
         return None
 
     def send(self, frame: Frame) -> None:
-        latency = self.clock.now_ns() - frame.t_last_byte_ns if frame.t_last_byte_ns is not None else -1
-        self.latest = (frame, latency)
+        now = self.clock.now_ns()
+        self.latest = (frame, now - frame.t_last_byte_ns if frame.t_last_byte_ns is not None else -1)
         self.frames += 1
-        if self.armed:
+        if self.armed and now >= self.not_before_ns:
             self.armed = False
             self.wake()
 
@@ -213,6 +214,11 @@ class LiveFeed:
             self.controller.pipeline.attach_output(tap)
             self.tap = tap
 
+    def arm(self) -> None:
+        """A page is ready for a frame: the next one the rig makes wakes the feed."""
+        if self.tap is not None:
+            self.tap.armed = True
+
     def remove(self, client: LiveSocket) -> None:
         self.clients.discard(client)
         if not self.clients:
@@ -237,8 +243,10 @@ class LiveFeed:
         next_send = 0.0
         while True:
             event.clear()
-            if self.tap is not None:
-                self.tap.armed = True
+            tap = self.tap
+            if tap is not None:  # woken by the first frame that can go out: none while no page is ready
+                tap.not_before_ns = tap.clock.now_ns() + int(max(0.0, next_send - loop.time()) * 1e9)
+                tap.armed = any(c.ready for c in self.clients)
             await event.wait()
             now = loop.time()
             if now - self._status_at >= STATUS_PERIOD_S:
@@ -306,10 +314,12 @@ class LiveSocket(tornado.websocket.WebSocketHandler):
         self.feed.add(self)
         self.write_message(json.dumps(self.feed.layout_message()))
         self.ready = True
+        self.feed.arm()
 
     def on_message(self, message: str | bytes) -> None:
         if message == "ack":
             self.ready = True  # the next frame the rig makes goes to this page
+            self.feed.arm()
 
     def on_close(self) -> None:
         self.feed.remove(self)
