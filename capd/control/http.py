@@ -219,6 +219,7 @@ class HttpApi:
             "listen": None if self.address is None else f"{self.address[0]}:{self.address[1]}",
             "error": self.error,
             "clients": self.live.client_count,
+            "live_frames": self.live.frames_pushed,
             **vars(self.counters),
         }
 
