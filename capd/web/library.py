@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import base64
 import logging
-import os
 import re
 import threading
 from collections import OrderedDict
@@ -56,6 +55,7 @@ class Library:
     def __init__(self, folder: Path) -> None:
         self.folder = folder
         self._cache: OrderedDict[tuple[str, int, int], TakeData] = OrderedDict()
+        self._summaries: dict[tuple[str, int, int], dict[str, Any]] = {}  # small: kept for every file seen
         self._lock = threading.Lock()
 
     def path_of(self, name: str) -> Path | None:
@@ -95,7 +95,11 @@ class Library:
         )
         for path in found:
             try:
-                entries.append(self._describe(path))
+                stat = path.stat()
+                key = (path.name, stat.st_mtime_ns, stat.st_size)
+                if key not in self._summaries:
+                    self._summaries[key] = self._describe(path)
+                entries.append(self._summaries[key])
             except (CapdError, OSError, ValueError) as exc:
                 entries.append({"name": path.name, "error": str(exc)})
         return Answer(True, f"{len(entries)} motions in {self.folder}", entries)
@@ -125,7 +129,7 @@ class Library:
             "sdf": header.sdf,
             "skeleton": skeleton,
             "markers": [{"name": m.name, "time_s": m.time_s} for m in header.markers],
-            "bytes": os.path.getsize(path),
+            "bytes": path.stat().st_size,
         }
 
     def motion(self, query: dict[str, Any]) -> Answer | None:

@@ -305,6 +305,7 @@ class Player {
       from_s: this.inPoint / rate, to_s: (this.outPoint + 1) / rate,
     });
     $('playback-message').textContent = answer.message || answer.error;
+    if (answer.ok) { this.seek(this.inPoint); this.setPlaying(true); } // the page shows what the outputs send
   }
 }
 
