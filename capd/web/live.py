@@ -18,9 +18,10 @@ import asyncio
 import json
 import logging
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
+import tornado.web
 import tornado.websocket
 
 from capd.clock import Clock
@@ -29,8 +30,7 @@ from capd.frame import Frame, RigLayout
 from capd.skeleton import Skeleton, load_sdf
 
 if TYPE_CHECKING:
-    from capd.control import Controller
-    from capd.control.http import HttpApi
+    from capd.control import ControlCounters, Controller
 
 log = logging.getLogger("capd.web")
 
@@ -283,13 +283,25 @@ class LiveFeed:
             client.send_status(text)
 
 
+class Guard(Protocol):
+    """The listener's checks, as the live socket uses them (``capd.control.http.HttpApi``)."""
+
+    counters: ControlCounters
+
+    def host_refusal(self, handler: tornado.web.RequestHandler) -> str | None: ...
+
+    def token_given(self, handler: tornado.web.RequestHandler, *, query: bool = False) -> bool: ...
+
+    def refuse(self, handler: tornado.web.RequestHandler, code: int, text: str) -> None: ...
+
+
 class LiveSocket(tornado.websocket.WebSocketHandler):
     """``/live``: one page's WebSocket; it answers ``ack`` to each frame it has taken."""
 
     feed: LiveFeed
-    guard: HttpApi
+    guard: Guard
 
-    def initialize(self, feed: LiveFeed, guard: HttpApi) -> None:
+    def initialize(self, feed: LiveFeed, guard: Guard) -> None:
         self.feed = feed
         self.guard = guard
         self.ready = False
