@@ -85,12 +85,18 @@ class HttpOptions:
     listen: str = "127.0.0.1:8740"
     token: str = ""
     allow_remote: bool = False
-    timeout_s: float = 2.0
+    timeout_s: float = 2.0  # the deadline for a request's headers, and again for its body
+    hosts: list[str] = field(default_factory=list)  # DNS names the listener answers to besides its addresses
+    live_rate_hz: float = 120.0  # the most frames a second the monitor pushes to a page
 
     def check(self) -> list[Problem]:
         problems = check_listening(self.listen, self.token, self.allow_remote)
         if self.timeout_s <= 0:
             problems.append(Problem("timeout_s", "must be more than 0"))
+        if not 1 <= self.live_rate_hz <= 1000:
+            problems.append(Problem("live_rate_hz", "must be between 1 and 1000"))
+        problems.extend(Problem("hosts", f"{h!r} is not a host name") for h in self.hosts
+                        if not h or any(c in h for c in "/:@ ") or h != h.strip())
         return problems
 
 
