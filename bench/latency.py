@@ -1,16 +1,33 @@
 """Added latency of the live path: last byte of a record written to a pty → its OSC datagram.
 
-    python bench/latency.py [--frames N] [--case 4x120|16x240|all]
+    python bench/latency.py [--case unit|4x120|16x240|all] [--unit-frames N] [--frames N] [--realtime]
 
 A FASTRAK simulator model answers the driver's set-up on a real pseudo-terminal; then this
-script writes one full cycle of station records per frame at the case's rate and notes the
-monotonic time just after the write returns (the last byte is on the device side). ``capd run``
-runs as a separate process, reading the pty through the real driver and pyserial and sending
-capd-schema OSC to a loopback socket here; the arrival time of the datagram that completes each
-frame is taken on receipt. Both times are CLOCK_MONOTONIC, shared by the two processes. The
-frame's own host time (stamped by capd when the bytes arrived) says which write it came from.
-Prints median, p99 and max per case. The pty, receiver and ``capd run`` harness and the
-latency arithmetic here serve bench/latency_families.py too.
+script writes the records itself and notes the monotonic time just after each write returns
+(the last byte is on the device side). ``capd run`` runs as a separate process, reading the pty
+through the real driver and pyserial and sending capd-schema OSC to a loopback socket here; the
+arrival time of the datagram that completes each frame is taken on receipt. Both times are
+CLOCK_MONOTONIC, shared by the two processes. The frame's own host time (stamped by capd when
+the bytes arrived) says which write it came from. Prints median, p99 and max per case.
+
+Cases. ``unit`` drives the pty as a real unit sends: four stations sharing the FASTRAK's 120
+updates a second, one record per write, each written when its last byte would have arrived on
+a 115200-baud line (never faster than the line carries 10 bits a byte); a frame's latency runs
+from its cycle's last record. ``4x120`` and ``16x240`` are the burst cases: a whole cycle of
+stations in one write, which hides the per-record cost. ``--realtime`` sets ``[rig] realtime``.
+
+VRPN beside capd. When ``vrpn_server`` and ``vrpn_print_devices`` are on PATH, the unit case is
+run a second time through VRPN's own server and FASTRAK driver (``vrpn_Tracker_Fastrak`` on the
+pty, the same simulated unit answering its set-up), with ``vrpn_print_devices`` as the client:
+each report of the last station is stamped as the client prints it (``stdbuf -oL``, one pipe hop
+more than capd's datagram has), and the ratio of the medians is printed; otherwise that line
+says it was skipped. To build them (nothing of VRPN is part of capd): clone
+https://github.com/vrpn/vrpn, then ``cmake -S vrpn -B vrpn/build -DCMAKE_BUILD_TYPE=Release
+-DVRPN_BUILD_CLIENTS=ON -DVRPN_BUILD_SERVERS=ON && cmake --build vrpn/build -j2`` and put
+``vrpn/build/server_src`` and ``vrpn/build/client_src`` on PATH.
+
+The pty, receiver and ``capd run`` harness and the latency arithmetic here serve
+bench/latency_families.py, bench/lsl.py and bench/monitor.py too.
 """
 
 from __future__ import annotations
@@ -18,6 +35,7 @@ from __future__ import annotations
 import argparse
 import os
 import select
+import shutil
 import socket
 import subprocess
 import sys
@@ -28,6 +46,7 @@ from bisect import bisect_right
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from pythonosc.osc_bundle_builder import OscBundleBuilder
@@ -40,13 +59,16 @@ from capd.osc import ntp_timetag
 from capd.outputs.osc import FrameEncoder
 from capd.simulators.fastrak import FastrakModel
 
-CASES = {"4x120": (4, 120.0), "16x240": (16, 240.0)}
+CASES = {"4x120": (4, 120.0), "16x240": (16, 240.0)}  # burst cases: a whole cycle per write
+# The real-unit case: a FASTRAK with four stations sharing its 120 Hz updates, one record per write.
+UNIT_STATIONS, UNIT_HZ, UNIT_BAUD = 4, 120.0, 115200
 SETTLE_FRAMES = 100
 
 
-def fastrak_config(tty: str, port: int, stations: int, extra_config: str) -> str:
+def fastrak_config(tty: str, port: int, stations: int, extra_config: str, realtime: bool = False) -> str:
     return (
-        f'[rig]\nname = "bench"\n\n[[device]]\nname = "fastrak"\ndriver = "fastrak"\n'
+        f'[rig]\nname = "bench"\nrealtime = {str(realtime).lower()}\n\n'
+        f'[[device]]\nname = "fastrak"\ndriver = "fastrak"\n'
         f'link = "serial://{tty}"\nstations = {list(range(1, stations + 1))}\n'
         f'watchdog_s = 2.0\n\n[[output]]\nkind = "osc"\ndestinations = ["127.0.0.1:{port}"]\n'
         f"{extra_config}\n")
@@ -129,21 +151,23 @@ def summary(latencies: np.ndarray) -> str:
             "(budget: median <= 0.3 ms, p99 <= 1 ms)")
 
 
-def run_case(stations: int, rate_hz: float, frames: int, extra_config: str) -> np.ndarray:
-    with capd_on_a_pty(lambda tty, port: fastrak_config(tty, port, stations, extra_config)) as (master, receiver, capd):
+def run_case(stations: int, rate_hz: float, frames: int, extra_config: str, realtime: bool = False) -> np.ndarray:
+    def config(tty: str, port: int) -> str:
+        return fastrak_config(tty, port, stations, extra_config, realtime)
+
+    with capd_on_a_pty(config) as (master, receiver, capd):
         return _drive(master, receiver, (stations, rate_hz, frames), capd)
 
 
-def _drive(master: int, receiver: socket.socket, case: tuple[int, float, int],
-           capd: subprocess.Popen[str], writes: list[int] | None = None) -> np.ndarray:
-    """Drive one case; ``writes`` (when given) gets each cycle's write time."""
-    stations, rate_hz, frames = case
+def _configured_model(master: int, stations: int, host: subprocess.Popen[Any]) -> FastrakModel:
+    """A simulated FASTRAK that has answered the real driver's set-up on the pty, its own
+    continuous output stopped: from then on the caller writes the records."""
     model = FastrakModel(stations=stations, baud=115200)
     model.set_origin(time.monotonic_ns())
     deadline = time.monotonic() + 20
     while not model.continuous:  # the real driver configures the simulated unit
-        if time.monotonic() > deadline or capd.poll() is not None:
-            raise SystemExit("capd did not configure the simulated FASTRAK in 20 s")
+        if time.monotonic() > deadline or host.poll() is not None:
+            raise SystemExit("the driver did not configure the simulated FASTRAK in 20 s")
         readable, _, _ = select.select([master], [], [], 0.01)
         now = time.monotonic_ns()
         if readable:
@@ -151,7 +175,16 @@ def _drive(master: int, receiver: socket.socket, case: tuple[int, float, int],
         out = model.poll(now)
         if out:
             os.write(master, out)
-    model.continuous = False  # from here this script writes the records, at the case's rate
+    model.continuous = False
+    return model
+
+
+def _drive(master: int, receiver: socket.socket, case: tuple[int, float, int],
+           capd: subprocess.Popen[str], writes: list[int] | None = None) -> np.ndarray:
+    """Drive one burst case (a whole cycle of stations per write); ``writes`` (when given) gets
+    each cycle's write time."""
+    stations, rate_hz, frames = case
+    model = _configured_model(master, stations, capd)
     fmt = model.format_for(1)
     arrivals = FrameArrivals(f"/capd/bench/sensor/fastrak-{stations}")
     writes = [] if writes is None else writes
@@ -177,6 +210,63 @@ def _drive(master: int, receiver: socket.socket, case: tuple[int, float, int],
     if not arrivals.frames:
         raise SystemExit(f"no complete frame arrived ({arrivals.datagrams} datagrams, {len(writes)} cycles written)")
     return latencies_ms(writes, arrivals.frames, SETTLE_FRAMES)
+
+
+def unit_schedule(stations: int, record_bytes: int, unit_hz: float, baud: int, start_ns: int) -> Iterator[int]:
+    """When each record's last byte reaches the host from a real unit: one record per update of
+    the unit (``unit_hz`` shared by its stations, as a FASTRAK's 120 Hz is), never faster than
+    the line carries it (10 bits a byte at ``baud``)."""
+    slot_ns = max(round(1e9 / unit_hz), record_bytes * 10 * 1_000_000_000 // baud)
+    index = 1
+    while True:
+        yield start_ns + index * slot_ns
+        index += 1
+
+
+def drive_as_a_unit(master: int, receiver: socket.socket, case: tuple[int, float, int, int],
+                    capd: subprocess.Popen[str]) -> np.ndarray:
+    """Drive the real-unit case: one record per write, each written when its last byte would
+    arrive from a unit at ``unit_hz`` on a ``baud`` line; a frame's latency is counted from the
+    write of its cycle's last record."""
+    stations, unit_hz, frames, baud = case
+    model = _configured_model(master, stations, capd)
+    fmt = model.format_for(1)
+    arrivals = FrameArrivals(f"/capd/bench/sensor/fastrak-{stations}")
+    cycle_starts: list[int] = []  # just before each cycle's first record: a frame's host time follows it
+    cycle_ends: list[int] = []  # just after each cycle's last record
+    schedule = unit_schedule(stations, fmt.length, unit_hz, baud, time.monotonic_ns())
+    total = (frames + SETTLE_FRAMES) * stations
+    written = 0
+    next_write = next(schedule)
+    stop_at = None
+    while stop_at is None or time.monotonic_ns() < stop_at:
+        now = time.monotonic_ns()
+        if written < total and now >= next_write:
+            station = written % stations + 1
+            record = ft.encode_pose(model.record_for(station, now), fmt)
+            if station == 1:
+                cycle_starts.append(time.monotonic_ns())
+            os.write(master, record)
+            if station == stations:
+                cycle_ends.append(time.monotonic_ns())
+            written += 1
+            next_write = next(schedule)
+            if written == total:
+                stop_at = time.monotonic_ns() + 500_000_000
+        wait_s = max(0.0, (next_write - time.monotonic_ns()) / 1e9) if written < total else 0.05
+        readable, _, _ = select.select([receiver.fileno(), master], [], [], wait_s)
+        if master in readable:
+            os.read(master, 4096)
+        if receiver.fileno() in readable:
+            arrivals.receive(receiver)
+    if not arrivals.frames:
+        raise SystemExit(f"no complete frame arrived ({arrivals.datagrams} datagrams, {written} records written)")
+    results = []
+    for arrived, host_time in arrivals.frames:
+        index = bisect_right(cycle_starts, host_time) - 1
+        if SETTLE_FRAMES <= index < len(cycle_ends):
+            results.append(arrived - cycle_ends[index])
+    return np.array(results, dtype=np.float64) / 1e6
 
 
 def encoder_ratio(stations: int, repeats: int = 2000) -> tuple[float, float]:
@@ -217,21 +307,116 @@ def _type_tags(dgram: bytes) -> str:
     return dgram[start + 1 : dgram.index(b"\x00", start)].decode("ascii")
 
 
+def run_unit_case(case: tuple[int, float, int, int], extra_config: str, realtime: bool = False) -> np.ndarray:
+    def config(tty: str, port: int) -> str:
+        return fastrak_config(tty, port, case[0], extra_config, realtime)
+
+    with capd_on_a_pty(config) as (master, receiver, capd):
+        return drive_as_a_unit(master, receiver, case, capd)
+
+
+def vrpn_unit_case(case: tuple[int, float, int, int]) -> np.ndarray | None:
+    """The real-unit case through VRPN's own server and FASTRAK driver, when ``vrpn_server`` and
+    ``vrpn_print_devices`` are on PATH (None otherwise): the report of each cycle's last station,
+    stamped as the client prints it (line-buffered), against the write of that record."""
+    server, client = shutil.which("vrpn_server"), shutil.which("vrpn_print_devices")
+    if server is None or client is None:
+        return None
+    stations, baud = case[0], case[3]
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    with tempfile.TemporaryDirectory() as folder:
+        config = Path(folder) / "vrpn.cfg"
+        config.write_text(f"vrpn_Tracker_Fastrak Tracker0 {os.ttyname(slave)} {baud}\n")
+        with socket.socket() as probe:
+            probe.bind(("127.0.0.1", 0))
+            port = probe.getsockname()[1]
+        vrpn = subprocess.Popen([server, "-f", str(config), "-millisleep", "0", "-NIC", "127.0.0.1", "-port",
+                                 str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=folder)
+        printer = None
+        try:
+            model = _configured_model(master, stations, vrpn)
+            printer = subprocess.Popen(["stdbuf", "-oL", client, f"Tracker0@127.0.0.1:{port}"],
+                                       stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+            assert printer.stdout is not None
+            return _drive_vrpn(master, printer.stdout.fileno(), model, case)
+        finally:
+            for process in (printer, vrpn):
+                if process is not None:
+                    process.terminate()
+                    process.wait(timeout=10)
+            os.close(master)
+            os.close(slave)
+
+
+def _drive_vrpn(master: int, printed: int, model: FastrakModel, case: tuple[int, float, int, int]) -> np.ndarray:
+    stations, unit_hz, frames, baud = case
+    fmt = model.format_for(1)
+    last_sensor = f"sensor {stations - 1}:".encode()  # VRPN counts sensors from 0
+    schedule = unit_schedule(stations, fmt.length, unit_hz, baud, time.monotonic_ns() + 2_000_000_000)
+    total = (frames + SETTLE_FRAMES) * stations
+    cycle_ends: list[int] = []
+    reports: list[int] = []  # arrival of each last-station report
+    pending = b""
+    written = 0
+    next_write = next(schedule)
+    stop_at = None
+    while stop_at is None or time.monotonic_ns() < stop_at:
+        now = time.monotonic_ns()
+        if written < total and now >= next_write:
+            station = written % stations + 1
+            os.write(master, ft.encode_pose(model.record_for(station, now), fmt))
+            if station == stations:
+                cycle_ends.append(time.monotonic_ns())
+            written += 1
+            next_write = next(schedule)
+            if written == total:
+                stop_at = time.monotonic_ns() + 500_000_000
+        wait_s = max(0.0, (next_write - time.monotonic_ns()) / 1e9) if written < total else 0.05
+        readable, _, _ = select.select([printed, master], [], [], wait_s)
+        if master in readable:
+            os.read(master, 4096)
+        if printed in readable:
+            arrived = time.monotonic_ns()
+            pending += os.read(printed, 65536)
+            *lines, pending = pending.split(b"\n")
+            reports.extend(arrived for line in lines if last_sensor in line)
+    # Each last-station report follows the newest cycle end before it.
+    results = [arrived - cycle_ends[i] for arrived in reports
+               if (i := bisect_right(cycle_ends, arrived) - 1) >= SETTLE_FRAMES]
+    return np.array(results, dtype=np.float64) / 1e6
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=3000)
-    parser.add_argument("--case", choices=[*CASES, "all"], default="all")
+    parser.add_argument("--frames", type=int, default=3000, help="frames per burst case")
+    parser.add_argument("--unit-frames", type=int, default=900, help="frames (cycles) of the real-unit case")
+    parser.add_argument("--case", choices=["unit", *CASES, "all"], default="all")
     parser.add_argument("--stages", default="", help="extra TOML appended to the rig config (stages)")
+    parser.add_argument("--realtime", action="store_true", help="[rig] realtime = true (needs the privilege)")
     args = parser.parse_args()
+    if args.case in ("all", "unit"):
+        unit = (UNIT_STATIONS, UNIT_HZ, args.unit_frames, UNIT_BAUD)
+        ours = run_unit_case(unit, args.stages, args.realtime)
+        print(f"   unit: {summary(ours)}")
+        theirs = vrpn_unit_case(unit)
+        if theirs is None:
+            print("   VRPN: skipped (no vrpn_server and vrpn_print_devices on PATH)")
+        elif not len(theirs):
+            print("   VRPN: no report of the last station arrived")
+        else:
+            ratio = np.median(ours) / np.median(theirs)
+            print(f"   VRPN: {summary(theirs)}; capd/VRPN median {ratio:.2f}x")
     for name, (stations, rate) in CASES.items():
         if args.case not in ("all", name):
             continue
-        latencies = run_case(stations, rate, args.frames, args.stages)
+        latencies = run_case(stations, rate, args.frames, args.stages, args.realtime)
         print(f"{name:>7}: {summary(latencies)}")
-    for stations in (4, 16):
-        ours, theirs = encoder_ratio(stations)
-        print(f"OSC encoding, {stations} sensors: capd {ours:.1f} us/frame, python-osc {theirs:.1f} us/frame "
-              f"for the same bytes ({theirs / ours:.0f}x)")
+    if args.case == "all":
+        for stations in (4, 16):
+            ours_us, theirs_us = encoder_ratio(stations)
+            print(f"OSC encoding, {stations} sensors: capd {ours_us:.1f} us/frame, python-osc {theirs_us:.1f} "
+                  f"us/frame for the same bytes ({theirs_us / ours_us:.0f}x)")
     return 0
 
 

@@ -45,6 +45,7 @@ class RigOptions:
     sdf: str | None = None  # the rig's skeleton (a shipped SDF's short name or a path), for stages and takes
     ring_frames: int = 1024  # the measured history kept (more when a stage reads further back)
     stale_s: float = 0.1  # a non-leader sample older than this is marked invalid in a frame
+    realtime: bool = False  # device readers (and the outputs they send to) at real-time priority: capd.realtime
     assembler: dict[str, Any] = field(default_factory=dict)
 
     def check(self) -> list[Problem]:

@@ -30,6 +30,7 @@ from capd.drivers.lifecycle import DeviceState
 from capd.errors import OutputError
 from capd.frame import Frame, RigLayout
 from capd.outputs import Output
+from capd.realtime import RealTime
 from capd.rig import FrameSource, Rig, RunningDevice, describe_rig_to
 from capd.rig_context import RigContext
 from capd.ring import Ring
@@ -99,6 +100,9 @@ class Pipeline:
         self._rate_marks: deque[tuple[int, int]] = deque(maxlen=64)
         self.last_frame_ns = 0  # when the last frame left the outputs (at start: the start)
         self._beats: dict[str, int] = {}  # per reader thread, when its loop last came round
+        # The frame path's threads (readers, which also send to the outputs; a frame source) ask
+        # for real-time priority when the rig says so; a refusal is logged once.
+        self.realtime = RealTime(rig.config.rig.realtime)
 
     # ------------------------------------------------------------------------- the frame path
 
@@ -130,6 +134,7 @@ class Pipeline:
         runner = running.runner
         name = running.config.name
         beats = self._beats
+        self.realtime.promote_current_thread()
         while not self.stop_event.is_set():
             beats[name] = self.clock.now_ns()
             readings = runner.step()
@@ -188,7 +193,11 @@ class Pipeline:
             self._spawn(f"read-{running.config.name}", lambda r=running: self._read_device(r))  # type: ignore[misc]
         if self.source is not None:
             source = self.source
-            self._spawn("source", lambda: source.run(stop, self._emit))
+            self._spawn("source", lambda: self._play(source, stop))
+
+    def _play(self, source: FrameSource, stop: threading.Event) -> None:
+        self.realtime.promote_current_thread()
+        source.run(stop, self._emit)
 
     def attach_output(self, output: Output) -> None:
         """Open ``output`` and feed it every frame from now on (the pipeline is running)."""

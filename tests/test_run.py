@@ -125,7 +125,7 @@ def test_run_with_a_bad_config_exits_2_with_one_line_per_problem(tmp_path: Path)
     result = run_capd("run", "-c", str(config))
     assert result.returncode == 2
     assert result.stderr.strip() == f"capd: {config}: rig.rate: unknown key (known keys: assembler, kind, " \
-        "leader, name, rate_hz, ring_frames, sdf, stale_s)"
+        "leader, name, rate_hz, realtime, ring_frames, sdf, stale_s)"
 
 
 def test_a_config_that_is_not_toml_names_the_file_and_line(tmp_path: Path) -> None:

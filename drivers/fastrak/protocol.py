@@ -549,12 +549,13 @@ class RecordDecoder(DecoderBase[Record]):
         self._burst = _BurstLayout.of(fmt) if len(uniform) == 1 and fmt.binary else None
 
     def decode_run(self, buffer: bytes | bytearray, start: int) -> tuple[list[Record], int] | None:
-        """A burst of binary records (a cycle of every station) checked and unpacked at once."""
+        """A run of binary records (a cycle of every station, or the one record a unit sends per
+        read) checked and unpacked at once."""
         burst = self._burst
         if burst is None or buffer[start] != 0x30:
             return None
         count = (len(buffer) - start) // burst.length
-        if count < 2:
+        if count < 1:
             return None
         return burst.decode(bytes(buffer[start : start + count * burst.length]), start)
 

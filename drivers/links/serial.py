@@ -17,6 +17,7 @@ import contextlib
 import errno
 import fcntl
 import os
+import select
 import termios
 from pathlib import Path
 
@@ -27,6 +28,7 @@ from capd.drivers.wire import SerialSettings
 from capd.errors import ConfigError, LinkClosed, LinkError, Problem
 
 BY_ID = Path("/dev/serial/by-id")
+READ_SIZE = 65536  # more than any unit sends between two reads
 _PARITY = {"N": serial.PARITY_NONE, "E": serial.PARITY_EVEN, "O": serial.PARITY_ODD}
 _QUERY_KEYS = {"baud", "bytesize", "parity", "stopbits", "rtscts"}
 
@@ -155,6 +157,9 @@ class SerialLink:
 
     def read(self, timeout_s: float) -> bytes:
         port = self._require()
+        abort = getattr(port, "pipe_abort_read_r", None)
+        if type(port) is serial.Serial and port.fd is not None and abort is not None:  # a device node, not spy://
+            return self._read_descriptor(port.fd, abort, timeout_s)
         try:
             if port.timeout != timeout_s:
                 port.timeout = timeout_s  # pyserial re-applies every termios setting on each change
@@ -165,6 +170,29 @@ class SerialLink:
             return first + port.read(waiting) if waiting else first
         except (serial.SerialException, OSError) as exc:
             raise self._lost(exc) from exc
+
+    def _read_descriptor(self, descriptor: int, abort: int, timeout_s: float) -> bytes:
+        """A POSIX port's read on the frame path: one wait and one read of all that arrived.
+
+        pyserial's own ``read(1)`` then ``read(in_waiting)`` costs four system calls and its
+        timeout bookkeeping per record, on the reader thread for every record a unit sends. This
+        waits on the same descriptors pyserial does (its abort pipe is what ``cancel`` writes)."""
+        try:
+            ready, _, _ = select.select([descriptor, abort], [], [], timeout_s)
+            if abort in ready:
+                os.read(abort, 1000)
+                return b""
+            if not ready:
+                return b""
+            data = os.read(descriptor, READ_SIZE)
+        except BlockingIOError:
+            return b""
+        except (OSError, ValueError) as exc:  # ValueError: the port was closed under us (-1)
+            raise self._lost(exc) from exc
+        if not data:
+            # A disconnected device is always ready to read but returns nothing (as pyserial says).
+            raise self._lost(OSError("device reports readiness to read but returned no data"))
+        return data
 
     def write(self, data: bytes) -> None:
         port = self._require()

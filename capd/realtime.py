@@ -1,0 +1,76 @@
+"""Real-time scheduling for the frame path's threads (``[rig] realtime``); no threads of its own.
+
+When a rig asks for it, each device reader and output sender raises its own thread to a
+real-time policy (SCHED_FIFO at ``PRIORITY``) when it starts, and the process's memory is
+locked once (``mlockall``) so that a page fault never stalls the frame path. Both need a
+privilege: root, ``CAP_SYS_NICE``/``CAP_IPC_LOCK``, or the limits systemd's ``LimitRTPRIO=`` and
+``LimitMEMLOCK=`` grant. Without it the kernel refuses; capd then says so once, naming what to
+grant, and runs as before at normal priority. Other threads (control, web page, discovery, take
+writer) stay at normal priority: they must never delay a frame.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import logging
+import os
+import resource
+import threading
+
+log = logging.getLogger("capd.realtime")
+
+# Above every normal thread, below the kernel's own interrupt threads (priority 50) so that the
+# serial and network interrupts capd waits on are still served first.
+PRIORITY = 40
+MCL_CURRENT, MCL_FUTURE = 1, 2
+HOW_TO_GRANT = "run as root, or under systemd with LimitRTPRIO=40 and LimitMEMLOCK=infinity (see systemd/capd.service)"
+
+
+class RealTime:
+    """Raises the calling thread to real-time priority when enabled; refusals are said once."""
+
+    def __init__(self, enabled: bool, priority: int = PRIORITY) -> None:
+        self.enabled = enabled
+        self.priority = priority
+        self.refused: str | None = None  # why the kernel said no, once it did
+        self._memory_locked = False
+        self._lock = threading.Lock()
+
+    def promote_current_thread(self) -> bool:
+        """Give the calling thread SCHED_FIFO at ``priority`` (and lock memory the first time);
+        whether the thread now runs real-time."""
+        if not self.enabled:
+            return False
+        with self._lock:
+            if self.refused is not None:
+                return False
+            try:
+                os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO, os.sched_param(self.priority))
+            except OSError as exc:
+                self._refuse(f"real-time priority refused ({exc.strerror})")
+                return False
+            if not self._memory_locked:
+                self._memory_locked = True
+                problem = lock_memory()
+                if problem is not None:
+                    log.warning("realtime: memory not locked (%s); threads run real-time all the same", problem)
+            return True
+
+    def _refuse(self, reason: str) -> None:
+        self.refused = reason
+        log.warning("realtime: %s; running at normal priority: %s", reason, HOW_TO_GRANT)
+
+
+def lock_memory() -> str | None:
+    """Lock the process's pages, present and future, into RAM; None, or why not.
+
+    Refused up front when the locked-memory limit is finite and capd is not root: with
+    ``MCL_FUTURE`` a limit reached later would make allocations fail instead of the lock."""
+    soft, _ = resource.getrlimit(resource.RLIMIT_MEMLOCK)
+    if soft != resource.RLIM_INFINITY and os.geteuid() != 0:
+        return f"the locked-memory limit is {soft} bytes, not unlimited"
+    libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+    if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+        return os.strerror(ctypes.get_errno())
+    return None
