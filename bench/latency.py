@@ -331,8 +331,8 @@ def vrpn_unit_case(case: tuple[int, float, int, int]) -> np.ndarray | None:
         with socket.socket() as probe:
             probe.bind(("127.0.0.1", 0))
             port = probe.getsockname()[1]
-        vrpn = subprocess.Popen([server, "-f", str(config), "-millisleep", "0", "-NIC", "127.0.0.1", "-port",
-                                 str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=folder)
+        command = [server, "-f", str(config), "-millisleep", "0", "-NIC", "127.0.0.1", str(port)]
+        vrpn = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=folder)
         printer = None
         try:
             model = _configured_model(master, stations, vrpn)
