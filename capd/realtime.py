@@ -23,7 +23,9 @@ log = logging.getLogger("capd.realtime")
 # Above every normal thread, below the kernel's own interrupt threads (priority 50) so that the
 # serial and network interrupts capd waits on are still served first.
 PRIORITY = 40
-MCL_CURRENT, MCL_FUTURE = 1, 2
+# MCL_ONFAULT (Linux 4.4): pages are locked as they are first touched rather than all at once,
+# or every thread's 8 MiB stack would be made resident (half a gigabyte for a large rig).
+MCL_CURRENT, MCL_FUTURE, MCL_ONFAULT = 1, 2, 4
 HOW_TO_GRANT = "run as root, or under systemd with LimitRTPRIO=40 and LimitMEMLOCK=infinity (see systemd/capd.service)"
 
 
@@ -71,6 +73,6 @@ def lock_memory() -> str | None:
     if soft != resource.RLIM_INFINITY and os.geteuid() != 0:
         return f"the locked-memory limit is {soft} bytes, not unlimited"
     libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
-    if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+    if libc.mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT) != 0:
         return os.strerror(ctypes.get_errno())
     return None
