@@ -183,7 +183,7 @@ def test_the_scratchpad_routes_preview_and_save(tmp_path: Path, stream: OscRecei
         mixed = {"clips": [{"motion": "bandai_walk_normal_002.bvh"}, {"motion": "fairmotion_sinusoidal.bvh"}],
                  "transitions": [4]}
         code, refused = request(pipeline, "POST", "/api/scratchpad/preview", json.dumps({"recipe": mixed}).encode())
-        assert code == 409 and "one skeleton" in refused["message"]
+        assert code == 409 and "hierarchy differs" in refused["message"]
         bad: dict[str, Any]
         for bad in ({"clips": []}, {"clips": [{"motion": "x.bvh"}], "transitions": [1]},
                     {"clips": [{"motion": "bandai_run_normal_001.bvh", "start": -1}], "transitions": []},

@@ -1,15 +1,12 @@
-"""The scratchpad's operations on joint motions: clips cut from motions, concatenated with transitions; no I/O.
+"""The scratchpad's recipe: what the page builds, as a recipe of the motion library; no I/O, no numerics.
 
-A ``Recipe`` is what the page builds: clips (a motion of the library, from frame ``start`` to
-``end``, exclusive) joined in order, with a transition of ``frames`` frames between each pair.
-A transition overlaps the end of one clip with the start of the next, so the result has the
-clips' frames less the transitions': joint rotations are slerped and
-the root's path blended with a smooth weight, the next clip's root moved on the floor so it
-starts where the transition begins. Every clip needs the same skeleton and frame rate.
-
-This is the monitor's adapter onto motion operations until the motion library
-(``capd.motion``) is there to call; the recipe it saves (``recipe_toml``) is in the format of
-``capd motion compose`` (a cut node per clip, a concat node per join).
+A ``Recipe`` is the page's: clips (a motion of the library, from frame ``start`` to ``end``,
+exclusive) joined in order, with a transition of ``frames`` frames between each pair.
+``recipe_document`` turns it into a recipe of ``capd.motion.recipe`` (a ``cut`` node per clip,
+a ``concat`` node per join, its transition in seconds), which ``compose`` evaluates and
+``recipe_toml`` writes for ``capd motion compose``: a transition overlaps the end of one clip
+with the start of the next (the result has the clips' frames less the transitions'), the next
+clip placed on the floor where and facing the way the transition begins (``capd.motion.joining``).
 """
 
 from __future__ import annotations
@@ -19,12 +16,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-from scipy.spatial.transform import Rotation
-
-from capd.frame import FloatArray
-from capd.takes.model import TakeData, TimeMarker
-from capd.takes.motion import JointMotion, motion_to_take
+from capd.errors import CapdError
+from capd.motion.clip import from_take, to_take
+from capd.motion.recipe import evaluate, parse_recipe
+from capd.takes.model import TakeData
 
 MAX_CLIPS = 64
 
@@ -84,126 +79,55 @@ def _frame_number(value: object) -> bool:
     return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < 10**9
 
 
-def slerp(q0: FloatArray, q1: FloatArray, weight: FloatArray) -> FloatArray:
-    """Unit quaternions (..., 4) from ``q0`` towards ``q1`` by ``weight`` (..., 1), the short way."""
-    dot = np.sum(q0 * q1, axis=-1, keepdims=True)
-    q1 = np.where(dot < 0, -q1, q1)
-    dot = np.clip(np.abs(dot), 0.0, 1.0)
-    theta = np.arccos(dot)
-    sine = np.sin(theta)
-    near = sine < 1e-9
-    safe = np.where(near, 1.0, sine)
-    a = np.where(near, 1.0 - weight, np.sin((1.0 - weight) * theta) / safe)
-    b = np.where(near, weight, np.sin(weight * theta) / safe)
-    result = a * q0 + b * q1
-    normalised: FloatArray = result / np.linalg.norm(result, axis=-1, keepdims=True)
-    return normalised
-
-
-@dataclass
-class _Piece:
-    motion: JointMotion
-    markers: list[TimeMarker]
-
-
-def _piece(data: TakeData, clip: Clip) -> _Piece:
-    header, frames = data.header, data.frames
-    skeleton, joints = header.skeleton, frames.joints
-    if skeleton is None or joints is None or not header.rate_hz:
-        raise RecipeError(f"{clip.motion}: has no skeleton motion (a BVH or ASF/AMC motion, or a take of one)")
-    count = len(frames)
-    end = count if clip.end is None else min(clip.end, count)
-    if clip.start >= end:
-        raise RecipeError(f"{clip.motion}: frames {clip.start} to {end} hold no frame (it has {count})")
-    rows = slice(clip.start, end)
-    translations = skeleton.local_translations(joints.positions[rows], joints.global_rotations[rows])
-    motion = JointMotion(
-        skeleton,
-        header.rate_hz,
-        joints.local_rotations[rows].copy(),
-        translations,
-        joints.euler_deg[rows].copy(),
-        list(joints.euler_orders),
-    )
-    first_s, last_s = clip.start / header.rate_hz, end / header.rate_hz
-    markers = [TimeMarker(m.name, m.time_s - first_s) for m in header.markers if first_s <= m.time_s < last_s]
-    return _Piece(motion, markers)
-
-
-def _euler(local: FloatArray, orders: list[str]) -> FloatArray:
-    angles = np.zeros((*local.shape[:2], 3))
-    for j, order in enumerate(orders):
-        if order:
-            rotation: Any = Rotation.from_quat(local[:, j])  # scipy-stubs want a literal order
-            angles[:, j] = rotation.as_euler(order, degrees=True, suppress_warnings=True)
-    return angles
-
-
-def _join(first: _Piece, second: _Piece, overlap: int) -> _Piece:
-    a, b = first.motion, second.motion
-    if a.skeleton.names != b.skeleton.names:
-        raise RecipeError("clips must share one skeleton (the same joints) to be concatenated")
-    if abs(a.rate_hz - b.rate_hz) > 1e-6 * a.rate_hz:
-        raise RecipeError(f"clips must share one frame rate ({a.rate_hz:g} Hz and {b.rate_hz:g} Hz)")
-    count_a, count_b = len(a.local_rotations), len(b.local_rotations)
-    if overlap > min(count_a, count_b):
-        raise RecipeError(f"a transition of {overlap} frames is longer than a clip ({count_a}, {count_b} frames)")
-    root = next(i for i, joint in enumerate(a.skeleton.joints) if joint.parent < 0)
-    start = count_a - overlap
-    b_translations = b.translations.copy()
-    b_translations[:, root, :2] += a.translations[min(start, count_a - 1), root, :2] - b.translations[0, root, :2]
-    ramp = (np.arange(1, overlap + 1) / (overlap + 1))[:, None, None]
-    weight = ramp * ramp * (3.0 - 2.0 * ramp)
-    blended_rotations = slerp(a.local_rotations[start:], b.local_rotations[:overlap], weight)
-    blended_translations = (1.0 - weight) * a.translations[start:] + weight * b_translations[:overlap]
-    motion = JointMotion(
-        a.skeleton,
-        a.rate_hz,
-        np.concatenate([a.local_rotations[:start], blended_rotations, b.local_rotations[overlap:]]),
-        np.concatenate([a.translations[:start], blended_translations, b_translations[overlap:]]),
-        np.concatenate([a.euler_deg[:start], _euler(blended_rotations, a.euler_orders), b.euler_deg[overlap:]]),
-        a.euler_orders,
-    )
-    shift = start / a.rate_hz
-    markers = first.markers + [TimeMarker(m.name, m.time_s + shift) for m in second.markers]
-    return _Piece(motion, markers)
-
-
-def compose(recipe: Recipe, load: Callable[[str], TakeData], name: str) -> TakeData:
-    """The recipe's motion as a take; ``load`` reads a motion of the library by name."""
-    piece = _piece(load(recipe.clips[0].motion), recipe.clips[0])
-    for clip, overlap in zip(recipe.clips[1:], recipe.transitions, strict=True):
-        piece = _join(piece, _piece(load(clip.motion), clip), overlap)
-    data = motion_to_take(piece.motion, name, {"format": "scratchpad", "recipe": recipe.to_json()})
-    data.header.markers = sorted(piece.markers, key=lambda m: m.time_s)
-    return data
-
-
-def recipe_toml(recipe: Recipe, rate_hz: float) -> str:
-    """The recipe as ``capd motion compose`` reads one (``docs/recipes.md``): a cut node per clip
-    (frames as ``"Nf"``), a concat node per join with its transition in seconds at ``rate_hz``;
-    strings are quoted as JSON, which TOML reads."""
-    lines = ["# A motion composed on capd's monitor scratchpad: capd motion compose THIS-FILE -o OUT.take", ""]
-    body: list[str] = []
+def recipe_document(recipe: Recipe, rate_hz: float) -> dict[str, Any]:
+    """The recipe as ``capd.motion.recipe`` reads one: a cut node per clip (frames as ``"Nf"``),
+    a concat node per join, its transition in seconds at ``rate_hz`` (the first clip's)."""
+    nodes: dict[str, dict[str, Any]] = {}
     for i, clip in enumerate(recipe.clips, 1):
-        body += [
-            f'[nodes."clip-{i}"]',
-            'op = "cut"',
-            f"inputs = [{json.dumps(clip.motion)}]",
-            f'from = "{clip.start}f"',
-        ]
+        cut: dict[str, Any] = {"op": "cut", "inputs": [clip.motion], "from": f"{clip.start}f"}
         if clip.end is not None:
-            body.append(f'to = "{clip.end}f"')
-        body.append("")
+            cut["to"] = f"{clip.end}f"
+        nodes[f"clip-{i}"] = cut
     result = "clip-1"
     for i, frames in enumerate(recipe.transitions, 1):
         inputs = [result, f"clip-{i + 1}"]
         result = f"join-{i}"
-        body += [
-            f'[nodes."{result}"]',
-            'op = "concat"',
-            f"inputs = {json.dumps(inputs)}",
-            f"transition = {frames / rate_hz!r}  # {frames} frames at {rate_hz:g} Hz",
-            "",
-        ]
-    return "\n".join([*lines, f'result = "{result}"', "", *body])
+        nodes[result] = {"op": "concat", "inputs": inputs, "transition": frames / rate_hz}
+    return {"result": result, "nodes": nodes}
+
+
+def compose(recipe: Recipe, load: Callable[[str], TakeData], name: str) -> TakeData:
+    """The recipe's motion as a take (shaped like its first clip's); ``load`` reads a motion of the
+    library by name. ``RecipeError`` with the motion library's reason when it cannot be made."""
+    try:
+        first = load(recipe.clips[0].motion)
+        rate = from_take(first, recipe.clips[0].motion).rate_hz
+        document = recipe_document(recipe, rate)
+        motion = evaluate(parse_recipe(document, name), lambda motion: from_take(load(motion), motion), name)
+    except CapdError as exc:
+        raise RecipeError(str(exc)) from None
+    return to_take(motion, first)
+
+
+def recipe_toml(recipe: Recipe, rate_hz: float) -> str:
+    """``recipe_document`` as the TOML file ``capd motion compose`` runs (strings quoted as JSON,
+    which TOML reads)."""
+    document = recipe_document(recipe, rate_hz)
+    lines = [
+        "# A motion composed on capd's monitor scratchpad: capd motion compose THIS-FILE -o OUT.take",
+        "",
+        f"result = {json.dumps(document['result'])}",
+        "",
+    ]
+    for node, table in document["nodes"].items():
+        lines.append(f"[nodes.{json.dumps(node)}]")
+        lines.append(f"op = {json.dumps(table['op'])}")
+        lines.append(f"inputs = {json.dumps(table['inputs'])}")
+        for key in ("from", "to"):
+            if key in table:
+                lines.append(f"{key} = {json.dumps(table[key])}")
+        if "transition" in table:
+            frames = round(table["transition"] * rate_hz)
+            lines.append(f"transition = {table['transition']!r}  # {frames} frames at {rate_hz:g} Hz")
+        lines.append("")
+    return "\n".join(lines)
