@@ -34,8 +34,9 @@ def stream() -> Iterator[OscReceiver]:
     receiver.close()
 
 
-def request(pipeline: Pipeline, method: str, path: str, body: bytes | None = None,
-            headers: dict[str, str] | None = None) -> tuple[int, dict[str, Any]]:
+def request(
+    pipeline: Pipeline, method: str, path: str, body: bytes | None = None, headers: dict[str, str] | None = None
+) -> tuple[int, dict[str, Any]]:
     api = service_of(pipeline, HttpApi)
     assert api.address is not None
     connection = http.client.HTTPConnection(*api.address, timeout=5)
@@ -132,7 +133,7 @@ def test_a_recorded_take_replays_in_place_of_the_live_devices(tmp_path: Path, st
         assert code == 200, started
         sequences = [args[0] for args in stream.wait_for("/capd/default/frame", seen + 10)[seen:]]
         first = sequences.index(0)  # a live frame already on its way may come before the take's first
-        assert sequences[first:first + 8] == list(range(8))  # the take from its start, live muted
+        assert sequences[first : first + 8] == list(range(8))  # the take from its start, live muted
         code, status = request(pipeline, "GET", "/api/status")
         assert status["data"]["replay"]["frames"] >= 1
         assert request(pipeline, "POST", "/api/replay/start", b'{"take": "to-replay"}')[0] == 409
@@ -175,24 +176,37 @@ def test_the_monitor_routes_library_motion_and_rig(tmp_path: Path, stream: OscRe
 def test_the_scratchpad_routes_preview_and_save(tmp_path: Path, stream: OscReceiver, shared_data: Path) -> None:
     for name in ("bandai_walk_normal_002.bvh", "bandai_run_normal_001.bvh", "fairmotion_sinusoidal.bvh"):
         shutil.copy(shared_data / "bvh" / name, tmp_path / name)
-    recipe = {"clips": [{"motion": "bandai_walk_normal_002.bvh", "start": 1, "end": 31},
-                        {"motion": "bandai_run_normal_001.bvh"}], "transitions": [6]}
+    recipe = {
+        "clips": [
+            {"motion": "bandai_walk_normal_002.bvh", "start": 1, "end": 31},
+            {"motion": "bandai_run_normal_001.bvh"},
+        ],
+        "transitions": [6],
+    }
     with serving(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
         code, preview = request(pipeline, "POST", "/api/scratchpad/preview", json.dumps({"recipe": recipe}).encode())
         assert code == 200 and preview["data"]["frames"] == 30 + 24 - 6
-        mixed = {"clips": [{"motion": "bandai_walk_normal_002.bvh"}, {"motion": "fairmotion_sinusoidal.bvh"}],
-                 "transitions": [4]}
+        mixed = {
+            "clips": [{"motion": "bandai_walk_normal_002.bvh"}, {"motion": "fairmotion_sinusoidal.bvh"}],
+            "transitions": [4],
+        }
         code, refused = request(pipeline, "POST", "/api/scratchpad/preview", json.dumps({"recipe": mixed}).encode())
         assert code == 409 and "hierarchy differs" in refused["message"]
         bad: dict[str, Any]
-        for bad in ({"clips": []}, {"clips": [{"motion": "x.bvh"}], "transitions": [1]},
-                    {"clips": [{"motion": "bandai_run_normal_001.bvh", "start": -1}], "transitions": []},
-                    {"clips": [{"motion": "../../etc/passwd.bvh"}], "transitions": []}):
+        for bad in (
+            {"clips": []},
+            {"clips": [{"motion": "x.bvh"}], "transitions": [1]},
+            {"clips": [{"motion": "bandai_run_normal_001.bvh", "start": -1}], "transitions": []},
+            {"clips": [{"motion": "../../etc/passwd.bvh"}], "transitions": []},
+        ):
             assert request(pipeline, "POST", "/api/scratchpad/preview", json.dumps({"recipe": bad}).encode())[0] == 409
         save = {"recipe": recipe, "name": "walk-run"}
         code, saved = request(pipeline, "POST", "/api/scratchpad/save", json.dumps(save).encode())
-        assert code == 200 and saved["data"] == {"take": "walk-run.take", "recipe": "walk-run.recipe.toml",
-                                                 "frames": 48}
+        assert code == 200 and saved["data"] == {
+            "take": "walk-run.take",
+            "recipe": "walk-run.recipe.toml",
+            "frames": 48,
+        }
         assert request(pipeline, "POST", "/api/scratchpad/save", json.dumps(save).encode())[0] == 409  # no overwrite
         for name in ("../x", "a b", "x.take", ""):
             answer = request(pipeline, "POST", "/api/scratchpad/save", json.dumps({**save, "name": name}).encode())
@@ -217,8 +231,12 @@ def test_a_replay_started_over_http_takes_speed_loop_and_in_out_points(tmp_path:
         code, started = request(pipeline, "POST", "/api/replay/start", json.dumps(body).encode())
         assert code == 200, started
         assert request(pipeline, "POST", "/api/replay/stop")[0] == 200
-        for bad in ({"take": "short", "speed": "fast"}, {"take": "short", "loop": 1}, {"take": "short", "from_s": True},
-                    {"take": "short", "rewind": True}):
+        for bad in (
+            {"take": "short", "speed": "fast"},
+            {"take": "short", "loop": 1},
+            {"take": "short", "from_s": True},
+            {"take": "short", "rewind": True},
+        ):
             assert request(pipeline, "POST", "/api/replay/start", json.dumps(bad).encode())[0] == 400, bad
         code, refused = request(pipeline, "POST", "/api/replay/start", json.dumps({**body, "speed": 0}).encode())
         assert code == 409 and "speed" in refused["message"]
@@ -261,3 +279,37 @@ def test_the_skeleton_graph_of_the_sdf_in_use(tmp_path: Path, stream: OscReceive
         for bad in ("../../etc/passwd", "x.toml", "no-such-sdf"):
             assert request(pipeline, "GET", f"/api/sdf?name={bad}")[0] == 409, bad
         assert request(pipeline, "GET", "/api/sdf?other=1")[0] == 400
+
+
+def test_the_scratchpad_filters_cycles_and_marks_a_clip(tmp_path: Path, stream: OscReceiver, shared_data: Path) -> None:
+    shutil.copy(shared_data / "bvh" / "bandai_walk_normal_002.bvh", tmp_path / "walk.bvh")
+    clip = {
+        "motion": "walk.bvh",
+        "lowpass_hz": 4.0,
+        "cyclify": True,
+        "markers": [{"name": "LeftFootStrike", "frame": 6}],
+    }
+    recipe = {"clips": [clip, {"motion": "walk.bvh", "markers": []}], "transitions": [5]}
+    with serving(rig_config(tmp_path, stream.port), MonotonicClock()) as pipeline:
+        code, saved = request(
+            pipeline, "POST", "/api/scratchpad/save", json.dumps({"recipe": recipe, "name": "ops"}).encode()
+        )
+        assert code == 200, saved
+        for bad in (
+            {**clip, "lowpass_hz": -1},
+            {**clip, "cyclify": "yes"},
+            {**clip, "markers": [{"name": "", "frame": 1}]},
+        ):
+            body = json.dumps({"recipe": {"clips": [bad], "transitions": []}}).encode()
+            assert request(pipeline, "POST", "/api/scratchpad/preview", body)[0] == 409, bad
+    made = load(tmp_path / "ops.take")
+    assert [m.name for m in made.header.markers] == ["LeftFootStrike"]
+    assert made.header.markers[0].time_s == pytest.approx(6 / 30)
+    document = tomllib.loads((tmp_path / "ops.recipe.toml").read_text())
+    ops = [document["nodes"][n]["op"] for n in ("clip-1", "clip-1-filter", "clip-1-cycle", "clip-1-mark", "join-1")]
+    assert ops == ["cut", "filter", "cyclify", "mark", "concat"]
+    assert document["nodes"]["join-1"]["inputs"] == ["clip-1-mark", "clip-2"]
+    walk = load(tmp_path / "walk.bvh").frames.joints
+    joints = made.frames.joints
+    assert walk is not None and joints is not None
+    assert not np.allclose(joints.local_rotations[:10, 1:], walk.local_rotations[:10, 1:], atol=1e-6)  # filtered

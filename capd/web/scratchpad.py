@@ -2,9 +2,10 @@
 
 A ``Recipe`` is the page's: clips (a motion of the library, from frame ``start`` to ``end``,
 exclusive) joined in order, with a transition of ``frames`` frames between each pair.
-``recipe_document`` turns it into a recipe of ``capd.motion.recipe`` (a ``cut`` node per clip,
-a ``concat`` node per join, its transition in seconds), which ``compose`` evaluates and
-``recipe_toml`` writes for ``capd motion compose``: a transition overlaps the end of one clip
+Each clip may carry operations: a low-pass filter, cyclify (its end blended into its start), time
+markers. ``recipe_document`` turns it into a recipe of ``capd.motion.recipe`` (a ``cut`` node per
+clip, then a node per operation, a ``concat`` node per join, its transition in seconds), which
+``compose`` evaluates and ``recipe_toml`` writes for ``capd motion compose``: a transition overlaps the end of one clip
 with the start of the next (the result has the clips' frames less the transitions'), the next
 clip placed on the floor where and facing the way the transition begins (``capd.motion.joining``).
 """
@@ -30,9 +31,14 @@ class RecipeError(ValueError):
 
 @dataclass(frozen=True)
 class Clip:
+    """A cut of a library motion, then the operations the page put on it, in this order."""
+
     motion: str
     start: int = 0
     end: int | None = None  # exclusive; None: to the motion's end
+    lowpass_hz: float | None = None  # filter: a low-pass of every joint at this cutoff
+    cyclify: bool = False  # cyclify: its end blended into its start, to loop seamlessly
+    markers: tuple[tuple[str, int], ...] = ()  # mark: (name, frame of the clip) time markers added
 
 
 @dataclass(frozen=True)
@@ -50,16 +56,7 @@ class Recipe:
             raise RecipeError(f"a recipe has between 1 and {MAX_CLIPS} clips")
         clips = []
         for i, clip in enumerate(clips_data):
-            if (
-                not isinstance(clip, dict)
-                or set(clip) - {"motion", "start", "end"}
-                or not isinstance(clip.get("motion"), str)
-            ):
-                raise RecipeError(f"clip {i + 1}: expected {{motion, start, end}}")
-            start, end = clip.get("start", 0), clip.get("end")
-            if not _frame_number(start) or not (end is None or _frame_number(end)):
-                raise RecipeError(f"clip {i + 1}: start and end are frame numbers")
-            clips.append(Clip(clip["motion"], start, end))
+            clips.append(_clip(clip, f"clip {i + 1}"))
         if (
             not isinstance(transitions, list)
             or len(transitions) != len(clips) - 1
@@ -69,10 +66,53 @@ class Recipe:
         return cls(clips, list(transitions))
 
     def to_json(self) -> dict[str, Any]:
-        return {
-            "clips": [{"motion": c.motion, "start": c.start, "end": c.end} for c in self.clips],
-            "transitions": self.transitions,
-        }
+        clips = [
+            {
+                "motion": c.motion,
+                "start": c.start,
+                "end": c.end,
+                "lowpass_hz": c.lowpass_hz,
+                "cyclify": c.cyclify,
+                "markers": [{"name": n, "frame": f} for n, f in c.markers],
+            }
+            for c in self.clips
+        ]
+        return {"clips": clips, "transitions": self.transitions}
+
+
+_CLIP_KEYS = {"motion", "start", "end", "lowpass_hz", "cyclify", "markers"}
+
+
+def _clip(data: object, where: str) -> Clip:
+    if not isinstance(data, dict) or set(data) - _CLIP_KEYS or not isinstance(data.get("motion"), str):
+        raise RecipeError(f"{where}: expected {{motion, start, end, lowpass_hz, cyclify, markers}}")
+    start, end = data.get("start", 0), data.get("end")
+    if not _frame_number(start) or not (end is None or _frame_number(end)):
+        raise RecipeError(f"{where}: start and end are frame numbers")
+    lowpass = data.get("lowpass_hz")
+    if lowpass is not None and (isinstance(lowpass, bool) or not isinstance(lowpass, int | float) or not lowpass > 0):
+        raise RecipeError(f"{where}: lowpass_hz is a cutoff in Hz, more than 0")
+    cyclify = data.get("cyclify", False)
+    if not isinstance(cyclify, bool):
+        raise RecipeError(f"{where}: cyclify is true or false")
+    markers = data.get("markers") or []
+    if not isinstance(markers, list) or not all(
+        isinstance(m, dict)
+        and set(m) == {"name", "frame"}
+        and isinstance(m["name"], str)
+        and m["name"]
+        and _frame_number(m["frame"])
+        for m in markers
+    ):
+        raise RecipeError(f"{where}: markers are [{{name, frame}}] with a name and a frame of the clip")
+    return Clip(
+        data["motion"],
+        start,
+        end,
+        None if lowpass is None else float(lowpass),
+        cyclify,
+        tuple((m["name"], m["frame"]) for m in markers),
+    )
 
 
 def _frame_number(value: object) -> bool:
@@ -81,16 +121,32 @@ def _frame_number(value: object) -> bool:
 
 def recipe_document(recipe: Recipe, rate_hz: float) -> dict[str, Any]:
     """The recipe as ``capd.motion.recipe`` reads one: a cut node per clip (frames as ``"Nf"``),
-    a concat node per join, its transition in seconds at ``rate_hz`` (the first clip's)."""
+    then its filter, cyclify and mark nodes, and a concat node per join, its transition in seconds
+    at ``rate_hz`` (the first clip's)."""
     nodes: dict[str, dict[str, Any]] = {}
+    ends = []
     for i, clip in enumerate(recipe.clips, 1):
         cut: dict[str, Any] = {"op": "cut", "inputs": [clip.motion], "from": f"{clip.start}f"}
         if clip.end is not None:
             cut["to"] = f"{clip.end}f"
-        nodes[f"clip-{i}"] = cut
-    result = "clip-1"
+        last = f"clip-{i}"
+        nodes[last] = cut
+        steps: list[tuple[str, dict[str, Any]]] = []
+        if clip.lowpass_hz is not None:
+            steps.append(("filter", {"op": "filter", "lowpass": clip.lowpass_hz}))
+        if clip.cyclify:
+            steps.append(("cycle", {"op": "cyclify"}))
+        if clip.markers:
+            added = [{"name": name, "time_s": frame / rate_hz} for name, frame in clip.markers]
+            steps.append(("mark", {"op": "mark", "add": added}))
+        for suffix, step in steps:
+            name = f"clip-{i}-{suffix}"
+            nodes[name] = {**step, "inputs": [last]}
+            last = name
+        ends.append(last)
+    result = ends[0]
     for i, frames in enumerate(recipe.transitions, 1):
-        inputs = [result, f"clip-{i + 1}"]
+        inputs = [result, ends[i]]
         result = f"join-{i}"
         nodes[result] = {"op": "concat", "inputs": inputs, "transition": frames / rate_hz}
     return {"result": result, "nodes": nodes}
@@ -123,9 +179,12 @@ def recipe_toml(recipe: Recipe, rate_hz: float) -> str:
         lines.append(f"[nodes.{json.dumps(node)}]")
         lines.append(f"op = {json.dumps(table['op'])}")
         lines.append(f"inputs = {json.dumps(table['inputs'])}")
-        for key in ("from", "to"):
+        for key in ("from", "to", "lowpass"):
             if key in table:
                 lines.append(f"{key} = {json.dumps(table[key])}")
+        if "add" in table:
+            added = ", ".join(f"{{ name = {json.dumps(m['name'])}, time_s = {m['time_s']!r} }}" for m in table["add"])
+            lines.append(f"add = [{added}]")
         if "transition" in table:
             frames = round(table["transition"] * rate_hz)
             lines.append(f"transition = {table['transition']!r}  # {frames} frames at {rate_hz:g} Hz")

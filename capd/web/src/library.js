@@ -69,12 +69,17 @@ export class Library {
 
   add(motion) {
     if (this.clips.length) this.transitions.push(Math.min(20, Math.floor(motion.frames / 4)));
-    this.clips.push({ motion: motion.name, start: 0, end: motion.frames, frames: motion.frames });
+    this.clips.push({ motion: motion.name, start: 0, end: motion.frames, frames: motion.frames,
+      lowpass_hz: null, cyclify: false, markers: [] });
     this.drawScratchpad();
   }
 
   recipe() {
-    return { clips: this.clips.map((c) => ({ motion: c.motion, start: c.start, end: c.end })), transitions: this.transitions };
+    return {
+      clips: this.clips.map((c) => ({ motion: c.motion, start: c.start, end: c.end, lowpass_hz: c.lowpass_hz,
+        cyclify: c.cyclify, markers: c.markers })),
+      transitions: this.transitions,
+    };
   }
 
   drawScratchpad() {
@@ -103,6 +108,29 @@ export class Library {
         input.addEventListener('change', () => { clip[key] = Math.min(clip.frames, Math.max(0, parseInt(input.value, 10) || 0)); });
         box.append(input);
       }
+      // The clip's operations, each an object on it: a low-pass filter, cyclify, time markers.
+      const ops = element('div', null, 'ops');
+      const lowpass = element('input');
+      lowpass.type = 'number'; lowpass.min = '0'; lowpass.step = '0.5'; lowpass.placeholder = 'low-pass Hz';
+      lowpass.dataset.op = 'lowpass';
+      lowpass.value = clip.lowpass_hz === null ? '' : String(clip.lowpass_hz);
+      lowpass.addEventListener('change', () => { const v = parseFloat(lowpass.value); clip.lowpass_hz = v > 0 ? v : null; });
+      const cycle = element('input');
+      cycle.type = 'checkbox'; cycle.checked = clip.cyclify; cycle.dataset.op = 'cyclify';
+      cycle.addEventListener('change', () => { clip.cyclify = cycle.checked; });
+      const mark = element('input');
+      mark.placeholder = 'marker@frame'; mark.dataset.op = 'mark';
+      mark.value = clip.markers.map((m) => `${m.name}@${m.frame}`).join(' ');
+      mark.addEventListener('change', () => {
+        clip.markers = mark.value.split(/\s+/).filter(Boolean).map((item) => {
+          const at = item.lastIndexOf('@');
+          return { name: item.slice(0, at), frame: parseInt(item.slice(at + 1), 10) || 0 };
+        }).filter((m) => m.name);
+      });
+      const cycleLabel = element('label', ' cycle ');
+      cycleLabel.prepend(cycle);
+      ops.append(lowpass, cycleLabel, mark);
+      box.append(ops);
       const remove = element('button', '×');
       remove.addEventListener('click', () => {
         this.clips.splice(i, 1);
