@@ -3,9 +3,10 @@ and the frame path's latency with the pages open.
 
     python bench/monitor.py [--frames N] [--pages 0,1,5] [--browser]
 
-Each case runs bench/latency.py's harness (``capd run`` in its own process reading a simulated
-16-sensor FASTRAK at 240 Hz on a pty, OSC to a loopback receiver; latency = last byte written →
-datagram received) with the HTTP listener on, while PAGES clients watch ``/live``. A client is
+Each case runs bench/latency_families.py's Liberty case (``capd run`` in its own process reading a
+simulated 16-sensor Liberty at 240 Hz on a pty through the real driver, OSC to a loopback
+receiver; latency = last byte written → datagram received) with the HTTP listener on, while
+PAGES clients watch ``/live``. A client is
 a WebSocket that takes each frame and acknowledges it as the page does (``--browser``: real pages
 in a headless Chromium instead, which costs the machine far more than the daemon). The clients
 run in another process; the daemon's CPU is read from ``/proc`` over the middle of the run.
@@ -30,14 +31,16 @@ from typing import Any
 import numpy as np
 import tornado.httpclient
 import tornado.websocket
-from latency import _drive, capd_on_a_pty, fastrak_config, summary
+from latency import capd_on_a_pty, summary
+from latency_families import CASES, _serve, family_config
 from playwright.sync_api import sync_playwright
 
 from capd.clock import MonotonicClock
 from capd.frame import Frame
 from capd.web.live import FrameTap, encode_frame
 
-STATIONS, RATE_HZ = 16, 240.0
+RIG = CASES["liberty"]  # 16 sensors at 240 Hz, as a Liberty HS delivers them
+STATIONS, RATE_HZ = RIG.sensors, 240.0
 CHROMIUM_FLAGS = [
     "--headless",
     "--no-sandbox",
@@ -172,12 +175,11 @@ def run_case(
     pages: int, frames: int, browser: bool, live_rate_hz: float
 ) -> tuple[np.ndarray, list[dict[str, Any]], float]:
     port = free_port()
-    extra = (
-        f'[http]\nlisten = "127.0.0.1:{port}"\nlive_rate_hz = {live_rate_hz}\n\n'
-        "[control]\nenabled = false\n\n[discovery]\nenabled = false\n"
-    )
+    http = f'[http]\nlisten = "127.0.0.1:{port}"\nlive_rate_hz = {live_rate_hz}\n'
     seconds = frames / RATE_HZ
-    rig = capd_on_a_pty(lambda tty, osc_port: fastrak_config(tty, osc_port, STATIONS, extra))
+    rig = capd_on_a_pty(
+        lambda tty, osc_port: family_config(RIG, tty, osc_port).replace("[http]\nenabled = false\n", http)
+    )
     with rig as (master, receiver, capd):
         watchers = None
         if pages:
@@ -195,7 +197,7 @@ def run_case(
                 text=True,
             )
         sampler = CpuSampler(capd.pid)
-        latencies = _drive(master, receiver, (STATIONS, RATE_HZ, frames), capd)
+        latencies = _serve(RIG, master, receiver, seconds, capd)
         cpu = sampler.middle_percent()
         results: list[dict[str, Any]] = []
         if watchers is not None:
