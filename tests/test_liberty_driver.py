@@ -142,10 +142,8 @@ def test_a_patriot_refuses_a_third_station() -> None:
 def test_options_are_checked_through_capd_options() -> None:
     options, problems = parse_options(PatriotOptions, {"sensors": [1, 3], "units": "feet"}, "device.pat")
     assert options is None
-    assert {p.where for p in problems} == {"device.pat.units"}
-    options, problems = parse_options(PatriotOptions, {"sensors": [1, 3]}, "device.pat")
-    assert options is None
-    assert "sensors must be 1-2" in problems[0].what
+    assert {p.where for p in problems} == {"device.pat.units", "device.pat.sensors"}  # every problem at once
+    assert any("sensors must be 1-2" in p.what for p in problems)
     good, problems = parse_options(LibertyOptions, {"sensors": [1, 16], "init": ["B1,0,0,0"]}, "device.lib")
     assert problems == []
     assert good is not None and good.sensors == [1, 16]
