@@ -315,3 +315,22 @@ def test_every_usb_identity_is_in_the_udev_rules(record: Family) -> None:
     rules = udev_rules()
     for identity in record.usb_ids:
         assert f"{identity.vendor:04x}" in rules and f"{identity.product:04x}" in rules
+
+
+# --- refusals in words
+
+
+def test_a_fastrak_station_the_unit_lacks_is_a_sentence_saying_what_to_do() -> None:
+    record = family("fastrak")
+    assert record is not None
+    setup = Setup(record, {"stations": "2"}, {"stations": [1, 2, 3]}, 0)
+    clock = FakeClock()
+    model = setup.model()
+    model.set_origin(clock.now_ns())
+    runner = DeviceRunner(setup.driver(clock), ModelLink(model, clock), clock)
+    for _ in range(200):
+        runner.step()
+    assert runner.state is not DeviceState.STREAMING
+    assert runner.status.last_error == (
+        "FASTRAK on memory: station 3 is not connected on the unit: connect a sensor or remove it from stations"
+    )

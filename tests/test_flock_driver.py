@@ -116,7 +116,7 @@ def test_a_refused_init_command_is_caught_through_the_error_code() -> None:
     for _ in range(60):
         runner.step()
     assert runner.state is not DeviceState.STREAMING
-    assert "error code 6" in (runner.status.last_error or "")
+    assert "invalid RS-232 command: remove the command from init" in (runner.status.last_error or "")
 
 
 def test_a_flock_missing_a_bird_says_which() -> None:

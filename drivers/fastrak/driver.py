@@ -176,9 +176,15 @@ class FastrakDriver(ThreeSpaceDriver[FastrakOptions]):
         readback = io.expect(
             self.decoder, lambda r: isinstance(r, ft.OutputListRecord | ft.ErrorRecord), self.options.answer_timeout_s
         )
+        if isinstance(readback, ft.ErrorRecord):
+            raise DeviceError(f"FASTRAK on {io.link.description}: {ft.refusal_words(readback)}")
         if not isinstance(readback, ft.OutputListRecord) or readback.items != CAPD_OUTPUT_LIST:
             self._failed_attempts += 1
-            raise DeviceError(f"FASTRAK on {io.link.description} did not take the output list: {readback}")
+            said = "did not answer" if readback is None else f"answered {readback.items}"
+            raise DeviceError(
+                f"FASTRAK on {io.link.description} {said} when asked for the output list capd set: "
+                "is another program configuring it?"
+            )
         self.decoder.set_format(self.format)
         self._start_stream(io)
 
@@ -188,7 +194,7 @@ class FastrakDriver(ThreeSpaceDriver[FastrakOptions]):
             if isinstance(record, ft.PoseRecord):
                 samples.append(self._sample(record, t_host_ns, status))
             elif isinstance(record, ft.ErrorRecord):
-                status.last_error = f"unit refused {record.command!r} (code {record.code})"
+                status.last_error = ft.refusal_words(record)
         return samples
 
     def _sample(self, record: ft.PoseRecord, t_host_ns: int, status: DeviceStatus) -> Sample:

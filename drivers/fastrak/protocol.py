@@ -180,6 +180,29 @@ class ErrorRecord:
 
 Record = PoseRecord | StatusRecord | StationStateRecord | OutputListRecord | ErrorRecord
 
+# What an error record's code means (FT-MAN p.89).
+ERROR_MEANINGS: dict[int, str] = {
+    -1: "a field is missing",
+    -2: "a field is not a number",
+    -3: "a value is out of range",
+    -4: "the frequency is not fitted",
+    -5: "the unit's command buffer overflowed",
+    -99: "the unit does not know the command",
+}
+
+
+def refusal_words(record: ErrorRecord, channel: str = "station") -> str:
+    """A refusal as a sentence saying what to do about it (``channel`` is what the config calls
+    a station)."""
+    letter, args = record.command[:1], record.command[1:].split(",")
+    if letter in "lOH" and record.code == -3 and args[0].strip():
+        return (
+            f"{channel} {args[0].strip()} is not connected on the unit: connect a sensor or remove it from {channel}s"
+        )
+    meaning = ERROR_MEANINGS.get(record.code, f"error {record.code}")
+    advice = "remove it from init" if record.code == -99 else "check its values against the manual"
+    return f"the unit refused {record.command!r} ({meaning}): {advice}"
+
 
 @dataclass(frozen=True, slots=True)
 class Command:

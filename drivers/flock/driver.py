@@ -145,8 +145,7 @@ class FlockDriver(Driver):
         if error is None:
             raise self._fail(io, "stopped answering during set-up")
         if error[0] != fp.ERROR_NONE:
-            meaning = fp.ERROR_MEANINGS.get(error[0], "see the Flock manual")
-            raise self._fail(io, f"refused a set-up command (error code {error[0]}: {meaning})")
+            raise self._fail(io, f"refused a set-up command ({fp.error_words(error[0])})")
         crystal, count = self._examine(io, fp.P_CRYSTAL), self._examine(io, fp.P_RATE_COUNT)
         if crystal and count and fp.decode_word(crystal) and fp.decode_word(count):
             status.extra["rate_hz"] = round(fp.measurement_rate_hz(fp.decode_word(crystal), fp.decode_word(count)), 2)

@@ -138,6 +138,22 @@ ERROR_MEANINGS = {
     32: "sensor saturated",
     34: "watchdog",
 }
+# What to do about them.
+ERROR_ADVICE = {
+    ERROR_INVALID_COMMAND: "remove the command from init, or check it against the manual",
+    11: "check the baud rate and the cable",
+    ERROR_NO_FBB_RESPONSE: "check that every bird is powered and on the bus, and that birds matches the flock",
+    29: "check the transmitter's cable and the bird it hangs on",
+    30: "connect the extended range transmitter, or set range_in to 36",
+    32: "move the sensor away from the transmitter or metal",
+}
+
+
+def error_words(code: int) -> str:
+    """An error code as a sentence saying what it is and what to do."""
+    meaning = ERROR_MEANINGS.get(code, f"error {code}")
+    return f"{meaning}: {ERROR_ADVICE.get(code, 'see the error table in the Flock manual')}"
+
 
 # Scales: inches of full scale by parameter 3 (an extended range transmitter, which capd does not
 # drive, has 144 in).

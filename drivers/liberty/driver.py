@@ -103,9 +103,7 @@ class LibertyDriver(Driver):
         self._send(io, command)
         reply = io.expect(self.decoder, lambda r: isinstance(r, kind) or _is_refusal(r), self.options.answer_timeout_s)
         if isinstance(reply, lp.ReplyRecord):
-            raise DeviceError(
-                f"{self.display_name} on {io.link.description} refused {chr(reply.command)!r}: {reply.message}"
-            )
+            raise DeviceError(f"{self.display_name} on {io.link.description}: {refusal_words(reply)}")
         return reply
 
     def configure(self, io: DeviceIO, status: DeviceStatus) -> None:
@@ -170,10 +168,7 @@ class LibertyDriver(Driver):
         self._send(io, lp.Command("P"))
         io.expect(self.decoder, answered, self.options.answer_timeout_s)
         if refusal:
-            reply = refusal[0]
-            raise DeviceError(
-                f"{self.display_name} on {io.link.description} refused {chr(reply.command)!r}: {reply.message}"
-            )
+            raise DeviceError(f"{self.display_name} on {io.link.description}: {refusal_words(refusal[0])}")
         if waiting:
             self._failed_attempts += 1
             raise DeviceError(
@@ -191,7 +186,7 @@ class LibertyDriver(Driver):
             if isinstance(record, lp.PnoRecord):
                 samples.append(self._sample(record, t_host_ns, status))
             elif _is_refusal(record):
-                status.last_error = f"unit refused {chr(record.command)!r}: {record.message}"
+                status.last_error = refusal_words(record)
         return samples
 
     def _count(self, record: lp.PnoRecord, status: DeviceStatus) -> None:
@@ -225,6 +220,18 @@ class LibertyDriver(Driver):
 class PatriotDriver(LibertyDriver):
     family = "patriot"
     display_name = "Polhemus Patriot"
+
+
+def refusal_words(reply: lp.ReplyRecord) -> str:
+    """A refused command as a sentence saying what to do about it."""
+    said = f" ({reply.message})" if reply.message else ""
+    if reply.error == lp.ERROR_INVALID_STATION and reply.station:
+        return f"sensor {reply.station} is not connected on the unit{said}: connect a sensor or remove it from sensors"
+    if reply.error == lp.ERROR_INVALID_PARAMETER:
+        return (
+            f"the unit refused {chr(reply.command)!r}{said}: check its values against the manual"
+        )
+    return f"the unit refused {chr(reply.command)!r}{said}: remove it from init, or check it against the manual"
 
 
 LIBERTY_WHOAMI = b"\r" + lp.encode_command(lp.Command(lp.WHOAMI))
