@@ -23,6 +23,7 @@ from capd.control.http import HttpOptions
 from capd.discovery import DiscoveryOptions
 from capd.drivers import FAMILIES, family
 from capd.drivers.lifecycle import Family
+from capd.drivers.url_options import split_driver_options
 from capd.errors import ConfigError, Problem
 from capd.options import parse_options
 from capd.outputs import OUTPUTS, OutputSpec, output_spec
@@ -256,7 +257,9 @@ def config_with_overrides(base: Mapping[str, Any], source: str, devices: list[st
                 continue
             taken = {t["name"] for t in tables}
             name = driver if driver not in taken else f"{driver}{i + 1}"
-            tables.append({"name": name, "driver": driver, "link": link})
+            found = family(driver)
+            link, options = split_driver_options(link, found.options) if found else (link, {})
+            tables.append({**options, "name": name, "driver": driver, "link": link})
         data["device"] = tables
     if osc:
         data["output"] = [t for t in data.get("output", []) if t.get("kind") != "osc"]

@@ -180,7 +180,7 @@ class FastrakDriver(ThreeSpaceDriver[FastrakOptions]):
             raise DeviceError(f"FASTRAK on {io.link.description}: {ft.refusal_words(readback)}")
         if not isinstance(readback, ft.OutputListRecord) or readback.items != CAPD_OUTPUT_LIST:
             self._failed_attempts += 1
-            said = "did not answer" if readback is None else f"answered {readback.items}"
+            said = f"answered {readback.items}" if isinstance(readback, ft.OutputListRecord) else "did not answer"
             raise DeviceError(
                 f"FASTRAK on {io.link.description} {said} when asked for the output list capd set: "
                 "is another program configuring it?"
