@@ -19,14 +19,16 @@ def hexbytes(text: str) -> bytes:
 
 ASCII_DEFAULT = hexbytes(
     "30 31 20 20 20 31 32 2E 33 34 20 20 2D 35 2E 36 37 20 20 20 30 2E 30 30 20 20 39 30 2E 30 30 20"
-    " 2D 34 35 2E 35 30 20 31 38 30 2E 30 30 0D 0A")
+    " 2D 34 35 2E 35 30 20 31 38 30 2E 30 30 0D 0A"
+)
 ASCII_TOUCHING = b"03 -123.45   5.00 999.99  -0.50   0.00  12.00\r\n"
 BINARY_QUAT = hexbytes(
-    "30 31 20 00 00 48 41 00 00 50 C0 00 00 00 41 00 00 80 3F 00 00 00 00 00 00 00 00 00 00 00 00 20")
+    "30 31 20 00 00 48 41 00 00 50 C0 00 00 00 41 00 00 80 3F 00 00 00 00 00 00 00 00 00 00 00 00 20"
+)
 BINARY_QUAT_ERR = hexbytes(
-    "30 32 41 00 00 C0 BF 00 00 00 40 00 00 F6 41 F3 04 35 3F 00 00 00 00 F3 04 35 3F 00 00 00 00 20")
-BINARY_DEFAULT = hexbytes(
-    "30 31 20 00 00 20 41 00 00 A0 41 00 00 A0 C0 00 00 34 42 00 00 00 00 00 00 B4 C2 0D 0A")
+    "30 32 41 00 00 C0 BF 00 00 00 40 00 00 F6 41 F3 04 35 3F 00 00 00 00 F3 04 35 3F 00 00 00 00 20"
+)
+BINARY_DEFAULT = hexbytes("30 31 20 00 00 20 41 00 00 A0 41 00 00 A0 C0 00 00 34 42 00 00 00 00 00 00 B4 C2 0D 0A")
 STATION_STATE = hexbytes("32 31 6C 31 30 31 30 0D 0A")
 
 BINARY_QUAT_FORMAT = ft.RecordFormat(binary=True, items=(2, 11, 0))
@@ -95,11 +97,14 @@ def test_output_list_readback_and_error_records_round_trip() -> None:
     assert decode_all(ft.encode_error(error)) == [error]
 
 
-@pytest.mark.parametrize(("data", "fmt"), [
-    (ASCII_DEFAULT + ASCII_TOUCHING, None),
-    (BINARY_QUAT + BINARY_QUAT_ERR, BINARY_QUAT_FORMAT),
-    (BINARY_DEFAULT * 3, BINARY_DEFAULT_FORMAT),
-])
+@pytest.mark.parametrize(
+    ("data", "fmt"),
+    [
+        (ASCII_DEFAULT + ASCII_TOUCHING, None),
+        (BINARY_QUAT + BINARY_QUAT_ERR, BINARY_QUAT_FORMAT),
+        (BINARY_DEFAULT * 3, BINARY_DEFAULT_FORMAT),
+    ],
+)
 def test_byte_by_byte_gives_the_same_records(data: bytes, fmt: ft.RecordFormat | None) -> None:
     assert decode_all(data, fmt, chunk=1) == decode_all(data, fmt)
     assert len(decode_all(data, fmt)) >= 2
@@ -123,8 +128,14 @@ def test_a_zero_byte_inside_floats_does_not_fool_resync() -> None:
 
 
 def test_commands_encode_and_decode() -> None:
-    commands = [ft.Command("c"), ft.output_list_command(1, (2, 11, 1)), ft.station_on_command(3, True),
-                ft.Command("f"), ft.Command("S"), ft.Command("C")]
+    commands = [
+        ft.Command("c"),
+        ft.output_list_command(1, (2, 11, 1)),
+        ft.station_on_command(3, True),
+        ft.Command("f"),
+        ft.Command("S"),
+        ft.Command("C"),
+    ]
     wire = b"".join(ft.encode_command(c) for c in commands)
     assert wire == b"cO1,2,11,1\rl3,1\rfSC"
     assert ft.CommandDecoder().feed(wire) == commands
@@ -134,12 +145,16 @@ def test_commands_encode_and_decode() -> None:
 
 floats = st.floats(-500, 500, allow_nan=False, width=32)
 positions = st.tuples(floats, floats, floats)
-unit_quaternions = st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1)).filter(
-    lambda q: sum(v * v for v in q) > 0.1).map(lambda q: tuple(v / sum(x * x for x in q) ** 0.5 for v in q))
+unit_quaternions = (
+    st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1))
+    .filter(lambda q: sum(v * v for v in q) > 0.1)
+    .map(lambda q: tuple(v / sum(x * x for x in q) ** 0.5 for v in q))
+)
 
 
-def binary_record(station: int, error: str, position: tuple[float, float, float],
-                  q: tuple[float, float, float, float]) -> ft.PoseRecord:
+def binary_record(
+    station: int, error: str, position: tuple[float, float, float], q: tuple[float, float, float, float]
+) -> ft.PoseRecord:
     """A record whose values survive float32 exactly, as a binary record's do."""
     w, x, y, z = (float(np.float32(v)) for v in q)
     return ft.PoseRecord(station, error, position, quaternion=(w, x, y, z))
@@ -181,8 +196,11 @@ def test_a_burst_with_a_bad_record_inside_decodes_like_one_record_at_a_time() ->
     good = [ft.PoseRecord(s, " ", (float(s), -2.5, 0.25), quaternion=(1.0, 0.0, 0.0, 0.0)) for s in range(1, 17)]
     bad = bytearray(ft.encode_pose(good[0], fmt))
     bad[15:19] = b"\x00\x00\xc0\x7f"  # a NaN where the quaternion's w is: garbage that looks like a record
-    stream = b"".join(ft.encode_pose(r, fmt) for r in good[:8]) + bytes(bad) + \
-        b"".join(ft.encode_pose(r, fmt) for r in good[8:])
+    stream = (
+        b"".join(ft.encode_pose(r, fmt) for r in good[:8])
+        + bytes(bad)
+        + b"".join(ft.encode_pose(r, fmt) for r in good[8:])
+    )
     burst = ft.RecordDecoder(fmt)
     records = burst.feed(stream)
     assert records == good

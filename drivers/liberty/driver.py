@@ -228,9 +228,7 @@ def refusal_words(reply: lp.ReplyRecord) -> str:
     if reply.error == lp.ERROR_INVALID_STATION and reply.station:
         return f"sensor {reply.station} is not connected on the unit{said}: connect a sensor or remove it from sensors"
     if reply.error == lp.ERROR_INVALID_PARAMETER:
-        return (
-            f"the unit refused {chr(reply.command)!r}{said}: check its values against the manual"
-        )
+        return f"the unit refused {chr(reply.command)!r}{said}: check its values against the manual"
     return f"the unit refused {chr(reply.command)!r}{said}: remove it from init, or check it against the manual"
 
 
