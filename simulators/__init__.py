@@ -24,6 +24,22 @@ if __name__ != "capd.simulators":
     raise ImportError(f"import capd.simulators, not {__name__}: simulators/ is part of the capd package")
 
 
+class SteppedUnit(Protocol):
+    """A packet unit (USB, HID) a test steps by hand on a fake clock instead of serving it on a thread."""
+
+    def serve_once(self, stop: threading.Event | None = None) -> None:
+        """Wait (on the unit's clock) for its next report and send it."""
+        ...
+
+    def has_output(self) -> bool:
+        """Whether a report is waiting for the host to read."""
+        ...
+
+    def unplug(self) -> None: ...
+
+    def plug(self) -> None: ...
+
+
 @dataclass
 class SimulatedDevice:
     """A running simulated unit: where the driver connects and the loop that serves it."""
@@ -32,6 +48,7 @@ class SimulatedDevice:
     serve: Callable[[threading.Event], None] | None
     close: Callable[[], None]
     path: str = ""  # where a host opens the unit (its pty or symlink); empty for in-memory units
+    unit: SteppedUnit | None = None  # a packet unit, for stepping it by hand (the conformance suite)
 
 
 class Starter(Protocol):

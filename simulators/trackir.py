@@ -188,6 +188,9 @@ class TrackIRCamera(FakeUsbDevice):
         while not stop.is_set():
             self.serve_once(stop)
 
+    def has_output(self) -> bool:
+        return self.pending(tir.EP_IN) > 0
+
 
 def volume_for(params: Mapping[str, str]) -> Volume:
     """The studio volume a ``sim://trackir`` URL describes (take, cameras, noise, seed)."""
@@ -224,4 +227,4 @@ def start(params: Mapping[str, str], clock: Clock) -> SimulatedDevice:
     link = UsbBulkLink(
         tir.VENDOR, PRODUCT, ep_in=tir.EP_IN, ep_out=tir.EP_OUT_TIR4_TIR5, serial=device.serial, backend=backend
     )
-    return SimulatedDevice(link=link, serve=device.serve, close=device.unplug)
+    return SimulatedDevice(link=link, serve=device.serve, close=device.unplug, unit=device)

@@ -156,6 +156,9 @@ class WiimoteRemote(FakeHidModel):
         while not stop.is_set():
             self.serve_once(stop)
 
+    def has_output(self) -> bool:
+        return self.pending() > 0
+
 
 def volume_for(params: Mapping[str, str]) -> Volume:
     """The ring of remotes round a moving four-marker body that a ``sim://wiimote`` URL describes."""
@@ -184,4 +187,4 @@ def start(params: Mapping[str, str], clock: Clock) -> SimulatedDevice:
     )
     bus = FakeHidBus([remote])
     link = HidLink(wii.VENDOR, PRODUCT, remote.serial, factory=bus.factory)
-    return SimulatedDevice(link=link, serve=remote.serve, close=remote.unplug)
+    return SimulatedDevice(link=link, serve=remote.serve, close=remote.unplug, unit=remote)

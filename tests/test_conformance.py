@@ -28,8 +28,9 @@ from capd.drivers import FAMILIES, family
 from capd.drivers.lifecycle import Backoff, DeviceRunner, DeviceState, Driver, Family
 from capd.drivers.links.serial import SerialLink
 from capd.drivers.wire import SerialSettings
-from capd.frame import Sample
+from capd.frame import Reading, Sample
 from capd.options import parse_options
+from capd.simulators import SteppedUnit
 from capd.simulators.faults import FAULT_KINDS, FaultableModel, FaultInjector, parse_faults
 from capd.simulators.line import LineUnit
 from capd.simulators.memory import ModelLink
@@ -280,6 +281,62 @@ def test_over_a_real_pty_garbage_a_torn_record_and_a_reset_are_survived(setup: S
     assert status.garbage_bytes > 0
     assert status.resyncs >= 1
     assert status.last_error is not None  # the reset unit fell silent, was reported, and configured again
+
+
+# --- every packet (USB, HID) family, stepped by hand on a fake clock
+
+PACKET = [f for f in FAMILY_RECORDS if f.serial_defaults is None]
+
+
+def _stepped(record: Family, clock: FakeClock) -> tuple[SteppedUnit, DeviceRunner]:
+    assert record.simulator is not None
+    device = importlib.import_module(record.simulator).start({}, clock)
+    assert device.unit is not None, f"{record.name}'s simulator gives no unit to step"
+    options, problems = parse_options(record.options, {}, record.name)
+    assert not problems
+    return device.unit, DeviceRunner(record.build(record.name, options, clock), device.link, clock)
+
+
+def _run(unit: SteppedUnit, runner: DeviceRunner, steps: int) -> list[Reading]:
+    readings: list[Reading] = []
+    for _ in range(steps):
+        if runner.state is DeviceState.STREAMING:
+            unit.serve_once()
+        readings += runner.step()
+        while unit.has_output() and runner.state is DeviceState.STREAMING:
+            readings += runner.step()
+    return readings
+
+
+def test_the_registry_yields_the_packet_families() -> None:
+    assert {f.name for f in PACKET} >= {"trackir", "wiimote"}
+
+
+@pytest.mark.parametrize("record", PACKET, ids=lambda f: f.name)
+def test_a_packet_unit_streams_one_reading_per_report_in_order(record: Family) -> None:
+    clock = FakeClock()
+    unit, runner = _stepped(record, clock)
+    readings = _run(unit, runner, 60)
+    assert runner.state is DeviceState.STREAMING, runner.status
+    assert len(readings) >= 40
+    times = [r.t_host_ns for r in readings]
+    assert times == sorted(times)
+    assert runner.status.garbage_bytes == 0
+
+
+@pytest.mark.parametrize("record", PACKET, ids=lambda f: f.name)
+def test_a_packet_unit_unplugged_and_plugged_back_streams_again(record: Family) -> None:
+    clock = FakeClock()
+    unit, runner = _stepped(record, clock)
+    assert _run(unit, runner, 20)
+    unit.unplug()
+    _run(unit, runner, 5)
+    assert runner.status.state in (DeviceState.BACKOFF, DeviceState.CONNECTING)
+    assert runner.status.last_error is not None
+    unit.plug()
+    assert _run(unit, runner, 80)
+    assert state_now(runner) is DeviceState.STREAMING
+    assert runner.status.reopens >= 1
 
 
 # --- every family's record is complete

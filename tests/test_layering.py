@@ -159,3 +159,14 @@ def test_the_import_scan_can_fail(tmp_path: Path) -> None:
     )
     assert impure(imports(sample)) == {"serial", "time", "time.monotonic"}
     assert "capd.drivers.lifecycle" in imports(sample)
+
+
+def test_simulators_take_their_facts_from_protocol_modules_not_drivers() -> None:
+    """A simulator is the other half of its family's protocol module; it has no use for the driver."""
+    offenders = {
+        f"{path.relative_to(ROOT)}: {name}"
+        for path in sorted((ROOT / "simulators").rglob("*.py"))
+        for name in imports(path)
+        if name.startswith("capd.drivers.") and {"driver", "lifecycle"} & set(name.split("."))
+    }
+    assert offenders == set()

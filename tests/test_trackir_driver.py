@@ -102,18 +102,6 @@ def test_tir5_v3_is_refused(fake_clock: FakeClock, volume: Volume) -> None:
     assert "v3" in (runner.status.last_error or "")
 
 
-def test_unplugged_camera_comes_back(fake_clock: FakeClock, volume: Volume) -> None:
-    model, runner = _rig(fake_clock, volume)
-    assert _run(model, runner, 10)
-    model.unplug()
-    _run(model, runner, 4)
-    assert runner.status.state in (DeviceState.BACKOFF, DeviceState.CONNECTING)
-    model.plug()
-    assert _run(model, runner, 60)
-    assert runner.state is DeviceState.STREAMING
-    assert runner.status.reopens >= 1
-
-
 def test_a_flood_of_blobs_is_counted(fake_clock: FakeClock, volume: Volume) -> None:
     model, runner = _rig(fake_clock, volume, flood=300)
     exposures = _run(model, runner, 10)

@@ -97,20 +97,6 @@ def test_a_status_report_while_streaming_makes_the_driver_ask_again(fake_clock: 
     assert runner.state is DeviceState.STREAMING
 
 
-def test_unplugged_remote_is_reopened_when_it_returns(fake_clock: FakeClock) -> None:
-    model, runner = _rig(fake_clock)
-    assert _run(model, runner, 20)
-    model.unplug()
-    _run(model, runner, 5)
-    assert runner.status.state in (DeviceState.BACKOFF, DeviceState.CONNECTING)
-    assert "gone" in (runner.status.last_error or "") or "cannot open" in (runner.status.last_error or "")
-    model.plug()
-    later = _run(model, runner, 80)
-    assert later
-    assert runner.state is DeviceState.STREAMING
-    assert runner.status.reopens >= 1
-
-
 def test_hid_urls_select_a_registered_backend() -> None:
     bus = FakeHidBus()
     register_backend("test-wii", bus.factory)
