@@ -129,6 +129,7 @@ def test_quaternion_signs_stay_on_one_hemisphere() -> None:
     assert np.all(np.sum(fixed[1:] * fixed[:-1], axis=-1) > 0)
 
 
+@pytest.mark.slow
 def test_angles_stage_fills_joint_frame_from_sensors() -> None:
     names = [f"fastrak-{i}" for i in range(1, 5)]
     layout = RigLayout("rig", [Channel(n, ChannelKind.SENSOR, "fastrak", i + 1) for i, n in enumerate(names)])

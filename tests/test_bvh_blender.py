@@ -27,6 +27,7 @@ def bench_module() -> ModuleType:
 @pytest.mark.skipif(BLENDER is None, reason="blender is not installed (apt-get install blender)")
 @pytest.mark.skipif(not DATA.is_dir(), reason=f"real takes not found at {DATA}")
 @pytest.mark.parametrize("source", ["bandai_walk_normal_002.bvh", "cmu_11_01.amc"])
+@pytest.mark.slow
 def test_blender_imports_capd_bvh_with_every_joint_and_frame(tmp_path: Path, source: str) -> None:
     assert BLENDER is not None
     result = bench_module().check(BLENDER, DATA / source, tmp_path)

@@ -82,6 +82,7 @@ def test_write_refuses_an_existing_file_unless_forced(tmp_path: Path) -> None:
     assert read_c3d(target).frame_count == 5
 
 
+@pytest.mark.slow
 def test_long_take_over_65535_frames_round_trips(tmp_path: Path) -> None:
     data = _tiny(frames=65_600)
     target = tmp_path / "long.c3d"

@@ -57,6 +57,7 @@ def test_pnp_from_the_lframe_is_close() -> None:
     assert np.allclose(found.centre, camera.centre, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_wand_wave_recovers_every_pose() -> None:
     truth = _truth()
     lframe_blobs, wand_blobs = _recordings(truth, 300, seed=7)
@@ -117,6 +118,7 @@ def _write_csv(path: Path, recording: Recording) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
+@pytest.mark.slow
 def test_capd_calibrate_from_csv_recordings(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     truth = _truth()
     lframe, wand = _recordings(truth, 200, seed=3)

@@ -51,6 +51,7 @@ def test_c3d_to_take_to_c3d_keeps_values_gaps_labels_and_rate(tmp_path: Path, so
     np.testing.assert_allclose(back.residual, original.residual, rtol=0, atol=residual_step_m)
 
 
+@pytest.mark.slow
 def test_a_take_longer_than_65535_frames_goes_to_c3d_and_back(tmp_path: Path) -> None:
     count = 70_000
     layout = RigLayout("long", [Channel(name, ChannelKind.MARKER, "cam", i) for i, name in enumerate("AB")])
@@ -200,6 +201,7 @@ def _amc_positions_by_independent_fk(asf: Path, amc: Path) -> dict[str, np.ndarr
 
 
 @needs_data
+@pytest.mark.slow
 def test_asf_amc_to_take_to_bvh_gives_the_asf_amc_joint_positions(tmp_path: Path) -> None:
     amc = DATA / "bvh" / "cmu_11_01.amc"
     asf = DATA / "bvh" / "cmu_11.asf"

@@ -85,6 +85,7 @@ def _child(folder: Path, limit: int = 0, osc_port: int = 0, frames_after_error: 
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.slow
 def test_sigkill_at_a_random_moment_loses_at_most_250_ms(tmp_path: Path, seed: int) -> None:
     frames_before_kill = random.Random(seed).randint(30, 400)
     child = _child(tmp_path)
@@ -115,6 +116,7 @@ def test_sigkill_at_a_random_moment_loses_at_most_250_ms(tmp_path: Path, seed: i
     assert list(data.frames.seq) == list(range(len(data.frames)))
 
 
+@pytest.mark.slow
 def test_disk_full_stops_recording_but_not_the_live_output(tmp_path: Path) -> None:
     receiver = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     receiver.bind(("127.0.0.1", 0))

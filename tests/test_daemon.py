@@ -51,6 +51,7 @@ def stop(process: subprocess.Popen[str]) -> tuple[int, str]:
     return process.returncode, err
 
 
+@pytest.mark.slow
 def test_a_taken_port_stops_the_daemon_with_exit_2_naming_it(receiver: OscReceiver) -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as taken_tcp, \
             socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken_udp:  # fmt: skip
@@ -70,6 +71,7 @@ def test_a_taken_port_stops_the_daemon_with_exit_2_naming_it(receiver: OscReceiv
             assert "Traceback" not in result.stderr
 
 
+@pytest.mark.slow
 def test_port_0_listens_on_a_free_port_and_says_which(receiver: OscReceiver) -> None:
     process = start(*FREE_PORTS, "--osc", f"127.0.0.1:{receiver.port}")
     try:
@@ -82,6 +84,7 @@ def test_port_0_listens_on_a_free_port_and_says_which(receiver: OscReceiver) -> 
     assert all(not line.rstrip().endswith(":0 (asked 127.0.0.1:0)") for line in said)
 
 
+@pytest.mark.slow
 def test_a_second_daemon_of_the_same_rig_refuses_instead_of_interleaving(receiver: OscReceiver) -> None:
     first = start(*FREE_PORTS, "--osc", f"127.0.0.1:{receiver.port}")
     try:
@@ -173,6 +176,7 @@ def test_a_compile_says_what_it_compiles() -> None:
     assert "compiling numeric kernels" in text and "compiled 1 kernels" in text
 
 
+@pytest.mark.slow
 def test_ctrl_c_interrupts_a_cold_cache_compile(tmp_path: Path, shared_data: Path) -> None:
     """An optical rig on an empty kernel cache: the progress line comes first, and Ctrl-C ends
     the process at once (status 130, no traceback) rather than after the compile."""
@@ -209,6 +213,7 @@ def test_ctrl_c_interrupts_a_cold_cache_compile(tmp_path: Path, shared_data: Pat
     assert took < 10
 
 
+@pytest.mark.slow
 def test_a_live_takes_header_records_the_rigs_rate_and_sdf(tmp_path: Path, receiver: OscReceiver) -> None:
     config = tmp_path / "rig.toml"
     config.write_text('[rig]\nrate_hz = 30.0\nsdf = "fastrak-4"\n\n'

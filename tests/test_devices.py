@@ -65,6 +65,7 @@ def test_probe_names_the_family_and_model_and_leaves_the_unit_as_found(
     assert after == before
 
 
+@pytest.mark.slow
 def test_probe_walks_the_rates_until_the_unit_answers(serve: Callable[[SerialModel], ServedUnit]) -> None:
     served = serve(IsotrakModel(baud=9600))
     found, _ = probe(str(served.server.link_path), (115200, 9600), seconds=0.3)
@@ -90,6 +91,7 @@ def test_a_streaming_liberty_is_identified_and_keeps_streaming(serve: Callable[[
     assert model.continuous and model.binary
 
 
+@pytest.mark.slow
 def test_a_silent_port_gets_a_clear_no(tmp_path: Path) -> None:
     master, slave = os.openpty()
     try:

@@ -75,11 +75,22 @@ def browser() -> Iterator[Browser]:
     made.close()
 
 
+OPENED: list[OscOutput | VmcOutput] = []  # closed after each test: their sockets must not leak
+
+
+@pytest.fixture(autouse=True)
+def close_opened_outputs() -> Iterator[None]:
+    yield
+    while OPENED:
+        OPENED.pop().close()
+
+
 def outputs(clock: FakeClock) -> list[object]:
     osc = OscOutput(OscOptions(destinations=["127.0.0.1:9000"]), LAYOUT, clock)
     vmc = VmcOutput(VmcOptions(destinations=["127.0.0.1:39539"], rate_hz=60.0), LAYOUT, clock)
     osc.open()
     vmc.open()
+    OPENED.extend((osc, vmc))
     return [osc, vmc]
 
 
@@ -114,6 +125,7 @@ def test_each_output_is_resolved_with_its_txt_keys_on_loopback_only(browser: Bro
     assert browser.wait_for(ServiceStateChange.Removed, PREFIX) in found
 
 
+@pytest.mark.slow
 def test_a_name_clash_is_resolved_by_renaming(browser: Browser, fake_clock: FakeClock) -> None:
     first = discovery(RigStub(outputs(fake_clock)[:1], 100.0), name=f"{PREFIX}-clash")
     second = discovery(RigStub(outputs(fake_clock)[:1], 100.0), name=f"{PREFIX}-clash")

@@ -61,6 +61,7 @@ def test_donors_come_from_the_link_first(take: MarkerData, donors: tuple[list[li
     assert take.index("Male:LSHN") in candidates[knee]  # the next segment, for whole-link gaps
 
 
+@pytest.mark.slow
 def test_offline_fill_of_100_ms_gaps_is_within_a_few_millimetres(
     take: MarkerData, donors: tuple[list[list[int]], list[list[int]]]
 ) -> None:
@@ -76,6 +77,7 @@ def test_offline_fill_of_100_ms_gaps_is_within_a_few_millimetres(
     assert np.median(errors) < 2.0
 
 
+@pytest.mark.slow
 def test_offline_fill_of_a_whole_link_uses_the_neighbouring_links(
     take: MarkerData, donors: tuple[list[list[int]], list[list[int]]]
 ) -> None:
@@ -152,6 +154,7 @@ def test_gap_interpolation_matches_scipy_on_a_real_path(take: MarkerData, method
         assert np.allclose(interpolate_gap((frames, path), context, at, method), expected, rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_live_deformation_models_need_the_measured_history(
     take: MarkerData, donors: tuple[list[list[int]], list[list[int]]]
 ) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 
 from capd.frame import Channel, ChannelKind, Frame, RigLayout
@@ -26,6 +27,7 @@ def _run_one_euro(signal: np.ndarray, beta: float) -> np.ndarray:
     return np.array([filt.step(p[None], identity, np.array([True]))[0][0] for p in signal])
 
 
+@pytest.mark.slow
 def test_one_euro_cuts_jitter_at_rest_and_beta_cuts_lag_when_moving() -> None:
     rng = np.random.default_rng(0)
     rest = np.tile([0.1, 0.2, 1.0], (360, 1))

@@ -139,6 +139,7 @@ def _records(draw: st.DrawFn, fmt: int, button: bool, group: bool) -> fp.BirdRec
 
 @given(st.data(), _stream_settings(), st.lists(st.integers(0, 500), max_size=8))
 @settings(max_examples=150)
+@pytest.mark.slow
 def test_round_trip_and_any_split(data: st.DataObject, config: tuple[int, bool, bool], cuts: list[int]) -> None:
     fmt, button, group = config
     records = data.draw(st.lists(_records(fmt, button, group), max_size=8))
@@ -151,6 +152,7 @@ def test_round_trip_and_any_split(data: st.DataObject, config: tuple[int, bool, 
 
 @given(st.binary(max_size=60), st.integers(0, 59), _stream_settings())
 @settings(max_examples=300)
+@pytest.mark.slow
 def test_garbage_raises_only_protocol_errors(data: bytes, start: int, config: tuple[int, bool, bool]) -> None:
     fmt, button, group = config
     if data:
@@ -160,6 +162,7 @@ def test_garbage_raises_only_protocol_errors(data: bytes, start: int, config: tu
 
 @given(st.data(), st.binary(max_size=200), _stream_settings())
 @settings(max_examples=200)
+@pytest.mark.slow
 def test_a_record_after_any_garbage_is_found(
     data: st.DataObject, garbage: bytes, config: tuple[int, bool, bool]
 ) -> None:

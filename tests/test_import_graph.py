@@ -10,6 +10,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1] / "capd"
 
 # Top to bottom, as docs/design.md draws them: a module may import its own layer and those below.
@@ -122,16 +124,19 @@ def _layer(module: str) -> int | None:
     return None
 
 
+@pytest.mark.slow
 def test_the_runtime_import_graph_has_no_cycle() -> None:
     graph = {name: _imports(name, path, typing=False) for name, path in MODULES.items()}
     assert _cycles(graph) == []
 
 
+@pytest.mark.slow
 def test_with_type_only_imports_the_only_cycles_are_the_known_ones() -> None:
     graph = {name: _imports(name, path, typing=True) for name, path in MODULES.items()}
     assert [c for c in _cycles(graph) if c not in TYPING_ONLY_CYCLES] == []
 
 
+@pytest.mark.slow
 def test_no_module_imports_a_layer_above_its_own() -> None:
     upward = []
     for name, path in MODULES.items():

@@ -90,6 +90,7 @@ def _records(draw: st.DrawFn) -> ip.Record:
 
 @given(st.lists(_records(), max_size=8), st.lists(st.integers(0, 400), max_size=8))
 @settings(max_examples=150)
+@pytest.mark.slow
 def test_round_trip_and_any_split(records: list[ip.Record], cuts: list[int]) -> None:
     stream = b"".join(ip.encode_record(r) for r in records)
     assert ip.RecordDecoder().feed(stream) == records

@@ -40,6 +40,7 @@ def frames_of(messages: list[tuple[str, list[Any]]], rig: str) -> list[dict[str,
     return frames
 
 
+@pytest.mark.slow
 def test_two_liberties_a_flock_and_an_isotrak_stream_one_frame_per_leader_cycle(
     tmp_path: Path, receiver: OscReceiver
 ) -> None:
@@ -82,6 +83,7 @@ def test_two_liberties_a_flock_and_an_isotrak_stream_one_frame_per_leader_cycle(
 
 
 @pytest.mark.parametrize(("family", "sensors"), [("liberty", 4), ("patriot", 2), ("isotrak", 2), ("flock", 1)])
+@pytest.mark.slow
 def test_capd_sim_and_capd_run_agree_with_no_options(
     family: str, sensors: int, tmp_path: Path, receiver: OscReceiver
 ) -> None:
@@ -155,6 +157,7 @@ def test_check_lists_every_problem_of_every_family_at_once() -> None:
     assert [d.family.name for d in good.devices] == ["liberty", "patriot", "isotrak", "flock"]
 
 
+@pytest.mark.slow
 def test_a_liberty_hs_on_usb_streams_every_sensor_at_240_hz(tmp_path: Path, receiver: OscReceiver) -> None:
     config = tmp_path / "hs.toml"
     config.write_text(

@@ -76,6 +76,7 @@ def _studio(
     return Studio(volume, assembler)
 
 
+@pytest.mark.slow
 def test_a_camera_missing_from_the_calibration_is_left_out(
     volume: Volume, tmp_path: Path, shared_data: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
@@ -113,6 +114,7 @@ def test_a_calibration_for_another_sensor_size_is_reported(
     assert all(c["outside"] > 0 for c in studio.assembler.status()["cameras"].values())
 
 
+@pytest.mark.slow
 def test_an_unplugged_camera_is_waited_for_no_longer_and_joins_again(
     volume: Volume, tmp_path: Path, shared_data: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
@@ -134,6 +136,7 @@ def test_an_unplugged_camera_is_waited_for_no_longer_and_joins_again(
     assert studio.error_mm(back[-1]) < 1.0
 
 
+@pytest.mark.slow
 def test_a_flooded_camera_is_left_out_while_it_floods(
     volume: Volume, tmp_path: Path, shared_data: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
@@ -149,6 +152,7 @@ def test_a_flooded_camera_is_left_out_while_it_floods(
     assert all(studio.error_mm(f) < 1.5 for f in flooded)
 
 
+@pytest.mark.slow
 def test_a_camera_always_late_is_left_out_of_its_frames_and_the_labels_are_found(
     volume: Volume, tmp_path: Path, shared_data: Path
 ) -> None:

@@ -85,6 +85,7 @@ def exposure_numbers(headers: list[list[Any]], rate_hz: float) -> np.ndarray:
     return numbers
 
 
+@pytest.mark.slow
 def test_six_cameras_through_capd_run(shared_data: Path, tmp_path: Path, receiver: OscReceiver) -> None:
     take = shared_data / "c3d" / "cmu_85_02.c3d"
     cameras = [f"cam{i}" for i in range(1, 7)]

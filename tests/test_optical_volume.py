@@ -27,6 +27,7 @@ TAKE = "c3d/cmu_85_02.c3d"
 
 
 @pytest.mark.parametrize("shared", [False, True], ids=["own-filler", "fill-stage-filler"])
+@pytest.mark.slow
 def test_six_trackir_cameras_label_a_real_take(shared_data: Path, tmp_path: Path, shared: bool) -> None:
     """The tracker predicts lost markers with a filler of its own, or (as in a rig whose first
     stage fills gaps) with the fill stage's, stepped by the stage only; now and then the stage
@@ -95,6 +96,7 @@ def test_six_trackir_cameras_label_a_real_take(shared_data: Path, tmp_path: Path
 
 
 @pytest.mark.parametrize("remotes", [2, 3, 4])
+@pytest.mark.slow
 def test_wii_remotes_track_a_four_marker_prop(tmp_path: Path, remotes: int) -> None:
     volume = wiimote.volume_for({"cameras": str(remotes)})
     assert isinstance(volume.paths, RigidBodyPath)

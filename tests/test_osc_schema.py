@@ -38,6 +38,7 @@ def built(address: str, tags: str, args: list[Any]) -> bytes:
 
 
 @given(names, st.lists(float32, min_size=7, max_size=7))
+@pytest.mark.slow
 def test_a_template_with_a_constant_string_gives_python_oscs_bytes(name: str, values: list[float]) -> None:
     template = osc.MessageTemplate("/VMC/Ext/Bone/Pos", "sfffffff", [name])
     assert template.pack(*values) == built(template.address, template.tags, [name, *values])

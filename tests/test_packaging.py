@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.slow  # every test here builds (or installs) a wheel
 
 
 def build_wheel(source: Path, out: Path) -> Path:
@@ -79,14 +80,12 @@ def test_the_sdist_has_the_checkouts_layout_without_the_symlinks(sdist: Path) ->
     assert not list(sdist.rglob("__pycache__"))
 
 
-@pytest.mark.slow
 def test_the_sdist_builds_the_same_wheel(sdist: Path, wheel: zipfile.ZipFile, tmp_path: Path) -> None:
     from_sdist = zipfile.ZipFile(build_wheel(sdist, tmp_path))
     assert wheel_files(from_sdist) == wheel_files(wheel)
     assert from_sdist.read("capd/drivers/wire.py") == (ROOT / "drivers" / "wire.py").read_bytes()
 
 
-@pytest.mark.slow
 def test_an_installed_wheel_calibrates_a_simulated_studio_outside_the_checkout(
     wheel: zipfile.ZipFile, tmp_path: Path
 ) -> None:

@@ -133,6 +133,7 @@ def test_unknown_name_fields_fail_at_open(tmp_path: Path, fake_clock: FakeClock)
 
 
 @pytest.mark.pty
+@pytest.mark.slow
 def test_capd_record_then_replay_raw_re_drives_the_real_driver(tmp_path: Path) -> None:
     record = subprocess.run(
         [sys.executable, "-m", "capd", "record", "--duration", "1.5", "--takes", str(tmp_path), "--name", "sim"],

@@ -44,6 +44,7 @@ def stop(process: subprocess.Popen[str]) -> tuple[int, str, str]:
     return process.returncode, out, err
 
 
+@pytest.mark.slow
 def test_the_embedded_default_streams_four_sensors_and_stops_on_sigterm(receiver: OscReceiver) -> None:
     process = start("run", "--osc", f"127.0.0.1:{receiver.port}")
     try:
@@ -64,6 +65,7 @@ def test_the_embedded_default_streams_four_sensors_and_stops_on_sigterm(receiver
         assert -0.5 < y < -0.1  # the right hand, in Z-up axes
 
 
+@pytest.mark.slow
 def test_sigint_stops_cleanly_too(receiver: OscReceiver) -> None:
     process = start("run", "--osc", f"127.0.0.1:{receiver.port}")
     receiver.wait_for("/capd/default/frame", 3)
@@ -72,6 +74,7 @@ def test_sigint_stops_cleanly_too(receiver: OscReceiver) -> None:
     assert process.returncode == 0, err
 
 
+@pytest.mark.slow
 def test_sim_in_one_process_and_run_with_a_config_in_another_give_the_same_stream(
         tmp_path: Path, receiver: OscReceiver) -> None:
     link = tmp_path / "fastrak0"
@@ -119,6 +122,7 @@ def test_check_reports_every_problem_in_a_config_at_once(tmp_path: Path) -> None
     assert config.read_bytes() == original
 
 
+@pytest.mark.slow
 def test_run_with_a_bad_config_exits_2_with_one_line_per_problem(tmp_path: Path) -> None:
     config = tmp_path / "bad.toml"
     config.write_text('[rig]\nname = "studio"\nrate = 120\n')
@@ -138,12 +142,14 @@ def test_a_config_that_is_not_toml_names_the_file_and_line(tmp_path: Path) -> No
     assert len(result.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_usage_errors_exit_2() -> None:
     assert run_capd("run", "--device", "fastrak").returncode == 2
     assert run_capd("run", "--osc", "nowhere").returncode == 2
     assert run_capd("frobnicate").returncode == 2
 
 
+@pytest.mark.slow
 def test_a_silent_device_is_retried_and_shown_and_exit_is_prompt(tmp_path: Path) -> None:
     master, slave = os.openpty()
     try:
@@ -170,6 +176,7 @@ def test_a_silent_device_is_retried_and_shown_and_exit_is_prompt(tmp_path: Path)
         os.close(slave)
 
 
+@pytest.mark.slow
 def test_systemd_hears_ready_and_stopping(tmp_path: Path, receiver: OscReceiver) -> None:
     path = tmp_path / "notify"
     with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as notify:
@@ -195,6 +202,7 @@ def test_systemd_hears_ready_and_stopping(tmp_path: Path, receiver: OscReceiver)
     assert b"STOPPING=1" in messages
 
 
+@pytest.mark.slow
 def test_on_a_terminal_the_status_is_one_redrawn_line_that_fits_80_columns(receiver: OscReceiver) -> None:
     master, slave = os.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))
@@ -222,6 +230,7 @@ def test_on_a_terminal_the_status_is_one_redrawn_line_that_fits_80_columns(recei
     assert "errors 0" in last
 
 
+@pytest.mark.slow
 def test_run_records_the_configs_take_into_the_takes_folder_with_the_device_settings(
         tmp_path: Path, receiver: OscReceiver) -> None:
     config = tmp_path / "rig.toml"

@@ -241,6 +241,7 @@ def test_the_config_names_skeleton_files_that_do_not_exist() -> None:
     assert VmcOptions(sensors="").check() == []
 
 
+@pytest.mark.slow
 def test_capd_run_with_vmc_streams_the_default_rigs_bones_out_of_the_box() -> None:
     receiver = OscReceiver()
     process = subprocess.Popen([sys.executable, "-m", "capd", "run", "--vmc", f"127.0.0.1:{receiver.port}",

@@ -27,6 +27,7 @@ def receiver() -> Iterator[OscReceiver]:
     osc.close()
 
 
+@pytest.mark.slow
 def test_three_remotes_track_a_prop_through_capd_run(tmp_path: Path, receiver: OscReceiver) -> None:
     save_calibration(tmp_path / "remotes.toml", wiimote.remotes(3))
     lines = [
