@@ -43,6 +43,8 @@ class Clip:
 
 @dataclass(frozen=True)
 class Recipe:
+    """The scratchpad as the page sends it: clips in order, a transition between each pair."""
+
     clips: list[Clip]
     transitions: list[int]  # frames between clip i and i + 1
 
@@ -54,9 +56,7 @@ class Recipe:
         clips_data, transitions = data.get("clips"), data.get("transitions", [])
         if not isinstance(clips_data, list) or not 1 <= len(clips_data) <= MAX_CLIPS:
             raise RecipeError(f"a recipe has between 1 and {MAX_CLIPS} clips")
-        clips = []
-        for i, clip in enumerate(clips_data):
-            clips.append(_clip(clip, f"clip {i + 1}"))
+        clips = [_clip(clip, f"clip {i + 1}") for i, clip in enumerate(clips_data)]
         if (
             not isinstance(transitions, list)
             or len(transitions) != len(clips) - 1
@@ -64,20 +64,6 @@ class Recipe:
         ):
             raise RecipeError("one transition (a number of frames, 0 for a cut) between each pair of clips")
         return cls(clips, list(transitions))
-
-    def to_json(self) -> dict[str, Any]:
-        clips = [
-            {
-                "motion": c.motion,
-                "start": c.start,
-                "end": c.end,
-                "lowpass_hz": c.lowpass_hz,
-                "cyclify": c.cyclify,
-                "markers": [{"name": n, "frame": f} for n, f in c.markers],
-            }
-            for c in self.clips
-        ]
-        return {"clips": clips, "transitions": self.transitions}
 
 
 _CLIP_KEYS = {"motion", "start", "end", "lowpass_hz", "cyclify", "markers"}
