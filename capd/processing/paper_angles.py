@@ -25,53 +25,40 @@ import numpy as np
 
 from capd.frame import BoolArray, FloatArray
 from capd.processing.gaps import IndexArray
+from capd.processing.paper_angle_kernels import link_angle_series
 
 PLANES: tuple[tuple[str, int, int], ...] = (("xy", 0, 1), ("yz", 1, 2), ("zx", 2, 0))
 
 
-_FIRST = np.array([first for _, first, _ in PLANES], dtype=np.intp)
-_SECOND = np.array([second for _, _, second in PLANES], dtype=np.intp)
-
-
 def absolute_angles(links: FloatArray, min_projection: float) -> FloatArray:
     """Degrees (..., 3) for planes XY, YZ, ZX of link vectors (..., 3); NaN where degenerate."""
-    u, v = links[..., _FIRST], links[..., _SECOND]
-    return _absolute(u, v, u * u + v * v >= min_projection**2)
+    flat = np.ascontiguousarray(links, dtype=np.float64).reshape(-1, 1, 3)
+    absolute, _ = link_angle_series(flat, _NO_ENTERING, float(min_projection))
+    result: FloatArray = absolute.reshape(np.shape(links))
+    return result
 
 
 def relative_angles(entering: FloatArray, leaving: FloatArray, min_projection: float) -> FloatArray:
     """The paper's relative angles, degrees (..., 3) in [0, 360) per plane (straight = 180°), at the
     joint between link ``entering`` (into the joint) and link ``leaving`` (out of it); NaN where
     degenerate."""
-    a1, a2 = entering[..., _FIRST], entering[..., _SECOND]
-    b1, b2 = leaving[..., _FIRST], leaving[..., _SECOND]
-    limit = min_projection**2
-    return _relative(a1, a2, b1, b2, (a1 * a1 + a2 * a2 >= limit) & (b1 * b1 + b2 * b2 >= limit))
+    pair = np.stack(np.broadcast_arrays(np.asarray(entering, np.float64), np.asarray(leaving, np.float64)), axis=-2)
+    _, relative = link_angle_series(np.ascontiguousarray(pair.reshape(-1, 2, 3)), _PAIR, float(min_projection))
+    result: FloatArray = relative[:, 1].reshape((*pair.shape[:-2], 3))
+    return result
 
 
 def link_angles(links: FloatArray, entering: IndexArray, min_projection: float) -> tuple[FloatArray, FloatArray]:
     """``absolute_angles`` of links (T, L, 3) and their ``relative_angles`` from link ``entering[l]``
-    to link l (NaN where ``entering[l]`` is -1), from one projection of the links."""
-    u, v = links[..., _FIRST], links[..., _SECOND]
-    long_enough = u * u + v * v >= min_projection**2
-    both_long = long_enough[:, entering] & long_enough & (entering >= 0)[:, None]
-    return _absolute(u, v, long_enough), _relative(u[:, entering], v[:, entering], u, v, both_long)
+    to link l (NaN where ``entering[l]`` is -1)."""
+    absolute, relative = link_angle_series(
+        np.ascontiguousarray(links, dtype=np.float64), np.asarray(entering, dtype=np.intp), float(min_projection)
+    )
+    return absolute, relative
 
 
-def _absolute(u: FloatArray, v: FloatArray, long_enough: BoolArray) -> FloatArray:
-    angle = np.degrees(np.arctan2(v, u))
-    angle = np.where(angle < 0.0, angle + 360.0, angle)
-    result: FloatArray = np.where(long_enough, angle, np.nan)
-    return result
-
-
-def _relative(a1: FloatArray, a2: FloatArray, b1: FloatArray, b2: FloatArray, long_enough: BoolArray) -> FloatArray:
-    # u = -a (towards the previous joint), v = b (towards the next one): u × v = -(a × b), u · v = -(a · b).
-    leftness = a1 * b2 - a2 * b1  # twice the signed area of the triple (A_{i-1}, A_i, A_{i+1})
-    alpha = np.degrees(np.arctan2(np.abs(leftness), -(a1 * b1 + a2 * b2)))
-    angle = np.where(leftness >= 0.0, alpha, 360.0 - alpha)  # leftness < 0 means alpha > 0: below 360
-    result: FloatArray = np.where(long_enough, angle, np.nan)
-    return result
+_NO_ENTERING = np.array([-1], dtype=np.intp)
+_PAIR = np.array([-1, 0], dtype=np.intp)
 
 
 def robust_lengths(links: FloatArray, valid: BoolArray) -> FloatArray:
@@ -92,3 +79,34 @@ def first_lengths(links: FloatArray) -> FloatArray:
     result: FloatArray = np.where(seen.any(axis=0), lengths[first, np.arange(lengths.shape[1])], np.nan)
     return result
 
+
+
+class RunningLengths:
+    """Per link, live: the paper's first-frame length (the first frame the link is measured in)
+    and a robust running length, the median of its last ``window`` measured lengths.
+
+    The medians are refreshed one link per frame, in turn, so a frame costs one median of
+    ``window`` values rather than one per link; a link's robust length is at most L frames old
+    (its first measurement stands in until its turn comes).
+    """
+
+    def __init__(self, links: int, window: int) -> None:
+        self.first: FloatArray = np.full(links, np.nan)
+        self.robust: FloatArray = np.full(links, np.nan)
+        self._history: FloatArray = np.full((window, links), np.nan)
+        self._written = 0
+
+    def update(self, lengths: FloatArray) -> None:
+        """Take one frame's measured lengths (L,), NaN where a link is not measured."""
+        seen = np.isfinite(lengths)
+        new = seen & np.isnan(self.first)
+        self.first[new] = lengths[new]
+        self.robust[new] = lengths[new]
+        self._history[self._written % len(self._history)] = lengths
+        link = self._written % len(self.first) if len(self.first) else 0
+        self._written += 1
+        if len(self.first):
+            column = self._history[:, link]
+            measured = column[np.isfinite(column)]
+            if len(measured):
+                self.robust[link] = float(np.median(measured))

@@ -19,7 +19,7 @@ import numpy as np
 
 from capd.errors import ConfigError, Problem, SkeletonError
 from capd.frame import BoolArray, FloatArray, Frame, JointFrame, LinkFrame
-from capd.processing.paper_angles import link_angles, robust_lengths
+from capd.processing.paper_angles import RunningLengths, link_angles, robust_lengths
 from capd.processing.rotation_kernels import AnglePlan, PosePlan, joint_pose, local_angles
 from capd.processing.rotations import IndexArray, RotationSolver, euler_axes, kernel_input
 from capd.rig_context import RigContext
@@ -239,8 +239,9 @@ def source_for(skeleton: Skeleton, name: str | None) -> Source:
 
 class AnglesStage:
     """Live angle extraction: fills ``frame.joints`` and ``frame.links`` (the paper's link angles,
-    each link's length now, its first-frame length and its robust length, the latter read from
-    the ring's measured frames)."""
+    each link's length now, its first-frame length and its robust running length over measured,
+    not filled, frames: ``RunningLengths``, one median a frame, where ``link_lengths`` would read
+    and solve the ring's whole window every frame)."""
 
     name = "angles"
 
@@ -251,9 +252,10 @@ class AnglesStage:
         self.model = JointModel(context.skeleton, source_for(context.skeleton, options.source), context.layout.names)
         self.ring = context.ring
         self.state = AngleState()
-        self.first_lengths: FloatArray = np.full(len(self.model.link_names), np.nan)  # the paper's estimate
+        self.lengths = RunningLengths(len(self.model.link_names), options.length_window)
         warm_up = Frame.empty(len(context.layout))  # compiles the kernels now, not on the first live frame
         self.model.angles(warm_up.positions[None], warm_up.valid[None], warm_up.rotations[None], state=AngleState())
+        link_angles(np.zeros((1, len(self.model.link_names), 3)), self.model.entering, options.min_projection_m)
 
     @property
     def link_lengths(self) -> FloatArray:
@@ -288,15 +290,17 @@ class AnglesStage:
         )
         vectors = angles.link_vectors[0]
         lengths = np.sqrt(np.einsum("ij,ij->i", vectors, vectors))
-        unseen = np.isnan(self.first_lengths)
-        self.first_lengths[unseen] = lengths[unseen]
+        unmeasured = frame.filled | ~frame.valid
+        joint_measured = ~np.any(self.model.needs & unmeasured, axis=1)
+        ends = self.model.link_ends
+        self.lengths.update(np.where(joint_measured[ends[:, 0]] & joint_measured[ends[:, 1]], lengths, np.nan))
         frame.links = LinkFrame(
             names=self.model.link_names,
             absolute_deg=angles.absolute_deg[0],
             relative_deg=angles.relative_deg[0],
             length_m=lengths,
-            first_length_m=self.first_lengths.copy(),
-            robust_length_m=self.link_lengths,
+            first_length_m=self.lengths.first.copy(),
+            robust_length_m=self.lengths.robust.copy(),
         )
         return frame
 
