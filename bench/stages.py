@@ -2,7 +2,7 @@
 
 Not a test: prints figures. The live stages run frame by frame over ``cmu_85_02.c3d`` with two
 markers occluded at any moment (so the fill works every frame), with the paper's link angles
-left to be worked out when read, as frames do not carry them; the offline path fills a copy of
+and lengths on every frame (``frame.links``); the offline path fills a copy of
 the take with 0, 10 and 40 cut gaps and extracts every angle over the whole take, on one core:
 the bench re-runs itself with one BLAS thread and times CPU time (``time.process_time``), so
 other work on a shared machine does not count and BLAS threads do not spin on the other core.

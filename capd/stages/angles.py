@@ -6,7 +6,8 @@ and which joints have a measured segment frame (Plug-in Gait's points, sensors, 
 ``JointModel.angles`` runs the compiled loops of ``capd.processing.rotation_kernels`` (planned by
 ``capd.processing.rotations``) over (T, ...) arrays, so the live stage (T = 1, state carried
 between frames) and the offline command (a whole take) share one code path; the paper's link
-angles (``capd.processing.paper_angles``) are worked out when first read.
+angles (``capd.processing.paper_angles``) are worked out when first read (the live stage reads
+them every frame, for ``frame.links``).
 """
 
 from __future__ import annotations
