@@ -12,16 +12,14 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+from typing import Any, Protocol
 
 import numpy as np
 
+from capd.clock_filter import ClockFilter
 from capd.frame import IDENTITY_QUATERNION, Frame, Reading, RigLayout, Sample
 from capd.rig_context import RigContext
 from capd.skeleton import Skeleton
-
-if TYPE_CHECKING:  # the filler's numerics load only with a rig that fills gaps
-    from capd.processing.fill import LiveFiller
 
 
 class Assembler(Protocol):
@@ -32,21 +30,6 @@ class Assembler(Protocol):
     def add(self, device: str, readings: Sequence[Reading]) -> list[Frame]:
         """Take ``device``'s new readings; return the frames they complete, oldest first."""
         ...
-
-
-@runtime_checkable
-class SharesPrediction(Protocol):
-    """An assembler that predicts lost markers with a live gap filler (the optical tracker) and can
-    use the fill stage's instead, which the stage steps on each frame after the assembler made it."""
-
-    def share_predictor(self, filler: LiveFiller) -> None: ...
-
-
-@runtime_checkable
-class FillsGaps(Protocol):
-    """A stage that fills the rig's gaps with a live filler (the fill stage)."""
-
-    filler: LiveFiller
 
 
 @dataclass(frozen=True)
@@ -88,6 +71,7 @@ class SensorAssembler:
         self._pending: set[int] = set(self._leader_indices)
         self._seq = 0
         self.unknown_channels = 0  # samples for channels the rig does not list
+        self.clock = ClockFilter()  # frame times de-jittered from the leader's arrivals
 
     def _emit(self, last: Sample) -> Frame:
         now = last.t_host_ns
@@ -95,7 +79,7 @@ class SensorAssembler:
         samples = [s if s is not None else _NO_SAMPLE for s in self._latest]
         frame = Frame(
             seq=self._seq,
-            t_host_ns=now,
+            t_host_ns=self.clock(now),
             positions=np.array([s.position for s in samples], dtype=np.float64),
             rotations=np.array([s.orientation or IDENTITY_QUATERNION for s in samples], dtype=np.float64),
             valid=np.array([s.valid and s.t_host_ns >= oldest for s in samples], dtype=bool),

@@ -54,6 +54,11 @@ class StatusOptions:
     interval_s: float = 10.0  # how often the status goes to the log when stdout is not a terminal
     refresh_s: float = 0.5  # how often the line is redrawn on a terminal
 
+    def check(self) -> list[Problem]:
+        # Zero would redraw or log in a loop as fast as the core allows.
+        return [Problem(key, "must be more than 0 (seconds)") for key in ("interval_s", "refresh_s")
+                if getattr(self, key) <= 0]
+
 
 @dataclass(frozen=True)
 class ControlOptions:
