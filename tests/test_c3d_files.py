@@ -350,7 +350,7 @@ def test_events_become_time_markers_and_markers_become_an_event_group_ezc3d_read
     assert theirs["CONTEXTS"]["value"] == ["Right", "Left", "General"]
     np.testing.assert_allclose(np.asarray(theirs["TIMES"]["value"])[1], [0.15, 0.30, 0.5], atol=1e-6)
     last = read_c3d(out).events[-1]
-    assert last.name == "General Punch" and abs(last.time_s - 0.4) < 1e-6
+    assert last.name == "Punch" and abs(last.time_s - 0.4) < 1e-6
 
 
 def _sensor_take(frames: int = 40) -> TakeData:

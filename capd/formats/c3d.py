@@ -482,7 +482,8 @@ class C3DReader:
 def events_of(parameters: Parameters, first_frame: int, rate_hz: float) -> list[TimeMarker]:
     """The ``EVENT`` group as time markers in seconds from the first frame, in time order.
 
-    A marker's name is the event's context and label (``"Left Foot Strike"``)."""
+    A marker's name is the event's side and label (``"Left Foot Strike"``), or its label alone
+    for a ``General`` event, so a marker named without a side comes back as it was written."""
     group = parameters.group("EVENT") or parameters.group("EVENTS")
     if group is None:
         return []
@@ -499,7 +500,7 @@ def events_of(parameters: Parameters, first_frame: int, rate_hz: float) -> list[
     for k in range(min(count, len(times) // 2)):
         label = labels[k] if k < len(labels) else f"event{k + 1}"
         context = contexts[k] if k < len(contexts) else ""
-        name = f"{context} {label}".strip()
+        name = label if context.strip() == "General" else f"{context} {label}".strip()
         markers.append(TimeMarker(name, float(times[2 * k] * 60 + times[2 * k + 1]) - start_s))
     return sorted(markers, key=lambda m: m.time_s)
 
