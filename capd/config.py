@@ -22,6 +22,7 @@ from capd.assembly import assembler_spec
 from capd.drivers import FAMILIES, family
 from capd.drivers.lifecycle import Family
 from capd.drivers.links import link_problems
+from capd.drivers.url_options import split_driver_options
 from capd.errors import ConfigError, FormatError, Problem
 from capd.files import read_text
 from capd.options import parse_options
@@ -312,7 +313,9 @@ def config_with_overrides(base: Mapping[str, Any], source: str, devices: list[st
                 continue
             taken = {t["name"] for t in tables}
             name = driver if driver not in taken else f"{driver}{i + 1}"
-            tables.append({"name": name, "driver": driver, "link": link})
+            found = family(driver)
+            link, options = split_driver_options(link, found.options) if found else (link, {})
+            tables.append({**options, "name": name, "driver": driver, "link": link})
         data["device"] = tables
     outputs = data.get("output", [])
     if isinstance(outputs, list):  # anything else is left for build_config to report
