@@ -32,6 +32,11 @@ def _scene_and_camera(size: tuple[int, int] = (640, 480)) -> tuple[Scene, Camera
     return scene, Camera.framing(scene.all_points(), 30.0, 15.0, size)
 
 
+def _pixels(source: Path | io.BytesIO) -> np.ndarray:
+    with Image.open(source) as image:
+        return np.asarray(image.convert("RGB"))
+
+
 def _red(pixels: np.ndarray) -> np.ndarray:
     r, g, b = (pixels[..., k].astype(int) for k in range(3))
     result: np.ndarray = (r > 120) & (r > 2 * g) & (r > 2 * b)
@@ -66,7 +71,7 @@ def test_rendered_frames_show_the_skeleton_where_the_camera_puts_it(tmp_path: Pa
     assert sorted(p.name for p in out.iterdir()) == ["frame_00000.png", "frame_00400.png", "frame_00800.png"]
     scene, camera = _scene_and_camera()
     for frame in (0, 400, 800):
-        pixels = np.asarray(Image.open(out / f"frame_{frame:05d}.png").convert("RGB"))
+        pixels = _pixels(out / f"frame_{frame:05d}.png")
         assert pixels.shape == (480, 640, 3)
         assert _bone_hits(pixels, scene, camera, frame) > 0.9
         assert _red_outside_the_figure(pixels, scene, camera, frame, margin=6) == 0
@@ -77,7 +82,8 @@ def test_rendered_frames_show_the_skeleton_where_the_camera_puts_it(tmp_path: Pa
 def test_a_gif_of_the_bvh_walk_has_its_frames_and_the_figure(tmp_path: Path) -> None:
     out = tmp_path / "walk.gif"
     assert main(["render", str(BANDAI), "-o", str(out)]) == 0
-    images = [np.asarray(image.convert("RGB")) for image in ImageSequence.Iterator(Image.open(out))]
+    with Image.open(out) as gif:
+        images = [np.asarray(image.convert("RGB")) for image in ImageSequence.Iterator(gif)]
     assert len(images) == 16  # 31 frames at 30 Hz, every 2nd: at most 30 frames a second of the take
     scene = scene_of(load(BANDAI))
     camera = Camera.framing(scene.all_points(), 30.0, 15.0, (640, 480))
@@ -94,7 +100,7 @@ def test_a_video_decodes_to_frames_that_show_the_figure(tmp_path: Path) -> None:
     ffmpeg = shutil.which("ffmpeg")
     assert ffmpeg is not None
     subprocess.run([ffmpeg, "-loglevel", "error", "-i", str(out), "-frames:v", "1", str(first)], check=True)
-    pixels = np.asarray(Image.open(first).convert("RGB"))
+    pixels = _pixels(first)
     assert pixels.shape == (480, 640, 3)
     scene, camera = _scene_and_camera()
     assert _bone_hits(pixels, scene, camera, 0, radius=3) > 0.8
@@ -112,7 +118,7 @@ def test_povray_renders_a_capd_scene_with_the_figure_where_the_camera_puts_it(tm
     command = [povray, f"+I{scene_file}", f"+O{image}", "+W640", "+H480", "-D", "-V", "+FN"]
     done = subprocess.run(command, capture_output=True, text=True, timeout=300, check=False)
     assert done.returncode == 0, done.stderr[-2000:]
-    pixels = np.asarray(Image.open(image).convert("RGB"))
+    pixels = _pixels(image)
     scene, camera = _scene_and_camera()
     assert _bone_hits(pixels, scene, camera, 400, radius=3) > 0.9
     assert _red_outside_the_figure(pixels, scene, camera, 400, margin=12) == 0
@@ -146,11 +152,11 @@ def test_plot_marks_time_markers_and_filled_samples(tmp_path: Path) -> None:
     write_take(take, data)
     out = tmp_path / "curves.png"
     assert main(["plot", str(take), "--joints", "left_knee,Male:LKNE", "--sdf", "cmu-41", "-o", str(out)]) == 0
-    pixels = np.asarray(Image.open(out).convert("RGB"))
+    pixels = _pixels(out)
     figure = plot_curves(load(take), ["left_knee", "Male:LKNE"], load_sdf("cmu-41"))
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png")
-    assert np.array_equal(np.asarray(Image.open(buffer).convert("RGB")), pixels)
+    assert np.array_equal(_pixels(buffer), pixels)
     height = pixels.shape[0]
     axes = figure.axes[1]
     time = np.arange(len(data.frames)) / 120.0
