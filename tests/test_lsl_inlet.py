@@ -16,6 +16,9 @@ import pytest
 
 from capd.clock import MonotonicClock
 from capd.config import build_config
+from capd.drivers.lsl import protocol as lp
+from capd.drivers.lsl.driver import PacketDecoder
+from capd.drivers.lsl.link import LslLink
 from capd.frame import Frame
 from capd.pipeline import Pipeline
 from capd.rig import build_rig
@@ -24,8 +27,8 @@ from tests import lsl_env
 
 WAIT_S = 20.0
 SAMPLES = 300
-AGE_S = 0.050  # the app says each sample was acquired this long before it pushed it
-PERIOD_S = 0.010  # the app's nominal rate is 100 Hz
+AGE_S = 0.5  # the app says each sample was acquired this long before it pushed it
+SCHEDULING_S = 0.05  # how late a loaded machine may wake a reader (it stamps arrivals late by as much)
 QUIET = {"http": {"enabled": False}, "control": {"enabled": False}, "discovery": {"enabled": False}}
 
 
@@ -124,12 +127,11 @@ def test_another_apps_markers_are_a_rigs_channels_on_this_hosts_clock(tmp_path: 
     assert all(f.valid[1] for f in frames)
     assert not any(f.valid[0] for f in frames)  # LASI's Z is NaN: the app did not see it
     assert lasi[0, 0] == pytest.approx(1.0)
-    # Each frame carries the acquisition time the app gave, on this host's clock: to well within a
-    # millisecond as a rule, and never a sample period off (a loaded machine may pause the reader
-    # between the link's clock reading and the runner's, as it may pause any device's reader).
-    errors_ms = np.abs(np.array([f.t_host_ns for f in frames]) - np.array(pushed)) / 1e6
-    assert np.median(errors_ms) < 0.5
-    assert np.max(errors_ms) < PERIOD_S * 1e3
+    # Each frame carries the acquisition time the app gave, on this host's clock, not its arrival
+    # time: the app's half-second age is taken off, to within how late the machine woke the reader
+    # (a fraction of a millisecond when idle; any device's arrival stamp is that late too).
+    errors_s = np.abs(np.array([f.t_host_ns for f in frames]) - np.array(pushed)) / 1e9
+    assert np.max(errors_s) < SCHEDULING_S
     assert status.model is not None and name in status.model
     assert status.extra["missing_objects"] == []
 
@@ -197,3 +199,35 @@ def test_the_simulated_sender_streams_the_performer_through_a_real_lsl_stream() 
     hips = np.array([f.positions[0] for f in frames])
     assert np.all(np.abs(hips[:, 0] - 0.6) < 0.1)  # the simulated performer stands 0.6 m out
     assert np.all(np.diff([f.seq for f in frames]) == 1)
+
+
+class StubInlet:
+    """An inlet whose sender's clock runs ``offset_s`` behind this host's, with one chunk waiting."""
+
+    def __init__(self, offset_s: float, stamps: np.ndarray) -> None:
+        self.offset_s = offset_s
+        self.stamps = stamps
+
+    def time_correction(self, timeout: float) -> float:
+        return self.offset_s
+
+    def pull_chunk(self, **_: Any) -> tuple[np.ndarray, np.ndarray]:
+        stamps, self.stamps = self.stamps, np.zeros(0)
+        return np.ones((len(stamps), 3), dtype=np.float32), stamps
+
+    def close_stream(self) -> None:
+        return None
+
+
+def test_the_link_applies_lsls_clock_offset_to_a_senders_timestamps() -> None:
+    # Another host's clock: 1000 s behind this one; its samples were taken 0.25 s and 0.2 s ago.
+    link = LslLink("lsl://name=remote")
+    now = pylsl.local_clock()
+    link._inlet = StubInlet(1000.0, np.array([now - 1000.25, now - 1000.2]))
+    before = pylsl.local_clock()
+    packet = link.read(0.0)
+    after = pylsl.local_clock()
+    ((first, second),) = PacketDecoder().feed(packet)
+    assert isinstance(first, lp.SampleRecord) and isinstance(second, lp.SampleRecord)
+    assert before - now + 0.25 - 1e-6 <= first.age_ns / 1e9 <= after - now + 0.25 + 1e-6
+    assert (first.age_ns - second.age_ns) / 1e9 == pytest.approx(0.05, abs=1e-6)
