@@ -12,6 +12,7 @@ import pytest
 from hypothesis import settings
 
 from capd.clock import FakeClock
+from tests import lsl_env  # noqa: F401 - every test, and every daemon it starts, keeps liblsl on loopback
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = ROOT.parent / "shared" / "data"

@@ -285,7 +285,9 @@ def test_over_a_real_pty_garbage_a_torn_record_and_a_reset_are_survived(setup: S
 
 # --- every packet (USB, HID) family, stepped by hand on a fake clock
 
-PACKET = [f for f in FAMILY_RECORDS if f.serial_defaults is None]
+# USB and HID units, which their simulators serve in memory for the test to step; a network
+# family (LSL) has a real stream for a simulator and its own tests (tests/test_lsl_*.py).
+PACKET = [f for f in FAMILY_RECORDS if f.serial_defaults is None and f.usb_ids]
 
 
 def _stepped(record: Family, clock: FakeClock) -> tuple[SteppedUnit, DeviceRunner]:
