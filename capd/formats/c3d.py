@@ -55,10 +55,8 @@ from capd.errors import FormatError
 from capd.files import write_atomically
 from capd.formats.c3d_params import (
     CHAR,
-    DEC,
     FLOAT,
     INT16,
-    INTEL,
     MIPS,
     PROCESSOR_NAMES,
     Group,
@@ -951,6 +949,3 @@ def _pad(handle: BinaryIO) -> None:
     remainder = handle.tell() % 512
     if remainder:
         handle.write(b"\x00" * (512 - remainder))
-
-
-__all__ = ["DEC", "INTEL", "MIPS", "Analog", "MarkerData", "Rotations", "analog_values", "read_c3d", "write_c3d"]
