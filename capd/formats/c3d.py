@@ -414,7 +414,8 @@ class C3DReader:
         block = words[:, : 4 * layout.points].reshape(len(words), layout.points, 4).astype(np.float64)
         coordinates = block[:, :, :3] * (1.0 if layout.is_float else layout.scale)
         word = np.round(block[:, :, 3])
-        word_int: npt.NDArray[np.int64] = np.where(np.isfinite(word), word, -1.0).astype(np.int64)
+        word = np.clip(np.where(np.isfinite(word), word, -1.0), -32768, 65535)  # a 16-bit word, however stored
+        word_int: npt.NDArray[np.int64] = word.astype(np.int64)
         word_int = np.where(word_int > 32767, word_int - 65536, word_int)  # an unsigned reading of a negative word
         finite = np.all(np.isfinite(coordinates), axis=2)
         valid = (word_int >= 0) & finite & np.any(coordinates != 0, axis=2)
@@ -587,7 +588,8 @@ class C3DStream:
             if size < 1024:
                 raise FormatError(self.name, f"not a C3D file (only {size} bytes)")
             self.reader = C3DReader(self.handle, size)
-            self.rotations = self.reader.rotations()
+            with np.errstate(invalid="ignore", over="ignore"):
+                self.rotations = self.reader.rotations()
             self.head = self._head()
         except FormatError:
             self.close()
@@ -638,10 +640,12 @@ class C3DStream:
         try:
             for begin, words in reader.chunks(chunk_frames):
                 rows = slice(begin, begin + len(words))
-                positions, valid, residual, filled = reader.points(words)
+                with np.errstate(invalid="ignore", over="ignore"):  # NaN or huge words: missing samples
+                    positions, valid, residual, filled = reader.points(words)
+                    samples = None if head.analog is None else reader.analog(words)
                 analog = None
-                if head.analog is not None:
-                    analog = dataclasses.replace(head.analog, samples=reader.analog(words))
+                if head.analog is not None and samples is not None:
+                    analog = dataclasses.replace(head.analog, samples=samples)
                 rotations = None if self.rotations is None else rows_of_rotations(self.rotations, rows)
                 yield head.replace(
                     positions=positions,
