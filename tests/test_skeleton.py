@@ -149,9 +149,13 @@ def test_the_rigs_sdf_is_checked_once_and_stages_that_need_one_say_so() -> None:
         with pytest.raises(ConfigError) as missing:
             build_config({"rig": {"sdf": "nope"}, "device": [device], "stage": [{"kind": kind}]}, "rig.toml")
         assert [p.where for p in missing.value.problems] == ["rig.sdf"]
-        with pytest.raises(ConfigError) as unset:
-            build_config({"device": [device], "stage": [{"kind": kind}]}, "rig.toml")
-        assert [p.where for p in unset.value.problems] == ["stage[0]"] and "[rig] sdf" in unset.value.problems[0].what
+        if kind == "fill":  # a fill stage fills any marker set: without an SDF it finds donors itself
+            assert build_config({"device": [device], "stage": [{"kind": kind}]}, "rig.toml").rig.sdf is None
+        else:
+            with pytest.raises(ConfigError) as unset:
+                build_config({"device": [device], "stage": [{"kind": kind}]}, "rig.toml")
+            assert [p.where for p in unset.value.problems] == ["stage[0]"]
+            assert "[rig] sdf" in unset.value.problems[0].what
         with pytest.raises(ConfigError) as moved:
             build_config({"rig": {"sdf": "cmu-41"}, "device": [device], "stage": [{"kind": kind, "sdf": "cmu-41"}]},
                          "rig.toml")  # fmt: skip
