@@ -16,11 +16,14 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 from capd.assembly import assembler_spec
 from capd.drivers import FAMILIES, family
 from capd.drivers.lifecycle import Family
-from capd.errors import ConfigError, Problem
+from capd.drivers.links import link_problems
+from capd.errors import ConfigError, FormatError, Problem
+from capd.files import read_text
 from capd.options import parse_options
 from capd.outputs import OUTPUTS, OutputSpec, output_spec
 from capd.sections import ControlOptions, DiscoveryOptions, HttpOptions, StatusOptions
@@ -50,6 +53,8 @@ class RigOptions:
             problems.append(Problem("name", f"{self.name!r} cannot be part of an OSC address"))
         if self.ring_frames < 2:
             problems.append(Problem("ring_frames", "must be at least 2"))
+        if self.stale_s <= 0:
+            problems.append(Problem("stale_s", "must be more than 0 (seconds)"))
         if self.rate_hz is not None and not self.rate_hz > 0:
             problems.append(Problem("rate_hz", "must be more than 0"))
         if self.sdf is not None:
@@ -123,6 +128,15 @@ def _device(table: Any, where: str, problems: list[Problem]) -> DeviceConfig | N
         problems.append(Problem(f"{where}.driver", f"expected one of {', '.join(sorted(FAMILIES))}, got {driver!r}"))
     if not isinstance(link, str) or "://" not in link:
         problems.append(Problem(f"{where}.link", f"missing or not a URL (serial://PATH, sim://FAMILY, ...): {link!r}"))
+    elif link.startswith("sim://"):
+        simulated = family(urlsplit(link).netloc)
+        if simulated is None or simulated.simulator is None:
+            known = ", ".join(sorted(n for n in FAMILIES if (f := family(n)) is not None and f.simulator))
+            problems.append(Problem(f"{where}.link", f"no simulator {urlsplit(link).netloc!r} (known: {known})"))
+    else:
+        defaults = found.serial_defaults if found is not None else None
+        problems.extend(Problem(f"{where}.link{'.' + p.where if p.where else ''}", p.what)
+                        for p in link_problems(link, defaults))
     names = table.get("channel_names", [])
     if not isinstance(names, list) or not all(isinstance(n, str) and n for n in names):
         problems.append(Problem(f"{where}.channel_names", "expected a list of names"))
@@ -191,6 +205,11 @@ def build_config(data: Mapping[str, Any], source: str) -> Config:
     if rig is not None and rig.sdf is None:
         problems.extend(Problem(f"stage[{i}]", f"a {s[0].kind} stage needs the rig's skeleton: set [rig] sdf")
                         for i, s in enumerate(stages) if s is not None and s[0].needs_skeleton)
+    rig_table = data.get("rig", {})
+    if not isinstance(rig_table, dict) or rig_table.get("kind", "sensors") == "sensors":
+        problems.extend(Problem(f"stage[{i}].kind", "fill fills optical markers, and this rig (kind = \"sensors\") "
+                                "has 6-DOF sensors only: remove the stage or make the rig optical")
+                        for i, t in enumerate(stage_tables) if _is_kind(t, "fill"))
     outputs = [_kinded(t, f"output[{i}]", OUTPUTS, problems, output_spec)
                for i, t in enumerate(_tables(data, "output", problems))]
     sections: dict[str, Any] = {}
@@ -219,21 +238,48 @@ def _tables(data: Mapping[str, Any], key: str, problems: list[Problem]) -> list[
     return tables
 
 
+MAX_TOML_DEPTH = 16  # tables and lists within each other; a rig's config needs four or five
+
+
 def parse_toml(text: str, source: str) -> dict[str, Any]:
     try:
-        return tomllib.loads(text)
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(source, [Problem("", f"not valid TOML: {exc}")]) from None
+    except RecursionError:
+        raise ConfigError(source, [Problem("", f"nested more than {MAX_TOML_DEPTH} deep")]) from None
+    deep = _too_deep(data)
+    if deep is not None:
+        raise ConfigError(source, [Problem(deep, f"nested more than {MAX_TOML_DEPTH} deep")])
+    return data
+
+
+def _too_deep(data: dict[str, Any]) -> str | None:
+    """The key path of the first value nested deeper than ``MAX_TOML_DEPTH``, walked without recursion."""
+    pending: list[tuple[str, Any, int]] = [("", data, 0)]
+    while pending:
+        where, value, depth = pending.pop()
+        if depth > MAX_TOML_DEPTH:
+            return where
+        items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+        for key, item in items:
+            path = f"{where}[{key}]" if isinstance(key, int) else f"{where}.{key}" if where else str(key)
+            pending.append((path[:80], item, depth + 1))
+    return None
 
 
 def load_config(path: str | Path) -> Config:
     """Read and check a config file; ``ConfigError`` names the file and every problem."""
     source = str(path)
+    return build_config(parse_toml(read_config_text(path), source), source)
+
+
+def read_config_text(path: str | Path) -> str:
+    """A config file's text; ``ConfigError`` when it is not a readable regular file of UTF-8 text."""
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(source, [Problem("", f"cannot read: {exc}")]) from None
-    return build_config(parse_toml(text, source), source)
+        return read_text(path, "a TOML")
+    except FormatError as error:
+        raise ConfigError(str(path), [Problem("", error.what)]) from None
 
 
 def default_config_text() -> str:
@@ -268,19 +314,31 @@ def config_with_overrides(base: Mapping[str, Any], source: str, devices: list[st
             name = driver if driver not in taken else f"{driver}{i + 1}"
             tables.append({"name": name, "driver": driver, "link": link})
         data["device"] = tables
-    if osc:
-        data["output"] = [t for t in data.get("output", []) if t.get("kind") != "osc"]
-        data["output"].append({"kind": "osc", "destinations": list(osc)})
-    if vmc:
-        data["output"] = [t for t in data.get("output", []) if t.get("kind") != "vmc"]
-        data["output"].append({"kind": "vmc", "destinations": list(vmc)})
+    outputs = data.get("output", [])
+    if isinstance(outputs, list):  # anything else is left for build_config to report
+        if osc:
+            outputs = [t for t in outputs if not _is_kind(t, "osc")] + [{"kind": "osc", "destinations": list(osc)}]
+        if vmc:
+            outputs = [t for t in outputs if not _is_kind(t, "vmc")] + [{"kind": "vmc", "destinations": list(vmc)}]
+        if takes is not None:
+            outputs = [{**t, "folder": takes} if _is_kind(t, "take") else t for t in outputs]
+        data["output"] = outputs
     if http is not None:
-        data["http"] = {**data.get("http", {}), "listen": http}
+        data["http"] = {**_table(data.get("http")), "listen": http}
     if control is not None:
-        data["control"] = {**data.get("control", {}), "listen": control}
+        data["control"] = {**_table(data.get("control")), "listen": control}
     if takes is not None:
-        data["control"] = {**data.get("control", {}), "takes_folder": takes}
-        data["output"] = [{**t, "folder": takes} if t.get("kind") == "take" else t for t in data.get("output", [])]
+        data["control"] = {**_table(data.get("control")), "takes_folder": takes}
     if problems:
         raise ConfigError(source, problems)
     return build_config(data, source)
+
+
+def _is_kind(table: Any, kind: str) -> bool:
+    return isinstance(table, dict) and table.get("kind") == kind
+
+
+def _table(value: Any) -> dict[str, Any]:
+    """A section to add a command-line key to; a section that is not a table is replaced (and the
+    option given on the command line wins)."""
+    return value if isinstance(value, dict) else {}

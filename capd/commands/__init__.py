@@ -13,4 +13,7 @@ COMMANDS: tuple[str, ...] = (
     "devices",
     "discover",
     "calibrate",
+    "motion",
+    "render",
+    "plot",
 )

@@ -21,14 +21,14 @@ from pathlib import Path
 import numpy as np
 
 from capd.errors import FormatError, UsageError
-from capd.formats import asf_amc, bvh, c3d, c3d_take, csv_export
+from capd.formats import asf_amc, bvh, c3d, c3d_take, csv_export, xdf
 from capd.takes.model import FrameBlock, ProgressCallback, RawRecord, TakeData, TakeHeader
 from capd.takes.reader import TakeReader
 from capd.takes.writer import PART_SUFFIX, TakeFile, publish, write_take
 
-READ_FORMATS = ("take", "c3d", "bvh", "amc")
-WRITE_FORMATS = ("take", "c3d", "bvh", "csv")
-_SUFFIXES = {".take": "take", ".c3d": "c3d", ".bvh": "bvh", ".amc": "amc", ".csv": "csv", ".asf": "asf"}
+READ_FORMATS = ("take", "c3d", "bvh", "amc", "xdf")
+WRITE_FORMATS = ("take", "c3d", "bvh", "csv", "xdf")
+_SUFFIXES = {".take": "take", ".c3d": "c3d", ".bvh": "bvh", ".amc": "amc", ".csv": "csv", ".asf": "asf", ".xdf": "xdf"}
 _PROGRESS_MIN_FRAMES = 20_000
 
 
@@ -40,6 +40,7 @@ class ConvertOptions:
     bvh_up: str = "y"
     asf: str | None = None  # the ASF skeleton of an AMC motion (found beside it when None)
     amc_rate_hz: float = asf_amc.DEFAULT_RATE_HZ
+    stream: str | None = None  # the XDF stream to read (default: its MoCap streams)
 
 
 def file_format(path: str | os.PathLike[str]) -> str:
@@ -128,6 +129,8 @@ def load(
         return bvh.bvh_to_take(bvh.read_bvh(path), Path(path).name, options.bvh_units, options.bvh_up)
     if kind == "amc":
         return asf_amc.read_asf_amc(path, options.asf, options.amc_rate_hz)
+    if kind == "xdf":
+        return xdf.read_xdf(path, options.stream)
     if kind == "asf":
         raise UsageError(f"{path}: an ASF file is a skeleton only; convert its AMC motion (with --asf {path})")
     raise UsageError(f"{path}: capd does not read {kind} files (it reads {', '.join(READ_FORMATS)})")
@@ -165,6 +168,8 @@ def save(
         check_order(options.order)
         order = None if options.order is None else options.order.upper()
         bvh.write_bvh(path, bvh.take_to_bvh(data, name, order), options.force, progress)
+    elif kind == "xdf":
+        xdf.write_xdf(path, data, options.force)
     else:
         csv_export.write_csv(path, data, options.force, progress)
 
@@ -298,7 +303,7 @@ def convert(
     source: str,
     target: str,
     options: ConvertOptions,
-    on_terminal: Callable[[], bool] = sys.stderr.isatty,
+    on_terminal: Callable[[], bool] | None = None,
     warnings: list[str] | None = None,
 ) -> tuple[TakeHeader, int]:
     """Read ``source`` and write it as ``target``; return the header and frame count converted.
@@ -316,7 +321,7 @@ def convert(
         raise FormatError(target, "exists already (use --force to overwrite)")
     if kind not in WRITE_FORMATS:
         raise UsageError(f"{target}: capd does not write {kind} files (it writes {', '.join(WRITE_FORMATS)})")
-    enabled = on_terminal()
+    enabled = on_terminal() if on_terminal is not None else sys.stderr.isatty()  # the stream of the moment
     told: list[str] = [] if warnings is None else warnings
     source_kind = file_format(source)
     if source_kind in _STREAMED_FROM and kind in _STREAMED_TO:

@@ -2,9 +2,9 @@
 
 ``open_link(url, defaults)`` returns an unopened ``Link``. Schemes: ``serial://PATH?baud=…``
 (pyserial, whose own ``loop://``, ``socket://`` and ``spy://`` URLs pass straight through),
-``usb://VID:PID`` (pyusb bulk endpoints) and ``hid://VID:PID`` (hidapi). Only the modules of this
-package import pyserial, pyusb or hidapi, and they translate those libraries' exceptions into
-``capd.errors.LinkError`` once.
+``usb://VID:PID`` (pyusb bulk endpoints), ``hid://VID:PID`` (hidapi) and ``lsl://…`` (an LSL
+stream, ``drivers/lsl/link.py``). Only the modules of this package import pyserial, pyusb or
+hidapi, and they translate those libraries' exceptions into ``capd.errors.LinkError`` once.
 """
 
 from __future__ import annotations
@@ -62,6 +62,7 @@ SCHEMES: dict[str, str] = {
     "usb": "capd.drivers.links.usb:open_usb_url",
     "hid": "capd.drivers.links.hid:open_hid_url",
     "replay": "capd.takes.replay_link:open_replay",
+    "lsl": "capd.drivers.lsl.link:open_lsl",
 }
 
 
@@ -79,6 +80,24 @@ def open_link(url: str, defaults: SerialSettings | None = None, where: str = "li
         known = ", ".join(f"{s}://" for s in SCHEMES)
         raise ConfigError(where, [Problem("", f"unknown link scheme in {url!r} (known: {known}, sim://)")])
     return _factory(spec)(url, defaults or SerialSettings())
+
+
+def link_problems(url: str, defaults: SerialSettings | None = None) -> list[Problem]:
+    """What is wrong with a link URL (scheme, path, query keys and numbers), found without opening
+    anything, for ``capd check``; ``sim://`` URLs are the simulators' to check."""
+    parts = urlsplit(url)
+    if parts.scheme not in SCHEMES:
+        known = ", ".join(f"{s}://" for s in (*SCHEMES, "sim"))
+        return [Problem("", f"unknown link scheme {parts.scheme!r} in {url!r} (known: {known})")]
+    if parts.scheme == "serial" and not (parts.netloc + parts.path).strip("/"):
+        return [Problem("", f"no port path in {url!r} (serial:///dev/ttyUSB0, serial:///dev/serial/by-id/...)")]
+    if parts.scheme == "replay":
+        return []  # names a take, read when the replay starts
+    try:
+        open_link(url, defaults)
+    except ConfigError as error:
+        return list(error.problems)
+    return []
 
 
 def query_params(url: str) -> dict[str, str]:
