@@ -754,8 +754,8 @@ def _events_group(data: MarkerData, parameters: Parameters) -> None:
         if context in ("Left", "Right", "General") and rest:
             contexts.append(context)
             labels.append(rest)
-        else:
-            contexts.append("General")
+        else:  # no context: the name comes back as it was
+            contexts.append("")
             labels.append(marker.name)
     start_s = (first_frame - 1) / rate_hz
     times = np.zeros((len(events), 2), dtype="<f4")
