@@ -55,10 +55,8 @@ from capd.errors import FormatError
 from capd.files import write_atomically
 from capd.formats.c3d_params import (
     CHAR,
-    DEC,
     FLOAT,
     INT16,
-    INTEL,
     MIPS,
     PROCESSOR_NAMES,
     Group,
@@ -416,7 +414,8 @@ class C3DReader:
         block = words[:, : 4 * layout.points].reshape(len(words), layout.points, 4).astype(np.float64)
         coordinates = block[:, :, :3] * (1.0 if layout.is_float else layout.scale)
         word = np.round(block[:, :, 3])
-        word_int: npt.NDArray[np.int64] = np.where(np.isfinite(word), word, -1.0).astype(np.int64)
+        word = np.clip(np.where(np.isfinite(word), word, -1.0), -32768, 65535)  # a 16-bit word, however stored
+        word_int: npt.NDArray[np.int64] = word.astype(np.int64)
         word_int = np.where(word_int > 32767, word_int - 65536, word_int)  # an unsigned reading of a negative word
         finite = np.all(np.isfinite(coordinates), axis=2)
         valid = (word_int >= 0) & finite & np.any(coordinates != 0, axis=2)
@@ -589,7 +588,8 @@ class C3DStream:
             if size < 1024:
                 raise FormatError(self.name, f"not a C3D file (only {size} bytes)")
             self.reader = C3DReader(self.handle, size)
-            self.rotations = self.reader.rotations()
+            with np.errstate(invalid="ignore", over="ignore"):
+                self.rotations = self.reader.rotations()
             self.head = self._head()
         except FormatError:
             self.close()
@@ -640,10 +640,12 @@ class C3DStream:
         try:
             for begin, words in reader.chunks(chunk_frames):
                 rows = slice(begin, begin + len(words))
-                positions, valid, residual, filled = reader.points(words)
+                with np.errstate(invalid="ignore", over="ignore"):  # NaN or huge words: missing samples
+                    positions, valid, residual, filled = reader.points(words)
+                    samples = None if head.analog is None else reader.analog(words)
                 analog = None
-                if head.analog is not None:
-                    analog = dataclasses.replace(head.analog, samples=reader.analog(words))
+                if head.analog is not None and samples is not None:
+                    analog = dataclasses.replace(head.analog, samples=samples)
                 rotations = None if self.rotations is None else rows_of_rotations(self.rotations, rows)
                 yield head.replace(
                     positions=positions,
@@ -752,8 +754,8 @@ def _events_group(data: MarkerData, parameters: Parameters) -> None:
         if context in ("Left", "Right", "General") and rest:
             contexts.append(context)
             labels.append(rest)
-        else:
-            contexts.append("General")
+        else:  # no context: the name comes back as it was
+            contexts.append("")
             labels.append(marker.name)
     start_s = (first_frame - 1) / rate_hz
     times = np.zeros((len(events), 2), dtype="<f4")
@@ -951,6 +953,3 @@ def _pad(handle: BinaryIO) -> None:
     remainder = handle.tell() % 512
     if remainder:
         handle.write(b"\x00" * (512 - remainder))
-
-
-__all__ = ["DEC", "INTEL", "MIPS", "Analog", "MarkerData", "Rotations", "analog_values", "read_c3d", "write_c3d"]
