@@ -67,7 +67,7 @@ SETTLE_FRAMES = 100
 
 def fastrak_config(tty: str, port: int, stations: int, extra_config: str, realtime: bool = False) -> str:
     return (
-        f'[rig]\nname = "bench"\nrealtime = {str(realtime).lower()}\n\n'
+        f'[rig]\nname = "bench"\n{"realtime = true" if realtime else ""}\n\n'
         f'[[device]]\nname = "fastrak"\ndriver = "fastrak"\n'
         f'link = "serial://{tty}"\nstations = {list(range(1, stations + 1))}\n'
         f'watchdog_s = 2.0\n\n[[output]]\nkind = "osc"\ndestinations = ["127.0.0.1:{port}"]\n'
