@@ -13,6 +13,7 @@ here. Figures:
 * frames: the leader's cycles capd made into frames (``frames_in`` of its status), the frames
   that arrived here, gaps in their sequence numbers, and records the units sent that capd never
   saw (gaps in each unit's own frame counter, ``frames_skipped``) — lost is the sum of the two;
+  and the records the simulated units put on their lines beside those capd read;
 * CPU share of ``capd run`` over the run (user + system, of one core), and its resident memory at
   the start, the middle and the end;
 * latency: capd's own per frame (last byte read → frame encoded, the frame message's field),
@@ -42,9 +43,12 @@ from typing import Any
 import numpy as np
 
 from capd.clock import MonotonicClock
-from capd.simulators.liberty import USB_BAUD_EQUIVALENT, start_family
+from capd.drivers.liberty.protocol import SERIAL_DEFAULTS
+from capd.simulators.faults import started
+from capd.simulators.liberty import USB_BAUD_EQUIVALENT, family_model
+from capd.simulators.pty import serve_on_pty
 
-RIG = "soak"
+RIG = f"soak{os.getpid()}"  # one rig per run: capd refuses a second rig of the same name on a host
 FRAME_ADDRESS = f"/capd/{RIG}/frame".encode()
 FRAME_ARGS = struct.Struct(">iqqf")  # ,ihhf: sequence, host time, device time, latency (ms)
 SETTLE_S = 3.0  # after the first frame: the units configured, the caches warm
@@ -55,16 +59,19 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def serve_simulators(units: int, sensors: int, rate_hz: float) -> int:
     """A simulator process: ``units`` Liberty units on ptys, a thread each, their paths on the
-    first line of stdout, served until stdin closes (this script ended or stopped it)."""
+    first line of stdout; then, for each line on stdin, the records each unit has put on its
+    line so far; served until stdin closes (this script ended or stopped it)."""
     clock = MonotonicClock()
     params = {"sensors": str(sensors), "rate": str(rate_hz), "baud": str(USB_BAUD_EQUIVALENT)}
-    served = [start_family("liberty", params, clock) for _ in range(units)]
+    models = [family_model("liberty", params) for _ in range(units)]
+    served = [serve_on_pty(started(model, params, clock), clock, SERIAL_DEFAULTS) for model in models]
     stop = threading.Event()
     threads = [threading.Thread(target=unit.serve, args=(stop,), daemon=True) for unit in served if unit.serve]
     for thread in threads:
         thread.start()
     print(json.dumps([unit.path for unit in served]), flush=True)
-    sys.stdin.read()
+    for _ in sys.stdin:
+        print(json.dumps([model.records_sent for model in models]), flush=True)
     stop.set()
     for thread in threads:
         thread.join(5)
@@ -85,6 +92,17 @@ def start_simulators(devices: int, sensors: int, rate_hz: float,
         assert process.stdout is not None
         paths += json.loads(process.stdout.readline())
     return started, paths
+
+
+def records_sent(sims: list[subprocess.Popen[str]]) -> int:
+    """Records the simulated units have put on their lines so far, all of them."""
+    total = 0
+    for process in sims:
+        assert process.stdin is not None and process.stdout is not None
+        process.stdin.write("count\n")
+        process.stdin.flush()
+        total += sum(json.loads(process.stdout.readline()))
+    return total
 
 
 def free_port() -> int:
@@ -207,7 +225,7 @@ def soak(devices: int, sensors: int, rate_hz: float, seconds: float, *, profile_
         capd = subprocess.Popen([sys.executable, "-m", "capd", "run", "-c", str(config)],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         try:
-            return _measure(capd, frames, http_port, (devices, sensors, rate_hz, seconds, profile_s), folder)
+            return _measure((capd, sims), frames, http_port, (devices, sensors, rate_hz, seconds, profile_s), folder)
         finally:
             capd.terminate()
             _, err = capd.communicate(timeout=20)
@@ -218,8 +236,9 @@ def soak(devices: int, sensors: int, rate_hz: float, seconds: float, *, profile_
             frames.close()
 
 
-def _measure(capd: subprocess.Popen[str], frames: Frames, http_port: int, case: tuple[int, int, float, float, float],
-             folder: Path) -> int:
+def _measure(processes: tuple[subprocess.Popen[str], list[subprocess.Popen[str]]], frames: Frames, http_port: int,
+             case: tuple[int, int, float, float, float], folder: Path) -> int:
+    capd, sims = processes
     devices, sensors, rate_hz, seconds, profile_s = case
     realtime = ", realtime" if "realtime = true" in (folder / "soak.toml").read_text() else ""
     deadline = time.monotonic() + 60
@@ -228,7 +247,7 @@ def _measure(capd: subprocess.Popen[str], frames: Frames, http_port: int, case: 
             raise SystemExit("no frame from capd within 60 s")
         time.sleep(0.1)
     time.sleep(SETTLE_S)
-    first = status(http_port)
+    first, sent_first = status(http_port), records_sent(sims)
     counted_from = len(frames.rows)
     start_ns = time.monotonic_ns()
     cpu_start, rss_start = process_figures(capd.pid)
@@ -238,7 +257,7 @@ def _measure(capd: subprocess.Popen[str], frames: Frames, http_port: int, case: 
     time.sleep(max(start_ns / 1e9 + seconds - time.monotonic(), 0))
     cpu_end, rss_end = process_figures(capd.pid)
     wall_s = (time.monotonic_ns() - start_ns) / 1e9
-    last = status(http_port)
+    last, sent_last = status(http_port), records_sent(sims)
     time.sleep(0.5)  # the datagrams in flight
     rows = np.array(frames.rows[counted_from:], dtype=np.float64)
     made = last["frames_in"] - first["frames_in"]
@@ -246,6 +265,7 @@ def _measure(capd: subprocess.Popen[str], frames: Frames, http_port: int, case: 
     gaps = int(np.sum(np.diff(rows[:, 1]) - 1)) if arrived > 1 else 0
     skipped = sum(d.get("frames_skipped", 0) for d in last["devices"]) - sum(
         d.get("frames_skipped", 0) for d in first["devices"])
+    read = sum(d["records"] - f["records"] for d, f in zip(last["devices"], first["devices"], strict=True))
     records = [(d["name"], (d["records"] - f["records"]) / sensors) for d, f in zip(last["devices"], first["devices"],
                                                                                     strict=True)]
     own = rows[:, 3] if arrived else np.zeros(1)
@@ -255,6 +275,8 @@ def _measure(capd: subprocess.Popen[str], frames: Frames, http_port: int, case: 
           f"(load average {os.getloadavg()[0]:.2f} at the end)")
     print(f"  frames: made {made} (expected ~{expected:.0f}), arrived {arrived}, sequence gaps {gaps}, "
           f"unit records never read {skipped}: lost {gaps + skipped}")
+    print(f"  records: the units sent {sent_last - sent_first}, capd read {read} (counted a moment apart: "
+          f"a few cycles either way are in flight)")
     per_unit = ", ".join(f"{n} {c / wall_s:.1f}" for n, c in records)
     print(f"  cycles read per second per unit: {per_unit}")
     print(f"  CPU: {100 * (cpu_end - cpu_start) / wall_s:.1f} % of one core; RSS start {rss_start / 2**20:.1f} MiB, "
