@@ -387,6 +387,19 @@ def _drive_vrpn(master: int, printed: int, model: FastrakModel, case: tuple[int,
     return np.array(results, dtype=np.float64) / 1e6
 
 
+BENCH_PRIORITY = 45  # above capd's readers (capd.realtime.PRIORITY): the stamps must not wait for them
+
+
+def stamp_promptly() -> None:
+    """Run this script at real-time priority when permitted, in every case: the times it notes
+    must be the writes' and arrivals', not those of a loaded machine getting round to it."""
+    try:
+        # Reset on fork: capd, started from here, must run at the priority its own config gives it.
+        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(BENCH_PRIORITY))
+    except OSError:
+        print("bench: not at real-time priority (no privilege): a loaded machine delays its own stamps too")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=3000, help="frames per burst case")
@@ -395,6 +408,7 @@ def main() -> int:
     parser.add_argument("--stages", default="", help="extra TOML appended to the rig config (stages)")
     parser.add_argument("--realtime", action="store_true", help="[rig] realtime = true (needs the privilege)")
     args = parser.parse_args()
+    stamp_promptly()
     if args.case in ("all", "unit"):
         unit = (UNIT_STATIONS, UNIT_HZ, args.unit_frames, UNIT_BAUD)
         ours = run_unit_case(unit, args.stages, args.realtime)
