@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from capd.cli import main
-from capd.commands.motion import _NodeProgress
 from capd.formats.bvh import read_bvh
 from capd.formats.convert import load
 from capd.motion import joining, timing
 from capd.motion.clip import from_take
+from capd.progress import ProgressBar
 from capd.takes.model import RawRecord, TimeMarker
 from capd.takes.writer import write_take
 
@@ -178,9 +178,14 @@ def test_c3d_markers_survive_cut_and_concat_through_events(shared_data: Path, tm
     if not _c3d_keeps_markers(shared_data, tmp_path):
         pytest.xfail("capd's C3D reader/writer does not map EVENT parameters to time markers yet (realfiles)")
     marked = tmp_path / "marked.c3d"
-    assert run("mark", shared_data / C3D, "-o", marked, "--add", "strike@1.5", "--add", "strike@3") == 0
+    assert (
+        run("mark", shared_data / C3D, "-o", marked, "--add", "Left Foot Strike@1.5", "--add", "Left Foot Strike@3")
+        == 0
+    )
     assert run("cut", marked, "-o", tmp_path / "cut.c3d", "--from", "1", "--to", "2") == 0
-    assert [(m.name, round(m.time_s, 6)) for m in load(tmp_path / "cut.c3d").header.markers] == [("strike", 0.5)]
+    assert [(m.name, round(m.time_s, 6)) for m in load(tmp_path / "cut.c3d").header.markers] == [
+        ("Left Foot Strike", 0.5)
+    ]
     assert run("concat", tmp_path / "cut.c3d", tmp_path / "cut.c3d", "-o", tmp_path / "two.c3d") == 0
     times = [round(m.time_s, 6) for m in load(tmp_path / "two.c3d").header.markers]
     assert times == [0.5, 1.5]
@@ -261,14 +266,19 @@ def test_compose_unknown_parameter_names_the_node_and_key(
     assert not (tmp_path / "o.bvh").exists()
 
 
-def test_compose_progress_on_a_terminal(capsys: pytest.CaptureFixture[str]) -> None:
-    progress = _NodeProgress("compose mix.toml")
-    progress.enabled = True
-    for done in range(4):
-        progress(done, 3, "node")
+def test_compose_shows_its_nodes_progress_on_a_terminal(
+    shared_data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    class OnATerminal(ProgressBar):
+        def __init__(self, label: str) -> None:
+            super().__init__(label, enabled=True, delay_s=0.0)
+
+    monkeypatch.setattr("capd.commands.motion.ProgressBar", OnATerminal)
+    recipe = tmp_path / "mix.toml"
+    recipe.write_text(RECIPE.format(walk=shared_data / WALK, run=shared_data / RUN))
+    assert run("compose", recipe) == 0
     err = capsys.readouterr().err
-    assert "compose mix.toml: 3/3 nodes (node)\n" in err
-    assert err.count("\r") == 4
+    assert "\rcompose mix.toml [#########################] 6/6\nwrote " in err
 
 
 def test_raw_records_are_kept_while_the_timeline_is_and_a_note_says_when_not(

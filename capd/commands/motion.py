@@ -23,6 +23,7 @@ from capd.formats.bvh import METRES_PER_UNIT
 from capd.formats.convert import ConvertOptions, file_format, load, save
 from capd.motion.clip import Motion, from_take, to_take
 from capd.motion.markers import add_markers, format_sidecar, parse_sidecar, remove_markers, sidecar_name
+from capd.progress import ProgressBar
 from capd.takes.model import TakeData, TimeMarker
 from capd.takes.writer import write_take
 
@@ -267,20 +268,6 @@ def first_file(recipe: Recipe, name: str) -> str:
     return first_file(recipe, item) if item in recipe.nodes else item
 
 
-class _NodeProgress:
-    """``compose``'s progress line on a terminal (stderr): nodes done of the recipe's total."""
-
-    def __init__(self, label: str) -> None:
-        self.label = label
-        self.enabled = sys.stderr.isatty()
-
-    def __call__(self, done: int, total: int, node: str) -> None:
-        if self.enabled and total > 1:
-            end = "\n" if done == total else ""
-            sys.stderr.write(f"\r\033[K{self.label}: {done}/{total} nodes ({node}){end}")
-            sys.stderr.flush()
-
-
 def _run(recipe: Recipe, library: Library, output: str, force: bool, where: str, *, progress: Any = None) -> Motion:
     from capd.motion.recipe import evaluate, files  # noqa: PLC0415 - see _one_node
 
@@ -330,14 +317,21 @@ def run_compose(args: argparse.Namespace) -> int:
         if recipe.output is None:
             raise UsageError(f"{path}: the recipe names no output; give one with -o OUT")
         output = str(path.parent / recipe.output)
-    _run(
-        recipe,
-        Library(args, path.parent),
-        output,
-        args.force,
-        str(path),
-        progress=_NodeProgress(f"compose {path.name}"),
-    )
+    bar = ProgressBar(f"compose {path.name}")
+    finished = False
+
+    def progress(done: int, total: int, node: str) -> None:
+        nonlocal finished
+        bar(done, total)
+        if done == total and not finished:
+            finished = True
+            bar.finish()
+
+    try:
+        _run(recipe, Library(args, path.parent), output, args.force, str(path), progress=progress)
+    finally:
+        if not finished:
+            bar.finish()  # an error stopped the work: end the bar's line before its message
     return 0
 
 
