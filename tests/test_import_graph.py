@@ -20,6 +20,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("capd.rig",),
     ("capd.config",),
     ("capd.assembly", "capd.optical", "capd.stages", "capd.outputs", "capd.simulators"),
+    ("capd.motion",),
     ("capd.rig_context", "capd.donors", "capd.processing", "capd.drivers", "capd.takes", "capd.formats"),
     ("capd.ring", "capd.skeleton", "capd.sections", "capd.options", "capd.frame", "capd.clock", "capd.errors"),
 ]

@@ -16,16 +16,18 @@ import tomllib
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from capd.commands.takes import resolve_take
 from capd.errors import FormatError, UsageError
 from capd.files import write_text_atomically
 from capd.formats.asf_amc import DEFAULT_RATE_HZ
 from capd.formats.bvh import METRES_PER_UNIT
+from capd.formats.c3d_take import ANALOG_DEVICE
 from capd.formats.convert import ConvertOptions, file_format, load, save
 from capd.motion.clip import Motion, from_take, to_take
 from capd.motion.markers import add_markers, format_sidecar, parse_sidecar, remove_markers, sidecar_name
 from capd.progress import ProgressBar
 from capd.takes.model import TakeData, TimeMarker
-from capd.takes.writer import write_take
+from capd.takes.writer import default_takes_folder, write_take
 
 if TYPE_CHECKING:
     from capd.motion.recipe import Recipe
@@ -119,6 +121,7 @@ def _file_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bvh-up", choices=("y", "z"), default="y", help="BVH inputs' up axis")
     parser.add_argument("--asf", help="the ASF skeleton of AMC inputs (default: found beside each)")
     parser.add_argument("--amc-rate", type=float, default=DEFAULT_RATE_HZ, help="AMC inputs' frame rate")
+    parser.add_argument("--takes", metavar="DIR", help="the takes folder, where inputs given by bare name are found")
 
 
 # ------------------------------------------------------------------------------ words
@@ -190,21 +193,36 @@ def _blend_params(args: argparse.Namespace) -> dict[str, Any]:
 
 
 class Library:
-    """The files an operation reads, each read once, with the take each came from."""
+    """The files an operation reads, each read once, with the take each came from.
+
+    A name is a path (relative to ``folder``, a recipe's, when given); a bare name that is no
+    file there is a motion of the takes folder, as ``capd takes``, ``convert`` and the monitor's
+    library name them (``walk.bvh``, ``scene12.take``, ``scene12``)."""
 
     def __init__(self, args: argparse.Namespace, folder: Path | None = None) -> None:
         self.options = ConvertOptions(
             bvh_units=args.bvh_units, bvh_up=args.bvh_up, asf=args.asf, amc_rate_hz=args.amc_rate
         )
         self.folder = folder
+        self.takes_folder = Path(args.takes).expanduser() if args.takes else default_takes_folder()
         self.takes: dict[str, TakeData] = {}
 
     def path(self, name: str) -> str:
-        return str(self.folder / name) if self.folder is not None and not Path(name).is_absolute() else name
+        path = self.folder / name if self.folder is not None and not Path(name).is_absolute() else Path(name)
+        if path.exists() or Path(name).name != name:
+            return str(path)
+        try:
+            return str(resolve_take(name, self.takes_folder))
+        except FormatError:
+            return str(path)
 
     def load(self, name: str) -> Motion:
         path = self.path(name)
         if not Path(path).is_file():
+            if Path(name).name == name:
+                raise FormatError(
+                    path, f"no such file, nor a motion of that name in the takes folder {self.takes_folder}"
+                )
             raise FormatError(path, "no such file")
         data = load(path, self.options)
         if file_format(path) in SIDECAR_FORMATS:
@@ -240,15 +258,19 @@ def check_output(output: str, inputs: list[str], force: bool) -> None:
 def write_result(motion: Motion, template: TakeData, output: str, force: bool) -> None:
     """Write ``motion`` as ``output``, with a markers sidecar beside a BVH."""
     data = to_take(motion, template)
-    if template.raw and not data.raw:
-        devices = ", ".join(sorted({record.device for record in template.raw}))
+    device_records = [r for r in template.raw if r.device != ANALOG_DEVICE]
+    if device_records and not any(r.device != ANALOG_DEVICE for r in data.raw):
+        devices = ", ".join(sorted({record.device for record in device_records}))
         print(
-            f"capd: note: {output}: {len(template.raw)} raw records ({devices}) are not carried: "
+            f"capd: note: {output}: {len(device_records)} raw records ({devices}) are not carried: "
             "the operation changed the timeline they were recorded on",
             file=sys.stderr,
         )
+    warnings: list[str] = []
     try:
-        save(data, output, ConvertOptions(force=force))
+        save(data, output, ConvertOptions(force=force), warnings=warnings)
+        for warning in warnings:
+            print(f"capd: note: {output}: {warning}", file=sys.stderr)
         kind = file_format(output)
         sidecar = sidecar_name(output)
         if kind == "bvh" and (motion.markers or Path(sidecar).exists()):

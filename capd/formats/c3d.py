@@ -84,7 +84,8 @@ OWNED = {
 }
 """Parameters ``write_c3d`` rewrites from the data (numbered continuations such as LABELS2 too).
 The EVENT group is rewritten from ``events`` only when they differ from the file's; ROTATION and
-CAPD groups are capd's; ANALOG:USED is set to 0 when the analog data are not carried."""
+CAPD groups are capd's; ANALOG:USED is set to 0 when the analog data are not carried, ANALOG:RATE
+to the analog's rate when it changed (a take resampled)."""
 
 _SMALLEST_RESIDUAL_STEP_MM = 0.01
 _RESIDUAL_STEPS = 255  # the residual is one byte of the residual/camera word
@@ -791,6 +792,8 @@ def _output_parameters(data: MarkerData, frames: int, step_mm: float) -> Paramet
     analog = parameters.group("ANALOG")
     if data.analog is None and analog is not None:
         analog.set(Parameter.of_number("USED", INT16, 0, "number of analog channels"))
+    elif data.analog is not None and analog is not None and _number(parameters, "ANALOG:RATE") != data.analog.rate_hz:
+        analog.set(Parameter.of_number("RATE", FLOAT, data.analog.rate_hz, "analog samples per second"))  # resampled
     _events_group(data, parameters)
     parameters.groups.pop("ROTATION", None)
     capd = parameters.ensure(FILLED_MARK_GROUP, "capd conventions")

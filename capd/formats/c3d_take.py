@@ -67,17 +67,8 @@ def markers_to_take(data: c3d.MarkerData, name: str, offset: int = 0) -> TakeDat
     }
     raw: list[RawRecord] = []
     if data.analog is not None:
-        analog = data.analog
-        carried["analog"] = {
-            "channels": analog.channel_count,
-            "per_frame": analog.per_frame,
-            "labels": analog.labels,
-            "rate_hz": analog.rate_hz,
-        }
-        for begin in range(0, frames, _ANALOG_FRAMES_PER_RECORD):
-            end = min(begin + _ANALOG_FRAMES_PER_RECORD, frames)
-            samples = analog.samples[begin * analog.per_frame : end * analog.per_frame]
-            raw.append(RawRecord(ANALOG_DEVICE, int(block.t_host_ns[begin]), samples.astype("<f4").tobytes()))
+        carried["analog"] = analog_layout(data.analog)
+        raw = analog_records(data.analog, block.t_host_ns)
     source = {
         "format": "c3d",
         "file": name,
@@ -88,6 +79,32 @@ def markers_to_take(data: c3d.MarkerData, name: str, offset: int = 0) -> TakeDat
     }
     header = TakeHeader(RigLayout("c3d", channels), data.rate_hz, 0, 0, source=source, markers=list(data.events))
     return TakeData(header, block, raw)
+
+
+def analog_layout(analog: c3d.Analog) -> dict[str, Any]:
+    """What ``source["c3d"]["analog"]`` says of analog channels (the samples are raw records)."""
+    return {
+        "channels": analog.channel_count,
+        "per_frame": analog.per_frame,
+        "labels": analog.labels,
+        "rate_hz": analog.rate_hz,
+    }
+
+
+def analog_records(analog: c3d.Analog, frame_times_ns: np.ndarray[Any, Any]) -> list[RawRecord]:
+    """``analog``'s samples as raw records of frames ``frame_times_ns``, one per chunk of frames."""
+    records = []
+    for begin in range(0, len(frame_times_ns), _ANALOG_FRAMES_PER_RECORD):
+        end = min(begin + _ANALOG_FRAMES_PER_RECORD, len(frame_times_ns))
+        samples = analog.samples[begin * analog.per_frame : end * analog.per_frame]
+        records.append(RawRecord(ANALOG_DEVICE, int(frame_times_ns[begin]), samples.astype("<f4").tobytes()))
+    return records
+
+
+def take_analog(data: TakeData, warnings: list[str]) -> c3d.Analog | None:
+    """The analog channels a take converted from C3D carries, or None (a problem goes to ``warnings``)."""
+    source = data.header.source
+    return _analog(data, (source.get("c3d") or {}) if source.get("format") == "c3d" else {}, warnings)
 
 
 def _analog(data: TakeData, carried: dict[str, Any], warnings: list[str]) -> c3d.Analog | None:

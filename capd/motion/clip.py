@@ -18,7 +18,10 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from capd.errors import FormatError
+from capd.formats.c3d import Analog
+from capd.formats.c3d_take import ANALOG_DEVICE, analog_layout, analog_records, take_analog
 from capd.frame import BoolArray, FloatArray
+from capd.motion.analog import frame_rows
 from capd.processing.rotations import euler_from_matrices
 from capd.takes.joints import Skeleton
 from capd.takes.model import FrameBlock, JointBlock, TakeData, TimeMarker, regular_times_ns
@@ -37,7 +40,8 @@ class Motion:
     is kept only by operations that pick frames unchanged (so a cut BVH keeps every digit);
     others drop it and it is computed again on the way out. ``residual`` and ``filled`` are the
     take's per-sample residuals and fill flags, carried to the nearest output frame.
-    ``raw_applies`` says whether the take's raw records (device bytes, a C3D's analog samples)
+    ``analog`` is a C3D's analog channels (``capd.motion.analog``), which every operation carries
+    with the frames. ``raw_applies`` says whether the take's other raw records (device bytes)
     still line up with the frames: operations that change the timeline clear it.
     """
 
@@ -55,6 +59,7 @@ class Motion:
     euler_deg: FloatArray | None = None
     rotates: bool = True
     raw_applies: bool = True
+    analog: Analog | None = None
 
     @property
     def frame_count(self) -> int:
@@ -82,7 +87,7 @@ class Motion:
 
 
 def select(motion: Motion, rows: slice | np.ndarray[Any, Any]) -> Motion:
-    """The frames at ``rows``, unchanged (markers are the caller's to move)."""
+    """The frames at ``rows``, unchanged, with their analog samples (markers are the caller's to move)."""
     return dataclasses.replace(
         motion,
         rotations=motion.rotations[rows],
@@ -91,6 +96,7 @@ def select(motion: Motion, rows: slice | np.ndarray[Any, Any]) -> Motion:
         residual=motion.residual[rows],
         filled=motion.filled[rows],
         euler_deg=None if motion.euler_deg is None else motion.euler_deg[rows],
+        analog=None if motion.analog is None else frame_rows(motion.analog, rows, motion.frame_count),
     )
 
 
@@ -172,6 +178,7 @@ def from_take(data: TakeData, name: str) -> Motion:
         raise FormatError(name, "has no frames")
     rate = stated_rate(rate)
     markers = tuple(sorted(header.markers, key=lambda m: m.time_s))
+    analog = take_analog(data, [])  # a take whose analog does not fit its frames is told of when written
     joints = frames.joints
     if header.skeleton is not None and joints is not None:
         skeleton = header.skeleton
@@ -191,6 +198,7 @@ def from_take(data: TakeData, name: str) -> Motion:
             skeleton=skeleton,
             euler_orders=tuple(joints.euler_orders),
             euler_deg=np.asarray(joints.euler_deg, dtype=np.float64),
+            analog=analog,
         )
     return Motion(
         name=name,
@@ -203,6 +211,7 @@ def from_take(data: TakeData, name: str) -> Motion:
         filled=np.asarray(frames.filled, dtype=bool),
         markers=markers,
         rotates=header.has_rotations,
+        analog=analog,
     )
 
 
@@ -228,9 +237,11 @@ def euler_angles(motion: Motion) -> FloatArray:
 
 def to_take(motion: Motion, template: TakeData) -> TakeData:
     """A take of ``motion`` shaped like ``template`` (the take it came from: rig, source, meta),
-    with ``template``'s raw records when they still line up with the frames."""
+    with its analog channels, and ``template``'s other raw records when they still line up with the frames."""
     header = template.header
     source = dict(header.source)
+    if motion.analog is not None and isinstance(source.get("c3d"), dict):
+        source["c3d"] = {**source["c3d"], "analog": analog_layout(motion.analog)}
     if "frame_time_s" in source:
         source["frame_time_s"] = 1.0 / motion.rate_hz
     if motion.skeleton is not None:
@@ -277,4 +288,7 @@ def to_take(motion: Motion, template: TakeData) -> TakeData:
         markers=list(motion.markers),
     )
     keeps_raw = motion.raw_applies and motion.frame_count == len(template.frames)
-    return TakeData(made_header, frames, list(template.raw) if keeps_raw else [])
+    raw = [r for r in template.raw if r.device != ANALOG_DEVICE] if keeps_raw else []
+    if motion.analog is not None:
+        raw += analog_records(motion.analog, frames.t_host_ns)
+    return TakeData(made_header, frames, raw)

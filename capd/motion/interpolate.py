@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from capd.frame import FloatArray
+from capd.motion.analog import TimeMap, retimed
 from capd.motion.clip import TIME_TOLERANCE_S, Motion
 from capd.motion.kernels import slerp_rows
 from capd.processing.rotations import kernel_input
@@ -44,12 +45,16 @@ def window_weights(frames: int) -> FloatArray:
     return smoothstep((np.arange(frames) + 1.0) / (frames + 1.0))
 
 
-def sample(motion: Motion, times_s: FloatArray) -> Motion:
+def sample(
+    motion: Motion, times_s: FloatArray, rate_hz: float | None = None, source_time: TimeMap | None = None
+) -> Motion:
     """The motion at ``times_s`` (clamped to its span): positions linear, rotations slerped.
 
     A time on a frame (within a nanosecond) gives that frame exactly; a sample between a valid
-    and a missing one is missing; residuals and fill flags come from the nearest frame. Markers
-    are the caller's to move.
+    and a missing one is missing; residuals and fill flags come from the nearest frame. Analog
+    channels are re-timed for frames at ``rate_hz`` (default the motion's) through
+    ``source_time`` (output seconds to source seconds; default linear between the frames' times,
+    on at their last step's speed). Markers are the caller's to move.
     """
     position = np.clip(np.asarray(times_s, dtype=np.float64) * motion.rate_hz, 0.0, motion.frame_count - 1)
     nearest = np.rint(position)
@@ -68,10 +73,29 @@ def sample(motion: Motion, times_s: FloatArray) -> Motion:
         rotations[between] = slerp(rotations[between], motion.rotations[after[between]], share[between, None])
     valid = motion.valid[before] & (on_frame[:, None] | motion.valid[after])
     near = nearest.astype(np.intp)
+    rate = motion.rate_hz if rate_hz is None else rate_hz
+    analog = None
+    if motion.analog is not None:
+        mapping = source_time or _frame_time_map(np.asarray(times_s, dtype=np.float64), rate)
+        analog = retimed(motion.analog, motion.rate_hz, rate, len(times_s), mapping)
     return motion.replace(
         rotations=rotations,
         positions=positions,
         valid=valid,
         residual=motion.residual[near],
         filled=motion.filled[near],
+        analog=analog,
     )
+
+
+def _frame_time_map(times_s: FloatArray, rate_hz: float) -> TimeMap:
+    """Output seconds to source seconds, linear between output frames (frame ``k`` at ``k / rate_hz``)
+    taken to ``times_s``, and on at the last step's speed after the last frame."""
+    frames = np.arange(len(times_s)) / rate_hz
+    speed = (times_s[-1] - times_s[-2]) * rate_hz if len(times_s) > 1 else 1.0
+
+    def source(t: FloatArray) -> FloatArray:
+        mapped: FloatArray = np.interp(t, frames, times_s) + np.maximum(t - frames[-1], 0.0) * speed
+        return mapped
+
+    return source

@@ -8,6 +8,10 @@ first joint between the root and the body that moves, so a still root stays wher
 facing is the body's local axis that lies most horizontal, projected on the ground. Over a
 transition window rotations are slerped and positions mixed with an eased weight (3u² − 2u³).
 Channel motions without a skeleton (markers, sensors) are joined as they are, without a move.
+Analog channels (a C3D's force plates, EMG) are joined end to end with their frames; in a window
+each frame keeps the samples of the operand it is nearer to, so every sample is a recorded one.
+Operands whose analog channels differ (other labels, order or rate, or none) are refused, naming
+them: a gait lab's analog is its force and EMG record, which must cover the whole result.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from scipy.spatial.transform import Rotation
 
 from capd.errors import FormatError
 from capd.frame import FloatArray
+from capd.motion.analog import check_joinable, chosen, joined
 from capd.motion.clip import Motion, rest_offsets_differ, same_hierarchy, select
 from capd.motion.interpolate import slerp, window_weights
 from capd.motion.timing import resample
@@ -123,19 +128,24 @@ def align(motion: Motion, frame: int, position: FloatArray, facing: float, axis:
 
 
 def mix(first: Motion, second: Motion, share: FloatArray) -> Motion:
-    """Frame by frame, ``share`` (T,) of the way from ``first`` to ``second`` (same shape)."""
+    """Frame by frame, ``share`` (T,) of the way from ``first`` to ``second`` (same shape); residuals,
+    fill flags and analog samples are the nearer operand's (analog is recorded, not blended)."""
     column = share[:, None]
     rotations = first.rotations
     if first.rotates:
         rotations = slerp(first.rotations, second.rotations, np.broadcast_to(column, first.valid.shape))
     positions = (1.0 - column[..., None]) * first.positions + column[..., None] * second.positions
     nearer_second = np.broadcast_to(column >= 0.5, first.valid.shape)
+    analog = None
+    if first.analog is not None and second.analog is not None:
+        analog = chosen(first.analog, second.analog, share >= 0.5)
     return first.replace(
         rotations=rotations,
         positions=positions,
         valid=first.valid & second.valid,
         residual=np.where(nearer_second, second.residual, first.residual),
         filled=np.where(nearer_second, second.filled, first.filled),
+        analog=analog,
     )
 
 
@@ -174,6 +184,7 @@ def concatenate(first: Motion, second: Motion, transition_s: float = 0.0, notes:
     blended into the first ``transition_s`` of ``second`` (the result is shorter by the window)."""
     notes = notes if notes is not None else []
     second = operand(first, second, notes)
+    check_joinable(first.analog, first.name, second.analog, second.name)
     frames = window_frames(first, transition_s, "--transition")
     if frames >= first.frame_count or frames > second.frame_count:
         short = second if frames > second.frame_count else first
@@ -215,6 +226,7 @@ def _joined(parts: list[Motion], markers: tuple[TimeMarker, ...], like: Motion) 
         filled=np.concatenate([p.filled for p in parts]),
         markers=markers,
         raw_applies=False,
+        analog=None if like.analog is None else joined([p.analog for p in parts if p.analog is not None]),
     )
 
 
@@ -223,6 +235,7 @@ def transition(first: Motion, second: Motion, window_s: float, notes: list[str] 
     ``second``'s first (aligned on the ground), for a scratchpad."""
     notes = notes if notes is not None else []
     second = operand(first, second, notes)
+    check_joinable(first.analog, first.name, second.analog, second.name)
     frames = window_frames(first, window_s, "--window")
     if frames < 1:
         raise FormatError(first.name, f"--window {window_s:g} s holds no frame at {first.rate_hz:g} Hz")

@@ -73,11 +73,12 @@ def cut(motion: Motion, start: TimeValue = 0.0, end: TimeValue | None = None) ->
 
 
 def resample(motion: Motion, rate_hz: float) -> Motion:
-    """The motion at ``rate_hz`` over the same span (rotations slerped, positions linear)."""
+    """The motion at ``rate_hz`` over the same span (rotations slerped, positions linear, analog
+    channels at the same rate when it is a whole multiple of ``rate_hz``, see ``capd.motion.analog``)."""
     if not math.isfinite(rate_hz) or rate_hz <= 0:
         raise UsageError(f"--rate {rate_hz:g}: a rate must be a positive number of frames per second")
     count = math.floor(motion.duration_s * rate_hz + FRAME_TOLERANCE) + 1
-    resampled = sample(motion, np.arange(count) / rate_hz)
+    resampled = sample(motion, np.arange(count) / rate_hz, rate_hz)
     return resampled.replace(rate_hz=float(rate_hz), raw_applies=False)
 
 
@@ -123,7 +124,12 @@ def warp(motion: Motion, keys: Sequence[tuple[float, float]], displacements: Seq
     sources, targets = warp_knots(motion, keys)
     count = math.floor(targets[-1] * motion.rate_hz + FRAME_TOLERANCE) + 1
     output_times = np.arange(count) / motion.rate_hz
-    warped = sample(motion, np.interp(output_times, targets, sources))
+
+    def source_time(t: FloatArray) -> FloatArray:  # on at normal speed after the last key
+        mapped: FloatArray = np.interp(t, targets, sources) + np.maximum(t - targets[-1], 0.0)
+        return mapped
+
+    warped = sample(motion, source_time(output_times), source_time=source_time)
     markers = tuple(TimeMarker(m.name, float(np.interp(m.time_s, sources, targets))) for m in motion.markers)
     warped = warped.replace(markers=markers, raw_applies=False)
     return displace(warped, displacements) if displacements else warped
