@@ -13,6 +13,7 @@ import pytest
 from capd.cli import main
 from capd.errors import FormatError
 from capd.formats.c3d import Analog
+from capd.formats.c3d_params import FLOAT, Parameter, Parameters
 from capd.formats.c3d_take import take_analog
 from capd.formats.convert import load
 from capd.motion import blending, joining, timing
@@ -138,6 +139,26 @@ def test_concat_refuses_operands_whose_analog_channels_differ(
     assert not out.exists()
 
 
+def test_concat_refuses_operands_whose_analog_calibration_differs(
+    pig: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    data = load(pig)
+    carried = data.header.source["c3d"]
+    parameters = Parameters.from_json(carried["parameters"])
+    analog = parameters.group("ANALOG")
+    assert analog is not None
+    analog.set(Parameter.of_number("GEN_SCALE", FLOAT, 2.0, "another amplifier gain"))
+    carried["parameters"] = parameters.to_json()
+    other = tmp_path / "other-gain.take"
+    write_take(other, data)
+    assert run("concat", pig, other, "-o", tmp_path / "joined.c3d") == 2
+    line = capsys.readouterr().err.strip()
+    assert "other-gain.take: its analog channels differ from" in line
+    assert "and 32 more have another offset or scale" in line
+    assert not (tmp_path / "joined.c3d").exists()
+    assert run("concat", pig, pig, "-o", tmp_path / "twice.c3d") == 0  # one file's calibration is its own
+
+
 def _with_analog(motion: Motion, per_frame: int = 4) -> Motion:
     """``motion`` with two analog channels numbering its samples (so each sample says where it came from)."""
     count = motion.frame_count * per_frame
@@ -164,8 +185,10 @@ def test_transition_cyclify_and_blend_carry_recorded_samples_frame_by_frame(shar
     assert np.all(np.diff(_blocks(loop), axis=1) == 1)
     joined = joining.concatenate(first, second, 0.1)
     assert _blocks(joined).shape == (joined.frame_count, 4)
-    blend = blending.blend([walk, walk], [0.3, 0.7])
-    np.testing.assert_array_equal(_blocks(blend), _blocks(walk))
+    assert walk.analog is not None
+    louder = walk.replace(analog=dataclasses.replace(walk.analog, samples=walk.analog.samples * 10))
+    blend = blending.blend([walk, louder], [0.3, 0.7])
+    np.testing.assert_array_equal(_blocks(blend), _blocks(walk))  # the first's, whose file the result keeps
     bare = dataclasses.replace(second, analog=None)
     with pytest.raises(FormatError, match=r"has no analog channels, .* has 2 \(EMG1, EMG2\)"):
         joining.concatenate(first, bare)

@@ -536,8 +536,15 @@ def analog_values(data: MarkerData) -> npt.NDArray[np.float64]:
     """The analog samples in their units: (stored − ANALOG:OFFSET) × ANALOG:SCALE × ANALOG:GEN_SCALE."""
     if data.analog is None:
         return np.zeros((data.frame_count, 0))
-    channels = data.analog.channel_count
-    parameters = data.parameters or Parameters()
+    offsets, gains = analog_calibration(data.parameters, data.analog.channel_count)
+    return np.asarray((data.analog.samples - offsets) * gains, dtype=np.float64)
+
+
+def analog_calibration(
+    parameters: Parameters | None, channels: int
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Per analog channel, ANALOG:OFFSET and ANALOG:SCALE × ANALOG:GEN_SCALE (value = (stored − offset) × gain)."""
+    parameters = parameters or Parameters()
 
     def per_channel(name: str, default: float, unsigned: bool = False) -> npt.NDArray[np.float64]:
         values: list[float] = []
@@ -552,9 +559,8 @@ def analog_values(data: MarkerData) -> npt.NDArray[np.float64]:
     fmt = parameters.get("ANALOG:FORMAT")
     unsigned = fmt is not None and fmt.type_code == CHAR and fmt.string().upper() == "UNSIGNED"
     offsets = per_channel("OFFSET", 0.0, unsigned)
-    scales = per_channel("SCALE", 1.0)
-    gen = _number(parameters, "ANALOG:GEN_SCALE") or 1.0
-    return np.asarray((data.analog.samples - offsets) * scales * gen, dtype=np.float64)
+    gains = per_channel("SCALE", 1.0) * (_number(parameters, "ANALOG:GEN_SCALE") or 1.0)
+    return offsets, gains
 
 
 def _header_events(header: dict[str, Any]) -> list[HeaderEvent]:

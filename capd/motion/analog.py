@@ -4,7 +4,7 @@ Analog channels run at a whole number of samples per point frame (``capd.formats
 the samples of frame ``k`` are rows ``k * per_frame`` to ``(k + 1) * per_frame``. Operations that
 pick frames pick their samples (``frame_rows``), so a cut's analog is the source's, sample for sample;
 joins put the operands' samples end to end (``joined``), and need the same channels at the same
-rate (``check_joinable``); operations that re-time the frames re-time the samples through the same
+rate and calibration (``check_joinable``); operations that re-time the frames re-time the samples through the same
 time map (``retimed``), each channel interpolated linearly. A resample keeps the analog rate when
 it is a whole multiple of the new point rate (force plates stay at 1000 Hz when markers go from
 100 Hz to 50 Hz, and the kept samples are the recorded ones), else keeps the samples per frame
@@ -47,8 +47,16 @@ def chosen(first: Analog, second: Analog, second_frames: np.ndarray[Any, Any]) -
     return dataclasses.replace(first, samples=np.where(pick, second.samples, first.samples))
 
 
-def check_joinable(first: Analog | None, first_name: str, other: Analog | None, other_name: str) -> None:
-    """FormatError naming ``other`` and the channels when its analog cannot follow ``first``'s."""
+def check_joinable(
+    first: Analog | None,
+    first_name: str,
+    other: Analog | None,
+    other_name: str,
+    calibrations: tuple[FloatArray | None, FloatArray | None] = (None, None),
+) -> None:
+    """FormatError naming ``other`` and the channels when its analog cannot follow ``first``'s:
+    other channels, order or rate, or (``calibrations``: each (2, C) offsets and gains, None
+    when unknown) another calibration, under which its samples would read as other forces."""
     if first is None and other is None:
         return
     if first is None or other is None:
@@ -71,6 +79,14 @@ def check_joinable(first: Analog | None, first_name: str, other: Analog | None, 
         problems.append("has them in another order")
     if not problems and (first.per_frame != other.per_frame or not np.isclose(first.rate_hz, other.rate_hz)):
         problems.append(f"runs at {other.rate_hz:g} Hz, {first_name} at {first.rate_hz:g} Hz")
+    mine, theirs = calibrations
+    if not problems and mine is not None and theirs is not None:
+        differ = ~np.all(np.isclose(mine, theirs, rtol=1e-6, atol=0.0), axis=0)
+        if np.any(differ):
+            problems.append(
+                f"{_listed([label for label, d in zip(other.labels, differ, strict=True) if d])} "
+                "have another offset or scale (ANALOG:OFFSET, SCALE, GEN_SCALE)"
+            )
     if problems:
         raise FormatError(other_name, f"its analog channels differ from {first_name}'s: " + "; ".join(problems))
 

@@ -11,8 +11,8 @@ Rotations are averaged as rotations: a running slerp (each operand slerped in by
 the weight so far, on the hemisphere of the blend), never as Euler angles; positions by weight.
 A part ``(k, JOINT)`` gives the subtree from JOINT to operand k; a joint under two parts belongs
 to the nearer one; joints no part covers take the weighted blend. A root's translation follows
-whoever owns the root. Residuals, fill flags and analog channels are the heaviest operand's
-(analog samples are recorded, never averaged), on the result's timeline.
+whoever owns the root. Residuals and fill flags are the heaviest operand's; analog channels
+(recorded, never averaged) are the first's, whose timeline, skeleton and file the result keeps.
 """
 
 from __future__ import annotations
@@ -100,7 +100,7 @@ def blend(
         filled=heaviest.filled,
         markers=markers,
         raw_applies=False,
-        analog=heaviest.analog,
+        analog=operands[0].analog,
     )
 
 

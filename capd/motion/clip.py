@@ -18,7 +18,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from capd.errors import FormatError
-from capd.formats.c3d import Analog
+from capd.formats.c3d import Analog, analog_calibration
+from capd.formats.c3d_params import Parameters
 from capd.formats.c3d_take import ANALOG_DEVICE, analog_layout, analog_records, take_analog
 from capd.frame import BoolArray, FloatArray
 from capd.motion.analog import frame_rows
@@ -41,8 +42,9 @@ class Motion:
     others drop it and it is computed again on the way out. ``residual`` and ``filled`` are the
     take's per-sample residuals and fill flags, carried to the nearest output frame.
     ``analog`` is a C3D's analog channels (``capd.motion.analog``), which every operation carries
-    with the frames. ``raw_applies`` says whether the take's other raw records (device bytes)
-    still line up with the frames: operations that change the timeline clear it.
+    with the frames, and ``analog_calibration`` their (2, C) offsets and gains as the file says.
+    ``raw_applies`` says whether the take's other raw records (device bytes) still line up with
+    the frames: operations that change the timeline clear it.
     """
 
     name: str
@@ -60,6 +62,7 @@ class Motion:
     rotates: bool = True
     raw_applies: bool = True
     analog: Analog | None = None
+    analog_calibration: FloatArray | None = None
 
     @property
     def frame_count(self) -> int:
@@ -179,6 +182,11 @@ def from_take(data: TakeData, name: str) -> Motion:
     rate = stated_rate(rate)
     markers = tuple(sorted(header.markers, key=lambda m: m.time_s))
     analog = take_analog(data, [])  # a take whose analog does not fit its frames is told of when written
+    calibration = None
+    carried = header.source.get("c3d") or {}
+    if analog is not None and carried.get("parameters"):
+        parameters = Parameters.from_json(carried["parameters"])
+        calibration = np.stack(analog_calibration(parameters, analog.channel_count))
     joints = frames.joints
     if header.skeleton is not None and joints is not None:
         skeleton = header.skeleton
@@ -199,6 +207,7 @@ def from_take(data: TakeData, name: str) -> Motion:
             euler_orders=tuple(joints.euler_orders),
             euler_deg=np.asarray(joints.euler_deg, dtype=np.float64),
             analog=analog,
+            analog_calibration=calibration,
         )
     return Motion(
         name=name,
@@ -212,6 +221,7 @@ def from_take(data: TakeData, name: str) -> Motion:
         markers=markers,
         rotates=header.has_rotations,
         analog=analog,
+        analog_calibration=calibration,
     )
 
 

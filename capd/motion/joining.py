@@ -10,7 +10,7 @@ transition window rotations are slerped and positions mixed with an eased weight
 Channel motions without a skeleton (markers, sensors) are joined as they are, without a move.
 Analog channels (a C3D's force plates, EMG) are joined end to end with their frames; in a window
 each frame keeps the samples of the operand it is nearer to, so every sample is a recorded one.
-Operands whose analog channels differ (other labels, order or rate, or none) are refused, naming
+Operands whose analog channels differ (other labels, order, rate or calibration, or none) are refused, naming
 them: a gait lab's analog is its force and EMG record, which must cover the whole result.
 """
 
@@ -184,7 +184,9 @@ def concatenate(first: Motion, second: Motion, transition_s: float = 0.0, notes:
     blended into the first ``transition_s`` of ``second`` (the result is shorter by the window)."""
     notes = notes if notes is not None else []
     second = operand(first, second, notes)
-    check_joinable(first.analog, first.name, second.analog, second.name)
+    check_joinable(
+        first.analog, first.name, second.analog, second.name, (first.analog_calibration, second.analog_calibration)
+    )
     frames = window_frames(first, transition_s, "--transition")
     if frames >= first.frame_count or frames > second.frame_count:
         short = second if frames > second.frame_count else first
@@ -235,7 +237,9 @@ def transition(first: Motion, second: Motion, window_s: float, notes: list[str] 
     ``second``'s first (aligned on the ground), for a scratchpad."""
     notes = notes if notes is not None else []
     second = operand(first, second, notes)
-    check_joinable(first.analog, first.name, second.analog, second.name)
+    check_joinable(
+        first.analog, first.name, second.analog, second.name, (first.analog_calibration, second.analog_calibration)
+    )
     frames = window_frames(first, window_s, "--window")
     if frames < 1:
         raise FormatError(first.name, f"--window {window_s:g} s holds no frame at {first.rate_hz:g} Hz")
