@@ -4,6 +4,7 @@
 time-warps; ``filtering`` low-passes and filters by frequency bands; ``joining`` concatenates,
 makes transitions and loops with the root aligned on the ground; ``blending`` blends with
 weights, by skeleton parts and synchronised by time markers; ``markers`` edits time markers and
-their BVH sidecar text; ``recipe`` reads and evaluates a tree of operations. The command line
+their BVH sidecar text; ``analog`` carries a C3D's analog channels through them all; ``recipe``
+reads and evaluates a tree of operations. The command line
 (``capd motion``) reads and writes the files.
 """

@@ -1,14 +1,14 @@
 """A C3D's analog channels (force plates, EMG) carried through the motion operations with the frames; no file I/O.
 
 Analog channels run at a whole number of samples per point frame (``capd.formats.c3d.Analog``):
-the samples of frame ``k`` are rows ``k * per_frame`` to ``(k + 1) * per_frame``. Operations that
-pick frames pick their samples (``frame_rows``), so a cut's analog is the source's, sample for sample;
-joins put the operands' samples end to end (``joined``), and need the same channels at the same
-rate and calibration (``check_joinable``); operations that re-time the frames re-time the samples through the same
-time map (``retimed``), each channel interpolated linearly. A resample keeps the analog rate when
-it is a whole multiple of the new point rate (force plates stay at 1000 Hz when markers go from
-100 Hz to 50 Hz, and the kept samples are the recorded ones), else keeps the samples per frame
-(the analog rate scales with the point rate).
+the samples of frame ``k`` are rows ``k * per_frame`` to ``(k + 1) * per_frame``. Operations
+that pick frames pick their samples (``frame_rows``), so a cut's analog is the source's, sample
+for sample; joins put the operands' samples end to end (``joined``), and need the same channels
+at the same rate and calibration (``check_joinable``); operations that re-time the frames
+re-time the samples through the same time map (``retimed``), each channel interpolated
+linearly. A resample keeps the analog rate when it is a whole multiple of the new point rate
+(force plates stay at 1000 Hz when markers go from 100 Hz to 50 Hz, and the kept samples are
+the recorded ones), else keeps the samples per frame (the analog rate scales with the point rate).
 """
 
 from __future__ import annotations

@@ -10,8 +10,9 @@ transition window rotations are slerped and positions mixed with an eased weight
 Channel motions without a skeleton (markers, sensors) are joined as they are, without a move.
 Analog channels (a C3D's force plates, EMG) are joined end to end with their frames; in a window
 each frame keeps the samples of the operand it is nearer to, so every sample is a recorded one.
-Operands whose analog channels differ (other labels, order, rate or calibration, or none) are refused, naming
-them: a gait lab's analog is its force and EMG record, which must cover the whole result.
+Operands whose analog channels differ (other labels, order, rate or calibration, or none) are
+refused, naming them: a gait lab's analog is its force and EMG record, which must cover the
+whole result under one calibration.
 """
 
 from __future__ import annotations
