@@ -291,6 +291,11 @@ def test_raw_records_are_kept_while_the_timeline_is_and_a_note_says_when_not(
     assert run("filter", take, "-o", tmp_path / "soft.take", "--lowpass", "5") == 0
     assert [r.data for r in load(tmp_path / "soft.take").raw] == [b"\x01\x02"] * 4
     capsys.readouterr()
-    assert run("cut", take, "-o", tmp_path / "piece.take", "--to", "0.5") == 0
+    assert run("cut", take, "-o", tmp_path / "piece.take", "--from", "5f", "--to", "25f") == 0
+    assert "not carried" not in capsys.readouterr().err
+    times = data.frames.t_host_ns
+    kept = load(tmp_path / "piece.take").raw  # those of frames 10 and 20, moved with them
+    assert [r.t_host_ns for r in kept] == [int(t - times[5] + times[0]) for t in (times[10], times[20])]
+    assert run("resample", take, "-o", tmp_path / "fast.take", "--rate", "60") == 0
     assert "4 raw records (fastrak) are not carried" in capsys.readouterr().err
-    assert load(tmp_path / "piece.take").raw == []
+    assert load(tmp_path / "fast.take").raw == []

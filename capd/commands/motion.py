@@ -259,7 +259,7 @@ def write_result(motion: Motion, template: TakeData, output: str, force: bool) -
     """Write ``motion`` as ``output``, with a markers sidecar beside a BVH."""
     data = to_take(motion, template)
     device_records = [r for r in template.raw if r.device != ANALOG_DEVICE]
-    if device_records and not any(r.device != ANALOG_DEVICE for r in data.raw):
+    if device_records and not motion.raw_applies:
         devices = ", ".join(sorted({record.device for record in device_records}))
         print(
             f"capd: note: {output}: {len(device_records)} raw records ({devices}) are not carried: "

@@ -25,7 +25,7 @@ from capd.frame import BoolArray, FloatArray
 from capd.motion.analog import frame_rows
 from capd.processing.rotations import euler_from_matrices
 from capd.takes.joints import Skeleton
-from capd.takes.model import FrameBlock, JointBlock, TakeData, TimeMarker, regular_times_ns
+from capd.takes.model import FrameBlock, JointBlock, RawRecord, TakeData, TimeMarker, regular_times_ns
 from capd.takes.motion import JointMotion, motion_to_take
 
 _PLACEHOLDER_ORDER = "ZXY"  # Euler order computed for joints without rotation channels (never written)
@@ -44,7 +44,8 @@ class Motion:
     ``analog`` is a C3D's analog channels (``capd.motion.analog``), which every operation carries
     with the frames, and ``analog_calibration`` their (2, C) offsets and gains as the file says.
     ``raw_applies`` says whether the take's other raw records (device bytes) still line up with
-    the frames: operations that change the timeline clear it.
+    the frames, from its frame ``raw_first`` on (a cut moves it): operations that change the
+    timeline clear it.
     """
 
     name: str
@@ -61,6 +62,7 @@ class Motion:
     euler_deg: FloatArray | None = None
     rotates: bool = True
     raw_applies: bool = True
+    raw_first: int = 0
     analog: Analog | None = None
     analog_calibration: FloatArray | None = None
 
@@ -297,8 +299,27 @@ def to_take(motion: Motion, template: TakeData) -> TakeData:
         source=source,
         markers=list(motion.markers),
     )
-    keeps_raw = motion.raw_applies and motion.frame_count == len(template.frames)
-    raw = [r for r in template.raw if r.device != ANALOG_DEVICE] if keeps_raw else []
+    raw = _device_records(motion, template) if motion.raw_applies else []
     if motion.analog is not None:
         raw += analog_records(motion.analog, frames.t_host_ns)
     return TakeData(made_header, frames, raw)
+
+
+def _device_records(motion: Motion, template: TakeData) -> list[RawRecord]:
+    """``template``'s raw records (not analog) of the frames ``motion`` kept, moved with them:
+    from frame ``raw_first``'s time to the next kept frame's (all before the first frame, or after
+    the last, when the motion starts or ends with the take)."""
+    times = template.frames.t_host_ns
+    first, stop = motion.raw_first, motion.raw_first + motion.frame_count
+    if stop > len(times):
+        return []
+    begin = int(times[first]) if first > 0 else None
+    end = int(times[stop]) if stop < len(times) else None
+    shift = int(times[0]) - int(times[first]) if len(times) else 0
+    return [
+        dataclasses.replace(record, t_host_ns=record.t_host_ns + shift)
+        for record in template.raw
+        if record.device != ANALOG_DEVICE
+        and (begin is None or record.t_host_ns >= begin)
+        and (end is None or record.t_host_ns < end)
+    ]

@@ -69,7 +69,7 @@ def cut(motion: Motion, start: TimeValue = 0.0, end: TimeValue | None = None) ->
         for m in motion.markers
         if offset - TIME_TOLERANCE_S <= m.time_s < stop / motion.rate_hz - TIME_TOLERANCE_S
     )
-    return picked.replace(markers=markers, raw_applies=motion.raw_applies and stop - first == motion.frame_count)
+    return picked.replace(markers=markers, raw_first=motion.raw_first + first)
 
 
 def resample(motion: Motion, rate_hz: float) -> Motion:
