@@ -4,7 +4,8 @@ The motion is the shared ASF/AMC take (597 frames at 120 Hz, 31 joints), repeate
 ``--seconds``; each operation runs ``--repeat`` times on one core (BLAS threads pinned to one)
 and the best run is reported as milliseconds per second of motion and as a multiple of real
 time. The target is every operation at least 100× real time. Writing a file (forward kinematics,
-Euler angles) is timed too, for scale, though it is the formats' cost, not the library's.
+Euler angles) is timed too, for scale, though it is the formats' cost, not the library's. Rows
+"+ analog" carry 38 analog channels at 1200 Hz (10 samples a frame), as a gait lab's C3D does.
 
     .venv/bin/python bench/motion.py [--seconds 20] [--repeat 5]
 """
@@ -24,6 +25,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from capd.formats.c3d import Analog  # noqa: E402
 from capd.formats.convert import load  # noqa: E402
 from capd.motion import blending, filtering, joining, timing  # noqa: E402
 from capd.motion.clip import Motion, from_take, select, to_take  # noqa: E402
@@ -62,6 +64,9 @@ def main() -> int:
     )
     other_marked = other_marked.replace(markers=other_marked.markers[: len(marked.markers)])
     marked = marked.replace(markers=marked.markers[: len(other_marked.markers)])
+    rng = np.random.default_rng(1)
+    samples = rng.standard_normal((motion.frame_count * 10, 38)).astype(np.float32)
+    analog = motion.replace(analog=Analog(samples, 10, [f"A{k}" for k in range(38)], motion.rate_hz * 10))
     operations: dict[str, Callable[[], object]] = {
         "cut (middle half)": lambda: timing.cut(motion, motion.duration_s / 4, motion.duration_s * 3 / 4),
         "resample 120 -> 100 Hz": lambda: timing.resample(motion, 100.0),
@@ -82,6 +87,9 @@ def main() -> int:
         "blend 3 by weights": lambda: blending.blend([motion, other, motion], [0.2, 0.5, 0.3]),
         "blend by parts": lambda: blending.blend([motion, other], parts=[(0, "root"), (1, "lowerback")]),
         "blend with --sync": lambda: blending.blend([marked, other_marked], sync=True),
+        "resample 120 -> 100 Hz + analog": lambda: timing.resample(analog, 100.0),
+        "warp (3 keys) + analog": lambda: timing.warp(analog, [(1.0, 1.5), (5.0, 4.0), (10.0, 10.0)]),
+        "concat, 0.5 s transition + analog": lambda: joining.concatenate(analog, analog, 0.5),
         "(writing: to a take, FK + Euler)": lambda: to_take(motion, data),  # type: ignore[arg-type]
     }
     seconds = motion.duration_s
