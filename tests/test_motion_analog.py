@@ -223,3 +223,5 @@ def test_compose_finds_bare_names_in_the_takes_folder(
     line = capsys.readouterr().err.strip().splitlines()[-1]
     assert "nowhere.bvh: no such file, nor a motion of that name in the takes folder" in line
     assert str(takes) in line
+    assert run("mark", "walk2", "--add", "beat@0.5", "--takes", takes) == 0  # the single commands too
+    assert [(m.name, m.time_s) for m in load(takes / "walk2.take").header.markers] == [("beat", 0.5)]

@@ -372,7 +372,7 @@ def run_mark(args: argparse.Namespace) -> int:
             motion = remove_markers(motion, removed)
         motion = add_markers(motion, args.add)
         if args.add or args.remove:
-            _mark_in_place(name, library.takes[name], motion)
+            _mark_in_place(library.path(name), library.takes[name], motion)
     if args.list or not (args.add or args.remove):
         for marker in motion.markers:
             print(f"{marker.name}\t{marker.time_s:.6f}")
