@@ -34,6 +34,13 @@ def analog_of(path: Path) -> np.ndarray:
     return values
 
 
+def event_seconds(path: Path) -> np.ndarray:
+    """EVENT:TIMES' seconds (ezc3d gives some files' (2, n) minutes and seconds flattened)."""
+    times = np.asarray(ezc3d.c3d(str(path))["parameters"]["EVENT"]["TIMES"]["value"])
+    seconds: np.ndarray = times.reshape(-1, 2)[:, 1] if times.ndim == 1 else times[1]
+    return seconds
+
+
 def analog_rate(path: Path) -> float:
     return float(ezc3d.c3d(str(path))["parameters"]["ANALOG"]["RATE"]["value"][0])
 
@@ -56,6 +63,11 @@ def test_cut_keeps_the_analog_samples_of_its_frames_exactly(pig: Path, tmp_path:
     events = [(m.name, round(m.time_s, 6)) for m in load(pig).header.markers if 1 <= m.time_s < 2.5]
     assert events
     assert [(m.name, round(m.time_s + 1, 6)) for m in load(out).header.markers] == events
+    header = [ezc3d.c3d(str(path))["header"]["points"]["first_frame"] for path in (pig, out)]
+    assert header[1] == header[0] + 100  # the piece keeps the trial's frame numbers (ezc3d counts from 0)
+    trial, piece_times = (event_seconds(path) for path in (pig, out))
+    assert np.isin(np.round(piece_times, 4), np.round(trial, 4)).all()  # the trial's own event times
+    assert len(piece_times) == len(events)
 
 
 def test_concat_of_two_cuts_gives_the_whole_analog_and_events_back(pig: Path, tmp_path: Path) -> None:

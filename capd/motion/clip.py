@@ -254,6 +254,9 @@ def to_take(motion: Motion, template: TakeData) -> TakeData:
     source = dict(header.source)
     if motion.analog is not None and isinstance(source.get("c3d"), dict):
         source["c3d"] = {**source["c3d"], "analog": analog_layout(motion.analog)}
+    if source.get("format") == "c3d" and motion.raw_applies and motion.raw_first:
+        # a cut C3D keeps its frames' numbers, so its events' times and frames match the trial's
+        source["first_frame"] = int(source.get("first_frame", 1)) + motion.raw_first
     if "frame_time_s" in source:
         source["frame_time_s"] = 1.0 / motion.rate_hz
     if motion.skeleton is not None:
