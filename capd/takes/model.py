@@ -120,8 +120,8 @@ class TakeHeader:
         )
 
 
-WALL_NS_RANGE = (0, 253_402_300_799 * 10**9)
-"""Wall-clock times a take may state: the Unix epoch to the end of year 9999 (what dates can show)."""
+WALL_NS_RANGE = (0, 253_402_128_000 * 10**9)
+"""Wall-clock times a take may state: the Unix epoch to 9999-12-30 UTC (a date in any time zone)."""
 _INT64 = (-(2**63), 2**63 - 1)
 _MISSING = object()
 
