@@ -130,7 +130,7 @@ def test_a_flock_missing_a_bird_says_which() -> None:
 def test_options_and_registry() -> None:
     options, problems = parse_options(FlockOptions, {"birds": 20, "init": ["zz"], "range_in": 48}, "device.fob")
     assert options is None
-    assert {p.where for p in problems} == {"device.fob.range_in"}
+    assert {p.where for p in problems} == {"device.fob.range_in", "device.fob.birds", "device.fob.init[0]"}  # one pass
     options, problems = parse_options(FlockOptions, {"birds": 20, "init": ["zz"]}, "device.fob")
     assert {p.where for p in problems} == {"device.fob.birds", "device.fob.init[0]"}
     assert family("flock") is FAMILY

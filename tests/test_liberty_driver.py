@@ -142,7 +142,7 @@ def test_a_patriot_refuses_a_third_station() -> None:
 def test_options_are_checked_through_capd_options() -> None:
     options, problems = parse_options(PatriotOptions, {"sensors": [1, 3], "units": "feet"}, "device.pat")
     assert options is None
-    assert {p.where for p in problems} == {"device.pat.units"}
+    assert {p.where for p in problems} == {"device.pat.units", "device.pat.sensors"}  # both in one pass
     options, problems = parse_options(PatriotOptions, {"sensors": [1, 3]}, "device.pat")
     assert options is None
     assert "sensors must be 1-2" in problems[0].what

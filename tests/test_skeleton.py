@@ -145,7 +145,10 @@ def test_toml_syntax_error_is_one_problem(tmp_path: Path) -> None:
 
 def test_the_rigs_sdf_is_checked_once_and_stages_that_need_one_say_so() -> None:
     device = {"name": "f", "driver": "fastrak", "link": "sim://fastrak"}
-    for kind in ("fill", "angles"):
+    with pytest.raises(ConfigError) as magnetic:  # a marker fill on a rig of 6-DOF sensors
+        build_config({"rig": {"sdf": "cmu-41"}, "device": [device], "stage": [{"kind": "fill"}]}, "rig.toml")
+    assert [p.where for p in magnetic.value.problems] == ["stage[0].kind"]
+    for kind in ("angles",):
         with pytest.raises(ConfigError) as missing:
             build_config({"rig": {"sdf": "nope"}, "device": [device], "stage": [{"kind": kind}]}, "rig.toml")
         assert [p.where for p in missing.value.problems] == ["rig.sdf"]
