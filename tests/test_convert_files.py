@@ -47,10 +47,13 @@ def test_c3d_to_take_to_c3d_keeps_values_gaps_labels_and_rate(tmp_path: Path, so
     # capd writes float32 millimetres: half a unit in the last place of the largest coordinate
     resolution_m = float(np.spacing(np.float32(np.abs(original.positions).max() * 1e3))) * 1e-3
     np.testing.assert_allclose(back.positions, original.positions, rtol=0, atol=resolution_m)
-    residual_step_m = max(1e-5, float(original.residual.max()) / 255) * 1.001  # one byte of steps
+    # one residual step: the file's own POINT:SCALE (kept when the residuals fit it), or one byte of steps
+    own_step_m = abs(original.parameters.get("POINT:SCALE").number()) * original.metres_per_unit  # type: ignore[union-attr]
+    residual_step_m = max(1e-5, float(original.residual.max()) / 255, own_step_m) * 1.001
     np.testing.assert_allclose(back.residual, original.residual, rtol=0, atol=residual_step_m)
 
 
+@pytest.mark.slow
 def test_a_take_longer_than_65535_frames_goes_to_c3d_and_back(tmp_path: Path) -> None:
     count = 70_000
     layout = RigLayout("long", [Channel(name, ChannelKind.MARKER, "cam", i) for i, name in enumerate("AB")])
@@ -200,6 +203,7 @@ def _amc_positions_by_independent_fk(asf: Path, amc: Path) -> dict[str, np.ndarr
 
 
 @needs_data
+@pytest.mark.slow
 def test_asf_amc_to_take_to_bvh_gives_the_asf_amc_joint_positions(tmp_path: Path) -> None:
     amc = DATA / "bvh" / "cmu_11_01.amc"
     asf = DATA / "bvh" / "cmu_11.asf"

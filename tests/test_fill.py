@@ -61,6 +61,7 @@ def test_donors_come_from_the_link_first(take: MarkerData, donors: tuple[list[li
     assert take.index("Male:LSHN") in candidates[knee]  # the next segment, for whole-link gaps
 
 
+@pytest.mark.slow
 def test_offline_fill_of_100_ms_gaps_is_within_a_few_millimetres(
     take: MarkerData, donors: tuple[list[list[int]], list[list[int]]]
 ) -> None:
@@ -76,6 +77,7 @@ def test_offline_fill_of_100_ms_gaps_is_within_a_few_millimetres(
     assert np.median(errors) < 2.0
 
 
+@pytest.mark.slow
 def test_offline_fill_of_a_whole_link_uses_the_neighbouring_links(
     take: MarkerData, donors: tuple[list[list[int]], list[list[int]]]
 ) -> None:
@@ -152,6 +154,7 @@ def test_gap_interpolation_matches_scipy_on_a_real_path(take: MarkerData, method
         assert np.allclose(interpolate_gap((frames, path), context, at, method), expected, rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_live_deformation_models_need_the_measured_history(
     take: MarkerData, donors: tuple[list[list[int]], list[list[int]]]
 ) -> None:
@@ -295,10 +298,11 @@ def test_fill_command_bad_inputs_exit_2_and_leave_nothing(tmp_path: Path, capsys
 def test_angles_command_writes_named_columns(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "angles.csv"
     assert main(["angles", str(TAKE), "--sdf", "cmu-41", "-o", str(out)]) == 0
-    lines = out.read_text(encoding="utf-8").splitlines()
-    assert lines[0].startswith("# robust link lengths (m): ")
-    header = lines[1].split(",")
+    every_line = out.read_text(encoding="utf-8").splitlines()
+    lines = [line for line in every_line if not line.startswith("#")]
+    assert any(line.startswith("# robust link lengths (m): ") for line in every_line if line.startswith("#"))
+    header = lines[0].split(",")
     assert header[:2] == ["frame", "time_s"]
     assert "left_knee:Z:deg" in header and "left_thigh:rel_yz:deg" in header and "left_thigh:length:m" in header
-    assert len(lines) == 2 + 810
-    assert all(len(line.split(",")) == len(header) for line in lines[2:])
+    assert len(lines) == 1 + 810
+    assert all(len(line.split(",")) == len(header) for line in lines[1:])

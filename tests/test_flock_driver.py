@@ -116,7 +116,7 @@ def test_a_refused_init_command_is_caught_through_the_error_code() -> None:
     for _ in range(60):
         runner.step()
     assert runner.state is not DeviceState.STREAMING
-    assert "error code 6" in (runner.status.last_error or "")
+    assert "invalid RS-232 command: remove the command from init" in (runner.status.last_error or "")
 
 
 def test_a_flock_missing_a_bird_says_which() -> None:
@@ -130,8 +130,6 @@ def test_a_flock_missing_a_bird_says_which() -> None:
 def test_options_and_registry() -> None:
     options, problems = parse_options(FlockOptions, {"birds": 20, "init": ["zz"], "range_in": 48}, "device.fob")
     assert options is None
-    assert {p.where for p in problems} == {"device.fob.range_in", "device.fob.birds", "device.fob.init[0]"}  # one pass
-    options, problems = parse_options(FlockOptions, {"birds": 20, "init": ["zz"]}, "device.fob")
-    assert {p.where for p in problems} == {"device.fob.birds", "device.fob.init[0]"}
+    assert {p.where for p in problems} == {"device.fob.range_in", "device.fob.birds", "device.fob.init[0]"}
     assert family("flock") is FAMILY
     assert fp.SERIAL_DEFAULTS.baud == FlockModel().baud

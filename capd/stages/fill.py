@@ -1,6 +1,7 @@
 """The live gap-fill stage: fills a marker rig's lost markers from the ring's measured history; numerics elsewhere.
 
-Donors come from the rig's skeleton (``capd.donors``), the numerics from
+Donors come from the rig's skeleton (``capd.donors``) or, without one, from every other marker,
+ranked by the filler's own rigidity statistics (``capd.processing.donors``); the numerics from
 ``capd.processing.fill``; a gap's deformation model learns from the measured frames the rig's
 ring holds (``Ring.history``, read in place), so the stage keeps no history of its own.
 """
@@ -10,8 +11,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from capd.donors import donor_candidates, marker_source
-from capd.errors import ConfigError, Problem
+from capd.errors import Problem
 from capd.frame import Frame
+from capd.processing.donors import every_other
 from capd.processing.fill import LiveFiller
 from capd.rig_context import RigContext
 from capd.ring import Ring
@@ -20,7 +22,7 @@ from capd.stages import StageSpec
 
 @dataclass(frozen=True)
 class FillOptions:
-    """``[[stage]] kind = "fill"``: live gap filling of a marker rig (its skeleton: ``[rig] sdf``)."""
+    """``[[stage]] kind = "fill"``: live gap filling of a marker rig (donors from ``[rig] sdf`` if set)."""
 
     source: str | None = None  # the SDF's marker source; its first one if unset
     donors: int = 4
@@ -44,20 +46,8 @@ class FillStage:
     name = "fill"
 
     def __init__(self, options: FillOptions, context: RigContext) -> None:
-        if context.skeleton is None:
-            raise ConfigError("[rig]", [Problem("sdf", "a fill stage needs the rig's skeleton")])
-        source = marker_source(context.skeleton, options.source)
-        candidates, peers = donor_candidates(context.skeleton, source, context.layout.names)
-        self.filler = LiveFiller(
-            candidates,
-            context.rate_hz,
-            donors=options.donors,
-            max_extrapolate_s=options.max_extrapolate_s,
-            stats_halflife_s=options.stats_halflife_s,
-            link_peers=peers,
-            neighbours=options.neighbours,
-            history_s=options.history_s,
-        )
+        # The rig's gap filler when this stage comes first (an optical tracker predicts from it too).
+        self.filler = context.gap_filler or live_filler(options, context)
         self.ring: Ring = context.ring
 
     def process(self, frame: Frame) -> Frame:
@@ -70,9 +60,30 @@ class FillStage:
         return frame
 
 
+def live_filler(options: FillOptions, context: RigContext) -> LiveFiller:
+    """The live gap filler a fill stage with ``options`` steps over the rig ``context`` describes."""
+    if context.skeleton is None:  # any marker set: the filler ranks every other marker itself
+        candidates, peers = every_other(len(context.layout))
+    else:
+        source = marker_source(context.skeleton, options.source)
+        candidates, peers = donor_candidates(context.skeleton, source, context.layout.names)
+    return LiveFiller(
+        candidates,
+        context.rate_hz,
+        donors=options.donors,
+        max_extrapolate_s=options.max_extrapolate_s,
+        stats_halflife_s=options.stats_halflife_s,
+        link_peers=peers,
+        neighbours=options.neighbours,
+        history_s=options.history_s,
+    )
+
+
 def history_frames(options: FillOptions, rate_hz: float) -> int:
     """The measured frames a fill stage reads from the ring (and the frame being filled)."""
     return round(options.history_s * rate_hz) + 1
 
 
-SPEC = StageSpec(kind="fill", options=FillOptions, build=FillStage, needs_skeleton=True, history_frames=history_frames)
+SPEC = StageSpec(
+    kind="fill", options=FillOptions, build=FillStage, history_frames=history_frames, gap_filler=live_filler
+)

@@ -2,9 +2,9 @@
 
 ``open_link(url, defaults)`` returns an unopened ``Link``. Schemes: ``serial://PATH?baud=…``
 (pyserial, whose own ``loop://``, ``socket://`` and ``spy://`` URLs pass straight through),
-``usb://VID:PID`` (pyusb bulk endpoints) and ``hid://VID:PID`` (hidapi). Only the modules of this
-package import pyserial, pyusb or hidapi, and they translate those libraries' exceptions into
-``capd.errors.LinkError`` once.
+``usb://VID:PID`` (pyusb bulk endpoints), ``hid://VID:PID`` (hidapi) and ``lsl://…`` (an LSL
+stream, ``drivers/lsl/link.py``). Only the modules of this package import pyserial, pyusb or
+hidapi, and they translate those libraries' exceptions into ``capd.errors.LinkError`` once.
 """
 
 from __future__ import annotations
@@ -62,6 +62,7 @@ SCHEMES: dict[str, str] = {
     "usb": "capd.drivers.links.usb:open_usb_url",
     "hid": "capd.drivers.links.hid:open_hid_url",
     "replay": "capd.takes.replay_link:open_replay",
+    "lsl": "capd.drivers.lsl.link:open_lsl",
 }
 
 
