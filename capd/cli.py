@@ -41,9 +41,17 @@ def build_parser(commands: Sequence[str] = COMMANDS) -> argparse.ArgumentParser:
 def report_input_error(error: InputError) -> None:
     if isinstance(error, ConfigError | SkeletonError):
         for line in error.lines() or [error.path]:
-            print(f"capd: {line}", file=sys.stderr)
+            print(f"capd: {printable(line)}", file=sys.stderr)
     else:
-        print(f"capd: {error}", file=sys.stderr)
+        print(f"capd: {printable(str(error))}", file=sys.stderr)
+
+
+def printable(text: str) -> str:
+    """``text`` on one line with nothing a terminal would act on: a message quoting a hostile
+    file (a C3D parameter's name, a take's device) cannot break lines or send escape sequences."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
 class OneLineFormatter(logging.Formatter):
@@ -92,7 +100,7 @@ class ThreadCrashes:
         self.crashed.append(name)
         if self.debug:
             self._previous(crash)
-        print(f"capd: {name} stopped on an unexpected {_describe(crash.exc_value)}", file=sys.stderr)
+        print(f"capd: {name} stopped on an unexpected {printable(_describe(crash.exc_value))}", file=sys.stderr)
         if callable(signal.getsignal(signal.SIGTERM)):
             signal.raise_signal(signal.SIGTERM)
 
@@ -141,7 +149,7 @@ def _run(argv: Sequence[str] | None) -> int:
             report_input_error(error)
             return error.exit_status
         except CapdError as error:
-            print(f"capd: {error}", file=sys.stderr)
+            print(f"capd: {printable(str(error))}", file=sys.stderr)
             return 1
         except KeyboardInterrupt:
             return 130
@@ -149,7 +157,7 @@ def _run(argv: Sequence[str] | None) -> int:
             if args.debug:
                 raise
             print(
-                f"capd {args.command}{_files(args)}: unexpected {_describe(error)} "
+                f"capd {args.command}{printable(_files(args))}: unexpected {printable(_describe(error))} "
                 "(a bug in capd: --debug shows where)",
                 file=sys.stderr,
             )

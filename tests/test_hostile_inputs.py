@@ -335,3 +335,13 @@ def test_the_safety_net_gives_one_line_and_debug_gives_the_traceback(
 def test_chunk_reader_refuses_a_short_index(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="index chunk is 2 bytes"):
         chunks.decode_index(memoryview(b"\x01\x00"))
+
+
+def test_a_message_quoting_a_hostile_name_stays_on_one_line_without_escapes(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "\x1b[2J\nrm.bvh"
+    path.write_text(_bvh("\u00b2"), encoding="utf-8")
+    text = _refused(["convert", str(path), str(tmp_path / "a.take")], capsys, "not a count in digits 0-9")
+    assert text.count("\n") == 1 and "\x1b" not in text
+    assert "\\x1b[2J\\nrm.bvh" in text
