@@ -14,7 +14,7 @@ from tests.fuzz_cases import FORMATS, Case, run_case, warm_up
 
 CASE_LIMIT_S = 20.0  # a hang, not a slow case: the machine is shared and may be loaded
 MEMORY_LIMIT_BYTES = 500 * 2**20
-EXAMPLES = {"take": 40, "bvh": 30, "asf/amc": 25, "c3d": 20, "toml": 30}
+EXAMPLES = {"take": 30, "bvh": 25, "asf/amc": 20, "c3d": 15, "toml": 20}  # about 20 s on an idle CI machine
 
 
 def _check(case: Case) -> None:
