@@ -3,8 +3,8 @@
 Parts are joined by `` | `` in order of what an operator must see first: each device and its
 counters, frames in and out with the rate, latency, errors, channels the rig does not list, and
 the outputs that need attention. When the line is wider than the terminal it is shortened first
-(devices by name and state only, one frame count when in and out agree, latency without its
-legend) and then cut with an ellipsis, so it is redrawn in place instead of wrapping and scrolling.
+(devices by name and state only, frames sent only, latency without its legend) and then cut with
+an ellipsis, so it is redrawn in place instead of wrapping and scrolling.
 """
 
 from __future__ import annotations
@@ -54,7 +54,8 @@ def _rig_texts(status: dict[str, Any], *, short: bool = False) -> list[str]:
     latency_text = (f"latency {latency['median']:.2f}/{latency['p99']:.2f} ms" + ("" if short else " (median/p99)")
                     if latency else "latency -")
     frames_in, frames_out = status["frames_in"], status["frames_out"]
-    counts = f"frames {frames_in}" if short and frames_in == frames_out else f"frames in {frames_in} out {frames_out}"
+    # Short: frames sent only (in and out differ by the frame in flight, or by frames lost to an error).
+    counts = f"frames {frames_out}" if short else f"frames in {frames_in} out {frames_out}"
     errors = status["output_errors"] + sum(
         c["errors"] for o in status["outputs"] for c in o.get("destinations", {}).values())
     texts = [f"{counts} {status['rate_hz']:.1f} Hz",
