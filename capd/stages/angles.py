@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from capd.errors import ConfigError, Problem, SkeletonError
-from capd.frame import BoolArray, FloatArray, Frame, JointFrame
+from capd.frame import BoolArray, FloatArray, Frame, JointFrame, LinkFrame
 from capd.processing.paper_angles import link_angles, robust_lengths
 from capd.processing.rotation_kernels import AngleMemory, AnglePlan, PosePlan, joint_pose, local_angles
 from capd.processing.rotations import IndexArray, RotationSolver, euler_axes, kernel_input
@@ -238,7 +238,9 @@ def source_for(skeleton: Skeleton, name: str | None) -> Source:
 
 
 class AnglesStage:
-    """Live angle extraction: fills ``frame.joints``; link lengths are read from the ring's measured frames."""
+    """Live angle extraction: fills ``frame.joints`` and ``frame.links`` (the paper's link angles,
+    each link's length now, its first-frame length and its robust length, the latter read from
+    the ring's measured frames)."""
 
     name = "angles"
 
@@ -249,6 +251,7 @@ class AnglesStage:
         self.model = JointModel(context.skeleton, source_for(context.skeleton, options.source), context.layout.names)
         self.ring = context.ring
         self.state = AngleState()
+        self.first_lengths: FloatArray = np.full(len(self.model.link_names), np.nan)  # the paper's estimate
         warm_up = Frame.empty(len(context.layout))  # compiles the kernels now, not on the first live frame
         self.model.angles(warm_up.positions[None], warm_up.valid[None], warm_up.rotations[None], state=AngleState())
 
@@ -282,6 +285,18 @@ class AnglesStage:
             euler_deg=angles.euler_deg[0],
             euler_orders=self.model.orders,
             valid=angles.rotations_valid[0] & angles.positions_valid[0],
+        )
+        vectors = angles.link_vectors[0]
+        lengths = np.sqrt(np.einsum("ij,ij->i", vectors, vectors))
+        unseen = np.isnan(self.first_lengths)
+        self.first_lengths[unseen] = lengths[unseen]
+        frame.links = LinkFrame(
+            names=self.model.link_names,
+            absolute_deg=angles.absolute_deg[0],
+            relative_deg=angles.relative_deg[0],
+            length_m=lengths,
+            first_length_m=self.first_lengths.copy(),
+            robust_length_m=self.link_lengths,
         )
         return frame
 
