@@ -55,10 +55,8 @@ from capd.errors import FormatError
 from capd.files import write_atomically
 from capd.formats.c3d_params import (
     CHAR,
-    DEC,
     FLOAT,
     INT16,
-    INTEL,
     MIPS,
     PROCESSOR_NAMES,
     Group,
@@ -417,7 +415,8 @@ class C3DReader:
         block = words[:, : 4 * layout.points].reshape(len(words), layout.points, 4).astype(np.float64)
         coordinates = block[:, :, :3] * (1.0 if layout.is_float else layout.scale)
         word = np.round(block[:, :, 3])
-        word_int: npt.NDArray[np.int64] = np.where(np.isfinite(word), word, -1.0).astype(np.int64)
+        word = np.clip(np.where(np.isfinite(word), word, -1.0), -32768, 65535)  # a 16-bit word, however stored
+        word_int: npt.NDArray[np.int64] = word.astype(np.int64)
         word_int = np.where(word_int > 32767, word_int - 65536, word_int)  # an unsigned reading of a negative word
         finite = np.all(np.isfinite(coordinates), axis=2)
         valid = (word_int >= 0) & finite & np.any(coordinates != 0, axis=2)
@@ -483,8 +482,7 @@ class C3DReader:
 def events_of(parameters: Parameters, first_frame: int, rate_hz: float) -> list[TimeMarker]:
     """The ``EVENT`` group as time markers in seconds from the first frame, in time order.
 
-    A marker's name is the event's side and label (``"Left Foot Strike"``), or its label alone
-    for a ``General`` event, so a marker named without a side comes back as it was written."""
+    A marker's name is the event's context and label (``"Left Foot Strike"``)."""
     group = parameters.group("EVENT") or parameters.group("EVENTS")
     if group is None:
         return []
@@ -501,7 +499,7 @@ def events_of(parameters: Parameters, first_frame: int, rate_hz: float) -> list[
     for k in range(min(count, len(times) // 2)):
         label = labels[k] if k < len(labels) else f"event{k + 1}"
         context = contexts[k] if k < len(contexts) else ""
-        name = label if context.strip() == "General" else f"{context} {label}".strip()
+        name = f"{context} {label}".strip()
         markers.append(TimeMarker(name, float(times[2 * k] * 60 + times[2 * k + 1]) - start_s))
     return sorted(markers, key=lambda m: m.time_s)
 
@@ -597,7 +595,8 @@ class C3DStream:
             if size < 1024:
                 raise FormatError(self.name, f"not a C3D file (only {size} bytes)")
             self.reader = C3DReader(self.handle, size)
-            self.rotations = self.reader.rotations()
+            with np.errstate(invalid="ignore", over="ignore"):
+                self.rotations = self.reader.rotations()
             self.head = self._head()
         except FormatError:
             self.close()
@@ -648,10 +647,12 @@ class C3DStream:
         try:
             for begin, words in reader.chunks(chunk_frames):
                 rows = slice(begin, begin + len(words))
-                positions, valid, residual, filled = reader.points(words)
+                with np.errstate(invalid="ignore", over="ignore"):  # NaN or huge words: missing samples
+                    positions, valid, residual, filled = reader.points(words)
+                    samples = None if head.analog is None else reader.analog(words)
                 analog = None
-                if head.analog is not None:
-                    analog = dataclasses.replace(head.analog, samples=reader.analog(words))
+                if head.analog is not None and samples is not None:
+                    analog = dataclasses.replace(head.analog, samples=samples)
                 rotations = None if self.rotations is None else rows_of_rotations(self.rotations, rows)
                 yield head.replace(
                     positions=positions,
@@ -760,8 +761,8 @@ def _events_group(data: MarkerData, parameters: Parameters) -> None:
         if context in ("Left", "Right", "General") and rest:
             contexts.append(context)
             labels.append(rest)
-        else:
-            contexts.append("General")
+        else:  # no context: the name comes back as it was
+            contexts.append("")
             labels.append(marker.name)
     start_s = (first_frame - 1) / rate_hz
     times = np.zeros((len(events), 2), dtype="<f4")
@@ -961,6 +962,3 @@ def _pad(handle: BinaryIO) -> None:
     remainder = handle.tell() % 512
     if remainder:
         handle.write(b"\x00" * (512 - remainder))
-
-
-__all__ = ["DEC", "INTEL", "MIPS", "Analog", "MarkerData", "Rotations", "analog_values", "read_c3d", "write_c3d"]
