@@ -5,6 +5,7 @@ from __future__ import annotations
 import socket
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -56,12 +57,18 @@ class OscReceiver:
         with self._changed:
             return sum(1 for a, _ in self.received.messages if a == address)
 
-    def wait_for(self, address: str, count: int, timeout_s: float = 15.0) -> list[list[Any]]:
-        """Block until ``count`` messages at ``address`` arrived; return their arguments."""
+    def wait_for(
+        self,
+        address: str,
+        count: int,
+        timeout_s: float = 15.0,
+        accept: Callable[[list[Any]], bool] = lambda args: True,
+    ) -> list[list[Any]]:
+        """Block until ``count`` messages at ``address`` (that ``accept`` takes) arrived; return their arguments."""
         deadline = time.monotonic() + timeout_s
         with self._changed:
             while True:
-                found = [args for a, args in self.received.messages if a == address]
+                found = [args for a, args in self.received.messages if a == address and accept(args)]
                 if len(found) >= count:
                     return found
                 remaining = deadline - time.monotonic()
@@ -74,4 +81,3 @@ class OscReceiver:
         self._stop.set()
         self._thread.join(5)
         self.sock.close()
-

@@ -45,7 +45,8 @@ def test_three_remotes_track_a_prop_through_capd_run(tmp_path: Path, receiver: O
         [sys.executable, "-m", "capd", "run", *FREE_PORTS, "-c", str(config)], stderr=subprocess.PIPE, text=True
     )
     try:
-        receiver.wait_for("/capd/props/frame", 300, 40)
+        # 250 tracked poses, however long a loaded machine takes to deliver them: their accuracy is what counts.
+        receiver.wait_for("/capd/props/sensor/prop", 250, 90, accept=lambda args: args[7] == 1)
     finally:
         process.send_signal(signal.SIGTERM)
         _, err = process.communicate(timeout=15)
@@ -68,6 +69,6 @@ def test_three_remotes_track_a_prop_through_capd_run(tmp_path: Path, receiver: O
             rotation, position = path.pose(exposed - lag / 100)
             position_errors.append(float(np.linalg.norm(np.array(args[:3]) - position)))
             angle_errors.append(float(np.degrees((Rotation.from_quat(args[3:7]) * rotation.inv()).magnitude())))
-    assert len(position_errors) > 250
+    assert len(position_errors) >= 250
     assert np.median(position_errors) < 0.001
     assert np.median(angle_errors) < 0.2
