@@ -18,7 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from capd.errors import Problem, SkeletonError
+from capd.errors import FormatError, Problem, SkeletonError
+from capd.files import read_text
 
 SHIPPED_DIR = Path(__file__).resolve().parent / "sdf"
 
@@ -157,11 +158,13 @@ def _load(path: Path, seen: tuple[Path, ...]) -> Skeleton:
         shipped = ", ".join(shipped_names())
         raise SkeletonError(where, [Problem("", f"no such skeleton file (shipped SDFs: {shipped})")])
     try:
-        document = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
+        document = tomllib.loads(read_text(path, "an SDF"))
+    except FormatError as error:  # not a regular file, unreadable, not text
+        raise SkeletonError(where, [Problem("", error.what)]) from None
+    except tomllib.TOMLDecodeError as error:
         raise SkeletonError(where, [Problem("", f"not valid TOML: {error}")]) from error
-    except OSError as error:
-        raise SkeletonError(where, [Problem("", f"cannot read: {error.strerror or error}")]) from error
+    except RecursionError:  # tomllib recurses into nested tables and lists
+        raise SkeletonError(where, [Problem("", "nested too deep to be an SDF")]) from None
     base: Skeleton | None = None
     header = document.get("skeleton")
     extends = header.get("extends") if isinstance(header, dict) else None

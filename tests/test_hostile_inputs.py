@@ -17,7 +17,9 @@ import numpy as np
 import pytest
 
 from capd.cli import main
+from capd.errors import FormatError
 from capd.frame import Channel, ChannelKind, RigLayout
+from capd.optical.calibration import load_calibration
 from capd.takes import chunks
 from capd.takes.chunks import Kind
 from capd.takes.model import FrameBlock, TakeData, TakeHeader
@@ -345,3 +347,22 @@ def test_a_message_quoting_a_hostile_name_stays_on_one_line_without_escapes(
     text = _refused(["convert", str(path), str(tmp_path / "a.take")], capsys, "not a count in digits 0-9")
     assert text.count("\n") == 1 and "\x1b" not in text
     assert "\\x1b[2J\\nrm.bvh" in text
+
+
+def test_an_sdf_nested_past_tomllib_and_a_device_as_sdf_are_refused(
+    tmp_path: Path, shared_data: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    walk = str(shared_data / "bvh" / "bandai_walk_normal_002.bvh")
+    deep = tmp_path / "deep.toml"
+    deep.write_text("[skeleton]\nx = " + "[" * 3000 + "]" * 3000 + "\n")
+    _refused(["angles", walk, "--sdf", str(deep), "-o", str(tmp_path / "a.csv")], capsys, "nested too deep")
+    assert not (tmp_path / "a.csv").exists()
+
+
+def test_a_calibration_that_is_a_device_or_nested_past_tomllib_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(FormatError, match="not a regular file"):
+        load_calibration("/dev/zero")
+    deep = tmp_path / "cameras.toml"
+    deep.write_text("x = " + "[" * 3000 + "]" * 3000 + "\n")
+    with pytest.raises(FormatError, match="nested too deep"):
+        load_calibration(deep)

@@ -27,7 +27,7 @@ from scipy.sparse import lil_matrix
 from scipy.spatial.transform import Rotation
 
 from capd.errors import FormatError
-from capd.files import write_text_atomically
+from capd.files import read_text, write_text_atomically
 from capd.frame import FloatArray
 from capd.optical.camera import Camera, CameraRig, Intrinsics, as_triple
 from capd.optical.epipolar import NO_BLOB, match
@@ -351,12 +351,11 @@ def load_calibration(path: str | Path) -> list[Camera]:
     """The cameras of a calibration file; ``FormatError`` naming the file and what is wrong."""
     where = str(path)
     try:
-        with open(path, "rb") as handle:
-            document = tomllib.load(handle)
-    except OSError as exc:
-        raise FormatError(where, f"cannot read: {exc.strerror or exc}") from exc
+        document = tomllib.loads(read_text(path, "a calibration"))  # a regular file only: never /dev/zero
     except tomllib.TOMLDecodeError as exc:
         raise FormatError(where, f"not TOML: {exc}") from exc
+    except RecursionError:  # tomllib recurses into nested tables and lists
+        raise FormatError(where, "nested too deep to be a calibration") from None
     tables = document.get("camera")
     if not isinstance(tables, list) or not tables:
         raise FormatError(where, "no [[camera]] tables")
