@@ -31,8 +31,10 @@ class MonitorPageHook(BuildHookInterface):  # type: ignore[type-arg]
         web = root / "capd" / "web"
         built = sorted((web / "dist").glob("*"))
         sources = [*(web / "src").glob("*"), web / "build.mjs", root / "package-lock.json"]
-        if built and (web / "dist" / "index.html").is_file() and min(p.stat().st_mtime for p in built) >= _newest(
-            sources
+        if (
+            built
+            and (web / "dist" / "index.html").is_file()
+            and min(p.stat().st_mtime for p in built) >= _newest(sources)
         ):
             return
         if not (root / "package.json").is_file():

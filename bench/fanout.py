@@ -33,8 +33,15 @@ def frame_of(layout: RigLayout, joints: bool) -> Frame:
     frame.valid[:] = True
     if joints:
         rotations = Rotation.random(24, rng=2).as_quat()
-        frame.joints = JointFrame([f"j{j}" for j in range(24)], rng.normal(size=(24, 3)), rotations, rotations,
-                                  np.zeros((24, 3)), ["ZXY"] * 24, np.ones(24, dtype=bool))
+        frame.joints = JointFrame(
+            [f"j{j}" for j in range(24)],
+            rng.normal(size=(24, 3)),
+            rotations,
+            rotations,
+            np.zeros((24, 3)),
+            ["ZXY"] * 24,
+            np.ones(24, dtype=bool),
+        )
     return frame
 
 

@@ -49,7 +49,8 @@ def fastrak_config(tty: str, port: int, stations: int, extra_config: str) -> str
         f'[rig]\nname = "bench"\n\n[[device]]\nname = "fastrak"\ndriver = "fastrak"\n'
         f'link = "serial://{tty}"\nstations = {list(range(1, stations + 1))}\n'
         f'watchdog_s = 2.0\n\n[[output]]\nkind = "osc"\ndestinations = ["127.0.0.1:{port}"]\n'
-        f"{extra_config}\n")
+        f"{extra_config}\n"
+    )
 
 
 @contextmanager
@@ -65,8 +66,12 @@ def capd_on_a_pty(config: Callable[[str, int], str]) -> Iterator[tuple[int, sock
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "bench.toml"
         path.write_text(config(os.ttyname(slave), receiver.getsockname()[1]))
-        capd = subprocess.Popen([sys.executable, "-m", "capd", "run", "-c", str(path)],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        capd = subprocess.Popen(
+            [sys.executable, "-m", "capd", "run", "-c", str(path)],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         try:
             yield master, receiver, capd
         finally:
@@ -124,9 +129,11 @@ def latencies_ms(writes: list[int], arrivals: list[tuple[int, int]], first_count
 
 
 def summary(latencies: np.ndarray) -> str:
-    return (f"{len(latencies)} frames, latency median {np.median(latencies):.3f} ms, "
-            f"p99 {np.percentile(latencies, 99):.3f} ms, max {latencies.max():.3f} ms "
-            "(budget: median <= 0.3 ms, p99 <= 1 ms)")
+    return (
+        f"{len(latencies)} frames, latency median {np.median(latencies):.3f} ms, "
+        f"p99 {np.percentile(latencies, 99):.3f} ms, max {latencies.max():.3f} ms "
+        "(budget: median <= 0.3 ms, p99 <= 1 ms)"
+    )
 
 
 def run_case(stations: int, rate_hz: float, frames: int, extra_config: str) -> np.ndarray:
@@ -134,8 +141,13 @@ def run_case(stations: int, rate_hz: float, frames: int, extra_config: str) -> n
         return _drive(master, receiver, (stations, rate_hz, frames), capd)
 
 
-def _drive(master: int, receiver: socket.socket, case: tuple[int, float, int],
-           capd: subprocess.Popen[str], writes: list[int] | None = None) -> np.ndarray:
+def _drive(
+    master: int,
+    receiver: socket.socket,
+    case: tuple[int, float, int],
+    capd: subprocess.Popen[str],
+    writes: list[int] | None = None,
+) -> np.ndarray:
     """Drive one case; ``writes`` (when given) gets each cycle's write time."""
     stations, rate_hz, frames = case
     model = FastrakModel(stations=stations, baud=115200)
@@ -184,8 +196,9 @@ def encoder_ratio(stations: int, repeats: int = 2000) -> tuple[float, float]:
 
     python-osc is handed the very messages capd encoded (decoded back into address, type tags
     and arguments), so the comparison holds whatever the schema carries."""
-    layout = RigLayout("bench", [Channel(f"fastrak-{i}", ChannelKind.SENSOR, "fastrak", i)
-                                 for i in range(1, stations + 1)])
+    layout = RigLayout(
+        "bench", [Channel(f"fastrak-{i}", ChannelKind.SENSOR, "fastrak", i) for i in range(1, stations + 1)]
+    )
     frame = Frame.empty(stations, seq=7, t_host_ns=time.monotonic_ns())
     frame.valid[:] = True
     encoder = FrameEncoder(layout, payload=65000)
@@ -230,8 +243,10 @@ def main() -> int:
         print(f"{name:>7}: {summary(latencies)}")
     for stations in (4, 16):
         ours, theirs = encoder_ratio(stations)
-        print(f"OSC encoding, {stations} sensors: capd {ours:.1f} us/frame, python-osc {theirs:.1f} us/frame "
-              f"for the same bytes ({theirs / ours:.0f}x)")
+        print(
+            f"OSC encoding, {stations} sensors: capd {ours:.1f} us/frame, python-osc {theirs:.1f} us/frame "
+            f"for the same bytes ({theirs / ours:.0f}x)"
+        )
     return 0
 
 

@@ -31,8 +31,10 @@ from capd.outputs.vmc import HUMAN_BODY_BONES, VmcOptions, VmcOutput
 
 def python_osc_datagrams(datagrams: list[bytes]) -> Callable[[], list[bytes]]:
     """A python-osc encoder of the same messages in the same bundles (decoded once, up front)."""
-    plan = [[(m.message.address, list(m.message.params), _tags(m.message.dgram)) for m in OscPacket(d).messages]
-            for d in datagrams]
+    plan = [
+        [(m.message.address, list(m.message.params), _tags(m.message.dgram)) for m in OscPacket(d).messages]
+        for d in datagrams
+    ]
 
     def encode() -> list[bytes]:
         out = []
@@ -51,7 +53,7 @@ def python_osc_datagrams(datagrams: list[bytes]) -> Callable[[], list[bytes]]:
 
 def _tags(dgram: bytes) -> str:
     start = dgram.index(b",")
-    return dgram[start + 1:dgram.index(b"\x00", start)].decode()
+    return dgram[start + 1 : dgram.index(b"\x00", start)].decode()
 
 
 def per_call_us(function: Callable[[], object], seconds: float) -> float:
@@ -76,8 +78,9 @@ def vmc_default_rig() -> Callable[[], list[bytes]]:
     layout = RigLayout("default", [Channel(f"fastrak-{i}", ChannelKind.SENSOR, "fastrak", i) for i in range(1, 5)])
     output = VmcOutput(VmcOptions(), layout, clock)
     frame = Frame.empty(4, seq=1, t_host_ns=clock.now_ns())
-    frame.rotations[:] = Rotation.from_euler("ZXY", np.random.default_rng(1).uniform(-90, 90, (4, 3)),
-                                             degrees=True).as_quat()
+    frame.rotations[:] = Rotation.from_euler(
+        "ZXY", np.random.default_rng(1).uniform(-90, 90, (4, 3)), degrees=True
+    ).as_quat()
     frame.valid[:] = True
     return lambda: output.encode(frame, osc.IMMEDIATELY)
 
@@ -92,9 +95,15 @@ def capd_sensors_and_joints() -> Callable[[], list[bytes]]:
     frame.valid[:] = True
     names = [f"joint{j}" for j in range(24)]
     rotations = Rotation.random(24, rng=4).as_quat()
-    frame.joints = JointFrame(names=names, positions=rng.normal(size=(24, 3)), local_rotations=rotations,
-                              global_rotations=rotations, euler_deg=rng.uniform(-90, 90, (24, 3)),
-                              euler_orders=["ZXY"] * 24, valid=np.ones(24, dtype=bool))
+    frame.joints = JointFrame(
+        names=names,
+        positions=rng.normal(size=(24, 3)),
+        local_rotations=rotations,
+        global_rotations=rotations,
+        euler_deg=rng.uniform(-90, 90, (24, 3)),
+        euler_orders=["ZXY"] * 24,
+        valid=np.ones(24, dtype=bool),
+    )
     return lambda: encoder.datagrams(frame, osc.IMMEDIATELY, 0.2)
 
 
@@ -103,16 +112,20 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=1.0, help="time per measurement")
     args = parser.parse_args()
     print(f"{'frame':<36} {'datagrams':>9} {'bytes':>6} {'capd µs':>8} {'python-osc µs':>14} {'ratio':>6}")
-    for label, ours in (("55 VMC bones, one bundle", bones55()),
-                        ("VMC default rig (21 bones + 3)", vmc_default_rig()),
-                        ("capd: 16 sensors + 24 joints", capd_sensors_and_joints())):
+    for label, ours in (
+        ("55 VMC bones, one bundle", bones55()),
+        ("VMC default rig (21 bones + 3)", vmc_default_rig()),
+        ("capd: 16 sensors + 24 joints", capd_sensors_and_joints()),
+    ):
         datagrams = ours()
         reference = python_osc_datagrams(datagrams)
         assert reference() == datagrams, f"{label}: python-osc's bytes differ"
         ours_us = per_call_us(ours, args.seconds)
         reference_us = per_call_us(reference, args.seconds)
-        print(f"{label:<36} {len(datagrams):>9} {sum(map(len, datagrams)):>6} {ours_us:>8.1f} "
-              f"{reference_us:>14.1f} {reference_us / ours_us:>5.0f}×")
+        print(
+            f"{label:<36} {len(datagrams):>9} {sum(map(len, datagrams)):>6} {ours_us:>8.1f} "
+            f"{reference_us:>14.1f} {reference_us / ours_us:>5.0f}×"
+        )
 
 
 if __name__ == "__main__":

@@ -63,8 +63,12 @@ class RigOptions:
         return problems
 
 
-SECTIONS: dict[str, type[Any]] = {"status": StatusOptions, "control": ControlOptions, "http": HttpOptions,
-                                   "discovery": DiscoveryOptions}
+SECTIONS: dict[str, type[Any]] = {
+    "status": StatusOptions,
+    "control": ControlOptions,
+    "http": HttpOptions,
+    "discovery": DiscoveryOptions,
+}
 
 
 @dataclass(frozen=True)
@@ -107,8 +111,10 @@ class Config:
 
     def describe_devices(self) -> list[dict[str, Any]]:
         """The devices and their settings, as a take's header records them."""
-        return [{"name": d.name, "family": d.family.name, "link": d.link, "options": dataclasses.asdict(d.options)}
-                for d in self.devices]
+        return [
+            {"name": d.name, "family": d.family.name, "link": d.link, "options": dataclasses.asdict(d.options)}
+            for d in self.devices
+        ]
 
 
 _DEVICE_KEYS = frozenset({"name", "driver", "link", "channel_names"})
@@ -136,8 +142,9 @@ def _device(table: Any, where: str, problems: list[Problem]) -> DeviceConfig | N
             problems.append(Problem(f"{where}.link", f"no simulator {urlsplit(link).netloc!r} (known: {known})"))
     else:
         defaults = found.serial_defaults if found is not None else None
-        problems.extend(Problem(f"{where}.link{'.' + p.where if p.where else ''}", p.what)
-                        for p in link_problems(link, defaults))
+        problems.extend(
+            Problem(f"{where}.link{'.' + p.where if p.where else ''}", p.what) for p in link_problems(link, defaults)
+        )
     names = table.get("channel_names", [])
     if not isinstance(names, list) or not all(isinstance(n, str) and n for n in names):
         problems.append(Problem(f"{where}.channel_names", "expected a list of names"))
@@ -150,8 +157,9 @@ def _device(table: Any, where: str, problems: list[Problem]) -> DeviceConfig | N
     return DeviceConfig(str(name), found, str(link), options, tuple(names))
 
 
-def _kinded(table: Any, where: str, registry: Mapping[str, str], problems: list[Problem],
-            lookup: Any) -> tuple[Any, Any] | None:
+def _kinded(
+    table: Any, where: str, registry: Mapping[str, str], problems: list[Problem], lookup: Any
+) -> tuple[Any, Any] | None:
     if not isinstance(table, dict):
         problems.append(Problem(where, "expected a table"))
         return None
@@ -169,8 +177,7 @@ def build_config(data: Mapping[str, Any], source: str) -> Config:
     """Check a parsed TOML document; a ``ConfigError`` lists every problem in it."""
     problems: list[Problem] = []
     known = {"rig", "device", "stage", "output", *SECTIONS}
-    problems.extend(Problem(k, f"unknown section (known: {', '.join(sorted(known))})")
-                    for k in data if k not in known)
+    problems.extend(Problem(k, f"unknown section (known: {', '.join(sorted(known))})") for k in data if k not in known)
     rig, rig_problems = parse_options(RigOptions, data.get("rig", {}), "rig")
     problems.extend(rig_problems)
     devices: list[DeviceConfig] = []
@@ -183,8 +190,9 @@ def build_config(data: Mapping[str, Any], source: str) -> Config:
         if device is not None:
             devices.append(device)
     names = [d.name for d in devices]
-    problems.extend(Problem("device", f"two devices are called {n!r}") for n in sorted(set(names))
-                    if names.count(n) > 1)
+    problems.extend(
+        Problem("device", f"two devices are called {n!r}") for n in sorted(set(names)) if names.count(n) > 1
+    )
     if rig is not None and rig.leader is not None and rig.leader not in names:
         problems.append(Problem("rig.leader", f"no device is called {rig.leader!r}"))
     if rig is not None and rig.kind != "sensors":
@@ -193,8 +201,9 @@ def build_config(data: Mapping[str, Any], source: str) -> Config:
             problems.append(Problem("rig.kind", f"unknown rig kind {rig.kind!r}"))
         else:
             moved = [k for k in ("sdf", "rate_hz") if k in rig.assembler]
-            problems.extend(Problem(f"rig.assembler.{k}", f"the rig's {k} is stated once: set [rig] {k} instead")
-                            for k in moved)
+            problems.extend(
+                Problem(f"rig.assembler.{k}", f"the rig's {k} is stated once: set [rig] {k} instead") for k in moved
+            )
             table = {k: v for k, v in rig.assembler.items() if k not in moved}
             problems.extend(parse_options(spec.options, table, "rig.assembler")[1])
     stage_tables = _tables(data, "stage", problems)
@@ -204,15 +213,26 @@ def build_config(data: Mapping[str, Any], source: str) -> Config:
     stage_tables = [{k: v for k, v in t.items() if k != "sdf"} if isinstance(t, dict) else t for t in stage_tables]
     stages = [_kinded(t, f"stage[{i}]", STAGES, problems, stage_spec) for i, t in enumerate(stage_tables)]
     if rig is not None and rig.sdf is None:
-        problems.extend(Problem(f"stage[{i}]", f"a {s[0].kind} stage needs the rig's skeleton: set [rig] sdf")
-                        for i, s in enumerate(stages) if s is not None and s[0].needs_skeleton)
+        problems.extend(
+            Problem(f"stage[{i}]", f"a {s[0].kind} stage needs the rig's skeleton: set [rig] sdf")
+            for i, s in enumerate(stages)
+            if s is not None and s[0].needs_skeleton
+        )
     rig_table = data.get("rig", {})
     if not isinstance(rig_table, dict) or rig_table.get("kind", "sensors") == "sensors":
-        problems.extend(Problem(f"stage[{i}].kind", "fill fills optical markers, and this rig (kind = \"sensors\") "
-                                "has 6-DOF sensors only: remove the stage or make the rig optical")
-                        for i, t in enumerate(stage_tables) if _is_kind(t, "fill"))
-    outputs = [_kinded(t, f"output[{i}]", OUTPUTS, problems, output_spec)
-               for i, t in enumerate(_tables(data, "output", problems))]
+        problems.extend(
+            Problem(
+                f"stage[{i}].kind",
+                'fill fills optical markers, and this rig (kind = "sensors") '
+                "has 6-DOF sensors only: remove the stage or make the rig optical",
+            )
+            for i, t in enumerate(stage_tables)
+            if _is_kind(t, "fill")
+        )
+    outputs = [
+        _kinded(t, f"output[{i}]", OUTPUTS, problems, output_spec)
+        for i, t in enumerate(_tables(data, "output", problems))
+    ]
     sections: dict[str, Any] = {}
     for name, cls in SECTIONS.items():
         if name in data:
@@ -293,9 +313,17 @@ def default_config() -> Config:
     return build_config(parse_toml(default_config_text(), "(embedded default)"), "(embedded default)")
 
 
-def config_with_overrides(base: Mapping[str, Any], source: str, devices: list[str], osc: list[str], *,
-                          vmc: Sequence[str] = (), http: str | None = None, takes: str | None = None,
-                          control: str | None = None) -> Config:
+def config_with_overrides(
+    base: Mapping[str, Any],
+    source: str,
+    devices: list[str],
+    osc: list[str],
+    *,
+    vmc: Sequence[str] = (),
+    http: str | None = None,
+    takes: str | None = None,
+    control: str | None = None,
+) -> Config:
     """``base`` (a parsed config) with ``--device FAMILY=URL``, ``--osc HOST:PORT``, ``--vmc
     HOST:PORT``, ``--http HOST:PORT`` and ``--control HOST:PORT`` applied.
 

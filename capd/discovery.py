@@ -172,11 +172,18 @@ class Discovery:
                 registration.info, registration.rate_hz = info, rate
                 self.updates += 1
 
-    def _info(self, name: str, advertisement: Advertisement, interfaces: frozenset[str],
-              properties: dict[str, str]) -> ServiceInfo:
+    def _info(
+        self, name: str, advertisement: Advertisement, interfaces: frozenset[str], properties: dict[str, str]
+    ) -> ServiceInfo:
         host = socket.gethostname().split(".")[0]
-        return ServiceInfo(SERVICE_TYPE, name, port=advertisement.port, properties=properties,
-                           parsed_addresses=sorted(interfaces), server=f"{host}.local.")
+        return ServiceInfo(
+            SERVICE_TYPE,
+            name,
+            port=advertisement.port,
+            properties=properties,
+            parsed_addresses=sorted(interfaces),
+            server=f"{host}.local.",
+        )
 
     def _register(self, advertisement: Advertisement, interfaces: frozenset[str], rate: float, lsl: str) -> None:
         zc = self._zeroconf(interfaces)
@@ -208,8 +215,10 @@ class Discovery:
     def status(self) -> dict[str, Any]:
         return {
             "name": self.name,
-            "announced": {o: {"service": r.info.name, "interfaces": sorted(r.interfaces),
-                              "probing": not r.probing.done()} for o, r in self._registered.items()},
+            "announced": {
+                o: {"service": r.info.name, "interfaces": sorted(r.interfaces), "probing": not r.probing.done()}
+                for o, r in self._registered.items()
+            },
             "updates": self.updates,
             "errors": self.errors,
             "last_error": self.last_error,

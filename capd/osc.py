@@ -56,7 +56,7 @@ class MessageTemplate:
         leading = "s" * len(strings)
         if not tags.startswith(leading):
             raise ValueError(f"type tags {tags!r} must start with {leading!r} for {len(strings)} constant strings")
-        numeric = tags[len(strings):]
+        numeric = tags[len(strings) :]
         unknown = set(numeric) - set(_ARG_FORMATS) - _NO_BYTES_TAGS
         if unknown:
             raise ValueError(f"MessageTemplate cannot pack type tags {sorted(unknown)}")
@@ -174,7 +174,7 @@ def parse_message(data: bytes) -> tuple[str, list[OscArgument]]:
             end = offset + 4 + size
             if size < 0 or end > len(data):
                 raise ProtocolError("a blob runs past the end of the packet")
-            args.append(data[offset + 4:end])
+            args.append(data[offset + 4 : end])
             offset = end + (-size) % 4
         elif tag in _NO_BYTES_VALUES:
             args.append(_NO_BYTES_VALUES[tag])
@@ -202,6 +202,6 @@ def parse_packet(data: bytes, depth: int = 0) -> list[tuple[str, list[OscArgumen
         end = offset + 4 + size
         if size <= 0 or size % 4 or end > len(data):
             raise ProtocolError(f"a bundle element of {size} bytes does not fit the packet")
-        messages.extend(parse_packet(data[offset + 4:end], depth + 1))
+        messages.extend(parse_packet(data[offset + 4 : end], depth + 1))
         offset = end
     return messages

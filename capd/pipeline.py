@@ -67,8 +67,7 @@ class LatencyWindow:
         if not self._values:
             return {}
         values = np.fromiter(self._values, dtype=np.float64) / 1e6
-        return {"median": float(np.median(values)), "p99": float(np.percentile(values, 99)),
-                "max": float(values.max())}
+        return {"median": float(np.median(values)), "p99": float(np.percentile(values, 99)), "max": float(values.max())}
 
 
 class Pipeline:

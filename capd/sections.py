@@ -56,8 +56,11 @@ class StatusOptions:
 
     def check(self) -> list[Problem]:
         # Zero would redraw or log in a loop as fast as the core allows.
-        return [Problem(key, "must be more than 0 (seconds)") for key in ("interval_s", "refresh_s")
-                if getattr(self, key) <= 0]
+        return [
+            Problem(key, "must be more than 0 (seconds)")
+            for key in ("interval_s", "refresh_s")
+            if getattr(self, key) <= 0
+        ]
 
 
 @dataclass(frozen=True)
@@ -95,8 +98,11 @@ class HttpOptions:
             problems.append(Problem("timeout_s", "must be more than 0"))
         if not 1 <= self.live_rate_hz <= 1000:
             problems.append(Problem("live_rate_hz", "must be between 1 and 1000"))
-        problems.extend(Problem("hosts", f"{h!r} is not a host name") for h in self.hosts
-                        if not h or any(c in h for c in "/:@ ") or h != h.strip())
+        problems.extend(
+            Problem("hosts", f"{h!r} is not a host name")
+            for h in self.hosts
+            if not h or any(c in h for c in "/:@ ") or h != h.strip()
+        )
         return problems
 
 

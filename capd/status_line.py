@@ -19,9 +19,16 @@ def _device_text(device: dict[str, Any], *, short: bool = False) -> str:
     if short:
         return text
     text += f" {device['records']} rec"
-    counters = [f"{label} {device[key]}" for key, label in
-                (("resyncs", "resyncs"), ("duplicates", "dups"), ("reopens", "reopens"),
-                 ("device_errors", "unit errors")) if device.get(key)]
+    counters = [
+        f"{label} {device[key]}"
+        for key, label in (
+            ("resyncs", "resyncs"),
+            ("duplicates", "dups"),
+            ("reopens", "reopens"),
+            ("device_errors", "unit errors"),
+        )
+        if device.get(key)
+    ]
     if counters:
         text += f" ({', '.join(counters)})"
     if device["state"] != "streaming" and device["last_error"]:
@@ -42,8 +49,9 @@ def _output_texts(outputs: list[dict[str, Any]]) -> list[str]:
                     text += f": {output['error']}"
                 texts.append(text)
             continue
-        troubled = [f"{name} {c['state']}" for name, c in output.get("destinations", {}).items()
-                    if c.get("state", "ok") != "ok"]
+        troubled = [
+            f"{name} {c['state']}" for name, c in output.get("destinations", {}).items() if c.get("state", "ok") != "ok"
+        ]
         if troubled:
             texts.append(f"{output.get('name', output.get('kind'))}: {', '.join(troubled)}")
     return texts
@@ -51,15 +59,18 @@ def _output_texts(outputs: list[dict[str, Any]]) -> list[str]:
 
 def _rig_texts(status: dict[str, Any], *, short: bool = False) -> list[str]:
     latency = status["latency_ms"]
-    latency_text = (f"latency {latency['median']:.2f}/{latency['p99']:.2f} ms" + ("" if short else " (median/p99)")
-                    if latency else "latency -")
+    latency_text = (
+        f"latency {latency['median']:.2f}/{latency['p99']:.2f} ms" + ("" if short else " (median/p99)")
+        if latency
+        else "latency -"
+    )
     frames_in, frames_out = status["frames_in"], status["frames_out"]
     # Short: frames sent only (in and out differ by the frame in flight, or by frames lost to an error).
     counts = f"frames {frames_out}" if short else f"frames in {frames_in} out {frames_out}"
     errors = status["output_errors"] + sum(
-        c["errors"] for o in status["outputs"] for c in o.get("destinations", {}).values())
-    texts = [f"{counts} {status['rate_hz']:.1f} Hz",
-             latency_text, f"errors {errors}"]
+        c["errors"] for o in status["outputs"] for c in o.get("destinations", {}).values()
+    )
+    texts = [f"{counts} {status['rate_hz']:.1f} Hz", latency_text, f"errors {errors}"]
     if status.get("unknown_channels"):
         texts.append(f"unknown {'ch' if short else 'channels'} {status['unknown_channels']}")
     return texts + _output_texts(status["outputs"])

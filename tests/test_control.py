@@ -29,8 +29,9 @@ TOKEN = "studio-token-1234"
 T = TypeVar("T")
 
 
-def rig_config(tmp_path: Path, stream_port: int, control: dict[str, Any] | None = None,
-               http: dict[str, Any] | None = None) -> Config:
+def rig_config(
+    tmp_path: Path, stream_port: int, control: dict[str, Any] | None = None, http: dict[str, Any] | None = None
+) -> Config:
     """The default simulated rig, streaming to ``stream_port``, with control ports on free ports."""
     data = parse_toml(default_config_text(), "(embedded default)")
     data["output"] = [{"kind": "osc", "destinations": [f"127.0.0.1:{stream_port}"]}]
@@ -85,8 +86,11 @@ def test_a_take_starts_and_stops_over_osc_and_status_answers_the_sender(tmp_path
         client = Client(pipeline)
         try:
             stream.wait_for("/capd/default/frame", 3)
-            assert client.ask("/capd/record/start", "scene-1") == ["/capd/record/start", 1,
-                                                                   f"recording into {tmp_path / 'scene-1.take.part'}"]
+            assert client.ask("/capd/record/start", "scene-1") == [
+                "/capd/record/start",
+                1,
+                f"recording into {tmp_path / 'scene-1.take.part'}",
+            ]
             assert client.ask("/capd/record/start", "scene-2")[1] == 0  # one take at a time
             seen = stream.count("/capd/default/frame")
             stream.wait_for("/capd/default/frame", seen + 20)
@@ -124,8 +128,11 @@ def test_without_the_token_a_request_is_refused_and_counted(tmp_path: Path, stre
             pytest.skip(f"cannot bind 127.0.0.2 on this machine: {exc}")
         client = Client(pipeline)
         try:
-            assert client.ask("/capd/record/start", "sneaky") == ["/capd/record/start", 0,
-                                                                 "refused: this control port needs its token"]
+            assert client.ask("/capd/record/start", "sneaky") == [
+                "/capd/record/start",
+                0,
+                "refused: this control port needs its token",
+            ]
             assert client.ask("/capd/record/start", "wrong-token", "sneaky")[1] == 0
             assert client.ask("/capd/record/start", TOKEN, "allowed")[1] == 1
             assert client.ask("/capd/record/stop", TOKEN)[1] == 1
@@ -155,8 +162,12 @@ def test_malformed_packets_are_counted_and_the_port_keeps_answering(tmp_path: Pa
 
 
 def fuzz_datagrams(rng: random.Random, count: int) -> Iterator[bytes]:
-    valid = [osc.message("/capd/status", []), osc.message("/capd/record/start", ["fuzz"]),
-             osc.message("/capd/record/stop", []), osc.bundle(osc.IMMEDIATELY, [osc.message("/capd/status", [])])]
+    valid = [
+        osc.message("/capd/status", []),
+        osc.message("/capd/record/start", ["fuzz"]),
+        osc.message("/capd/record/stop", []),
+        osc.bundle(osc.IMMEDIATELY, [osc.message("/capd/status", [])]),
+    ]
     for _ in range(count):
         choice = rng.random()
         if choice < 0.3:
@@ -182,8 +193,17 @@ def test_fuzzing_both_control_interfaces_never_stops_the_stream(tmp_path: Path, 
             for _ in range(60):
                 connection = http.client.HTTPConnection(*api.address, timeout=5)
                 method = rng.choice(["GET", "POST", "PUT", "DELETE"])
-                path = rng.choice(["/api/status", "/api/record/start", "/api/record/stop", "/api/takes", "/%%",
-                                   "/api/replay/start", "/" + rng.randbytes(8).hex()])
+                path = rng.choice(
+                    [
+                        "/api/status",
+                        "/api/record/start",
+                        "/api/record/stop",
+                        "/api/takes",
+                        "/%%",
+                        "/api/replay/start",
+                        "/" + rng.randbytes(8).hex(),
+                    ]
+                )
                 body = rng.choice([b"", b"{", b"[]", b'{"take": 5}', b'{"take": "../../etc"}', rng.randbytes(40)])
                 connection.request(method, path, body=body)
                 assert connection.getresponse().status in (200, 400, 401, 403, 404, 405, 409, 415)

@@ -108,8 +108,15 @@ def test_each_output_is_resolved_with_its_txt_keys_on_loopback_only(browser: Bro
         announced = service.status()["announced"]
         assert {a["interfaces"][0] for a in announced.values()} == {"127.0.0.1"}
         capd_version = str(SCHEMA_VERSION)
-        assert by_schema["capd"] == {"txtvers": "1", "schema": "capd", "schemavers": capd_version, "rig": "stage",
-                                     "rate": "120", "version": capd.__version__, "output": "osc"}
+        assert by_schema["capd"] == {
+            "txtvers": "1",
+            "schema": "capd",
+            "schemavers": capd_version,
+            "rig": "stage",
+            "rate": "120",
+            "version": capd.__version__,
+            "output": "osc",
+        }
         assert by_schema["vmc"]["rate"] == "60"
         assert by_schema["vmc"]["schemavers"] == "27"
         info = browser.zeroconf.get_service_info(SERVICE_TYPE, next(n for n in found if " vmc." in n), timeout=3000)

@@ -24,8 +24,11 @@ from capd.outputs.osc import SCHEMA_VERSION, FrameEncoder
 
 FREE_PORTS = ("--http", "127.0.0.1:0", "--control", "127.0.0.1:0")  # never a fixed port in a test
 
-LAYOUT = RigLayout("default", [Channel(f"fastrak-{i}", ChannelKind.SENSOR, "fastrak", i) for i in range(1, 5)]
-                   + [Channel("LKNE", ChannelKind.MARKER, "optical", 1)])
+LAYOUT = RigLayout(
+    "default",
+    [Channel(f"fastrak-{i}", ChannelKind.SENSOR, "fastrak", i) for i in range(1, 5)]
+    + [Channel("LKNE", ChannelKind.MARKER, "optical", 1)],
+)
 float32 = st.floats(allow_nan=False, allow_infinity=False, width=32)
 
 
@@ -56,8 +59,7 @@ def test_frame_bundle_bytes_equal_python_osc() -> None:
     for tag, value in (("s", "capd"), ("i", SCHEMA_VERSION), ("s", capd.__version__)):
         schema.add_arg(value, tag)
     reference.add_content(schema.build())
-    reference.add_content(
-        _built("/capd/default/frame", "ihhf", [42, 123_456_789_000, 5_000_000, 0.25]))
+    reference.add_content(_built("/capd/default/frame", "ihhf", [42, 123_456_789_000, 5_000_000, 0.25]))
     for index, channel in enumerate(LAYOUT.channels):
         flags = [int(frame.valid[index]), int(frame.filled[index]), float(frame.residual[index])]
         position = [float(v) for v in frame.positions[index]]
@@ -65,8 +67,9 @@ def test_frame_bundle_bytes_equal_python_osc() -> None:
             reference.add_content(_built(f"/capd/default/marker/{channel.name}", "fffiif", position + flags))
         else:
             rotation = [float(v) for v in frame.rotations[index]]
-            reference.add_content(_built(f"/capd/default/sensor/{channel.name}", "fffffffiif",
-                                         position + rotation + flags))
+            reference.add_content(
+                _built(f"/capd/default/sensor/{channel.name}", "fffffffiif", position + rotation + flags)
+            )
     assert datagram == reference.build().dgram
 
 
@@ -108,8 +111,12 @@ def test_liblo_oscdump_prints_the_default_stream() -> None:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
     dump = subprocess.Popen([oscdump, "-L", str(port)], stdout=subprocess.PIPE, text=True)
-    run = subprocess.Popen([sys.executable, "-m", "capd", "run", *FREE_PORTS, "--osc", f"127.0.0.1:{port}"],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    run = subprocess.Popen(
+        [sys.executable, "-m", "capd", "run", *FREE_PORTS, "--osc", f"127.0.0.1:{port}"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     lines: list[str] = []
     try:
         assert dump.stdout is not None

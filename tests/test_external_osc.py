@@ -63,11 +63,23 @@ def oscdump_lines(port: int, wanted: Callable[[list[str]], bool], poke: Callable
     return lines
 
 
-CAPD_LINES = ("/capd/studio/schema sis", "/capd/studio/frame ihhf", "/capd/studio/timecode s",
-              "/capd/studio/sensor/head fffffffiif", "/capd/studio/marker/LKNE fffiif", "/capd/studio/unlabelled ifff",
-              "/capd/studio/joint/pelvis sffffffffffffffi", "/capd/studio/joint/left_knee sffffffffffffffi")
-VMC_LINES = ('/VMC/Ext/Bone/Pos sfffffff "Hips"', '/VMC/Ext/Bone/Pos sfffffff "RightHand"',
-             '/VMC/Ext/Root/Pos sfffffff "root"', "/VMC/Ext/OK iiii 1 3 0 1", "/VMC/Ext/T f")
+CAPD_LINES = (
+    "/capd/studio/schema sis",
+    "/capd/studio/frame ihhf",
+    "/capd/studio/timecode s",
+    "/capd/studio/sensor/head fffffffiif",
+    "/capd/studio/marker/LKNE fffiif",
+    "/capd/studio/unlabelled ifff",
+    "/capd/studio/joint/pelvis sffffffffffffffi",
+    "/capd/studio/joint/left_knee sffffffffffffffi",
+)
+VMC_LINES = (
+    '/VMC/Ext/Bone/Pos sfffffff "Hips"',
+    '/VMC/Ext/Bone/Pos sfffffff "RightHand"',
+    '/VMC/Ext/Root/Pos sfffffff "root"',
+    "/VMC/Ext/OK iiii 1 3 0 1",
+    "/VMC/Ext/T f",
+)
 
 
 def has_all(expected: tuple[str, ...]) -> Callable[[list[str]], bool]:
@@ -93,6 +105,7 @@ def test_oscdump_prints_every_vmc_message() -> None:
     clock = FakeClock()
     output = VmcOutput(VmcOptions(destinations=[f"127.0.0.1:{port}"]), _default_layout(), clock)
     output.open()
+
     def poke() -> None:
         output.send(Frame.empty(4, seq=1, t_host_ns=clock.now_ns()))
         clock.advance(0.01)
@@ -109,9 +122,22 @@ def test_tshark_finds_no_malformed_packet_in_the_live_streams(tmp_path: Path) ->
     tshark = tool("tshark")
     osc_port, vmc_port = free_port(), free_port()
     capture = tmp_path / "capd.pcapng"
-    dumper = subprocess.Popen([tshark, "-i", "lo", "-f", f"udp port {osc_port} or udp port {vmc_port}",
-                               "-a", "duration:4", "-w", str(capture)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    dumper = subprocess.Popen(
+        [
+            tshark,
+            "-i",
+            "lo",
+            "-f",
+            f"udp port {osc_port} or udp port {vmc_port}",
+            "-a",
+            "duration:4",
+            "-w",
+            str(capture),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     assert dumper.stderr is not None
     started = ""
     deadline = time.monotonic() + WAIT_S
@@ -125,8 +151,10 @@ def test_tshark_finds_no_malformed_packet_in_the_live_streams(tmp_path: Path) ->
         dumper.communicate()
         pytest.skip(f"tshark cannot capture on lo here: {started.strip()}")
     data = parse_toml(default_config_text(), "(embedded default)")
-    data["output"] = [{"kind": "osc", "destinations": [f"127.0.0.1:{osc_port}"]},
-                      {"kind": "vmc", "destinations": [f"127.0.0.1:{vmc_port}"]}]
+    data["output"] = [
+        {"kind": "osc", "destinations": [f"127.0.0.1:{osc_port}"]},
+        {"kind": "vmc", "destinations": [f"127.0.0.1:{vmc_port}"]},
+    ]
     data["control"] = {"enabled": False}
     data["http"] = {"enabled": False}
     data["discovery"] = {"enabled": False}
@@ -140,15 +168,48 @@ def test_tshark_finds_no_malformed_packet_in_the_live_streams(tmp_path: Path) ->
         dumper.communicate(timeout=WAIT_S)
         frames = pipeline.frames_out
     assert frames > 30
-    decoded = subprocess.run([tshark, "-r", str(capture), "--enable-heuristic", "osc_udp", "-T", "fields",
-                              "-e", "osc.message.header.path"], capture_output=True, text=True, timeout=60, check=True)
+    decoded = subprocess.run(
+        [tshark, "-r", str(capture), "--enable-heuristic", "osc_udp", "-T", "fields", "-e", "osc.message.header.path"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
     paths = {p for line in decoded.stdout.split() for p in line.split(",")}
-    assert {"/capd/default/frame", "/capd/default/sensor/fastrak-1", "/capd/default/schema",
-            "/VMC/Ext/Bone/Pos", "/VMC/Ext/Root/Pos", "/VMC/Ext/OK", "/VMC/Ext/T"} <= paths
-    malformed = subprocess.run([tshark, "-r", str(capture), "--enable-heuristic", "osc_udp", "-Y",
-                                "_ws.malformed || _ws.expert.severity >= warning", "-T", "fields", "-e", "udp.length"],
-                               capture_output=True, text=True, timeout=60, check=True)
+    assert {
+        "/capd/default/frame",
+        "/capd/default/sensor/fastrak-1",
+        "/capd/default/schema",
+        "/VMC/Ext/Bone/Pos",
+        "/VMC/Ext/Root/Pos",
+        "/VMC/Ext/OK",
+        "/VMC/Ext/T",
+    } <= paths
+    malformed = subprocess.run(
+        [
+            tshark,
+            "-r",
+            str(capture),
+            "--enable-heuristic",
+            "osc_udp",
+            "-Y",
+            "_ws.malformed || _ws.expert.severity >= warning",
+            "-T",
+            "fields",
+            "-e",
+            "udp.length",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
     assert malformed.stdout.split() == [str(len(BROKEN_BUNDLE) + 8)]  # the UDP length of the broken one
-    counted = subprocess.run([tshark, "-r", str(capture), "--enable-heuristic", "osc_udp", "-Y", "osc"],
-                             capture_output=True, text=True, timeout=60, check=True)
+    counted = subprocess.run(
+        [tshark, "-r", str(capture), "--enable-heuristic", "osc_udp", "-Y", "osc"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
     assert len(counted.stdout.splitlines()) > 60

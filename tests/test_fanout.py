@@ -46,7 +46,7 @@ class Receiver:
                 break
             at = data.find(marker)
             if at >= 0:
-                seen.append(int.from_bytes(data[at + 24:at + 28], "big"))
+                seen.append(int.from_bytes(data[at + 24 : at + 28], "big"))
         return seen
 
     def close(self) -> None:
@@ -82,14 +82,20 @@ def multicast_receiver() -> Receiver:
 
 
 def test_every_live_receiver_gets_every_frame_beside_a_refusing_a_stuck_one_and_a_group(
-        receivers: list[Receiver], fake_clock: FakeClock) -> None:
+    receivers: list[Receiver], fake_clock: FakeClock
+) -> None:
     group = multicast_receiver()
     refusing = closed_port()
     stuck = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # a consumer that never reads: its buffer fills
     stuck.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1024)
     stuck.bind(("127.0.0.1", 0))
-    destinations = [f"127.0.0.1:{refusing}", f"127.0.0.1:{receivers[0].port}", f"127.0.0.1:{stuck.getsockname()[1]}",
-                    f"{GROUP}:{group.port}?ttl=0&interface=127.0.0.1", f"127.0.0.1:{receivers[1].port}"]
+    destinations = [
+        f"127.0.0.1:{refusing}",
+        f"127.0.0.1:{receivers[0].port}",
+        f"127.0.0.1:{stuck.getsockname()[1]}",
+        f"{GROUP}:{group.port}?ttl=0&interface=127.0.0.1",
+        f"127.0.0.1:{receivers[1].port}",
+    ]
     output = OscOutput(OscOptions(destinations=destinations), LAYOUT, fake_clock)
     output.open()
     try:
@@ -138,7 +144,8 @@ def test_destinations_are_added_and_removed_while_frames_flow(receivers: list[Re
 
 
 def test_an_output_decimates_to_its_own_rate_and_the_latest_frame_wins(
-        receivers: list[Receiver], fake_clock: FakeClock) -> None:
+    receivers: list[Receiver], fake_clock: FakeClock
+) -> None:
     options = OscOptions(destinations=[f"127.0.0.1:{receivers[0].port}"], rate_hz=60.0)
     output = OscOutput(options, LAYOUT, fake_clock)
     output.open()
@@ -173,4 +180,3 @@ def test_destination_syntax() -> None:
     for bad in ("nohost", "127.0.0.1:0", "127.0.0.1:9000?ttl=1", "239.1.2.3:9?hops=2", "239.1.2.3:9?ttl=300"):
         with pytest.raises(ValueError, match=r"HOST:PORT|ttl|unknown destination option|multicast"):
             parse_destination(bad)
-

@@ -23,8 +23,9 @@ from capd.frame import Channel, ChannelKind, Frame, JointFrame, RigLayout
 from capd.outputs.osc import SCHEMA_VERSION, AxisConversion, FrameEncoder, OscOptions, OscOutput
 from tests.test_vmc import python_osc_server_messages, server_and_messages
 
-LAYOUT = RigLayout("studio", [Channel("head", ChannelKind.SENSOR, "fastrak", 1),
-                              Channel("LKNE", ChannelKind.MARKER, "cams", 1)])
+LAYOUT = RigLayout(
+    "studio", [Channel("head", ChannelKind.SENSOR, "fastrak", 1), Channel("LKNE", ChannelKind.MARKER, "cams", 1)]
+)
 JOINTS = ("pelvis", "left_knee")
 float32 = st.floats(allow_nan=False, allow_infinity=False, width=32)
 names = st.text(st.characters(codec="utf-8", exclude_characters="\x00"), min_size=0, max_size=12)
@@ -53,10 +54,15 @@ def test_template_rejects_tags_it_cannot_pack() -> None:
 
 def joint_frame() -> JointFrame:
     local = Rotation.from_euler("ZXY", [[10, 20, 30], [-5, 40, 0]], degrees=True).as_quat()
-    return JointFrame(names=JOINTS, positions=np.array([[0.0, 0.0, 0.95], [0.05, 0.1, 0.5]]),
-                      local_rotations=local, global_rotations=local[::-1].copy(),
-                      euler_deg=np.array([[10.0, 20.0, 30.0], [-5.0, 40.0, 0.0]]), euler_orders=("ZXY", "XYZ"),
-                      valid=np.array([True, False]))
+    return JointFrame(
+        names=JOINTS,
+        positions=np.array([[0.0, 0.0, 0.95], [0.05, 0.1, 0.5]]),
+        local_rotations=local,
+        global_rotations=local[::-1].copy(),
+        euler_deg=np.array([[10.0, 20.0, 30.0], [-5.0, 40.0, 0.0]]),
+        euler_orders=("ZXY", "XYZ"),
+        valid=np.array([True, False]),
+    )
 
 
 def full_frame() -> Frame:
@@ -89,9 +95,20 @@ def test_a_whole_frame_is_python_oscs_bundle_byte_for_byte() -> None:
     ]
     joints = joint_frame()
     for j, name in enumerate(JOINTS):
-        expected.append(built(f"/capd/studio/joint/{name}", "s" + "f" * 14 + "i", [
-            joints.euler_orders[j], *joints.positions[j], *joints.local_rotations[j], *joints.global_rotations[j],
-            *joints.euler_deg[j], int(joints.valid[j])]))
+        expected.append(
+            built(
+                f"/capd/studio/joint/{name}",
+                "s" + "f" * 14 + "i",
+                [
+                    joints.euler_orders[j],
+                    *joints.positions[j],
+                    *joints.local_rotations[j],
+                    *joints.global_rotations[j],
+                    *joints.euler_deg[j],
+                    int(joints.valid[j]),
+                ],
+            )
+        )
     for message in expected:
         reference.add_content(OscPacket(message).messages[0].message)
     assert datagram == reference.build().dgram
@@ -103,9 +120,17 @@ def test_python_osc_decodes_every_address_of_the_schema_split_to_a_small_payload
     assert all(len(d) <= 160 for d in datagrams)
     decoded = [(m.message.address, m.message.params) for d in datagrams for m in OscPacket(d).messages]
     addresses = [a for a, _ in decoded]
-    assert addresses == ["/capd/studio/schema", "/capd/studio/frame", "/capd/studio/timecode",
-                         "/capd/studio/sensor/head", "/capd/studio/marker/LKNE", "/capd/studio/unlabelled",
-                         "/capd/studio/unlabelled", "/capd/studio/joint/pelvis", "/capd/studio/joint/left_knee"]
+    assert addresses == [
+        "/capd/studio/schema",
+        "/capd/studio/frame",
+        "/capd/studio/timecode",
+        "/capd/studio/sensor/head",
+        "/capd/studio/marker/LKNE",
+        "/capd/studio/unlabelled",
+        "/capd/studio/unlabelled",
+        "/capd/studio/joint/pelvis",
+        "/capd/studio/joint/left_knee",
+    ]
     by_address = dict(decoded)
     assert by_address["/capd/studio/schema"] == ["capd", SCHEMA_VERSION, capd.__version__]
     knee = by_address["/capd/studio/joint/left_knee"]
@@ -165,8 +190,9 @@ def test_the_decoder_rejects_every_truncation_of_a_message() -> None:
 
 def test_python_oscs_server_decodes_every_message_of_a_sent_frame(fake_clock: FakeClock) -> None:
     server, received = server_and_messages()
-    output = OscOutput(OscOptions(destinations=[f"127.0.0.1:{server.server_address[1]}"], payload=508),
-                       LAYOUT, fake_clock)
+    output = OscOutput(
+        OscOptions(destinations=[f"127.0.0.1:{server.server_address[1]}"], payload=508), LAYOUT, fake_clock
+    )
     output.open()
     try:
         frame = full_frame()
@@ -177,8 +203,15 @@ def test_python_oscs_server_decodes_every_message_of_a_sent_frame(fake_clock: Fa
         output.close()
         server.server_close()
     assert [a for a, _ in received] == [
-        "/capd/studio/schema", "/capd/studio/frame", "/capd/studio/timecode", "/capd/studio/sensor/head",
-        "/capd/studio/marker/LKNE", "/capd/studio/unlabelled", "/capd/studio/unlabelled",
-        "/capd/studio/joint/pelvis", "/capd/studio/joint/left_knee"]
+        "/capd/studio/schema",
+        "/capd/studio/frame",
+        "/capd/studio/timecode",
+        "/capd/studio/sensor/head",
+        "/capd/studio/marker/LKNE",
+        "/capd/studio/unlabelled",
+        "/capd/studio/unlabelled",
+        "/capd/studio/joint/pelvis",
+        "/capd/studio/joint/left_knee",
+    ]
     sensor = received[3][1]
     assert sensor[:3] == pytest.approx([0.1, 0.2, 1.7]) and sensor[7:9] == [1, 0]

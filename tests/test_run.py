@@ -34,8 +34,9 @@ def receiver() -> Iterator[OscReceiver]:
 def start(*args: str) -> subprocess.Popen[str]:
     """``capd ARGS``; a ``run`` listens on free ports (others may be running capd beside it)."""
     free = FREE_PORTS if args[:1] == ("run",) else ()
-    return subprocess.Popen([*CAPD, *args[:1], *free, *args[1:]], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    return subprocess.Popen(
+        [*CAPD, *args[:1], *free, *args[1:]], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
 
 
 def stop(process: subprocess.Popen[str]) -> tuple[int, str, str]:
@@ -76,7 +77,8 @@ def test_sigint_stops_cleanly_too(receiver: OscReceiver) -> None:
 
 @pytest.mark.slow
 def test_sim_in_one_process_and_run_with_a_config_in_another_give_the_same_stream(
-        tmp_path: Path, receiver: OscReceiver) -> None:
+    tmp_path: Path, receiver: OscReceiver
+) -> None:
     link = tmp_path / "fastrak0"
     sim = start("sim", "fastrak", "--link", str(link))
     try:
@@ -86,7 +88,8 @@ def test_sim_in_one_process_and_run_with_a_config_in_another_give_the_same_strea
         config = tmp_path / "rig.toml"
         config.write_text(
             f'[[device]]\nname = "fastrak"\ndriver = "fastrak"\nlink = "serial://{path}"\n\n'
-            f'[[output]]\nkind = "osc"\ndestinations = ["127.0.0.1:{receiver.port}"]\n')
+            f'[[output]]\nkind = "osc"\ndestinations = ["127.0.0.1:{receiver.port}"]\n'
+        )
         run = start("run", "-c", str(config))
         try:
             receiver.wait_for("/capd/default/frame", 10)
@@ -109,7 +112,8 @@ def test_check_reports_every_problem_in_a_config_at_once(tmp_path: Path) -> None
     config = tmp_path / "bad.toml"
     config.write_text(
         '[[device]]\nname = "fastrak"\ndriver = "fastrak"\nstations = "all"\nspeed = 3\n\n'
-        '[[output]]\nkind = "osc"\npayload = 10\n')
+        '[[output]]\nkind = "osc"\npayload = 10\n'
+    )
     original = config.read_bytes()
     result = run_capd("check", str(config))
     assert result.returncode == 2
@@ -128,8 +132,10 @@ def test_run_with_a_bad_config_exits_2_with_one_line_per_problem(tmp_path: Path)
     config.write_text('[rig]\nname = "studio"\nrate = 120\n')
     result = run_capd("run", "-c", str(config))
     assert result.returncode == 2
-    assert result.stderr.strip() == f"capd: {config}: rig.rate: unknown key (known keys: assembler, kind, " \
+    assert (
+        result.stderr.strip() == f"capd: {config}: rig.rate: unknown key (known keys: assembler, kind, "
         "leader, name, rate_hz, ring_frames, sdf, stale_s)"
+    )
 
 
 def test_a_config_that_is_not_toml_names_the_file_and_line(tmp_path: Path) -> None:
@@ -156,7 +162,8 @@ def test_a_silent_device_is_retried_and_shown_and_exit_is_prompt(tmp_path: Path)
         config = tmp_path / "silent.toml"
         config.write_text(
             f'[[device]]\nname = "fastrak"\ndriver = "fastrak"\nlink = "serial://{os.ttyname(slave)}"\n'
-            f'answer_timeout_s = 0.3\n\n[status]\ninterval_s = 0.3\n')
+            f"answer_timeout_s = 0.3\n\n[status]\ninterval_s = 0.3\n"
+        )
         process = start("run", "-c", str(config))
         assert process.stderr is not None
         deadline = time.monotonic() + 15
@@ -183,9 +190,12 @@ def test_systemd_hears_ready_and_stopping(tmp_path: Path, receiver: OscReceiver)
         notify.bind(str(path))
         notify.settimeout(15)
         process = subprocess.Popen(
-            [*CAPD, "run", *FREE_PORTS, "--osc", f"127.0.0.1:{receiver.port}"], stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE, text=True,
-            env={**os.environ, "NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "400000"})
+            [*CAPD, "run", *FREE_PORTS, "--osc", f"127.0.0.1:{receiver.port}"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            env={**os.environ, "NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "400000"},
+        )
         try:
             assert notify.recv(4096) == b"READY=1"
             assert notify.recv(4096) == b"WATCHDOG=1"
@@ -207,8 +217,13 @@ def test_on_a_terminal_the_status_is_one_redrawn_line_that_fits_80_columns(recei
     master, slave = os.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))
     environment = {k: v for k, v in os.environ.items() if k not in ("COLUMNS", "LINES")}
-    process = subprocess.Popen([*CAPD, "run", *FREE_PORTS, "--osc", f"127.0.0.1:{receiver.port}"],
-                               stdout=slave, stderr=subprocess.PIPE, text=True, env=environment)
+    process = subprocess.Popen(
+        [*CAPD, "run", *FREE_PORTS, "--osc", f"127.0.0.1:{receiver.port}"],
+        stdout=slave,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=environment,
+    )
     os.close(slave)
     screen = b""
     try:
@@ -232,10 +247,13 @@ def test_on_a_terminal_the_status_is_one_redrawn_line_that_fits_80_columns(recei
 
 @pytest.mark.slow
 def test_run_records_the_configs_take_into_the_takes_folder_with_the_device_settings(
-        tmp_path: Path, receiver: OscReceiver) -> None:
+    tmp_path: Path, receiver: OscReceiver
+) -> None:
     config = tmp_path / "rig.toml"
-    config.write_text('[[device]]\nname = "fastrak"\ndriver = "fastrak"\nlink = "sim://fastrak?stations=4"\n'
-                      'units = "inches"\n\n[[output]]\nkind = "take"\nname = "studio"\n')
+    config.write_text(
+        '[[device]]\nname = "fastrak"\ndriver = "fastrak"\nlink = "sim://fastrak?stations=4"\n'
+        'units = "inches"\n\n[[output]]\nkind = "take"\nname = "studio"\n'
+    )
     takes = tmp_path / "takes"
     process = start("run", "-c", str(config), "--takes", str(takes), "--osc", f"127.0.0.1:{receiver.port}")
     try:

@@ -36,18 +36,34 @@ from tests.osc_receiver import OscReceiver
 
 BVH_TO_CAPD = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # capd (x, y, z) = BVH (z, x, y)
 BANDAI_TO_UNITY = {
-    "Hips": "Hips", "Spine": "Spine", "Chest": "Chest", "Neck": "Neck", "Head": "Head",
-    "Shoulder_L": "LeftShoulder", "UpperArm_L": "LeftUpperArm", "LowerArm_L": "LeftLowerArm", "Hand_L": "LeftHand",
-    "Shoulder_R": "RightShoulder", "UpperArm_R": "RightUpperArm", "LowerArm_R": "RightLowerArm",
-    "Hand_R": "RightHand", "UpperLeg_L": "LeftUpperLeg", "LowerLeg_L": "LeftLowerLeg", "Foot_L": "LeftFoot",
-    "Toes_L": "LeftToes", "UpperLeg_R": "RightUpperLeg", "LowerLeg_R": "RightLowerLeg", "Foot_R": "RightFoot",
+    "Hips": "Hips",
+    "Spine": "Spine",
+    "Chest": "Chest",
+    "Neck": "Neck",
+    "Head": "Head",
+    "Shoulder_L": "LeftShoulder",
+    "UpperArm_L": "LeftUpperArm",
+    "LowerArm_L": "LeftLowerArm",
+    "Hand_L": "LeftHand",
+    "Shoulder_R": "RightShoulder",
+    "UpperArm_R": "RightUpperArm",
+    "LowerArm_R": "RightLowerArm",
+    "Hand_R": "RightHand",
+    "UpperLeg_L": "LeftUpperLeg",
+    "LowerLeg_L": "LeftLowerLeg",
+    "Foot_L": "LeftFoot",
+    "Toes_L": "LeftToes",
+    "UpperLeg_R": "RightUpperLeg",
+    "LowerLeg_R": "RightLowerLeg",
+    "Foot_R": "RightFoot",
     "Toes_R": "RightToes",
 }
 FRAME_INDEX = 17
 
 
-def python_osc_server_messages(server: BlockingOSCUDPServer, messages: list[tuple[str, list[Any]]],
-                               expected: int) -> None:
+def python_osc_server_messages(
+    server: BlockingOSCUDPServer, messages: list[tuple[str, list[Any]]], expected: int
+) -> None:
     """Let python-osc's own server decode datagrams already waiting, until ``expected`` messages."""
     server.timeout = 0.5
     deadline = time.monotonic() + 10
@@ -113,27 +129,43 @@ def bvh_pose(path: Path, frame: int) -> tuple[list[str], list[int], dict[str, tu
 
 
 def bandai_bones_sdf(tmp_path: Path) -> Path:
-    lines = ['[skeleton]', 'extends = "unity-humanoid"', '', '[sources.bandai]', 'kind = "joints"',
-             '[sources.bandai.joints]', *(f'{k} = "{v}"' for k, v in BANDAI_TO_UNITY.items())]
+    lines = [
+        "[skeleton]",
+        'extends = "unity-humanoid"',
+        "",
+        "[sources.bandai]",
+        'kind = "joints"',
+        "[sources.bandai.joints]",
+        *(f'{k} = "{v}"' for k, v in BANDAI_TO_UNITY.items()),
+    ]
     path = tmp_path / "bandai-unity.toml"
     path.write_text("\n".join(lines) + "\n")
     return path
 
 
 def test_a_bvh_pose_through_unitys_frame_comes_back_within_a_hundredth_of_a_degree(
-        tmp_path: Path, shared_data: Path, fake_clock: FakeClock) -> None:
+    tmp_path: Path, shared_data: Path, fake_clock: FakeClock
+) -> None:
     names, parents, euler, globals_ = bvh_pose(shared_data / "bvh" / "bandai_walk_normal_002.bvh", FRAME_INDEX)
     count = len(names)
     joints = JointFrame(
-        names=names, positions=np.tile([0.1, -0.2, 0.93], (count, 1)),
+        names=names,
+        positions=np.tile([0.1, -0.2, 0.93], (count, 1)),
         local_rotations=np.tile([0.0, 0.0, 0.0, 1.0], (count, 1)),
         global_rotations=np.array([g.as_quat() for g in globals_]),
-        euler_deg=np.zeros((count, 3)), euler_orders=["ZXY"] * count, valid=np.ones(count, dtype=bool))
+        euler_deg=np.zeros((count, 3)),
+        euler_orders=["ZXY"] * count,
+        valid=np.ones(count, dtype=bool),
+    )
     frame = Frame.empty(0, seq=1, t_host_ns=fake_clock.now_ns())
     frame.joints = joints
     server, messages = server_and_messages()
-    options = VmcOptions(destinations=[f"127.0.0.1:{server.server_address[1]}"], bones=str(bandai_bones_sdf(tmp_path)),
-                         joints_source="bandai", sensors="")
+    options = VmcOptions(
+        destinations=[f"127.0.0.1:{server.server_address[1]}"],
+        bones=str(bandai_bones_sdf(tmp_path)),
+        joints_source="bandai",
+        sensors="",
+    )
     output = VmcOutput(options, RigLayout("bvh", []), fake_clock)
     output.open()
     try:
@@ -229,8 +261,10 @@ def test_bundles_stay_within_1200_bytes_and_the_default_port_is_the_marionettes(
 
 def test_a_bones_sdf_with_a_name_unity_does_not_have_is_refused(tmp_path: Path, fake_clock: FakeClock) -> None:
     path = tmp_path / "bad.toml"
-    path.write_text('[skeleton]\nextends = "unity-humanoid"\n[joints]\nTail = { offset = [0, 0, -0.1] }\n'
-                    '[links]\nTailBone = { from = "Hips", to = "Tail" }\n')
+    path.write_text(
+        '[skeleton]\nextends = "unity-humanoid"\n[joints]\nTail = { offset = [0, 0, -0.1] }\n'
+        '[links]\nTailBone = { from = "Hips", to = "Tail" }\n'
+    )
     with pytest.raises(SkeletonError, match="Tail"):
         VmcOutput(VmcOptions(bones=str(path)), RigLayout("r", []), fake_clock)
 
@@ -244,9 +278,23 @@ def test_the_config_names_skeleton_files_that_do_not_exist() -> None:
 @pytest.mark.slow
 def test_capd_run_with_vmc_streams_the_default_rigs_bones_out_of_the_box() -> None:
     receiver = OscReceiver()
-    process = subprocess.Popen([sys.executable, "-m", "capd", "run", "--vmc", f"127.0.0.1:{receiver.port}",
-                                "--http", "127.0.0.1:0", "--control", "127.0.0.1:0"],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "capd",
+            "run",
+            "--vmc",
+            f"127.0.0.1:{receiver.port}",
+            "--http",
+            "127.0.0.1:0",
+            "--control",
+            "127.0.0.1:0",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         bones = receiver.wait_for("/VMC/Ext/Bone/Pos", 3 * 21)
         receiver.wait_for("/VMC/Ext/OK", 2)

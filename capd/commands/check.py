@@ -17,6 +17,8 @@ def register(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     devices = ", ".join(f"{d.name} ({d.family.name} on {d.link})" for d in config.devices) or "none"
-    print(f"{args.config}: ok: rig {config.rig.name!r}, devices: {devices}, "
-          f"{len(config.stages)} stages, {len(config.outputs)} outputs")
+    print(
+        f"{args.config}: ok: rig {config.rig.name!r}, devices: {devices}, "
+        f"{len(config.stages)} stages, {len(config.outputs)} outputs"
+    )
     return 0

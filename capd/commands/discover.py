@@ -22,8 +22,13 @@ from capd.errors import UsageError
 def register(subparsers: Any) -> None:
     parser = subparsers.add_parser("discover", help="list the capd streams on the network (mDNS)")
     parser.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for answers (default 3)")
-    parser.add_argument("--interface", action="append", default=[], metavar="IP",
-                        help="browse through this local address only (repeatable; default: every interface)")
+    parser.add_argument(
+        "--interface",
+        action="append",
+        default=[],
+        metavar="IP",
+        help="browse through this local address only (repeatable; default: every interface)",
+    )
     parser.add_argument("--json", action="store_true", help="print a JSON list instead of lines")
     parser.set_defaults(func=run)
 
@@ -40,8 +45,12 @@ def run(args: argparse.Namespace) -> int:
         print(f"capd: cannot browse mDNS: {error.strerror or error}", file=sys.stderr)
         return 1
     if args.json:
-        print(json.dumps([{"name": s.name, "addresses": list(s.addresses), "port": s.port, **s.properties}
-                          for s in streams], indent=2))
+        print(
+            json.dumps(
+                [{"name": s.name, "addresses": list(s.addresses), "port": s.port, **s.properties} for s in streams],
+                indent=2,
+            )
+        )
         return 0
     if not streams:
         print(f"capd: no capd streams announced within {args.timeout:g} s", file=sys.stderr)
@@ -49,8 +58,10 @@ def run(args: argparse.Namespace) -> int:
     for stream in sorted(streams, key=lambda s: s.name):
         p = stream.properties
         where = ", ".join(f"{a}:{stream.port}" for a in stream.addresses)
-        print(f"{p.get('schema')} v{p.get('schemavers')}  rig {p.get('rig')}  {p.get('rate')} Hz  at {where}  "
-              f"({stream.name.removesuffix('._osc._udp.local.')})")
+        print(
+            f"{p.get('schema')} v{p.get('schemavers')}  rig {p.get('rig')}  {p.get('rate')} Hz  at {where}  "
+            f"({stream.name.removesuffix('._osc._udp.local.')})"
+        )
     return 0
 
 

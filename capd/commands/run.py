@@ -38,23 +38,45 @@ log = logging.getLogger("capd.run")
 def add_rig_arguments(parser: argparse.ArgumentParser) -> None:
     """The options that choose a rig, shared by the commands that run one."""
     parser.add_argument("-c", "--config", help="the TOML config file (default: the embedded simulated rig)")
-    parser.add_argument("--device", action="append", default=[], metavar="FAMILY=URL",
-                        help="a device, e.g. fastrak=serial:///dev/ttyUSB0?baud=115200 (repeatable)")
-    parser.add_argument("--osc", action="append", default=[], metavar="HOST:PORT",
-                        help="send capd-schema OSC here (repeatable; replaces the config's OSC outputs)")
-    parser.add_argument("--vmc", action="append", default=[], metavar="HOST:PORT",
-                        help="send VMC (Performer) here, e.g. 127.0.0.1:39539 (repeatable; replaces the config's)")
-    parser.add_argument("--http", metavar="HOST:PORT",
-                        help="where the HTTP control API listens (default 127.0.0.1:8740; port 0: any free one)")
-    parser.add_argument("--control", metavar="HOST:PORT",
-                        help="where the OSC control port listens (default 127.0.0.1:8741; port 0: any free one)")
+    parser.add_argument(
+        "--device",
+        action="append",
+        default=[],
+        metavar="FAMILY=URL",
+        help="a device, e.g. fastrak=serial:///dev/ttyUSB0?baud=115200 (repeatable)",
+    )
+    parser.add_argument(
+        "--osc",
+        action="append",
+        default=[],
+        metavar="HOST:PORT",
+        help="send capd-schema OSC here (repeatable; replaces the config's OSC outputs)",
+    )
+    parser.add_argument(
+        "--vmc",
+        action="append",
+        default=[],
+        metavar="HOST:PORT",
+        help="send VMC (Performer) here, e.g. 127.0.0.1:39539 (repeatable; replaces the config's)",
+    )
+    parser.add_argument(
+        "--http",
+        metavar="HOST:PORT",
+        help="where the HTTP control API listens (default 127.0.0.1:8740; port 0: any free one)",
+    )
+    parser.add_argument(
+        "--control",
+        metavar="HOST:PORT",
+        help="where the OSC control port listens (default 127.0.0.1:8741; port 0: any free one)",
+    )
 
 
 def register(subparsers: Any) -> None:
     parser = subparsers.add_parser("run", help="run a rig: devices in, OSC (and takes) out")
     add_rig_arguments(parser)
-    parser.add_argument("--takes", metavar="DIR",
-                        help="the takes folder for recording (default $XDG_DATA_HOME/capd/takes)")
+    parser.add_argument(
+        "--takes", metavar="DIR", help="the takes folder for recording (default $XDG_DATA_HOME/capd/takes)"
+    )
     parser.set_defaults(func=run)
 
 
@@ -69,8 +91,9 @@ def rig_config(args: argparse.Namespace) -> Config:
     control = getattr(args, "control", None)
     if args.device or args.osc or vmc or http or takes or control:
         source = f"{source} with command-line options" if args.config else "(command line)"
-    return config_with_overrides(parse_toml(text, source), source, args.device, args.osc, vmc=vmc, http=http,
-                                 takes=takes, control=control)
+    return config_with_overrides(
+        parse_toml(text, source), source, args.device, args.osc, vmc=vmc, http=http, takes=takes, control=control
+    )
 
 
 def install_stop_handlers(stop: threading.Event) -> None:

@@ -87,8 +87,15 @@ class Controller:
             detail = {"path": str(take.path), "frames": frames}
             return Answer(True, f"take written: {take.path} ({frames} frames)", detail)
 
-    def start_replay(self, take: str, *, speed: float = 1.0, loop: bool = False,
-                     start_s: float | None = None, end_s: float | None = None) -> Answer:
+    def start_replay(
+        self,
+        take: str,
+        *,
+        speed: float = 1.0,
+        loop: bool = False,
+        start_s: float | None = None,
+        end_s: float | None = None,
+    ) -> Answer:
         """Play a take of the takes folder (recorded from this rig) in place of the live devices,
         at ``speed``, over and over when ``loop``, from ``start_s`` to ``end_s`` (seconds into it)."""
         stem = take.removesuffix(".take")
@@ -119,8 +126,11 @@ class Controller:
                 return Answer(False, "no replay is running")
             frames = source.frames_emitted
             self._end_replay()
-            return Answer(True, f"replay of {source.path} stopped after {frames} frames; live again",
-                          {"path": str(source.path), "frames": frames})
+            return Answer(
+                True,
+                f"replay of {source.path} stopped after {frames} frames; live again",
+                {"path": str(source.path), "frames": frames},
+            )
 
     def _end_replay(self) -> None:
         source, self._replay = self._replay, None
@@ -146,8 +156,11 @@ class Controller:
             return Answer(False, f"no UDP output called {output_name!r} (outputs: {', '.join(names)})")
         if add is not None:
             if len(output.status()["destinations"]) >= MAX_DESTINATIONS:
-                return Answer(False, f"{output_name} already sends to {MAX_DESTINATIONS} destinations, the most it "
-                                     "may have: remove one first")
+                return Answer(
+                    False,
+                    f"{output_name} already sends to {MAX_DESTINATIONS} destinations, the most it "
+                    "may have: remove one first",
+                )
             try:
                 output.add_destination(add)
             except (ValueError, CapdError, OSError) as exc:
@@ -169,6 +182,9 @@ class Controller:
     def takes(self) -> Answer:
         folder = self.takes_folder
         found = sorted(folder.glob("*.take")) + sorted(folder.glob("*.take.part")) if folder.is_dir() else []
-        listing = [{"name": p.name, "path": str(p), "bytes": p.stat().st_size, "complete": p.suffix == ".take"}
-                   for p in found if p.is_file()]
+        listing = [
+            {"name": p.name, "path": str(p), "bytes": p.stat().st_size, "complete": p.suffix == ".take"}
+            for p in found
+            if p.is_file()
+        ]
         return Answer(True, f"{len(listing)} takes in {folder}", listing)

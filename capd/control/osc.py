@@ -163,8 +163,12 @@ class OscControl:
         return self.controller.start_replay(args[0])
 
     def status(self) -> dict[str, Any]:
-        return {"name": self.name, "listen": None if self.address is None else f"{self.address[0]}:{self.address[1]}",
-                "error": self.error, **vars(self.counters)}
+        return {
+            "name": self.name,
+            "listen": None if self.address is None else f"{self.address[0]}:{self.address[1]}",
+            "error": self.error,
+            **vars(self.counters),
+        }
 
     def close(self) -> None:
         if self.sock is not None:

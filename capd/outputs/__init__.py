@@ -56,8 +56,12 @@ class OutputSpec:
     build: Callable[[Any, RigContext], Output]
 
 
-OUTPUTS: dict[str, str] = {"osc": "capd.outputs.osc", "take": "capd.outputs.take", "vmc": "capd.outputs.vmc",
-                           "lsl": "capd.outputs.lsl"}
+OUTPUTS: dict[str, str] = {
+    "osc": "capd.outputs.osc",
+    "take": "capd.outputs.take",
+    "vmc": "capd.outputs.vmc",
+    "lsl": "capd.outputs.lsl",
+}
 
 
 def output_spec(kind: str) -> OutputSpec | None:

@@ -125,7 +125,7 @@ class _PackedMessages:
     def messages(self) -> list[bytes]:
         raw = self.cells.tobytes()
         size = self.body_size
-        return [prefix + raw[k * size:(k + 1) * size] for k, prefix in enumerate(self.prefixes)]
+        return [prefix + raw[k * size : (k + 1) * size] for k, prefix in enumerate(self.prefixes)]
 
 
 class FrameEncoder:
@@ -166,8 +166,10 @@ class FrameEncoder:
 
     def _joint_messages(self, joints: JointFrame) -> _PackedMessages:
         if joints.names is not self._joint_names or self._joints is None:
-            templates = [MessageTemplate(f"/capd/{self.rig}/joint/{name}", "s" + "f" * 14 + "i", [order])
-                         for name, order in zip(joints.names, joints.euler_orders, strict=True)]
+            templates = [
+                MessageTemplate(f"/capd/{self.rig}/joint/{name}", "s" + "f" * 14 + "i", [order])
+                for name, order in zip(joints.names, joints.euler_orders, strict=True)
+            ]
             for template in templates:
                 self._check_fits(template)
             self._joint_names, self._joints = joints.names, _PackedMessages(templates, 15)
@@ -182,8 +184,15 @@ class FrameEncoder:
         return self._links
 
     @staticmethod
-    def _fill_channels(packed: _PackedMessages, index: _Selector, frame: Frame, *,
-                       positions: FloatArray, rotations: FloatArray | None, residual_scale: float) -> None:
+    def _fill_channels(
+        packed: _PackedMessages,
+        index: _Selector,
+        frame: Frame,
+        *,
+        positions: FloatArray,
+        rotations: FloatArray | None,
+        residual_scale: float,
+    ) -> None:
         cells, ints = packed.cells, packed.int_cells
         cells[:, 0:3] = positions[index]
         if rotations is not None:
@@ -195,19 +204,37 @@ class FrameEncoder:
 
     def messages(self, frame: Frame, latency_ms: float) -> list[bytes]:
         convert = self.conversion
-        out = [self.schema_message, self.frame_template.pack(
-            frame.seq & 0x7FFFFFFF, frame.t_host_ns,
-            -1 if frame.t_device_ns is None else frame.t_device_ns, latency_ms)]
+        out = [
+            self.schema_message,
+            self.frame_template.pack(
+                frame.seq & 0x7FFFFFFF,
+                frame.t_host_ns,
+                -1 if frame.t_device_ns is None else frame.t_device_ns,
+                latency_ms,
+            ),
+        ]
         if frame.timecode is not None:
             out.append(message(self.timecode_address, [frame.timecode]))
         positions = convert.positions(frame.positions)
         if len(self.sensors.prefixes):
-            self._fill_channels(self.sensors, self.sensor_index, frame, positions=positions,
-                                rotations=convert.rotations(frame.rotations), residual_scale=convert.scale)
+            self._fill_channels(
+                self.sensors,
+                self.sensor_index,
+                frame,
+                positions=positions,
+                rotations=convert.rotations(frame.rotations),
+                residual_scale=convert.scale,
+            )
             out.extend(self.sensors.messages())
         if len(self.markers.prefixes):
-            self._fill_channels(self.markers, self.marker_index, frame, positions=positions, rotations=None,
-                                residual_scale=convert.scale)
+            self._fill_channels(
+                self.markers,
+                self.marker_index,
+                frame,
+                positions=positions,
+                rotations=None,
+                residual_scale=convert.scale,
+            )
             out.extend(self.markers.messages())
         if frame.unlabelled is not None:
             pack = self.unlabelled_template.pack
@@ -247,8 +274,14 @@ class OscOutput(DatagramOutput):
     schema_version = SCHEMA_VERSION
 
     def __init__(self, options: OscOptions, layout: RigLayout, clock: Clock) -> None:
-        super().__init__(options.name, layout.name, destinations=options.destinations, rate_hz=options.rate_hz,
-                         timetag=options.timetag, clock=clock)
+        super().__init__(
+            options.name,
+            layout.name,
+            destinations=options.destinations,
+            rate_hz=options.rate_hz,
+            timetag=options.timetag,
+            clock=clock,
+        )
         self.options = options
         self.encoder = FrameEncoder(layout, options.payload, AxisConversion(options.axes, options.units))
 

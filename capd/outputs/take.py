@@ -72,7 +72,12 @@ class TakeOutput:
     """Records one rig's frames into a take in a takes folder."""
 
     def __init__(
-        self, options: TakeOptions, layout: RigLayout, clock: Clock, *, rate_hz: float | None = None,
+        self,
+        options: TakeOptions,
+        layout: RigLayout,
+        clock: Clock,
+        *,
+        rate_hz: float | None = None,
         sdf: str | None = None,
     ) -> None:
         self.name = "take"

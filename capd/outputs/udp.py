@@ -291,8 +291,16 @@ class DatagramOutput:
     schema = ""
     schema_version = 0
 
-    def __init__(self, name: str, rig: str, *, destinations: Sequence[str], rate_hz: float,
-                 timetag: Literal["frame", "immediate"], clock: Clock) -> None:
+    def __init__(
+        self,
+        name: str,
+        rig: str,
+        *,
+        destinations: Sequence[str],
+        rate_hz: float,
+        timetag: Literal["frame", "immediate"],
+        clock: Clock,
+    ) -> None:
         self.name = name
         self.rig = rig
         self.clock = clock
@@ -329,9 +337,14 @@ class DatagramOutput:
     def advertisement(self) -> Advertisement:
         destinations = self.fanout.destinations
         return Advertisement(
-            name=self.name, schema=self.schema, schema_version=self.schema_version, rig=self.rig,
-            rate_hz=self.rate_hz, port=destinations[0].port if destinations else 0,
-            local_addresses=frozenset(self.fanout.local_addresses()))
+            name=self.name,
+            schema=self.schema,
+            schema_version=self.schema_version,
+            rig=self.rig,
+            rate_hz=self.rate_hz,
+            port=destinations[0].port if destinations else 0,
+            local_addresses=frozenset(self.fanout.local_addresses()),
+        )
 
     def status(self) -> dict[str, Any]:
         return {

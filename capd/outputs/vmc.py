@@ -44,13 +44,36 @@ VMC_VERSION = 27  # the VMC protocol version whose /VMC/Ext/OK this output sends
 _IDENTITY: Quaternion = (0.0, 0.0, 0.0, 1.0)
 
 HUMAN_BODY_BONES = (
-    "Hips", "LeftUpperLeg", "RightUpperLeg", "LeftLowerLeg", "RightLowerLeg", "LeftFoot", "RightFoot",
-    "Spine", "Chest", "Neck", "Head", "LeftShoulder", "RightShoulder", "LeftUpperArm", "RightUpperArm",
-    "LeftLowerArm", "RightLowerArm", "LeftHand", "RightHand", "LeftToes", "RightToes", "LeftEye", "RightEye",
+    "Hips",
+    "LeftUpperLeg",
+    "RightUpperLeg",
+    "LeftLowerLeg",
+    "RightLowerLeg",
+    "LeftFoot",
+    "RightFoot",
+    "Spine",
+    "Chest",
+    "Neck",
+    "Head",
+    "LeftShoulder",
+    "RightShoulder",
+    "LeftUpperArm",
+    "RightUpperArm",
+    "LeftLowerArm",
+    "RightLowerArm",
+    "LeftHand",
+    "RightHand",
+    "LeftToes",
+    "RightToes",
+    "LeftEye",
+    "RightEye",
     "Jaw",
-    *(f"{side}{finger}{phalanx}" for side in ("Left", "Right")
-      for finger in ("Thumb", "Index", "Middle", "Ring", "Little")
-      for phalanx in ("Proximal", "Intermediate", "Distal")),
+    *(
+        f"{side}{finger}{phalanx}"
+        for side in ("Left", "Right")
+        for finger in ("Thumb", "Index", "Middle", "Ring", "Little")
+        for phalanx in ("Proximal", "Intermediate", "Distal")
+    ),
     "UpperChest",
 )
 """Unity's ``HumanBodyBones`` enum names, in enum order (0-54)."""
@@ -103,8 +126,11 @@ class BoneMap:
     """Which bone each source drives, the bones' parents and rest offsets, from the SDFs."""
 
     def __init__(self, bones: Skeleton, joints_source: str, sensors: Skeleton | None, layout: RigLayout) -> None:
-        problems = [Problem(f"joints.{name}", f"{name!r} is not a Unity HumanBodyBones name")
-                    for name in bones.joints if name not in HUMAN_BODY_BONES]
+        problems = [
+            Problem(f"joints.{name}", f"{name!r} is not a Unity HumanBodyBones name")
+            for name in bones.joints
+            if name not in HUMAN_BODY_BONES
+        ]
         source = bones.sources.get(joints_source)
         if source is None or source.kind != "joints":
             problems.append(Problem(f"sources.{joints_source}", "missing: a joints source mapping joints onto bones"))
@@ -150,8 +176,9 @@ class VmcEncoder:
         self.payload = payload
         self.bone_templates = [MessageTemplate("/VMC/Ext/Bone/Pos", "sfffffff", [name]) for name in bone_map.names]
         # A bone nothing drives sends its rest offset and identity: the same bytes every frame.
-        self.rest_messages = [t.pack(*offset, *_IDENTITY)
-                              for t, offset in zip(self.bone_templates, bone_map.rest_offsets, strict=True)]
+        self.rest_messages = [
+            t.pack(*offset, *_IDENTITY) for t, offset in zip(self.bone_templates, bone_map.rest_offsets, strict=True)
+        ]
         self.root_message = MessageTemplate("/VMC/Ext/Root/Pos", "sfffffff", ["root"]).pack(0.0, 0.0, 0.0, *_IDENTITY)
         self.ok_message = MessageTemplate("/VMC/Ext/OK", "iiii").pack(1, 3, 0, 1)
         self.time_template = MessageTemplate("/VMC/Ext/T", "f")
@@ -206,8 +233,14 @@ class VmcOutput(DatagramOutput):
     schema_version = VMC_VERSION
 
     def __init__(self, options: VmcOptions, layout: RigLayout, clock: Clock) -> None:
-        super().__init__(options.name, layout.name, destinations=options.destinations, rate_hz=options.rate_hz,
-                         timetag=options.timetag, clock=clock)
+        super().__init__(
+            options.name,
+            layout.name,
+            destinations=options.destinations,
+            rate_hz=options.rate_hz,
+            timetag=options.timetag,
+            clock=clock,
+        )
         self.options = options
         sensors = load_sdf(options.sensors) if options.sensors else None
         self.bone_map = BoneMap(load_sdf(options.bones), options.joints_source, sensors, layout)

@@ -80,7 +80,6 @@ def first_lengths(links: FloatArray) -> FloatArray:
     return result
 
 
-
 class RunningLengths:
     """Per link, live: the paper's first-frame length (the first frame the link is measured in)
     and a robust running length, the median of its last ``window`` measured lengths.

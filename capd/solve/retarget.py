@@ -132,7 +132,7 @@ def joint_mapping(source: Skeleton, target: Skeleton) -> dict[str, str]:
             return dict(mapped.joint_names)
     raise SkeletonError(
         target.path,
-        [Problem("sources", f"no mapping from {source.name!r}: add [sources.{source.name}] kind = \"joints\"")],
+        [Problem("sources", f'no mapping from {source.name!r}: add [sources.{source.name}] kind = "joints"')],
     )
 
 

@@ -28,9 +28,7 @@ class SmoothOptions:
 
     def check(self) -> list[Problem]:
         return [
-            Problem(name, "must be positive")
-            for name in ("min_cutoff_hz", "d_cutoff_hz")
-            if getattr(self, name) <= 0
+            Problem(name, "must be positive") for name in ("min_cutoff_hz", "d_cutoff_hz") if getattr(self, name) <= 0
         ] + ([Problem("beta", "must not be negative")] if self.beta < 0 else [])
 
 
