@@ -134,7 +134,7 @@ def test_run_with_a_bad_config_exits_2_with_one_line_per_problem(tmp_path: Path)
     assert result.returncode == 2
     assert (
         result.stderr.strip() == f"capd: {config}: rig.rate: unknown key (known keys: assembler, kind, "
-        "leader, name, rate_hz, ring_frames, sdf, stale_s)"
+        "leader, name, rate_hz, realtime, ring_frames, sdf, stale_s)"
     )
 
 
