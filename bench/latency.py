@@ -71,7 +71,8 @@ def fastrak_config(tty: str, port: int, stations: int, extra_config: str, realti
         f'[[device]]\nname = "fastrak"\ndriver = "fastrak"\n'
         f'link = "serial://{tty}"\nstations = {list(range(1, stations + 1))}\n'
         f'watchdog_s = 2.0\n\n[[output]]\nkind = "osc"\ndestinations = ["127.0.0.1:{port}"]\n'
-        f"{extra_config}\n")
+        f"{extra_config}\n"
+    )
 
 
 @contextmanager
@@ -87,8 +88,12 @@ def capd_on_a_pty(config: Callable[[str, int], str]) -> Iterator[tuple[int, sock
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "bench.toml"
         path.write_text(config(os.ttyname(slave), receiver.getsockname()[1]))
-        capd = subprocess.Popen([sys.executable, "-m", "capd", "run", "-c", str(path)],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        capd = subprocess.Popen(
+            [sys.executable, "-m", "capd", "run", "-c", str(path)],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         try:
             yield master, receiver, capd
         finally:
@@ -146,9 +151,11 @@ def latencies_ms(writes: list[int], arrivals: list[tuple[int, int]], first_count
 
 
 def summary(latencies: np.ndarray) -> str:
-    return (f"{len(latencies)} frames, latency median {np.median(latencies):.3f} ms, "
-            f"p99 {np.percentile(latencies, 99):.3f} ms, max {latencies.max():.3f} ms "
-            "(budget: median <= 0.3 ms, p99 <= 1 ms)")
+    return (
+        f"{len(latencies)} frames, latency median {np.median(latencies):.3f} ms, "
+        f"p99 {np.percentile(latencies, 99):.3f} ms, max {latencies.max():.3f} ms "
+        "(budget: median <= 0.3 ms, p99 <= 1 ms)"
+    )
 
 
 def run_case(stations: int, rate_hz: float, frames: int, extra_config: str, realtime: bool = False) -> np.ndarray:
@@ -179,8 +186,13 @@ def _configured_model(master: int, stations: int, host: subprocess.Popen[Any]) -
     return model
 
 
-def _drive(master: int, receiver: socket.socket, case: tuple[int, float, int],
-           capd: subprocess.Popen[str], writes: list[int] | None = None) -> np.ndarray:
+def _drive(
+    master: int,
+    receiver: socket.socket,
+    case: tuple[int, float, int],
+    capd: subprocess.Popen[str],
+    writes: list[int] | None = None,
+) -> np.ndarray:
     """Drive one burst case (a whole cycle of stations per write); ``writes`` (when given) gets
     each cycle's write time."""
     stations, rate_hz, frames = case
@@ -223,8 +235,9 @@ def unit_schedule(stations: int, record_bytes: int, unit_hz: float, baud: int, s
         index += 1
 
 
-def drive_as_a_unit(master: int, receiver: socket.socket, case: tuple[int, float, int, int],
-                    capd: subprocess.Popen[str]) -> np.ndarray:
+def drive_as_a_unit(
+    master: int, receiver: socket.socket, case: tuple[int, float, int, int], capd: subprocess.Popen[str]
+) -> np.ndarray:
     """Drive the real-unit case: one record per write, each written when its last byte would
     arrive from a unit at ``unit_hz`` on a ``baud`` line; a frame's latency is counted from the
     write of its cycle's last record."""
@@ -274,8 +287,9 @@ def encoder_ratio(stations: int, repeats: int = 2000) -> tuple[float, float]:
 
     python-osc is handed the very messages capd encoded (decoded back into address, type tags
     and arguments), so the comparison holds whatever the schema carries."""
-    layout = RigLayout("bench", [Channel(f"fastrak-{i}", ChannelKind.SENSOR, "fastrak", i)
-                                 for i in range(1, stations + 1)])
+    layout = RigLayout(
+        "bench", [Channel(f"fastrak-{i}", ChannelKind.SENSOR, "fastrak", i) for i in range(1, stations + 1)]
+    )
     frame = Frame.empty(stations, seq=7, t_host_ns=time.monotonic_ns())
     frame.valid[:] = True
     encoder = FrameEncoder(layout, payload=65000)
@@ -336,8 +350,11 @@ def vrpn_unit_case(case: tuple[int, float, int, int]) -> np.ndarray | None:
         printer = None
         try:
             model = _configured_model(master, stations, vrpn)
-            printer = subprocess.Popen(["stdbuf", "-oL", client, f"Tracker0@127.0.0.1:{port}"],
-                                       stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+            printer = subprocess.Popen(
+                ["stdbuf", "-oL", client, f"Tracker0@127.0.0.1:{port}"],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.DEVNULL,
+            )
             assert printer.stdout is not None
             return _drive_vrpn(master, printer.stdout.fileno(), model, case)
         finally:
@@ -382,8 +399,9 @@ def _drive_vrpn(master: int, printed: int, model: FastrakModel, case: tuple[int,
             *lines, pending = pending.split(b"\n")
             reports.extend(arrived for line in lines if last_sensor in line)
     # Each last-station report follows the newest cycle end before it.
-    results = [arrived - cycle_ends[i] for arrived in reports
-               if (i := bisect_right(cycle_ends, arrived) - 1) >= SETTLE_FRAMES]
+    results = [
+        arrived - cycle_ends[i] for arrived in reports if (i := bisect_right(cycle_ends, arrived) - 1) >= SETTLE_FRAMES
+    ]
     return np.array(results, dtype=np.float64) / 1e6
 
 
@@ -429,8 +447,10 @@ def main() -> int:
     if args.case == "all":
         for stations in (4, 16):
             ours_us, theirs_us = encoder_ratio(stations)
-            print(f"OSC encoding, {stations} sensors: capd {ours_us:.1f} us/frame, python-osc {theirs_us:.1f} "
-                  f"us/frame for the same bytes ({theirs_us / ours_us:.0f}x)")
+            print(
+                f"OSC encoding, {stations} sensors: capd {ours_us:.1f} us/frame, python-osc {theirs_us:.1f} "
+                f"us/frame for the same bytes ({theirs_us / ours_us:.0f}x)"
+            )
     return 0
 
 

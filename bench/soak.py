@@ -80,13 +80,21 @@ def serve_simulators(units: int, sensors: int, rate_hz: float) -> int:
     return 0
 
 
-def start_simulators(devices: int, sensors: int, rate_hz: float,
-                     processes: int) -> tuple[list[subprocess.Popen[str]], list[str]]:
+def start_simulators(
+    devices: int, sensors: int, rate_hz: float, processes: int
+) -> tuple[list[subprocess.Popen[str]], list[str]]:
     """``devices`` simulated units shared among ``processes`` simulator processes, and their ptys."""
     shares = [devices // processes + (1 if k < devices % processes else 0) for k in range(processes)]
-    started = [subprocess.Popen([sys.executable, __file__, "--serve", str(share), str(sensors), str(rate_hz)],
-                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-               for share in shares if share]
+    started = [
+        subprocess.Popen(
+            [sys.executable, __file__, "--serve", str(share), str(sensors), str(rate_hz)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        for share in shares
+        if share
+    ]
     paths: list[str] = []
     for process in started:
         assert process.stdout is not None
@@ -113,12 +121,16 @@ def free_port() -> int:
 
 
 def rig_config(paths: list[str], sensors: int, osc_port: int, http_port: int, realtime: bool) -> str:
-    lines = ["[control]\nenabled = false\n\n[discovery]\nenabled = false\n",
-             f'[http]\nlisten = "127.0.0.1:{http_port}"\n',
-             f'[rig]\nname = "{RIG}"\nrealtime = {str(realtime).lower()}\n']
+    lines = [
+        "[control]\nenabled = false\n\n[discovery]\nenabled = false\n",
+        f'[http]\nlisten = "127.0.0.1:{http_port}"\n',
+        f'[rig]\nname = "{RIG}"\nrealtime = {str(realtime).lower()}\n',
+    ]
     for index, path in enumerate(paths):
-        lines.append(f'[[device]]\nname = "unit{index}"\ndriver = "liberty"\nlink = "serial://{path}?baud={USB_BAUD_EQUIVALENT}"\n'
-                     f"sensors = {list(range(1, sensors + 1))}\nwatchdog_s = 2.0\n")
+        lines.append(
+            f'[[device]]\nname = "unit{index}"\ndriver = "liberty"\nlink = "serial://{path}?baud={USB_BAUD_EQUIVALENT}"\n'
+            f"sensors = {list(range(1, sensors + 1))}\nwatchdog_s = 2.0\n"
+        )
     lines.append(f'[[output]]\nkind = "osc"\ndestinations = ["127.0.0.1:{osc_port}"]\n')
     return "\n".join(lines)
 
@@ -162,8 +174,11 @@ def process_figures(pid: int) -> tuple[float, int]:
     """CPU seconds (user + system) and resident bytes of ``pid`` now."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     cpu_s = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-    rss = next(int(line.split()[1]) * 1024 for line in Path(f"/proc/{pid}/status").read_text().splitlines()
-               if line.startswith("VmRSS:"))
+    rss = next(
+        int(line.split()[1]) * 1024
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines()
+        if line.startswith("VmRSS:")
+    )
     return cpu_s, rss
 
 
@@ -177,9 +192,26 @@ def status(http_port: int) -> dict[str, Any]:
 def profile(pid: int, seconds: float, folder: Path) -> list[str]:
     """Where capd's time goes: the source lines most often on CPU (waits left out), as text."""
     out = folder / "profile.txt"
-    done = subprocess.run(["py-spy", "record", "--pid", str(pid), "--duration", str(round(seconds)), "--rate", "250",
-                           "--format", "raw", "--nonblocking", "--output", str(out)],
-                          capture_output=True, text=True, check=False)
+    done = subprocess.run(
+        [
+            "py-spy",
+            "record",
+            "--pid",
+            str(pid),
+            "--duration",
+            str(round(seconds)),
+            "--rate",
+            "250",
+            "--format",
+            "raw",
+            "--nonblocking",
+            "--output",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     if done.returncode != 0 or not out.exists():
         return [f"py-spy failed: {done.stderr.strip()[-200:]}"]
     own: collections.Counter[str] = collections.Counter()
@@ -213,8 +245,9 @@ def _waiting(frame: str) -> bool:
     return any(call in text for call in WAITING) or frame.startswith(("select ", "wait ", "_wait_for_tstate_lock "))
 
 
-def soak(devices: int, sensors: int, rate_hz: float, seconds: float, *, profile_s: float, sim_processes: int,
-         realtime: bool) -> int:
+def soak(
+    devices: int, sensors: int, rate_hz: float, seconds: float, *, profile_s: float, sim_processes: int, realtime: bool
+) -> int:
     sims, paths = start_simulators(devices, sensors, rate_hz, sim_processes)
     frames = Frames()
     http_port = free_port()
@@ -222,8 +255,12 @@ def soak(devices: int, sensors: int, rate_hz: float, seconds: float, *, profile_
         folder = Path(name)
         config = folder / "soak.toml"
         config.write_text(rig_config(paths, sensors, frames.port, http_port, realtime))
-        capd = subprocess.Popen([sys.executable, "-m", "capd", "run", "-c", str(config)],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        capd = subprocess.Popen(
+            [sys.executable, "-m", "capd", "run", "-c", str(config)],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         try:
             return _measure((capd, sims), frames, http_port, (devices, sensors, rate_hz, seconds, profile_s), folder)
         finally:
@@ -236,8 +273,13 @@ def soak(devices: int, sensors: int, rate_hz: float, seconds: float, *, profile_
             frames.close()
 
 
-def _measure(processes: tuple[subprocess.Popen[str], list[subprocess.Popen[str]]], frames: Frames, http_port: int,
-             case: tuple[int, int, float, float, float], folder: Path) -> int:
+def _measure(
+    processes: tuple[subprocess.Popen[str], list[subprocess.Popen[str]]],
+    frames: Frames,
+    http_port: int,
+    case: tuple[int, int, float, float, float],
+    folder: Path,
+) -> int:
     capd, sims = processes
     devices, sensors, rate_hz, seconds, profile_s = case
     realtime = ", realtime" if "realtime = true" in (folder / "soak.toml").read_text() else ""
@@ -264,27 +306,42 @@ def _measure(processes: tuple[subprocess.Popen[str], list[subprocess.Popen[str]]
     arrived = len(rows)
     gaps = int(np.sum(np.diff(rows[:, 1]) - 1)) if arrived > 1 else 0
     skipped = sum(d.get("frames_skipped", 0) for d in last["devices"]) - sum(
-        d.get("frames_skipped", 0) for d in first["devices"])
+        d.get("frames_skipped", 0) for d in first["devices"]
+    )
     read = sum(d["records"] - f["records"] for d, f in zip(last["devices"], first["devices"], strict=True))
-    records = [(d["name"], (d["records"] - f["records"]) / sensors) for d, f in zip(last["devices"], first["devices"],
-                                                                                    strict=True)]
+    records = [
+        (d["name"], (d["records"] - f["records"]) / sensors)
+        for d, f in zip(last["devices"], first["devices"], strict=True)
+    ]
     own = rows[:, 3] if arrived else np.zeros(1)
     host_to_here = (rows[:, 0] - rows[:, 2]) / 1e6 if arrived else np.zeros(1)
     expected = rate_hz * wall_s
-    print(f"soak: {devices} devices x {sensors} sensors at {rate_hz:g} Hz for {wall_s:.0f} s{realtime} "
-          f"(load average {os.getloadavg()[0]:.2f} at the end)")
-    print(f"  frames: made {made} (expected ~{expected:.0f}), arrived {arrived}, sequence gaps {gaps}, "
-          f"unit records never read {skipped}: lost {gaps + skipped}")
-    print(f"  records: the units sent {sent_last - sent_first}, capd read {read} (counted a moment apart: "
-          f"a few cycles either way are in flight)")
+    print(
+        f"soak: {devices} devices x {sensors} sensors at {rate_hz:g} Hz for {wall_s:.0f} s{realtime} "
+        f"(load average {os.getloadavg()[0]:.2f} at the end)"
+    )
+    print(
+        f"  frames: made {made} (expected ~{expected:.0f}), arrived {arrived}, sequence gaps {gaps}, "
+        f"unit records never read {skipped}: lost {gaps + skipped}"
+    )
+    print(
+        f"  records: the units sent {sent_last - sent_first}, capd read {read} (counted a moment apart: "
+        f"a few cycles either way are in flight)"
+    )
     per_unit = ", ".join(f"{n} {c / wall_s:.1f}" for n, c in records)
     print(f"  cycles read per second per unit: {per_unit}")
-    print(f"  CPU: {100 * (cpu_end - cpu_start) / wall_s:.1f} % of one core; RSS start {rss_start / 2**20:.1f} MiB, "
-          f"middle {rss_middle / 2**20:.1f} MiB, end {rss_end / 2**20:.1f} MiB")
-    print(f"  latency, capd's own (last byte -> encoded): median {np.median(own):.3f} ms, "
-          f"p99 {np.percentile(own, 99):.3f} ms, max {own.max():.3f} ms")
-    print(f"  latency, frame host time -> datagram here: median {np.median(host_to_here):.3f} ms, "
-          f"p99 {np.percentile(host_to_here, 99):.3f} ms, max {host_to_here.max():.3f} ms")
+    print(
+        f"  CPU: {100 * (cpu_end - cpu_start) / wall_s:.1f} % of one core; RSS start {rss_start / 2**20:.1f} MiB, "
+        f"middle {rss_middle / 2**20:.1f} MiB, end {rss_end / 2**20:.1f} MiB"
+    )
+    print(
+        f"  latency, capd's own (last byte -> encoded): median {np.median(own):.3f} ms, "
+        f"p99 {np.percentile(own, 99):.3f} ms, max {own.max():.3f} ms"
+    )
+    print(
+        f"  latency, frame host time -> datagram here: median {np.median(host_to_here):.3f} ms, "
+        f"p99 {np.percentile(host_to_here, 99):.3f} ms, max {host_to_here.max():.3f} ms"
+    )
     print(f"  output: {last['output_errors']} errors; ring overwritten {last['ring_overwritten']}")
     for line in profile_lines:
         print(line)
@@ -307,8 +364,15 @@ def main() -> int:
     parser.add_argument("--sim-processes", type=int, default=2, help="processes the simulators share")
     parser.add_argument("--realtime", action="store_true", help="[rig] realtime = true (needs the privilege)")
     args = parser.parse_args()
-    return soak(args.devices, args.sensors, args.rate, args.seconds, profile_s=args.profile,
-                sim_processes=args.sim_processes, realtime=args.realtime)
+    return soak(
+        args.devices,
+        args.sensors,
+        args.rate,
+        args.seconds,
+        profile_s=args.profile,
+        sim_processes=args.sim_processes,
+        realtime=args.realtime,
+    )
 
 
 if __name__ == "__main__":

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from capd.cli import main
-from capd.commands.motion import _NodeProgress
 from capd.formats.bvh import read_bvh
 from capd.formats.convert import load
 from capd.motion import joining, timing
 from capd.motion.clip import from_take
+from capd.progress import ProgressBar
 from capd.takes.model import RawRecord, TimeMarker
 from capd.takes.writer import write_take
 
@@ -178,9 +178,14 @@ def test_c3d_markers_survive_cut_and_concat_through_events(shared_data: Path, tm
     if not _c3d_keeps_markers(shared_data, tmp_path):
         pytest.xfail("capd's C3D reader/writer does not map EVENT parameters to time markers yet (realfiles)")
     marked = tmp_path / "marked.c3d"
-    assert run("mark", shared_data / C3D, "-o", marked, "--add", "strike@1.5", "--add", "strike@3") == 0
+    assert (
+        run("mark", shared_data / C3D, "-o", marked, "--add", "Left Foot Strike@1.5", "--add", "Left Foot Strike@3")
+        == 0
+    )
     assert run("cut", marked, "-o", tmp_path / "cut.c3d", "--from", "1", "--to", "2") == 0
-    assert [(m.name, round(m.time_s, 6)) for m in load(tmp_path / "cut.c3d").header.markers] == [("strike", 0.5)]
+    assert [(m.name, round(m.time_s, 6)) for m in load(tmp_path / "cut.c3d").header.markers] == [
+        ("Left Foot Strike", 0.5)
+    ]
     assert run("concat", tmp_path / "cut.c3d", tmp_path / "cut.c3d", "-o", tmp_path / "two.c3d") == 0
     times = [round(m.time_s, 6) for m in load(tmp_path / "two.c3d").header.markers]
     assert times == [0.5, 1.5]
@@ -261,14 +266,19 @@ def test_compose_unknown_parameter_names_the_node_and_key(
     assert not (tmp_path / "o.bvh").exists()
 
 
-def test_compose_progress_on_a_terminal(capsys: pytest.CaptureFixture[str]) -> None:
-    progress = _NodeProgress("compose mix.toml")
-    progress.enabled = True
-    for done in range(4):
-        progress(done, 3, "node")
+def test_compose_shows_its_nodes_progress_on_a_terminal(
+    shared_data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    class OnATerminal(ProgressBar):
+        def __init__(self, label: str) -> None:
+            super().__init__(label, enabled=True, delay_s=0.0)
+
+    monkeypatch.setattr("capd.commands.motion.ProgressBar", OnATerminal)
+    recipe = tmp_path / "mix.toml"
+    recipe.write_text(RECIPE.format(walk=shared_data / WALK, run=shared_data / RUN))
+    assert run("compose", recipe) == 0
     err = capsys.readouterr().err
-    assert "compose mix.toml: 3/3 nodes (node)\n" in err
-    assert err.count("\r") == 4
+    assert "\rcompose mix.toml [#########################] 6/6\nwrote " in err
 
 
 def test_raw_records_are_kept_while_the_timeline_is_and_a_note_says_when_not(
@@ -281,6 +291,11 @@ def test_raw_records_are_kept_while_the_timeline_is_and_a_note_says_when_not(
     assert run("filter", take, "-o", tmp_path / "soft.take", "--lowpass", "5") == 0
     assert [r.data for r in load(tmp_path / "soft.take").raw] == [b"\x01\x02"] * 4
     capsys.readouterr()
-    assert run("cut", take, "-o", tmp_path / "piece.take", "--to", "0.5") == 0
+    assert run("cut", take, "-o", tmp_path / "piece.take", "--from", "5f", "--to", "25f") == 0
+    assert "not carried" not in capsys.readouterr().err
+    times = data.frames.t_host_ns
+    kept = load(tmp_path / "piece.take").raw  # those of frames 10 and 20, moved with them
+    assert [r.t_host_ns for r in kept] == [int(t - times[5] + times[0]) for t in (times[10], times[20])]
+    assert run("resample", take, "-o", tmp_path / "fast.take", "--rate", "60") == 0
     assert "4 raw records (fastrak) are not carried" in capsys.readouterr().err
-    assert load(tmp_path / "piece.take").raw == []
+    assert load(tmp_path / "fast.take").raw == []

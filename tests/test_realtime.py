@@ -37,8 +37,15 @@ def start_capd(tmp_path: Path, port: int, preexec: Callable[[], None] | None = N
     config.chmod(0o644)
     tmp_path.chmod(0o777)  # the unprivileged user's lock folder and home
     env = {**os.environ, "XDG_RUNTIME_DIR": str(tmp_path), "HOME": str(tmp_path)}
-    return subprocess.Popen([sys.executable, "-m", "capd", "run", "-c", str(config)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path, preexec_fn=preexec)  # noqa: PLW1509 - the child changes user before exec
+    return subprocess.Popen(
+        [sys.executable, "-m", "capd", "run", "-c", str(config)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+        preexec_fn=preexec,  # noqa: PLW1509 - the child changes user before exec
+    )
 
 
 def stop(process: subprocess.Popen[str]) -> str:

@@ -16,15 +16,18 @@ import tomllib
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from capd.commands.takes import resolve_take
 from capd.errors import FormatError, UsageError
 from capd.files import write_text_atomically
 from capd.formats.asf_amc import DEFAULT_RATE_HZ
 from capd.formats.bvh import METRES_PER_UNIT
+from capd.formats.c3d_take import ANALOG_DEVICE
 from capd.formats.convert import ConvertOptions, file_format, load, save
 from capd.motion.clip import Motion, from_take, to_take
 from capd.motion.markers import add_markers, format_sidecar, parse_sidecar, remove_markers, sidecar_name
+from capd.progress import ProgressBar
 from capd.takes.model import TakeData, TimeMarker
-from capd.takes.writer import write_take
+from capd.takes.writer import default_takes_folder, write_take
 
 if TYPE_CHECKING:
     from capd.motion.recipe import Recipe
@@ -118,6 +121,7 @@ def _file_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bvh-up", choices=("y", "z"), default="y", help="BVH inputs' up axis")
     parser.add_argument("--asf", help="the ASF skeleton of AMC inputs (default: found beside each)")
     parser.add_argument("--amc-rate", type=float, default=DEFAULT_RATE_HZ, help="AMC inputs' frame rate")
+    parser.add_argument("--takes", metavar="DIR", help="the takes folder, where inputs given by bare name are found")
 
 
 # ------------------------------------------------------------------------------ words
@@ -189,21 +193,36 @@ def _blend_params(args: argparse.Namespace) -> dict[str, Any]:
 
 
 class Library:
-    """The files an operation reads, each read once, with the take each came from."""
+    """The files an operation reads, each read once, with the take each came from.
+
+    A name is a path (relative to ``folder``, a recipe's, when given); a bare name that is no
+    file there is a motion of the takes folder, as ``capd takes``, ``convert`` and the monitor's
+    library name them (``walk.bvh``, ``scene12.take``, ``scene12``)."""
 
     def __init__(self, args: argparse.Namespace, folder: Path | None = None) -> None:
         self.options = ConvertOptions(
             bvh_units=args.bvh_units, bvh_up=args.bvh_up, asf=args.asf, amc_rate_hz=args.amc_rate
         )
         self.folder = folder
+        self.takes_folder = Path(args.takes).expanduser() if args.takes else default_takes_folder()
         self.takes: dict[str, TakeData] = {}
 
     def path(self, name: str) -> str:
-        return str(self.folder / name) if self.folder is not None and not Path(name).is_absolute() else name
+        path = self.folder / name if self.folder is not None and not Path(name).is_absolute() else Path(name)
+        if path.exists() or Path(name).name != name:
+            return str(path)
+        try:
+            return str(resolve_take(name, self.takes_folder))
+        except FormatError:
+            return str(path)
 
     def load(self, name: str) -> Motion:
         path = self.path(name)
         if not Path(path).is_file():
+            if Path(name).name == name:
+                raise FormatError(
+                    path, f"no such file, nor a motion of that name in the takes folder {self.takes_folder}"
+                )
             raise FormatError(path, "no such file")
         data = load(path, self.options)
         if file_format(path) in SIDECAR_FORMATS:
@@ -239,15 +258,19 @@ def check_output(output: str, inputs: list[str], force: bool) -> None:
 def write_result(motion: Motion, template: TakeData, output: str, force: bool) -> None:
     """Write ``motion`` as ``output``, with a markers sidecar beside a BVH."""
     data = to_take(motion, template)
-    if template.raw and not data.raw:
-        devices = ", ".join(sorted({record.device for record in template.raw}))
+    device_records = [r for r in template.raw if r.device != ANALOG_DEVICE]
+    if device_records and not motion.raw_applies:
+        devices = ", ".join(sorted({record.device for record in device_records}))
         print(
-            f"capd: note: {output}: {len(template.raw)} raw records ({devices}) are not carried: "
+            f"capd: note: {output}: {len(device_records)} raw records ({devices}) are not carried: "
             "the operation changed the timeline they were recorded on",
             file=sys.stderr,
         )
+    warnings: list[str] = []
     try:
-        save(data, output, ConvertOptions(force=force))
+        save(data, output, ConvertOptions(force=force), warnings=warnings)
+        for warning in warnings:
+            print(f"capd: note: {output}: {warning}", file=sys.stderr)
         kind = file_format(output)
         sidecar = sidecar_name(output)
         if kind == "bvh" and (motion.markers or Path(sidecar).exists()):
@@ -265,20 +288,6 @@ def first_file(recipe: Recipe, name: str) -> str:
     """The file whose skeleton and source the node's result keeps (its first operand's, down the tree)."""
     item = recipe.nodes[name].inputs[0]
     return first_file(recipe, item) if item in recipe.nodes else item
-
-
-class _NodeProgress:
-    """``compose``'s progress line on a terminal (stderr): nodes done of the recipe's total."""
-
-    def __init__(self, label: str) -> None:
-        self.label = label
-        self.enabled = sys.stderr.isatty()
-
-    def __call__(self, done: int, total: int, node: str) -> None:
-        if self.enabled and total > 1:
-            end = "\n" if done == total else ""
-            sys.stderr.write(f"\r\033[K{self.label}: {done}/{total} nodes ({node}){end}")
-            sys.stderr.flush()
 
 
 def _run(recipe: Recipe, library: Library, output: str, force: bool, where: str, *, progress: Any = None) -> Motion:
@@ -330,14 +339,21 @@ def run_compose(args: argparse.Namespace) -> int:
         if recipe.output is None:
             raise UsageError(f"{path}: the recipe names no output; give one with -o OUT")
         output = str(path.parent / recipe.output)
-    _run(
-        recipe,
-        Library(args, path.parent),
-        output,
-        args.force,
-        str(path),
-        progress=_NodeProgress(f"compose {path.name}"),
-    )
+    bar = ProgressBar(f"compose {path.name}")
+    finished = False
+
+    def progress(done: int, total: int, node: str) -> None:
+        nonlocal finished
+        bar(done, total)
+        if done == total and not finished:
+            finished = True
+            bar.finish()
+
+    try:
+        _run(recipe, Library(args, path.parent), output, args.force, str(path), progress=progress)
+    finally:
+        if not finished:
+            bar.finish()  # an error stopped the work: end the bar's line before its message
     return 0
 
 
@@ -356,7 +372,7 @@ def run_mark(args: argparse.Namespace) -> int:
             motion = remove_markers(motion, removed)
         motion = add_markers(motion, args.add)
         if args.add or args.remove:
-            _mark_in_place(name, library.takes[name], motion)
+            _mark_in_place(library.path(name), library.takes[name], motion)
     if args.list or not (args.add or args.remove):
         for marker in motion.markers:
             print(f"{marker.name}\t{marker.time_s:.6f}")

@@ -82,7 +82,8 @@ OWNED = {
 }
 """Parameters ``write_c3d`` rewrites from the data (numbered continuations such as LABELS2 too).
 The EVENT group is rewritten from ``events`` only when they differ from the file's; ROTATION and
-CAPD groups are capd's; ANALOG:USED is set to 0 when the analog data are not carried."""
+CAPD groups are capd's; ANALOG:USED is set to 0 when the analog data are not carried, ANALOG:RATE
+to the analog's rate when it changed (a take resampled)."""
 
 _SMALLEST_RESIDUAL_STEP_MM = 0.01
 _RESIDUAL_STEPS = 255  # the residual is one byte of the residual/camera word
@@ -534,8 +535,15 @@ def analog_values(data: MarkerData) -> npt.NDArray[np.float64]:
     """The analog samples in their units: (stored − ANALOG:OFFSET) × ANALOG:SCALE × ANALOG:GEN_SCALE."""
     if data.analog is None:
         return np.zeros((data.frame_count, 0))
-    channels = data.analog.channel_count
-    parameters = data.parameters or Parameters()
+    offsets, gains = analog_calibration(data.parameters, data.analog.channel_count)
+    return np.asarray((data.analog.samples - offsets) * gains, dtype=np.float64)
+
+
+def analog_calibration(
+    parameters: Parameters | None, channels: int
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Per analog channel, ANALOG:OFFSET and ANALOG:SCALE × ANALOG:GEN_SCALE (value = (stored − offset) × gain)."""
+    parameters = parameters or Parameters()
 
     def per_channel(name: str, default: float, unsigned: bool = False) -> npt.NDArray[np.float64]:
         values: list[float] = []
@@ -550,9 +558,8 @@ def analog_values(data: MarkerData) -> npt.NDArray[np.float64]:
     fmt = parameters.get("ANALOG:FORMAT")
     unsigned = fmt is not None and fmt.type_code == CHAR and fmt.string().upper() == "UNSIGNED"
     offsets = per_channel("OFFSET", 0.0, unsigned)
-    scales = per_channel("SCALE", 1.0)
-    gen = _number(parameters, "ANALOG:GEN_SCALE") or 1.0
-    return np.asarray((data.analog.samples - offsets) * scales * gen, dtype=np.float64)
+    gains = per_channel("SCALE", 1.0) * (_number(parameters, "ANALOG:GEN_SCALE") or 1.0)
+    return offsets, gains
 
 
 def _header_events(header: dict[str, Any]) -> list[HeaderEvent]:
@@ -793,6 +800,8 @@ def _output_parameters(data: MarkerData, frames: int, step_mm: float) -> Paramet
     analog = parameters.group("ANALOG")
     if data.analog is None and analog is not None:
         analog.set(Parameter.of_number("USED", INT16, 0, "number of analog channels"))
+    elif data.analog is not None and analog is not None and _number(parameters, "ANALOG:RATE") != data.analog.rate_hz:
+        analog.set(Parameter.of_number("RATE", FLOAT, data.analog.rate_hz, "analog samples per second"))  # resampled
     _events_group(data, parameters)
     parameters.groups.pop("ROTATION", None)
     capd = parameters.ensure(FILLED_MARK_GROUP, "capd conventions")

@@ -18,10 +18,14 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from capd.errors import FormatError
+from capd.formats.c3d import Analog, analog_calibration
+from capd.formats.c3d_params import Parameters
+from capd.formats.c3d_take import ANALOG_DEVICE, analog_layout, analog_records, take_analog
 from capd.frame import BoolArray, FloatArray
+from capd.motion.analog import frame_rows
 from capd.processing.rotations import euler_from_matrices
 from capd.takes.joints import Skeleton
-from capd.takes.model import FrameBlock, JointBlock, TakeData, TimeMarker, regular_times_ns
+from capd.takes.model import FrameBlock, JointBlock, RawRecord, TakeData, TimeMarker, regular_times_ns
 from capd.takes.motion import JointMotion, motion_to_take
 
 _PLACEHOLDER_ORDER = "ZXY"  # Euler order computed for joints without rotation channels (never written)
@@ -37,8 +41,11 @@ class Motion:
     is kept only by operations that pick frames unchanged (so a cut BVH keeps every digit);
     others drop it and it is computed again on the way out. ``residual`` and ``filled`` are the
     take's per-sample residuals and fill flags, carried to the nearest output frame.
-    ``raw_applies`` says whether the take's raw records (device bytes, a C3D's analog samples)
-    still line up with the frames: operations that change the timeline clear it.
+    ``analog`` is a C3D's analog channels (``capd.motion.analog``), which every operation carries
+    with the frames, and ``analog_calibration`` their (2, C) offsets and gains as the file says.
+    ``raw_applies`` says whether the take's other raw records (device bytes) still line up with
+    the frames, from its frame ``raw_first`` on (a cut moves it): operations that change the
+    timeline clear it.
     """
 
     name: str
@@ -55,6 +62,9 @@ class Motion:
     euler_deg: FloatArray | None = None
     rotates: bool = True
     raw_applies: bool = True
+    raw_first: int = 0
+    analog: Analog | None = None
+    analog_calibration: FloatArray | None = None
 
     @property
     def frame_count(self) -> int:
@@ -82,7 +92,7 @@ class Motion:
 
 
 def select(motion: Motion, rows: slice | np.ndarray[Any, Any]) -> Motion:
-    """The frames at ``rows``, unchanged (markers are the caller's to move)."""
+    """The frames at ``rows``, unchanged, with their analog samples (markers are the caller's to move)."""
     return dataclasses.replace(
         motion,
         rotations=motion.rotations[rows],
@@ -91,6 +101,7 @@ def select(motion: Motion, rows: slice | np.ndarray[Any, Any]) -> Motion:
         residual=motion.residual[rows],
         filled=motion.filled[rows],
         euler_deg=None if motion.euler_deg is None else motion.euler_deg[rows],
+        analog=None if motion.analog is None else frame_rows(motion.analog, rows, motion.frame_count),
     )
 
 
@@ -172,6 +183,12 @@ def from_take(data: TakeData, name: str) -> Motion:
         raise FormatError(name, "has no frames")
     rate = stated_rate(rate)
     markers = tuple(sorted(header.markers, key=lambda m: m.time_s))
+    analog = take_analog(data, [])  # a take whose analog does not fit its frames is told of when written
+    calibration = None
+    carried = header.source.get("c3d") or {}
+    if analog is not None and carried.get("parameters"):
+        parameters = Parameters.from_json(carried["parameters"])
+        calibration = np.stack(analog_calibration(parameters, analog.channel_count))
     joints = frames.joints
     if header.skeleton is not None and joints is not None:
         skeleton = header.skeleton
@@ -191,6 +208,8 @@ def from_take(data: TakeData, name: str) -> Motion:
             skeleton=skeleton,
             euler_orders=tuple(joints.euler_orders),
             euler_deg=np.asarray(joints.euler_deg, dtype=np.float64),
+            analog=analog,
+            analog_calibration=calibration,
         )
     return Motion(
         name=name,
@@ -203,6 +222,8 @@ def from_take(data: TakeData, name: str) -> Motion:
         filled=np.asarray(frames.filled, dtype=bool),
         markers=markers,
         rotates=header.has_rotations,
+        analog=analog,
+        analog_calibration=calibration,
     )
 
 
@@ -228,9 +249,14 @@ def euler_angles(motion: Motion) -> FloatArray:
 
 def to_take(motion: Motion, template: TakeData) -> TakeData:
     """A take of ``motion`` shaped like ``template`` (the take it came from: rig, source, meta),
-    with ``template``'s raw records when they still line up with the frames."""
+    with its analog channels, and ``template``'s other raw records when they still line up with the frames."""
     header = template.header
     source = dict(header.source)
+    if motion.analog is not None and isinstance(source.get("c3d"), dict):
+        source["c3d"] = {**source["c3d"], "analog": analog_layout(motion.analog)}
+    if source.get("format") == "c3d" and motion.raw_applies and motion.raw_first:
+        # a cut C3D keeps its frames' numbers, so its events' times and frames match the trial's
+        source["first_frame"] = int(source.get("first_frame", 1)) + motion.raw_first
     if "frame_time_s" in source:
         source["frame_time_s"] = 1.0 / motion.rate_hz
     if motion.skeleton is not None:
@@ -276,5 +302,27 @@ def to_take(motion: Motion, template: TakeData) -> TakeData:
         source=source,
         markers=list(motion.markers),
     )
-    keeps_raw = motion.raw_applies and motion.frame_count == len(template.frames)
-    return TakeData(made_header, frames, list(template.raw) if keeps_raw else [])
+    raw = _device_records(motion, template) if motion.raw_applies else []
+    if motion.analog is not None:
+        raw += analog_records(motion.analog, frames.t_host_ns)
+    return TakeData(made_header, frames, raw)
+
+
+def _device_records(motion: Motion, template: TakeData) -> list[RawRecord]:
+    """``template``'s raw records (not analog) of the frames ``motion`` kept, moved with them:
+    from frame ``raw_first``'s time to the next kept frame's (all before the first frame, or after
+    the last, when the motion starts or ends with the take)."""
+    times = template.frames.t_host_ns
+    first, stop = motion.raw_first, motion.raw_first + motion.frame_count
+    if stop > len(times):
+        return []
+    begin = int(times[first]) if first > 0 else None
+    end = int(times[stop]) if stop < len(times) else None
+    shift = int(times[0]) - int(times[first]) if len(times) else 0
+    return [
+        dataclasses.replace(record, t_host_ns=record.t_host_ns + shift)
+        for record in template.raw
+        if record.device != ANALOG_DEVICE
+        and (begin is None or record.t_host_ns >= begin)
+        and (end is None or record.t_host_ns < end)
+    ]
