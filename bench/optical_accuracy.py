@@ -10,10 +10,10 @@ to a loopback port, which this bench reads. Without ``--sdf`` the rig labels by 
 marker set: its first frame is the labelling template and its frames rank the donors, as a
 studio's template is built from a static pose and a range of motion; with ``--sdf`` by the SDF.
 
-A take with gaps is cut to the markers it has in every frame (model outputs left out, as
-``bench/gapfill.py`` does), written to a temporary C3D that the studio and the rig both use; the
-line printed says how many (the studio and the rig leave out the points a model computed from
-markers, which no camera sees: ``capd.optical.physical``). One pass through the take, from the
+A take is cut to its physical markers (model outputs and the points a model computed from
+markers left out, which no camera sees: ``capd.optical.physical``, told on the take as recorded)
+and, when it has gaps, to those it has in every frame, written to a temporary C3D that the studio
+and the rig both use; the line printed says how many. One pass through the take, from the
 start pose the rig labels from, is scored against the take itself: the RMS error of the
 labelled, measured markers seen by two cameras or more (mm), and the share of labels that name
 the wrong marker (%). Bounds: ≤ 1 mm, ≤ 0.1 %. ``--all`` runs every C3D in ``../shared/data/c3d``.
@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 from pythonosc.osc_packet import OscPacket
 
-from capd.formats.c3d import MarkerData, model_outputs, read_c3d, seen_in_every_frame, write_c3d
+from capd.formats.c3d import MarkerData, read_c3d, seen_in_every_frame, write_c3d
 from capd.optical.physical import physical_markers
 from capd.simulators import trackir
 from capd.simulators.volume import TakePaths
@@ -42,13 +42,24 @@ from capd.simulators.volume import TakePaths
 SHARED_C3D = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "c3d"
 DEFAULT_TAKE = SHARED_C3D / "cmu_85_02.c3d"
 CAPD = [sys.executable, "-m", "capd"]
+FREE_PORTS = ("--http", "127.0.0.1:0", "--control", "127.0.0.1:0")  # beside another capd (8740 is the default)
 RUN_TIMEOUT_S = 300.0  # a bound on a rig that never labels; a loaded machine is waited for
 Frame = tuple[list[Any], dict[str, list[Any]]]  # the frame message's arguments, markers by name
 
 
 def gap_free(take: MarkerData) -> tuple[MarkerData, int]:
-    """The markers of ``take`` seen in every frame (model outputs left out), and how many it has in all."""
-    return seen_in_every_frame(take), take.marker_count - len(model_outputs(take))
+    """The physical markers of ``take`` seen in every frame, and how many it has in all. They are
+    told from computed points on the take as recorded (``capd.optical.physical``): the cut take
+    is written by capd, which gives every measured sample a residual."""
+    physical = physical_markers(take)
+    markers = take.replace(
+        labels=[take.labels[i] for i in physical],
+        positions=take.positions[:, physical],
+        valid=take.valid[:, physical],
+        residual=take.residual[:, physical],
+        filled=take.filled[:, physical],
+    )
+    return seen_in_every_frame(markers), len(physical)
 
 
 def config_text(folder: Path, take: Path, cameras: int, port: int, sdf: str | None) -> str:
@@ -62,37 +73,31 @@ def config_text(folder: Path, take: Path, cameras: int, port: int, sdf: str | No
     return "\n".join(lines)
 
 
-def exposure_numbers(headers: list[list[Any]], rate_hz: float) -> np.ndarray:
-    """Each frame's exposure on the cameras' grid of the monotonic clock: the cameras' 8-bit
-    counter (the frame's device time, unwrapped by the rig) plus the whole rounds of it that the
-    frames' host times say, by their majority."""
-    arrived = np.array([int(h[1] * rate_hz // 1_000_000_000) for h in headers])
-    counted = np.array([round(h[2] * rate_hz / 1e9) for h in headers])
-    numbers: np.ndarray = counted + 256 * int(np.median((arrived - counted) // 256))
-    return numbers
-
-
-def one_pass(frames: list[Frame], keys: list[str], loop: int, rate_hz: float) -> tuple[list[tuple[int, Frame]], bool]:
+def one_pass(frames: list[Frame], keys: list[str], loop: int) -> tuple[list[tuple[int, Frame]], bool]:
     """The frames, with their exposure numbers, of the first pass through the take that the rig
     labelled from (near) its start, and whether that pass is over."""
     whole = [f for f in frames if len(f[1]) == len(keys)]
     found = next((i for i, (_, m) in enumerate(whole) if sum(m[k][3] for k in keys) > len(keys) // 2), None)
     if found is None:
         return [], False
-    numbers = exposure_numbers([header for header, _ in whole[found:]], rate_hz)
+    headers = [header for header, _ in whole[found:]]
+    numbers = trackir.exposure_numbers([h[1] for h in headers], [h[2] for h in headers])
     first = int(numbers[0])
     scored = first // loop + int(first % loop > loop // 2)  # found late in a pass: the next one
     picked = [(int(k), f) for k, f in zip(numbers, whole[found:], strict=True) if k // loop == scored]
     return picked, int(numbers[-1]) >= (scored + 1) * loop
 
 
-def receive(sock: socket.socket, keys: list[str], paths: TakePaths) -> list[tuple[int, Frame]]:
-    """Frames until one whole labelled pass through the take has come (or the bound passed)."""
+def receive(
+    sock: socket.socket, keys: list[str], paths: TakePaths, process: subprocess.Popen[str]
+) -> list[tuple[int, Frame]]:
+    """Frames until one whole labelled pass through the take has come (or the bound passed, or
+    ``capd run`` ended)."""
     frames: list[Frame] = []
     deadline = time.monotonic() + RUN_TIMEOUT_S
     sock.settimeout(0.5)
     checked = 0
-    while time.monotonic() < deadline:
+    while time.monotonic() < deadline and process.poll() is None:
         try:
             datagram = sock.recv(65536)
         except TimeoutError:
@@ -105,9 +110,11 @@ def receive(sock: socket.socket, keys: list[str], paths: TakePaths) -> list[tupl
                 frames[-1][1][address.rsplit("/", 1)[1]] = params
         if len(frames) - checked >= 60:
             checked = len(frames)
-            picked, over = one_pass(frames, keys, len(paths.positions), paths.rate_hz)
+            picked, over = one_pass(frames, keys, len(paths.positions))
             if over:
                 return picked
+    if process.poll() is not None:
+        return []  # its status and log say why
     raise SystemExit(f"no whole labelled pass through the take within {RUN_TIMEOUT_S:.0f} s")
 
 
@@ -166,18 +173,21 @@ def bench(take: Path, cameras: int, sdf: str | None) -> None:
         config = folder / "studio.toml"
         config.write_text(config_text(folder, used, cameras, sock.getsockname()[1], sdf))
         paths = trackir.take_paths(used)
-        process = subprocess.Popen([*CAPD, "run", "-c", str(config)], stderr=subprocess.PIPE, text=True)
-        try:
-            picked = receive(sock, marker_keys(paths.labels), paths)
-        finally:
-            process.send_signal(signal.SIGTERM)
-            _, err = process.communicate(timeout=30)
+        # stderr to a file, not a pipe nobody reads until the end: a loaded rig's warnings would
+        # fill the pipe and hold up the threads that log them.
+        log = folder / "capd-run.log"
+        with log.open("w") as err:
+            process = subprocess.Popen([*CAPD, "run", *FREE_PORTS, "-c", str(config)], stderr=err, text=True)
+            try:
+                picked = receive(sock, marker_keys(paths.labels), paths, process)
+            finally:
+                process.send_signal(signal.SIGTERM)
+                process.wait(timeout=30)
         if process.returncode != 0:
-            raise SystemExit(f"capd run failed: {err.strip()[-500:]}")
+            raise SystemExit(f"capd run failed: {log.read_text().strip()[-500:]}")
         rms_mm, wrong_percent, frames = score(used, cameras, picked)
-    # The studio and the rig leave out the points a model computed from markers (no camera sees them).
-    seen, physical = len(paths.labels), len(physical_markers(data))
-    which = f"all its {seen} markers" if seen == physical else f"the {seen} of its {physical} markers in every frame"
+    seen = len(paths.labels)
+    which = f"all its {seen} markers" if seen == markers else f"the {seen} of its {markers} markers in every frame"
     labels = f"SDF {sdf}" if sdf else "the take's own marker set"
     print(
         f"{take.name} ({which}, {data.rate_hz:g} Hz; labels by {labels}): {cameras} cameras, {calibrated}; "

@@ -23,6 +23,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 
 from capd.clock import Clock
 from capd.drivers.links.usb import UsbBulkLink
@@ -30,6 +31,7 @@ from capd.drivers.trackir import protocol as tir
 from capd.errors import ProtocolError
 from capd.frame import FloatArray
 from capd.optical.camera import Camera, Intrinsics
+from capd.optical.counter import COUNTER_ROUND
 from capd.simulators import SimulatedDevice
 from capd.simulators.exposures import ExposureGrid
 from capd.simulators.fakeusb import FakeEndpoint, FakeUsbBackend, FakeUsbDevice
@@ -43,6 +45,7 @@ THRESHOLD = 30
 # read them finds the newest of them, the older ones lost, as from a real camera's frame buffer
 # (never seconds-old frames, which would be ambiguous from the 8-bit counter).
 BUFFERED_FRAMES = 60
+ARRIVAL_MARGIN_FRAMES = 4  # how far before its exposure's instant a frame's arrival may seem to be (rounding)
 _PRERENDER_CHUNK_FRAMES = 128  # exposures rendered in one numpy pass
 # The shipped sample: five markers on a 0.4 m body (no two symmetric, so a labeller can tell
 # them apart) swaying, turning and bobbing about a point 1 m above the studio's middle.
@@ -199,7 +202,7 @@ class TrackIRCamera(FakeUsbDevice):
     def frame_at(self, t_ns: int) -> bytes:
         """The transfer of the exposure at ``t_ns``."""
         # Genlocked cameras share the frame counter: the exposure's number on the clock's grid.
-        counter = round(t_ns * RATE_HZ / 1e9) % 256
+        counter = round(t_ns * RATE_HZ / 1e9) % COUNTER_ROUND
         return tir.encode_frame(tir.Frame(counter, tir.SUBTYPE_STRIPES8, self.stripes_at(t_ns)))
 
     def serve_once(self, stop: threading.Event | None = None) -> None:
@@ -226,6 +229,24 @@ def take_paths(take: str | Path) -> TakePaths:
     """What the simulated cameras see of a C3D take: its markers (model outputs left out), looping
     at the cameras' rate (resampled when the take has another)."""
     return TakePaths.from_c3d(take).resampled(RATE_HZ)
+
+
+def exposure_numbers(arrivals_ns: Sequence[int], device_times_ns: Sequence[int]) -> npt.NDArray[np.int64]:
+    """Which exposure of the simulated studio each of a rig's frames was made of, from the frames'
+    raw arrival (host) times and device times (ns): its number on the cameras' grid of the
+    monotonic clock, exposure ``k`` at ``k / RATE_HZ`` s (as ``frame_at`` numbers it). The device
+    time carries the cameras' 8-bit counter, unwrapped by the rig: the number but for a whole
+    number of rounds of the counter, the same for every frame. An arrival is never before its
+    exposure and on a loaded host up to a second or more after it: the round is the one that puts
+    the exposure at or before the arrival (less a margin for rounding), by the frames' majority,
+    so a frame held up for longer than a round cannot sway it. (The nearest round is wrong once a
+    rig runs more than half a round, 1.07 s, behind.)"""
+    arrived = np.asarray(arrivals_ns, dtype=np.float64) * RATE_HZ / 1e9
+    counted = np.round(np.asarray(device_times_ns, dtype=np.float64) * RATE_HZ / 1e9).astype(np.int64)
+    if len(counted) == 0:
+        return counted
+    rounds = int(np.median(np.floor((arrived - counted + ARRIVAL_MARGIN_FRAMES) / COUNTER_ROUND)))
+    return counted + COUNTER_ROUND * rounds
 
 
 def volume_for(params: Mapping[str, str]) -> Volume:

@@ -1,9 +1,13 @@
 """The cameras' 8-bit frame counter unwrapped against the host clock: right through delays of up to
-most of a round, whatever the cameras' lag behind each other, and never back after a long stall."""
+most of a round, whatever the cameras' lag behind each other, and never back after a long stall;
+and a rig's frames numbered back on the simulated studio's grid, as the tests and benchmarks do."""
 
 from __future__ import annotations
 
+import numpy as np
+
 from capd.optical.counter import MARGIN_EXPOSURES, CounterUnwrapper
+from capd.simulators import trackir
 
 PERIOD_NS = 1e9 / 120
 
@@ -48,3 +52,16 @@ def test_a_stall_longer_than_a_round_resyncs_to_the_host_clock_and_never_runs_ba
     stale = 600 - 256 - MARGIN_EXPOSURES // 2  # delayed by more than the counter can tell
     assert unwrap(stale % 256, arrival(601, 0.2)) == stale + 256
     assert [unwrap(k % 256, arrival(k, 0.2)) for k in range(601, 700)] == list(range(601, 700))
+
+
+def test_a_rigs_frames_are_numbered_on_the_simulated_studios_grid() -> None:
+    """Frames of a rig started on an hour-old host clock, arriving up to 1.7 s after their
+    exposure (or a hair before it, the arrival rounded), one in fifty held up longer than a round:
+    each frame's unwrapped device time, a whole number of rounds off, gives its exposure."""
+    rng = np.random.default_rng(1)
+    numbers = np.arange(432_000, 433_000)
+    delays = rng.uniform(-1.0, 200.0, len(numbers))
+    delays[::50] = 400.0
+    arrivals = np.round((numbers + delays) * PERIOD_NS).astype(np.int64)
+    device_times = (numbers - 256 * (numbers[0] // 256 - 1)) * round(PERIOD_NS)  # the rig counts from its first
+    assert trackir.exposure_numbers(arrivals.tolist(), device_times.tolist()).tolist() == numbers.tolist()

@@ -15,7 +15,6 @@ import pytest
 
 from capd.simulators import trackir
 from tests.osc_receiver import OscReceiver
-from tests.test_optical_rig import exposure_numbers
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "optical-studio.toml"
@@ -62,7 +61,8 @@ def test_the_optical_studio_example_tracks_its_body(receiver: OscReceiver) -> No
         _, err = process.communicate(timeout=30)
     assert process.returncode == 0, err
     assert "Traceback" not in err
-    numbers = exposure_numbers([header for header, _ in tracked.poses], trackir.RATE_HZ)
+    headers = [header for header, _ in tracked.poses]
+    numbers = trackir.exposure_numbers([h[1] for h in headers], [h[2] for h in headers])
     back = [(i, numbers[i - 3 : i + 3].tolist()) for i in range(1, len(numbers)) if numbers[i] <= numbers[i - 1]]
     assert not back, back[:10]  # each exposure once, in order: forward jumps (frames lost) only
     motion = trackir.sample_paths()

@@ -22,7 +22,6 @@ FREE_PORTS = ("--http", "127.0.0.1:0", "--control", "127.0.0.1:0")  # never a fi
 
 CAPD = [sys.executable, "-m", "capd"]
 RUN_TIMEOUT_S = 300.0  # a bound on a hung rig only
-ARRIVAL_MARGIN_FRAMES = 4  # how far before its exposure's instant a frame's arrival may seem to be
 
 
 @pytest.fixture
@@ -61,10 +60,9 @@ class OnePass:
     come since the rig found its labels: a condition for ``OscReceiver.wait_until``, which calls
     it on every datagram, so it reads only the messages that are new."""
 
-    def __init__(self, keys: list[str], loop_frames: int, rate_hz: float) -> None:
+    def __init__(self, keys: list[str], loop_frames: int) -> None:
         self.keys = keys
         self.loop_frames = loop_frames
-        self.rate_hz = rate_hz
         self.frames: list[StudioFrame] = []
         self._read = 0
         self._checked = 0
@@ -90,7 +88,8 @@ class OnePass:
         found = next((i for i, (_, m) in enumerate(whole) if sum(m[k][3] for k in self.keys) > 30), None)
         if found is None:
             return None
-        numbers = exposure_numbers([header for header, _ in whole[found:]], self.rate_hz)
+        headers = [header for header, _ in whole[found:]]
+        numbers = trackir.exposure_numbers([h[1] for h in headers], [h[2] for h in headers])
         first = int(numbers[0])
         # The rig finds its labels on the start pose (the take's first frame) or a few frames
         # after it; found later than mid-pass, the next pass is the first it sees whole.
@@ -115,22 +114,6 @@ def run_capd(config: Path, receiver: OscReceiver, until: OnePass) -> str:
     return err
 
 
-def exposure_numbers(headers: list[list[Any]], rate_hz: float) -> np.ndarray:
-    """The number of the exposure each frame was made of, on the monotonic clock's grid of the
-    simulated cameras. The frame's device time carries the cameras' 8-bit frame counter,
-    unwrapped: the number but for a whole number of rounds of the counter, the same for every
-    frame. A frame's host time is its last exposure's raw arrival, never before the exposure and
-    on a loaded host up to a second or more after it: the round is the one that puts the
-    exposure at or before the arrival (less a margin for rounding), by the frames' majority, so a
-    frame held up for longer than a round cannot sway it. (The nearest round was wrong once the
-    rig ran more than half a round, 1.07 s, behind.)"""
-    arrived = np.array([h[1] * rate_hz / 1e9 for h in headers])
-    counted = np.array([round(h[2] * rate_hz / 1e9) for h in headers])
-    rounds = int(np.median(np.floor((arrived - counted + ARRIVAL_MARGIN_FRAMES) / 256)))
-    numbers: np.ndarray = counted + 256 * rounds
-    return numbers
-
-
 @pytest.mark.slow
 @pytest.mark.timeout(RUN_TIMEOUT_S + 60)  # the suite's 120 s would cut short the wait for a loaded machine
 @pytest.mark.xfail(
@@ -153,7 +136,7 @@ def test_six_cameras_through_capd_run(shared_data: Path, tmp_path: Path, receive
     # does (the rig loses everyone and starts again from the start pose).
     keys = [label.rsplit(":", 1)[-1] for label in paths.labels]
     loop_frames = len(paths.positions)
-    one_pass = OnePass(keys, loop_frames, paths.rate_hz)
+    one_pass = OnePass(keys, loop_frames)
     run_capd(studio_config(tmp_path, take, receiver.port, cameras), receiver, one_pass)
     scored = one_pass.scored()
     assert scored is not None
