@@ -22,6 +22,7 @@ the wrong marker (%). Bounds: ≤ 1 mm, ≤ 0.1 %. ``--all`` runs every C3D in `
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import socket
 import subprocess
@@ -43,6 +44,7 @@ SHARED_C3D = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "c
 DEFAULT_TAKE = SHARED_C3D / "cmu_85_02.c3d"
 CAPD = [sys.executable, "-m", "capd"]
 FREE_PORTS = ("--http", "127.0.0.1:0", "--control", "127.0.0.1:0")  # beside another capd (8740 is the default)
+RECEIVE_BUFFER_BYTES = 8 << 20  # the rig's datagrams kept while this bench is held up (capped by rmem_max)
 RUN_TIMEOUT_S = 300.0  # a bound on a rig that never labels; a loaded machine is waited for
 Frame = tuple[list[Any], dict[str, list[Any]]]  # the frame message's arguments, markers by name
 
@@ -73,10 +75,11 @@ def config_text(folder: Path, take: Path, cameras: int, port: int, sdf: str | No
     return "\n".join(lines)
 
 
-def one_pass(frames: list[Frame], keys: list[str], loop: int) -> tuple[list[tuple[int, Frame]], bool]:
+def one_pass(frames: list[Frame], keys: list[str], loop: int, mixed: set[int]) -> tuple[list[tuple[int, Frame]], bool]:
     """The frames, with their exposure numbers, of the first pass through the take that the rig
-    labelled from (near) its start, and whether that pass is over."""
-    whole = [f for f in frames if len(f[1]) == len(keys)]
+    labelled from (near) its start, and whether that pass is over; not the ``mixed`` ones (given
+    a marker twice: the next frame's first datagram was lost)."""
+    whole = [f for i, f in enumerate(frames) if len(f[1]) == len(keys) and i not in mixed]
     found = next((i for i, (_, m) in enumerate(whole) if sum(m[k][3] for k in keys) > len(keys) // 2), None)
     if found is None:
         return [], False
@@ -94,6 +97,7 @@ def receive(
     """Frames until one whole labelled pass through the take has come (or the bound passed, or
     ``capd run`` ended)."""
     frames: list[Frame] = []
+    mixed: set[int] = set()
     deadline = time.monotonic() + RUN_TIMEOUT_S
     sock.settimeout(0.5)
     checked = 0
@@ -107,10 +111,13 @@ def receive(
             if address == "/capd/studio/frame":
                 frames.append((params, {}))
             elif address.startswith("/capd/studio/marker/") and frames:
-                frames[-1][1][address.rsplit("/", 1)[1]] = params
+                name = address.rsplit("/", 1)[1]
+                if name in frames[-1][1]:
+                    mixed.add(len(frames) - 1)
+                frames[-1][1][name] = params
         if len(frames) - checked >= 60:
             checked = len(frames)
-            picked, over = one_pass(frames, keys, len(paths.positions))
+            picked, over = one_pass(frames, keys, len(paths.positions), mixed)
             if over:
                 return picked
     if process.poll() is not None:
@@ -162,6 +169,7 @@ def bench(take: Path, cameras: int, sdf: str | None) -> None:
         if cut.marker_count < 3:
             print(f"{take.name}: {cut.marker_count} markers in every frame; skipped")
             return
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
         sock.bind(("127.0.0.1", 0))
         calibrate = [*CAPD, "calibrate", "--simulate", "trackir", "--count", str(cameras), "--take", str(used)]
         done = subprocess.run(
@@ -177,7 +185,11 @@ def bench(take: Path, cameras: int, sdf: str | None) -> None:
         # fill the pipe and hold up the threads that log them.
         log = folder / "capd-run.log"
         with log.open("w") as err:
-            process = subprocess.Popen([*CAPD, "run", *FREE_PORTS, "-c", str(config)], stderr=err, text=True)
+            # Its rig lock in the temporary folder: a rig named "studio" may run beside it (a test).
+            own_lock = {**os.environ, "XDG_RUNTIME_DIR": str(folder)}
+            process = subprocess.Popen(
+                [*CAPD, "run", *FREE_PORTS, "-c", str(config)], stderr=err, text=True, env=own_lock
+            )
             try:
                 picked = receive(sock, marker_keys(paths.labels), paths, process)
             finally:

@@ -23,10 +23,14 @@ class Received:
 
 
 class OscReceiver:
-    """A UDP socket on 127.0.0.1 (an ephemeral port unless given); ``wait_for`` blocks on data."""
+    """A UDP socket on 127.0.0.1 (an ephemeral port unless given; a receive buffer of
+    ``buffer_bytes`` when given, capped by the kernel's ``net.core.rmem_max``); ``wait_for``
+    blocks on data."""
 
-    def __init__(self, port: int = 0) -> None:
+    def __init__(self, port: int = 0, buffer_bytes: int | None = None) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        if buffer_bytes is not None:  # datagrams the kernel keeps while this process is held up
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, buffer_bytes)
         self.sock.bind(("127.0.0.1", port))
         self.port = self.sock.getsockname()[1]
         self.received = Received()

@@ -15,6 +15,7 @@ import pytest
 
 from capd.simulators import trackir
 from tests.osc_receiver import OscReceiver
+from tests.test_optical_rig import own_rig_lock
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "optical-studio.toml"
@@ -49,11 +50,13 @@ class TrackedBody:
 
 @pytest.mark.slow
 @pytest.mark.timeout(RUN_TIMEOUT_S + 60)  # the suite's 120 s would cut short the wait for a loaded machine
-def test_the_optical_studio_example_tracks_its_body(receiver: OscReceiver) -> None:
+def test_the_optical_studio_example_tracks_its_body(receiver: OscReceiver, tmp_path: Path) -> None:
     tracked = TrackedBody()
     command = [sys.executable, "-m", "capd", "run", "--config", str(EXAMPLE.relative_to(ROOT))]
     ports = ["--osc", f"127.0.0.1:{receiver.port}", "--http", "127.0.0.1:0", "--control", "127.0.0.1:0"]
-    process = subprocess.Popen([*command, *ports], cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(
+        [*command, *ports], cwd=ROOT, stderr=subprocess.PIPE, text=True, env=own_rig_lock(tmp_path)
+    )
     try:
         receiver.wait_until(tracked, RUN_TIMEOUT_S)
     finally:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import os
 import signal
 import subprocess
 import sys
@@ -24,9 +25,14 @@ CAPD = [sys.executable, "-m", "capd"]
 RUN_TIMEOUT_S = 300.0  # a bound on a hung rig only
 
 
+# A loaded host holds this test's process up for a second or more: the kernel keeps the rig's
+# datagrams meanwhile (some 3 a frame) instead of dropping the newest.
+RECEIVE_BUFFER_BYTES = 8 << 20
+
+
 @pytest.fixture
 def receiver() -> Iterator[OscReceiver]:
-    osc = OscReceiver()
+    osc = OscReceiver(buffer_bytes=RECEIVE_BUFFER_BYTES)
     yield osc
     osc.close()
 
@@ -64,6 +70,7 @@ class OnePass:
         self.keys = keys
         self.loop_frames = loop_frames
         self.frames: list[StudioFrame] = []
+        self.mixed: set[int] = set()  # frames given a marker twice: the next frame's message was lost
         self._read = 0
         self._checked = 0
 
@@ -72,7 +79,11 @@ class OnePass:
             if address == "/capd/studio/frame":
                 self.frames.append((args, {}))
             elif address.startswith("/capd/studio/marker/") and self.frames:
-                self.frames[-1][1][address.rsplit("/", 1)[1]] = args
+                markers = self.frames[-1][1]
+                name = address.rsplit("/", 1)[1]
+                if name in markers:
+                    self.mixed.add(len(self.frames) - 1)
+                markers[name] = args
         self._read = len(messages)
         if len(self.frames) - self._checked < 30:  # a datagram is a whole frame: look now and then
             return False
@@ -84,7 +95,7 @@ class OnePass:
         """The frames, as (exposure number, markers), of the first pass through the take that the
         rig labelled from (near) its start, and whether that pass is over (a frame of the next
         pass came); None before the rig found its labels."""
-        whole = [f for f in self.frames if len(f[1]) == len(self.keys)]
+        whole = [f for i, f in enumerate(self.frames) if len(f[1]) == len(self.keys) and i not in self.mixed]
         found = next((i for i, (_, m) in enumerate(whole) if sum(m[k][3] for k in self.keys) > 30), None)
         if found is None:
             return None
@@ -99,16 +110,30 @@ class OnePass:
         return frames, int(numbers[-1]) >= (scored + 1) * self.loop_frames
 
 
+def own_rig_lock(folder: Path) -> dict[str, str]:
+    """capd's environment with its rig lock in ``folder``: the rig is named "studio" in every
+    copy of this test, and another checkout's suite on the same host (a shared machine) would
+    hold the host's lock on that name, so this capd would refuse to start."""
+    return {**os.environ, "XDG_RUNTIME_DIR": str(folder)}
+
+
 def run_capd(config: Path, receiver: OscReceiver, until: OnePass) -> str:
     """``capd run`` until ``until`` holds on what it sent; its stderr."""
-    process = subprocess.Popen([*CAPD, "run", *FREE_PORTS, "-c", str(config)], stderr=subprocess.PIPE, text=True)
-    try:
-        # However long a loaded machine takes to start six cameras, and the rig to see the start
-        # pose come round (up to a loop of the take).
-        receiver.wait_until(until, RUN_TIMEOUT_S)
-    finally:
-        process.send_signal(signal.SIGTERM)
-        _, err = process.communicate(timeout=30)
+    # stderr to a file beside the config, not a pipe read only at the end: a loaded rig's
+    # warnings would fill the pipe and hold up the threads that log them.
+    log = config.with_suffix(".log")
+    with log.open("w") as stderr:
+        process = subprocess.Popen(
+            [*CAPD, "run", *FREE_PORTS, "-c", str(config)], stderr=stderr, text=True, env=own_rig_lock(config.parent)
+        )
+        try:
+            # However long a loaded machine takes to start six cameras, and the rig to see the
+            # start pose come round (up to a loop of the take).
+            receiver.wait_until(until, RUN_TIMEOUT_S)
+        finally:
+            process.send_signal(signal.SIGTERM)
+            process.wait(timeout=30)
+    err = log.read_text()
     assert process.returncode == 0, err
     assert "Traceback" not in err
     return err
@@ -118,11 +143,11 @@ def run_capd(config: Path, receiver: OscReceiver, until: OnePass) -> str:
 @pytest.mark.timeout(RUN_TIMEOUT_S + 60)  # the suite's 120 s would cut short the wait for a loaded machine
 @pytest.mark.xfail(
     strict=False,
-    reason="at load 12-19 (other helpers' stress-ng) it passed 1 of 5 after the exposure numbering fix: 2 cut "
-    "by the suite's 120 s timeout (now waited past), 2 lost every label within the pass (e.g. 1776 of 21704 "
-    "marker-frames labelled, 120 exposures missing in 13 runs of up to 30) and the rig waits for the start pose; "
-    "the earlier 109-of-30027 wrong-label slip was not seen again (exposures a round apart shared an 8-bit "
-    "group key before the fix, a plausible cause)",
+    reason="beside stress-ng --cpu 2 and other helpers' loads (load 10-12) capd's one process does not get the CPU "
+    "for six simulated cameras, their readers and the rig at 120 Hz: in the run measured, 57 % of each camera's "
+    "exposures overflowed its 0.5 s buffer (counted as frames_lost), 676 of the rig's 683 frames lacked a camera, "
+    "and the tracker lost every label within 0.5 s of finding them and waits for the start pose (once a pass); "
+    "the numbering held (no frame back, ring not overwritten)",
 )
 def test_six_cameras_through_capd_run(shared_data: Path, tmp_path: Path, receiver: OscReceiver) -> None:
     take = shared_data / "c3d" / "cmu_85_02.c3d"
