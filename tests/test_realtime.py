@@ -3,18 +3,21 @@ permitted, and where refused says so in one line and streams as before."""
 
 from __future__ import annotations
 
+import logging
 import os
 import resource
 import signal
 import subprocess
 import sys
 import tempfile
+import threading
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 
-from capd.realtime import PRIORITY
+from capd import realtime
+from capd.realtime import PRIORITY, WAKE_LATENCY_DEVICE, RealTime
 from tests.osc_receiver import OscReceiver
 
 STOP_TIMEOUT_S = 10.0
@@ -68,6 +71,18 @@ def fifo_threads(pid: int) -> list[int]:
     return found
 
 
+def holds_wake_latency(pid: int) -> bool:
+    """Whether ``pid`` has the PM QoS wake-up latency device open."""
+    folder = f"/proc/{pid}/fd"
+    for entry in os.listdir(folder):
+        try:
+            if os.readlink(f"{folder}/{entry}") == WAKE_LATENCY_DEVICE:
+                return True
+        except OSError:  # a descriptor closed meanwhile
+            continue
+    return False
+
+
 def permitted() -> bool:
     return os.geteuid() == 0 or resource.getrlimit(resource.RLIMIT_RTPRIO)[0] >= PRIORITY
 
@@ -79,11 +94,13 @@ def test_the_reader_runs_fifo_and_the_main_thread_does_not(tmp_path: Path) -> No
     try:
         receiver.wait_for("/capd/rt/sensor/fastrak-4", 10, 20)
         raised = fifo_threads(process.pid)
+        held = holds_wake_latency(process.pid)
     finally:
         err = stop(process)
         receiver.close()
     assert len(raised) == 2, err  # the two device readers; the outputs are sent on them
     assert process.pid not in raised
+    assert held == os.path.exists(WAKE_LATENCY_DEVICE), err
     assert "realtime:" not in err
 
 
@@ -94,6 +111,32 @@ def unprivileged() -> None:
         os.setgroups([])
         os.setgid(NOBODY)
         os.setuid(NOBODY)
+
+
+@pytest.mark.skipif(not permitted(), reason="needs root or an RLIMIT_RTPRIO of at least capd's priority")
+def test_without_the_wake_latency_device_a_reader_still_runs_real_time_and_it_is_said_once(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """As under systemd/capd.service without the udev rule: priority granted, the device not
+    writable (here: absent). Memory is not locked, so as not to lock the test process's."""
+    monkeypatch.setattr(realtime, "WAKE_LATENCY_DEVICE", str(tmp_path / "cpu_dma_latency"))
+    monkeypatch.setattr(realtime, "lock_memory", lambda: None)
+    realtime_threads = RealTime(enabled=True)
+    promoted: list[bool] = []
+
+    def read() -> None:
+        promoted.append(realtime_threads.promote_current_thread())
+
+    readers = [threading.Thread(target=read) for _ in range(2)]
+    with caplog.at_level(logging.WARNING, logger="capd.realtime"):
+        for reader in readers:
+            reader.start()
+            reader.join(STOP_TIMEOUT_S)
+    assert promoted == [True, True]
+    assert not realtime_threads.wake_latency_held
+    said = [record.getMessage() for record in caplog.records]
+    assert len(said) == 1, said
+    assert str(tmp_path / "cpu_dma_latency") in said[0] and "udev-rules" in said[0]
 
 
 def test_a_refusal_is_one_line_and_the_rig_streams_as_before() -> None:

@@ -21,6 +21,7 @@ from capd.drivers.links import open_link
 from capd.drivers.links.ports import inventory
 from capd.drivers.probing import ProbeResult, listen
 from capd.errors import LinkError, UsageError
+from capd.realtime import WAKE_LATENCY_DEVICE
 
 BAUDS = (115200, 57600, 38400, 19200, 9600)
 # USB-serial adapters serial trackers sit behind (FTDI, Prolific, Silicon Labs, WCH).
@@ -106,8 +107,9 @@ def _print_inventory() -> None:
 
 
 def udev_rules(families: list[Family] | None = None) -> str:
-    """udev rules giving the capd user's group the families' USB and HID devices, and keeping
-    ModemManager off the USB-serial adapters serial trackers hang on."""
+    """udev rules giving the capd user's group the families' USB and HID devices and the CPUs'
+    wake-up latency request (``[rig] realtime``), and keeping ModemManager off the USB-serial
+    adapters serial trackers hang on."""
     families = families or all_families()
     lines = [
         "# udev rules for trackers capd drives (capd devices --udev-rules): group access for the capd user,",
@@ -134,6 +136,8 @@ def udev_rules(families: list[Family] | None = None) -> str:
     adapters = "|".join(f"{v:04x}" for v in SERIAL_ADAPTER_VENDORS)
     lines.append("# Serial trackers behind USB-serial adapters: keep ModemManager from probing them.")
     lines.append(f'SUBSYSTEM=="tty", ENV{{ID_VENDOR_ID}}=="{adapters}", ENV{{ID_MM_DEVICE_IGNORE}}="1"')
+    lines.append("# [rig] realtime: the capd user may hold the CPUs' wake-up latency at zero (capd.realtime).")
+    lines.append(f'KERNEL=="{WAKE_LATENCY_DEVICE.removeprefix("/dev/")}", MODE="0660", GROUP="capd"')
     return "\n".join(lines) + "\n"
 
 
