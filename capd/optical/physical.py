@@ -5,8 +5,8 @@ frames drawn as points, joint centres, centres of mass, solved rigid bodies' ide
 every vendor lists them as model outputs (``POINT:ANGLES`` and the like name only angles,
 forces, moments and powers), nor marks them in the fourth word of their samples (Vicon Nexus
 writes a zero residual and no camera on every point of its Plug-in Gait trials, markers too), so
-a point is taken for computed when any of these holds, each kept only where no real marker was
-ever seen to meet it (measured on every shared take; see docs/design.md):
+a point is taken for computed when any of these holds (no marker of any shared take meets one:
+docs/design.md):
 
 - **not measured**: in a take that records residuals (some sample has one above zero), every
   sample of the point carries a zero residual, the C3D specification's mark of a point no camera
@@ -32,7 +32,8 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import numpy as np
-import numpy.typing as npt
+
+from capd.frame import BoolArray, FloatArray
 
 if TYPE_CHECKING:
     from capd.formats.c3d import MarkerData
@@ -46,9 +47,6 @@ FRAME_TOLERANCE = 5e-3
 MIN_LEG_M = 0.005  # shorter legs are no frame (and their directions are noise)
 SCREENING_FRAMES = 3  # frames of an origin its possible legs are found on, before all of them
 VIRTUAL_MARKERS = frozenset({"CentreOfMass", "CentreOfMassFloor"})
-
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
 
 
 def _sampled(positions: FloatArray, valid: BoolArray) -> tuple[FloatArray, BoolArray]:
