@@ -54,14 +54,15 @@ def test_the_optical_studio_example_tracks_its_body(receiver: OscReceiver, tmp_p
     tracked = TrackedBody()
     command = [sys.executable, "-m", "capd", "run", "--config", str(EXAMPLE.relative_to(ROOT))]
     ports = ["--osc", f"127.0.0.1:{receiver.port}", "--http", "127.0.0.1:0", "--control", "127.0.0.1:0"]
-    process = subprocess.Popen(
-        [*command, *ports], cwd=ROOT, stderr=subprocess.PIPE, text=True, env=own_rig_lock(tmp_path)
-    )
-    try:
-        receiver.wait_until(tracked, RUN_TIMEOUT_S)
-    finally:
-        process.send_signal(signal.SIGTERM)
-        _, err = process.communicate(timeout=30)
+    log = tmp_path / "capd-run.log"  # not a pipe read at the end, which a loaded rig's warnings would fill
+    with log.open("w") as stderr:
+        process = subprocess.Popen([*command, *ports], cwd=ROOT, stderr=stderr, text=True, env=own_rig_lock(tmp_path))
+        try:
+            receiver.wait_until(tracked, RUN_TIMEOUT_S)
+        finally:
+            process.send_signal(signal.SIGTERM)
+            process.wait(timeout=30)
+    err = log.read_text()
     assert process.returncode == 0, err
     assert "Traceback" not in err
     headers = [header for header, _ in tracked.poses]
