@@ -7,9 +7,12 @@ pseudo-terminal at its own pace (Liberty 16 sensors at 240 Hz, as a Liberty HS d
 2 at 60 Hz; Isotrak II 2 sharing 60 Hz; a 4-bird Flock at 103 Hz), answering the real driver's
 set-up; ``capd run`` reads the pty in another process and sends capd-schema OSC to a loopback
 socket here. Each write's time is taken just after ``os.write`` returns; a frame's latency is its
-datagram's arrival minus the last write before the host time capd stamped on the frame. Both are
-CLOCK_MONOTONIC, shared by the two processes. bench/latency.py does the same for the FASTRAK,
-and lends this script its harness.
+datagram's arrival minus the write that carried its last record (``latency.carried_latencies_ms``):
+for the Liberty and Patriot the write whose last sensor's record bears the unit's timestamp that
+capd sends as the frame's device time. The Isotrak II and the Flock stamp nothing a frame shows,
+so theirs is the last write before the host time capd stamped on the frame, which can be a
+cycle off (said beside the figure). Both times are CLOCK_MONOTONIC, shared by the two processes.
+bench/latency.py does the same for the FASTRAK, and lends this script its harness.
 """
 
 from __future__ import annotations
@@ -20,13 +23,14 @@ import select
 import socket
 import subprocess
 import time
-from bisect import bisect_left
+from bisect import bisect_right
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from latency import FrameArrivals, capd_on_a_pty, latencies_ms, summary
+from latency import FrameArrivals, capd_on_a_pty, carried_latencies_ms, summary
 
+from capd.drivers.liberty import protocol as lp
 from capd.simulators.faults import FaultableModel
 from capd.simulators.flock import FlockModel
 from capd.simulators.isotrak import IsotrakModel
@@ -62,7 +66,7 @@ def family_config(case: Case, tty: str, port: int) -> str:
     )
 
 
-def run_case(case: Case, seconds: float) -> np.ndarray:
+def run_case(case: Case, seconds: float) -> tuple[np.ndarray, str]:
     with capd_on_a_pty(lambda tty, port: family_config(case, tty, port)) as (master, receiver, capd):
         return _serve(case, master, receiver, seconds, capd)
 
@@ -107,21 +111,52 @@ def serve_unit(
     return round((started + SETTLE_S) * 1e9)
 
 
-def _serve(case: Case, master: int, receiver: socket.socket, seconds: float, capd: subprocess.Popen[str]) -> np.ndarray:
+def _serve(
+    case: Case, master: int, receiver: socket.socket, seconds: float, capd: subprocess.Popen[str]
+) -> tuple[np.ndarray, str]:
+    """The case's latencies (ms), and how frames were matched to writes."""
     arrivals = FrameArrivals(f"/capd/bench/sensor/unit-{case.sensors}")
-    writes: list[int] = []
+    model = case.model()
+    liberty = model if isinstance(model, LibertyModel) else None  # a unit that stamps its records
+    written: list[tuple[int, bytes, bool]] = []  # when, what, whether the unit was streaming
     settled_ns = serve_unit(
-        case.model(),
+        model,
         master,
         receiver,
         capd,
         seconds,
-        wrote=lambda _out: writes.append(time.monotonic_ns()),
+        wrote=lambda out: written.append((time.monotonic_ns(), out, liberty is None or liberty.continuous)),
         got=arrivals.receive,
         first_frame=lambda: bool(arrivals.frames),
         unit=case.family,
     )
-    return latencies_ms(writes, arrivals.frames, bisect_left(writes, settled_ns))
+    frames = [frame for frame in arrivals.frames if frame.arrived_ns >= settled_ns]
+    if liberty is not None:
+        carried = {stamp: when for stamp, (when, _) in stamped_writes(liberty, written, case.sensors).items()}
+        keys = [(frame.arrived_ns, frame.device_ns // 1_000_000) for frame in frames]
+        return carried_latencies_ms(carried, keys), "by the carrying write"
+    writes = [when for when, _, _ in written]
+    keys = [(frame.arrived_ns, bisect_right(writes, frame.host_ns) - 1) for frame in frames]
+    return carried_latencies_ms(dict(enumerate(writes)), keys), "by host time: the unit stamps nothing"
+
+
+def stamped_writes(
+    model: LibertyModel, written: list[tuple[int, bytes, bool]], station: int
+) -> dict[int, tuple[int, int]]:
+    """For each timestamp (ms) the unit put on a record of ``station`` while streaming, the
+    write that carried it and the record's frame count: the Liberty's records read back with
+    the protocol module, in the output lists the driver configured."""
+    decoder = lp.RecordDecoder()
+    for listed, items in model.lists.items():
+        decoder.set_output_list(items, [listed])
+    carried: dict[int, tuple[int, int]] = {}
+    for when, data, streaming in written:
+        if not streaming:
+            continue
+        for record in decoder.feed(data):
+            if isinstance(record, lp.PnoRecord) and record.station == station and record.timestamp_ms is not None:
+                carried.setdefault(record.timestamp_ms, (when, record.frame_count or 0))
+    return carried
 
 
 def main() -> int:
@@ -132,8 +167,8 @@ def main() -> int:
     for name, case in CASES.items():
         if args.family not in ("all", name):
             continue
-        latencies = run_case(case, args.seconds)
-        print(f"{name:>8} ({case.sensors} sensors): {summary(latencies)}")
+        latencies, matched = run_case(case, args.seconds)
+        print(f"{name:>8} ({case.sensors} sensors): {summary(latencies)} (matched {matched})")
     return 0
 
 

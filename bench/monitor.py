@@ -15,12 +15,12 @@ run; the load average is printed beside each.
 
 Latency is a frame's datagram received here less the write that carried the last record of that
 frame (sensor 16's, found by the Liberty timestamp it carries, which capd sends as the frame's
-device time). Not the last write before the frame's host time, as bench/latency.py matches: that
-host time is de-jittered (``capd/clock_filter.py``), lowered onto the least-delayed arrivals, so
-whenever this side wrote a cycle later than its best it falls before that write and the frame
-is charged to the write before, a whole 4.2 ms cycle more (1505 of 1799 frames in one run; how
-many varies from one ``capd run`` to the next with where its filter settles). That figure is
-printed beside, for the same frames. Also printed: how long after the unit sampled each cycle
+device time): bench/latency_families.py's matching (``stamped_writes``), shared with
+bench/latency.py (``carried_latencies_ms``). Not the last write before the frame's host time:
+that host time is de-jittered (``capd/clock_filter.py``), lowered onto the least-delayed
+arrivals, so whenever this side wrote a cycle later than its best it falls before that write
+and the frame would be charged to the write before, a whole 4.2 ms cycle more (1505 of 1799
+frames in one run, when this script printed both). Also printed: how long after the unit sampled each cycle
 this side wrote it (the simulated line's 0.8 ms, plus this process's own lateness, which on a
 loaded machine makes the latency's tail and is not capd's), and capd's own figure (last byte in
 → frame encoded, from the frame message).
@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import bisect
 import json
 import os
 import resource
@@ -46,12 +45,11 @@ from typing import Any, NamedTuple
 import numpy as np
 import tornado.httpclient
 import tornado.websocket
-from latency import capd_on_a_pty, latencies_ms, summary
-from latency_families import CASES, family_config, serve_unit
+from latency import capd_on_a_pty, carried_latencies_ms, summary
+from latency_families import CASES, family_config, serve_unit, stamped_writes
 from playwright.sync_api import sync_playwright
 from pythonosc.osc_packet import OscPacket
 
-from capd.drivers.liberty import protocol as lp
 from capd.frame import Frame
 from capd.outputs.tap import FrameTap
 from capd.simulators.liberty import LibertyModel
@@ -201,13 +199,11 @@ class CpuSampler:
 class Measured(NamedTuple):
     """One case's frames: latency (ms) from the write that carried each one's last record, how
     long after the unit sampled that cycle this side wrote it (the simulated line's time and this
-    process's own lateness, not capd's), capd's own last byte in → encoded, and the latency of
-    the same frames matched by their host time as bench/latency.py matches."""
+    process's own lateness, not capd's), and capd's own last byte in → encoded."""
 
     latency_ms: np.ndarray
     written_late_ms: np.ndarray
     capd_ms: np.ndarray
-    by_host_time_ms: np.ndarray
 
 
 def serve_liberty(master: int, receiver: socket.socket, seconds: float, capd: subprocess.Popen[str]) -> Measured:
@@ -235,34 +231,20 @@ def _match(
     model: LibertyModel, written: list[tuple[int, bytes, bool]], received: list[tuple[int, bytes]], from_ns: int
 ) -> Measured:
     """Each frame received after ``from_ns`` against the write that carried its last record."""
-    decoder = lp.RecordDecoder()
-    for station, items in model.lists.items():  # the output lists the driver configured
-        decoder.set_output_list(items, [station])
-    carried: dict[int, tuple[int, int]] = {}  # the last sensor's timestamp (ms) -> (write time, sampled)
-    for when, data, streaming in written:
-        if not streaming:
-            continue
-        for record in decoder.feed(data):
-            if isinstance(record, lp.PnoRecord) and record.station == STATIONS and record.timestamp_ms is not None:
-                carried[record.timestamp_ms] = (when, record.frame_count or 0)
-    latency, late, own, by_host = [], [], [], []
-    device_ns, host_ns, capd_ms = -1, 0, 0.0
+    carried = stamped_writes(model, written, STATIONS)
+    frames: list[tuple[int, int, float]] = []  # arrival, device time (ms), capd's own latency
+    device_ns, capd_ms = -1, 0.0
     last = f"/capd/bench/sensor/unit-{STATIONS}"
     for arrived, data in received:
         for timed in OscPacket(data).messages:
             message = timed.message
             if message.address == "/capd/bench/frame":
-                host_ns, device_ns, capd_ms = message.params[1], message.params[2], message.params[3]
-            elif message.address == last and arrived >= from_ns:
-                write = carried.get(device_ns // 1_000_000)
-                if write is not None:
-                    latency.append((arrived - write[0]) / 1e6)
-                    late.append((write[0] - model.cycle_start_ns(write[1])) / 1e6)
-                    own.append(capd_ms)
-                    by_host.append((arrived, host_ns))
-    writes = [when for when, _, _ in written]
-    host_matched = latencies_ms(writes, by_host, bisect.bisect_left(writes, from_ns))
-    return Measured(np.array(latency), np.array(late), np.array(own), host_matched)
+                device_ns, capd_ms = message.params[2], message.params[3]
+            elif message.address == last and arrived >= from_ns and device_ns // 1_000_000 in carried:
+                frames.append((arrived, device_ns // 1_000_000, capd_ms))
+    latency = carried_latencies_ms({stamp: when for stamp, (when, _) in carried.items()}, [f[:2] for f in frames])
+    late = [(carried[stamp][0] - model.cycle_start_ns(carried[stamp][1])) / 1e6 for _, stamp, _ in frames]
+    return Measured(latency, np.array(late), np.array([own for _, _, own in frames]))
 
 
 def run_case(
@@ -365,8 +347,7 @@ def run_cases(args: argparse.Namespace) -> None:
         line = (
             f"{pages} pages: {summary(measured.latency_ms)}; capd's own median {np.median(own):.3f} ms, "
             f"p99 {np.percentile(own, 99):.3f} ms; written after sampling: median {np.median(late):.3f} ms, "
-            f"p99 {np.percentile(late, 99):.3f} ms; matched by host time (bench/latency.py's way): median "
-            f"{np.median(measured.by_host_time_ms):.3f} ms; daemon CPU {cpu:.1f} %; load {load:.1f}"
+            f"p99 {np.percentile(late, 99):.3f} ms; daemon CPU {cpu:.1f} %; load {load:.1f}"
         )
         if pages == 0:
             idle_cpu = cpu

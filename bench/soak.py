@@ -319,11 +319,13 @@ def _measure(
     counted_from = len(frames.rows)
     start_ns = time.monotonic_ns()
     cpu_start, rss_start = process_figures(capd.pid)
+    sims_start = sum(process_figures(sim.pid)[0] for sim in sims)
     time.sleep(max(seconds / 2 - profile_s / 2, 0))
     profile_lines = profile(capd.pid, profile_s, folder, bool(realtime)) if profile_s and _has_py_spy() else []
     _, rss_middle = process_figures(capd.pid)
     time.sleep(max(start_ns / 1e9 + seconds - time.monotonic(), 0))
     cpu_end, rss_end = process_figures(capd.pid)
+    sims_end = sum(process_figures(sim.pid)[0] for sim in sims)
     wall_s = (time.monotonic_ns() - start_ns) / 1e9
     last, sent_last = status(http_port), records_sent(sims)
     time.sleep(0.5)  # the datagrams in flight
@@ -358,7 +360,8 @@ def _measure(
     print(f"  cycles read per second per unit: {per_unit}")
     print(
         f"  CPU: {100 * (cpu_end - cpu_start) / wall_s:.1f} % of one core; RSS start {rss_start / 2**20:.1f} MiB, "
-        f"middle {rss_middle / 2**20:.1f} MiB, end {rss_end / 2**20:.1f} MiB"
+        f"middle {rss_middle / 2**20:.1f} MiB, end {rss_end / 2**20:.1f} MiB; the simulators "
+        f"{100 * (sims_end - sims_start) / wall_s:.1f} % (the {os.cpu_count()} cores capd shares with them)"
     )
     print(
         f"  latency, capd's own (last byte -> encoded): median {np.median(own):.3f} ms, "
