@@ -172,3 +172,23 @@ def test_a_paired_unit_streams_blocks_once_bursts_are_on() -> None:
     samples = as_samples(readings)
     assert runner.status.samples == len(samples) >= 400
     assert {s.channel for s in samples} == set(range(1, 17))
+
+
+class OneFrameAtATime(lp.RecordDecoder):
+    """The decoder with no run path: every frame through ``decode_one``."""
+
+    def decode_run(self, buffer: bytes | bytearray, start: int) -> tuple[list[lp.Decoded], int] | None:
+        return None
+
+
+@pytest.mark.parametrize("chunk", [1, 45, 100, 360, 4096])
+def test_a_run_unpacked_in_one_pass_holds_the_records_decode_one_gives(chunk: int) -> None:
+    data = stream(120, 8)
+    reference = OneFrameAtATime()
+    reference.set_output_list(ITEMS)
+    expected = [
+        record for start in range(0, len(data), chunk) for record in reference.feed(data[start : start + chunk])
+    ]
+    records, garbage, resyncs = decode(data, False, chunk)
+    assert records == expected
+    assert (garbage, resyncs) == (reference.garbage_bytes, reference.resyncs) and resyncs == 3

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -320,6 +320,8 @@ _RECORD_FIELDS = PnoRecord._fields
 _VALUE_FIELDS = _RECORD_FIELDS[4:]  # position ... sync, after station, preamble, command, error
 
 
+HEADER_FIELDS = 6  # the values HEADER unpacks to
+_ERROR_CODES = NO_ERROR | REALTIME_ERRORS
 _PNO_COMMAND = np.zeros(256, dtype=bool)
 _PNO_COMMAND[list(PNO_COMMANDS)] = True
 _PNO_ERROR = np.zeros(256, dtype=bool)
@@ -387,6 +389,7 @@ class _Layout:
         self.items = items
         self.struct = struct.Struct(fmt)
         self.size = self.struct.size
+        self.frame_struct = struct.Struct(HEADER.format + fmt[1:])  # header and payload in one
         self._no_values: list[object] = [None] * len(_VALUE_FIELDS)
         self.dtype, self._separator_fields = _frame_dtype(items)
         self._ranged_fields = [n for n in self.dtype.names or () if n in _FLOAT_FIELDS and n != "quaternion"]
@@ -411,21 +414,51 @@ class _Layout:
 
     def decode(self, buffer: bytes | bytearray, start: int, header: tuple[bytes, int, int, int, int, int]) -> PnoRecord:
         numbers = self.struct.unpack_from(buffer, start + HEADER_LENGTH)
+        problem = self._problem(numbers)
+        if problem is not None:
+            raise ProtocolError(problem)
+        preamble, station, command, error, _, _ = header
+        return self._record(station, preamble, command, error, numbers)
+
+    def records(self, frames: bytes | bytearray, preambles: frozenset[bytes]) -> list[PnoRecord]:
+        """The P&O frames ``frames`` (whole frames in this list) begin with, unpacked in one pass,
+        up to the first that ``decode_one`` would not give as a P&O record: a run of a few
+        frames costs far less so than one ``decode_one`` call each."""
+        records = []
+        for raw in self.frame_struct.iter_unpack(frames):
+            preamble, station, command, error, _, size = raw[:HEADER_FIELDS]
+            numbers = raw[HEADER_FIELDS:]
+            if (
+                preamble not in preambles
+                or not 1 <= station <= MAX_STATIONS
+                or command not in PNO_COMMANDS
+                or error not in _ERROR_CODES
+                or size != self.size
+                or self._problem(numbers) is not None
+            ):
+                break
+            records.append(self._record(station, preamble, command, error, numbers))
+        return records
+
+    def _problem(self, numbers: tuple[Any, ...]) -> str | None:
+        """What makes an unpacked payload one no unit sends, or None."""
         for index, expected in self.separators:
             if numbers[index] != expected:
-                raise ProtocolError("frame separator missing")
+                return "frame separator missing"
         for where in self.ranged:
             for value in numbers[where]:
                 if not -_MAX_PLAUSIBLE < value < _MAX_PLAUSIBLE:  # NaN fails this too
-                    raise ProtocolError(f"value {value} is not plausible")
+                    return f"value {value} is not plausible"
         if self.quaternion is not None:
             w, x, y, z = numbers[self.quaternion]
             if not abs(w * w + x * x + y * y + z * z - 1.0) <= 0.05:  # written so that NaN fails
-                raise ProtocolError("quaternion is not of unit length")
+                return "quaternion is not of unit length"
+        return None
+
+    def _record(self, station: int, preamble: bytes, command: int, error: int, numbers: tuple[Any, ...]) -> PnoRecord:
         values = self._no_values.copy()
         for field_index, place in self.values:
             values[field_index] = numbers[place]
-        preamble, station, command, error, _, _ = header
         return PnoRecord(station, preamble, command, error, *values)  # type: ignore[arg-type]
 
 
@@ -460,21 +493,25 @@ class RecordDecoder(DecoderBase[Decoded]):
             self._layouts.update(dict.fromkeys(stations, layout))
 
     def decode_run(self, buffer: bytes | bytearray, start: int) -> tuple[list[Decoded], int] | None:
-        """With ``bursts``, the whole P&O frames from ``start`` on, as one ``PnoBlock``, when there
-        are at least ``BURST_MIN``; the first frame the block cannot take goes to ``decode_one``."""
-        if not self.bursts or self._layouts:
+        """The whole P&O frames from ``start`` on, while every station follows one output list:
+        with ``bursts`` and at least ``BURST_MIN`` of them, as one ``PnoBlock``; otherwise as
+        records unpacked in one pass. The first frame a run cannot take goes to ``decode_one``."""
+        if self._layouts:
             return None
         layout = self._default
         length = HEADER_LENGTH + layout.size
         count = (len(buffer) - start) // length
-        if count < BURST_MIN or buffer[start] | buffer[start + 1] << 8 not in self._preamble_codes:
+        if count < 1 or buffer[start] | buffer[start + 1] << 8 not in self._preamble_codes:
             return None
-        # A copy, so that no array keeps the decoder's buffer from being cut down after the feed.
-        rows = np.frombuffer(bytes(buffer[start : start + count * length]), dtype=layout.dtype)
-        good = layout.accepted(rows)
-        if good < BURST_MIN:
-            return None
-        return [PnoBlock(bytes(buffer[start : start + 2]), rows[:good])], start + good * length
+        # A copy, so that nothing keeps the decoder's buffer from being cut down after the feed.
+        frames = bytes(buffer[start : start + count * length])
+        if self.bursts and count >= BURST_MIN:
+            rows = np.frombuffer(frames, dtype=layout.dtype)
+            good = layout.accepted(rows)
+            if good >= BURST_MIN:
+                return [PnoBlock(frames[:2], rows[:good])], start + good * length
+        records = layout.records(frames, self.preambles)
+        return (list(records), start + len(records) * length) if records else None
 
     def decode_one(self, buffer: bytes | bytearray, start: int) -> tuple[Decoded, int] | None:
         if buffer[start] not in self._first_bytes:
