@@ -250,19 +250,28 @@ class LibertyDriver(Driver):
         self._last_count[station] = count
 
     def _sample(self, record: lp.PnoRecord, t_host_ns: int, status: DeviceStatus) -> Sample:
-        if record.frame_count is not None:
-            self._count_frame(record.station, record.frame_count, status)
-        if record.has_error:
+        # On the frame path for every record a unit sends: locals, positional arguments.
+        station, count, error, position, stamp = (
+            record.station,
+            record.frame_count,
+            record.error,
+            record.position,
+            record.timestamp_ms,
+        )
+        if count is not None:
+            self._count_frame(station, count, status)
+        clean = error in lp.NO_ERROR
+        if not clean:
             status.device_errors += 1
         return Sample(
-            device=self.name,
-            channel=record.station,
-            t_host_ns=t_host_ns,
-            position=position_z_up(record.position, self._scale),
-            orientation=rotation_z_up(record.quaternion, record.euler),
-            t_device_ns=None if record.timestamp_ms is None else record.timestamp_ms * 1_000_000,
-            device_seq=record.frame_count,
-            valid=record.position is not None and not record.has_error,
+            self.name,
+            station,
+            t_host_ns,
+            position_z_up(position, self._scale),
+            rotation_z_up(record.quaternion, record.euler),
+            None if stamp is None else stamp * 1_000_000,
+            count,
+            position is not None and clean,
         )
 
 

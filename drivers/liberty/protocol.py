@@ -18,6 +18,7 @@ ASCII message.
 
 from __future__ import annotations
 
+import operator
 import struct
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
@@ -390,7 +391,11 @@ class _Layout:
         self.struct = struct.Struct(fmt)
         self.size = self.struct.size
         self.frame_struct = struct.Struct(HEADER.format + fmt[1:])  # header and payload in one
-        self._no_values: list[object] = [None] * len(_VALUE_FIELDS)
+        # Every value field of a record, in PnoRecord's order, picked from the unpacked payload
+        # with a None put after it (for the fields this list does not carry) in one C call.
+        absent = index
+        places: dict[int, slice | int] = dict(self.values)
+        self._arrange = operator.itemgetter(*(places.get(k, absent) for k in range(len(_VALUE_FIELDS))))
         self.dtype, self._separator_fields = _frame_dtype(items)
         self._ranged_fields = [n for n in self.dtype.names or () if n in _FLOAT_FIELDS and n != "quaternion"]
 
@@ -456,10 +461,7 @@ class _Layout:
         return None
 
     def _record(self, station: int, preamble: bytes, command: int, error: int, numbers: tuple[Any, ...]) -> PnoRecord:
-        values = self._no_values.copy()
-        for field_index, place in self.values:
-            values[field_index] = numbers[place]
-        return PnoRecord(station, preamble, command, error, *values)  # type: ignore[arg-type]
+        return PnoRecord(station, preamble, command, error, *self._arrange((*numbers, None)))
 
 
 class RecordDecoder(DecoderBase[Decoded]):
