@@ -200,16 +200,20 @@ class FastrakDriver(ThreeSpaceDriver[FastrakOptions]):
         return samples
 
     def _sample(self, record: ft.PoseRecord, t_host_ns: int, status: DeviceStatus) -> Sample:
-        self._duplicates.check(record.station, record, status)
+        # On the frame path for every record a unit sends: positional arguments.
+        station, position = record.station, record.position
+        self._duplicates.check(station, record, status)
         if record.error != " ":
             status.device_errors += 1
         return Sample(
-            device=self.name,
-            channel=record.station,
-            t_host_ns=t_host_ns,
-            position=position_z_up(record.position, self._scale),
-            orientation=rotation_z_up(record.quaternion, record.euler),
-            valid=record.position is not None,
+            self.name,
+            station,
+            t_host_ns,
+            position_z_up(position, self._scale),
+            rotation_z_up(record.quaternion, record.euler),
+            None,
+            None,
+            position is not None,
         )
 
 
