@@ -427,8 +427,8 @@ class _Layout:
 
     def records(self, frames: bytes | bytearray, preambles: frozenset[bytes]) -> list[PnoRecord]:
         """The P&O frames ``frames`` (whole frames in this list) begin with, unpacked in one pass,
-        up to the first that ``decode_one`` would not give as a P&O record: a run of a few
-        frames costs far less so than one ``decode_one`` call each."""
+        up to the first that ``decode_one`` would not give as a P&O record: a read of a few frames
+        (a Liberty's cycle) costs less so than a ``decode_one`` call for each."""
         records = []
         for raw in self.frame_struct.iter_unpack(frames):
             preamble, station, command, error, _, size = raw[:HEADER_FIELDS]
