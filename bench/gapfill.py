@@ -14,9 +14,10 @@ time on every marker with its own gaps kept (``--markers``): gaps are cut only w
 was measured, with the margins, and a marker with gaps elsewhere is a donor outside them (a take
 of triads whose gap-free markers are mostly alone on their segment). Gap lengths that do not fit are not
 measured, and the output says so, as it says when live gaps open before the warm-up a running
-stage would have had (a short take). Each take also prints its content above 6 Hz, mostly
-measurement noise, which no fill can predict (a noisy take cannot score far below it), and
-whether issue 19's bounds hold on it; ``--all`` ends with the worst figure per bound.
+stage would have had (a short take). Each take also prints its measurement noise, which no
+fill can predict, and what a perfect fill would score against its samples for that reason (a
+bound under it is not measurable on the take, and the verdict says so), and whether issue 19's
+bounds hold on it; ``--all`` ends with the worst figure per bound.
 
     .venv/bin/python bench/gapfill.py [--gaps 100] [--take PATH | --all] [--sdf NAME] [--markers both]
 """
@@ -30,6 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import chi2
 
 from capd.donors import donor_candidates, marker_source
 from capd.formats.c3d import MarkerData, model_outputs, read_c3d, seen_in_every_frame
@@ -192,7 +194,8 @@ def report(take: MarkerData, name: str, sdf: str | None, gaps: int) -> dict[tupl
     donors = f"SDF {sdf}" if sdf else "donors from the take"
     print(f"\n{name}: {take.marker_count} markers, {take.rate_hz:g} Hz, {take.frame_count} frames; {donors};")
     print(f"{gaps} gaps per length; median RMSE over the gap in mm; cost in µs per frame processed")
-    print(f"measurement noise (no fill predicts it), median marker: {noise_floor_mm(take):.2f} mm 3-D RMS")
+    noise_mm = noise_floor_mm(take)
+    print(f"measurement noise (no fill predicts it), median marker: {noise_mm:.2f} mm 3-D RMS")
     medians: dict[tuple[str, int], float] = {}
     notes: list[str] = []
     early: list[str] = []
@@ -237,15 +240,30 @@ def report(take: MarkerData, name: str, sdf: str | None, gaps: int) -> dict[tupl
         )
     for note in notes:
         print(f"note: {note}")
-    print("bounds (single-marker gaps): " + "; ".join(_verdict(key, medians) for key in BOUNDS_MM))
+    floors = {ms: scored_floor_mm(noise_mm, max(1, round(ms * take.rate_hz / 1000))) for ms in LENGTHS_MS}
+    print(
+        "a perfect fill's median against the recorded samples (their noise alone): "
+        + ", ".join(f"{floors[ms]:.2f} at {ms} ms" for ms in LENGTHS_MS)
+    )
+    print("bounds (single-marker gaps): " + "; ".join(_verdict(key, medians, floors) for key in BOUNDS_MM))
     return medians
 
 
-def _verdict(key: tuple[str, int], medians: dict[tuple[str, int], float]) -> str:
+def scored_floor_mm(noise_mm: float, frames: int) -> float:
+    """The median RMSE a perfect fill scores over ``frames``-frame gaps against samples carrying
+    white noise of ``noise_mm`` 3-D RMS: the noise of the hidden samples is in no other sample,
+    so no fill predicts it, and the RMSE of ``frames`` samples of it has the median of
+    noise × √(χ²(3·frames) / (3·frames))."""
+    return noise_mm * float(np.sqrt(chi2.median(3 * frames) / (3 * frames)))
+
+
+def _verdict(key: tuple[str, int], medians: dict[tuple[str, int], float], floors: dict[int, float]) -> str:
     method, length_ms = key
     if key not in medians:
         return f"{method} {length_ms} ms not measured"
     met = "met" if medians[key] <= BOUNDS_MM[key] else "NOT met"
+    if medians[key] > BOUNDS_MM[key] and floors[length_ms] > BOUNDS_MM[key]:
+        met += f", under the take's noise floor ({floors[length_ms]:.2f})"
     return f"{method} {length_ms} ms {medians[key]:.2f} ≤ {BOUNDS_MM[key]:g}: {met}"
 
 

@@ -211,7 +211,7 @@ class MarkerTracker:
         taken: list[tuple[int, int]] = []
         if lost.any() and len(found.positions):  # else there is nothing to re-acquire
             filler = self.predictor
-            steady = filler.spread()[:count, :count] < settings.rigid_tolerance_m / 3
+            steady = filler.spread()[:count, :count] < settings.rigid_tolerance_m / 2
             mean_distance = np.ascontiguousarray(filler.mean_distance[:count, :count])  # the kernel's one layout
             point_of = _reacquire(
                 (predicted, lost),

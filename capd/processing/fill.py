@@ -7,19 +7,25 @@ most rigid visible donors by the spread of their distance to the marker.
 Live (``LiveFiller``): a missing marker is predicted from the rigid motion of its donors since
 the last frame it was seen (weighted Kabsch), averaged with a deformation model fitted on the
 last seconds of measured frames when the gap opens (its place in the donors' frame as a linear
-function of its neighbours' places). With fewer than three donors it is extrapolated at constant velocity
-for at most ``max_extrapolate_s`` and pulled back onto the distances it keeps to visible markers
-of its own link (limb-length constraint). Past that it stays missing.
+function of its neighbours' places). For its first ``max_extrapolate_s`` that prediction is
+blended with constant velocity, each weighed by how well it carried the marker over the measured
+history at that many frames ahead (scored when the gap opens): donors that do not move rigidly
+with the marker give way to its own motion. With fewer than three donors it is extrapolated at
+constant velocity for at most ``max_extrapolate_s`` and pulled back onto the distances it keeps
+to visible markers of its own link (limb-length constraint). Past that it stays missing.
 
 Offline (``fill_offline``): every fill that can serve a gap is computed. With three or more
 donors visible over a gap and its borders, the marker's path in the donors' moving frame (local
 coordinates) is interpolated across the gap (or, for long gaps, predicted by the deformation
 model fitted around the gap and ramped onto both borders) and mapped back: a rigid-body fill
 that also follows non-rigid drift; beside it the straight path in that frame. A short gap also
-gets a cubic spline and a straight line, a gap with a donor a pattern fill. Which of them to
-trust is measured on the take itself: the same marker is hidden over stretches of the gap's
-length nearby where it was seen (leave one out), every fill refills them, and the gap's fill is
-their blend weighted by the inverse square of each one's mean square error there (a noisy take
+gets a cubic spline and a straight line, a gap with a donor a pattern fill, and fills that
+average the noise of the frames either side rather than pass through the nearest two:
+least-squares polynomials of the marker's own path, and the point its donors carry, low-passed,
+plus such a polynomial of the marker's offset from it. Which of them to trust is measured on the
+take itself: the same marker is hidden over stretches of the gap's length nearby where it was
+seen (leave one out), every fill refills them, and the gap's fill is the blend of the three
+best there, weighted by the inverse square of each one's mean square error (a noisy take
 favours the smooth fills, a clean one the rigid fill). Without any of these fills, a low-rank
 (PCA) fill, provided the marker is seen in most of the take. Anything else stays missing and is
 counted.
@@ -44,6 +50,7 @@ from capd.processing.fill_kernels import (
     donor_count,
     fit_deformation,
     fit_live_model,
+    horizon_errors,
     learn,
     local_places,
     predict,
@@ -67,7 +74,7 @@ from capd.processing.gaps import (
 from capd.processing.rigid import apply, fit_frames
 from capd.ring import History
 
-FillMethod = Literal["rigid", "spline", "linear", "pattern", "pca"]
+FillMethod = Literal["rigid", "smooth", "spline", "linear", "pattern", "pca"]
 
 _DONOR_SPREAD_FLOOR_M = 0.5e-3  # a donor never weighs more than one whose distance varies by 0.5 mm
 
@@ -80,17 +87,21 @@ def _donor_weights(spread: FloatArray) -> FloatArray:
 _MODEL_ROWS = 160  # frames an offline deformation model is fitted on, at most
 _LIVE_MODEL_ROWS = 128  # the same when a gap opens live: the fit must stay well under a millisecond
 _NO_MODEL: Model = (np.zeros(0, dtype=np.intp), np.zeros((0, 3)), np.zeros(3))  # a rigid prediction only
+_NO_SHARE = np.zeros(0)  # a live gap without a constant-velocity share: rigid only
+_SCORED_STARTS = 32  # frames of the history a gap's two predictions are scored from, at most
 
 
 @dataclass(frozen=True)
 class _DonorSet:
     """A live gap's donors (chosen when it opens), their weights, every usable candidate ranked,
-    and where the donors were when the marker was last seen (the rigid fit's source)."""
+    where the donors were when the marker was last seen (the rigid fit's source), and per frame
+    into the gap the share of the constant-velocity prediction in the blend (empty: none)."""
 
     donors: IndexArray
     weights: FloatArray
     ranked: IndexArray
     source: FloatArray
+    constant_share: FloatArray
 
     @property
     def donor_set(self) -> DonorSet:
@@ -134,6 +145,7 @@ class LiveFiller:
         self.max_extrapolate_frames = round(max_extrapolate_s * rate_hz)
         self.alpha = 1.0 - 0.5 ** (self.dt / stats_halflife_s)
         self.pair_seen = np.zeros((count, count), dtype=bool)
+        self.pair_frames = np.zeros((count, count), dtype=np.int64)
         self.mean_distance = np.zeros((count, count))
         self.mean_square_distance = np.zeros((count, count))
         self.reference = np.zeros((count, count, 3))  # row m: all markers when m was last seen
@@ -144,7 +156,12 @@ class LiveFiller:
         self.frames_missing = np.full(count, np.iinfo(np.int64).max // 2, dtype=np.int64)
         # The kernel updates these arrays in place: they are never rebound.
         self._statistics = Statistics(
-            self.mean_distance, self.mean_square_distance, self.pair_seen, self.reference, self.reference_valid
+            self.mean_distance,
+            self.mean_square_distance,
+            self.pair_seen,
+            self.pair_frames,
+            self.reference,
+            self.reference_valid,
         )
         self._motion = Motion(self.last_position, self.velocity, self.has_velocity, self.frames_missing)
         self._rates = Rates(alpha=self.alpha, dt=self.dt)
@@ -182,10 +199,12 @@ class LiveFiller:
         for marker in missing.tolist():
             if self.candidates[marker].size == 0:
                 continue  # a channel the skeleton does not place (a model output, an unlabelled point)
-            prediction = self._rigid_prediction(marker, positions, valid)
+            prediction = self._rigid_prediction(marker, positions, valid, history)
             if prediction is not None and self.frames_missing[marker] == 1:
                 self.awaiting_fit.append(marker)
-            if prediction is None:
+            if prediction is not None:
+                prediction = self._with_velocity(marker, prediction, positions, valid)
+            else:
                 prediction = self._extrapolate(marker, positions, valid)
             if prediction is not None:
                 out[marker] = prediction
@@ -205,12 +224,15 @@ class LiveFiller:
                 self.models[marker] = model
             return
 
-    def _rigid_prediction(self, marker: int, positions: FloatArray, valid: BoolArray) -> FloatArray | None:
+    def _rigid_prediction(
+        self, marker: int, positions: FloatArray, valid: BoolArray, history: History | None
+    ) -> FloatArray | None:
         """The marker carried by its donors' rigid motion since it was last seen (with its
         deformation model's prediction when it has one), or None with fewer than 3 donors.
 
         The donors are chosen when the gap opens and kept while they stay in view, so the
-        prediction does not jump as rankings shift; a lost donor means choosing again.
+        prediction does not jump as rankings shift; a lost donor means choosing again, and
+        scoring them again against constant velocity on the ``history`` (``_velocity_share``).
         """
         anchor = self.reference[marker, marker]
         chosen = self.donor_sets.get(marker)
@@ -225,10 +247,49 @@ class LiveFiller:
             self.donor_sets.pop(marker, None)
             return None
         donors = ranked[:count]
-        chosen = _DonorSet(donors, _donor_weights(spread[:count]), ranked, self.reference[marker, donors])
+        weights = _donor_weights(spread[:count])
+        share = self._velocity_share(marker, (donors, weights), history)
+        chosen = _DonorSet(donors, weights, ranked, self.reference[marker, donors], share)
         self.donor_sets[marker] = chosen
         _, prediction = predict(positions, valid, chosen.donor_set, anchor, _NO_MODEL)
         return prediction
+
+    def _velocity_share(
+        self, marker: int, donors: tuple[IndexArray, FloatArray], history: History | None
+    ) -> FloatArray:
+        """Per frame into the gap (up to ``max_extrapolate_frames``), the share of constant
+        velocity in the marker's prediction: both predictions carry the marker over the measured
+        history and are weighed by the inverse square of their mean square errors there, so a
+        marker whose donors do not move rigidly with it (none does, or the take is starting and
+        they were ranked on a few frames) leans on its own motion, and one on a rigid cluster
+        does not. Empty without a history to score on."""
+        if history is None or self.max_extrapolate_frames == 0:
+            return _NO_SHARE
+        columns, weights = donors
+        errors = horizon_errors(
+            history._replace(kept=min(history.kept, self.history_frames)),
+            marker,
+            (columns, self.reference[marker, columns], weights),
+            self.max_extrapolate_frames,
+            _SCORED_STARTS,
+        )
+        if not np.isfinite(errors).all():
+            return _NO_SHARE
+        inverse = 1.0 / np.maximum(errors, 1e-18) ** 2
+        share: FloatArray = inverse[1] / (inverse[0] + inverse[1])
+        return share
+
+    def _with_velocity(self, marker: int, rigid: FloatArray, positions: FloatArray, valid: BoolArray) -> FloatArray:
+        """The rigid prediction blended with constant velocity by the gap's share of it."""
+        missing_for = int(self.frames_missing[marker])
+        share = self.donor_sets[marker].constant_share
+        if missing_for > share.size or share[missing_for - 1] <= 0.0:
+            return rigid
+        guess = self._extrapolate(marker, positions, valid)
+        if guess is None:
+            return rigid
+        blended: FloatArray = rigid + share[missing_for - 1] * (guess - rigid)
+        return blended
 
     def _fit(self, marker: int, history: History) -> Model | None:
         """The gap's deformation model (neighbours, linear, constant), or None without the data.
@@ -373,18 +434,13 @@ def _rigid_window(
         return None
     lo = int(before[0]) if before.size else gap.start
     hi = int(after[-1]) + 1 if after.size else gap.end
-    usable = candidates[valid[lo:hi, candidates].all(axis=0)] if candidates.size else candidates
-    if usable.size < 3:
+    reference = int(before[-1]) if before.size else int(after[0])
+    frame = _donor_frame(positions, valid, gap, candidates, (lo, hi, reference), donors=donors, rigidity=rigidity)
+    if frame is None:
         return None
+    chosen, ranked, weights, rotation, translation = frame
     seen = np.concatenate([before, after])
     around = slice(max(0, gap.start - rigidity), min(len(valid), gap.end + rigidity))
-    spread = distance_spread(positions, valid, gap.marker, usable, (around.start, around.stop))
-    reference = int(before[-1]) if before.size else int(after[0])
-    order_all = np.argsort(spread, kind="stable")
-    order = order_all[: donor_count(positions[reference, usable[order_all]], donors)]  # more if near a line
-    chosen = usable[order]
-    weights = _donor_weights(spread[order])
-    rotation, translation = fit_frames(positions[reference, chosen], positions[lo:hi], chosen, weights)
     inverse = np.swapaxes(rotation, -1, -2)
     offset = seen - lo
     local = np.einsum("tij,tj->ti", inverse[offset], positions[seen, gap.marker] - translation[offset])
@@ -393,7 +449,7 @@ def _rigid_window(
         modelled = None
         if gap.length > akima_max:
             taken = set(chosen.tolist())
-            others = np.array([c for c in usable[order_all].tolist() if c not in taken], dtype=np.intp)
+            others = np.array([c for c in ranked.tolist() if c not in taken], dtype=np.intp)
             modelled = _modelled_path(
                 positions,
                 valid,
@@ -419,6 +475,38 @@ def _rigid_window(
         path = np.broadcast_to(local[-1] if before.size else local[0], (gap.length, 3))
     result: FloatArray = apply(rotation[gap_offset], translation[gap_offset], path)
     return result
+
+
+def _donor_frame(
+    positions: FloatArray,
+    valid: BoolArray,
+    gap: Gap,
+    candidates: IndexArray,
+    frames: tuple[int, int, int],
+    *,
+    donors: int,
+    rigidity: int,
+) -> tuple[IndexArray, IndexArray, FloatArray, FloatArray, FloatArray] | None:
+    """A gap's donors and their moving frame over ``frames`` (first, stop, reference frame), or
+    None with fewer than three candidates seen in all of them.
+
+    The donors are the candidates whose distance to the marker varies least over ``rigidity``
+    frames around the gap (more of them if they lie near a line). Returns the donors, every
+    usable candidate most rigid first, the donors' weights, and the rigid motion (R (T, 3, 3),
+    t (T, 3)) from where they were in the reference frame to each frame from first to stop.
+    """
+    lo, hi, reference = frames
+    usable = candidates[valid[lo:hi, candidates].all(axis=0)] if candidates.size else candidates
+    if usable.size < 3:
+        return None
+    around = (max(0, gap.start - rigidity), min(len(valid), gap.end + rigidity))
+    spread = distance_spread(positions, valid, gap.marker, usable, around)
+    order_all = np.argsort(spread, kind="stable")
+    order = order_all[: donor_count(positions[reference, usable[order_all]], donors)]  # more if near a line
+    chosen = usable[order]
+    weights = _donor_weights(spread[order])
+    rotation, translation = fit_frames(positions[reference, chosen], positions[lo:hi], chosen, weights)
+    return chosen, usable[order_all], weights, rotation, translation
 
 
 def _modelled_path(
@@ -517,6 +605,7 @@ def fill_offline(
 
 
 _Fills = dict[str, tuple[FillMethod, FloatArray]]
+_BLENDED = 3  # fills a gap's blend takes, the best by their scores on the take itself
 
 
 def _fills(positions: FloatArray, valid: BoolArray, gap: Gap, candidates: IndexArray, settings: _Frames) -> _Fills:
@@ -564,15 +653,88 @@ def _fills(positions: FloatArray, valid: BoolArray, gap: Gap, candidates: IndexA
     line = linear_fill(positions, gap) if short else None
     if line is not None:
         fills["linear"] = ("linear", line)
+    if short:
+        fills.update(_smoothed_fills(positions, valid, gap, candidates, settings))
     return fills
+
+
+# The smoothed fills of a short gap, each a (frames either side beyond half the gap's length,
+# degree) of a least-squares polynomial: fewer frames and a higher degree follow faster motion,
+# more frames average more noise; the marker's own take scores which one serves (``_probe_errors``).
+_OWN_SMOOTHING = ((2, 3), (2, 4), (3, 4))
+_CARRIED_SMOOTHING = ((2, 2), (3, 3), (5, 3))  # of the marker's offset from the point its donors carry
+
+
+def _smoothed_fills(
+    positions: FloatArray, valid: BoolArray, gap: Gap, candidates: IndexArray, settings: _Frames
+) -> _Fills:
+    """Fills of a short gap that average the measurement noise of the frames either side, where
+    the spline and the rigid fill pass through the nearest ones (and carry their noise across).
+
+    ``smooth``: least-squares polynomials of the marker's own path over the frames either side
+    (no donor noise, no motion inside the gap). With donors, the point they carry (the marker's
+    mean place in their moving frame, mapped back frame by frame: the motion inside the gap),
+    low-passed by one binomial [1, 2, 1] pass (the donors' own noise is frame to frame), plus a
+    least-squares polynomial of the marker's offset from it over the frames either side.
+    """
+    reach = gap.length // 2 + max(extra for extra, _ in _OWN_SMOOTHING + _CARRIED_SMOOTHING)
+    before, after = context_frames(valid, gap, reach)
+    if before.size < 2 or after.size < 2:
+        return {}
+    at = np.arange(gap.start, gap.end)
+    fills: _Fills = {}
+    for extra, degree in _OWN_SMOOTHING:
+        seen = _nearest(before, after, gap.length // 2 + extra)
+        if seen.size > degree + 1:
+            fills[f"smooth {extra} {degree}"] = ("smooth", _polynomial(seen, positions[seen, gap.marker], at, degree))
+    lo, hi = int(before[0]), int(after[-1]) + 1
+    frame = _donor_frame(
+        positions, valid, gap, candidates, (lo, hi, int(before[-1])), donors=settings.donors, rigidity=settings.rigidity
+    )
+    if frame is None:
+        return fills
+    rotation, translation = frame[3], frame[4]
+    seen = np.concatenate([before, after])
+    local = np.einsum("tji,tj->ti", rotation[seen - lo], positions[seen, gap.marker] - translation[seen - lo])
+    carried = _low_pass(apply(rotation, translation, np.broadcast_to(local.mean(axis=0), (hi - lo, 3))), 1)
+    for extra, degree in _CARRIED_SMOOTHING:
+        seen = _nearest(before, after, gap.length // 2 + extra)
+        if seen.size > degree + 1:
+            offset = _polynomial(seen, positions[seen, gap.marker] - carried[seen - lo], at, degree)
+            fills[f"carried {extra} {degree}"] = ("rigid", carried[at - lo] + offset)
+    return fills
+
+
+def _nearest(before: IndexArray, after: IndexArray, count: int) -> IndexArray:
+    """The ``count`` frames of ``before`` nearest the gap and of ``after``, in order."""
+    result: IndexArray = np.concatenate([before[-count:], after[:count]])
+    return result
+
+
+def _polynomial(frames: IndexArray, values: FloatArray, at: IndexArray, degree: int) -> FloatArray:
+    """The least-squares polynomial of ``degree`` through ``values`` (S, 3) at ``frames`` (S,), read at ``at``."""
+    centre = 0.5 * (frames[0] + frames[-1])
+    scale = max(0.5 * (frames[-1] - frames[0]), 1.0)
+    coefficients, *_ = np.linalg.lstsq(np.vander((frames - centre) / scale, degree + 1), values, rcond=None)
+    result: FloatArray = np.vander((at - centre) / scale, degree + 1) @ coefficients
+    return result
+
+
+def _low_pass(path: FloatArray, passes: int) -> FloatArray:
+    """``path`` (T, 3) smoothed by ``passes`` of the binomial kernel [1, 2, 1] / 4, its ends held."""
+    for _ in range(passes):
+        padded = np.concatenate([path[:1], path, path[-1:]])
+        path = 0.25 * padded[:-2] + 0.5 * padded[1:-1] + 0.25 * padded[2:]
+    return path
 
 
 def _scored_fill(
     positions: FloatArray, valid: BoolArray, gap: Gap, candidates: IndexArray, settings: _Frames
 ) -> tuple[FloatArray | None, FillMethod | None]:
     """The fills of ``gap`` blended by how well each refills stretches of the marker's own track
-    nearby (hidden one at a time), weights the inverse square of their mean square errors; the
-    method reported is the heaviest. Without a stretch to score on, the first fill."""
+    nearby (hidden one at a time): the ``_BLENDED`` best, weights the inverse square of their mean
+    square errors (the many middling fills of a short gap would otherwise outweigh the best one
+    together); the method reported is the heaviest. Without a stretch to score on, the first fill."""
     fills = _fills(positions, valid, gap, candidates, settings)
     if not fills:
         return None, None
@@ -583,7 +745,8 @@ def _scored_fill(
     if errors is None or not np.isfinite(errors).any():
         method, values = next(iter(fills.values()))
         return values, method
-    weights = np.where(np.isfinite(errors), 1.0 / np.maximum(errors, 1e-18) ** 2, 0.0)
+    kept = np.isfinite(errors) & (errors <= np.sort(errors)[min(_BLENDED, errors.size) - 1])
+    weights = np.where(kept, 1.0 / np.maximum(errors, 1e-18) ** 2, 0.0)
     weights /= weights.sum()
     kinds = list(fills)
     blend: FloatArray = sum(

@@ -26,12 +26,13 @@ Model = tuple[IndexArray, FloatArray, FloatArray]  # neighbours, linear (3·M, 3
 
 class Statistics(NamedTuple):
     """A live filler's rigidity statistics, updated in place by ``learn``: per marker pair the
-    running mean distance and mean square distance and whether the pair was seen, and per
-    marker every position (N, 3) and validity of the frame it was last seen in."""
+    running mean distance and mean square distance, whether the pair was seen and in how many
+    frames, and per marker every position (N, 3) and validity of the frame it was last seen in."""
 
     mean_distance: FloatArray
     mean_square_distance: FloatArray
     pair_seen: BoolArray
+    pair_frames: IntArray
     reference: FloatArray
     reference_valid: BoolArray
 
@@ -66,10 +67,14 @@ def learn(
     motion: Motion,
 ) -> None:
     """Fold one frame into a live filler's ``state`` and ``motion``, in place: the distances'
-    means are exponential at ``rates.alpha`` (a pair seen for the first time takes its value),
-    velocities are steps over ``rates.dt``, smoothed."""
+    means are exponential at ``rates.alpha``, and plain means over a pair's first 1/alpha frames
+    (an exponential mean started on a pair's first value would weigh that one frame most for
+    seconds: the spread would be the distance's departures from its first, noisy value, not
+    its variance, and a noisy take's rigid pairs would rank as loosely as any); velocities are
+    steps over ``rates.dt``, smoothed."""
     alpha, dt = rates.alpha, rates.dt
     mean_distance, mean_square_distance, pair_seen = state.mean_distance, state.mean_square_distance, state.pair_seen
+    pair_frames = state.pair_frames
     reference, reference_valid = state.reference, state.reference_valid
     last_position, velocity = motion.last_position, motion.velocity
     has_velocity, frames_missing = motion.has_velocity, motion.frames_missing
@@ -84,7 +89,9 @@ def learn(
             dy = positions[i, 1] - positions[j, 1]
             dz = positions[i, 2] - positions[j, 2]
             square = dx * dx + dy * dy + dz * dz
-            rate = alpha if pair_seen[i, j] else 1.0
+            frames = pair_frames[i, j] + 1
+            pair_frames[i, j] = pair_frames[j, i] = frames
+            rate = max(alpha, 1.0 / frames)
             mean = mean_distance[i, j] + rate * (np.sqrt(square) - mean_distance[i, j])
             mean_square = mean_square_distance[i, j] + rate * (square - mean_square_distance[i, j])
             mean_distance[i, j] = mean_distance[j, i] = mean
@@ -323,6 +330,76 @@ def fit_live_model(
 
 
 @kernel
+def horizon_errors(history: History, marker: int, donor_set: DonorSet, horizon: int, starts: int) -> FloatArray:
+    """How well a live gap's two predictions did on the measured history, per horizon: the mean
+    square error (2, ``horizon``) of the donors' rigid motion (row 0) and of constant velocity
+    (row 1) carrying the marker on 1 to ``horizon`` frames from up to ``starts`` frames of
+    ``history`` (a ring read in place, as in ``fit_live_model``) where it, its donors and the
+    frame before were seen; inf where no start reaches that far.
+
+    The velocity is smoothed as ``learn`` smooths it; the donors' places in each start frame are
+    the rigid fit's source, as the live prediction takes them when the marker was last seen.
+    """
+    positions, seen, written, kept = history.positions, history.valid, history.written, history.kept
+    donors, weights = donor_set[0], donor_set[2]
+    capacity = positions.shape[0]
+    squares = np.zeros((2, horizon))
+    counts = np.zeros(horizon)
+    velocity = np.zeros(3)
+    moving = False
+    source = np.empty((donors.size, 3))
+    frame = (np.empty((3, 3)), np.empty(3))
+    stride = max(1, (kept - horizon) // max(starts, 1))
+    for age in range(kept - 1, 0, -1):  # oldest first, the velocity following the marker's steps
+        slot = (written - 1 - age) % capacity
+        if not seen[slot, marker]:
+            moving = False
+            continue
+        previous = (slot - 1) % capacity
+        if age < kept - 1 and seen[previous, marker]:
+            for i in range(3):
+                step = positions[slot, marker, i] - positions[previous, marker, i]
+                velocity[i] = 0.5 * velocity[i] + 0.5 * step if moving else step
+            moving = True
+        else:
+            moving = False
+        if not moving or age % stride != 0:
+            continue
+        usable = True
+        for k in range(donors.size):
+            usable = usable and seen[slot, donors[k]]
+        if not usable:
+            continue
+        for k in range(donors.size):
+            for i in range(3):
+                source[k, i] = positions[slot, donors[k], i]
+        for h in range(1, min(horizon, age) + 1):
+            target = (slot + h) % capacity
+            usable = seen[target, marker]
+            for k in range(donors.size):
+                usable = usable and seen[target, donors[k]]
+            if not usable:
+                continue
+            fit_into(source, positions[target], donors, weights, frame)
+            rotation, translation = frame
+            rigid = 0.0
+            constant = 0.0
+            for i in range(3):
+                carried = translation[i]
+                for j in range(3):
+                    carried += rotation[i, j] * positions[slot, marker, j]
+                rigid += (carried - positions[target, marker, i]) ** 2
+                constant += (positions[slot, marker, i] + velocity[i] * h - positions[target, marker, i]) ** 2
+            squares[0, h - 1] += rigid
+            squares[1, h - 1] += constant
+            counts[h - 1] += 1.0
+    for h in range(horizon):
+        for row in range(2):
+            squares[row, h] = squares[row, h] / counts[h] if counts[h] > 0 else np.inf
+    return squares
+
+
+@kernel
 def rank_donors(
     marker: int, candidates: IndexArray, valid: BoolArray, state: Statistics, count: int
 ) -> tuple[IndexArray, FloatArray, int]:
@@ -449,7 +526,9 @@ def warm_up_live() -> None:
     valid = np.ones(count, dtype=bool)
     square = np.zeros((count, count))
     seen = np.zeros((count, count), dtype=bool)
-    state = Statistics(square, square.copy(), seen, np.zeros((count, count, 3)), seen.copy())
+    state = Statistics(
+        square, square.copy(), seen, np.zeros((count, count), dtype=np.int64), np.zeros((count, count, 3)), seen.copy()
+    )
     motion = Motion(np.zeros((count, 3)), np.zeros((count, 3)), np.zeros(count, dtype=bool),
                     np.zeros(count, dtype=np.int64))  # fmt: skip
     learn(positions, valid, Rates(0.1, 0.01), state, motion)
@@ -459,4 +538,5 @@ def warm_up_live() -> None:
     neighbours = np.arange(3, 5)
     history = History(np.repeat(positions[None], 8, axis=0), np.ones((8, count), dtype=bool), 8, 8)
     fit_live_model(history, 5, donor_set, (neighbours, positions), (1.0, 8))  # too few frames: no model
+    horizon_errors(history, 5, donor_set, 2, 4)
     predict(positions, valid, donor_set, positions[5], (neighbours, np.zeros((3 * neighbours.size, 3)), np.zeros(3)))
