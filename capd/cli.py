@@ -1,7 +1,8 @@
 """The capd command line: parses words, dispatches to a subcommand module; no work of its own.
 
 Exit statuses: 0 done, 1 a runtime failure, 2 a usage or input error (one line naming the
-file and the problem; nothing written).
+file and the problem; nothing written), 130 Ctrl-C, 141 (128 + SIGPIPE, as a shell reports
+``yes | head``) when the reader of capd's output went away (``capd takes | head``): quietly.
 """
 
 from __future__ import annotations
@@ -9,6 +10,8 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
+import select
 import signal
 import sys
 import threading
@@ -112,12 +115,33 @@ def _describe(error: BaseException | None) -> str:
     return f"{type(error).__name__}{': ' + text if text else ''}"
 
 
+OUTPUT_CLOSED_STATUS = 128 + signal.SIGPIPE
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run one command; Ctrl-C at any moment (while modules still load, too) ends it with 130, quietly."""
+    """Run one command; Ctrl-C at any moment (while modules still load, too) ends it with 130, and
+    standard output's reader going away with 141, quietly."""
     try:
-        return _run(argv)
+        status = _run(argv)
+        sys.stdout.flush()  # a short output meets a closed pipe here, not in the interpreter's exit
+        return status
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # standard output's: ``_run`` reports any other as a failure
+        # Nothing more can reach the reader; the interpreter's own flush at exit must not fail again.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return OUTPUT_CLOSED_STATUS
+
+
+def stdout_closed() -> bool:
+    """Whether standard output is a pipe (or socket) whose reader has gone: a broken pipe
+    elsewhere (a helper program capd feeds) is a failure to report, not this."""
+    try:
+        poller = select.poll()
+        poller.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(events & (select.POLLERR | select.POLLHUP) for _, events in poller.poll(0))
+    except (OSError, ValueError):
+        return False
 
 
 def commands_needed(argv: Sequence[str]) -> Sequence[str]:
@@ -154,7 +178,7 @@ def _run(argv: Sequence[str] | None) -> int:
         except KeyboardInterrupt:
             return 130
         except Exception as error:  # the safety net: a case no reader foresaw still gets one line
-            if args.debug:
+            if args.debug or (isinstance(error, BrokenPipeError) and stdout_closed()):
                 raise
             print(
                 f"capd {args.command}{printable(_files(args))}: unexpected {printable(_describe(error))} "

@@ -1,9 +1,10 @@
 """C3D files from other labs and built ones: compared with ezc3d, round-tripped, groups kept, bad ones refused.
 
 Built files (``build``) are laid out byte by byte here, independently of capd's writer, so the
-reader is checked on what other software writes: NUL-padded units, a header scale that disagrees
-with POINT:SCALE, analog-only files, events, force plates, DEC and MIPS processors, a parameter
-section with orphans.
+reader is checked on what other software writes: NUL-padded units, units in words, a header scale
+that disagrees with POINT:SCALE (or a POINT:SCALE of 0), analog-only files, events, force plates,
+DEC and MIPS processors, a parameter section with orphans or with parameters of a type or shape
+C3D does not define. Files ezc3d writes are in ``test_c3d_ezc3d.py``.
 """
 
 from __future__ import annotations
@@ -207,6 +208,60 @@ def test_units_padded_with_nul_or_spaces_in_any_case_are_read(tmp_path: Path, un
     assert not data.valid[3, 1] and data.valid.sum() == 59
 
 
+@pytest.mark.parametrize(
+    ("units", "metres"),
+    [
+        (b"millimeter", 1e-3),
+        (b"Millimetres ", 1e-3),
+        (b"CM\x00", 1e-2),
+        (b"centimeters", 1e-2),
+        (b"metre", 1.0),
+        (b"Meters\x00\x00", 1.0),
+        (b"Inches", 0.0254),
+        (b"inch", 0.0254),
+    ],
+)
+def test_units_spelled_in_words_either_way_are_read(tmp_path: Path, units: bytes, metres: float) -> None:
+    path = tmp_path / "units.c3d"
+    build(path, _parameters(3, 0.1, units=units, frames=20), _integer_words(20, 3), header_scale=0.1, points=3)
+    data = read_c3d(path)
+    assert data.metres_per_unit == metres and data.warnings == []
+
+
+def test_a_point_scale_of_zero_is_read_with_the_headers_scale_and_a_warning(tmp_path: Path) -> None:
+    path = tmp_path / "zero.c3d"
+    words = _integer_words(12, 2)
+    build(path, _parameters(2, 0.0, frames=12), words, header_scale=0.25, points=2)
+    data = read_c3d(path)
+    assert data.warnings == ["POINT:SCALE is 0: the header's scale 0.25 was taken"]
+    np.testing.assert_allclose(data.positions[data.valid] * 1e3, (words.reshape(12, 2, 4)[:, :, :3] * 0.25)[data.valid])
+
+
+def test_parameters_no_reader_could_read_back_are_dropped_with_a_warning_and_the_rest_kept(tmp_path: Path) -> None:
+    path = tmp_path / "odd.c3d"
+    parameters = _parameters(2, 0.1, frames=5)
+    odd = parameters.ensure("ODD", "parameters of other writers")
+    odd.set(Parameter.of_number("DOUBLE", INT16, 3))
+    odd.set(Parameter.of_numbers("DEEP", INT16, [1, 2]))
+    odd.set(Parameter.of_number("KEPT", FLOAT, 2.5))
+    build(path, parameters, _integer_words(5, 2), header_scale=0.1, points=2)
+    raw = bytearray(path.read_bytes())
+    double = raw.index(b"DOUBLE") + len(b"DOUBLE") + 2
+    raw[double] = 8  # a type no C3D reader knows (an 8-byte float, say)
+    deep = raw.index(b"DEEP") + len(b"DEEP") + 2
+    raw[deep + 1] = 9  # nine dimensions: C3D allows seven
+    path.write_bytes(bytes(raw))
+    data = read_c3d(path)
+    assert data.warnings == [
+        "parameter DOUBLE has the type 8, which C3D does not define: it was dropped, the entries after it kept",
+        "parameter DEEP has 9 dimensions (C3D allows 7): it was dropped, the entries after it kept",
+    ]
+    assert data.parameters is not None
+    kept = data.parameters.get("ODD:KEPT")
+    assert kept is not None and kept.number() == 2.5
+    assert data.parameters.get("ODD:DOUBLE") is None and data.parameters.get("ODD:DEEP") is None
+
+
 def test_a_header_scale_that_disagrees_with_point_scale_is_read_with_point_scale_and_a_warning(tmp_path: Path) -> None:
     path = tmp_path / "scale.c3d"
     words = _integer_words(30, 4)
@@ -291,7 +346,7 @@ def test_an_analog_only_file_is_read_round_tripped_and_matches_ezc3d(tmp_path: P
 
 def test_a_file_of_no_points_and_billions_of_frames_is_refused_at_once(tmp_path: Path) -> None:
     path = tmp_path / "hostile.c3d"
-    parameters = _parameters(0, -1.0)
+    parameters = _parameters(0, -1.0, frames=0xFFFF)  # POINT:FRAMES lies too: nothing to fall back on
     trial = parameters.ensure("TRIAL", "trial")
     trial.set(Parameter("ACTUAL_START_FIELD", INT16, (2,), struct.pack("<HH", 1, 0)))
     trial.set(Parameter("ACTUAL_END_FIELD", INT16, (2,), struct.pack("<HH", 0xFFFF, 0xFFFF)))

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import io
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from capd.cli import main
+from capd.cli import OUTPUT_CLOSED_STATUS, main
 from capd.formats.bvh import parse_bvh
 from capd.progress import ProgressBar
 from capd.takes.reader import read_take
@@ -134,3 +137,39 @@ def test_an_output_folder_that_does_not_exist_is_one_line_and_exit_2(
     target = tmp_path / "missing" / "out.take"
     assert main(["convert", str(DATA / "bvh" / "fairmotion_sinusoidal.bvh"), str(target)]) == 2
     assert "cannot write" in one_error_line(capsys, target)
+
+
+def test_output_into_a_closed_pipe_ends_quietly_with_141() -> None:
+    """``capd ... | head``: the reader has gone before capd's output is flushed at the end."""
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        done = subprocess.run(
+            [sys.executable, "-m", "capd", "devices", "--udev-rules"],
+            stdout=write_end,
+            stderr=subprocess.PIPE,
+            timeout=120,
+            check=False,
+        )
+    finally:
+        os.close(write_end)
+    assert done.returncode == OUTPUT_CLOSED_STATUS == 141
+    assert done.stderr == b""
+
+
+def test_a_closed_pipe_met_while_a_command_prints_ends_it_quietly(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The reader goes while the command still prints (every line written through at once)."""
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    closed = io.TextIOWrapper(os.fdopen(write_end, "wb", buffering=0), write_through=True)
+    monkeypatch.setattr(sys, "stdout", closed)
+    try:
+        assert main(["devices", "--udev-rules"]) == OUTPUT_CLOSED_STATUS
+        closed.write("after the end\n")  # standard output now leads nowhere, without an error
+        closed.flush()
+    finally:
+        monkeypatch.undo()
+        closed.close()
+    assert capsys.readouterr().err == ""

@@ -14,7 +14,7 @@ from capd.cli import main
 from capd.errors import FormatError
 from capd.formats import bvh, convert
 from capd.formats.bvh import BvhStream, bvh_to_take, format_bvh, parse_bvh, read_bvh, take_to_bvh
-from capd.formats.c3d import MarkerData, write_c3d
+from capd.formats.c3d import MarkerData, read_c3d, write_c3d
 from capd.formats.convert import ConvertOptions
 from capd.formats.numbers import first_bad_number, fixed_point_rows, whitespace_floats
 from capd.progress import ProgressBar
@@ -215,19 +215,20 @@ def test_a_c3d_parameter_name_with_control_bytes_is_shown_on_one_line(
     data = bytearray(good.read_bytes())
     at = data.index(b"UNITS", 512)
     data[at : at + 5] = b"U\nI\x1bS"
-    data[at + 7] = 7  # a type code C3D does not have: the file cannot be read past it
-    bad = tmp_path / "bad.c3d"
-    bad.write_bytes(bytes(data))
-    existing = tmp_path / "out.c3d"
-    existing.write_bytes(b"the user's file")
-    assert main(["fill", str(bad), "-o", str(existing), "--force"]) == 2
-    assert main(["convert", str(bad), str(tmp_path / "out.take")]) == 2
-    errors = capsys.readouterr().err.splitlines()
-    assert len(errors) == 2
-    for line in errors:
-        assert line.startswith(f"capd: {bad}: not a readable C3D file: parameter U\\x0aI\\x1bS has type 7")
-    assert existing.read_bytes() == b"the user's file"
-    assert not (tmp_path / "out.take").exists()
+    data[at + 7] = 7  # a type code C3D does not have: the parameter is dropped, the file read on
+    odd = tmp_path / "odd.c3d"
+    odd.write_bytes(bytes(data))
+    assert main(["fill", str(odd), "-o", str(tmp_path / "out.c3d")]) == 0
+    assert main(["convert", str(odd), str(tmp_path / "out.take")]) == 0
+    warnings = [line for line in capsys.readouterr().err.splitlines() if line.startswith("warning:")]
+    assert len(warnings) == 2
+    for line in warnings:
+        assert line == (
+            f"warning: {odd}: parameter U\\x0aI\\x1bS has the type 7, which C3D does not define: "
+            "it was dropped, the entries after it kept"
+        )
+    filled = read_c3d(tmp_path / "out.c3d")
+    assert filled.parameters is not None and filled.parameters.get("POINT:RATE") is not None  # read on past it
 
 
 @pytest.mark.parametrize("mode", ["offline", "live"])

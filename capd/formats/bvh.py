@@ -4,8 +4,13 @@ A file is read as a stream (``BvhStream``: the hierarchy first, then the motion 
 written the same way (``write_bvh_chunks``; ``BvhExport`` turns any block of a take's frames
 into motion values), so a long motion converts in flat memory.
 
-Any channel order is read; the rotation order of a written file is the source file's (a BVH
-take written back keeps every channel) or the one asked for. A joint with position channels
+Any channel order is read, and joints of any subset of the position, rotation and scale channels
+(3-, 6- and 9-channel joints; scale channels must hold 1, as capd's skeletons are rigid, and are
+written back as 1); the rotation order of a written file is the source file's (a BVH take
+written back keeps every channel) or the one asked for. ``Frames:`` and ``Frame Time:`` may come
+in either order, and a motion without ``Frames:`` holds the frames it has values for (with a
+warning, ``BvhStream.warnings``); lines may end in CRLF, words be split by tabs, numbers be in
+scientific notation. A joint with position channels
 takes its translation from them (they replace its OFFSET, as Blender and the Bandai files have
 it); others sit at their OFFSET. Euler rotations are intrinsic in the listed order
 (``Zrotation Xrotation Yrotation`` is R = Rz·Rx·Ry).
@@ -33,13 +38,17 @@ from capd.errors import FormatError
 from capd.files import open_regular, write_atomically
 from capd.formats.numbers import first_bad_number, fixed_point_rows, strict_count, strict_float, whitespace_floats
 from capd.frame import FloatArray
-from capd.takes.joints import Skeleton, SkeletonJoint
+from capd.takes.joints import Skeleton, SkeletonJoint, quaternion_products
 from capd.takes.model import FrameBlock, JointBlock, ProgressCallback, TakeData, TakeHeader
 from capd.takes.motion import JointMotion, motion_to_take
 
 METRES_PER_UNIT = {"mm": 1e-3, "cm": 1e-2, "m": 1.0, "in": 0.0254}
 POSITION_CHANNELS = {"Xposition": 0, "Yposition": 1, "Zposition": 2}
 ROTATION_CHANNELS = {"Xrotation": "X", "Yrotation": "Y", "Zrotation": "Z"}
+SCALE_CHANNELS = ("Xscale", "Yscale", "Zscale")
+"""Scale channels (the 9-channel joints some exporters write) are read when they hold 1 in every
+frame, and written back as 1: capd's skeletons are rigid, so a joint that scales is refused."""
+_SCALE_TOLERANCE = 1e-6
 DEFAULT_ORDER = "ZXY"
 _AXIS = {"X": 0, "Y": 1, "Z": 2}
 _LETTER = "XYZ"
@@ -152,6 +161,9 @@ class _Tokens:
         return None if self._ahead is None else self._ahead.group()
 
 
+_KNOWN_CHANNELS = {*POSITION_CHANNELS, *ROTATION_CHANNELS, *SCALE_CHANNELS}
+
+
 def _open_joint(tokens: _Tokens, name: str, parent: int, joints: list[BvhJoint]) -> int:
     tokens.expect("{")
     tokens.expect("OFFSET")
@@ -160,10 +172,10 @@ def _open_joint(tokens: _Tokens, name: str, parent: int, joints: list[BvhJoint])
     if tokens.peek() == "CHANNELS":
         tokens.next("CHANNELS")
         count = tokens.count_of(f"the channel count of {name}")
-        if count > len(POSITION_CHANNELS) + len(ROTATION_CHANNELS):
-            raise tokens.fail(f"joint {name} declares {count} channels (at most 6)")
+        if count > len(POSITION_CHANNELS) + len(ROTATION_CHANNELS) + len(SCALE_CHANNELS):
+            raise tokens.fail(f"joint {name} declares {count} channels (at most 9)")
         channels = tuple(tokens.next(f"a channel of {name}") for _ in range(count))
-        unknown = [c for c in channels if c not in POSITION_CHANNELS and c not in ROTATION_CHANNELS]
+        unknown = [c for c in channels if c not in _KNOWN_CHANNELS]
         if unknown or len(set(channels)) != len(channels):
             raise tokens.fail(f"joint {name} has channels {' '.join(channels)}")
     joints.append(BvhJoint(name, parent, offset, channels))
@@ -206,12 +218,14 @@ class _Head:
     """What comes before the motion: the joints, the frame count and time, where the motion starts."""
 
     joints: tuple[BvhJoint, ...]
-    frames: int
+    frames: int | None  # None: no Frames: line
     frame_time_s: float
     motion_offset: int  # bytes
 
 
-def _parse_head(tokens: _Tokens) -> tuple[list[BvhJoint], int, float]:
+def _parse_head(tokens: _Tokens) -> tuple[list[BvhJoint], int | None, float]:
+    """The joints, the frame count (None when the file has no ``Frames:`` line: then the motion
+    holds as many frames as it has values for) and the frame time."""
     if tokens.peek() != "HIERARCHY":
         raise FormatError(tokens.path, "not a BVH file (it does not start with HIERARCHY)")
     tokens.next("HIERARCHY")
@@ -222,11 +236,23 @@ def _parse_head(tokens: _Tokens) -> tuple[list[BvhJoint], int, float]:
     if len(set(names)) != len(names):
         raise tokens.fail("two joints have the same name")
     tokens.expect("MOTION")
-    tokens.expect("Frames:")
-    frames = tokens.count_of("the frame count")
-    tokens.expect("Frame")
-    tokens.expect("Time:")
-    frame_time = tokens.number("the frame time")
+    frames: int | None = None
+    frame_time: float | None = None
+    while frames is None or frame_time is None:  # in either order; a motion may have no Frames: line
+        word = tokens.peek()
+        if word == "Frames:" and frames is None:
+            tokens.next("'Frames:'")
+            frames = tokens.count_of("the frame count")
+        elif word == "Frame" and frame_time is None:
+            tokens.next("'Frame Time:'")
+            tokens.expect("Time:")
+            frame_time = tokens.number("the frame time")
+        elif frame_time is not None:
+            break
+        else:
+            found = tokens.next("'Frame Time:'")
+            raise tokens.fail(f"expected 'Frames:' or 'Frame Time:' after MOTION, found {found!r}")
+    assert frame_time is not None  # the loop ends only once it is read
     if not _FRAME_TIME_S[0] <= frame_time <= _FRAME_TIME_S[1]:
         raise tokens.fail(f"frame time is {frame_time:g} s (expected {_FRAME_TIME_S[0]:g} to {_FRAME_TIME_S[1]:g})")
     return joints, frames, frame_time
@@ -274,8 +300,14 @@ class BvhStream:
     def __init__(self, handle: BinaryIO, size: int, path: str) -> None:
         self.path, self.handle, self.size = path, handle, size
         head = _read_head(handle, size, path)
-        self.joints, self.frame_count, self.frame_time_s = head.joints, head.frames, head.frame_time_s
+        self.joints, self.frame_time_s = head.joints, head.frame_time_s
         self.motion_offset = head.motion_offset
+        self.warnings: list[str] = []
+        if head.frames is None:
+            self.frame_count = self._counted_frames()
+            self.warnings.append(f"no 'Frames:' line: the {self.frame_count} frames the motion holds were read")
+        else:
+            self.frame_count = head.frames
         motion = size - head.motion_offset
         if self.frame_count > motion:
             raise self._fail(f"the header says {self.frame_count} frames; {motion} bytes of motion cannot hold them")
@@ -304,6 +336,22 @@ class BvhStream:
 
     def _fail(self, what: str) -> FormatError:
         return FormatError(self.path, f"not a readable BVH file: {what}")
+
+    def _counted_frames(self) -> int:
+        """The frames the motion holds, from its count of words (checked as numbers when read)."""
+        self.handle.seek(self.motion_offset)
+        words = 0
+        after_space = True
+        while piece := self.handle.read(_MOTION_BYTES):
+            data = np.frombuffer(piece, dtype=np.uint8)
+            space = (data == 32) | ((data >= 9) & (data <= 13))
+            starts = ~space & np.concatenate([[after_space], space[:-1]])
+            words += int(np.count_nonzero(starts))
+            after_space = bool(space[-1])
+        width = self.channel_count
+        if words % max(width, 1) or (words and not width):
+            raise self._fail(f"the motion holds {words} values, not whole frames of {width} channels")
+        return words // width if width else 0
 
     def _values(self) -> Iterator[FloatArray]:
         """The motion's numbers in blocks, each cut at whitespace."""
@@ -350,13 +398,31 @@ class BvhStream:
             read += len(values)
             if read > frames * width:
                 raise self._padded(read + sum(len(more) for more in blocks))
+            done = (read - len(values) - len(pending)) // width  # frames yielded before this block
             pending = np.concatenate([pending, values]) if len(pending) else values
             whole = len(pending) // width * width
             for begin in range(0, whole, step):
-                yield pending[begin : min(begin + step, whole)].reshape(-1, width)
+                chunk = pending[begin : min(begin + step, whole)].reshape(-1, width)
+                self._check_scales(chunk, done + begin // width)
+                yield chunk
             pending = pending[whole:]
         if read != frames * width:
             raise self._padded(read)
+
+    def _check_scales(self, values: FloatArray, first_frame: int) -> None:
+        """FormatError at the first scale channel value of ``values`` that is not 1."""
+        column = 0
+        for joint in self.joints:
+            for channel in joint.channels:
+                if channel in SCALE_CHANNELS:
+                    off = np.flatnonzero(np.abs(values[:, column] - 1.0) > _SCALE_TOLERANCE)
+                    if len(off):
+                        value, frame = values[off[0], column], first_frame + int(off[0]) + 1
+                        raise self._fail(
+                            f"joint {joint.name} scales ({channel} {value:g} in frame {frame}): capd's skeletons "
+                            "are rigid, so it reads scale channels only when they hold 1"
+                        )
+                column += 1
 
     def _padded(self, held_values: int) -> FormatError:
         held = held_values / self.channel_count if self.channel_count else 0
@@ -538,21 +604,6 @@ def rotations_to_file(quaternions: FloatArray, axes: FloatArray) -> Rotation:
     return Rotation.from_quat(conjugated(quaternions, axes.T))
 
 
-def _product(p: FloatArray, q: FloatArray) -> FloatArray:
-    """Hamilton products p·q of (..., 4) scalar-last quaternions (q first, then p)."""
-    px, py, pz, pw = np.moveaxis(p, -1, 0)
-    qx, qy, qz, qw = np.moveaxis(q, -1, 0)
-    return np.stack(
-        [
-            pw * qx + px * qw + py * qz - pz * qy,
-            pw * qy - px * qz + py * qw + pz * qx,
-            pw * qz + px * qy - py * qx + pz * qw,
-            pw * qw - px * qx - py * qy - pz * qz,
-        ],
-        axis=-1,
-    )
-
-
 def euler_quaternions(letters: str, degrees: FloatArray) -> FloatArray:
     """(T, 4) quaternions of intrinsic rotations about ``letters`` (e.g. ``"ZXY"``) by (T, n)
     ``degrees``: the same products, in the same order, as scipy's ``Rotation.from_euler``, so
@@ -563,7 +614,7 @@ def euler_quaternions(letters: str, degrees: FloatArray) -> FloatArray:
         about = np.zeros((len(degrees), 4))
         about[:, _AXIS[letter]] = np.sin(half[:, k])
         about[:, 3] = np.cos(half[:, k])
-        result = about if result is None else _product(result, about)
+        result = about if result is None else quaternion_products(result, about)
     assert result is not None
     return result
 
@@ -593,10 +644,10 @@ def bvh_to_take(bvh: BvhFile, name: str, length_unit: str = "cm", up: str = "y",
         for channel in joint.channels:
             if channel in POSITION_CHANNELS:
                 file_translation[:, POSITION_CHANNELS[channel]] = bvh.values[:, column]
-            else:
+            elif channel in ROTATION_CHANNELS:
                 letters += ROTATION_CHANNELS[channel]
                 angle_columns.append(column)
-            column += 1
+            column += 1  # a scale channel holds 1 (``BvhStream`` refuses others)
         translations[:, index] = scale * file_translation @ axes.T
         if letters:
             angles = bvh.values[:, angle_columns]
@@ -689,7 +740,8 @@ class BvhExport:
                 channels += [f"{letter}rotation" for letter in DEFAULT_ORDER]
             if order is not None:
                 positions_first = [c for c in channels if c in POSITION_CHANNELS]
-                channels = positions_first + [f"{letter}rotation" for letter in order]
+                scales_last = [c for c in channels if c in SCALE_CHANNELS]
+                channels = positions_first + [f"{letter}rotation" for letter in order] + scales_last
             site = joint.end_site
             joints.append(
                 BvhJoint(
@@ -720,9 +772,11 @@ class BvhExport:
             for channel in joint.channels:
                 if channel in POSITION_CHANNELS:
                     columns.append(file_translation[:, POSITION_CHANNELS[channel]])
-                else:
+                elif channel in ROTATION_CHANNELS:
                     columns.append(angles[:, rotation_position])
                     rotation_position += 1
+                else:
+                    columns.append(np.ones(len(frames)))  # a scale channel: rigid joints scale by 1
         return np.stack(columns, axis=1) if columns else np.zeros((len(frames), 0))
 
 

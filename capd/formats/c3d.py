@@ -71,8 +71,16 @@ from capd.frame import BoolArray, FloatArray
 from capd.takes.model import TimeMarker
 
 METRES_PER_UNIT = {"mm": 1e-3, "cm": 1e-2, "m": 1.0, "in": 0.0254}
-_UNIT_SPELLINGS = {"mm": "mm", "millimeters": "mm", "millimetres": "mm", "cm": "cm", "m": "m", "meters": "m"}
-_UNIT_SPELLINGS |= {"metres": "m", "in": "in", "inch": "in", "inches": "in"}
+_UNIT_SPELLINGS = {
+    spelling: unit
+    for unit, spellings in {
+        "mm": ("mm", "millimeter", "millimeters", "millimetre", "millimetres"),
+        "cm": ("cm", "centimeter", "centimeters", "centimetre", "centimetres"),
+        "m": ("m", "meter", "meters", "metre", "metres"),
+        "in": ("in", "inch", "inches"),
+    }.items()
+    for spelling in spellings
+}
 
 FILLED_MARK_GROUP = "CAPD"
 FILLED_MARK_PARAMETER = "FILLED_MARK"
@@ -322,6 +330,9 @@ def _layout(header: dict[str, Any], parameters: Parameters, processor: int, size
         raise ValueError(f"last frame {last} is before first frame {first}")
     header_scale = float(header["scale"])
     param_scale = _number(parameters, "POINT:SCALE")
+    if param_scale is not None and not (math.isfinite(param_scale) and param_scale) and header_scale:
+        warnings.append(f"POINT:SCALE is {param_scale:g}: the header's scale {header_scale:g} was taken")
+        param_scale = None
     scale = header_scale if param_scale is None else param_scale
     words = 4 * points + analog_channels * per_frame
     available = max(0, size - (data_start - 1) * 512)
@@ -342,12 +353,28 @@ def _layout(header: dict[str, Any], parameters: Parameters, processor: int, size
     layout = _Layout(
         processor, scale < 0, abs(scale), points, analog_channels, per_frame, first, frames, data_start, rate
     )
-    if frames and not layout.frame_bytes:
-        raise ValueError(f"declares {frames} frames but no points and no analog channels")
     held = available // layout.frame_bytes if layout.frame_bytes else 0
     if frames > held:
-        raise ValueError(f"truncated: the header promises {frames} frames, the file holds {held}")
+        stated = _point_frames(parameters)
+        if stated is not None and stated <= held and (held - stated) * layout.frame_bytes < 512:
+            warnings.append(
+                f"the header gives {frames} frames, POINT:FRAMES {stated}: POINT:FRAMES was taken "
+                "(the data section ends there)"
+            )
+            layout.frames = stated
+        elif not layout.frame_bytes:
+            raise ValueError(f"declares {frames} frames but no points and no analog channels")
+        else:
+            raise ValueError(f"truncated: the header promises {frames} frames, the file holds {held}")
     return layout
+
+
+def _point_frames(parameters: Parameters) -> int | None:
+    """POINT:FRAMES, unsigned (a 16-bit count), when the file states it."""
+    param = parameters.get("POINT:FRAMES")
+    if param is None or param.type_code == CHAR or param.count == 0:
+        return None
+    return int(param.unsigned()[0]) if param.type_code == INT16 else int(param.number())
 
 
 class C3DReader:
@@ -917,9 +944,10 @@ def _header(data: MarkerData, frames: int, step_mm: float, parameter_blocks: int
     header = bytearray(512)
     analog_words = 0 if data.analog is None else data.analog.channel_count * data.analog.per_frame
     per_frame = 0 if data.analog is None else data.analog.per_frame
-    last = min(data.first_frame + frames - 1, 0xFFFF)
+    first = min(data.first_frame, 0xFFFF) if frames else max(min(data.first_frame, 0xFFFF), 1)
+    last = min(first + frames - 1, 0xFFFF)  # no frames: the last is before the first, as ezc3d writes it
     struct.pack_into("<BB", header, 0, 2, 0x50)
-    struct.pack_into("<5H", header, 2, data.marker_count, analog_words, min(data.first_frame, 0xFFFF), last, 10)
+    struct.pack_into("<5H", header, 2, data.marker_count, analog_words, first, last, 10)
     struct.pack_into("<fHHf", header, 12, -step_mm, 2 + parameter_blocks, per_frame, data.rate_hz)
     struct.pack_into("<H", header, 298, 12345)
     events = data.header_events[:18]
@@ -986,8 +1014,6 @@ def write_c3d_chunks(
     order (called twice when there is a ROTATION group), ``largest_residual`` (mm) sets the
     residual step. Orientations go to a ROTATION group when its data start where every reader
     finds them, else to axis points (``capd.formats.c3d_axes``)."""
-    if frames == 0:
-        raise FormatError(str(path), "no frames to write")
     step_mm = _residual_step_mm(head, largest_residual)
     if head.rotations is not None and not head.rotations.labels:
         head = head.replace(rotations=None)

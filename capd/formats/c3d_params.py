@@ -4,8 +4,10 @@ A parameter's value is kept as the bytes it had in the file, converted to Intel 
 (little-endian integers, IEEE floats), so a group capd does not understand is written back with
 the same values it was read with. Parsing accepts what the field's readers accept (BTK, ezc3d):
 a wrong block count in the section's header, a parameter pointing past the section, parameters of
-a group that is never declared (dropped, with a warning) and duplicated names (the first is
-kept); it refuses, with one line, only what cannot be walked at all. No point or analog data here.
+a group that is never declared (dropped, with a warning), a parameter of a type C3D does not
+define or with more than 7 dimensions (dropped, with a warning: no reader could read it back;
+the entries after it are walked to by its offset) and duplicated names (the first is kept); it
+refuses, with one line, only what cannot be walked at all. No point or analog data here.
 
 Type codes are C3D's: -1 characters, 1 bytes, 2 16-bit integers, 4 32-bit floats.
 """
@@ -340,6 +342,8 @@ def parse(section: bytes, warnings: list[str]) -> tuple[Parameters, int]:
                 warnings.append(
                     f"group number {-group_id} is declared twice: the first ({shown(groups[-group_id].name)}) was kept"
                 )
+        elif (problem := _unreadable_value(section, body, end)) is not None:
+            warnings.append(f"parameter {shown(name)} {problem}: it was dropped, the entries after it kept")
         else:
             parameter = _read_parameter(section, body, end, name, locked=locked, processor=processor)
             if parameter is None:
@@ -368,6 +372,19 @@ def parse(section: bytes, warnings: list[str]) -> tuple[Parameters, int]:
     return parameters, processor
 
 
+def _unreadable_value(section: bytes, at: int, end: int) -> str | None:
+    """What makes the value of the parameter starting at ``at`` unreadable (a type C3D does not
+    define, more dimensions than it allows), or None; the entry's offset still leads past it."""
+    if at + 2 > end:
+        return None
+    type_code, dimension_count = struct.unpack_from("<bB", section, at)
+    if type_code not in (CHAR, BYTE, INT16, FLOAT):
+        return f"has the type {type_code}, which C3D does not define"
+    if dimension_count > _MAX_DIMENSIONS:
+        return f"has {dimension_count} dimensions (C3D allows {_MAX_DIMENSIONS})"
+    return None
+
+
 def _read_description(section: bytes, at: int, end: int) -> str:
     if at >= end:
         return ""
@@ -379,8 +396,6 @@ def _read_parameter(section: bytes, at: int, end: int, name: str, *, locked: boo
     if at + 2 > end:
         return None
     type_code, dimension_count = struct.unpack_from("<bB", section, at)
-    if type_code not in (CHAR, BYTE, INT16, FLOAT) or dimension_count > _MAX_DIMENSIONS:
-        raise ValueError(f"parameter {shown(name)} has type {type_code} with {dimension_count} dimensions")
     dims_at = at + 2
     if dims_at + dimension_count > end:
         return None

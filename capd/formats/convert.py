@@ -100,7 +100,10 @@ def load(
             warnings.extend(markers.warnings)
         return c3d_take.markers_to_take(markers, Path(path).name)
     if kind == "bvh":
-        return bvh.bvh_to_take(bvh.read_bvh(path), Path(path).name, options.bvh_units, options.bvh_up)
+        with bvh.BvhStream.open(path) as motion:
+            if warnings is not None:
+                warnings.extend(motion.warnings)
+            return bvh.bvh_to_take(motion.read(), Path(path).name, options.bvh_units, options.bvh_up)
     if kind == "amc":
         return asf_amc.read_asf_amc(path, options.asf, options.amc_rate_hz)
     if kind == "xdf":
@@ -166,6 +169,7 @@ class _Source:
                 self.header = c3d_take.markers_to_take(stream.head, self.name).header
         elif kind == "bvh":
             with bvh.BvhStream.open(path) as motion:
+                warnings.extend(motion.warnings)
                 self.frame_count = motion.frame_count
                 self.header = self._bvh_take(motion, np.zeros((0, motion.channel_count)), 0).header
         else:

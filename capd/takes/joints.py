@@ -4,6 +4,10 @@ BVH and ASF/AMC motions become takes through this one model: joints in parent-be
 each with a rest offset from its parent (metres, capd's Z-up axes, in the parent's frame), an
 optional end site, and whether its translation is animated (BVH position channels, which replace
 the offset) or fixed (the offset). Rotations are scalar-last quaternions, local to the parent.
+
+Forward kinematics walks the joints once and, per joint, works on every frame at a time with
+the quaternion products and rotations below (numpy over the frames): scipy's ``Rotation``
+products cost about a microsecond each, half of a long BVH conversion (``bench/convert.py``).
 """
 
 from __future__ import annotations
@@ -13,7 +17,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from capd.frame import FloatArray
 
@@ -57,22 +60,19 @@ class Skeleton:
 
         ``translations`` (T, J, 3) is each joint's position in its parent's frame (the offset, or
         the animated translation of a joint that translates); a root's is its global position.
+        Local rotations need not be of unit length (they are normalised, as scipy's are).
         """
         frames, count = local_rotations.shape[:2]
         positions = np.zeros((frames, count, 3))
-        rotations = np.zeros((frames, count, 4))
-        globals_: list[Rotation] = []
+        local = normalised(local_rotations)
+        rotations = local.copy()  # a root's global rotation is its local one
         for index, joint in enumerate(self.joints):
-            local = Rotation.from_quat(local_rotations[:, index])
             if joint.parent < 0:
-                rotation = local
                 positions[:, index] = translations[:, index]
             else:
-                parent = globals_[joint.parent]
-                rotation = parent * local
-                positions[:, index] = positions[:, joint.parent] + parent.apply(translations[:, index])
-            globals_.append(rotation)
-            rotations[:, index] = rotation.as_quat()
+                parent = rotations[:, joint.parent]
+                quaternion_products(parent, local[:, index], out=rotations[:, index])
+                positions[:, index] = positions[:, joint.parent] + rotated(parent, translations[:, index])
         return positions, rotations
 
     def local_translations(self, positions: FloatArray, global_rotations: FloatArray) -> FloatArray:
@@ -80,8 +80,8 @@ class Skeleton:
         result = np.array(positions, dtype=np.float64, copy=True)
         for index, joint in enumerate(self.joints):
             if joint.parent >= 0:
-                parent = Rotation.from_quat(global_rotations[:, joint.parent])
-                result[:, index] = parent.inv().apply(positions[:, index] - positions[:, joint.parent])
+                parent = inverted(normalised(global_rotations[:, joint.parent]))
+                result[:, index] = rotated(parent, positions[:, index] - positions[:, joint.parent])
         return result
 
     def end_site_positions(self, positions: FloatArray, global_rotations: FloatArray) -> dict[str, FloatArray]:
@@ -89,8 +89,8 @@ class Skeleton:
         sites: dict[str, FloatArray] = {}
         for index, joint in enumerate(self.joints):
             if joint.end_site is not None:
-                rotation = Rotation.from_quat(global_rotations[:, index])
-                sites[joint.name] = positions[:, index] + rotation.apply(np.asarray(joint.end_site))
+                site = np.broadcast_to(np.asarray(joint.end_site, dtype=np.float64), positions[:, index].shape)
+                sites[joint.name] = positions[:, index] + rotated(normalised(global_rotations[:, index]), site)
         return sites
 
     def to_json(self) -> list[dict[str, Any]]:
@@ -126,3 +126,46 @@ class Skeleton:
 def _vector(values: Sequence[Any]) -> Vector:
     x, y, z = (float(v) for v in values)
     return (x, y, z)
+
+
+def quaternion_products(p: FloatArray, q: FloatArray, out: FloatArray | None = None) -> FloatArray:
+    """Hamilton products p·q of (..., 4) scalar-last quaternions (q first, then p), element by
+    element, into ``out`` when given (a view of a larger array, overlapping neither p nor q)."""
+    px, py, pz, pw = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
+    qx, qy, qz, qw = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    result = np.empty(np.broadcast_shapes(p.shape, q.shape)) if out is None else out
+    result[..., 0] = pw * qx + px * qw + py * qz - pz * qy
+    result[..., 1] = pw * qy - px * qz + py * qw + pz * qx
+    result[..., 2] = pw * qz + px * qy - py * qx + pz * qw
+    result[..., 3] = pw * qw - px * qx - py * qy - pz * qz
+    return result
+
+
+def rotated(q: FloatArray, v: FloatArray) -> FloatArray:
+    """(..., 3) vectors ``v`` turned by (..., 4) unit quaternions ``q``: v + w·t + u × t, where
+    t = 2 u × v (u the vector part, w the scalar), written out component by component."""
+    ux, uy, uz, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
+    tx = 2.0 * (uy * vz - uz * vy)
+    ty = 2.0 * (uz * vx - ux * vz)
+    tz = 2.0 * (ux * vy - uy * vx)
+    result = np.empty((*np.broadcast_shapes(q.shape[:-1], v.shape[:-1]), 3))
+    result[..., 0] = vx + w * tx + uy * tz - uz * ty
+    result[..., 1] = vy + w * ty + uz * tx - ux * tz
+    result[..., 2] = vz + w * tz + ux * ty - uy * tx
+    return result
+
+
+def inverted(q: FloatArray) -> FloatArray:
+    """The inverses of (..., 4) unit quaternions (their conjugates)."""
+    result = np.array(q, dtype=np.float64, copy=True)
+    result[..., :3] *= -1.0
+    return result
+
+
+def normalised(q: FloatArray) -> FloatArray:
+    """(..., 4) quaternions scaled to unit length (a zero quaternion, no rotation, becomes NaN)."""
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    norm = np.sqrt(x * x + y * y + z * z + w * w)  # written out: a sum over an axis of 4 is slow
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.asarray(q / norm[..., None])
