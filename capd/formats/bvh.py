@@ -605,15 +605,15 @@ def rotations_to_file(quaternions: FloatArray, axes: FloatArray) -> Rotation:
 
 
 def euler_quaternions(letters: str, degrees: FloatArray) -> FloatArray:
-    """(T, 4) quaternions of intrinsic rotations about ``letters`` (e.g. ``"ZXY"``) by (T, n)
+    """(..., 4) quaternions of intrinsic rotations about ``letters`` (e.g. ``"ZXY"``) by (..., n)
     ``degrees``: the same products, in the same order, as scipy's ``Rotation.from_euler``, so
     the same bits, at a fifth of its cost on long motions (see ``bench/convert.py``)."""
     half = np.radians(degrees) / 2.0
     result: FloatArray | None = None
     for k, letter in enumerate(letters):
-        about = np.zeros((len(degrees), 4))
-        about[:, _AXIS[letter]] = np.sin(half[:, k])
-        about[:, 3] = np.cos(half[:, k])
+        about = np.zeros((*degrees.shape[:-1], 4))
+        about[..., _AXIS[letter]] = np.sin(half[..., k])
+        about[..., 3] = np.cos(half[..., k])
         result = about if result is None else quaternion_products(result, about)
     assert result is not None
     return result
@@ -631,33 +631,30 @@ def bvh_to_take(bvh: BvhFile, name: str, length_unit: str = "cm", up: str = "y",
     axes = axis_matrix(up)
     frame_count = len(bvh.values)
     joint_count = len(bvh.joints)
+    offsets = np.asarray([joint.offset for joint in bvh.joints], dtype=np.float64).reshape(1, joint_count, 3)
+    file_translations = np.tile(offsets, (frame_count, 1, 1))
     local = np.zeros((frame_count, joint_count, 4))
-    translations = np.zeros((frame_count, joint_count, 3))
+    local[..., 3] = 1.0  # joints without rotation channels
     euler = np.zeros((frame_count, joint_count, 3))
     orders: list[str] = []
     joints: list[SkeletonJoint] = []
+    by_order: dict[str, tuple[list[int], list[list[int]]]] = {}  # joints and their angle columns
     column = 0
     for index, joint in enumerate(bvh.joints):
-        file_translation = np.tile(np.asarray(joint.offset), (frame_count, 1))
         letters = ""
         angle_columns: list[int] = []
         for channel in joint.channels:
             if channel in POSITION_CHANNELS:
-                file_translation[:, POSITION_CHANNELS[channel]] = bvh.values[:, column]
+                file_translations[:, index, POSITION_CHANNELS[channel]] = bvh.values[:, column]
             elif channel in ROTATION_CHANNELS:
                 letters += ROTATION_CHANNELS[channel]
                 angle_columns.append(column)
             column += 1  # a scale channel holds 1 (``BvhStream`` refuses others)
-        translations[:, index] = scale * file_translation @ axes.T
         if letters:
-            angles = bvh.values[:, angle_columns]
-            internal_order, signs = euler_to_internal(letters, axes)
-            local[:, index] = conjugated(euler_quaternions(letters, angles), axes)
-            euler[:, index, : len(letters)] = angles * signs
-            orders.append(internal_order)
-        else:
-            local[:, index, 3] = 1.0
-            orders.append("")
+            members = by_order.setdefault(letters, ([], []))
+            members[0].append(index)
+            members[1].append(angle_columns)
+        orders.append(euler_to_internal(letters, axes)[0] if letters else "")
         joints.append(
             SkeletonJoint(
                 name=joint.name,
@@ -667,6 +664,12 @@ def bvh_to_take(bvh: BvhFile, name: str, length_unit: str = "cm", up: str = "y",
                 translates=any(c in POSITION_CHANNELS for c in joint.channels),
             )
         )
+    for letters, (indices, columns) in by_order.items():  # every joint of one rotation order at once
+        angles = bvh.values[:, columns]  # (T, joints, letters)
+        local[:, indices] = euler_quaternions(letters, angles)
+        euler[:, indices, : len(letters)] = angles * euler_to_internal(letters, axes)[1]
+    local = conjugated(local, axes)
+    translations = scale * file_translations @ axes.T
     motion = JointMotion(Skeleton(tuple(joints)), 1.0 / bvh.frame_time_s, local, translations, euler, orders)
     source = {
         "format": "bvh",
@@ -717,6 +720,7 @@ class BvhExport:
     scale: float
     axes: FloatArray
     path: str
+    internal: tuple[tuple[str, FloatArray], ...]  # each joint's rotation letters and signs about capd's axes
 
     @classmethod
     def of(cls, header: TakeHeader, path: str, order: str | None = None) -> BvhExport:
@@ -752,7 +756,8 @@ class BvhExport:
                     end_site=None if site is None else _to_vector(axes.T @ np.asarray(site) / scale),
                 )
             )
-        return cls(tuple(joints), skeleton, scale, axes, path)
+        internal = tuple(euler_to_internal(joint.rotation_order, axes) for joint in joints)
+        return cls(tuple(joints), skeleton, scale, axes, path, internal)
 
     def values(self, frames: FrameBlock) -> FloatArray:
         """(k, C) motion values of ``frames`` in channel order (frames without joints: rest pose)."""
@@ -763,15 +768,16 @@ class BvhExport:
         if block.names != skeleton.names:
             raise FormatError(self.path, "the take's joints do not match its skeleton")
         translations = skeleton.local_translations(block.positions, block.global_rotations)
+        file_translations = translations @ self.axes / self.scale
         columns: list[FloatArray] = []
         for index, joint in enumerate(self.joints):
-            letters = joint.rotation_order
-            angles = _file_angles(block, index, letters, self.axes, self.path)
-            file_translation = translations[:, index] @ self.axes / self.scale
+            angles = _file_angles(
+                block, index, joint.rotation_order, self.axes, self.path, internal=self.internal[index]
+            )
             rotation_position = 0
             for channel in joint.channels:
                 if channel in POSITION_CHANNELS:
-                    columns.append(file_translation[:, POSITION_CHANNELS[channel]])
+                    columns.append(file_translations[:, index, POSITION_CHANNELS[channel]])
                 elif channel in ROTATION_CHANNELS:
                     columns.append(angles[:, rotation_position])
                     rotation_position += 1
@@ -789,12 +795,14 @@ def take_to_bvh(data: TakeData, path: str, order: str | None = None) -> BvhFile:
     return BvhFile(export.joints, _frame_time(data), export.values(data.frames))
 
 
-def _file_angles(joints: JointBlock, index: int, letters: str, axes: FloatArray, path: str) -> FloatArray:
-    """(T, len(letters)) degrees: exactly the stored angles when they are in this order, else
-    computed from the local rotations."""
+def _file_angles(
+    joints: JointBlock, index: int, letters: str, axes: FloatArray, path: str, *, internal: tuple[str, FloatArray]
+) -> FloatArray:
+    """(T, len(letters)) degrees: exactly the stored angles when they are in this order (``internal``:
+    ``euler_to_internal`` of it), else computed from the local rotations."""
     if not letters:
         return np.zeros((len(joints.positions), 0))
-    internal_order, signs = euler_to_internal(letters, axes)
+    internal_order, signs = internal
     if joints.euler_orders[index] == internal_order:
         return np.asarray(joints.euler_deg[:, index, : len(letters)] * signs)
     if len(letters) != 3:

@@ -923,20 +923,19 @@ def _frame_words(data: MarkerData, step_mm: float) -> npt.NDArray[np.float32]:
 
 
 def _rotation_words(rotations: Rotations) -> npt.NDArray[np.float32]:
+    """Per frame and rotation the 4 x 4 matrix column after column (rotation, translation in mm,
+    last row 0 0 0 1) and the residual; a missing sample is NaNs and -1, as Vicon writes it."""
     valid = rotations.valid
     count, labels = valid.shape
-    matrices = np.zeros((count, labels, 4, 4))
-    matrices[:, :, 3, 3] = 1.0
-    quaternions = rotations.quaternions[valid]
-    if len(quaternions):
-        part = matrices[valid]
-        part[:, :3, :3] = Rotation.from_quat(quaternions).as_matrix()
-        part[:, :3, 3] = rotations.positions[valid] * 1e3
-        matrices[valid] = part
+    quaternions = np.where(valid[:, :, None], rotations.quaternions, np.array([0.0, 0.0, 0.0, 1.0]))
+    matrices = Rotation.from_quat(quaternions.reshape(-1, 4)).as_matrix().reshape(count, labels, 3, 3)
     words = np.zeros((count, labels, _ROTATION_WORDS), dtype="<f4")
-    words[:, :, :16] = matrices.transpose(0, 1, 3, 2).reshape(count, labels, 16)
+    for column in range(3):
+        words[:, :, 4 * column : 4 * column + 3] = matrices[:, :, :, column]
+    words[:, :, 12:15] = rotations.positions * 1e3
+    words[:, :, 15] = 1.0
+    words[~valid, :16] = np.nan
     words[:, :, 16] = np.where(valid, 0.0, -1.0)
-    words[:, :, :16] = np.where(valid[:, :, None], words[:, :, :16], np.nan)  # missing, as Vicon writes it
     return words
 
 

@@ -5,15 +5,17 @@ each with a rest offset from its parent (metres, capd's Z-up axes, in the parent
 optional end site, and whether its translation is animated (BVH position channels, which replace
 the offset) or fixed (the offset). Rotations are scalar-last quaternions, local to the parent.
 
-Forward kinematics walks the joints once and, per joint, works on every frame at a time with
-the quaternion products and rotations below (numpy over the frames): scipy's ``Rotation``
-products cost about a microsecond each, half of a long BVH conversion (``bench/convert.py``).
+Forward kinematics walks the skeleton level by level and works on every joint of a level and
+every frame at a time with the quaternion products and rotations below (numpy): scipy's
+``Rotation`` products cost about a microsecond each, half of a long BVH conversion
+(``bench/convert.py``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -21,6 +23,7 @@ import numpy as np
 from capd.frame import FloatArray
 
 Vector = tuple[float, float, float]
+Index = slice | list[int]
 
 
 @dataclass(frozen=True, slots=True)
@@ -55,43 +58,54 @@ class Skeleton:
     def children(self, index: int) -> list[int]:
         return [i for i, joint in enumerate(self.joints) if joint.parent == index]
 
+    @cached_property
+    def levels(self) -> list[tuple[Index, Index]]:
+        """The joints below the roots, level by level: (joints, their parents) at each depth, as
+        slices where they are consecutive (a view, where a list of indices copies)."""
+        depth = [0] * len(self.joints)
+        found: list[tuple[list[int], list[int]]] = []
+        for index, joint in enumerate(self.joints):
+            if joint.parent >= 0:
+                depth[index] = depth[joint.parent] + 1
+                while len(found) < depth[index]:
+                    found.append(([], []))
+                found[depth[index] - 1][0].append(index)
+                found[depth[index] - 1][1].append(joint.parent)
+        return [(_as_index(joints), _as_index(parents)) for joints, parents in found]
+
     def forward(self, local_rotations: FloatArray, translations: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Global positions (T, J, 3) and rotations (T, J, 4) from local rotations and translations.
 
         ``translations`` (T, J, 3) is each joint's position in its parent's frame (the offset, or
         the animated translation of a joint that translates); a root's is its global position.
-        Local rotations need not be of unit length (they are normalised, as scipy's are).
+        Local rotations need not be of unit length (they are normalised, as scipy's are). Every
+        joint of one depth is computed at once, from its parents' results.
         """
-        frames, count = local_rotations.shape[:2]
-        positions = np.zeros((frames, count, 3))
         local = normalised(local_rotations)
         rotations = local.copy()  # a root's global rotation is its local one
-        for index, joint in enumerate(self.joints):
-            if joint.parent < 0:
-                positions[:, index] = translations[:, index]
-            else:
-                parent = rotations[:, joint.parent]
-                quaternion_products(parent, local[:, index], out=rotations[:, index])
-                positions[:, index] = positions[:, joint.parent] + rotated(parent, translations[:, index])
+        positions = np.array(translations, dtype=np.float64, copy=True)  # and its position its translation
+        for joints, parents in self.levels:
+            parent = rotations[:, parents]
+            rotations[:, joints] = quaternion_products(parent, local[:, joints])
+            positions[:, joints] = positions[:, parents] + rotated(parent, translations[:, joints])
         return positions, rotations
 
     def local_translations(self, positions: FloatArray, global_rotations: FloatArray) -> FloatArray:
         """The inverse of ``forward`` for translations: each joint's position in its parent's frame."""
         result = np.array(positions, dtype=np.float64, copy=True)
-        for index, joint in enumerate(self.joints):
-            if joint.parent >= 0:
-                parent = inverted(normalised(global_rotations[:, joint.parent]))
-                result[:, index] = rotated(parent, positions[:, index] - positions[:, joint.parent])
+        children = [i for i, joint in enumerate(self.joints) if joint.parent >= 0]
+        if children:
+            parents = [self.joints[i].parent for i in children]
+            inverse = inverted(normalised(global_rotations[:, parents]))
+            result[:, children] = rotated(inverse, positions[:, children] - positions[:, parents])
         return result
 
     def end_site_positions(self, positions: FloatArray, global_rotations: FloatArray) -> dict[str, FloatArray]:
         """(T, 3) global position of each joint's end site, by joint name."""
-        sites: dict[str, FloatArray] = {}
-        for index, joint in enumerate(self.joints):
-            if joint.end_site is not None:
-                site = np.broadcast_to(np.asarray(joint.end_site, dtype=np.float64), positions[:, index].shape)
-                sites[joint.name] = positions[:, index] + rotated(normalised(global_rotations[:, index]), site)
-        return sites
+        ends = [i for i, joint in enumerate(self.joints) if joint.end_site is not None]
+        sites = np.asarray([self.joints[i].end_site for i in ends], dtype=np.float64).reshape(len(ends), 3)
+        moved = positions[:, ends] + rotated(normalised(global_rotations[:, ends]), sites)
+        return {self.joints[i].name: moved[:, k] for k, i in enumerate(ends)}
 
     def to_json(self) -> list[dict[str, Any]]:
         return [
@@ -121,6 +135,11 @@ class Skeleton:
                 )
             )
         return cls(tuple(joints))
+
+
+def _as_index(indices: list[int]) -> Index:
+    consecutive = indices == list(range(indices[0], indices[0] + len(indices)))
+    return slice(indices[0], indices[-1] + 1) if consecutive else indices
 
 
 def _vector(values: Sequence[Any]) -> Vector:
