@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from capd.cli import OUTPUT_CLOSED_STATUS, main
+from capd.commands import convert as convert_command
 from capd.formats.bvh import parse_bvh
 from capd.progress import ProgressBar
 from capd.takes.reader import read_take
@@ -173,3 +174,16 @@ def test_a_closed_pipe_met_while_a_command_prints_ends_it_quietly(
         monkeypatch.undo()
         closed.close()
     assert capsys.readouterr().err == ""
+
+
+def test_a_broken_pipe_to_anything_but_standard_output_is_still_a_failure(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A helper program capd feeds going away is a failure to report, not a reader that had enough."""
+
+    def helper_went_away(args: object) -> int:
+        raise BrokenPipeError(32, "Broken pipe")
+
+    monkeypatch.setattr(convert_command, "run", helper_went_away)
+    assert main(["convert", str(tmp_path / "a.take"), str(tmp_path / "b.csv")]) == 1
+    assert "unexpected BrokenPipeError" in capsys.readouterr().err

@@ -147,12 +147,11 @@ def _vector(values: Sequence[Any]) -> Vector:
     return (x, y, z)
 
 
-def quaternion_products(p: FloatArray, q: FloatArray, out: FloatArray | None = None) -> FloatArray:
-    """Hamilton products p·q of (..., 4) scalar-last quaternions (q first, then p), element by
-    element, into ``out`` when given (a view of a larger array, overlapping neither p nor q)."""
+def quaternion_products(p: FloatArray, q: FloatArray) -> FloatArray:
+    """Hamilton products p·q of (..., 4) scalar-last quaternions (q first, then p), element by element."""
     px, py, pz, pw = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
     qx, qy, qz, qw = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    result = np.empty(np.broadcast_shapes(p.shape, q.shape)) if out is None else out
+    result = np.empty(np.broadcast_shapes(p.shape, q.shape))
     result[..., 0] = pw * qx + px * qw + py * qz - pz * qy
     result[..., 1] = pw * qy - px * qz + py * qw + pz * qx
     result[..., 2] = pw * qz + px * qy - py * qx + pz * qw
