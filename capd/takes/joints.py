@@ -4,20 +4,26 @@ BVH and ASF/AMC motions become takes through this one model: joints in parent-be
 each with a rest offset from its parent (metres, capd's Z-up axes, in the parent's frame), an
 optional end site, and whether its translation is animated (BVH position channels, which replace
 the offset) or fixed (the offset). Rotations are scalar-last quaternions, local to the parent.
+
+Forward kinematics walks the skeleton level by level and works on every joint of a level and
+every frame at a time with the quaternion products and rotations below (numpy): scipy's
+``Rotation`` products cost about a microsecond each, half of a long BVH conversion
+(``bench/convert.py``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from capd.frame import FloatArray
 
 Vector = tuple[float, float, float]
+Index = slice | list[int]
 
 
 @dataclass(frozen=True, slots=True)
@@ -52,46 +58,54 @@ class Skeleton:
     def children(self, index: int) -> list[int]:
         return [i for i, joint in enumerate(self.joints) if joint.parent == index]
 
+    @cached_property
+    def levels(self) -> list[tuple[Index, Index]]:
+        """The joints below the roots, level by level: (joints, their parents) at each depth, as
+        slices where they are consecutive (a view, where a list of indices copies)."""
+        depth = [0] * len(self.joints)
+        found: list[tuple[list[int], list[int]]] = []
+        for index, joint in enumerate(self.joints):
+            if joint.parent >= 0:
+                depth[index] = depth[joint.parent] + 1
+                while len(found) < depth[index]:
+                    found.append(([], []))
+                found[depth[index] - 1][0].append(index)
+                found[depth[index] - 1][1].append(joint.parent)
+        return [(_as_index(joints), _as_index(parents)) for joints, parents in found]
+
     def forward(self, local_rotations: FloatArray, translations: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Global positions (T, J, 3) and rotations (T, J, 4) from local rotations and translations.
 
         ``translations`` (T, J, 3) is each joint's position in its parent's frame (the offset, or
         the animated translation of a joint that translates); a root's is its global position.
+        Local rotations need not be of unit length (they are normalised, as scipy's are). Every
+        joint of one depth is computed at once, from its parents' results.
         """
-        frames, count = local_rotations.shape[:2]
-        positions = np.zeros((frames, count, 3))
-        rotations = np.zeros((frames, count, 4))
-        globals_: list[Rotation] = []
-        for index, joint in enumerate(self.joints):
-            local = Rotation.from_quat(local_rotations[:, index])
-            if joint.parent < 0:
-                rotation = local
-                positions[:, index] = translations[:, index]
-            else:
-                parent = globals_[joint.parent]
-                rotation = parent * local
-                positions[:, index] = positions[:, joint.parent] + parent.apply(translations[:, index])
-            globals_.append(rotation)
-            rotations[:, index] = rotation.as_quat()
+        local = normalised(local_rotations)
+        rotations = local.copy()  # a root's global rotation is its local one
+        positions = np.array(translations, dtype=np.float64, copy=True)  # and its position its translation
+        for joints, parents in self.levels:
+            parent = rotations[:, parents]
+            rotations[:, joints] = quaternion_products(parent, local[:, joints])
+            positions[:, joints] = positions[:, parents] + rotated(parent, translations[:, joints])
         return positions, rotations
 
     def local_translations(self, positions: FloatArray, global_rotations: FloatArray) -> FloatArray:
         """The inverse of ``forward`` for translations: each joint's position in its parent's frame."""
         result = np.array(positions, dtype=np.float64, copy=True)
-        for index, joint in enumerate(self.joints):
-            if joint.parent >= 0:
-                parent = Rotation.from_quat(global_rotations[:, joint.parent])
-                result[:, index] = parent.inv().apply(positions[:, index] - positions[:, joint.parent])
+        children = [i for i, joint in enumerate(self.joints) if joint.parent >= 0]
+        if children:
+            parents = [self.joints[i].parent for i in children]
+            inverse = inverted(normalised(global_rotations[:, parents]))
+            result[:, children] = rotated(inverse, positions[:, children] - positions[:, parents])
         return result
 
     def end_site_positions(self, positions: FloatArray, global_rotations: FloatArray) -> dict[str, FloatArray]:
         """(T, 3) global position of each joint's end site, by joint name."""
-        sites: dict[str, FloatArray] = {}
-        for index, joint in enumerate(self.joints):
-            if joint.end_site is not None:
-                rotation = Rotation.from_quat(global_rotations[:, index])
-                sites[joint.name] = positions[:, index] + rotation.apply(np.asarray(joint.end_site))
-        return sites
+        ends = [i for i, joint in enumerate(self.joints) if joint.end_site is not None]
+        sites = np.asarray([self.joints[i].end_site for i in ends], dtype=np.float64).reshape(len(ends), 3)
+        moved = positions[:, ends] + rotated(normalised(global_rotations[:, ends]), sites)
+        return {self.joints[i].name: moved[:, k] for k, i in enumerate(ends)}
 
     def to_json(self) -> list[dict[str, Any]]:
         return [
@@ -123,6 +137,53 @@ class Skeleton:
         return cls(tuple(joints))
 
 
+def _as_index(indices: list[int]) -> Index:
+    consecutive = indices == list(range(indices[0], indices[0] + len(indices)))
+    return slice(indices[0], indices[-1] + 1) if consecutive else indices
+
+
 def _vector(values: Sequence[Any]) -> Vector:
     x, y, z = (float(v) for v in values)
     return (x, y, z)
+
+
+def quaternion_products(p: FloatArray, q: FloatArray) -> FloatArray:
+    """Hamilton products p·q of (..., 4) scalar-last quaternions (q first, then p), element by element."""
+    px, py, pz, pw = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
+    qx, qy, qz, qw = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    result = np.empty(np.broadcast_shapes(p.shape, q.shape))
+    result[..., 0] = pw * qx + px * qw + py * qz - pz * qy
+    result[..., 1] = pw * qy - px * qz + py * qw + pz * qx
+    result[..., 2] = pw * qz + px * qy - py * qx + pz * qw
+    result[..., 3] = pw * qw - px * qx - py * qy - pz * qz
+    return result
+
+
+def rotated(q: FloatArray, v: FloatArray) -> FloatArray:
+    """(..., 3) vectors ``v`` turned by (..., 4) unit quaternions ``q``: v + w·t + u × t, where
+    t = 2 u × v (u the vector part, w the scalar), written out component by component."""
+    ux, uy, uz, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
+    tx = 2.0 * (uy * vz - uz * vy)
+    ty = 2.0 * (uz * vx - ux * vz)
+    tz = 2.0 * (ux * vy - uy * vx)
+    result = np.empty((*np.broadcast_shapes(q.shape[:-1], v.shape[:-1]), 3))
+    result[..., 0] = vx + w * tx + uy * tz - uz * ty
+    result[..., 1] = vy + w * ty + uz * tx - ux * tz
+    result[..., 2] = vz + w * tz + ux * ty - uy * tx
+    return result
+
+
+def inverted(q: FloatArray) -> FloatArray:
+    """The inverses of (..., 4) unit quaternions (their conjugates)."""
+    result = np.array(q, dtype=np.float64, copy=True)
+    result[..., :3] *= -1.0
+    return result
+
+
+def normalised(q: FloatArray) -> FloatArray:
+    """(..., 4) quaternions scaled to unit length (a zero quaternion, no rotation, becomes NaN)."""
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    norm = np.sqrt(x * x + y * y + z * z + w * w)  # written out: a sum over an axis of 4 is slow
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.asarray(q / norm[..., None])
