@@ -424,7 +424,9 @@ def floor_reader(tty_path: str, port: int, cycle_bytes: int, realtime: bool) -> 
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(PRIORITY))
         except OSError as exc:
             print(f"floor: not at real-time priority ({exc.strerror})", file=sys.stderr)
-        lock_memory()
+        problem = lock_memory()
+        if problem is not None:
+            print(f"floor: memory not locked ({problem})", file=sys.stderr)
     unit = os.open(tty_path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
     sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sender.connect(("127.0.0.1", port))
@@ -559,7 +561,7 @@ def stamp_promptly() -> None:
 @contextmanager
 def kworkers_at(priority: int | None) -> Iterator[None]:
     """With ``priority``, the kernel's unbound workqueue threads (``kworker/u*``) at SCHED_FIFO
-    ``priority`` while the body runs, then back at the policy each had; what was done, in words.
+    ``priority`` while the body runs, then back at the policy each had; how many, said after.
 
     A pty's bytes reach its reader through the tty layer's flip-buffer work, which runs on one
     of those threads at normal priority (so does a real serial or USB-serial port's): beside
