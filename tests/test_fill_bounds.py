@@ -171,8 +171,10 @@ def test_live_fill_meets_the_bound_on_a_shared_take(
 # Bounds met on every marker of a take with gaps, donors keeping their own gaps (the bench's
 # second view): the live ones, cheap; the offline fill refills the take's own gaps on every draw.
 EVERY_MARKER_LIVE_MET = [
-    ("Eb015pr.c3d", 100, 4.0),  # 1.93
-    ("Eb015pr.c3d", 1000, 12.0),  # 4.59
+    ("Eb015pr.c3d", 100, 4.0),  # 1.84
+    ("Eb015pr.c3d", 1000, 12.0),  # 4.20
+    ("pc_real.c3d", 100, 4.0),  # 3.51: triads, every gap within 1 s of the take's start
+    ("sgi_int.c3d", 100, 4.0),  # 3.56
 ]
 
 

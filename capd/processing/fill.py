@@ -89,6 +89,7 @@ _LIVE_MODEL_ROWS = 128  # the same when a gap opens live: the fit must stay well
 _NO_MODEL: Model = (np.zeros(0, dtype=np.intp), np.zeros((0, 3)), np.zeros(3))  # a rigid prediction only
 _NO_SHARE = np.zeros(0)  # a live gap without a constant-velocity share: rigid only
 _SCORED_STARTS = 32  # frames of the history a gap's two predictions are scored from, at most
+_LEAST_SHARE = 0.01  # of constant velocity worth extrapolating for; under it the prediction stays rigid
 
 
 @dataclass(frozen=True)
@@ -143,6 +144,11 @@ class LiveFiller:
         self.donors = donors
         self.dt = 1.0 / rate_hz
         self.max_extrapolate_frames = round(max_extrapolate_s * rate_hz)
+        # Frames ahead a gap's predictions are scored at (1, 2, 4, ... and the last), the shares
+        # between them interpolated: a fit per frame ahead would cost a gap's opening frame 0.3 ms.
+        doubling = 2 ** np.arange(max(self.max_extrapolate_frames, 1).bit_length())
+        self.scored_horizons = np.unique(np.append(doubling[doubling < self.max_extrapolate_frames],
+                                                   self.max_extrapolate_frames)).astype(np.intp)  # fmt: skip
         self.alpha = 1.0 - 0.5 ** (self.dt / stats_halflife_s)
         self.pair_seen = np.zeros((count, count), dtype=bool)
         self.pair_frames = np.zeros((count, count), dtype=np.int64)
@@ -270,20 +276,21 @@ class LiveFiller:
             history._replace(kept=min(history.kept, self.history_frames)),
             marker,
             (columns, self.reference[marker, columns], weights),
-            self.max_extrapolate_frames,
+            self.scored_horizons,
             _SCORED_STARTS,
         )
         if not np.isfinite(errors).all():
             return _NO_SHARE
         inverse = 1.0 / np.maximum(errors, 1e-18) ** 2
-        share: FloatArray = inverse[1] / (inverse[0] + inverse[1])
+        ahead = np.arange(1, self.max_extrapolate_frames + 1)
+        share: FloatArray = np.interp(ahead, self.scored_horizons, inverse[1] / (inverse[0] + inverse[1]))
         return share
 
     def _with_velocity(self, marker: int, rigid: FloatArray, positions: FloatArray, valid: BoolArray) -> FloatArray:
         """The rigid prediction blended with constant velocity by the gap's share of it."""
         missing_for = int(self.frames_missing[marker])
         share = self.donor_sets[marker].constant_share
-        if missing_for > share.size or share[missing_for - 1] <= 0.0:
+        if missing_for > share.size or share[missing_for - 1] < _LEAST_SHARE:
             return rigid
         guess = self._extrapolate(marker, positions, valid)
         if guess is None:

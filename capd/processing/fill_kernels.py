@@ -330,12 +330,12 @@ def fit_live_model(
 
 
 @kernel
-def horizon_errors(history: History, marker: int, donor_set: DonorSet, horizon: int, starts: int) -> FloatArray:
+def horizon_errors(history: History, marker: int, donor_set: DonorSet, horizons: IndexArray, starts: int) -> FloatArray:
     """How well a live gap's two predictions did on the measured history, per horizon: the mean
-    square error (2, ``horizon``) of the donors' rigid motion (row 0) and of constant velocity
-    (row 1) carrying the marker on 1 to ``horizon`` frames from up to ``starts`` frames of
-    ``history`` (a ring read in place, as in ``fit_live_model``) where it, its donors and the
-    frame before were seen; inf where no start reaches that far.
+    square error (2, H) of the donors' rigid motion (row 0) and of constant velocity (row 1)
+    carrying the marker on each of ``horizons`` (H,) frames, increasing, from up to ``starts``
+    frames of ``history`` (a ring read in place, as in ``fit_live_model``) where it, its donors
+    and the frame before were seen; inf where no start reaches that far.
 
     The velocity is smoothed as ``learn`` smooths it; the donors' places in each start frame are
     the rigid fit's source, as the live prediction takes them when the marker was last seen.
@@ -343,13 +343,14 @@ def horizon_errors(history: History, marker: int, donor_set: DonorSet, horizon: 
     positions, seen, written, kept = history.positions, history.valid, history.written, history.kept
     donors, weights = donor_set[0], donor_set[2]
     capacity = positions.shape[0]
+    horizon = horizons.size
     squares = np.zeros((2, horizon))
     counts = np.zeros(horizon)
     velocity = np.zeros(3)
     moving = False
     source = np.empty((donors.size, 3))
     frame = (np.empty((3, 3)), np.empty(3))
-    stride = max(1, (kept - horizon) // max(starts, 1))
+    stride = max(1, (kept - horizons[horizon - 1]) // max(starts, 1))
     for age in range(kept - 1, 0, -1):  # oldest first, the velocity following the marker's steps
         slot = (written - 1 - age) % capacity
         if not seen[slot, marker]:
@@ -373,7 +374,10 @@ def horizon_errors(history: History, marker: int, donor_set: DonorSet, horizon: 
         for k in range(donors.size):
             for i in range(3):
                 source[k, i] = positions[slot, donors[k], i]
-        for h in range(1, min(horizon, age) + 1):
+        for n in range(horizon):
+            h = horizons[n]
+            if h > age:
+                break
             target = (slot + h) % capacity
             usable = seen[target, marker]
             for k in range(donors.size):
@@ -390,9 +394,9 @@ def horizon_errors(history: History, marker: int, donor_set: DonorSet, horizon: 
                     carried += rotation[i, j] * positions[slot, marker, j]
                 rigid += (carried - positions[target, marker, i]) ** 2
                 constant += (positions[slot, marker, i] + velocity[i] * h - positions[target, marker, i]) ** 2
-            squares[0, h - 1] += rigid
-            squares[1, h - 1] += constant
-            counts[h - 1] += 1.0
+            squares[0, n] += rigid
+            squares[1, n] += constant
+            counts[n] += 1.0
     for h in range(horizon):
         for row in range(2):
             squares[row, h] = squares[row, h] / counts[h] if counts[h] > 0 else np.inf
@@ -538,5 +542,5 @@ def warm_up_live() -> None:
     neighbours = np.arange(3, 5)
     history = History(np.repeat(positions[None], 8, axis=0), np.ones((8, count), dtype=bool), 8, 8)
     fit_live_model(history, 5, donor_set, (neighbours, positions), (1.0, 8))  # too few frames: no model
-    horizon_errors(history, 5, donor_set, 2, 4)
+    horizon_errors(history, 5, donor_set, np.arange(1, 3), 4)
     predict(positions, valid, donor_set, positions[5], (neighbours, np.zeros((3 * neighbours.size, 3)), np.zeros(3)))
