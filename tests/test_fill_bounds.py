@@ -132,23 +132,23 @@ def live_median(take: MarkerData, frames: int, sdf: str | None) -> float:
 # Every bound the bench finds met on a take's gap-free markers (bench/gapfill.py --all, and
 # --sdf cmu-41), each on the bench's very gaps; the margins are the bench's medians against the bound.
 OFFLINE_MET = [
-    ("cmu_85_02.c3d", None, 100, 0.8),  # 0.70
+    ("cmu_85_02.c3d", None, 100, 0.8),  # 0.73
     ("cmu_85_02.c3d", None, 1000, 8.0),  # 7.65
     ("cmu_85_02.c3d", "cmu-41", 100, 0.8),  # 0.71
     ("cmu_85_02.c3d", "cmu-41", 1000, 8.0),  # 7.14
     ("PiG_Motion-FlatFoot-Full.c3d", None, 100, 0.8),  # 0.10
     ("PiG_Motion-FlatFoot-Full.c3d", None, 1000, 8.0),  # 0.03
-    ("Eb015pr.c3d", None, 1000, 8.0),  # 2.69
+    ("Eb015pr.c3d", None, 1000, 8.0),  # 2.69; 100 ms: 1.01, under its noise floor 0.84
 ]
 LIVE_MET = [
-    ("cmu_85_02.c3d", None, 100, 4.0),  # 3.01
-    ("cmu_85_02.c3d", None, 1000, 12.0),  # 11.93
+    ("cmu_85_02.c3d", None, 100, 4.0),  # 2.98
+    ("cmu_85_02.c3d", None, 1000, 12.0),  # 11.26
     ("cmu_85_02.c3d", "cmu-41", 100, 4.0),  # 3.27
     ("cmu_85_02.c3d", "cmu-41", 1000, 12.0),  # 11.45
-    ("PiG_Motion-FlatFoot-Full.c3d", None, 100, 4.0),  # 0.77
-    ("PiG_Motion-FlatFoot-Full.c3d", None, 1000, 12.0),  # 1.07
-    ("Eb015pr.c3d", None, 100, 4.0),  # 1.81
-    ("Eb015pr.c3d", None, 1000, 12.0),  # 4.00
+    ("PiG_Motion-FlatFoot-Full.c3d", None, 100, 4.0),  # 0.57
+    ("PiG_Motion-FlatFoot-Full.c3d", None, 1000, 12.0),  # 0.74
+    ("Eb015pr.c3d", None, 100, 4.0),  # 1.78
+    ("Eb015pr.c3d", None, 1000, 12.0),  # 3.78
 ]
 
 
