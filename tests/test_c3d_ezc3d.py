@@ -21,7 +21,7 @@ import pytest
 from capd.cli import main
 from capd.formats.c3d import analog_values, read_c3d
 from capd.formats.convert import ConvertOptions, convert
-from tests.test_c3d_files import _assert_points_match_ezc3d, _unowned
+from tests.test_c3d_files import _assert_points_match_ezc3d, assert_carried
 
 POINT_RATE = 100.0
 RATIO = 10  # analog samples per point frame
@@ -98,14 +98,7 @@ def _same_as_ezc3d(path: Path) -> None:
 def _kept_through(source: Path, written: Path) -> None:
     """``written`` holds ``source``'s every unowned group, its analog samples and its events."""
     original, back = read_c3d(source), read_c3d(written)
-    assert original.parameters is not None and back.parameters is not None
-    assert _unowned(back.parameters) == _unowned(original.parameters)
-    assert back.events == original.events
-    if original.analog is None:
-        assert back.analog is None
-    else:
-        assert back.analog is not None
-        np.testing.assert_array_equal(back.analog.samples, original.analog.samples)
+    assert_carried(original, back)
     assert back.warnings == []
     _same_as_ezc3d(written)
     before, after = ezc3d.c3d(str(source)), ezc3d.c3d(str(written))

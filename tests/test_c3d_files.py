@@ -92,6 +92,18 @@ def _unowned(parameters: Parameters) -> dict[tuple[str, str], tuple[int, tuple[i
     return kept
 
 
+def assert_carried(original: MarkerData, back: MarkerData) -> None:
+    """``back`` holds ``original``'s every group capd does not own, its analog samples and its events."""
+    assert original.parameters is not None and back.parameters is not None
+    assert _unowned(back.parameters) == _unowned(original.parameters)
+    assert back.events == original.events
+    if original.analog is None:
+        assert back.analog is None
+    else:
+        assert back.analog is not None
+        np.testing.assert_array_equal(back.analog.samples, original.analog.samples)
+
+
 @needs_data
 @pytest.mark.parametrize("path", SHARED, ids=lambda p: p.name)
 def test_every_group_capd_does_not_own_comes_back_identical_through_a_take(path: Path, tmp_path: Path) -> None:
@@ -99,15 +111,8 @@ def test_every_group_capd_does_not_own_comes_back_identical_through_a_take(path:
     convert(str(path), str(take_path), ConvertOptions())
     convert(str(take_path), str(back_path), ConvertOptions())
     original, back = read_c3d(path), read_c3d(back_path)
-    assert original.parameters is not None and back.parameters is not None
-    assert _unowned(back.parameters) == _unowned(original.parameters)
-    assert back.events == original.events
+    assert_carried(original, back)
     assert back.header_events == original.header_events
-    if original.analog is None:
-        assert back.analog is None
-    else:
-        assert back.analog is not None
-        np.testing.assert_array_equal(back.analog.samples, original.analog.samples)
     if path.name != "sgi_int.c3d":
         _assert_points_match_ezc3d(back_path)
         ours, theirs = ezc3d.c3d(str(path)), ezc3d.c3d(str(back_path))
