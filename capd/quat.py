@@ -1,13 +1,20 @@
-"""Small scalar-last quaternion helpers for per-sample work at device boundaries; not a math library.
+"""Small scalar-last quaternion helpers, per sample and element-wise over arrays; not a math library.
 
 Per-record conversions in drivers and simulators run thousands of times a second on one
 quaternion at a time, where scipy's ``Rotation`` costs more in construction than the arithmetic.
-Whole-array work belongs to scipy.spatial.transform.Rotation.
+The array helpers at the end (products, rotation of vectors, inverses, normalising) serve
+forward kinematics and the live angles over every joint and frame at once, written out
+component by component, where scipy's products cost about a microsecond each. Other
+whole-array work belongs to scipy.spatial.transform.Rotation.
 """
 
 from __future__ import annotations
 
 import math
+
+import numpy as np
+
+from capd.frame import FloatArray
 
 Quaternion = tuple[float, float, float, float]  # (x, y, z, w)
 
@@ -95,3 +102,45 @@ def from_matrix(m: tuple[float, ...]) -> Quaternion:
         return ((m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s)
     s = 2.0 * math.sqrt(max(1.0 + m22 - m00 - m11, 1e-12))
     return ((m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s)
+
+
+def quaternion_products(p: FloatArray, q: FloatArray) -> FloatArray:
+    """Hamilton products p·q of (..., 4) scalar-last quaternions (q first, then p), element by element."""
+    px, py, pz, pw = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
+    qx, qy, qz, qw = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    result = np.empty(np.broadcast_shapes(p.shape, q.shape))
+    result[..., 0] = pw * qx + px * qw + py * qz - pz * qy
+    result[..., 1] = pw * qy - px * qz + py * qw + pz * qx
+    result[..., 2] = pw * qz + px * qy - py * qx + pz * qw
+    result[..., 3] = pw * qw - px * qx - py * qy - pz * qz
+    return result
+
+
+def rotated(q: FloatArray, v: FloatArray) -> FloatArray:
+    """(..., 3) vectors ``v`` turned by (..., 4) unit quaternions ``q``: v + w·t + u × t, where
+    t = 2 u × v (u the vector part, w the scalar), written out component by component."""
+    ux, uy, uz, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
+    tx = 2.0 * (uy * vz - uz * vy)
+    ty = 2.0 * (uz * vx - ux * vz)
+    tz = 2.0 * (ux * vy - uy * vx)
+    result = np.empty((*np.broadcast_shapes(q.shape[:-1], v.shape[:-1]), 3))
+    result[..., 0] = vx + w * tx + uy * tz - uz * ty
+    result[..., 1] = vy + w * ty + uz * tx - ux * tz
+    result[..., 2] = vz + w * tz + ux * ty - uy * tx
+    return result
+
+
+def inverted(q: FloatArray) -> FloatArray:
+    """The inverses of (..., 4) unit quaternions (their conjugates)."""
+    result = np.array(q, dtype=np.float64, copy=True)
+    result[..., :3] *= -1.0
+    return result
+
+
+def normalised(q: FloatArray) -> FloatArray:
+    """(..., 4) quaternions scaled to unit length (a zero quaternion, no rotation, becomes NaN)."""
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    norm = np.sqrt(x * x + y * y + z * z + w * w)  # written out: a sum over an axis of 4 is slow
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.asarray(q / norm[..., None])

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from capd.takes.joints import Skeleton, SkeletonJoint, inverted, quaternion_products, rotated
+from capd.quat import inverted, quaternion_products, rotated
+from capd.takes.joints import Skeleton, SkeletonJoint
 
 
 def _tree() -> Skeleton:

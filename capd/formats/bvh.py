@@ -38,7 +38,8 @@ from capd.errors import FormatError
 from capd.files import open_regular, write_atomically
 from capd.formats.numbers import first_bad_number, fixed_point_rows, strict_count, strict_float, whitespace_floats
 from capd.frame import FloatArray
-from capd.takes.joints import Skeleton, SkeletonJoint, quaternion_products
+from capd.quat import quaternion_products
+from capd.takes.joints import Skeleton, SkeletonJoint
 from capd.takes.model import FrameBlock, JointBlock, ProgressCallback, TakeData, TakeHeader
 from capd.takes.motion import JointMotion, motion_to_take
 

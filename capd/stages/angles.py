@@ -23,6 +23,7 @@ from capd.frame import BoolArray, FloatArray, Frame, JointFrame, LinkFrame
 from capd.processing.paper_angles import RunningLengths, link_angles, robust_lengths
 from capd.processing.rotation_kernels import AngleMemory, AnglePlan, PosePlan, joint_pose, local_angles
 from capd.processing.rotations import IndexArray, RotationSolver, euler_axes, kernel_input
+from capd.quat import rotated
 from capd.rig_context import RigContext
 from capd.skeleton import Skeleton, Source
 from capd.stages import StageSpec
@@ -205,7 +206,7 @@ class JointModel:
                 joints_valid[:, self.offset_joints] = False
             else:
                 sensor = rotations[:, self.offset_channels]
-                joints[:, self.offset_joints] = positions[:, self.offset_channels] + _rotated(
+                joints[:, self.offset_joints] = positions[:, self.offset_channels] + rotated(
                     sensor, self.offset_vectors
                 )
         return joints, joints_valid, known, known_valid
@@ -248,14 +249,6 @@ class JointModel:
     def link_lengths(self, angles: JointAngles) -> FloatArray:
         """Robust (median) length of each link over the frames given."""
         return robust_lengths(np.nan_to_num(angles.link_vectors), np.all(np.isfinite(angles.link_vectors), axis=-1))
-
-
-def _rotated(quaternions: FloatArray, vectors: FloatArray) -> FloatArray:
-    """(T, K, 3): each of K vectors turned by its (T, K) unit quaternions (x, y, z, w)."""
-    axis, w = quaternions[..., :3], quaternions[..., 3:]
-    twice = 2.0 * np.cross(axis, np.broadcast_to(vectors, axis.shape))
-    turned: FloatArray = vectors + w * twice + np.cross(axis, twice)
-    return turned
 
 
 def source_for(skeleton: Skeleton, name: str | None) -> Source:

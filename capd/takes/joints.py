@@ -6,7 +6,7 @@ optional end site, and whether its translation is animated (BVH position channel
 the offset) or fixed (the offset). Rotations are scalar-last quaternions, local to the parent.
 
 Forward kinematics walks the skeleton level by level and works on every joint of a level and
-every frame at a time with the quaternion products and rotations below (numpy): scipy's
+every frame at a time with ``capd.quat``'s array products and rotations (numpy): scipy's
 ``Rotation`` products cost about a microsecond each, half of a long BVH conversion
 (``bench/convert.py``).
 """
@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from capd.frame import FloatArray
+from capd.quat import inverted, normalised, quaternion_products, rotated
 
 Vector = tuple[float, float, float]
 Index = slice | list[int]
@@ -145,45 +146,3 @@ def _as_index(indices: list[int]) -> Index:
 def _vector(values: Sequence[Any]) -> Vector:
     x, y, z = (float(v) for v in values)
     return (x, y, z)
-
-
-def quaternion_products(p: FloatArray, q: FloatArray) -> FloatArray:
-    """Hamilton products p·q of (..., 4) scalar-last quaternions (q first, then p), element by element."""
-    px, py, pz, pw = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
-    qx, qy, qz, qw = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    result = np.empty(np.broadcast_shapes(p.shape, q.shape))
-    result[..., 0] = pw * qx + px * qw + py * qz - pz * qy
-    result[..., 1] = pw * qy - px * qz + py * qw + pz * qx
-    result[..., 2] = pw * qz + px * qy - py * qx + pz * qw
-    result[..., 3] = pw * qw - px * qx - py * qy - pz * qz
-    return result
-
-
-def rotated(q: FloatArray, v: FloatArray) -> FloatArray:
-    """(..., 3) vectors ``v`` turned by (..., 4) unit quaternions ``q``: v + w·t + u × t, where
-    t = 2 u × v (u the vector part, w the scalar), written out component by component."""
-    ux, uy, uz, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
-    tx = 2.0 * (uy * vz - uz * vy)
-    ty = 2.0 * (uz * vx - ux * vz)
-    tz = 2.0 * (ux * vy - uy * vx)
-    result = np.empty((*np.broadcast_shapes(q.shape[:-1], v.shape[:-1]), 3))
-    result[..., 0] = vx + w * tx + uy * tz - uz * ty
-    result[..., 1] = vy + w * ty + uz * tx - ux * tz
-    result[..., 2] = vz + w * tz + ux * ty - uy * tx
-    return result
-
-
-def inverted(q: FloatArray) -> FloatArray:
-    """The inverses of (..., 4) unit quaternions (their conjugates)."""
-    result = np.array(q, dtype=np.float64, copy=True)
-    result[..., :3] *= -1.0
-    return result
-
-
-def normalised(q: FloatArray) -> FloatArray:
-    """(..., 4) quaternions scaled to unit length (a zero quaternion, no rotation, becomes NaN)."""
-    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    norm = np.sqrt(x * x + y * y + z * z + w * w)  # written out: a sum over an axis of 4 is slow
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.asarray(q / norm[..., None])
