@@ -27,8 +27,9 @@ from capd.assembly import Assembler, BurstDriver
 from capd.clock import Clock
 from capd.config import Config
 from capd.drivers.lifecycle import DeviceState
+from capd.drivers.streams import STREAMING_STATES, StreamReader
 from capd.errors import OutputError
-from capd.frame import Frame, RigLayout
+from capd.frame import Frame, Reading, RigLayout
 from capd.outputs import Output
 from capd.realtime import RealTime
 from capd.rig import FrameSource, Rig, RunningDevice, describe_rig_to
@@ -114,7 +115,8 @@ class Pipeline:
         self.latency = LatencyWindow()
         self._rate_marks: deque[tuple[int, int]] = deque(maxlen=64)
         self.last_frame_ns = 0  # when the last frame left the outputs (at start: the start)
-        self._beats: dict[str, int] = {}  # per reader thread, when its loop last came round
+        self._beats: dict[str, int] = {}  # per device, when its reader last came round to it
+        self._streams: StreamReader | None = None  # reads every streaming serial device (start)
         # The frame path's threads (readers, which also send to the outputs; a frame source) ask
         # for real-time priority when the rig says so; a refusal is logged once.
         self.realtime = RealTime(rig.config.rig.realtime)
@@ -149,19 +151,39 @@ class Pipeline:
         with self._lock:
             self.process(frame)
 
-    def _read_device(self, running: RunningDevice) -> None:
+    def _deliver(self, device: str, readings: Sequence[Reading]) -> None:
+        if readings and not self.live_muted:
+            with self._lock:
+                for frame in self.assembler.add(device, readings):
+                    self.process(frame)
+
+    def _read_device(self, running: RunningDevice, streams: StreamReader) -> None:
+        """A device's own thread: connect, configure, back off; while the device streams over a
+        port a selector can wait on, ``streams`` reads it and this thread sleeps until it is
+        handed back (the device left streaming, or the pipeline stops)."""
         runner = running.runner
         name = running.config.name
         beats = self._beats
+        handed_back = threading.Event()
+        offered = False  # this spell of streaming was offered to ``streams`` (taken or not)
         self.realtime.promote_current_thread()
         while not self.stop_event.is_set():
             beats[name] = self.clock.now_ns()
-            readings = runner.step()
-            if readings and not self.live_muted:
-                with self._lock:
-                    for frame in self.assembler.add(name, readings):
-                        self.process(frame)
+            if runner.state not in STREAMING_STATES:
+                offered = False
+            elif not offered:
+                offered = True
+                if streams.take(name, runner, handed_back):
+                    handed_back.wait()
+                    handed_back.clear()
+                    offered = False
+                    continue
+            self._deliver(name, runner.step())
         runner.close()
+
+    def _serve_streams(self, streams: StreamReader) -> None:
+        self.realtime.promote_current_thread()
+        streams.run(self.stop_event)
 
     # ---------------------------------------------------------------------------- lifecycle
 
@@ -205,12 +227,15 @@ class Pipeline:
             work = service.worker()
             if work is not None:
                 self._spawn(f"service-{service.name}", lambda work=work: work(stop))  # type: ignore[misc]
+        if self.devices:
+            streams = self._streams = StreamReader(self.clock, self._deliver, self._beats)
+            self._spawn("read-streams", lambda: self._serve_streams(streams))
         for running in self.devices:
             simulated = running.simulated
             if simulated is not None and simulated.serve is not None:
                 serve = simulated.serve
                 self._spawn(f"sim-{running.config.name}", lambda serve=serve: serve(stop))  # type: ignore[misc]
-            self._spawn(f"read-{running.config.name}", lambda r=running: self._read_device(r))  # type: ignore[misc]
+            self._spawn(f"read-{running.config.name}", lambda r=running: self._read_device(r, streams))  # type: ignore[misc]
         if self.source is not None:
             source = self.source
             self._spawn("source", lambda: self._play(source, stop))
@@ -272,11 +297,15 @@ class Pipeline:
         self._attached.clear()
         for running in self.devices:
             running.runner.stop()
+        if self._streams is not None:
+            self._streams.wake()
         for thread in self._threads:
             thread.join(JOIN_TIMEOUT_S)
             if thread.is_alive():
                 log.error("thread %s did not stop within %.0f s", thread.name, JOIN_TIMEOUT_S)
         self._threads.clear()
+        if self._streams is not None:
+            self._streams.close()
         for output in self.outputs:
             output.close()
         for service in self.services:

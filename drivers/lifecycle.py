@@ -30,10 +30,10 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any, ClassVar, Literal, TypeVar
+from typing import Any, ClassVar, Literal, TypeVar, cast
 
 from capd.clock import Clock
-from capd.drivers.links import Link
+from capd.drivers.links import Link, SelectableLink
 from capd.drivers.probing import Probe
 from capd.drivers.wire import Decoder, DecoderBase, SerialSettings
 from capd.errors import DeviceError, LinkBusy, LinkError, ProtocolError
@@ -246,6 +246,12 @@ class Driver(ABC):
     def poll(self, io: DeviceIO, now_ns: int) -> None:  # noqa: B027 - optional hook
         """Called before each read while streaming; polled-mode drivers send their request here."""
 
+    @property
+    def polled(self) -> bool:
+        """Whether ``poll`` asks the unit for its records (polled mode): such a device keeps a
+        reader of its own, whose turns pace the requests."""
+        return False
+
     def silence_message(self, link: Link, seconds: float, garbage: bool) -> str:
         """What to tell the user when no valid record arrived for ``seconds``."""
         unit = self.display_name or self.family
@@ -365,11 +371,38 @@ class DeviceRunner:
         self._failures = 0
         self._fire("configured")
 
+    def descriptor(self) -> int | None:
+        """While streaming, the descriptor a selector shared with other devices can wait on for
+        this one's bytes (then ``turn`` reads them); None when only ``step`` can serve it: a link
+        that cannot be selected, or a polled driver, whose requests ``step``'s turns pace."""
+        if self.driver.polled or not isinstance(self.link, SelectableLink):
+            return None
+        return self.link.descriptor()
+
+    def turn(self, readable: bool) -> Sequence[Reading]:
+        """A streaming step without a wait, for a reader that serves many devices with one
+        selector: read what it found (``readable``), or else only look at how long the stream has
+        been silent; the samples decoded, as from ``step``. Does nothing outside streaming."""
+        if self.cancel.is_set() or self.status.state not in (DeviceState.STREAMING, DeviceState.RESYNCING):
+            return []
+        try:
+            data = cast(SelectableLink, self.link).read_ready() if readable else b""
+            return self._decoded(data, self.clock.now_ns())
+        except LinkError as exc:
+            self._fire("lost", str(exc))
+        return []
+
     def _stream(self) -> Sequence[Reading]:
         io = DeviceIO(self.link, self.clock, self.cancel)
         self.driver.poll(io, self.clock.now_ns())
         data = self.link.read(self.read_timeout_s)
         now = self.clock.now_ns()
+        if not data:
+            self.clock.wait(0.0)  # a fake clock must still move when nothing arrives
+        return self._decoded(data, now)
+
+    def _decoded(self, data: bytes, now: int) -> Sequence[Reading]:
+        """The samples in ``data`` read at ``now``; the watchdog's transitions when there are none."""
         samples: Sequence[Reading] = ()
         if data:
             samples = self.driver.decode(data, now, self.status)
@@ -381,14 +414,12 @@ class DeviceRunner:
             self._silence_start_ns = now
             self._garbage_at_silence = self.status.garbage_bytes
             return samples
-        if not data:
-            self.clock.wait(0.0)
         silent_s = (now - self._last_record_ns) / 1e9
         if silent_s < self.driver.watchdog_s:
             return samples
         garbage = self.status.garbage_bytes > self._garbage_at_silence
         if self.status.state is DeviceState.STREAMING:
-            self.driver.resync(io)
+            self.driver.resync(DeviceIO(self.link, self.clock, self.cancel))
             self._fire("silent")
             self._last_record_ns = now  # the resync gets its own watchdog period
         else:

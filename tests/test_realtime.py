@@ -98,7 +98,9 @@ def test_the_reader_runs_fifo_and_the_main_thread_does_not(tmp_path: Path) -> No
     finally:
         err = stop(process)
         receiver.close()
-    assert len(raised) == 2, err  # the two device readers; the outputs are sent on them
+    # The two devices' own readers and the one that reads both while they stream (capd.drivers.streams),
+    # which sends to the outputs.
+    assert len(raised) == 3, err
     assert process.pid not in raised
     assert held == os.path.exists(WAKE_LATENCY_DEVICE), err
     assert "realtime:" not in err

@@ -138,6 +138,10 @@ class ThreeSpaceDriver(Driver, Generic[OptionsT]):
             self._send(io, ft.Command("C"))
         self._pacer.restart(self.clock.now_ns())
 
+    @property
+    def polled(self) -> bool:
+        return self.options.mode == "polled"
+
     def poll(self, io: DeviceIO, now_ns: int) -> None:
         if self.options.mode == "polled" and self._pacer.due(now_ns):
             self._send(io, ft.Command("P"))

@@ -201,6 +201,10 @@ class FlockDriver(Driver):
             raise self._fail(io, f"birds {stopped} are not running after auto-configuration")
         status.extra["sensors_missing"] = [a for a in range(1, birds + 1) if not system[a - 1] & fp.UNIT_SENSOR]
 
+    @property
+    def polled(self) -> bool:
+        return self.options.mode == "polled"
+
     def poll(self, io: DeviceIO, now_ns: int) -> None:
         if self.options.mode != "polled":
             return

@@ -192,6 +192,10 @@ class LibertyDriver(Driver):
                 "in the output list capd set: is another program configuring the unit?"
             )
 
+    @property
+    def polled(self) -> bool:
+        return self.options.mode == "polled"
+
     def poll(self, io: DeviceIO, now_ns: int) -> None:
         if self.options.mode == "polled" and self._pacer.due(now_ns):
             self._send(io, lp.Command("P"))

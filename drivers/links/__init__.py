@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 from urllib.parse import parse_qs, urlsplit
 
 from capd.drivers.wire import SerialSettings
@@ -46,6 +46,22 @@ class Link(Protocol):
 
     def cancel(self) -> None:
         """Wake a blocked ``read`` from another thread (it returns ``b""``)."""
+        ...
+
+
+@runtime_checkable
+class SelectableLink(Link, Protocol):
+    """A link whose input a selector can wait on (a POSIX serial port), so that one reader thread
+    serves every streaming device instead of a thread each (``capd.drivers.streams``)."""
+
+    def descriptor(self) -> int | None:
+        """The descriptor to wait on while the link is open; None when it cannot be (not open, or
+        a kind of port only ``read`` serves)."""
+        ...
+
+    def read_ready(self) -> bytes:
+        """What has arrived, without waiting (a selector found the descriptor readable); raise
+        ``LinkClosed`` when the other end went away."""
         ...
 
 

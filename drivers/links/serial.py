@@ -193,15 +193,36 @@ class SerialLink:
         waits on the same descriptors pyserial does (its abort pipe is what ``cancel`` writes)."""
         try:
             ready, _, _ = select.select([descriptor, abort], [], [], timeout_s)
-            if abort in ready:
-                os.read(abort, 1000)
-                return b""
-            if not ready:
-                return b""
+        except (OSError, ValueError) as exc:  # ValueError: the port was closed under us (-1)
+            raise self._lost(exc) from exc
+        if abort in ready:
+            os.read(abort, 1000)
+            return b""
+        return self._read_now(descriptor) if ready else b""
+
+    def descriptor(self) -> int | None:
+        """The open port's descriptor, for a selector shared by every streaming port; None for
+        pyserial's URL handlers (``loop://``, ``spy://``...), which are read through ``read``."""
+        port = self._port
+        if port is None or type(port) is not serial.Serial or port.fd is None:
+            return None
+        descriptor: int = port.fd
+        return descriptor
+
+    def read_ready(self) -> bytes:
+        """What has arrived, without waiting: one ``read`` for a selector that found the port
+        readable."""
+        descriptor = self.descriptor()
+        if descriptor is None:
+            raise LinkError(f"{self.port_url} is not open")
+        return self._read_now(descriptor)
+
+    def _read_now(self, descriptor: int) -> bytes:
+        try:
             data = os.read(descriptor, READ_SIZE)
         except BlockingIOError:
             return b""
-        except (OSError, ValueError) as exc:  # ValueError: the port was closed under us (-1)
+        except (OSError, ValueError) as exc:
             raise self._lost(exc) from exc
         if not data:
             # A disconnected device is always ready to read but returns nothing (as pyserial says).

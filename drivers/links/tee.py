@@ -7,9 +7,10 @@ it is there (pyserial's ``spy://`` idea, in-process).
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import cast
 
 from capd.clock import Clock
-from capd.drivers.links import Link
+from capd.drivers.links import Link, SelectableLink
 
 
 class TeeLink:
@@ -29,6 +30,15 @@ class TeeLink:
 
     def read(self, timeout_s: float) -> bytes:
         data = self.inner.read(timeout_s)
+        if data:
+            self.observe(self.clock.now_ns(), data)
+        return data
+
+    def descriptor(self) -> int | None:
+        return self.inner.descriptor() if isinstance(self.inner, SelectableLink) else None
+
+    def read_ready(self) -> bytes:
+        data = cast(SelectableLink, self.inner).read_ready()  # called only when descriptor gave one
         if data:
             self.observe(self.clock.now_ns(), data)
         return data
