@@ -26,8 +26,8 @@ import numpy as np
 from capd.assembly import Assembler, BurstDriver
 from capd.clock import Clock
 from capd.config import Config
-from capd.drivers.lifecycle import DeviceState
-from capd.drivers.streams import STREAMING_STATES, StreamReader
+from capd.drivers.lifecycle import STREAMING_STATES, DeviceState
+from capd.drivers.streams import StreamReader
 from capd.errors import OutputError
 from capd.frame import Frame, Reading, RigLayout
 from capd.outputs import Output
@@ -174,9 +174,8 @@ class Pipeline:
             elif not offered:
                 offered = True
                 if streams.take(name, runner, handed_back):
-                    handed_back.wait()
+                    handed_back.wait()  # the device left streaming (or was not taken in after all)
                     handed_back.clear()
-                    offered = False
                     continue
             self._deliver(name, runner.step())
         runner.close()

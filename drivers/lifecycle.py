@@ -52,6 +52,8 @@ class DeviceState(Enum):
     BACKOFF = "backoff"
 
 
+STREAMING_STATES = (DeviceState.STREAMING, DeviceState.RESYNCING)  # records flow, or are waited for
+
 TRANSITIONS: dict[tuple[DeviceState, str], DeviceState] = {
     (DeviceState.CONNECTING, "opened"): DeviceState.CONFIGURING,
     (DeviceState.CONNECTING, "failed"): DeviceState.BACKOFF,
@@ -383,7 +385,7 @@ class DeviceRunner:
         """A streaming step without a wait, for a reader that serves many devices with one
         selector: read what it found (``readable``), or else only look at how long the stream has
         been silent; the samples decoded, as from ``step``. Does nothing outside streaming."""
-        if self.cancel.is_set() or self.status.state not in (DeviceState.STREAMING, DeviceState.RESYNCING):
+        if self.cancel.is_set() or self.status.state not in STREAMING_STATES:
             return []
         try:
             data = cast(SelectableLink, self.link).read_ready() if readable else b""

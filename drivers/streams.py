@@ -23,10 +23,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from capd.clock import Clock
-from capd.drivers.lifecycle import DeviceRunner, DeviceState
+from capd.drivers.lifecycle import STREAMING_STATES, DeviceRunner
 from capd.frame import Reading
-
-STREAMING_STATES = (DeviceState.STREAMING, DeviceState.RESYNCING)
 
 
 @dataclass(eq=False)
@@ -133,8 +131,12 @@ class StreamReader:
             arriving, self._arriving = self._arriving, []
         for stream in arriving:
             stream.turned_ns = self.clock.now_ns()
+            try:
+                self._selector.register(stream.descriptor, selectors.EVENT_READ, stream)
+            except (OSError, ValueError):  # a descriptor the selector cannot wait on: read it the old way
+                stream.handed_back.set()
+                continue
             self._streams[stream.descriptor] = stream
-            self._selector.register(stream.descriptor, selectors.EVENT_READ, stream)
 
     def _drain_wake(self) -> None:
         try:

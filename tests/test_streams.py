@@ -10,6 +10,9 @@ import tty
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
 
 from capd.clock import FakeClock
 from capd.drivers.liberty import protocol as lp
@@ -160,3 +163,18 @@ def test_stopping_the_reader_hands_every_unit_back(fake_clock: FakeClock) -> Non
         assert not thread.is_alive()
         assert all(unit.handed_back.wait(10) for unit in found.values())
         assert not streams.take("late", found["a"].runner, threading.Event())  # stopped: refuses more
+
+
+def test_a_descriptor_no_selector_can_wait_on_is_handed_back_to_its_own_thread(
+    fake_clock: FakeClock, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    with units("a", fake_clock) as (streams, found), (tmp_path / "plain").open("wb") as plain:
+        a = found["a"]
+        streams.serve_once(0.0)  # the unit as it was handed over: waited on
+        assert not a.handed_back.is_set()
+        # Its runner handed over again, its link now naming a plain file's descriptor (epoll refuses those).
+        b = Unit("b", -1, a.runner)
+        monkeypatch.setattr(a.runner.link, "descriptor", plain.fileno)
+        assert streams.take("b", b.runner, b.handed_back)
+        serve_until(streams, b.handed_back.is_set)
+        assert b.runner.state is DeviceState.STREAMING  # still streaming: its own thread reads it
