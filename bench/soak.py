@@ -5,7 +5,8 @@ in another; prints frames in/out/lost, CPU share, memory and latency. Not a test
                          [--sim-processes 2] [--realtime]
 
 The simulators (``capd.simulators.liberty``, each unit on its own pseudo-terminal at the line
-speed of a Liberty's USB pipe) run in ``--sim-processes`` child processes of this script, so
+speed of a Liberty's USB pipe, a process's units served from one thread) run in
+``--sim-processes`` child processes of this script, so
 together they can use every core; ``capd run`` runs in another,
 reading every unit through the real driver and sending capd-schema OSC to a loopback socket
 here. Figures:
@@ -14,6 +15,10 @@ here. Figures:
   that arrived here, gaps in their sequence numbers, and records the units sent that capd never
   saw (gaps in each unit's own frame counter, ``frames_skipped``) — lost is the sum of the two;
   and the records the simulated units put on their lines beside those capd read;
+* the simulators' side: cycles each unit made a second against its rate, how many writes came
+  late and the latest (a simulator behind its schedule writes a backlog at once), and the bytes
+  full ptys refused, split by side: in the simulators' late writes theirs, else capd's (it did
+  not read in time), so that a run whose simulators fell behind says so instead of blaming capd;
 * CPU share of ``capd run`` over the run (user + system, of one core), and its resident memory at
   the start, the middle and the end;
 * latency: capd's own per frame (last byte read → frame encoded, the frame message's field),
@@ -47,10 +52,11 @@ import numpy as np
 from latency import capd_running
 
 from capd.clock import MonotonicClock
-from capd.drivers.liberty.protocol import SERIAL_DEFAULTS
+from capd.drivers.liberty import protocol as lp
+from capd.drivers.liberty.driver import output_list
 from capd.simulators.faults import started
-from capd.simulators.liberty import USB_BAUD_EQUIVALENT, family_model
-from capd.simulators.pty import serve_on_pty
+from capd.simulators.liberty import USB_BAUD_EQUIVALENT, LibertyModel, family_model
+from capd.simulators.pty import LATE_NS, PtyServer, serve_together
 
 RIG = f"soak{os.getpid()}"  # one rig per run: capd refuses a second rig of the same name on a host
 FRAME_ADDRESS = f"/capd/{RIG}/frame".encode()
@@ -62,26 +68,41 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def serve_simulators(units: int, sensors: int, rate_hz: float) -> int:
-    """A simulator process: ``units`` Liberty units on ptys, a thread each, their paths on the
-    first line of stdout; then, for each line on stdin, the records each unit has put on its
-    line so far; served until stdin closes (this script ended or stopped it)."""
+    """A simulator process: ``units`` Liberty units on ptys, served from one thread, their paths
+    on the first line of stdout; then, for each line on stdin, each unit's figures so far
+    (``unit_figures``); served until stdin closes (this script ended or stopped it)."""
     clock = MonotonicClock()
     params = {"sensors": str(sensors), "rate": str(rate_hz), "baud": str(USB_BAUD_EQUIVALENT)}
     models = [family_model("liberty", params) for _ in range(units)]
-    served = [serve_on_pty(started(model, params, clock), clock, SERIAL_DEFAULTS) for model in models]
+    servers = [PtyServer(started(model, params, clock), clock) for model in models]
     stop = threading.Event()
-    threads = [threading.Thread(target=unit.serve, args=(stop,), daemon=True) for unit in served if unit.serve]
-    for thread in threads:
-        thread.start()
-    print(json.dumps([unit.path for unit in served]), flush=True)
+    thread = threading.Thread(target=serve_together, args=(servers, stop), daemon=True)
+    thread.start()
+    print(json.dumps([server.path for server in servers]), flush=True)
     for _ in sys.stdin:
-        print(json.dumps([model.records_sent for model in models]), flush=True)
+        print(
+            json.dumps([unit_figures(model, server) for model, server in zip(models, servers, strict=True)]), flush=True
+        )
     stop.set()
-    for thread in threads:
-        thread.join(5)
-    for unit in served:
-        unit.close()
+    thread.join(5)
+    for server in servers:
+        server.close()
     return 0
+
+
+def unit_figures(model: LibertyModel, server: PtyServer) -> dict[str, float]:
+    """What a simulated unit has done so far: records it put on its line, cycles its line could
+    not carry, bytes the full pty refused (all, and in writes the simulator made late), its late
+    writes, and the latest of them since the last asking (which it forgets)."""
+    latest_ms, server.most_late_ns = server.most_late_ns / 1e6, 0
+    return {
+        "records": model.records_sent,
+        "cycles_dropped": model.cycles_dropped,
+        "bytes_lost": server.bytes_lost,
+        "bytes_lost_late": server.bytes_lost_late,
+        "late_writes": server.late_writes,
+        "latest_ms": latest_ms,
+    }
 
 
 UNIT_PRIORITY = 45  # above capd's readers (capd.realtime.PRIORITY): hardware does not wait for the host
@@ -112,15 +133,15 @@ def start_simulators(
     return started, paths
 
 
-def records_sent(sims: list[subprocess.Popen[str]]) -> int:
-    """Records the simulated units have put on their lines so far, all of them."""
-    total = 0
+def simulator_figures(sims: list[subprocess.Popen[str]]) -> list[dict[str, float]]:
+    """Every simulated unit's ``unit_figures`` now, unit by unit."""
+    figures: list[dict[str, float]] = []
     for process in sims:
         assert process.stdin is not None and process.stdout is not None
         process.stdin.write("count\n")
         process.stdin.flush()
-        total += sum(json.loads(process.stdout.readline()))
-    return total
+        figures += json.loads(process.stdout.readline())
+    return figures
 
 
 def free_port() -> int:
@@ -315,7 +336,7 @@ def _measure(
             raise SystemExit("no frame from capd within 60 s")
         time.sleep(0.1)
     time.sleep(SETTLE_S)
-    first, sent_first = status(http_port), records_sent(sims)
+    first, sims_first = status(http_port), simulator_figures(sims)
     counted_from = len(frames.rows)
     start_ns = time.monotonic_ns()
     cpu_start, rss_start = process_figures(capd.pid)
@@ -327,7 +348,7 @@ def _measure(
     cpu_end, rss_end = process_figures(capd.pid)
     sims_end = sum(process_figures(sim.pid)[0] for sim in sims)
     wall_s = (time.monotonic_ns() - start_ns) / 1e9
-    last, sent_last = status(http_port), records_sent(sims)
+    last, sims_last = status(http_port), simulator_figures(sims)
     time.sleep(0.5)  # the datagrams in flight
     rows = np.array(frames.rows[counted_from:], dtype=np.float64)
     made = last["frames_in"] - first["frames_in"]
@@ -352,12 +373,18 @@ def _measure(
         f"  frames: made {made} (expected ~{expected:.0f}), arrived {arrived}, sequence gaps {gaps}, "
         f"unit records never read {skipped}: lost {gaps + skipped}"
     )
+    units = [
+        {k: b[k] - a[k] for k in a} | {"latest_ms": b["latest_ms"]} for a, b in zip(sims_first, sims_last, strict=True)
+    ]
+    sent = sum(u["records"] for u in units)
     print(
-        f"  records: the units sent {sent_last - sent_first}, capd read {read} (counted a moment apart: "
+        f"  records: the units sent {sent:.0f}, capd read {read} (counted a moment apart: "
         f"a few cycles either way are in flight)"
     )
     per_unit = ", ".join(f"{n} {c / wall_s:.1f}" for n, c in records)
     print(f"  cycles read per second per unit: {per_unit}")
+    for line in simulator_lines(units, sensors, rate_hz, wall_s):
+        print(line)
     print(
         f"  CPU: {100 * (cpu_end - cpu_start) / wall_s:.1f} % of one core; RSS start {rss_start / 2**20:.1f} MiB, "
         f"middle {rss_middle / 2**20:.1f} MiB, end {rss_end / 2**20:.1f} MiB; the simulators "
@@ -375,6 +402,24 @@ def _measure(
     for line in profile_lines:
         print(line)
     return 0
+
+
+def simulator_lines(units: list[dict[str, float]], sensors: int, rate_hz: float, wall_s: float) -> list[str]:
+    """Whether the simulated units kept their rate and pace, and which side lost what the full
+    ptys refused: in writes the simulators made late (a backlog at once), theirs; else capd's."""
+    made = [u["records"] / sensors / wall_s for u in units]
+    record = lp.HEADER_LENGTH + sum(map(lp.item_size, output_list("quaternion")))
+    lost = sum(u["bytes_lost"] for u in units)
+    lost_late = sum(u["bytes_lost_late"] for u in units)
+    return [
+        f"  the simulators: made {min(made):.1f}-{max(made):.1f} cycles per second per unit (rate {rate_hz:g}); "
+        f"{sum(u['late_writes'] for u in units):.0f} writes more than {LATE_NS / 1e6:g} ms late, the latest "
+        f"{max(u['latest_ms'] for u in units):.1f} ms; cycles their lines could not carry "
+        f"{sum(u['cycles_dropped'] for u in units):.0f}",
+        f"  the full ptys refused {lost:.0f} bytes (~{lost / record:.0f} records): {lost_late:.0f} in the "
+        f"simulators' late writes (their side), {lost - lost_late:.0f} while they kept pace "
+        "(capd's side: not read in time)",
+    ]
 
 
 def _has_py_spy() -> bool:

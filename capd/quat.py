@@ -144,3 +144,36 @@ def normalised(q: FloatArray) -> FloatArray:
     norm = np.sqrt(x * x + y * y + z * z + w * w)  # written out: a sum over an axis of 4 is slow
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.asarray(q / norm[..., None])
+
+
+def zyx_degrees_quaternions(azimuth: FloatArray, elevation: FloatArray, roll: FloatArray) -> FloatArray:
+    """``from_zyx_degrees`` element by element: (..., 4) quaternions from arrays of angles, the
+    same numbers (its two products with their zero terms left out, which can change no more
+    than the sign of a zero component)."""
+    half = [np.asarray(a) * (math.pi / 180.0) / 2.0 for a in (azimuth, elevation, roll)]  # as math.radians
+    sz, sy, sx = (np.sin(h) for h in half)
+    cz, cy, cx = (np.cos(h) for h in half)
+    x, y, z, w = -sz * sy, cz * sy, sz * cy, cz * cy  # about Z, then about the new Y
+    return np.stack([w * sx + x * cx, y * cx + z * sx, -(y * sx) + z * cx, w * cx - x * sx], axis=-1)
+
+
+def zyx_degrees(q: FloatArray) -> FloatArray:
+    """``to_zyx_degrees`` element by element: (..., 3) azimuth, elevation, roll of (..., 4)
+    quaternions. numpy's arcsin and arctan2 may differ from the C library's in the last bit."""
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    azimuth = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    elevation = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
+    roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    degrees: FloatArray = np.stack([azimuth, elevation, roll], axis=-1) * (180.0 / math.pi)  # as math.degrees
+    return degrees
+
+
+def matrices(q: FloatArray) -> FloatArray:
+    """``to_matrix`` element by element: (..., 9) rotation matrices, row by row, of (..., 4) quaternions."""
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    rows = (
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    )  # fmt: skip
+    return np.stack(rows, axis=-1)

@@ -14,10 +14,14 @@ refused with an error frame (in ASCII mode, a line of text).
 
 from __future__ import annotations
 
+import itertools
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import numpy.typing as npt
 
 from capd import quat
 from capd.clock import Clock
@@ -25,6 +29,7 @@ from capd.drivers.liberty import protocol as lp
 from capd.simulators import SimulatedDevice
 from capd.simulators.faults import started
 from capd.simulators.line import LineUnit
+from capd.simulators.motion import true_poses
 
 if TYPE_CHECKING:
     from capd.simulators.pty import SerialModel
@@ -42,6 +47,8 @@ USB_PRODUCT = {"liberty": 0xFF20, "patriot": 0xEF20}  # the HS models, firmware 
 USB_BAUD_EQUIVALENT = 12_000_000  # a full-speed USB pipe, never the bottleneck
 BOOT_S = 1.0  # after a power cycle the unit ignores the host this long
 DEFAULT_HEMISPHERE = (1.0, 0.0, 0.0)
+CYCLES_AHEAD = 48  # continuous cycles encoded in one pass (0.2 s at 240 Hz): motion is a function of time
+Cycle = tuple[bytes, list[int]]  # a cycle's frames joined, and where each station's ends
 
 
 @dataclass
@@ -59,6 +66,7 @@ class LibertyModel(LineUnit[lp.Command]):
     hemispheres: dict[int, tuple[float, float, float]] = field(default_factory=dict)
     _timestamp_origin_ns: int = 0
     _next_cycle: int | None = None  # the index of the next cycle to send while continuous
+    _ahead: tuple[tuple[object, ...], int, list[Cycle]] | None = None  # (set-up, first cycle, cycles)
 
     def __post_init__(self) -> None:
         if self.family not in RATE_HZ:
@@ -113,12 +121,76 @@ class LibertyModel(LineUnit[lp.Command]):
             sync=0,
         )
 
-    def _frame(self, station: int, t_ns: int, command: int) -> bytes:
-        record = self.record_for(station, t_ns, command)
-        if self.binary:
-            return lp.encode_pno(record, self.lists.get(station, lp.DEFAULT_OUTPUT_LIST))
-        values = (*(record.position or ()), *(record.euler or ()))
-        return (f"{station:2d}" + "".join(f"{v:9.3f}" for v in values)).encode("ascii") + lp.CRLF
+    def _cycles(self, stations: list[int], sampled_ns: list[int], command: int) -> list[Cycle]:
+        """The frames of ``stations`` in cycles sampled at ``sampled_ns``, each cycle's joined and
+        where each station's frame ends in it: ``record_for`` and ``lp.encode_pno`` for every
+        station and cycle, in one array pass (motion, axes, encoding)."""
+        if not stations:
+            return [(b"", [])] * len(sampled_ns)
+        t_ns = np.array(sampled_ns, dtype=np.int64)
+        positions, orientations = true_poses(stations, (t_ns - self._origin_ns) / 1e9)
+        units = UNITS_PER_METRE[self.metric]
+        positions = positions * np.array([units, -units, -units])  # the unit's axes: X forward, Z down
+        toward = np.array([self.hemispheres.get(s, DEFAULT_HEMISPHERE) for s in stations])
+        behind = (positions * toward).sum(axis=-1, keepdims=True) < 0  # in_hemisphere's test
+        positions = np.where(behind, -positions, positions)
+        wire = orientations * np.array([1.0, -1.0, -1.0, 1.0])  # quat.flip_y_z
+        if not self.binary:
+            euler = quat.zyx_degrees(wire)
+            return [self._ascii_cycle(stations, positions[k], euler[k]) for k in range(len(sampled_ns))]
+        lists = [self.lists.get(s, lp.DEFAULT_OUTPUT_LIST) for s in stations]
+        each: dict[str, Callable[[], npt.NDArray[Any]]] = {  # per station and cycle: (cycles, stations, ...)
+            "position": lambda: positions,
+            "quaternion": lambda: wire[..., [3, 0, 1, 2]],
+            "euler": lambda: quat.zyx_degrees(wire),
+            "matrix": lambda: quat.matrices(wire),
+        }
+        frame_counts = [self.frame_count_at(t) & 0xFFFFFFFF for t in sampled_ns]
+        per_cycle = {  # per cycle: (cycles, 1), the same for every station
+            "timestamp_ms": ((t_ns - self._timestamp_origin_ns) // 1_000_000 & 0xFFFFFFFF)[:, None],
+            "frame_count": np.array(frame_counts, dtype=np.int64)[:, None],
+            "stylus": np.zeros((1, 1)),
+            "distortion": np.zeros((1, 1)),
+            "sync": np.zeros((1, 1)),
+        }
+        station_numbers = np.array(stations)
+        ends = list(itertools.accumulate(map(_frame_size, lists)))
+        cycles = np.empty((len(sampled_ns), ends[-1]), dtype=np.uint8)
+        for items in dict.fromkeys(lists):  # each output list in use, its stations in one pass
+            columns = [k for k, listed in enumerate(lists) if listed == items]
+            values = {n: each[n]()[:, columns] if n in each else per_cycle[n] for n in lp.listed_fields(items)}
+            shape = (len(sampled_ns), len(columns))
+            frames = lp.encode_pno_frames(
+                self.preamble, np.broadcast_to(station_numbers[columns], shape), command, values, items
+            )
+            if len(columns) == len(stations):  # one list for all: the frames are the cycles
+                cycles = frames.reshape(len(sampled_ns), -1)
+                break
+            for frame, column in enumerate(columns):
+                cycles[:, ends[column] - frames.shape[-1] : ends[column]] = frames[:, frame]
+        return [(row.tobytes(), ends) for row in cycles]
+
+    @staticmethod
+    def _ascii_cycle(stations: list[int], positions: npt.NDArray[np.float64], euler: npt.NDArray[np.float64]) -> Cycle:
+        lines = [
+            (f"{station:2d}" + "".join(f"{v:9.3f}" for v in (*p, *e))).encode("ascii") + lp.CRLF
+            for station, p, e in zip(stations, positions.tolist(), euler.tolist(), strict=True)
+        ]
+        return b"".join(lines), list(itertools.accumulate(map(len, lines)))
+
+    def _streamed(self, cycle: int) -> tuple[list[int], bytes]:
+        """The stations and frames of continuous cycle ``cycle``, from the batch encoded ahead
+        (``CYCLES_AHEAD`` cycles in one pass), encoded again when the set-up changed."""
+        stations = self._stations()
+        setup = (
+            tuple(stations), self.binary, self.metric, tuple(sorted(self.lists.items())),
+            tuple(sorted(self.hemispheres.items())), self._origin_ns, self._timestamp_origin_ns, self.rate_hz,
+        )  # fmt: skip
+        ahead = self._ahead
+        if ahead is None or ahead[0] != setup or not ahead[1] <= cycle < ahead[1] + len(ahead[2]):
+            sampled = [self.cycle_start_ns(c) for c in range(cycle, cycle + CYCLES_AHEAD)]
+            ahead = self._ahead = (setup, cycle, self._cycles(stations, sampled, lp.CMD_CONTINUOUS))
+        return stations, ahead[2][cycle - ahead[1]][0]
 
     def _stations(self) -> list[int]:
         return sorted(self.connected)
@@ -221,8 +293,10 @@ class LibertyModel(LineUnit[lp.Command]):
 
     def _single(self, now_ns: int) -> None:
         sampled = self.cycle_start_ns(self.frame_count_at(now_ns))
-        for station in self._stations():
-            self._send_records(self._frame(station, sampled, lp.CMD_SINGLE), [station], sampled, ready_ns=now_ns)
+        stations = self._stations()
+        ((frames, ends),) = self._cycles(stations, [sampled], lp.CMD_SINGLE)
+        for station, start, end in zip(stations, [0, *ends], ends, strict=False):
+            self._send_records(frames[start:end], [station], sampled, ready_ns=now_ns)
 
     def _reset(self, now_ns: int) -> None:
         self.continuous = self.binary = self.metric = False
@@ -250,8 +324,7 @@ class LibertyModel(LineUnit[lp.Command]):
         cycle_ns = self.cycle_ns
         while self.continuous and self._next_cycle is not None and self.cycle_start_ns(self._next_cycle) <= now_ns:
             sampled = self.cycle_start_ns(self._next_cycle)
-            stations = self._stations()
-            frames = b"".join(self._frame(s, sampled, lp.CMD_CONTINUOUS) for s in stations)
+            stations, frames = self._streamed(self._next_cycle)
             if frames:
                 self._send_records(frames, stations, sampled, drop_late_ns=cycle_ns)
             self._next_cycle += 1
@@ -259,6 +332,10 @@ class LibertyModel(LineUnit[lp.Command]):
 
     def _cycle_due_ns(self) -> int | None:
         return None if self._next_cycle is None else self.cycle_start_ns(self._next_cycle)
+
+
+def _frame_size(items: tuple[int, ...]) -> int:
+    return lp.HEADER_LENGTH + sum(map(lp.item_size, items))
 
 
 def family_model(family: str, params: Mapping[str, str]) -> LibertyModel:

@@ -6,6 +6,17 @@ to another baud rate than the unit's (the pty carries the termios speed the host
 driver at the wrong rate sees junk, not silence. ``link_path`` keeps a stable symlink to the
 current pty, as udev's ``/dev/serial/by-id`` names do, so a dropped line can come back under
 the same name.
+
+A unit never takes back bytes it has put on the line; when the host does not read and the
+pty (about 20 KiB here) is full, the bytes it cannot take are lost, as on a real port whose
+kernel buffers are full (those hold 640 KiB on current kernels: a pty loses sooner). The
+server counts them (``bytes_lost``) and how late it wrote (``most_late_ns``, ``late_writes``:
+after the model said the bytes were out), with the bytes lost in those late writes apart
+(``bytes_lost_late``): a simulator that fell behind and wrote a backlog at once is the
+simulator's loss, not the host's. ``serve_together`` serves several units from one thread
+(one ``select`` over all their lines), as a simulator process standing in for a rack of
+units does: threads would only hand the interpreter to each other.
+standing in for a rack of units does.
 """
 
 from __future__ import annotations
@@ -16,7 +27,7 @@ import select
 import termios
 import threading
 import tty
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
 
@@ -33,6 +44,9 @@ _SPEEDS = {
     for rate in (1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600)
     if hasattr(termios, f"B{rate}")
 }
+
+
+LATE_NS = 2_000_000  # a write this long after its bytes were out on the simulated line is late
 
 
 class SerialModel(Protocol):
@@ -62,7 +76,11 @@ class PtyServer:
         self._master = -1
         self._slave = -1
         self.device_path = ""
-        self.bytes_out = 0
+        self.bytes_out = 0  # taken by the pty
+        self.bytes_lost = 0  # refused by a full pty: the host did not read them in time
+        self.bytes_lost_late = 0  # of those, refused in late writes
+        self.late_writes = 0
+        self.most_late_ns = 0
         self.open()
 
     def open(self) -> str:
@@ -108,38 +126,73 @@ class PtyServer:
             return True
         return _SPEEDS.get(speed, self.model.baud) == self.model.baud
 
+    @property
+    def is_open(self) -> bool:
+        return self._master >= 0
+
+    def fileno(self) -> int:
+        return self._master
+
     def serve_once(self, max_wait_s: float) -> None:
         """Move bytes both ways once, waiting at most ``max_wait_s`` for the host or the model."""
-        now = self.clock.now_ns()
-        due = self.model.next_event_ns()
-        wait = max_wait_s if due is None else min(max_wait_s, max(0.0, (due - now) / 1e9))
-        readable, _, _ = select.select([self._master], [], [], wait)
-        now = self.clock.now_ns()
+        exchange_once([self], max_wait_s)
+
+    def exchange(self, readable: bool, due_ns: int | None, now_ns: int) -> None:
+        """Take what the host sent (``readable``), then write what the model has put on the line
+        by ``now_ns`` (due, by the model, at ``due_ns``)."""
         if readable:
             try:
                 data = os.read(self._master, 4096)
             except OSError:
                 data = b""
             if data:
-                self.model.receive(data if self._line_matches() else garble(data), now)
-        out = self.model.poll(now)
-        if out:
-            try:
-                os.write(self._master, out if self._line_matches() else garble(out))
-                self.bytes_out += len(out)
-            except BlockingIOError:
-                pass  # the host is not reading and the pty buffer is full: the unit's bytes are lost
+                self.model.receive(data if self._line_matches() else garble(data), now_ns)
+        out = self.model.poll(now_ns)
+        if not out:
+            return
+        late_ns = now_ns - due_ns if due_ns is not None else 0
+        try:
+            written = os.write(self._master, out if self._line_matches() else garble(out))
+        except BlockingIOError:
+            written = 0  # the host is not reading and the pty is full
+        self.bytes_out += written
+        self.bytes_lost += len(out) - written
+        self.most_late_ns = max(self.most_late_ns, late_ns)
+        if late_ns > LATE_NS:
+            self.late_writes += 1
+            self.bytes_lost_late += len(out) - written
 
     def serve(self, stop: threading.Event) -> None:
         """Serve until ``stop`` is set (the pipeline runs this on a thread of its own)."""
-        while not stop.is_set():
-            if self._master < 0:
-                stop.wait(0.02)  # the line is down until ``open`` brings it back
-                continue
-            try:
-                self.serve_once(0.05)
-            except (OSError, ValueError):
-                continue  # the line was hung up under us; the next turn sees it
+        serve_together([self], stop)
+
+
+def exchange_once(servers: Sequence[PtyServer], max_wait_s: float) -> None:
+    """Move bytes both ways once on each of ``servers`` (open ones, on one clock), waiting at
+    most ``max_wait_s`` for a host or a model's next event."""
+    clock = servers[0].clock
+    now = clock.now_ns()
+    due = [server.model.next_event_ns() for server in servers]
+    soonest = min((t for t in due if t is not None), default=None)
+    wait = max_wait_s if soonest is None else min(max_wait_s, max(0.0, (soonest - now) / 1e9))
+    readable, _, _ = select.select(servers, [], [], wait)
+    now = clock.now_ns()
+    for server, due_ns in zip(servers, due, strict=True):
+        server.exchange(server in readable, due_ns, now)
+
+
+def serve_together(servers: Sequence[PtyServer], stop: threading.Event) -> None:
+    """Serve ``servers`` from this thread until ``stop`` is set; a hung-up line is left out
+    until ``open`` brings it back."""
+    while not stop.is_set():
+        live = [server for server in servers if server.is_open]
+        if not live:
+            stop.wait(0.02)  # every line is down
+            continue
+        try:
+            exchange_once(live, 0.05)
+        except (OSError, ValueError):
+            continue  # a line was hung up under us; the next turn sees it
 
 
 def serve_on_pty(

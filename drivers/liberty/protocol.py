@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import operator
 import struct
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -108,6 +109,11 @@ def check_output_list(items: tuple[int, ...]) -> None:
         item_size(item)
     if len(names) != len(set(names)):
         raise ValueError(f"output list {items} names a value twice")
+
+
+def listed_fields(items: tuple[int, ...]) -> list[str]:
+    """The ``PnoRecord`` fields output list ``items`` carries, in its order."""
+    return [_VALUE_ITEMS[item][0] for item in items if item in _VALUE_ITEMS]
 
 
 class PnoRecord(NamedTuple):
@@ -315,6 +321,35 @@ def encode_record(record: Record, items: tuple[int, ...] = DEFAULT_OUTPUT_LIST) 
     if isinstance(record, IdentityRecord):
         return encode_identity(record)
     return encode_reply(record)
+
+
+def encode_pno_frames(
+    preamble: bytes,
+    stations: npt.NDArray[np.integer[Any]],
+    command: int,
+    values: Mapping[str, npt.ArrayLike],
+    items: tuple[int, ...],
+) -> npt.NDArray[np.uint8]:
+    """Many P&O frames in one pass, each the bytes ``encode_pno`` gives for it (the simulator's
+    half, for a whole cycle or batch of cycles): one frame per element of ``stations`` (any
+    shape), laid out by ``items``, as rows of bytes (``stations.shape`` + (frame size,)).
+    ``values`` holds each value the list names under ``PnoRecord``'s field names, broadcast
+    against ``stations`` (position (..., 3), timestamp_ms (...), ...); the error byte is 0."""
+    dtype, separators = _frame_dtype(items)
+    frames = np.zeros(stations.shape, dtype)
+    frames["preamble"] = np.frombuffer(preamble, "<u2")[0]
+    frames["station"] = stations
+    frames["command"] = command
+    frames["size"] = dtype.itemsize - HEADER_LENGTH
+    for name, expected in separators:
+        frames[name] = expected
+    for item in items:
+        if item in _VALUE_ITEMS:
+            name = _VALUE_ITEMS[item][0]
+            if name not in values:
+                raise ValueError(f"no {name} given for output-list item {item}")
+            frames[name] = values[name]
+    return frames.view(np.uint8).reshape(*stations.shape, dtype.itemsize)
 
 
 _RECORD_FIELDS = PnoRecord._fields
