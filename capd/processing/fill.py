@@ -34,7 +34,7 @@ counted.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -45,16 +45,19 @@ from capd.processing.fill_kernels import (
     Model,
     Motion,
     Rates,
+    Regression,
     Statistics,
     distance_spread,
     donor_count,
     fit_deformation,
     fit_live_model,
+    fit_regression,
     horizon_errors,
     learn,
     local_places,
     predict,
     rank_donors,
+    regress,
     warm_up_live,
 )
 from capd.processing.gaps import (
@@ -87,22 +90,34 @@ def _donor_weights(spread: FloatArray) -> FloatArray:
 _MODEL_ROWS = 160  # frames an offline deformation model is fitted on, at most
 _LIVE_MODEL_ROWS = 128  # the same when a gap opens live: the fit must stay well under a millisecond
 _NO_MODEL: Model = (np.zeros(0, dtype=np.intp), np.zeros((0, 3)), np.zeros(3))  # a rigid prediction only
-_NO_SHARE = np.zeros(0)  # a live gap without a constant-velocity share: rigid only
-_SCORED_STARTS = 32  # frames of the history a gap's two predictions are scored from, at most
-_LEAST_SHARE = 0.01  # of constant velocity worth extrapolating for; under it the prediction stays rigid
+_NO_SHARES = np.zeros((3, 0))  # a live gap without scores to blend by: rigid only
+_SCORED_STARTS = 32  # frames of the history a gap's rigid and constant-velocity predictions are scored from
+_REGRESSION_STARTS = 64  # frames of the history a gap's regression learns from, at most (all its horizons)
+_REGRESSION_RIDGE = 0.1  # per row, on unit features: a second of history gives tens of rows for ~27 weights
+# The regression is scored on the newest quarter of the pairs it learns from, left out of its fit,
+# the other two on starts spread over the history; its scores still read low, so the blend counts
+# its mean square errors four times. On bench/gapfill.py's 100 ms gaps (cmu_85_02 / pc_real every
+# marker / pc_real gap-free, median mm): 1×: 3.22 / 4.38 / 6.14, 4×: 3.08 / 3.50 / 5.83, 8×: 3.08 /
+# 3.40 / 6.71; without the regression 3.01 / 3.45 / 9.65.
+_REGRESSION_DOUBT = 4.0
+_LEAST_SHARE = 0.01  # of a prediction worth computing for; under it the blend leaves it out
+_RIGID, _CONSTANT, _REGRESSED = 0, 1, 2  # a live gap's predictions, in their blend's rows
 
 
 @dataclass(frozen=True)
 class _DonorSet:
     """A live gap's donors (chosen when it opens), their weights, every usable candidate ranked,
-    where the donors were when the marker was last seen (the rigid fit's source), and per frame
-    into the gap the share of the constant-velocity prediction in the blend (empty: none)."""
+    where the donors were when the marker was last seen (the rigid fit's source), the scores of
+    its rigid and constant-velocity predictions on the history at the filler's horizons (2, H;
+    empty: none), and per frame into the gap the share of its rigid, constant-velocity and
+    regression predictions in the blend (3, F; F = 0: rigid only)."""
 
     donors: IndexArray
     weights: FloatArray
     ranked: IndexArray
     source: FloatArray
-    constant_share: FloatArray
+    errors: FloatArray
+    shares: FloatArray
 
     @property
     def donor_set(self) -> DonorSet:
@@ -131,9 +146,12 @@ class LiveFiller:
         link_peers: Sequence[Sequence[int]] | None = None,
         neighbours: int = 4,
         history_s: float = 3.0,
+        regressors: int = 8,
     ) -> None:
         count = len(candidates)
         self.neighbours = neighbours
+        self.regressors = regressors
+        self.regressions: dict[int, tuple[Regression, FloatArray]] = {}  # and the marker's relative velocity
         self.history_frames = round(history_s * rate_hz)
         self.recency_frames = 2.0 * rate_hz  # the deformation model weighs the last two seconds most
         self.models: dict[int, Model] = {}
@@ -196,6 +214,7 @@ class LiveFiller:
         for marker in [m for m in self.donor_sets if valid[m]]:
             del self.donor_sets[marker]
             self.models.pop(marker, None)
+            self.regressions.pop(marker, None)
         filled = np.zeros_like(valid)
         missing = np.flatnonzero(~valid)
         if missing.size == 0:
@@ -205,30 +224,63 @@ class LiveFiller:
         for marker in missing.tolist():
             if self.candidates[marker].size == 0:
                 continue  # a channel the skeleton does not place (a model output, an unlabelled point)
-            prediction = self._rigid_prediction(marker, positions, valid, history)
-            if prediction is not None and self.frames_missing[marker] == 1:
+            prediction = self._prediction(marker, positions, valid, history)
+            if prediction is not None and self.frames_missing[marker] == 1 and marker in self.donor_sets:
                 self.awaiting_fit.append(marker)
-            if prediction is not None:
-                prediction = self._with_velocity(marker, prediction, positions, valid)
-            else:
-                prediction = self._extrapolate(marker, positions, valid)
             if prediction is not None:
                 out[marker] = prediction
                 filled[marker] = True
-        self._fit_one(valid, history)
+        fitted = self._fit_one(valid, history)
+        if fitted is not None and filled[fitted]:  # its models serve from the frame they were fitted on
+            prediction = self._prediction(fitted, positions, valid, history)
+            if prediction is not None:
+                out[fitted] = prediction
         self.last_step = (positions, valid, out, filled)
         return out, filled
 
-    def _fit_one(self, valid: BoolArray, history: History | None) -> None:
-        """Fit the deformation model of the oldest gap still waiting for one."""
+    def _prediction(
+        self, marker: int, positions: FloatArray, valid: BoolArray, history: History | None
+    ) -> FloatArray | None:
+        """A missing marker's prediction in this frame (the blend of its donors' rigid motion,
+        constant velocity and its regression), or None when nothing predicts it."""
+        rigid = self._rigid_prediction(marker, positions, valid, history)
+        if rigid is None:
+            return self._extrapolate(marker, positions, valid)
+        return self._blended(marker, rigid, positions, valid)
+
+    def _fit_one(self, valid: BoolArray, history: History | None) -> int | None:
+        """Fit the models of the oldest gap still waiting for them (the deformation model and
+        the regression); returns its marker, or None when none was fitted."""
         while self.awaiting_fit:
             marker = self.awaiting_fit.pop(0)
-            if valid[marker] or marker not in self.donor_sets or history is None or self.neighbours == 0:
+            if valid[marker] or marker not in self.donor_sets or history is None:
                 continue
-            model = self._fit(marker, history)
+            model = self._fit(marker, history) if self.neighbours > 0 else None
             if model is not None:
                 self.models[marker] = model
+            self._fit_regression(marker, history)
+            return marker
+        return None
+
+    def _fit_regression(self, marker: int, history: History) -> None:
+        """Learn how the gap's marker moves with its most rigid candidates (``fit_regression``)
+        and blend that prediction in by its score beside the other two."""
+        chosen = self.donor_sets[marker]
+        if self.regressors == 0 or chosen.errors.size == 0:
             return
+        markers = np.ascontiguousarray(chosen.ranked[: self.regressors])
+        fitted, coefficients, errors, velocity = fit_regression(
+            history._replace(kept=min(history.kept, self.history_frames)),
+            marker,
+            markers,
+            self.scored_horizons,
+            (_REGRESSION_STARTS, _REGRESSION_RIDGE),
+        )
+        if not fitted or not np.isfinite(errors).any():
+            return
+        self.regressions[marker] = ((markers, coefficients), velocity)
+        scores = np.vstack([chosen.errors, errors[None] * _REGRESSION_DOUBT])
+        self.donor_sets[marker] = replace(chosen, shares=self._shares(scores))
 
     def _rigid_prediction(
         self, marker: int, positions: FloatArray, valid: BoolArray, history: History | None
@@ -238,7 +290,7 @@ class LiveFiller:
 
         The donors are chosen when the gap opens and kept while they stay in view, so the
         prediction does not jump as rankings shift; a lost donor means choosing again, and
-        scoring them again against constant velocity on the ``history`` (``_velocity_share``).
+        scoring them again against constant velocity on the ``history`` (``_scores``).
         """
         anchor = self.reference[marker, marker]
         chosen = self.donor_sets.get(marker)
@@ -254,23 +306,22 @@ class LiveFiller:
             return None
         donors = ranked[:count]
         weights = _donor_weights(spread[:count])
-        share = self._velocity_share(marker, (donors, weights), history)
-        chosen = _DonorSet(donors, weights, ranked, self.reference[marker, donors], share)
+        self.regressions.pop(marker, None)  # learnt on the donors just lost
+        errors = self._scores(marker, (donors, weights), history)
+        shares = self._shares(errors) if errors.size else _NO_SHARES
+        chosen = _DonorSet(donors, weights, ranked, self.reference[marker, donors], errors, shares)
         self.donor_sets[marker] = chosen
         _, prediction = predict(positions, valid, chosen.donor_set, anchor, _NO_MODEL)
         return prediction
 
-    def _velocity_share(
-        self, marker: int, donors: tuple[IndexArray, FloatArray], history: History | None
-    ) -> FloatArray:
-        """Per frame into the gap (up to ``max_extrapolate_frames``), the share of constant
-        velocity in the marker's prediction: both predictions carry the marker over the measured
-        history and are weighed by the inverse square of their mean square errors there, so a
-        marker whose donors do not move rigidly with it (none does, or the take is starting and
-        they were ranked on a few frames) leans on its own motion, and one on a rigid cluster
-        does not. Empty without a history to score on."""
+    def _scores(self, marker: int, donors: tuple[IndexArray, FloatArray], history: History | None) -> FloatArray:
+        """The mean square errors (2, H) of the donors' rigid motion and of constant velocity
+        carrying the marker over the measured history at each of ``scored_horizons`` frames
+        ahead, or empty without a history that scores both: a marker whose donors do not move
+        rigidly with it (none does, or the take is starting and they were ranked on a few
+        frames) leans on the other predictions, and one on a rigid cluster does not."""
         if history is None or self.max_extrapolate_frames == 0:
-            return _NO_SHARE
+            return _NO_SHARES
         columns, weights = donors
         errors = horizon_errors(
             history._replace(kept=min(history.kept, self.history_frames)),
@@ -279,24 +330,45 @@ class LiveFiller:
             self.scored_horizons,
             _SCORED_STARTS,
         )
-        if not np.isfinite(errors).all():
-            return _NO_SHARE
-        inverse = 1.0 / np.maximum(errors, 1e-18) ** 2
-        ahead = np.arange(1, self.max_extrapolate_frames + 1)
-        share: FloatArray = np.interp(ahead, self.scored_horizons, inverse[1] / (inverse[0] + inverse[1]))
-        return share
+        return errors if np.isfinite(errors).all() else _NO_SHARES
 
-    def _with_velocity(self, marker: int, rigid: FloatArray, positions: FloatArray, valid: BoolArray) -> FloatArray:
-        """The rigid prediction blended with constant velocity by the gap's share of it."""
+    def _shares(self, errors: FloatArray) -> FloatArray:
+        """Per prediction (rigid, constant velocity, regression; rows of ``errors`` at the scored
+        horizons, a missing row none) and frame into the gap up to ``max_extrapolate_frames``,
+        its share of the blend: the inverse square of its mean square error there, normalised."""
+        inverse = np.zeros((3, errors.shape[1]))
+        inverse[: errors.shape[0]] = 1.0 / np.maximum(errors, 1e-18) ** 2
+        inverse /= inverse.sum(axis=0)
+        ahead = np.arange(1, self.max_extrapolate_frames + 1)
+        return np.stack([np.interp(ahead, self.scored_horizons, row) for row in inverse])
+
+    def _blended(self, marker: int, rigid: FloatArray, positions: FloatArray, valid: BoolArray) -> FloatArray:
+        """The rigid prediction blended with constant velocity and the regression by the gap's
+        shares of them (each share renormalised over the predictions this frame has)."""
         missing_for = int(self.frames_missing[marker])
-        share = self.donor_sets[marker].constant_share
-        if missing_for > share.size or share[missing_for - 1] < _LEAST_SHARE:
+        shares = self.donor_sets[marker].shares
+        if missing_for > shares.shape[1]:
             return rigid
-        guess = self._extrapolate(marker, positions, valid)
-        if guess is None:
+        share = shares[:, missing_for - 1]
+        total = share[_RIGID]
+        blend = share[_RIGID] * rigid
+        if share[_CONSTANT] >= _LEAST_SHARE:
+            guess = self._extrapolate(marker, positions, valid)
+            if guess is not None:
+                total += share[_CONSTANT]
+                blend = blend + share[_CONSTANT] * guess
+        learnt = self.regressions.get(marker)
+        if learnt is not None and share[_REGRESSED] >= _LEAST_SHARE:
+            regression, velocity = learnt
+            motion = (self.reference[marker], velocity * missing_for)
+            seen, regressed = regress(positions, valid, marker, regression, motion)
+            if seen:
+                total += share[_REGRESSED]
+                blend = blend + share[_REGRESSED] * regressed
+        if total < _LEAST_SHARE:
             return rigid
-        blended: FloatArray = rigid + share[missing_for - 1] * (guess - rigid)
-        return blended
+        result: FloatArray = blend / total
+        return result
 
     def _fit(self, marker: int, history: History) -> Model | None:
         """The gap's deformation model (neighbours, linear, constant), or None without the data.

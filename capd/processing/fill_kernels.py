@@ -55,6 +55,7 @@ class Rates(NamedTuple):
 
 
 _RIDGE = 1e-4  # of a deformation fit, per frame, on standardised features
+_FOLDS = 4  # a live regression's cross-validation folds, contiguous in time
 _MIN_FLATNESS = 0.2  # donors whose second spread axis is under this share of the first are collinear
 
 
@@ -403,6 +404,181 @@ def horizon_errors(history: History, marker: int, donor_set: DonorSet, horizons:
     return squares
 
 
+Regression = tuple[IndexArray, FloatArray]  # markers (K,), coefficients (3·K + 3, 3)
+
+
+@kernel
+def fit_regression(
+    history: History, marker: int, markers: IndexArray, horizons: IndexArray, settings: tuple[int, float]
+) -> tuple[bool, FloatArray, FloatArray, FloatArray]:
+    """How a live gap's marker moves with ``markers`` (K,), learnt on the measured ``history`` (a
+    ring read in place, as in ``fit_live_model``): coefficients (3·K + 3, 3), the mean square
+    error (H,) they would have made on each of ``horizons`` (H,) frames ahead, and the marker's
+    velocity relative to the markers' centroid in the newest frame it was seen in (per frame,
+    smoothed); False without the data, or when that newest frame does not give a velocity.
+
+    A marker with no rigid partner (across a joint from the others) still moves as a function of
+    them: from a frame where it was seen to ``h`` frames later, its step relative to their centroid
+    is regressed (ridge ``ridge`` per row, on features scaled to unit mean square) on their steps
+    relative to that centroid and on ``h`` times its own velocity relative to it then (per frame,
+    smoothed as ``learn`` smooths velocities): the pairs are taken from up to ``starts`` frames of the history, at
+    every horizon. The errors are cross-validated by stretches of time (each quarter of the pairs
+    predicted by the fit on the other three), so they compare with the other predictions' scores,
+    which are out of sample as a gap is.
+    """
+    positions, seen, written, kept = history.positions, history.valid, history.written, history.kept
+    starts, ridge = settings
+    capacity = positions.shape[0]
+    count = markers.size
+    width = 3 * count + 3
+    horizon = horizons.size
+    stride = max(1, (kept - horizons[horizon - 1]) // max(starts, 1))
+    design = np.empty(((kept // stride + 1) * horizon, width))
+    target = np.empty((design.shape[0], 3))
+    row_horizon = np.empty(design.shape[0], dtype=np.intp)
+    rows = 0
+    velocity = np.zeros(3)
+    moving = False
+    step = np.empty(3)
+    unused = np.empty(3 * count)
+    for age in range(kept - 1, -1, -1):  # oldest first, the velocity following the marker's steps
+        slot = (written - 1 - age) % capacity
+        if not seen[slot, marker] or not _all_seen(seen[slot], markers):
+            moving = False
+            continue
+        previous = (slot - 1) % capacity
+        if age < kept - 1 and seen[previous, marker] and _all_seen(seen[previous], markers):
+            _relative_steps((positions[previous], positions[slot]), marker, markers, (step, unused))
+            for i in range(3):
+                velocity[i] = 0.5 * velocity[i] + 0.5 * step[i] if moving else step[i]
+            moving = True
+        else:
+            moving = False
+        if not moving or age % stride != 0:
+            continue
+        for n in range(horizon):
+            h = horizons[n]
+            if h > age:
+                break
+            ahead = (slot + h) % capacity
+            if not seen[ahead, marker] or not _all_seen(seen[ahead], markers):
+                continue
+            _relative_steps((positions[slot], positions[ahead]), marker, markers, (target[rows], design[rows]))
+            for i in range(3):
+                design[rows, 3 * count + i] = h * velocity[i]
+            row_horizon[rows] = n
+            rows += 1
+    errors = np.full(horizon, np.inf)
+    if rows < 2 * width or not moving:
+        return False, np.zeros((width, 3)), errors, velocity
+    scale = np.zeros(width)
+    for r in range(rows):
+        for f in range(width):
+            scale[f] += design[r, f] ** 2 / rows
+    scale = np.sqrt(scale) + 1e-9
+    for r in range(rows):
+        for f in range(width):
+            design[r, f] /= scale[f]
+    # Per fold (a quarter of the rows, contiguous in time), the moments its rows add: the fit left
+    # without a fold is scored on it, so the errors are out of sample as a gap's prediction is.
+    grams = np.zeros((_FOLDS, width, width))
+    moments = np.zeros((_FOLDS, width, 3))
+    for r in range(rows):
+        fold = r * _FOLDS // rows
+        for f in range(width):
+            for g in range(f + 1):
+                grams[fold, f, g] += design[r, f] * design[r, g]
+            for j in range(3):
+                moments[fold, f, j] += design[r, f] * target[r, j]
+    squares = np.zeros(horizon)
+    counts = np.zeros(horizon)
+    coefficients = np.zeros((width, 3))
+    for left_out in range(_FOLDS - 1, _FOLDS + 1):  # the newest fold left out, then none: the coefficients returned
+        gram = np.zeros((width, width))
+        solved = np.zeros((width, 3))
+        for fold in range(_FOLDS):
+            if fold != left_out:
+                gram += grams[fold]
+                solved += moments[fold]
+        kept_rows = rows if left_out == _FOLDS else rows - (rows * (left_out + 1) // _FOLDS - rows * left_out // _FOLDS)
+        for f in range(width):
+            gram[f, f] += ridge * kept_rows
+        _solve_positive_definite(gram, solved)
+        if left_out == _FOLDS:
+            coefficients = solved
+            break
+        for r in range(rows * left_out // _FOLDS, rows * (left_out + 1) // _FOLDS):
+            for j in range(3):
+                residual = target[r, j]
+                for f in range(width):
+                    residual -= design[r, f] * solved[f, j]
+                squares[row_horizon[r]] += residual * residual
+            counts[row_horizon[r]] += 1.0
+    for f in range(width):
+        for j in range(3):
+            coefficients[f, j] /= scale[f]
+    for n in range(horizon):
+        if counts[n] > 0:
+            errors[n] = squares[n] / counts[n]
+    return True, coefficients, errors, velocity
+
+
+@kernel
+def regress(
+    positions: FloatArray, valid: BoolArray, marker: int, regression: Regression, motion: tuple[FloatArray, FloatArray]
+) -> tuple[bool, FloatArray]:
+    """A live gap's ``marker`` predicted by its ``regression`` (``fit_regression``'s markers and
+    coefficients) in this frame of ``positions`` (N, 3), or False when one of its markers is not
+    seen: ``motion`` is every marker (N, 3) in the frame the gap's marker was last seen in, and
+    its velocity relative to the markers' centroid there (``fit_regression``'s) times the frames since."""
+    markers, coefficients = regression
+    last, drift = motion
+    if not _all_seen(valid, markers):
+        return False, np.zeros(3)
+    count = markers.size
+    features = np.empty(3 * count)
+    step = np.empty(3)
+    _relative_steps((last, positions), marker, markers, (step, features))
+    result = np.empty(3)
+    for j in range(3):
+        centre = 0.0
+        for k in range(count):
+            centre += (positions[markers[k], j] - last[markers[k], j]) / count
+        result[j] = last[marker, j] + centre
+        for f in range(3 * count):
+            result[j] += features[f] * coefficients[f, j]
+        for i in range(3):
+            result[j] += drift[i] * coefficients[3 * count + i, j]
+    return True, result
+
+
+@kernel
+def _all_seen(valid: BoolArray, columns: IndexArray) -> bool:
+    """Whether every one of ``columns`` is seen in ``valid`` (N,)."""
+    seen = True
+    for k in range(columns.size):
+        seen = seen and valid[columns[k]]
+    return seen
+
+
+@kernel
+def _relative_steps(
+    frames: tuple[FloatArray, FloatArray], marker: int, markers: IndexArray, out: tuple[FloatArray, FloatArray]
+) -> None:
+    """Into ``out``'s step (3,) the step of ``marker`` from one of ``frames`` (N, 3) to the other
+    relative to the centroid of ``markers`` (K,), and into its features (3·K, at least) theirs."""
+    before, after = frames
+    step, features = out
+    count = markers.size
+    for i in range(3):
+        centre = 0.0
+        for k in range(count):
+            centre += (after[markers[k], i] - before[markers[k], i]) / count
+        step[i] = after[marker, i] - before[marker, i] - centre
+        for k in range(count):
+            features[3 * k + i] = after[markers[k], i] - before[markers[k], i] - centre
+
+
 @kernel
 def rank_donors(
     marker: int, candidates: IndexArray, valid: BoolArray, state: Statistics, count: int
@@ -543,4 +719,6 @@ def warm_up_live() -> None:
     history = History(np.repeat(positions[None], 8, axis=0), np.ones((8, count), dtype=bool), 8, 8)
     fit_live_model(history, 5, donor_set, (neighbours, positions), (1.0, 8))  # too few frames: no model
     horizon_errors(history, 5, donor_set, np.arange(1, 3), 4)
+    _, coefficients, _, _ = fit_regression(history, 5, neighbours, np.arange(1, 3), (4, 0.1))  # too few rows
+    regress(positions, valid, 5, (neighbours, coefficients), (positions, np.zeros(3)))
     predict(positions, valid, donor_set, positions[5], (neighbours, np.zeros((3 * neighbours.size, 3)), np.zeros(3)))
