@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import random
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from capd.drivers.trackir import protocol as tir
+from capd.drivers.trackir.blobs import stripes_to_blobs
 from capd.errors import ProtocolError
 
 
@@ -113,7 +115,7 @@ def _render(u: float, v: float, sigma: float) -> list[tir.Stripe]:
 
 def test_weighted_centroid_is_sub_pixel() -> None:
     stripes = _render(321.37, 210.81, 1.6) + _render(100.5, 400.25, 1.2)
-    blobs = tir.stripes_to_blobs(tir.stripe_table(stripes))
+    blobs = stripes_to_blobs(tir.stripe_table(stripes))
     assert blobs.shape == (2, 3)
     assert np.allclose(blobs[0, :2], [321.37, 210.81], atol=0.06)
     assert np.allclose(blobs[1, :2], [100.5, 400.25], atol=0.06)
@@ -122,8 +124,56 @@ def test_weighted_centroid_is_sub_pixel() -> None:
 
 def test_touching_runs_join_and_separate_runs_do_not() -> None:
     stripes = [tir.Stripe.uniform(10, 5, 8), tir.Stripe.uniform(11, 8, 9), tir.Stripe.uniform(11, 20, 22)]
-    blobs = tir.stripes_to_blobs(tir.stripe_table(stripes))
+    blobs = stripes_to_blobs(tir.stripe_table(stripes))
     assert len(blobs) == 2
     assert blobs[0, 2] == 6
     assert blobs[1].tolist() == [21.0, 11.0, 3.0]
-    assert tir.stripes_to_blobs(tir.stripe_table([])).shape == (0, 3)
+    assert stripes_to_blobs(tir.stripe_table([])).shape == (0, 3)
+
+
+def _blobs_by_definition(stripes: list[tir.Stripe]) -> list[tuple[float, float, int]]:
+    """Blobs straight from the definition: stripes joined while any two on neighbouring lines share
+    a column, numbered by their first stripe in line and column order; centroids by intensity."""
+    ordered = sorted(stripes, key=lambda s: (s.line, s.hstart))
+    group = list(range(len(ordered)))
+    changed = True
+    while changed:
+        changed = False
+        for i, a in enumerate(ordered):
+            for j, b in enumerate(ordered):
+                if abs(a.line - b.line) == 1 and a.hstart <= b.hstop and b.hstart <= a.hstop and group[j] > group[i]:
+                    group[j] = group[i]
+                    changed = True
+    blobs = []
+    for label in dict.fromkeys(group):
+        members = [s for s, g in zip(ordered, group, strict=True) if g == label]
+        total = sum(s.weight for s in members)
+        u = sum(s.hstart * s.weight + s.x_sum for s in members) / total
+        v = sum(s.line * s.weight for s in members) / total
+        blobs.append((u, v, sum(s.hstop - s.hstart + 1 for s in members)))
+    return blobs
+
+
+# Stripes crowded onto a few lines and columns, so that runs touch, nest and chain.
+crowded = st.builds(
+    lambda row, start, count, x_sum, weight: tir.Stripe(row, start, start + count - 1, x_sum, weight),
+    st.integers(0, 6), st.integers(0, 30), st.integers(1, 8), st.integers(0, 200), st.integers(1, 50),
+)  # fmt: skip
+
+
+@given(st.lists(crowded, max_size=30), st.randoms())
+def test_blobs_are_the_definitions_whatever_the_stripes_order(stripes: list[tir.Stripe], order: random.Random) -> None:
+    order.shuffle(stripes)
+    expected = _blobs_by_definition(stripes)  # after the shuffle: runs that start together keep its order
+    blobs = stripes_to_blobs(tir.stripe_table(stripes))
+    assert blobs.shape == (len(expected), 3)
+    assert np.allclose(blobs, np.array(expected).reshape(-1, 3))
+
+
+def test_a_frame_renumbered_is_the_frame_encoded_under_that_number() -> None:
+    stripes = [tir.Stripe(100, 300, 303, 10, 40), tir.Stripe(101, 299, 304, 20, 60)]
+    once = tir.encode_frame(tir.Frame.from_stripes(0, tir.SUBTYPE_STRIPES8, stripes))
+    for counter in (1, 0x12, 255, 256 + 7):
+        expected = tir.encode_frame(tir.Frame.from_stripes(counter, tir.SUBTYPE_STRIPES8, stripes))
+        assert tir.with_counter(once, counter) == expected
+        assert tir.decode_packet(tir.with_counter(once, counter)) == tir.decode_packet(expected)

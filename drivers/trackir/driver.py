@@ -47,6 +47,12 @@ class TrackIRDriver(Driver):
         self.options = options
         self.decoder = tir.PacketDecoder()
         self._last_counter: int | None = None
+        # The blob kernel (numba) only when a camera is read, not when `capd devices` lists the
+        # families; compiled (or loaded from the cache) now, not on the first frame.
+        from capd.drivers.trackir import blobs  # noqa: PLC0415
+
+        blobs.warm_up()
+        self._stripes_to_blobs = blobs.stripes_to_blobs
 
     @property
     def channels(self) -> list[int]:
@@ -117,7 +123,7 @@ class TrackIRDriver(Driver):
                 skipped = (packet.counter - self._last_counter - 1) % 256
                 status.extra["frames_lost"] = int(status.extra.get("frames_lost", 0)) + skipped
             self._last_counter = packet.counter
-            blobs = tir.stripes_to_blobs(packet.table)
+            blobs = self._stripes_to_blobs(packet.table)
             if len(blobs) > self.options.max_blobs:
                 status.extra["flooded"] = int(status.extra.get("flooded", 0)) + 1
                 status.last_error = (

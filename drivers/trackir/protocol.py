@@ -4,7 +4,8 @@ Facts follow ``shared/reference/protocols.md`` §6.1 (from linuxtrack). Commands
 OUT transfers; replies and frames are bulk IN transfers, one per read. A frame does not carry
 blob centroids but run-length stripes (a line, the first and last pixel of a run of lit pixels,
 and in the 8-byte TIR5 form the run's intensity sum and intensity-weighted x offset), which the
-host joins into blobs with sub-pixel weighted centroids (``stripes_to_blobs``).
+host joins into blobs with sub-pixel weighted centroids (``blobs.stripes_to_blobs``, compiled, so
+beside this module rather than in it).
 
 Layouts capd reads and writes:
 
@@ -32,7 +33,6 @@ import numpy as np
 import numpy.typing as npt
 
 from capd.errors import ProtocolError
-from capd.frame import FloatArray
 
 VENDOR = 0x131D
 PRODUCTS = {
@@ -216,16 +216,20 @@ def _encode_stripes8(table: StripeTable) -> bytes:
     return packed
 
 
+# The fields of an 8-byte stripe in a stripe table's column order: line, hstart, pixel count (made
+# hstop once decoded), x-sum, weight; each as (shift, mask) of the big-endian 64-bit value.
+_STRIPE8_SHIFTS = np.array([45, 54, 35, 15, 0], dtype=np.uint64)
+_STRIPE8_MASKS = np.array([0x1FF, 0x3FF, 0x3FF, 0xFFFFF, 0x7FFF], dtype=np.uint64)
+
+
 def _decode_stripes8(data: bytes | bytearray, start: int, size: int) -> StripeTable:
-    values = np.frombuffer(bytes(data[start : start + size]), dtype=">u8").astype(np.uint64)
-    hstart = (values >> np.uint64(54)).astype(np.int64)
-    line = ((values >> np.uint64(45)) & np.uint64(0x1FF)).astype(np.int64)
-    count = ((values >> np.uint64(35)) & np.uint64(0x3FF)).astype(np.int64)
-    x_sum = ((values >> np.uint64(15)) & np.uint64(0xFFFFF)).astype(np.int64)
-    weight = (values & np.uint64(0x7FFF)).astype(np.int64)
-    if len(values) and (count.min() == 0 or weight.min() == 0):
+    values = np.frombuffer(data, dtype=">u8", count=size // 8, offset=start)
+    fields = (values[:, None] >> _STRIPE8_SHIFTS) & _STRIPE8_MASKS
+    if not fields[:, 2::2].all():  # pixel count and weight
         raise ProtocolError("stripe of zero pixels or zero intensity")
-    return np.stack([line, hstart, hstart + count - 1, x_sum, weight], axis=1)
+    table: StripeTable = fields.astype(np.int64)
+    table[:, 2] += table[:, 1] - 1
+    return table
 
 
 def encode_frame(frame: Frame) -> bytes:
@@ -236,9 +240,18 @@ def encode_frame(frame: Frame) -> bytes:
         payload = b"".join(_encode_stripe4(s) for s in frame.stripes)
     else:
         raise ValueError(f"capd encodes stripe frames only, not subtype {frame.subtype}")
-    counter = frame.counter & 0xFF
-    check = counter ^ PACKET_TIR5 ^ frame.subtype ^ HEADER_XOR
-    return bytes([counter, PACKET_TIR5, frame.subtype, check]) + payload + len(payload).to_bytes(4, "big")
+    return _tir5_header(frame.counter, frame.subtype) + payload + len(payload).to_bytes(4, "big")
+
+
+def with_counter(transfer: bytes, counter: int) -> bytes:
+    """The TIR5 frame ``transfer`` (from ``encode_frame``) numbered ``counter`` instead: a frame's
+    stripes encoded once can be sent under each exposure's number (the header's check made again)."""
+    return _tir5_header(counter, transfer[2]) + transfer[4:]
+
+
+def _tir5_header(counter: int, subtype: int) -> bytes:
+    counter &= 0xFF
+    return bytes([counter, PACKET_TIR5, subtype, counter ^ PACKET_TIR5 ^ subtype ^ HEADER_XOR])
 
 
 def decode_packet(data: bytes | bytearray) -> Packet | None:
@@ -298,40 +311,6 @@ def _decode_tir4(data: bytes | bytearray) -> Frame:
             break
         stripes.append(stripe)
     return Frame.from_stripes(0, SUBTYPE_STRIPES4, stripes)
-
-
-def stripes_to_blobs(table: StripeTable) -> FloatArray:
-    """Blobs (K, 3) ``u, v, pixel count`` from stripes: runs on neighbouring lines that share a
-    column belong to one blob; the centroid is weighted by intensity (pixel centres at integer
-    coordinates). Blobs come out in the order of their first stripe."""
-    if not len(table):
-        return np.zeros((0, 3))
-    line, hstart, hstop, x_sum, weight = table.T
-    touching = (
-        (line[:, None] - line[None, :] == 1) & (hstart[:, None] <= hstop[None, :]) & (hstart[None, :] <= hstop[:, None])
-    )
-    first_of_pair, second_of_pair = np.nonzero(touching)
-    labels = np.arange(len(table))
-    while True:  # each stripe takes the smallest label among its touching ones, until none changes
-        spread = labels.copy()
-        np.minimum.at(spread, first_of_pair, labels[second_of_pair])
-        np.minimum.at(spread, second_of_pair, labels[first_of_pair])
-        spread = spread[spread]
-        if np.array_equal(spread, labels):
-            break
-        labels = spread
-    # Number blobs by their first stripe, as the camera lists them.
-    _, first, inverse = np.unique(labels, return_index=True, return_inverse=True)
-    order = np.argsort(first)
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    blob = rank[inverse]
-    count = len(order)
-    total = np.bincount(blob, weights=weight, minlength=count)
-    u = np.bincount(blob, weights=hstart * weight + x_sum, minlength=count) / total
-    v = np.bincount(blob, weights=line * weight, minlength=count) / total
-    pixels = np.bincount(blob, weights=hstop - hstart + 1, minlength=count)
-    return np.stack([u, v, pixels], axis=1)
 
 
 class PacketDecoder:
