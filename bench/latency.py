@@ -75,12 +75,14 @@ from pythonosc.osc_message_builder import OscMessageBuilder
 from pythonosc.osc_packet import OscPacket
 
 from capd.drivers.fastrak import protocol as ft
+from capd.drivers.liberty import protocol as lp
 from capd.drivers.links.serial import READ_SIZE
 from capd.frame import Channel, ChannelKind, Frame, RigLayout
 from capd.osc import ntp_timetag
 from capd.outputs.osc import FrameEncoder
 from capd.realtime import PRIORITY, lock_memory
 from capd.simulators.fastrak import FastrakModel
+from capd.simulators.liberty import LibertyModel
 
 CASES = {"4x120": (4, 120.0)}  # the burst case: a whole cycle per write
 # The real-unit case: a FASTRAK with four stations sharing its 120 Hz updates, one record per write.
@@ -209,6 +211,44 @@ def carried_latencies_ms(carried: dict[int, int], frames: list[tuple[int, int]])
     frame would be charged to the write before it, a whole cycle more."""
     results = [arrived - carried[key] for arrived, key in frames if key in carried]
     return np.array(results, dtype=np.float64) / 1e6
+
+
+class UnitWrites:
+    """Every write to a simulated unit's pty, with its time (just after ``os.write`` returned) and
+    whether the unit was streaming then (``streaming``): ``wrote`` is what a serving loop calls
+    (``latency_families.serve_unit``), ``stamped`` reads a Liberty's writes back."""
+
+    def __init__(self, streaming: Callable[[], bool] = lambda: True) -> None:
+        self.written: list[tuple[int, bytes, bool]] = []  # when, what, whether the unit was streaming
+        self._streaming = streaming
+
+    def wrote(self, out: bytes) -> None:
+        self.written.append((time.monotonic_ns(), out, self._streaming()))
+
+    def times(self) -> list[int]:
+        return [when for when, _, _ in self.written]
+
+    def stamped(self, model: LibertyModel, station: int) -> dict[int, tuple[int, int]]:
+        """For each timestamp (ms) the unit put on a record of ``station`` while streaming, the
+        write that carried it and the record's frame count: the Liberty's records read back with
+        the protocol module, in the output lists the driver configured."""
+        decoder = lp.RecordDecoder()
+        for listed, items in model.lists.items():
+            decoder.set_output_list(items, [listed])
+        carried: dict[int, tuple[int, int]] = {}
+        for when, data, streaming in self.written:
+            if not streaming:
+                continue
+            for record in decoder.feed(data):
+                if isinstance(record, lp.PnoRecord) and record.station == station and record.timestamp_ms is not None:
+                    carried.setdefault(record.timestamp_ms, (when, record.frame_count or 0))
+        return carried
+
+
+def write_times(stamped: dict[int, tuple[int, int]]) -> dict[int, int]:
+    """``UnitWrites.stamped``'s answer as {timestamp: when its write returned}, what
+    ``carried_latencies_ms`` matches frames with."""
+    return {stamp: when for stamp, (when, _) in stamped.items()}
 
 
 def summary(latencies: np.ndarray) -> str:

@@ -28,9 +28,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from latency import FrameArrivals, capd_on_a_pty, carried_latencies_ms, summary
+from latency import FrameArrivals, UnitWrites, capd_on_a_pty, carried_latencies_ms, summary, write_times
 
-from capd.drivers.liberty import protocol as lp
 from capd.simulators.faults import FaultableModel
 from capd.simulators.flock import FlockModel
 from capd.simulators.isotrak import IsotrakModel
@@ -118,45 +117,25 @@ def _serve(
     arrivals = FrameArrivals(f"/capd/bench/sensor/unit-{case.sensors}")
     model = case.model()
     liberty = model if isinstance(model, LibertyModel) else None  # a unit that stamps its records
-    written: list[tuple[int, bytes, bool]] = []  # when, what, whether the unit was streaming
+    writes = UnitWrites(lambda: liberty is None or liberty.continuous)
     settled_ns = serve_unit(
         model,
         master,
         receiver,
         capd,
         seconds,
-        wrote=lambda out: written.append((time.monotonic_ns(), out, liberty is None or liberty.continuous)),
+        wrote=writes.wrote,
         got=arrivals.receive,
         first_frame=lambda: bool(arrivals.frames),
         unit=case.family,
     )
     frames = [frame for frame in arrivals.frames if frame.arrived_ns >= settled_ns]
     if liberty is not None:
-        carried = {stamp: when for stamp, (when, _) in stamped_writes(liberty, written, case.sensors).items()}
         keys = [(frame.arrived_ns, frame.device_ns // 1_000_000) for frame in frames]
-        return carried_latencies_ms(carried, keys), "by the carrying write"
-    writes = [when for when, _, _ in written]
-    keys = [(frame.arrived_ns, bisect_right(writes, frame.host_ns) - 1) for frame in frames]
-    return carried_latencies_ms(dict(enumerate(writes)), keys), "by host time: the unit stamps nothing"
-
-
-def stamped_writes(
-    model: LibertyModel, written: list[tuple[int, bytes, bool]], station: int
-) -> dict[int, tuple[int, int]]:
-    """For each timestamp (ms) the unit put on a record of ``station`` while streaming, the
-    write that carried it and the record's frame count: the Liberty's records read back with
-    the protocol module, in the output lists the driver configured."""
-    decoder = lp.RecordDecoder()
-    for listed, items in model.lists.items():
-        decoder.set_output_list(items, [listed])
-    carried: dict[int, tuple[int, int]] = {}
-    for when, data, streaming in written:
-        if not streaming:
-            continue
-        for record in decoder.feed(data):
-            if isinstance(record, lp.PnoRecord) and record.station == station and record.timestamp_ms is not None:
-                carried.setdefault(record.timestamp_ms, (when, record.frame_count or 0))
-    return carried
+        return carried_latencies_ms(write_times(writes.stamped(liberty, case.sensors)), keys), "by the carrying write"
+    times = writes.times()
+    keys = [(frame.arrived_ns, bisect_right(times, frame.host_ns) - 1) for frame in frames]
+    return carried_latencies_ms(dict(enumerate(times)), keys), "by host time: the unit stamps nothing"
 
 
 def main() -> int:

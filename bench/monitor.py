@@ -15,8 +15,8 @@ run; the load average is printed beside each.
 
 Latency is a frame's datagram received here less the write that carried the last record of that
 frame (sensor 16's, found by the Liberty timestamp it carries, which capd sends as the frame's
-device time): bench/latency_families.py's matching (``stamped_writes``), shared with
-bench/latency.py (``carried_latencies_ms``). Not the last write before the frame's host time:
+device time): the benches' matching (``UnitWrites.stamped`` and ``carried_latencies_ms``)
+in bench/latency.py. Not the last write before the frame's host time:
 that host time is de-jittered (``capd/clock_filter.py``), lowered onto the least-delayed
 arrivals, so whenever this side wrote a cycle later than its best it falls before that write
 and the frame would be charged to the write before, a whole 4.2 ms cycle more (1505 of 1799
@@ -45,8 +45,8 @@ from typing import Any, NamedTuple
 import numpy as np
 import tornado.httpclient
 import tornado.websocket
-from latency import capd_on_a_pty, carried_latencies_ms, summary
-from latency_families import CASES, family_config, serve_unit, stamped_writes
+from latency import UnitWrites, capd_on_a_pty, carried_latencies_ms, summary, write_times
+from latency_families import CASES, family_config, serve_unit
 from playwright.sync_api import sync_playwright
 from pythonosc.osc_packet import OscPacket
 
@@ -211,7 +211,7 @@ def serve_liberty(master: int, receiver: socket.socket, seconds: float, capd: su
     and ``SETTLE_S`` more, every write and datagram kept with its time, matched afterwards."""
     model = RIG.model()
     assert isinstance(model, LibertyModel)
-    written: list[tuple[int, bytes, bool]] = []  # when, what, whether the unit was streaming
+    writes = UnitWrites(lambda: model.continuous)
     received: list[tuple[int, bytes]] = []
     settled_ns = serve_unit(
         model,
@@ -219,19 +219,17 @@ def serve_liberty(master: int, receiver: socket.socket, seconds: float, capd: su
         receiver,
         capd,
         seconds,
-        wrote=lambda out: written.append((time.monotonic_ns(), out, model.continuous)),
+        wrote=writes.wrote,
         got=lambda sock: received.append((time.monotonic_ns(), sock.recv(65535))),
         first_frame=lambda: bool(received),
         unit="Liberty",
     )
-    return _match(model, written, received, settled_ns)
+    return _match(model, writes, received, settled_ns)
 
 
-def _match(
-    model: LibertyModel, written: list[tuple[int, bytes, bool]], received: list[tuple[int, bytes]], from_ns: int
-) -> Measured:
+def _match(model: LibertyModel, writes: UnitWrites, received: list[tuple[int, bytes]], from_ns: int) -> Measured:
     """Each frame received after ``from_ns`` against the write that carried its last record."""
-    carried = stamped_writes(model, written, STATIONS)
+    carried = writes.stamped(model, STATIONS)
     frames: list[tuple[int, int, float]] = []  # arrival, device time (ms), capd's own latency
     device_ns, capd_ms = -1, 0.0
     last = f"/capd/bench/sensor/unit-{STATIONS}"
@@ -242,7 +240,7 @@ def _match(
                 device_ns, capd_ms = message.params[2], message.params[3]
             elif message.address == last and arrived >= from_ns and device_ns // 1_000_000 in carried:
                 frames.append((arrived, device_ns // 1_000_000, capd_ms))
-    latency = carried_latencies_ms({stamp: when for stamp, (when, _) in carried.items()}, [f[:2] for f in frames])
+    latency = carried_latencies_ms(write_times(carried), [f[:2] for f in frames])
     late = [(carried[stamp][0] - model.cycle_start_ns(carried[stamp][1])) / 1e6 for _, stamp, _ in frames]
     return Measured(latency, np.array(late), np.array([own for _, _, own in frames]))
 
