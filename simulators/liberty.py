@@ -9,7 +9,10 @@ is sampled each cycle (Liberty 240 Hz, Patriot 60 Hz); a cycle whose frames the 
 carry within the cycle is dropped whole, while the frame counter keeps counting, as on the unit.
 Positions are reported in the hemisphere ``H`` names (a sensor behind it reads mirrored).
 Commands it does not know, stations it does not have and output items it cannot send are
-refused with an error frame (in ASCII mode, a line of text).
+refused with an error frame (in ASCII mode, a line of text). Streaming, it encodes
+``CYCLES_AHEAD`` cycles of every sensor in one array pass (and again when its set-up changes),
+byte for byte what ``record_for`` and ``lp.encode_pno`` give one record at a time: a simulated
+unit should cost the host little, as a real one costs it nothing.
 """
 
 from __future__ import annotations
@@ -103,6 +106,8 @@ class LibertyModel(LineUnit[lp.Command]):
         return max(0, math.floor((t_ns - self._origin_ns + 0.5) / self.cycle_ns))
 
     def record_for(self, station: int, t_ns: int, command: int) -> lp.PnoRecord:
+        """``station``'s record sampled at ``t_ns``, alone: what each frame the unit streams must
+        encode (tests hold the batched frames to it) and ``bench/decode.py``'s records."""
         hemisphere = self.hemispheres.get(station, DEFAULT_HEMISPHERE)
         position, wire = self._device_pose(station, t_ns, UNITS_PER_METRE[self.metric], hemisphere)
         qx, qy, qz, qw = wire

@@ -4,9 +4,9 @@ Each sensor rides on a body part of a performer standing about 0.6 m in front of
 swaying, breathing and gesturing with a few incommensurate sinusoids, so the motion never
 repeats exactly and is continuous in position and orientation. ``true_poses`` gives the same
 numbers for many sensors and times in one array pass (a Liberty's sixteen sensors over a
-batch of cycles), ``true_pose`` one at a time for the simulators that report per record. Poses are in capd's internal
-conventions (metres, Z up, scalar-last quaternions); simulators convert them to the unit's
-units and axes with the same code paths the drivers invert.
+batch of cycles), ``true_pose`` one at a time for the simulators that report per record.
+Poses are in capd's internal conventions (metres, Z up, scalar-last quaternions); simulators
+convert them to the unit's units and axes with the same code paths the drivers invert.
 """
 
 from __future__ import annotations
@@ -63,7 +63,8 @@ def true_pose(sensor: int, t_s: float) -> Pose:
 def true_poses(sensors: Sequence[int], t_s: FloatArray) -> tuple[FloatArray, FloatArray]:
     """``true_pose`` of every sensor in ``sensors`` at every time in ``t_s`` (seconds) at once:
     positions (len(t_s), len(sensors), 3) and quaternions (..., 4), the same numbers, computed
-    in the same order (numpy's sin and cos are the C library's)."""
+    in the same order (numpy's float64 sin and cos gave the C library's numbers in every case
+    checked; tests/test_simulator_liberty_frames.py holds the frames to the per-record path)."""
     sensor = np.asarray(sensors, dtype=np.float64)
     x0, y0, z0 = np.array([_rest_place(k) for k in sensors]).T
     phase = 0.7 * sensor

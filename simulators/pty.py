@@ -16,7 +16,6 @@ after the model said the bytes were out), with the bytes lost in those late writ
 simulator's loss, not the host's. ``serve_together`` serves several units from one thread
 (one ``select`` over all their lines), as a simulator process standing in for a rack of
 units does: threads would only hand the interpreter to each other.
-standing in for a rack of units does.
 """
 
 from __future__ import annotations

@@ -3,11 +3,13 @@ module's per-record encoder gives for each record (``record_for`` then ``lp.enco
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from capd.drivers.liberty import protocol as lp
 from capd.drivers.liberty.driver import output_list
 from capd.simulators.liberty import CYCLES_AHEAD, USB_BAUD_EQUIVALENT, LibertyModel
+from capd.simulators.motion import true_pose, true_poses
 
 ORIGIN_NS = 123_456_789_012  # a monotonic clock's time, not a round number
 EVERY_ITEM = (2, 4, 6, 7, 8, 9, 10, 11, 12, 0, 1)  # every value the unit sends, and both separators
@@ -92,3 +94,13 @@ def test_a_single_poll_sends_each_station_s_frame_as_the_per_record_encoder_does
     assert first_done is not None
     assert model.poll(first_done) == expected[0]
     assert model.poll(now + 1_000_000_000) == b"".join(expected[1:])
+
+
+def test_the_motion_of_every_sensor_at_once_is_each_sensor_s_alone() -> None:
+    times = np.linspace(0.0, 600.0, 401)
+    positions, orientations = true_poses(range(1, 17), times)
+    for k, t in enumerate(times.tolist()):
+        for column, sensor in enumerate(range(1, 17)):
+            pose = true_pose(sensor, t)
+            assert tuple(positions[k, column].tolist()) == pose.position
+            assert tuple(orientations[k, column].tolist()) == pose.orientation
