@@ -8,11 +8,14 @@ Live (``LiveFiller``): a missing marker is predicted from the rigid motion of it
 the last frame it was seen (weighted Kabsch), averaged with a deformation model fitted on the
 last seconds of measured frames when the gap opens (its place in the donors' frame as a linear
 function of its neighbours' places). For its first ``max_extrapolate_s`` that prediction is
-blended with constant velocity, each weighed by how well it carried the marker over the measured
-history at that many frames ahead (scored when the gap opens): donors that do not move rigidly
-with the marker give way to its own motion. With fewer than three donors it is extrapolated at
-constant velocity for at most ``max_extrapolate_s`` and pulled back onto the distances it keeps
-to visible markers of its own link (limb-length constraint). Past that it stays missing.
+blended with constant velocity and with a regression learnt when the gap opens (the marker's
+steps relative to its most rigid candidates' centroid, as a linear function of theirs and of its
+own velocity: a marker across a joint from the others, with no rigid partner, still moves as a
+function of them), each weighed by how well it carried the marker over the measured history at
+that many frames ahead: donors that do not move rigidly with the marker give way to the others.
+With fewer than three donors it is extrapolated at constant velocity for at most
+``max_extrapolate_s`` and pulled back onto the distances it keeps to visible markers of its own
+link (limb-length constraint). Past that it stays missing.
 
 Offline (``fill_offline``): every fill that can serve a gap is computed. With three or more
 donors visible over a gap and its borders, the marker's path in the donors' moving frame (local

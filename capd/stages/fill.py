@@ -31,13 +31,15 @@ class FillOptions:
     stats_halflife_s: float = 4.0  # memory of the donor rigidity statistics
     neighbours: int = 4  # markers whose place steers a long gap's deformation model (0: rigid only)
     history_s: float = 3.0  # the measured frames (from the rig's ring) a gap's model learns from
+    regressors: int = 8  # markers a short gap's regression predicts its marker from (0: none)
 
     def check(self) -> list[Problem]:
         problems = []
         if self.donors < 3:
             problems.append(Problem("donors", "a rigid fit needs at least 3"))
-        if self.neighbours < 0 or self.history_s < 0:
-            problems.append(Problem("neighbours" if self.neighbours < 0 else "history_s", "must not be negative"))
+        for name in ("neighbours", "history_s", "regressors"):
+            if getattr(self, name) < 0:
+                problems.append(Problem(name, "must not be negative"))
         return problems
 
 
@@ -78,6 +80,7 @@ def live_filler(options: FillOptions, context: RigContext) -> LiveFiller:
         link_peers=peers,
         neighbours=options.neighbours,
         history_s=options.history_s,
+        regressors=options.regressors,
     )
 
 
