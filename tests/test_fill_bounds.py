@@ -131,6 +131,10 @@ def live_median(take: MarkerData, frames: int, sdf: str | None) -> float:
 
 # Every bound the bench finds met on a take's gap-free markers (bench/gapfill.py --all, and
 # --sdf cmu-41), each on the bench's very gaps; the margins are the bench's medians against the bound.
+# Not met, so not asserted: live 100 ms on pc_real's and sgi_int's gap-free markers (5.83 and 5.81
+# with the live regression, 9.65 without: six of their nine markers have no rigid partner, and every
+# gap opens within 1.4 s of the take's start), offline 100 ms on Eb015pr, pc_real and sgi_int (under
+# their noise floors, which the bench prints).
 OFFLINE_MET = [
     ("cmu_85_02.c3d", None, 100, 0.8),  # 0.73
     ("cmu_85_02.c3d", None, 1000, 8.0),  # 7.65
@@ -141,14 +145,14 @@ OFFLINE_MET = [
     ("Eb015pr.c3d", None, 1000, 8.0),  # 2.69; 100 ms: 1.01, under its noise floor 0.84
 ]
 LIVE_MET = [
-    ("cmu_85_02.c3d", None, 100, 4.0),  # 2.98
+    ("cmu_85_02.c3d", None, 100, 4.0),  # 3.08
     ("cmu_85_02.c3d", None, 1000, 12.0),  # 11.26
     ("cmu_85_02.c3d", "cmu-41", 100, 4.0),  # 3.27
     ("cmu_85_02.c3d", "cmu-41", 1000, 12.0),  # 11.45
-    ("PiG_Motion-FlatFoot-Full.c3d", None, 100, 4.0),  # 0.57
+    ("PiG_Motion-FlatFoot-Full.c3d", None, 100, 4.0),  # 0.56
     ("PiG_Motion-FlatFoot-Full.c3d", None, 1000, 12.0),  # 0.74
-    ("Eb015pr.c3d", None, 100, 4.0),  # 1.78
-    ("Eb015pr.c3d", None, 1000, 12.0),  # 3.78
+    ("Eb015pr.c3d", None, 100, 4.0),  # 1.76
+    ("Eb015pr.c3d", None, 1000, 12.0),  # 3.77
 ]
 
 
@@ -171,10 +175,10 @@ def test_live_fill_meets_the_bound_on_a_shared_take(
 # Bounds met on every marker of a take with gaps, donors keeping their own gaps (the bench's
 # second view): the live ones, cheap; the offline fill refills the take's own gaps on every draw.
 EVERY_MARKER_LIVE_MET = [
-    ("Eb015pr.c3d", 100, 4.0),  # 1.84
+    ("Eb015pr.c3d", 100, 4.0),  # 1.75
     ("Eb015pr.c3d", 1000, 12.0),  # 4.20
-    ("pc_real.c3d", 100, 4.0),  # 3.51: triads, every gap within 1 s of the take's start
-    ("sgi_int.c3d", 100, 4.0),  # 3.56
+    ("pc_real.c3d", 100, 4.0),  # 3.50: triads, every gap within 1 s of the take's start
+    ("sgi_int.c3d", 100, 4.0),  # 3.52
 ]
 
 
