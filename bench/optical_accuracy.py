@@ -30,7 +30,6 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from pythonosc.osc_packet import OscPacket
@@ -38,6 +37,7 @@ from pythonosc.osc_packet import OscPacket
 from capd.formats.c3d import MarkerData, read_c3d, seen_in_every_frame, write_c3d
 from capd.optical.physical import physical_markers
 from capd.simulators import trackir
+from capd.simulators.studio_frames import NumberedFrames, StudioFrames
 from capd.simulators.volume import TakePaths
 
 SHARED_C3D = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "c3d"
@@ -46,7 +46,6 @@ CAPD = [sys.executable, "-m", "capd"]
 FREE_PORTS = ("--http", "127.0.0.1:0", "--control", "127.0.0.1:0")  # beside another capd (8740 is the default)
 RECEIVE_BUFFER_BYTES = 8 << 20  # the rig's datagrams kept while this bench is held up (capped by rmem_max)
 RUN_TIMEOUT_S = 300.0  # a bound on a rig that never labels; a loaded machine is waited for
-Frame = tuple[list[Any], dict[str, list[Any]]]  # the frame message's arguments, markers by name
 
 
 def gap_free(take: MarkerData) -> tuple[MarkerData, int]:
@@ -75,29 +74,10 @@ def config_text(folder: Path, take: Path, cameras: int, port: int, sdf: str | No
     return "\n".join(lines)
 
 
-def one_pass(frames: list[Frame], keys: list[str], loop: int, mixed: set[int]) -> tuple[list[tuple[int, Frame]], bool]:
-    """The frames, with their exposure numbers, of the first pass through the take that the rig
-    labelled from (near) its start, and whether that pass is over; not the ``mixed`` ones (given
-    a marker twice: the next frame's first datagram was lost)."""
-    whole = [f for i, f in enumerate(frames) if len(f[1]) == len(keys) and i not in mixed]
-    found = next((i for i, (_, m) in enumerate(whole) if sum(m[k][3] for k in keys) > len(keys) // 2), None)
-    if found is None:
-        return [], False
-    headers = [header for header, _ in whole[found:]]
-    numbers = trackir.exposure_numbers([h[1] for h in headers], [h[2] for h in headers])
-    first = int(numbers[0])
-    scored = first // loop + int(first % loop > loop // 2)  # found late in a pass: the next one
-    picked = [(int(k), f) for k, f in zip(numbers, whole[found:], strict=True) if k // loop == scored]
-    return picked, int(numbers[-1]) >= (scored + 1) * loop
-
-
-def receive(
-    sock: socket.socket, keys: list[str], paths: TakePaths, process: subprocess.Popen[str]
-) -> list[tuple[int, Frame]]:
+def receive(sock: socket.socket, keys: list[str], paths: TakePaths, process: subprocess.Popen[str]) -> NumberedFrames:
     """Frames until one whole labelled pass through the take has come (or the bound passed, or
-    ``capd run`` ended)."""
-    frames: list[Frame] = []
-    mixed: set[int] = set()
+    ``capd run`` ended). The rig has found its labels on a frame of more than half its markers."""
+    studio = StudioFrames()
     deadline = time.monotonic() + RUN_TIMEOUT_S
     sock.settimeout(0.5)
     checked = 0
@@ -107,25 +87,18 @@ def receive(
         except TimeoutError:
             continue
         for item in OscPacket(datagram).messages:
-            address, params = item.message.address, list(item.message.params)
-            if address == "/capd/studio/frame":
-                frames.append((params, {}))
-            elif address.startswith("/capd/studio/marker/") and frames:
-                name = address.rsplit("/", 1)[1]
-                if name in frames[-1][1]:
-                    mixed.add(len(frames) - 1)
-                frames[-1][1][name] = params
-        if len(frames) - checked >= 60:
-            checked = len(frames)
-            picked, over = one_pass(frames, keys, len(paths.positions), mixed)
-            if over:
-                return picked
+            studio.add(item.message.address, list(item.message.params))
+        if len(studio.frames) - checked >= 60:
+            checked = len(studio.frames)
+            found = studio.first_labelled_pass(keys, len(paths.positions), labelled_at_least=len(keys) // 2 + 1)
+            if found is not None and found[1]:
+                return found[0]
     if process.poll() is not None:
         return []  # its status and log say why
     raise SystemExit(f"no whole labelled pass through the take within {RUN_TIMEOUT_S:.0f} s")
 
 
-def score(volume_take: Path, cameras: int, picked: list[tuple[int, Frame]]) -> tuple[float, float, int]:
+def score(volume_take: Path, cameras: int, picked: NumberedFrames) -> tuple[float, float, int]:
     """RMS error (mm), wrong labels (%) and frames scored."""
     volume = trackir.volume_for({"take": str(volume_take), "cameras": str(cameras)})
     paths = volume.paths
@@ -135,7 +108,7 @@ def score(volume_take: Path, cameras: int, picked: list[tuple[int, Frame]]) -> t
     errors: list[float] = []
     wrong = labelled = 0
     everyone = np.ones(len(keys), dtype=bool)
-    for k, (_, markers) in picked:
+    for k, markers in picked:
         truth = paths.positions[k % loop]
         exists = paths.valid[k % loop]
         measured = np.array([markers[key][:3] for key in keys])

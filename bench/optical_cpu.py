@@ -100,7 +100,11 @@ def main() -> None:
             process = subprocess.Popen([*CAPD, "run", *FREE_PORTS, "-c", str(config)], stderr=err, env=own_lock)
             try:
                 sock.settimeout(START_TIMEOUT_S)
-                sock.recv(65536)  # the rig streams
+                try:
+                    sock.recv(65536)  # the rig streams
+                except TimeoutError:
+                    said = log.read_text().strip()[-500:]
+                    raise SystemExit(f"no frame from capd run within {START_TIMEOUT_S:.0f} s: {said}") from None
                 drain(sock, args.warm_up)
                 profiler = None
                 if args.profile:

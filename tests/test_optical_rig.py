@@ -16,6 +16,7 @@ import pytest
 
 from capd.optical.calibration import save_calibration
 from capd.simulators import trackir
+from capd.simulators.studio_frames import NumberedFrames, StudioFrames
 from capd.simulators.volume import TakePaths
 from tests.osc_receiver import OscReceiver
 
@@ -58,9 +59,6 @@ def studio_config(folder: Path, take: Path, port: int, cameras: list[str], calib
     return config
 
 
-StudioFrame = tuple[list[Any], dict[str, list[Any]]]  # the frame message's arguments, markers by name
-
-
 class OnePass:
     """The studio's frames as they arrive, and whether one whole pass through the looping take has
     come since the rig found its labels: a condition for ``OscReceiver.wait_until``, which calls
@@ -69,45 +67,23 @@ class OnePass:
     def __init__(self, keys: list[str], loop_frames: int) -> None:
         self.keys = keys
         self.loop_frames = loop_frames
-        self.frames: list[StudioFrame] = []
-        self.mixed: set[int] = set()  # frames given a marker twice: the next frame's message was lost
+        self.studio = StudioFrames()
         self._read = 0
         self._checked = 0
 
     def __call__(self, messages: list[tuple[str, list[Any]]]) -> bool:
         for address, args in messages[self._read :]:
-            if address == "/capd/studio/frame":
-                self.frames.append((args, {}))
-            elif address.startswith("/capd/studio/marker/") and self.frames:
-                markers = self.frames[-1][1]
-                name = address.rsplit("/", 1)[1]
-                if name in markers:
-                    self.mixed.add(len(self.frames) - 1)
-                markers[name] = args
+            self.studio.add(address, args)
         self._read = len(messages)
-        if len(self.frames) - self._checked < 30:  # a datagram is a whole frame: look now and then
+        if len(self.studio.frames) - self._checked < 30:  # a datagram is a whole frame: look now and then
             return False
-        self._checked = len(self.frames)
+        self._checked = len(self.studio.frames)
         scored = self.scored()
         return scored is not None and scored[1]
 
-    def scored(self) -> tuple[list[tuple[int, dict[str, list[Any]]]], bool] | None:
-        """The frames, as (exposure number, markers), of the first pass through the take that the
-        rig labelled from (near) its start, and whether that pass is over (a frame of the next
-        pass came); None before the rig found its labels."""
-        whole = [f for i, f in enumerate(self.frames) if len(f[1]) == len(self.keys) and i not in self.mixed]
-        found = next((i for i, (_, m) in enumerate(whole) if sum(m[k][3] for k in self.keys) > 30), None)
-        if found is None:
-            return None
-        headers = [header for header, _ in whole[found:]]
-        numbers = trackir.exposure_numbers([h[1] for h in headers], [h[2] for h in headers])
-        first = int(numbers[0])
-        # The rig finds its labels on the start pose (the take's first frame) or a few frames
-        # after it; found later than mid-pass, the next pass is the first it sees whole.
-        scored = first // self.loop_frames + int(first % self.loop_frames > self.loop_frames // 2)
-        passes = numbers // self.loop_frames
-        frames = [(int(k), m) for k, p, (_, m) in zip(numbers, passes, whole[found:], strict=True) if p == scored]
-        return frames, int(numbers[-1]) >= (scored + 1) * self.loop_frames
+    def scored(self) -> tuple[NumberedFrames, bool] | None:
+        """``StudioFrames.first_labelled_pass``: the labels are found on a frame of more than 30 markers."""
+        return self.studio.first_labelled_pass(self.keys, self.loop_frames, labelled_at_least=31)
 
 
 def own_rig_lock(folder: Path) -> dict[str, str]:

@@ -46,7 +46,8 @@ class BlobRays:
         self.camera_of = camera_of
         self.count = len(directions)
         self.sizes: IntArray = np.bincount(camera_of, minlength=camera_count)
-        self.first: IntArray = np.concatenate([[0], np.cumsum(self.sizes)[:-1]]).astype(np.int64)  # (C,)
+        self.first: IntArray = np.zeros(camera_count, dtype=np.int64)  # (C,)
+        np.cumsum(self.sizes[:-1], out=self.first[1:])
 
     @classmethod
     def per_camera(cls, directions: Sequence[FloatArray]) -> BlobRays:
