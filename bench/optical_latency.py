@@ -66,8 +66,11 @@ def main() -> None:
     for name, column in (("packet in -> OSC out", "total"), ("assembler (match, triangulate, label)", "assembling")):
         report(name, runs[0][column])
         report(f"{name}, CPU", runs[0][f"{column}_cpu"])
-        if len(runs) > 1:
-            report(f"{name}, CPU best of {len(runs)} per frame", np.min([r[f"{column}_cpu"] for r in runs], axis=0))
+        if len(runs) > 1:  # the frames every replay timed (one that came with another is not)
+            timed = [dict(zip(r["frame"].tolist(), r[f"{column}_cpu"].tolist(), strict=True)) for r in runs]
+            common = sorted(set.intersection(*(set(t) for t in timed)))
+            best = np.min([[t[k] for k in common] for t in timed], axis=0)
+            report(f"{name}, CPU best of {len(runs)} per frame ({len(common)} frames)", best)
     print(f"41 markers, {len(cameras)} cameras, {RATE_HZ:g} Hz, {len(runs[0]['total'])} frames timed, "
           f"fill {'off' if args.no_fill else 'on'}, gc.freeze {'on' if args.freeze else 'off'}, "
           f"{runs[0]['partial'][0]} partial frames")  # fmt: skip
@@ -104,7 +107,7 @@ def replay(volume: Volume, packets: list[list[bytes]], *, fill: bool, freeze: bo
         # packets) out of the collector's way, so a full collection does not stall a frame.
         gc.collect()
         gc.freeze()
-    times: dict[str, list[int]] = {"total": [], "assembling": [], "total_cpu": [], "assembling_cpu": []}
+    times: dict[str, list[int]] = {"frame": [], "total": [], "assembling": [], "total_cpu": [], "assembling_cpu": []}
     datagrams_per_frame = 0
     period_s = 1.0 / RATE_HZ
     next_s = time.monotonic()
@@ -146,6 +149,7 @@ def replay(volume: Volume, packets: list[list[bytes]], *, fill: bool, freeze: bo
             if k == SETTLE_FRAMES:
                 datagrams_per_frame = received
             if k >= SETTLE_FRAMES and len(frames) == 1:
+                times["frame"].append(k)
                 times["total"].append(done - start)
                 times["assembling"].append(assembled - before)
                 times["total_cpu"].append(done_cpu - start_cpu)

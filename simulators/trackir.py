@@ -10,9 +10,7 @@ and sizes come out of the same stripes a real camera sends. ``flood`` adds a fie
 spots (sunlight on a floor).
 
 ``start(params, clock)`` (``sim://trackir?camera=N&cameras=6&take=PATH``) puts one camera of a
-six-camera studio on its own fake USB bus and returns the driver's link to it; the cameras on one
-clock are one ``Studio``, whose one loop sends every camera's frames (the pipeline's thread for
-each camera runs it, one serving, the others waiting to take over). The cameras see the
+six-camera studio on its own fake USB bus and returns the driver's link to it. The cameras see the
 markers of a C3D take (``take=PATH``, hidden behind the body by the ``sdf``'s capsules), or without
 one the shipped sample: a rigid body of ``SAMPLE_BODY`` markers swaying at mid-studio, made here
 in code, so a simulated studio needs no file at all.
@@ -21,7 +19,6 @@ in code, so a simulated studio needs no file at all.
 from __future__ import annotations
 
 import threading
-import weakref
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -207,79 +204,23 @@ class TrackIRCamera(FakeUsbDevice):
         return tir.encode_frame(tir.Frame(counter, tir.SUBTYPE_STRIPES8, self.stripes_at(t_ns)))
 
     def serve_once(self, stop: threading.Event | None = None) -> None:
-        """Wait for the next exposure on the clock's grid and send it if the video is on (a test
-        steps a camera so; ``capd run`` serves a studio's cameras together: ``Studio.serve``)."""
+        """Wait for the next exposure on the clock's grid and send it if the video is on."""
         exposure = self.exposures.wait_next(stop)
-        if exposure is not None:
-            self.expose(exposure)
-
-    def expose(self, exposure_ns: int) -> None:
-        """Send the exposure at ``exposure_ns`` if the video is on."""
+        if exposure is None:
+            return
         with self._lock:
             streaming = self.video and self.plugged
         if streaming:
-            self.frames_dropped += self.send(tir.EP_IN, self.frame_at(exposure_ns), keep=BUFFERED_FRAMES)
+            self.frames_dropped += self.send(tir.EP_IN, self.frame_at(exposure), keep=BUFFERED_FRAMES)
             self.frames_sent += 1
+
+    def serve(self, stop: threading.Event) -> None:
+        """Serve until ``stop`` is set (the pipeline runs this on a thread of its own)."""
+        while not stop.is_set():
+            self.serve_once(stop)
 
     def has_output(self) -> bool:
         return self.pending(tir.EP_IN) > 0
-
-
-class Studio:
-    """The simulated cameras on one clock: genlocked, so one loop serves them all, waking once per
-    exposure instant to send each camera's frame, rather than a thread per camera waking on the
-    same instants (a host's cost that a real studio's cameras do not put on it).
-
-    Every camera's device is served by ``serve``, which the pipeline runs on a thread per camera:
-    the first to come serves every camera of the studio, the others wait (idle) to take over
-    should its thread stop first (a rig stopped while another rig on the same clock runs on).
-    """
-
-    def __init__(self, clock: Clock) -> None:
-        self.clock = clock
-        self.cameras: list[TrackIRCamera] = []
-        self.exposures = ExposureGrid(clock, RATE_HZ, backlog=BUFFERED_FRAMES)
-        self._changed = threading.Condition()
-        self._served = False  # a thread is serving the studio
-
-    def join(self, camera: TrackIRCamera) -> None:
-        with self._changed:
-            self.cameras = [*self.cameras, camera]  # a new list: the serving loop reads the old one meanwhile
-
-    def leave(self, camera: TrackIRCamera) -> None:
-        with self._changed:
-            self.cameras = [c for c in self.cameras if c is not camera]
-
-    def serve(self, stop: threading.Event) -> None:
-        """Serve every camera until ``stop`` is set, or wait for that while another thread does."""
-        with self._changed:
-            while self._served:
-                if stop.is_set():
-                    return
-                self._changed.wait(_HANDOVER_S)
-            self._served = True
-        try:
-            while (exposure := self.exposures.wait_next(stop)) is not None:
-                for camera in self.cameras:
-                    camera.expose(exposure)
-        finally:
-            with self._changed:
-                self._served = False
-                self._changed.notify_all()
-
-
-_HANDOVER_S = 0.1  # how often a camera's waiting thread looks whether it was stopped
-_STUDIOS: weakref.WeakValueDictionary[int, Studio] = weakref.WeakValueDictionary()  # by id of their clock
-_STUDIOS_LOCK = threading.Lock()
-
-
-def studio_on(clock: Clock) -> Studio:
-    """The studio of the cameras on ``clock`` (made with its first camera; gone with its last)."""
-    with _STUDIOS_LOCK:
-        found = _STUDIOS.get(id(clock))
-        if found is None or found.clock is not clock:  # (an id is reused only once its studio is gone)
-            found = _STUDIOS[id(clock)] = Studio(clock)
-        return found
 
 
 def take_paths(take: str | Path) -> TakePaths:
@@ -339,15 +280,8 @@ def start(params: Mapping[str, str], clock: Clock) -> SimulatedDevice:
     device = TrackIRCamera(volume, index, clock, serial=f"SIM{index + 1:04d}", flood=int(params.get("flood", "0")))
     if params.get("prerender", "1") in ("1", "true", "yes"):
         device.prerender()
-    studio = studio_on(clock)
-    studio.join(device)
     backend = FakeUsbBackend([device])
     link = UsbBulkLink(
         tir.VENDOR, PRODUCT, ep_in=tir.EP_IN, ep_out=tir.EP_OUT_TIR4_TIR5, serial=device.serial, backend=backend
     )
-
-    def close() -> None:
-        device.unplug()
-        studio.leave(device)
-
-    return SimulatedDevice(link=link, serve=studio.serve, close=close, unit=device)
+    return SimulatedDevice(link=link, serve=device.serve, close=device.unplug, unit=device)

@@ -119,12 +119,12 @@ def run_capd(config: Path, receiver: OscReceiver, until: OnePass) -> str:
 @pytest.mark.timeout(RUN_TIMEOUT_S + 60)  # the suite's 120 s would cut short the wait for a loaded machine
 @pytest.mark.xfail(
     strict=False,
-    reason="beside stress-ng --cpu 2 it passed 5 of 10 after the harness fixes: all 5 at load 5-10, none of 5 at "
-    "load 8-14 (three other suites running too), where capd's one process does not get the CPU for six simulated "
-    "cameras, their readers and the rig (1.1 ms an exposure: 0.8 of a core; it got 0.38): in the run measured, 57 % "
-    "of each camera's exposures overflowed its 0.5 s buffer (frames_lost), 676 of the rig's 683 frames lacked a "
-    "camera, and the tracker lost every label within 0.5 s and waits for the start pose (once a pass); the "
-    "numbering held (no frame back, ring not overwritten)",
+    reason="CPU starvation of one capd process beside stress-ng --cpu 2 on a busy 2-core host: six simulated cameras, "
+    "their readers and the rig cost 0.61-0.63 ms of CPU an exposure (0.45 of a core; 0.8-1.2 ms before the blob "
+    "kernel and the pre-encoded frames, bench/optical_cpu.py), and a host that gives capd less loses exposures to the "
+    "cameras' 0.5 s buffers, the frames lack cameras and the tracker its labels. Beside stress-ng: 3 of 3 passed at "
+    "load 6-13 with the same camera code; at load 12-13 with two more optical benches of ours running, 2 failed (RMS "
+    "2.2 mm; labels lost). The numbering holds (no frame back, ring not overwritten)",
 )
 def test_six_cameras_through_capd_run(shared_data: Path, tmp_path: Path, receiver: OscReceiver) -> None:
     take = shared_data / "c3d" / "cmu_85_02.c3d"
