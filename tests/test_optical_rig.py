@@ -123,8 +123,9 @@ def run_capd(config: Path, receiver: OscReceiver, until: OnePass) -> str:
     "their readers and the rig cost 0.61-0.63 ms of CPU an exposure (0.45 of a core; 0.8-1.2 ms before the blob "
     "kernel and the pre-encoded frames, bench/optical_cpu.py), and a host that gives capd less loses exposures to the "
     "cameras' 0.5 s buffers, the frames lack cameras and the tracker its labels. Beside stress-ng: 3 of 3 passed at "
-    "load 6-13 with the same camera code; at load 12-13 with two more optical benches of ours running, 2 failed (RMS "
-    "2.2 mm; labels lost). The numbering holds (no frame back, ring not overwritten)",
+    "load 6-13 with the same camera code, then 2 of 3 at load 6-7 (the third: readers held up over 0.25 s, cameras "
+    "dropped from frames, labels lost until the start pose came round), 0 of 2 at load 12-13 with two more optical "
+    "benches running (RMS 2.2 mm; labels lost). The numbering holds (no frame back, ring not overwritten)",
 )
 def test_six_cameras_through_capd_run(shared_data: Path, tmp_path: Path, receiver: OscReceiver) -> None:
     take = shared_data / "c3d" / "cmu_85_02.c3d"
