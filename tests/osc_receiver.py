@@ -22,6 +22,11 @@ class Received:
     largest: int = 0
 
 
+# A loaded host holds a test's process up for a second or more: with this buffer the kernel keeps
+# a rig's datagrams meanwhile (some 3-6 a frame at 240 Hz) instead of dropping the newest.
+HELD_UP_BUFFER_BYTES = 8 << 20
+
+
 class OscReceiver:
     """A UDP socket on 127.0.0.1 (an ephemeral port unless given; a receive buffer of
     ``buffer_bytes`` when given, capped by the kernel's ``net.core.rmem_max``); ``wait_for``

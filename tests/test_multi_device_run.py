@@ -13,7 +13,7 @@ import pytest
 
 from capd.config import build_config, parse_toml
 from capd.errors import ConfigError
-from tests.osc_receiver import OscReceiver
+from tests.osc_receiver import HELD_UP_BUFFER_BYTES, OscReceiver
 
 FREE_PORTS = ("--http", "127.0.0.1:0", "--control", "127.0.0.1:0")  # never a fixed port in a test
 CAPD = [sys.executable, "-m", "capd"]
@@ -26,7 +26,7 @@ QUIET = "[http]\nenabled = false\n\n[control]\nenabled = false\n\n[discovery]\ne
 
 @pytest.fixture
 def receiver() -> Iterator[OscReceiver]:
-    osc = OscReceiver()
+    osc = OscReceiver(buffer_bytes=HELD_UP_BUFFER_BYTES)
     yield osc
     osc.close()
 

@@ -18,7 +18,7 @@ from capd.optical.calibration import save_calibration
 from capd.simulators import trackir
 from capd.simulators.studio_frames import NumberedFrames, StudioFrames
 from capd.simulators.volume import TakePaths
-from tests.osc_receiver import OscReceiver
+from tests.osc_receiver import HELD_UP_BUFFER_BYTES, OscReceiver
 
 FREE_PORTS = ("--http", "127.0.0.1:0", "--control", "127.0.0.1:0")  # never a fixed port in a test
 
@@ -26,14 +26,9 @@ CAPD = [sys.executable, "-m", "capd"]
 RUN_TIMEOUT_S = 300.0  # a bound on a hung rig only
 
 
-# A loaded host holds this test's process up for a second or more: the kernel keeps the rig's
-# datagrams meanwhile (some 3 a frame) instead of dropping the newest.
-RECEIVE_BUFFER_BYTES = 8 << 20
-
-
 @pytest.fixture
 def receiver() -> Iterator[OscReceiver]:
-    osc = OscReceiver(buffer_bytes=RECEIVE_BUFFER_BYTES)
+    osc = OscReceiver(buffer_bytes=HELD_UP_BUFFER_BYTES)
     yield osc
     osc.close()
 
@@ -122,10 +117,10 @@ def run_capd(config: Path, receiver: OscReceiver, until: OnePass) -> str:
     reason="CPU starvation of one capd process beside stress-ng --cpu 2 on a busy 2-core host: six simulated cameras, "
     "their readers and the rig cost 0.61-0.63 ms of CPU an exposure (0.45 of a core; 0.8-1.2 ms before the blob "
     "kernel and the pre-encoded frames, bench/optical_cpu.py), and a host that gives capd less loses exposures to the "
-    "cameras' 0.5 s buffers, the frames lack cameras and the tracker its labels. Beside stress-ng: 3 of 3 passed at "
-    "load 6-13 with the same camera code, then 2 of 3 at load 6-7 (the third: readers held up over 0.25 s, cameras "
-    "dropped from frames, labels lost until the start pose came round), 0 of 2 at load 12-13 with two more optical "
-    "benches running (RMS 2.2 mm; labels lost). The numbering holds (no frame back, ring not overwritten)",
+    "cameras' 0.5 s buffers, the frames lack cameras and the tracker its labels. Beside stress-ng --cpu 2 on this "
+    "code: 8 of 10 passed at load 3-7 (one run's readers were held up over 0.25 s, cameras dropped from frames and "
+    "labels lost until the start pose came round; another swapped 0.5 % of labels). The numbering holds (no frame "
+    "back, ring not overwritten)",
 )
 def test_six_cameras_through_capd_run(shared_data: Path, tmp_path: Path, receiver: OscReceiver) -> None:
     take = shared_data / "c3d" / "cmu_85_02.c3d"
